@@ -1,0 +1,143 @@
+"""The ``quadfl`` command.
+
+Errors a user can cause (bad scenario, bad option, unwritable path) print one line
+``quadfl: error: ...`` and exit 2, with no traceback. A run that fails midway (singular, diverged)
+still writes its partial log and exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import QuadflError
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, like every other input error
+        self.exit(EXIT_USAGE, f"quadfl: error: {message}\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text!r}")
+    return value
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .log import ExitStatus
+    from .metrics import format_summary
+    from .scenarios import load_scenario
+    from .simulate import simulate
+
+    scenario = load_scenario(args.scenario).with_overrides(engine=args.engine, dt=args.dt, duration=args.duration)
+    _check_writable(args.out, "--out")
+    _check_writable(args.csv, "--csv")
+    log = simulate(scenario, progress=not args.quiet and sys.stderr.isatty())
+    saved = []
+    if args.out:
+        saved.append(log.save(args.out))
+    if args.csv:
+        saved.append(log.save_csv(args.csv))
+    print(format_summary(log))
+    for path in saved:
+        print(f"  wrote {path}")
+    if log.status is not ExitStatus.COMPLETED:
+        print(f"quadfl: run failed: {log.message}", file=sys.stderr)
+        return EXIT_FAILED_RUN
+    return EXIT_OK
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    import time
+
+    from .reproduce import format_claims, reproduce
+
+    t0 = time.perf_counter()
+    rep = reproduce(engine=args.engine, cross_check=None if args.no_cross_check else ("analytic" if args.engine == "mujoco" else "mujoco"),
+                    progress=sys.stderr.isatty())
+    print("quadfl reproduce: 'Trajectory Tracking Control of a Quadrotor Using Feedback Linearization'")
+    print(f"engine {args.engine}, quadfl {__version__}")
+    print()
+    print(format_claims(rep))
+    print(f"wall time {time.perf_counter() - t0:.1f} s")
+    return EXIT_OK if rep.all_hold else EXIT_FAILED_RUN
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenarios import builtin_names, load_scenario
+
+    for name in builtin_names():
+        sc = load_scenario(name)
+        print(f"{name:<10} {sc.duration:g} s, dt {sc.dt:g} s, gains {sc.gains.name}: {sc.description}")
+    return EXIT_OK
+
+
+def _check_writable(path: str | None, option: str) -> None:
+    if not path:
+        return
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise QuadflError(f"{option}: {path!r} is a directory")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    import os
+
+    if not os.access(probe, os.W_OK) or (probe != parent and not probe.is_dir()):
+        raise QuadflError(f"{option}: cannot write {path!r} (no write permission in {str(probe)!r})")
+    if probe == parent and not parent.is_dir():
+        raise QuadflError(f"{option}: cannot write {path!r} ({str(parent)!r} is not a directory)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="quadfl", description="Validate quadrotor trajectory-tracking controllers (feedback linearization).")
+    parser.add_argument("--version", action="version", version=f"quadfl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    run = sub.add_parser("run", help="run one scenario closed loop and print a summary")
+    run.add_argument("scenario", help="built-in scenario name (see 'quadfl scenarios') or a TOML file")
+    run.add_argument("--engine", choices=("mujoco", "analytic"), help="override the scenario's engine")
+    run.add_argument("--out", metavar="FILE.npz", help="save the log as .npz")
+    run.add_argument("--csv", metavar="FILE.csv", help="also save the log as CSV")
+    run.add_argument("--dt", type=_positive_float, help="override the step [s]")
+    run.add_argument("--duration", type=_positive_float, help="override the horizon [s]")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    rep = sub.add_parser("reproduce", help="run the paper's simulations and check each claim")
+    rep.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
+    rep.add_argument("--no-cross-check", action="store_true", help="skip the second-engine comparison")
+    rep.set_defaults(func=cmd_reproduce)
+
+    lst = sub.add_parser("scenarios", help="list the built-in scenarios")
+    lst.set_defaults(func=cmd_scenarios)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except QuadflError as exc:
+        print(f"quadfl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("quadfl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

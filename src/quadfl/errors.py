@@ -1,0 +1,39 @@
+"""Exception types. Every error a user can cause derives from :class:`QuadflError`;
+the CLI prints its message as one line and exits non-zero, without a traceback."""
+
+from __future__ import annotations
+
+
+class QuadflError(Exception):
+    """Base class of all errors quadfl reports to a user."""
+
+
+class ScenarioError(QuadflError):
+    """A scenario file or option is invalid. The message names the offending key."""
+
+
+class ReferenceError_(QuadflError):
+    """A reference expression does not parse or is not smooth. The message names the axis."""
+
+
+class SingularityError(QuadflError):
+    """The control law met a singularity (u -> 0 or cos(theta) -> 0).
+
+    The message contains the word "singular", the time and the state.
+    """
+
+    def __init__(self, message: str, t: float | None = None):
+        super().__init__(message)
+        self.t = t
+
+
+class DivergenceError(QuadflError):
+    """The simulated state became non-finite."""
+
+    def __init__(self, message: str, t: float | None = None):
+        super().__init__(message)
+        self.t = t
+
+
+class LogError(QuadflError):
+    """A file is not a quadfl log, or a log cannot be written."""

@@ -1,0 +1,236 @@
+"""Scenario files (TOML): the paper's simulations and any user-written scenario.
+
+Every check happens here, before any simulation; errors are one line naming the offending key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .controller import SINGULAR_TOLERANCE
+from .errors import ReferenceError_, ScenarioError
+from .gains import NAMED_GAINS, Gains, LqrWeights, gains_from_weights
+from .reference import Trajectory
+from .state import QuadState
+
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "builtin_names", "ENGINES"]
+
+ENGINES = ("mujoco", "analytic")
+_TOP_KEYS = {"name", "duration", "dt", "gains", "engine", "initial", "reference", "description"}
+_INITIAL_KEYS = ("position", "velocity", "attitude", "attitude_rate")
+_REFERENCE_KEYS = ("x", "y", "z", "yaw")
+MAX_STEPS = 50_000_000
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A closed-loop experiment: initial state, reference, gains, step and horizon.
+
+    Attributes
+    ----------
+    name : label.
+    duration : horizon [s].
+    dt : physics and control step [s].
+    gains : controller gains.
+    engine : "mujoco" or "analytic".
+    initial : initial state (alpha' in Euler rates).
+    reference : reference trajectory.
+    description : free text.
+    """
+
+    name: str
+    duration: float
+    dt: float
+    gains: Gains
+    engine: str
+    initial: QuadState
+    reference: Trajectory
+    description: str = ""
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    def with_overrides(self, *, engine: str | None = None, dt: float | None = None, duration: float | None = None) -> "Scenario":
+        """A copy with CLI overrides, validated like file values."""
+        changes: dict[str, Any] = {}
+        if engine is not None:
+            changes["engine"] = _engine(engine, "--engine")
+        if dt is not None:
+            changes["dt"] = _positive(dt, "--dt")
+        if duration is not None:
+            changes["duration"] = _positive(duration, "--duration")
+        out = replace(self, **changes)
+        _check_steps(out.duration, out.dt, "--dt" if dt is not None else "dt")
+        return out
+
+
+def _positive(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{key}: expected a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ScenarioError(f"{key}: must be finite, got {value!r}")
+    if value <= 0:
+        raise ScenarioError(f"{key}: must be positive, got {value!r}")
+    return value
+
+
+def _engine(value: Any, key: str) -> str:
+    if value not in ENGINES:
+        raise ScenarioError(f"{key}: unknown engine {value!r}; choose one of {', '.join(ENGINES)}")
+    return value
+
+
+def _check_steps(duration: float, dt: float, key: str) -> None:
+    n = duration / dt
+    if n > MAX_STEPS:
+        raise ScenarioError(f"{key}: duration / dt = {n:.3g} steps exceeds the limit of {MAX_STEPS}")
+    if n < 1:
+        raise ScenarioError(f"{key}: dt = {dt!r} is longer than the duration {duration!r}")
+    if abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise ScenarioError(f"{key}: duration {duration!r} is not a whole number of steps dt = {dt!r}")
+
+
+def _vector(value: Any, key: str, length: int = 3) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != length:
+        raise ScenarioError(f"{key}: expected a list of {length} numbers, got {value!r}")
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ScenarioError(f"{key}: expected numbers, got {v!r}")
+        if not math.isfinite(v):
+            raise ScenarioError(f"{key}: values must be finite, got {v!r}")
+    return np.array(value, dtype=float)
+
+
+def _gains(value: Any) -> Gains:
+    if isinstance(value, str):
+        if value not in NAMED_GAINS:
+            raise ScenarioError(f"gains: unknown gains {value!r}; use one of {', '.join(NAMED_GAINS)} or a [gains] table")
+        return NAMED_GAINS[value]
+    if not isinstance(value, dict):
+        raise ScenarioError(f"gains: expected a name or a table, got {value!r}")
+    keys = set(value)
+    explicit = {"k_psi", "K"}
+    weights = {"q", "r", "omega_n", "zeta"}
+    unknown = keys - explicit - weights - {"name"}
+    if unknown:
+        raise ScenarioError(f"gains.{sorted(unknown)[0]}: unknown key; use k_psi and K, or q, r, omega_n, zeta")
+    name = str(value.get("name", "custom"))
+    if keys & explicit and keys & weights:
+        raise ScenarioError("gains: give either k_psi and K, or q, r, omega_n (and zeta), not both")
+    if keys & explicit:
+        for key in ("k_psi", "K"):
+            if key not in value:
+                raise ScenarioError(f"gains.{key}: missing key")
+        k_psi = _vector(value["k_psi"], "gains.k_psi", 2)
+        K = _vector(value["K"], "gains.K", 4)
+        if np.any(k_psi <= 0):
+            raise ScenarioError(f"gains.k_psi: must be positive for eq. (9) to be stable, got {k_psi.tolist()}")
+        gains = Gains(k_psi=(k_psi[0], k_psi[1]), K=K, name=name)
+        A_cl_poly = np.roots(np.concatenate([[1.0], K[::-1]]))
+        if np.any(A_cl_poly.real >= 0):
+            raise ScenarioError(f"gains.K: eq. (15) is not stable with K = {K.tolist()} (a root has Re >= 0)")
+        return gains
+    for key in ("q", "r", "omega_n"):
+        if key not in value:
+            raise ScenarioError(f"gains.{key}: missing key")
+    q = _vector(value["q"], "gains.q", 4)
+    if np.any(q < 0):
+        raise ScenarioError(f"gains.q: weights must be >= 0, got {q.tolist()}")
+    r = _positive(value["r"], "gains.r")
+    omega_n = _positive(value["omega_n"], "gains.omega_n")
+    zeta = _positive(value.get("zeta", 1.0), "gains.zeta")
+    try:
+        return gains_from_weights(LqrWeights(q=tuple(q), r=r, omega_n=omega_n, zeta=zeta, name=name))
+    except Exception as exc:
+        raise ScenarioError(f"gains.q: LQR design failed ({exc})") from None
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate a parsed TOML document and build a :class:`Scenario`."""
+    unknown = set(data) - _TOP_KEYS
+    if unknown:
+        raise ScenarioError(f"{sorted(unknown)[0]}: unknown key in {source}")
+    for key in ("name", "duration", "dt", "gains", "initial", "reference"):
+        if key not in data:
+            raise ScenarioError(f"{key}: missing key in {source}")
+    name = data["name"]
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(f"name: expected a non-empty string, got {name!r}")
+    duration = _positive(data["duration"], "duration")
+    dt = _positive(data["dt"], "dt")
+    _check_steps(duration, dt, "dt")
+    gains = _gains(data["gains"])
+    engine = _engine(data.get("engine", "mujoco"), "engine")
+
+    initial = data["initial"]
+    if not isinstance(initial, dict):
+        raise ScenarioError("initial: expected a table")
+    unknown = set(initial) - set(_INITIAL_KEYS)
+    if unknown:
+        raise ScenarioError(f"initial.{sorted(unknown)[0]}: unknown key")
+    if "position" not in initial:
+        raise ScenarioError("initial.position: missing key")
+    vectors = {k: _vector(initial.get(k, [0.0, 0.0, 0.0]), f"initial.{k}") for k in _INITIAL_KEYS}
+    theta = vectors["attitude"][1]
+    if abs(math.cos(theta)) < SINGULAR_TOLERANCE:
+        raise ScenarioError(
+            f"initial.attitude: theta = {theta:g} rad is at the cos(theta) = 0 singularity of J and N"
+        )
+    state = QuadState(**vectors)
+
+    ref = data["reference"]
+    if not isinstance(ref, dict):
+        raise ScenarioError("reference: expected a table with x, y, z, yaw")
+    unknown = set(ref) - set(_REFERENCE_KEYS)
+    if unknown:
+        raise ScenarioError(f"reference.{sorted(unknown)[0]}: unknown key")
+    for axis in _REFERENCE_KEYS:
+        if axis not in ref:
+            raise ScenarioError(f"reference.{axis}: missing key")
+    try:
+        traj = Trajectory.from_strings(*(ref[a] for a in _REFERENCE_KEYS))
+        traj.check_finite(np.linspace(0.0, duration, 257))
+    except ReferenceError_ as exc:
+        raise ScenarioError(str(exc)) from None
+    description = str(data.get("description", ""))
+    return Scenario(name=name, duration=duration, dt=dt, gains=gains, engine=engine, initial=state,
+                    reference=traj, description=description)
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped with the package (``quadfl/builtin_scenarios/*.toml``)."""
+    return sorted(p.name[:-5] for p in resources.files("quadfl.builtin_scenarios").iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path."""
+    text_source: str
+    key = str(name_or_path)
+    if key in builtin_names():
+        res = resources.files("quadfl.builtin_scenarios") / f"{key}.toml"
+        text = res.read_text()
+        text_source = f"built-in scenario {key!r}"
+    else:
+        path = Path(key)
+        if not path.is_file():
+            hint = "" if key.endswith(".toml") else f" (built-ins: {', '.join(builtin_names())})"
+            raise ScenarioError(f"scenario: no such file or built-in scenario {key!r}{hint}")
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(f"scenario: cannot read {key!r}: {exc.strerror}") from None
+        text_source = key
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario: {text_source} is not valid TOML ({exc})") from None
+    return parse_scenario(data, text_source)

@@ -1,0 +1,200 @@
+"""The closed-loop runner: one loop, two plants (MuJoCo or analytic), one log format.
+
+* ``engine="mujoco"``: the controller reads the MuJoCo state, writes rotor forces to ``ctrl``, and
+  the forces are held over each ``mj_step`` (RK4).
+* ``engine="analytic"``: eqs. (3)-(4) by fixed-step RK4. By default (``analytic_control="continuous"``)
+  the law is evaluated inside every RK4 stage, with u and u' integrated as part of the state: the ideal
+  continuous-time closed loop. With ``analytic_control="held"`` it is sampled and held like MuJoCo.
+
+A run that goes singular or diverges stops there and returns its partial log with the reason in
+``metadata["status"]`` / ``metadata["message"]``.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from . import __version__
+from .controller import FeedbackLinearizationController, feedback_linearization_law, describe_singularity, ControlOutput
+from .errors import DivergenceError, SingularityError
+from .log import LOG_ARRAYS, ExitStatus, SimLog
+from .params import PAPER_PARAMS, QuadParams
+from .plants import AnalyticPlant, MujocoPlant
+from .reference import ReferenceSample
+from .scenarios import ENGINES, Scenario
+from .state import QuadState
+
+__all__ = ["simulate", "DIVERGENCE_LIMIT"]
+
+DIVERGENCE_LIMIT = 1e6
+"""A state component beyond this magnitude (m, m/s, rad, rad/s) counts as divergence."""
+
+
+class _Recorder:
+    def __init__(self, n: int):
+        self.arrays = {name: np.full((n, *shape), np.nan) for name, (shape, _) in LOG_ARRAYS.items()}
+        self.rows = 0
+
+    def record(self, k: int, t: float, state: QuadState, out: ControlOutput, ref_pos: np.ndarray, ref_yaw: float) -> None:
+        a = self.arrays
+        a["t"][k] = t
+        a["position"][k] = state.position
+        a["velocity"][k] = state.velocity
+        a["attitude"][k] = state.attitude
+        a["attitude_rate"][k] = state.attitude_rate
+        a["thrust"][k] = out.thrust
+        a["thrust_rate"][k] = out.thrust_rate
+        a["torque"][k] = out.torque
+        a["rotor_forces"][k] = out.rotor_forces
+        a["ref_position"][k] = ref_pos
+        a["ref_yaw"][k] = ref_yaw
+        self.rows = k + 1
+
+    def result(self) -> dict[str, np.ndarray]:
+        return {k: v[: self.rows].copy() for k, v in self.arrays.items()}
+
+
+def _check_finite(t: float, x: np.ndarray) -> None:
+    # NaN fails the comparison, so one reduction catches NaN, inf and runaway values.
+    if not np.abs(x).max() <= DIVERGENCE_LIMIT:
+        raise DivergenceError(
+            f"diverged at t = {t:.4f} s: state left the finite range (|x| > {DIVERGENCE_LIMIT:g} or non-finite)", t=t
+        )
+
+
+def simulate(
+    scenario: Scenario,
+    engine: str | None = None,
+    *,
+    analytic_control: Literal["continuous", "held"] = "continuous",
+    params: QuadParams = PAPER_PARAMS,
+    progress: bool = False,
+) -> SimLog:
+    """Run ``scenario`` closed loop and return its log (partial, with a status, if it failed)."""
+    engine = engine or scenario.engine
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}")
+    if analytic_control not in ("continuous", "held"):
+        raise ValueError(f"unknown analytic_control {analytic_control!r}")
+    n = scenario.n_steps
+    dt = scenario.dt
+    t_grid = np.arange(n + 1) * dt
+    ref = scenario.reference.sample(t_grid)
+    recorder = _Recorder(n + 1)
+    controller = FeedbackLinearizationController(scenario.gains, params)
+    mode = "held" if engine == "mujoco" else analytic_control
+    status, message = ExitStatus.COMPLETED, ""
+
+    bar = nullcontext()
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, desc=f"{scenario.name} [{engine}]", unit="step", unit_scale=True, leave=False)
+    try:
+        with bar as pbar:
+            if mode == "held":
+                plant = MujocoPlant(dt) if engine == "mujoco" else AnalyticPlant(dt, params)
+                _run_held(plant, controller, scenario, t_grid, ref, recorder, pbar)
+            else:
+                _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar)
+    except SingularityError as exc:
+        status, message = ExitStatus.SINGULAR, str(exc)
+    except DivergenceError as exc:
+        status, message = ExitStatus.DIVERGED, str(exc)
+    except KeyboardInterrupt:
+        status, message = ExitStatus.INTERRUPTED, "interrupted by the user"
+
+    metadata = {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "engine": engine,
+        "control": mode,
+        "dt": dt,
+        "duration": scenario.duration,
+        "gains": scenario.gains.as_dict(),
+        "reference": dict(scenario.reference.expressions),
+        "initial": {k: np.asarray(getattr(scenario.initial, k)).tolist() for k in ("position", "velocity", "attitude", "attitude_rate")},
+        "params": {k: getattr(params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length")},
+        "status": status.value,
+        "message": message,
+        "quadfl_version": __version__,
+        "mujoco_version": mujoco.__version__,
+    }
+    return SimLog(arrays=recorder.result(), metadata=metadata)
+
+
+def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
+    return ReferenceSample(position=ref.position[k], yaw=ref.yaw[k])
+
+
+def _run_held(plant, controller, scenario, t_grid, ref, recorder, pbar) -> None:
+    n = len(t_grid) - 1
+    plant.reset(scenario.initial)
+    is_mujoco = isinstance(plant, MujocoPlant)
+    for k in range(n + 1):
+        t = t_grid[k]
+        state = plant.measure()
+        out = controller.compute(t, state, _ref_at(ref, k))
+        recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
+        if k == n:
+            break
+        plant.step(out.rotor_forces)
+        controller.advance(plant.dt)
+        if is_mujoco:
+            if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+                raise DivergenceError(f"diverged at t = {t_grid[k + 1]:.4f} s: MuJoCo reported a bad acceleration", t=t)
+            _check_finite(t_grid[k + 1], plant.data.qvel)
+            _check_finite(t_grid[k + 1], plant.data.qpos)
+        else:
+            _check_finite(t_grid[k + 1], plant.x)
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)
+
+
+def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar) -> None:
+    """RK4 on z = (x, u, u') with the law evaluated at every stage (no hold)."""
+    from .dynamics import state_derivative
+
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    ref_half = scenario.reference.sample(t_grid[:-1] + 0.5 * dt)
+    gains = controller.gains
+
+    def law(t: float, z: np.ndarray, r: ReferenceSample, check: bool = True) -> ControlOutput:
+        state = QuadState.from_vector(z[:12])
+        out = feedback_linearization_law(state, z[12], z[13], r, gains, params)
+        if check and out.singular:
+            raise SingularityError(describe_singularity(t, state, z[12]), t=t)
+        return out
+
+    def f(t: float, z: np.ndarray, r: ReferenceSample) -> np.ndarray:
+        out = law(t, z, r)
+        dz = np.empty(14)
+        wrench = params.wrench(out.rotor_forces)
+        dz[:12] = state_derivative(z[:12], wrench[0], wrench[1:], params)
+        dz[12] = z[13]
+        dz[13] = out.thrust_accel
+        return dz
+
+    z = np.concatenate([scenario.initial.as_vector(), [params.hover_thrust, 0.0]])
+    for k in range(n + 1):
+        t = t_grid[k]
+        r0 = _ref_at(ref, k)
+        out = law(t, z, r0)
+        recorder.record(k, t, QuadState.from_vector(z[:12]), out, ref.position[k, 0], ref.yaw[k, 0])
+        if k == n:
+            break
+        rh = _ref_at(ref_half, k)
+        r1 = _ref_at(ref, k + 1)
+        k1 = f(t, z, r0)
+        k2 = f(t + 0.5 * dt, z + 0.5 * dt * k1, rh)
+        k3 = f(t + 0.5 * dt, z + 0.5 * dt * k2, rh)
+        k4 = f(t + dt, z + dt * k3, r1)
+        z = z + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        _check_finite(t_grid[k + 1], z)
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)
