@@ -219,6 +219,8 @@ class FeedbackLinearizationController:
         ctrl.advance(dt)                    # integrates u'' = v_u (held) exactly over the step
     """
 
+    name = "feedback-linearization"
+
     def __init__(self, gains: Gains, params: QuadParams, batch_shape: tuple[int, ...] = ()):
         self.gains = gains
         self.params = params
@@ -239,6 +241,12 @@ class FeedbackLinearizationController:
             index = tuple(np.argwhere(out.singular)[0]) if out.singular.ndim else ()
             raise SingularityError(describe_singularity(t, state, self.thrust, index), t=t)
         self._last = out
+        return out
+
+    def step(self, t: float, state: QuadState, ref: ReferenceSample, dt: float) -> ControlOutput:
+        """The :class:`~quadfl.control_api.Controller` interface: compute at t, then advance by dt."""
+        out = self.compute(t, state, ref)
+        self.advance(dt, out.thrust_accel)
         return out
 
     def advance(self, dt: float, thrust_accel: np.ndarray | None = None) -> None:

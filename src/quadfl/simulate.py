@@ -19,7 +19,8 @@ import mujoco
 import numpy as np
 
 from . import __version__
-from .controller import FeedbackLinearizationController, feedback_linearization_law, describe_singularity, ControlOutput
+from .control_api import Controller
+from .controller import ControlOutput, FeedbackLinearizationController, describe_singularity, feedback_linearization_law
 from .errors import DivergenceError, SingularityError
 from .log import LOG_ARRAYS, ExitStatus, SimLog
 from .params import PAPER_PARAMS, QuadParams
@@ -47,7 +48,7 @@ class _Recorder:
         a["attitude"][k] = state.attitude
         a["attitude_rate"][k] = state.attitude_rate
         a["thrust"][k] = out.thrust
-        a["thrust_rate"][k] = out.thrust_rate
+        a["thrust_rate"][k] = getattr(out, "thrust_rate", np.nan)
         a["torque"][k] = out.torque
         a["rotor_forces"][k] = out.rotor_forces
         a["ref_position"][k] = ref_pos
@@ -72,9 +73,15 @@ def simulate(
     *,
     analytic_control: Literal["continuous", "held"] = "continuous",
     params: QuadParams = PAPER_PARAMS,
+    controller: Controller | None = None,
     progress: bool = False,
 ) -> SimLog:
-    """Run ``scenario`` closed loop and return its log (partial, with a status, if it failed)."""
+    """Run ``scenario`` closed loop and return its log (partial, with a status, if it failed).
+
+    ``controller`` defaults to the paper's law with the scenario's gains and ``params``; any object
+    implementing :class:`~quadfl.control_api.Controller` can take its place. The continuous analytic
+    mode needs the paper's law (it integrates u, u' inside RK4); other controllers run held.
+    """
     engine = engine or scenario.engine
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}")
@@ -85,8 +92,11 @@ def simulate(
     t_grid = np.arange(n + 1) * dt
     ref = scenario.reference.sample(t_grid)
     recorder = _Recorder(n + 1)
-    controller = FeedbackLinearizationController(scenario.gains, params)
-    mode = "held" if engine == "mujoco" else analytic_control
+    if controller is None:
+        controller = FeedbackLinearizationController(scenario.gains, params)
+    controller.reset()
+    is_paper_law = isinstance(controller, FeedbackLinearizationController)
+    mode = "held" if engine == "mujoco" or not is_paper_law else analytic_control
     status, message = ExitStatus.COMPLETED, ""
 
     bar = nullcontext()
@@ -115,7 +125,8 @@ def simulate(
         "control": mode,
         "dt": dt,
         "duration": scenario.duration,
-        "gains": scenario.gains.as_dict(),
+        "controller": getattr(controller, "name", type(controller).__name__),
+        "gains": controller.gains.as_dict() if is_paper_law else scenario.gains.as_dict(),
         "reference": dict(scenario.reference.expressions),
         "initial": {k: np.asarray(getattr(scenario.initial, k)).tolist() for k in ("position", "velocity", "attitude", "attitude_rate")},
         "params": {k: getattr(params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length")},
@@ -138,12 +149,11 @@ def _run_held(plant, controller, scenario, t_grid, ref, recorder, pbar) -> None:
     for k in range(n + 1):
         t = t_grid[k]
         state = plant.measure()
-        out = controller.compute(t, state, _ref_at(ref, k))
+        out = controller.step(t, state, _ref_at(ref, k), plant.dt)
         recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
         if k == n:
             break
         plant.step(out.rotor_forces)
-        controller.advance(plant.dt)
         if is_mujoco:
             if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
                 raise DivergenceError(f"diverged at t = {t_grid[k + 1]:.4f} s: MuJoCo reported a bad acceleration", t=t)
@@ -163,10 +173,11 @@ def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar) -
     dt = scenario.dt
     ref_half = scenario.reference.sample(t_grid[:-1] + 0.5 * dt)
     gains = controller.gains
+    ctrl_params = controller.params  # the controller's (nominal) model; ``params`` is the plant's
 
     def law(t: float, z: np.ndarray, r: ReferenceSample, check: bool = True) -> ControlOutput:
         state = QuadState.from_vector(z[:12])
-        out = feedback_linearization_law(state, z[12], z[13], r, gains, params)
+        out = feedback_linearization_law(state, z[12], z[13], r, gains, ctrl_params)
         if check and out.singular:
             raise SingularityError(describe_singularity(t, state, z[12]), t=t)
         return out
@@ -180,7 +191,7 @@ def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar) -
         dz[13] = out.thrust_accel
         return dz
 
-    z = np.concatenate([scenario.initial.as_vector(), [params.hover_thrust, 0.0]])
+    z = np.concatenate([scenario.initial.as_vector(), [ctrl_params.hover_thrust, 0.0]])
     for k in range(n + 1):
         t = t_grid[k]
         r0 = _ref_at(ref, k)
