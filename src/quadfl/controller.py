@@ -6,6 +6,11 @@ state (u, u'), integrated exactly over a step with u'' = v_u held.
 
 Derivatives of p above the first are not measured: p'' and p''' come from the model, eq. (4) and
 its derivative m p''' = H alpha' u + R k u', using the controller's own u and u'.
+
+``thrust_model`` selects the law's model of the thrust direction: ``"exact"`` (the paper: R k and
+H = d(R k)/d alpha in full) or ``"small-angle"`` (the approximation the paper says it avoids, as in
+Lee et al. 2009: R k ~ (theta, -phi, 1) and H ~ H(0), so H' = 0). Everything else -- the dynamic
+extension, eq. (7) with the exact J, eq. (14), the gains -- is shared.
 """
 
 from __future__ import annotations
@@ -35,8 +40,12 @@ __all__ = [
     "feedback_linearization_law",
     "FeedbackLinearizationController",
     "SINGULAR_TOLERANCE",
+    "THRUST_MODELS",
     "describe_singularity",
 ]
+
+THRUST_MODELS = ("exact", "small-angle")
+"""Thrust-direction models of :func:`feedback_linearization_law` (see the module docstring)."""
 
 SINGULAR_TOLERANCE = 1e-3
 """The law is declared singular where |cos(theta)| < tol or |u| < tol * m g. N = [u H1, u H2, R k]
@@ -79,6 +88,7 @@ def feedback_linearization_law(
     ref: ReferenceSample,
     gains: Gains,
     params: QuadParams,
+    thrust_model: str = "exact",
 ) -> ControlOutput:
     """Evaluate the paper's control law (pure).
 
@@ -88,10 +98,16 @@ def feedback_linearization_law(
     thrust, thrust_rate : u [N] and u' [N/s] of the dynamic extension, shape () or (N,).
     ref : reference sample, position (5, 3) or (N, 5, 3), yaw (3,) or (N, 3).
     gains, params : controller gains and the controller's (nominal) model parameters.
+    thrust_model : "exact" (the paper, default) or "small-angle" (R k ~ (theta, -phi, 1), H ~ H(0)).
+        With the small-angle model N = [u H1(0), u H2(0), R k] is no longer orthogonal; it is
+        solved in closed form (det N = u^2).
 
     The algebra runs on components: Python floats for one vehicle (no small-array overhead),
     arrays of shape (N,) for a batch. It is the same code either way.
     """
+    if thrust_model not in THRUST_MODELS:
+        raise ValueError(f"unknown thrust_model {thrust_model!r}; choose one of {', '.join(THRUST_MODELS)}")
+    small_angle = thrust_model == "small-angle"
     batch = np.ndim(state.position) > 1
     if batch:
 
@@ -128,9 +144,15 @@ def feedback_linearization_law(
         u_safe = 1.0 if singular else u
         cos2_safe = 1.0 if singular else c.ct * c.ct
 
-    Rk = thrust_direction_components(c)
-    H1, H2 = thrust_jacobian_columns(c)
-    dH1, dH2 = thrust_jacobian_dot_columns(c, dphi, dtheta)
+    if small_angle:
+        # First-order model around hover: R k ~ (theta, -phi, 1), H ~ H(0) (constant, so H' = 0).
+        Rk = (theta, -phi, 1.0 + 0.0 * theta)
+        H1, H2 = (0.0, -1.0, 0.0), (1.0, 0.0, 0.0)
+        dH1 = dH2 = (0.0, 0.0, 0.0)
+    else:
+        Rk = thrust_direction_components(c)
+        H1, H2 = thrust_jacobian_columns(c)
+        dH1, dH2 = thrust_jacobian_dot_columns(c, dphi, dtheta)
     H_ad = tuple(H1[i] * dphi + H2[i] * dtheta for i in range(3))  # H alpha' (3rd column of H is 0)
     dH_ad = tuple(dH1[i] * dphi + dH2[i] * dtheta for i in range(3))  # H' alpha'
 
@@ -151,9 +173,15 @@ def feedback_linearization_law(
     # N's columns are orthogonal with norms |u cos(theta)|, |u|, 1, so N^-1 b = (H1.b / (u cos^2),
     # H2.b / u, Rk.b): exact, and cheaper and better conditioned than a general solve.
     b = tuple(m * V[i] - dH_ad[i] * u - 2.0 * H_ad[i] * u_dot for i in range(3))
-    v_phi = dot(H1, b) / (u_safe * cos2_safe)
-    v_theta = dot(H2, b) / u_safe
-    v_u = dot(Rk, b)
+    if small_angle:
+        # N = [[0, u, theta], [-u, 0, -phi], [0, 0, 1]]: back-substitution from the last row.
+        v_u = b[2]
+        v_phi = -(b[1] + phi * v_u) / u_safe
+        v_theta = (b[0] - theta * v_u) / u_safe
+    else:
+        v_phi = dot(H1, b) / (u_safe * cos2_safe)
+        v_theta = dot(H2, b) / u_safe
+        v_u = dot(Rk, b)
 
     # Yaw law before eq. (9).
     k1, k2 = gains.k_psi
@@ -221,10 +249,16 @@ class FeedbackLinearizationController:
 
     name = "feedback-linearization"
 
-    def __init__(self, gains: Gains, params: QuadParams, batch_shape: tuple[int, ...] = ()):
+    def __init__(self, gains: Gains, params: QuadParams, batch_shape: tuple[int, ...] = (),
+                 thrust_model: str = "exact"):
+        if thrust_model not in THRUST_MODELS:
+            raise ValueError(f"unknown thrust_model {thrust_model!r}; choose one of {', '.join(THRUST_MODELS)}")
         self.gains = gains
         self.params = params
         self.batch_shape = batch_shape
+        self.thrust_model = thrust_model
+        if thrust_model != "exact":
+            self.name = f"feedback-linearization-{thrust_model}"
         self.reset()
 
     def reset(self, thrust: np.ndarray | float | None = None, thrust_rate: np.ndarray | float = 0.0) -> None:
@@ -236,7 +270,8 @@ class FeedbackLinearizationController:
 
     def compute(self, t: float, state: QuadState, ref: ReferenceSample, *, check: bool = True) -> ControlOutput:
         """Evaluate the law at time t [s]. Raises :class:`SingularityError` when ``check`` and singular."""
-        out = feedback_linearization_law(state, self.thrust, self.thrust_rate, ref, self.gains, self.params)
+        out = feedback_linearization_law(state, self.thrust, self.thrust_rate, ref, self.gains, self.params,
+                                         self.thrust_model)
         if check and np.any(out.singular):
             index = tuple(np.argwhere(out.singular)[0]) if out.singular.ndim else ()
             raise SingularityError(describe_singularity(t, state, self.thrust, index), t=t)
