@@ -84,21 +84,21 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _check_writable(path: str | None, option: str) -> None:
+    """Fail before any simulation if ``path`` cannot be written (creates missing parent folders)."""
     if not path:
         return
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if p.is_dir():
-        raise QuadflError(f"{option}: {path!r} is a directory")
-    probe = parent
-    while not probe.exists():
-        probe = probe.parent
     import os
 
-    if not os.access(probe, os.W_OK) or (probe != parent and not probe.is_dir()):
-        raise QuadflError(f"{option}: cannot write {path!r} (no write permission in {str(probe)!r})")
-    if probe == parent and not parent.is_dir():
-        raise QuadflError(f"{option}: cannot write {path!r} ({str(parent)!r} is not a directory)")
+    p = Path(path)
+    if p.is_dir():
+        raise QuadflError(f"{option}: {path!r} is a directory")
+    parent = p.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QuadflError(f"{option}: cannot write {path!r} (cannot create {str(parent)!r}: {exc.strerror})") from None
+    if not os.access(parent, os.W_OK):
+        raise QuadflError(f"{option}: cannot write {path!r} (no write permission in {str(parent)!r})")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,120 @@
+"""The command line as a user meets it: summaries, logs, CSV, one-line errors, partial logs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from conftest import assert_one_line_error, run_cli
+from quadfl.cli import main
+from quadfl.log import LOG_ARRAYS, load_log
+
+SCENARIO = """
+name = "cli-test"
+duration = 0.5
+dt = 0.001
+gains = "CG1"
+[initial]
+position = [0.0, -1.0, 0.0]
+[reference]
+x = "cos(t)"
+y = "sin(t)"
+z = "sqrt(t + 0.1)"
+yaw = "sin(t + 0.1)/(t + 0.1)"
+"""
+
+
+def test_run_builtin_writes_npz_and_csv(tmp_path):
+    out, csv = tmp_path / "sim1.npz", tmp_path / "sim1.csv"
+    proc = run_cli("run", "sim1", "--duration", "0.3", "--engine", "analytic", "--out", str(out), "--csv", str(csv))
+    assert proc.returncode == 0, proc.stderr
+    for needle in ("position error: final", "RMS", "yaw error: final", "peak |f|", "max tilt"):
+        assert needle in proc.stdout
+    with np.load(out, allow_pickle=False) as npz:
+        assert set(npz.files) == set(LOG_ARRAYS) | {"metadata"}
+        meta = json.loads(str(npz["metadata"]))
+        assert npz["t"].shape == (301,) and npz["position"].shape == (301, 3) and npz["rotor_forces"].shape == (301, 4)
+    assert meta["engine"] == "analytic" and meta["dt"] == 0.001 and meta["gains"]["name"] == "CG1"
+    assert meta["quadfl_version"] and meta["scenario"] == "paper-sim1" and meta["status"] == "completed"
+    lines = csv.read_text().splitlines()
+    assert lines[0].startswith("# {") and lines[1].startswith("t,position_x,position_y,position_z")
+    assert len(lines) == 2 + 301
+
+
+def test_run_toml_file(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO)
+    proc = run_cli("run", str(path))
+    assert proc.returncode == 0, proc.stderr
+    assert "cli-test on mujoco" in proc.stdout
+
+
+def _main_error(capsys, *args: str) -> str:
+    """In-process ``quadfl ARGS`` (cheap); returns its one stderr line after checking exit 2."""
+    try:
+        code = main(list(args))
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, (code, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_bad_inputs_one_line_subprocess(tmp_path):
+    """End to end: what a user sees in a shell."""
+    assert_one_line_error(run_cli("run", str(tmp_path / "missing.toml")), "no such file", "missing.toml")
+    assert_one_line_error(run_cli("run", "sim1", "--duration", "0.01", "--out", "/proc/forbidden/x.npz"), "--out")
+
+
+def test_bad_inputs_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    cases = [
+        (SCENARIO.replace("dt = 0.001", "dt = -0.001"), "dt: must be positive"),
+        (SCENARIO.replace('gains = "CG1"', 'gains = "fast"'), "gains: unknown gains 'fast'"),
+        (SCENARIO.replace("[initial]", "[initial]\nattitude = [0.0, 1.5707963267948966, 0.0]"), "singular"),
+        (SCENARIO.replace("duration = 0.5", ""), "duration: missing key"),
+        (SCENARIO.replace("position = [0.0, -1.0, 0.0]", "position = [0.0, nan, 0.0]"), "initial.position: values must be finite"),
+        ("not = [toml", "not valid TOML"),
+    ]
+    for text, needle in cases:
+        bad.write_text(text)
+        assert needle in _main_error(capsys, "run", str(bad))
+    assert "--dt" in _main_error(capsys, "run", "sim1", "--dt", "-1")
+    assert "--engine" in _main_error(capsys, "run", "sim1", "--engine", "ode")
+    assert "--csv" in _main_error(capsys, "run", "sim1", "--csv", str(tmp_path))
+
+
+def test_failed_run_writes_partial_log_and_exits_1(tmp_path):
+    path = tmp_path / "fall.toml"
+    # p_r'' = -g k: the law must drive u -> 0, where N is singular
+    text = SCENARIO.replace('x = "cos(t)"', 'x = "0"').replace('y = "sin(t)"', 'y = "0"').replace('z = "sqrt(t + 0.1)"', 'z = "-4.905*t**2"')
+    path.write_text(text.replace("duration = 0.5", "duration = 5.0").replace("[0.0, -1.0, 0.0]", "[0.0, 0.0, 0.0]"))
+    out = tmp_path / "fall.npz"
+    proc = run_cli("run", str(path), "--out", str(out))
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr and "singular" in proc.stderr
+    log = load_log(out)
+    assert log.metadata["status"] == "singular" and 1 < log.n < 5001
+
+
+def test_scenarios_listing():
+    proc = run_cli("scenarios")
+    assert proc.returncode == 0 and "sim1" in proc.stdout and "sim2-cg2" in proc.stdout
+
+
+def test_load_log_rejects_non_logs(tmp_path):
+    import pytest
+
+    from quadfl.errors import LogError
+
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    with pytest.raises(LogError, match="not a quadfl log"):
+        load_log(other)
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    with pytest.raises(LogError, match="not a quadfl log"):
+        load_log(text)
