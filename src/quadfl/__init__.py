@@ -5,4 +5,8 @@ Quadrotor Using Feedback Linearization"; the analytic model of that paper and th
 ``models/quadrotor.xml`` are cross-validated in the tests.
 """
 
+import os as _os
+
+_os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering without a display; before any mujoco import
+
 __version__ = "0.1.0"
