@@ -152,3 +152,24 @@ def test_singular_midway_keeps_partial_log(engine):
     assert 1 < log.n < 5001
     assert np.all(np.isfinite(log.rotor_forces)) and np.all(np.isfinite(log.position))
     assert log.thrust[-1] < 0.1 * P.hover_thrust
+
+
+def test_yaw_tracks_continuously_past_pi_on_mujoco():
+    """A yaw ramp through +-pi (twice): the plant reports a continuous yaw and the law tracks it."""
+    sc = parse_scenario(
+        {
+            "name": "spin",
+            "duration": 5.0,
+            "dt": 0.001,
+            "gains": "CG1",
+            "initial": {"position": [0.0, 0.0, 1.0]},
+            "reference": {"x": "0", "y": "0", "z": "1", "yaw": "1.5*t"},
+        }
+    )
+    log = simulate(sc, "mujoco")
+    psi = log.attitude[:, 2]
+    assert psi[-1] > 2 * np.pi  # it went past pi, and past 2 pi
+    assert np.abs(np.diff(psi)).max() < 1.5 * 0.001 * 2  # no 2 pi jumps: |psi'| ~ 1.5 rad/s
+    # eq. (9) from e_psi(0) = 0, e_psi'(0) = -1.5: |e_psi| <= 1.5 / (e * omega_n) ~ 0.18 rad, then decays
+    assert np.abs(log.yaw_error).max() < 0.2
+    assert abs(log.yaw_error[-1]) < 1e-3
