@@ -1,0 +1,148 @@
+"""Load a user's controller class from a Python file: ``--controller path/to/file.py:ClassName``.
+
+The class is instantiated as ``ClassName(params=params, gains=gains)`` (keyword arguments, so the
+order in the user's ``__init__`` does not matter) with the vehicle's :class:`~quadfl.params.QuadParams`
+and the scenario's :class:`~quadfl.gains.Gains`; the instance must satisfy
+:class:`~quadfl.control_api.Controller` (a ``name``, ``reset()`` and ``step(t, state, ref, dt)``
+returning a :class:`~quadfl.control_api.Command`). Every problem is a one-line
+:class:`ControllerError`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import inspect
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..control_api import Controller
+from ..errors import DivergenceError, QuadflError, SingularityError
+from ..gains import Gains
+from ..params import QuadParams
+
+__all__ = ["ControllerError", "load_controller_class", "instantiate", "CheckedController", "check_controller"]
+
+
+class ControllerError(QuadflError):
+    """A controller cannot be loaded or built, breaks the protocol, or raised while running."""
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def load_controller_class(spec: str, option: str = "--controller") -> type:
+    """Import ``FILE.py:CLASS`` and return the class (not instantiated)."""
+    path_text, sep, cls_name = spec.rpartition(":")
+    if not sep or not path_text or not cls_name:
+        raise ControllerError(f"{option}: expected FILE.py:CLASS, got {spec!r}")
+    path = Path(path_text)
+    if not path.is_file():
+        raise ControllerError(f"{option}: no such file {path_text!r}")
+    if path.suffix != ".py":
+        raise ControllerError(f"{option}: {path_text!r} is not a Python file (.py)")
+    resolved = path.resolve()
+    mod_name = "quadfl_user_" + hashlib.sha1(str(resolved).encode()).hexdigest()[:12]
+    module = sys.modules.get(mod_name)
+    if module is None:
+        try:
+            mspec = importlib.util.spec_from_file_location(mod_name, resolved)
+            module = importlib.util.module_from_spec(mspec)
+            sys.modules[mod_name] = module
+            mspec.loader.exec_module(module)
+        except Exception as exc:
+            sys.modules.pop(mod_name, None)
+            raise ControllerError(f"{option}: importing {path_text!r} failed: {type(exc).__name__}: {_one_line(exc)}") from None
+    cls = getattr(module, cls_name, None)
+    if cls is None:
+        found = sorted(n for n, v in vars(module).items() if inspect.isclass(v) and v.__module__ == mod_name)
+        hint = f" (classes defined there: {', '.join(found)})" if found else " (it defines no classes)"
+        raise ControllerError(f"{option}: {path_text!r} has no class {cls_name!r}{hint}")
+    if not inspect.isclass(cls):
+        raise ControllerError(f"{option}: {cls_name!r} in {path_text!r} is not a class")
+    return cls
+
+
+def check_controller(obj, label: str) -> None:
+    """Raise :class:`ControllerError` unless ``obj`` satisfies the Controller protocol."""
+    problems = []
+    if not isinstance(getattr(obj, "name", None), str):
+        problems.append("a str attribute 'name'")
+    if not callable(getattr(obj, "reset", None)):
+        problems.append("a method reset()")
+    step = getattr(obj, "step", None)
+    if not callable(step):
+        problems.append("a method step(t, state, ref, dt)")
+    else:
+        try:
+            inspect.signature(step).bind(0.0, None, None, 0.0)
+        except TypeError:
+            problems.append("step(t, state, ref, dt) accepting those 4 arguments")
+        except ValueError:  # no signature available (builtin): accept
+            pass
+    if problems:
+        raise ControllerError(f"{label} does not satisfy the Controller protocol: it needs {', '.join(problems)}")
+    assert isinstance(obj, Controller)
+
+
+def instantiate(cls: type, params: QuadParams, gains: Gains, label: str) -> Controller:
+    """``cls(params=params, gains=gains)``, checked against the protocol."""
+    try:
+        obj = cls(params=params, gains=gains)
+    except Exception as exc:
+        raise ControllerError(f"{label}: {cls.__name__}(params=..., gains=...) failed: {type(exc).__name__}: {_one_line(exc)}") from None
+    check_controller(obj, label)
+    return obj
+
+
+class CheckedController:
+    """Wraps a controller: checks each command's shape and finiteness, turns an exception raised by
+    the controller into a one-line :class:`ControllerError`, and optionally stops a run that lost
+    track (|p - p_r| > ``max_position_error`` [m]) as diverged.
+
+    SingularityError and DivergenceError raised by the controller pass through (they are run
+    outcomes, recorded in the log's status).
+    """
+
+    def __init__(self, inner: Controller, label: str | None = None, max_position_error: float | None = None):
+        self.inner = inner
+        self.name = getattr(inner, "name", type(inner).__name__)
+        self.label = label or self.name
+        self.max_position_error = max_position_error
+        self.gains = getattr(inner, "gains", None)
+        self.params = getattr(inner, "params", None)
+
+    def reset(self) -> None:
+        try:
+            self.inner.reset()
+        except QuadflError:
+            raise
+        except Exception as exc:
+            raise ControllerError(f"controller {self.label}: reset() raised {type(exc).__name__}: {_one_line(exc)}") from None
+
+    def step(self, t, state, ref, dt):
+        lim = self.max_position_error
+        if lim is not None:
+            e = np.asarray(state.position) - np.asarray(ref.position)[0]
+            err = float(np.sqrt(e @ e))
+            if not err <= lim:
+                raise DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {err:.3g} m > {lim:g} m", t=t)
+        try:
+            out = self.inner.step(t, state, ref, dt)
+        except (SingularityError, DivergenceError):
+            raise
+        except Exception as exc:
+            raise ControllerError(f"controller {self.label} raised {type(exc).__name__} at t = {t:.4f} s: {_one_line(exc)}") from None
+        forces = getattr(out, "rotor_forces", None)
+        if forces is None or not hasattr(out, "thrust") or not hasattr(out, "torque"):
+            raise ControllerError(
+                f"controller {self.label}: step() must return a Command (rotor_forces, thrust, torque), got {type(out).__name__}"
+            )
+        if np.shape(forces) != (4,):
+            raise ControllerError(f"controller {self.label}: rotor_forces must have shape (4,), got {np.shape(forces)} at t = {t:.4f} s")
+        if not np.all(np.isfinite(forces)):
+            raise DivergenceError(f"controller {self.label} commanded non-finite rotor forces at t = {t:.4f} s", t=t)
+        return out
