@@ -43,7 +43,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_overrides(engine=args.engine, dt=args.dt, duration=args.duration)
     _check_writable(args.out, "--out")
     _check_writable(args.csv, "--csv")
-    log = simulate(scenario, progress=not args.quiet and sys.stderr.isatty())
+    controller = None
+    if args.controller:
+        from .controllers import resolve_controller
+        from .params import PAPER_PARAMS
+
+        controller = resolve_controller(args.controller, PAPER_PARAMS, scenario.gains)
+    log = simulate(scenario, controller=controller, progress=not args.quiet and sys.stderr.isatty())
     saved = []
     if args.out:
         saved.append(log.save(args.out))
@@ -114,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dt", type=_positive_float, help="override the step [s]")
     run.add_argument("--duration", type=_positive_float, help="override the horizon [s]")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--controller", metavar="NAME|FILE.py:CLASS",
+                     help="controller: paper (default), small-angle, se3, pid, or a user class built as CLASS(params=, gains=)")
     run.set_defaults(func=cmd_run)
 
     rep = sub.add_parser("reproduce", help="run the paper's simulations and check each claim")
