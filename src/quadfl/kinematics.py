@@ -126,8 +126,20 @@ def euler_rates_components(c: Trig, wx, wy, wz) -> Vec3:
     return dphi, c.sp * wx + c.cp * wy, wz - c.st * dphi
 
 
-def euler_components_from_quat(w, x, y, z) -> Vec3:
-    """(phi, theta, psi) of a unit quaternion (w, x, y, z); float or array components."""
+def _libm(fn, *arrays) -> np.ndarray:
+    """``fn`` (a ``math`` function) element by element over arrays of one shape."""
+    shape = np.shape(arrays[0])
+    flat = [np.asarray(a, dtype=float).ravel().tolist() for a in arrays]
+    return np.fromiter(map(fn, *flat), dtype=float, count=len(flat[0])).reshape(shape)
+
+
+def euler_components_from_quat(w, x, y, z, *, libm: bool = False) -> Vec3:
+    """(phi, theta, psi) of a unit quaternion (w, x, y, z); float or array components.
+
+    ``libm=True`` evaluates atan2 and asin of array components with the ``math`` module, element by
+    element: numpy's SIMD ``arctan2``/``arcsin`` differ from libm in the last bit for ~8 % of
+    arguments, and the batched runner must reproduce single (float) runs bit for bit.
+    """
     scalar = isinstance(w, float)
     atan2, asin = (math.atan2, math.asin) if scalar else (np.arctan2, np.arcsin)
     # Entries of R_WB: R02 = sin th, R12 = -cos th sin phi, R22 = cos th cos phi,
@@ -138,6 +150,8 @@ def euler_components_from_quat(w, x, y, z) -> Vec3:
     r01 = 2.0 * (x * y - w * z)
     r00 = 1.0 - 2.0 * (y * y + z * z)
     r02 = min(1.0, max(-1.0, r02)) if scalar else np.clip(r02, -1.0, 1.0)
+    if libm and not scalar:
+        return _libm(math.atan2, -r12, r22), _libm(math.asin, r02), _libm(math.atan2, -r01, r00)
     return atan2(-r12, r22), asin(r02), atan2(-r01, r00)
 
 

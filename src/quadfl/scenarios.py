@@ -17,13 +17,14 @@ import numpy as np
 from .controller import SINGULAR_TOLERANCE
 from .errors import ReferenceError_, ScenarioError
 from .gains import NAMED_GAINS, Gains, LqrWeights, gains_from_weights
+from .realism import Realism
 from .reference import Trajectory
 from .state import QuadState
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "builtin_names", "ENGINES"]
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "parse_realism", "builtin_names", "ENGINES"]
 
 ENGINES = ("mujoco", "analytic")
-_TOP_KEYS = {"name", "duration", "dt", "gains", "engine", "initial", "reference", "description"}
+_TOP_KEYS = {"name", "duration", "dt", "gains", "engine", "initial", "reference", "description", "realism"}
 _INITIAL_KEYS = ("position", "velocity", "attitude", "attitude_rate")
 _REFERENCE_KEYS = ("x", "y", "z", "yaw")
 MAX_STEPS = 50_000_000
@@ -43,6 +44,7 @@ class Scenario:
     initial : initial state (alpha' in Euler rates).
     reference : reference trajectory.
     description : free text.
+    realism : realism toggles (``[realism]`` table); all off by default.
     """
 
     name: str
@@ -53,6 +55,7 @@ class Scenario:
     initial: QuadState
     reference: Trajectory
     description: str = ""
+    realism: Realism = Realism()
 
     @property
     def n_steps(self) -> int:
@@ -69,6 +72,8 @@ class Scenario:
             changes["duration"] = _positive(duration, "--duration")
         out = replace(self, **changes)
         _check_steps(out.duration, out.dt, "--dt" if dt is not None else "dt")
+        if out.realism.control_dt is not None:
+            _check_control_dt(out.realism.control_dt, out.dt, "--dt" if dt is not None else "realism.control_dt")
         return out
 
 
@@ -202,8 +207,67 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
     except ReferenceError_ as exc:
         raise ScenarioError(str(exc)) from None
     description = str(data.get("description", ""))
+    realism = parse_realism(data.get("realism", {}), dt)
     return Scenario(name=name, duration=duration, dt=dt, gains=gains, engine=engine, initial=state,
-                    reference=traj, description=description)
+                    reference=traj, description=description, realism=realism)
+
+
+_REALISM_KEYS = {"rotor_limits", "rotor_lag", "noise", "control_dt", "wind", "seed"}
+_NOISE_KEYS = ("position", "velocity", "attitude", "attitude_rate")
+_WIND_KEYS = {"velocity", "gust_std", "gust_time", "drag"}
+
+
+def _nonnegative(value: Any, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ScenarioError(f"{key}: expected a finite number, got {value!r}")
+    if value < 0:
+        raise ScenarioError(f"{key}: must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _check_control_dt(control_dt: float, dt: float, key: str) -> None:
+    ratio = control_dt / dt
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+        raise ScenarioError(f"{key}: control_dt = {control_dt!r} is not an integer multiple of dt = {dt!r}")
+
+
+def _table(value: Any, key: str, allowed) -> dict:
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{key}: expected a table, got {value!r}")
+    unknown = set(value) - set(allowed)
+    if unknown:
+        raise ScenarioError(f"{key}.{sorted(unknown)[0]}: unknown key; use {', '.join(sorted(allowed))}")
+    return value
+
+
+def parse_realism(value: Any, dt: float, key: str = "realism") -> Realism:
+    """Validate a ``[realism]`` table (see :class:`~quadfl.realism.Realism`); every toggle is optional."""
+    value = _table(value, key, _REALISM_KEYS)
+    limits = None
+    if "rotor_limits" in value:
+        lim = _vector(value["rotor_limits"], f"{key}.rotor_limits", 2)
+        if not lim[0] < lim[1]:
+            raise ScenarioError(f"{key}.rotor_limits: need f_min < f_max, got {lim.tolist()}")
+        limits = (float(lim[0]), float(lim[1]))
+    lag = _nonnegative(value.get("rotor_lag", 0.0), f"{key}.rotor_lag")
+    noise = _table(value.get("noise", {}), f"{key}.noise", _NOISE_KEYS)
+    noise_std = tuple(_nonnegative(noise.get(k, 0.0), f"{key}.noise.{k}") for k in _NOISE_KEYS)
+    control_dt = None
+    if "control_dt" in value:
+        control_dt = _positive(value["control_dt"], f"{key}.control_dt")
+        _check_control_dt(control_dt, dt, f"{key}.control_dt")
+    wind = _table(value.get("wind", {}), f"{key}.wind", _WIND_KEYS)
+    wind_velocity = tuple(_vector(wind.get("velocity", [0.0, 0.0, 0.0]), f"{key}.wind.velocity").tolist())
+    gust_std = _nonnegative(wind.get("gust_std", 0.0), f"{key}.wind.gust_std")
+    gust_time = _positive(wind.get("gust_time", 1.0), f"{key}.wind.gust_time")
+    drag = _nonnegative(wind.get("drag", 0.0), f"{key}.wind.drag")
+    if drag == 0 and (any(wind_velocity) or gust_std > 0):
+        raise ScenarioError(f"{key}.wind.drag: wind acts through drag; give drag > 0 [N s^2/m^2] (e.g. 0.05)")
+    seed = value.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"{key}.seed: expected a non-negative integer, got {seed!r}")
+    return Realism(rotor_limits=limits, rotor_lag=lag, noise_std=noise_std, control_dt=control_dt,
+                   wind_velocity=wind_velocity, gust_std=gust_std, gust_time=gust_time, drag=drag, seed=seed)
 
 
 def builtin_names() -> list[str]:

@@ -75,6 +75,7 @@ def simulate(
     params: QuadParams = PAPER_PARAMS,
     controller: Controller | None = None,
     progress: bool = False,
+    plant_params: QuadParams | None = None,
 ) -> SimLog:
     """Run ``scenario`` closed loop and return its log (partial, with a status, if it failed).
 
@@ -96,7 +97,12 @@ def simulate(
         controller = FeedbackLinearizationController(scenario.gains, params)
     controller.reset()
     is_paper_law = isinstance(controller, FeedbackLinearizationController)
-    mode = "held" if engine == "mujoco" or not is_paper_law else analytic_control
+    # Realism toggles (scenario [realism]) or a plant that differs from the controller's model
+    # (``plant_params``) take the loop of quadfl.realism; without them the paper's exact path below.
+    realism = getattr(scenario, "realism", None)
+    extended = (realism is not None and realism.active) or plant_params is not None
+    plant_params = params if plant_params is None else plant_params
+    mode = "held" if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active) else analytic_control
     status, message = ExitStatus.COMPLETED, ""
 
     bar = nullcontext()
@@ -106,11 +112,15 @@ def simulate(
         bar = tqdm(total=n, desc=f"{scenario.name} [{engine}]", unit="step", unit_scale=True, leave=False)
     try:
         with bar as pbar:
-            if mode == "held":
+            if mode == "held" and extended:
+                from .realism import run_held_realism
+
+                run_held_realism(engine, controller, scenario, t_grid, ref, recorder, plant_params, pbar)
+            elif mode == "held":
                 plant = MujocoPlant(dt) if engine == "mujoco" else AnalyticPlant(dt, params)
                 _run_held(plant, controller, scenario, t_grid, ref, recorder, pbar)
             else:
-                _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar)
+                _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar)
     except SingularityError as exc:
         status, message = ExitStatus.SINGULAR, str(exc)
     except DivergenceError as exc:
@@ -132,6 +142,8 @@ def simulate(
         "params": {k: getattr(params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length")},
         "status": status.value,
         "message": message,
+        **({"plant_params": {k: getattr(plant_params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "c", "arm_length")},
+            "realism": realism.as_dict()} if extended else {}),
         "quadfl_version": __version__,
         "mujoco_version": mujoco.__version__,
     }

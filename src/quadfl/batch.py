@@ -1,0 +1,486 @@
+"""Batched closed loop: N MuJoCo simulations stepped by ``mujoco.batch.Batch`` on threads.
+
+The controller is the paper's law itself, :class:`~quadfl.controller.FeedbackLinearizationController`
+with ``batch_shape=(N,)`` (the component-wise law evaluated on arrays of shape (N,)); the state read-out
+is the array form of :class:`~quadfl.plants.MujocoPlant`'s. Each simulation has its own initial state,
+plant parameters (mass, inertia, arm length via the rotor sites, yaw coefficient via the actuator
+gear) and realism settings, while the controller keeps its nominal parameters: model mismatch.
+
+The steps and their order are those of the single held loop (:func:`quadfl.simulate.simulate`, and
+:func:`quadfl.realism.run_held_realism` with toggles), so simulation i of a batch equals the single run
+of :func:`case` ``(scenario, overrides, i)`` bit for bit (tests/test_batch.py checks it).
+
+A simulation that goes singular or diverges is marked failed with its reason and frozen (no longer
+stepped, its ``ctrl`` zeroed, its rows after the failure NaN in full logs and not counted in metrics)
+while the others run on. Per-simulation values are given as ``overrides``: a dict from one of
+:data:`PARAMETERS` to an array (N,).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable, Literal
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from .controller import FeedbackLinearizationController, describe_singularity
+from .kinematics import Trig, euler_components_from_quat, euler_rates_components, unwrap_near
+from .log import LOG_ARRAYS, ExitStatus, SimLog
+from .params import PAPER_PARAMS, QuadParams
+from .plants import ROTOR_DIRECTIONS, build_mujoco_model, mujoco_state
+from .realism import GUST_STREAM, MEASUREMENT_STREAM, BatchNoiseStream, GustStream, Realism, add_noise, drag_force
+from .reference import ReferenceSample
+from .scenarios import Scenario
+from .state import QuadState
+
+__all__ = ["PARAMETERS", "BatchResult", "simulate_batch", "case", "bare_step_batch"]
+
+_AXES = {"position": "xyz", "velocity": "xyz", "attitude": ("phi", "theta", "psi"), "attitude_rate": ("phi", "theta", "psi")}
+_PLANT = ("mass", "Ixx", "Iyy", "Izz", "inertia_scale", "arm_length", "c")
+_NOISE = ("position", "velocity", "attitude", "attitude_rate")
+
+PARAMETERS: dict[str, str] = {
+    **{f"initial.{f}.{a}": f"initial {f} {a} (scenario units)" for f, ax in _AXES.items() for a in ax},
+    "plant.mass": "plant mass [kg]",
+    "plant.Ixx": "plant Ixx [kg m^2]",
+    "plant.Iyy": "plant Iyy [kg m^2]",
+    "plant.Izz": "plant Izz [kg m^2]",
+    "plant.inertia_scale": "factor on the plant's Ixx, Iyy, Izz [-]",
+    "plant.arm_length": "plant arm length l (rotor site positions) [m]",
+    "plant.c": "plant yaw coefficient c (actuator gear) [m]",
+    "realism.rotor_limits.min": "rotor force lower limit [N]",
+    "realism.rotor_limits.max": "rotor force upper limit [N]",
+    "realism.rotor_lag": "rotor time constant tau_m [s] (> 0 for every simulation, or 0 for all)",
+    **{f"realism.noise.{k}": f"measurement noise std on {k}" for k in _NOISE},
+    **{f"realism.wind.velocity.{a}": f"constant wind {a} [m/s]" for a in "xyz"},
+    "realism.wind.gust_std": "gust std per axis [m/s]",
+    "realism.wind.gust_time": "gust correlation time [s]",
+    "realism.wind.drag": "quadratic drag coefficient [N s^2/m^2]",
+    "realism.seed": "noise and gust seed (integer)",
+}
+"""Names of per-simulation values a batch (and a sweep) can set."""
+
+DIVERGENCE_LIMIT = 1e6  # as quadfl.simulate.DIVERGENCE_LIMIT
+
+
+def _check_overrides(overrides: dict, n: int) -> dict[str, np.ndarray]:
+    out = {}
+    for name, values in overrides.items():
+        if name not in PARAMETERS:
+            raise ValueError(f"unknown batch parameter {name!r}")
+        arr = np.asarray(values, dtype=float)
+        if arr.shape != (n,):
+            raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
+        out[name] = arr
+    return out
+
+
+def case(scenario: Scenario, overrides: dict, i: int, params: QuadParams = PAPER_PARAMS) -> tuple[Scenario, QuadParams | None]:
+    """Simulation i of a batch as a single run: ``simulate(sc, plant_params=pp)`` reproduces it.
+
+    Returns the scenario with simulation i's initial state and realism, and its plant parameters
+    (None when no ``plant.*`` value is overridden: the model file's, as in a plain run).
+    """
+    v = {k: float(np.asarray(a)[i]) for k, a in overrides.items()}
+    fields = {}
+    for f, ax in _AXES.items():
+        vec = np.array(getattr(scenario.initial, f), dtype=float)
+        for j, a in enumerate(ax):
+            vec[j] = v.get(f"initial.{f}.{a}", vec[j])
+        fields[f] = vec
+    r = scenario.realism
+    limits = r.rotor_limits
+    if "realism.rotor_limits.min" in v or "realism.rotor_limits.max" in v:
+        lo, hi = limits if limits is not None else (-math.inf, math.inf)
+        limits = (v.get("realism.rotor_limits.min", lo), v.get("realism.rotor_limits.max", hi))
+    wind = tuple(v.get(f"realism.wind.velocity.{a}", r.wind_velocity[j]) for j, a in enumerate("xyz"))
+    realism = replace(
+        r,
+        rotor_limits=limits,
+        rotor_lag=v.get("realism.rotor_lag", r.rotor_lag),
+        noise_std=tuple(v.get(f"realism.noise.{k}", r.noise_std[j]) for j, k in enumerate(_NOISE)),
+        wind_velocity=wind,
+        gust_std=v.get("realism.wind.gust_std", r.gust_std),
+        gust_time=v.get("realism.wind.gust_time", r.gust_time),
+        drag=v.get("realism.wind.drag", r.drag),
+        seed=int(v.get("realism.seed", r.seed)),
+    )
+    sc = replace(scenario, initial=QuadState(**fields), realism=realism)
+    plant = None
+    if any(k.startswith("plant.") for k in v):
+        s = v.get("plant.inertia_scale", 1.0)
+        plant = QuadParams(
+            mass=v.get("plant.mass", params.mass),
+            Ixx=v.get("plant.Ixx", params.Ixx) * s,
+            Iyy=v.get("plant.Iyy", params.Iyy) * s,
+            Izz=v.get("plant.Izz", params.Izz) * s,
+            g=params.g,
+            c=v.get("plant.c", params.c),
+            arm_length=v.get("plant.arm_length", params.arm_length),
+        )
+    return sc, plant
+
+
+@dataclass
+class BatchResult:
+    """Outcome of :func:`simulate_batch`.
+
+    Attributes
+    ----------
+    status : (N,) str, ExitStatus values ("completed", "singular", "diverged").
+    messages : N one-line messages ("" when completed).
+    rows : (N,) number of log rows each simulation recorded (n_steps + 1 when completed).
+    arrays : full logs, name -> (N, n_steps + 1, ...) (the core schema plus ``applied_forces`` and
+        ``saturated``), NaN after a simulation's last row; empty with ``record="metrics"``.
+    metrics : name -> (N,) per-simulation figures (see :func:`simulate_batch`).
+    envelope_t, envelope : times (m,) [s] and position-error norms (N, m) [m] (NaN after a failure).
+    """
+
+    scenario: Scenario
+    status: np.ndarray
+    messages: list[str]
+    rows: np.ndarray
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)
+    envelope_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    envelope: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.status)
+
+    def log(self, i: int) -> SimLog:
+        """Simulation i's log in the core schema (needs ``record="full"``)."""
+        if not self.arrays:
+            raise ValueError("no logs recorded (record='metrics')")
+        rows = int(self.rows[i])
+        arrays = {k: v[i, :rows].copy() for k, v in self.arrays.items()}
+        md = dict(self.metadata, status=str(self.status[i]), message=self.messages[i], simulation=i)
+        return SimLog(arrays=arrays, metadata=md)
+
+
+def _per_sim(scenario: Scenario, ov: dict[str, np.ndarray], n: int, params: QuadParams):
+    """Arrays (N, ...) of every per-simulation input, from the scenario and the overrides."""
+    r: Realism = scenario.realism
+
+    def get(name, default):
+        return ov[name] if name in ov else np.full(n, float(default))
+
+    initial = {}
+    for f, ax in _AXES.items():
+        base = np.asarray(getattr(scenario.initial, f), dtype=float)
+        initial[f] = np.stack([get(f"initial.{f}.{a}", base[j]) for j, a in enumerate(ax)], axis=-1)
+    out = {"initial": initial}
+    if any(k.startswith("plant.") for k in ov):
+        s = get("plant.inertia_scale", 1.0)
+        out["plant"] = {
+            "mass": get("plant.mass", params.mass),
+            "inertia": np.stack([get("plant.Ixx", params.Ixx) * s, get("plant.Iyy", params.Iyy) * s,
+                                 get("plant.Izz", params.Izz) * s], axis=-1),
+            "arm_length": get("plant.arm_length", params.arm_length),
+            "c": get("plant.c", params.c),
+        }
+    lo, hi = r.rotor_limits if r.rotor_limits is not None else (-math.inf, math.inf)
+    has_limits = r.rotor_limits is not None or "realism.rotor_limits.min" in ov or "realism.rotor_limits.max" in ov
+    out["limits"] = (get("realism.rotor_limits.min", lo), get("realism.rotor_limits.max", hi)) if has_limits else None
+    lag = get("realism.rotor_lag", r.rotor_lag)
+    if np.any(lag > 0) and not np.all(lag > 0):
+        raise ValueError("realism.rotor_lag: a batch has rotor lag in every simulation or in none")
+    out["lag"] = lag if np.all(lag > 0) else None
+    noise = np.stack([get(f"realism.noise.{k}", r.noise_std[j]) for j, k in enumerate(_NOISE)], axis=-1)
+    out["noise"] = noise if np.any(noise > 0) else None
+    drag = get("realism.wind.drag", r.drag)
+    if np.any(drag > 0):
+        out["wind"] = {
+            "velocity": np.stack([get(f"realism.wind.velocity.{a}", r.wind_velocity[j]) for j, a in enumerate("xyz")], axis=-1),
+            "gust_std": get("realism.wind.gust_std", r.gust_std),
+            "gust_time": get("realism.wind.gust_time", r.gust_time),
+            "drag": drag,
+        }
+    else:
+        out["wind"] = None
+    out["seeds"] = get("realism.seed", r.seed).astype(np.int64)
+    return out
+
+
+def _readout(qpos: np.ndarray, qvel: np.ndarray, yaw_prev: np.ndarray) -> tuple[QuadState, np.ndarray]:
+    """MujocoPlant.measure on (N, 7) qpos and (N, 6) qvel: the same formulas on arrays."""
+    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
+    norm = np.sqrt(w * w + x * x + y * y + z * z)
+    phi, theta, psi = euler_components_from_quat(w / norm, x / norm, y / norm, z / norm, libm=True)
+    psi = unwrap_near(psi, yaw_prev)
+    rates = euler_rates_components(Trig(phi, theta, psi), qvel[:, 3], qvel[:, 4], qvel[:, 5])
+    state = QuadState(
+        position=qpos[:, :3].copy(),
+        velocity=qvel[:, :3].copy(),
+        attitude=np.stack((phi, theta, psi), axis=-1),
+        attitude_rate=np.stack(rates, axis=-1),
+    )
+    return state, psi
+
+
+def _state_row(state: QuadState, i: int) -> QuadState:
+    return QuadState(*(np.asarray(getattr(state, f))[i] for f in ("position", "velocity", "attitude", "attitude_rate")))
+
+
+def _build_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: float) -> mjbatch.Batch:
+    dt = scenario.dt
+    lag = inputs["lag"]
+    model = build_mujoco_model(dt, None, float(lag[0]) if lag is not None else 0.0)
+    b = mjbatch.Batch(model, nsim=n, nthread=nthread)
+    if lag is not None:
+        b.expand("actuator_dynprm")[:, :, 0] = lag[:, None]
+    plant = inputs.get("plant")
+    if plant is not None:
+        body = model.body("quad").id
+        b.expand("body_mass")[:, body] = plant["mass"]
+        b.expand("body_inertia")[:, body] = plant["inertia"]
+        site_pos = b.expand("site_pos")
+        gear = b.expand("actuator_gear")
+        signs = PAPER_PARAMS.rotor_yaw_signs
+        for i in range(4):
+            site_pos[:, model.site(f"thrust{i + 1}").id] = plant["arm_length"][:, None] * ROTOR_DIRECTIONS[i]
+            gear[:, model.actuator(f"rotor{i + 1}").id, 5] = signs[i] * plant["c"]
+        b.set_const()
+    b.reset(stage=mujoco.mjtStage.mjSTAGE_NONE.value)
+    qpos, qvel = b.qpos, b.qvel
+    init = inputs["initial"]
+    for i in range(n):
+        st = QuadState(*(init[f][i] for f in ("position", "velocity", "attitude", "attitude_rate")))
+        qpos[i], qvel[i] = mujoco_state(st)
+    if lag is not None:
+        b.act[:] = rotor0
+    return b
+
+
+def simulate_batch(
+    scenario: Scenario,
+    n: int | None = None,
+    overrides: dict | None = None,
+    *,
+    params: QuadParams = PAPER_PARAMS,
+    nthread: int = 1,
+    record: Literal["full", "metrics"] = "full",
+    band: float = 0.1,
+    envelope_points: int = 201,
+    progress: Callable[[int], None] | None = None,
+) -> BatchResult:
+    """Run N simulations of ``scenario`` on MuJoCo, closed loop with the paper's law.
+
+    Parameters
+    ----------
+    scenario : the base scenario (its engine is ignored: the batch runs MuJoCo).
+    n : number of simulations (default: the overrides' length, else 1).
+    overrides : name (one of :data:`PARAMETERS`) -> (N,) per-simulation values.
+    params : the controller's nominal model (the plant's default as well).
+    nthread : Batch threads (0: all CPUs).
+    record : "full" keeps (N, n_steps + 1, ...) logs (memory!); "metrics" keeps only the figures.
+    band : convergence band on the final position error [m].
+    envelope_points : about how many samples of the error norm to keep per simulation.
+    progress : called with the number of steps done, every ~1 % of the run.
+
+    Metrics (N,): ``final_time``, ``final_position_error``, ``rms_position_error``,
+    ``max_position_error`` [m], ``final_yaw_error`` [rad], ``peak_rotor_force`` (max |f_cmd|),
+    ``min_rotor_force`` (min f_cmd), ``peak_applied_force``, ``min_applied_force`` [N],
+    ``time_in_saturation`` [s], ``max_tilt`` [rad], ``converged`` (completed and final error < band).
+    """
+    ov = _check_overrides(overrides or {}, n if n is not None else (len(next(iter(overrides.values()))) if overrides else 1))
+    n = n if n is not None else (len(next(iter(ov.values()))) if ov else 1)
+    inputs = _per_sim(scenario, ov, n, params)
+    dt = scenario.dt
+    steps = scenario.n_steps
+    every = scenario.realism.control_every(dt)
+    control_dt = every * dt
+    t_grid = np.arange(steps + 1) * dt
+    ref = scenario.reference.sample(t_grid)
+
+    controller = FeedbackLinearizationController(scenario.gains, params, batch_shape=(n,))
+    b = _build_batch(scenario, inputs, n, nthread, params.hover_thrust / 4.0)
+    qpos, qvel, ctrl = b.qpos, b.qvel, b.ctrl
+    act = b.act if inputs["lag"] is not None else None
+    xfrc = b.xfrc_applied if inputs["wind"] is not None else None
+    body = b.get_model(0).body("quad").id if xfrc is not None else 0
+    seeds = inputs["seeds"]
+    noise_std = inputs["noise"]
+    noise = BatchNoiseStream(seeds, MEASUREMENT_STREAM, 12) if noise_std is not None else None
+    wind = inputs["wind"]
+    gust = (GustStream(BatchNoiseStream(seeds, GUST_STREAM, 3), wind["gust_std"], dt, wind["gust_time"])
+            if wind is not None else None)
+    limits = inputs["limits"]
+    lo = hi = None
+    if limits is not None:
+        lo, hi = limits[0][:, None], limits[1][:, None]
+
+    yaw = inputs["initial"]["attitude"][:, 2].copy()
+    alive = np.ones(n, dtype=bool)
+    rows = np.full(n, steps + 1, dtype=np.int64)
+    status = np.array([ExitStatus.COMPLETED.value] * n, dtype=object)
+    messages = [""] * n
+
+    full = record == "full"
+    if full:
+        arrays = {name: np.full((n, steps + 1, *shape), np.nan) for name, (shape, _) in LOG_ARRAYS.items()}
+        arrays["applied_forces"] = np.full((n, steps + 1, 4), np.nan)
+        arrays["saturated"] = np.zeros((n, steps + 1), dtype=bool)
+    else:
+        arrays = {}
+    # Online metrics: updated only where the simulation is alive at that row.
+    acc = {
+        "sumsq": np.zeros(n), "max_err": np.zeros(n), "final_err": np.full(n, np.nan), "final_yaw": np.full(n, np.nan),
+        "fmax": np.full(n, -np.inf), "fmin": np.full(n, np.inf), "amax": np.full(n, -np.inf), "amin": np.full(n, np.inf),
+        "sat": np.zeros(n, dtype=np.int64), "mincos": np.full(n, np.inf), "final_t": np.full(n, np.nan),
+    }
+    env_every = max(1, steps // max(1, envelope_points - 1))
+    env_rows = np.arange(0, steps + 1, env_every)
+    envelope = np.full((n, len(env_rows)), np.nan)
+    report = max(1, steps // 100)
+
+    out = None
+    with np.errstate(all="ignore"):  # frozen (failed) simulations may carry non-finite values
+        for k in range(steps + 1):
+            t = t_grid[k]
+            state, psi = _readout(qpos, qvel, yaw)
+            yaw = psi
+            if k % every == 0:
+                measured = add_noise(state, noise.next(), noise_std) if noise is not None else state
+                r_k = ReferenceSample(position=ref.position[k], yaw=ref.yaw[k])
+                out = controller.compute(t, measured, r_k, check=False)
+                newly = out.singular & alive
+                if newly.any():
+                    for i in np.flatnonzero(newly):
+                        status[i] = ExitStatus.SINGULAR.value
+                        messages[i] = describe_singularity(t, _state_row(measured, i), controller.thrust[i])
+                    rows[newly] = k
+                    alive &= ~newly
+                controller.advance(control_dt, out.thrust_accel)
+            forces = out.rotor_forces
+            if lo is not None:
+                clipped = np.clip(forces, lo, hi)
+                saturated = np.any(clipped != forces, axis=1)
+                forces = clipped
+            else:
+                saturated = None
+            if gust is not None:
+                xfrc[:, body, :3] = drag_force(state.velocity, wind["velocity"] + gust.value, wind["drag"])
+                gust.advance()
+            applied = act.copy() if act is not None else forces
+
+            # --- record row k of the simulations alive at k
+            err_v = state.position - ref.position[k, 0]
+            err = np.sqrt(err_v[:, 0] ** 2 + err_v[:, 1] ** 2 + err_v[:, 2] ** 2)
+            a = acc
+            np.add(a["sumsq"], err * err, out=a["sumsq"], where=alive)
+            np.maximum(a["max_err"], err, out=a["max_err"], where=alive)
+            np.copyto(a["final_err"], err, where=alive)
+            np.copyto(a["final_yaw"], state.attitude[:, 2] - ref.yaw[k, 0], where=alive)
+            np.copyto(a["final_t"], t, where=alive)
+            f_cmd = out.rotor_forces
+            np.maximum(a["fmax"], np.abs(f_cmd).max(axis=1), out=a["fmax"], where=alive)
+            np.minimum(a["fmin"], f_cmd.min(axis=1), out=a["fmin"], where=alive)
+            np.maximum(a["amax"], applied.max(axis=1), out=a["amax"], where=alive)
+            np.minimum(a["amin"], applied.min(axis=1), out=a["amin"], where=alive)
+            if saturated is not None and k < steps:
+                a["sat"] += saturated & alive
+            np.minimum(a["mincos"], np.cos(state.attitude[:, 0]) * np.cos(state.attitude[:, 1]), out=a["mincos"], where=alive)
+            if k % env_every == 0:
+                envelope[:, k // env_every] = np.where(alive, err, np.nan)
+            if full:
+                arrays["t"][:, k] = t
+                arrays["position"][:, k] = state.position
+                arrays["velocity"][:, k] = state.velocity
+                arrays["attitude"][:, k] = state.attitude
+                arrays["attitude_rate"][:, k] = state.attitude_rate
+                arrays["thrust"][:, k] = out.thrust
+                arrays["thrust_rate"][:, k] = out.thrust_rate
+                arrays["torque"][:, k] = out.torque
+                arrays["rotor_forces"][:, k] = out.rotor_forces
+                arrays["ref_position"][:, k] = ref.position[k, 0]
+                arrays["ref_yaw"][:, k] = ref.yaw[k, 0]
+                arrays["applied_forces"][:, k] = applied
+                if saturated is not None:
+                    arrays["saturated"][:, k] = saturated
+            if k == steps:
+                break
+
+            # --- step the simulations still alive
+            if alive.all():
+                ctrl[:] = forces
+                b.step()
+            else:
+                ctrl[:] = np.where(alive[:, None], forces, 0.0)
+                ids = np.flatnonzero(alive)
+                if len(ids):
+                    b.step(ids=ids)
+            ok = (np.abs(qvel).max(axis=1) <= DIVERGENCE_LIMIT) & (np.abs(qpos).max(axis=1) <= DIVERGENCE_LIMIT)
+            newly = alive & ~ok
+            if newly.any():
+                msg = (f"diverged at t = {t_grid[k + 1]:.4f} s: state left the finite range "
+                       f"(|x| > {DIVERGENCE_LIMIT:g} or non-finite)")
+                for i in np.flatnonzero(newly):
+                    status[i] = ExitStatus.DIVERGED.value
+                    messages[i] = msg
+                rows[newly] = k + 1
+                alive &= ~newly
+            if progress is not None and (k + 1) % report == 0:
+                progress(k + 1)
+            if not alive.any():
+                break
+
+    if full:
+        for i in np.flatnonzero(rows < steps + 1):
+            for name, arr in arrays.items():
+                arr[i, rows[i]:] = False if arr.dtype == bool else np.nan
+
+    a = acc
+    count = np.maximum(rows, 1)
+    completed = status == ExitStatus.COMPLETED.value
+    metrics = {
+        "final_time": a["final_t"],
+        "final_position_error": a["final_err"],
+        "rms_position_error": np.where(rows > 0, np.sqrt(a["sumsq"] / count), np.nan),
+        "max_position_error": np.where(rows > 0, a["max_err"], np.nan),
+        "final_yaw_error": a["final_yaw"],
+        "peak_rotor_force": np.where(rows > 0, a["fmax"], np.nan),
+        "min_rotor_force": np.where(rows > 0, a["fmin"], np.nan),
+        "peak_applied_force": np.where(rows > 0, a["amax"], np.nan),
+        "min_applied_force": np.where(rows > 0, a["amin"], np.nan),
+        "time_in_saturation": a["sat"] * dt,
+        "max_tilt": np.where(rows > 0, np.arccos(np.clip(a["mincos"], -1.0, 1.0)), np.nan),
+        "converged": completed & (a["final_err"] < band),
+    }
+    metadata = {
+        "scenario": scenario.name,
+        "engine": "mujoco",
+        "control": "held",
+        "dt": dt,
+        "control_dt": control_dt,
+        "duration": scenario.duration,
+        "controller": controller.name,
+        "gains": scenario.gains.as_dict(),
+        "params": {k: getattr(params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length")},
+        "realism": scenario.realism.as_dict(),
+        "overrides": sorted(ov),
+        "band": band,
+        "nsim": n,
+        "nthread": nthread,
+        "mujoco_version": mujoco.__version__,
+    }
+    return BatchResult(scenario=scenario, status=status.astype(str), messages=messages, rows=rows, arrays=arrays,
+                       metrics=metrics, envelope_t=t_grid[env_rows], envelope=envelope, metadata=metadata)
+
+
+def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int) -> float:
+    """Seconds for ``steps`` bare ``Batch.step`` calls of the same model and N (hover ctrl): the benchmark's baseline."""
+    import time
+
+    inputs = _per_sim(scenario, {}, n, PAPER_PARAMS)
+    b = _build_batch(scenario, inputs, n, nthread, PAPER_PARAMS.hover_thrust / 4.0)
+    b.ctrl[:] = PAPER_PARAMS.hover_thrust / 4.0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        b.step()
+    return time.perf_counter() - t0
