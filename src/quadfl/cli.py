@@ -89,6 +89,30 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import DEFAULT_CONTROLLERS, DEFAULT_SUITE, run_comparison, write_report
+
+    controllers = [c for item in (args.controllers or DEFAULT_CONTROLLERS) for c in item.split(",") if c]
+    suite = [s for item in (args.suite or DEFAULT_SUITE) for s in item.split(",") if s]
+    _check_writable(str(Path(args.out) / "comparison.csv"), "--out")
+    if args.video:
+        from .render import check_gl
+
+        check_gl()
+
+    def report(r, wall):
+        if not args.quiet:
+            what = f"RMS |e_p| {r.rms_error:.3g} m" if r.completed else r.failure
+            print(f"  {r.trajectory:<18} {r.controller:<14} {r.status:<9} {what}  ({wall:.1f} s)", flush=True)
+
+    comp = run_comparison(controllers, suite, engine=args.engine, duration=args.duration, on_run=report)
+    paths = write_report(comp, args.out, video=args.video, progress=not args.quiet and sys.stderr.isatty())
+    print(f"compared {len(comp.controllers)} controllers on {len(comp.trajectories)} trajectories")
+    for path in paths.values():
+        print(f"  wrote {path}")
+    return EXIT_OK
+
+
 def _check_writable(path: str | None, option: str) -> None:
     """Fail before any simulation if ``path`` cannot be written (creates missing parent folders)."""
     if not path:
@@ -128,6 +152,18 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
     rep.add_argument("--no-cross-check", action="store_true", help="skip the second-engine comparison")
     rep.set_defaults(func=cmd_reproduce)
+
+    cmp = sub.add_parser("compare", help="run several controllers on a trajectory suite; table, plots, videos")
+    cmp.add_argument("--controllers", nargs="+", metavar="NAME|FILE.py:CLASS",
+                     help="controllers (space or comma separated; default: paper small-angle se3 pid)")
+    cmp.add_argument("--suite", nargs="+", metavar="SCENARIO",
+                     help="trajectories: built-in names or TOML files (default: sim1 sim2-cg1 and the suite-* built-ins)")
+    cmp.add_argument("--out", required=True, metavar="DIR", help="folder for comparison.md, comparison.csv, plots/, videos/")
+    cmp.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
+    cmp.add_argument("--duration", type=_positive_float, help="cap every trajectory's horizon [s]")
+    cmp.add_argument("--video", action="store_true", help="also render one MP4 per trajectory with all vehicles")
+    cmp.add_argument("--quiet", action="store_true", help="no per-run lines")
+    cmp.set_defaults(func=cmd_compare)
 
     lst = sub.add_parser("scenarios", help="list the built-in scenarios")
     lst.set_defaults(func=cmd_scenarios)

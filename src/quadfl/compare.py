@@ -1,0 +1,359 @@
+"""The comparison benchmark: every controller on every trajectory, one table, plots and videos.
+
+``quadfl compare [--controllers paper,small-angle,se3,pid,FILE.py:CLASS] [--suite NAME ...] --out DIR``
+
+Each (trajectory, controller) pair is one closed-loop run of the trajectory's scenario file from its
+initial state (the same for every controller) on the same plant and parameters, with the
+scenario's gains given to every controller (the baselines match their gains to them, see
+:mod:`quadfl.controllers.tuning`). A run that goes singular, diverges, or loses track
+(|p - p_r| > :data:`LOST_TRACK_LIMIT`) stops there and is reported as failed with the reason; its
+figures are over the part that was flown.
+
+Outputs in DIR: ``comparison.csv`` (one row per run), ``comparison.md`` (one table per trajectory,
+with its plot), ``plots/<trajectory>.png`` (position error and tilt against time) and, with
+``video=True``, ``videos/<trajectory>.mp4`` (all controllers' vehicles in one scene). All but the
+videos are deterministic: two runs write identical files.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .controllers import CheckedController, ControllerError, controller_label, resolve_controller
+from .errors import QuadflError
+from .log import ExitStatus, SimLog
+from .metrics import tilt_angle
+from .params import PAPER_PARAMS, QuadParams
+from .scenarios import load_scenario
+from .simulate import simulate
+
+__all__ = [
+    "DEFAULT_SUITE",
+    "DEFAULT_CONTROLLERS",
+    "LOST_TRACK_LIMIT",
+    "SETTLE_FRACTION",
+    "SETTLE_FLOOR",
+    "RunSummary",
+    "Comparison",
+    "summarize_run",
+    "run_comparison",
+    "write_report",
+]
+
+DEFAULT_SUITE = ("sim1", "sim2-cg1", "suite-helix", "suite-figure8", "suite-fast-circle", "suite-step", "suite-loop")
+DEFAULT_CONTROLLERS = ("paper", "small-angle", "se3", "pid")
+LOST_TRACK_LIMIT = 50.0
+"""[m] A run whose position error exceeds this has lost the trajectory; it is stopped as diverged."""
+SETTLE_FRACTION, SETTLE_FLOOR = 0.02, 0.02
+"""Settling band: |e_p| <= max(2 % of |e_p(0)|, 2 cm)."""
+YAW_UNDEFINED_THETA = 89.0
+"""[deg] Past this |theta| the XYZ yaw psi of a run is reported as n/a (Euler angles near their singularity)."""
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Figures of one run. Lengths in m, angles in deg, forces in N, times in s; NaN where undefined.
+
+    rms/max/final_error: |p - p_r| over the flown part. yaw_rms/yaw_final: psi - psi_r wrapped to
+    [-180, 180) deg. settling_time: the last time |e_p| is outside the settling band (0 if never;
+    NaN if still outside at the end). peak_force: max |f_i|. effort: int sum f_i^2 dt [N^2 s] (the
+    held commands). max_tilt: max angle between body and world z. failure: "" or the reason. max_abs_theta: max
+    |theta| (the Euler pitch whose cos(theta) = 0 is the singularity of J and of the paper's N).
+    """
+
+    trajectory: str
+    controller: str
+    status: str
+    end_time: float
+    rms_error: float
+    max_error: float
+    final_error: float
+    yaw_rms: float
+    yaw_final: float
+    settling_time: float
+    peak_force: float
+    effort: float
+    max_tilt: float
+    failure: str = ""
+    max_abs_theta: float = float("nan")
+
+    @property
+    def completed(self) -> bool:
+        return self.status == ExitStatus.COMPLETED.value
+
+
+def _short_reason(message: str) -> str:
+    return " ".join(message.split(";")[0].split())
+
+
+def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure: str = "") -> RunSummary:
+    """The figures of :class:`RunSummary` from a log (None: the run could not start)."""
+    nan = float("nan")
+    if log is None or log.n == 0:
+        return RunSummary(trajectory, controller, "error", nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, failure or "no samples")
+    t = log.t
+    err = np.linalg.norm(log.position_error, axis=1)
+    yaw = (log.yaw_error + math.pi) % (2 * math.pi) - math.pi
+    band = max(SETTLE_FRACTION * err[0], SETTLE_FLOOR)
+    outside = np.nonzero(err > band)[0]
+    if len(outside) == 0:
+        settle = 0.0
+    elif outside[-1] + 1 < len(t) and log.status is ExitStatus.COMPLETED:
+        settle = float(t[outside[-1] + 1])
+    else:
+        settle = nan
+    forces = log.rotor_forces
+    dt = float(log.metadata.get("dt", t[1] - t[0] if len(t) > 1 else 0.0))
+    # Row k is held over [t_k, t_k + dt); the last row of a completed run is never applied.
+    applied = forces[:-1] if len(forces) > 1 else forces[:0]
+    if failure == "" and log.status is not ExitStatus.COMPLETED:
+        failure = _short_reason(log.message) or log.status.value
+    return RunSummary(
+        trajectory=trajectory,
+        controller=controller,
+        status=log.status.value,
+        end_time=float(t[-1]),
+        rms_error=float(np.sqrt(np.mean(err**2))),
+        max_error=float(err.max()),
+        final_error=float(err[-1]),
+        yaw_rms=float(np.degrees(np.sqrt(np.mean(yaw**2)))),
+        yaw_final=float(np.degrees(yaw[-1])),
+        settling_time=settle,
+        peak_force=float(np.abs(forces).max()),
+        effort=float(np.sum(applied**2) * dt),
+        max_tilt=float(np.degrees(tilt_angle(log.attitude).max())),
+        failure=failure,
+        max_abs_theta=float(np.degrees(np.abs(log.attitude[:, 1]).max())),
+    )
+
+
+@dataclass
+class Comparison:
+    """All runs: ``rows`` in (trajectory, controller) order, ``logs[(trajectory, controller)]``."""
+
+    trajectories: list[str]
+    controllers: list[str]
+    rows: list[RunSummary] = field(default_factory=list)
+    logs: dict[tuple[str, str], SimLog] = field(default_factory=dict)
+    descriptions: dict[str, str] = field(default_factory=dict)
+    durations: dict[str, float] = field(default_factory=dict)
+    engine: str = "mujoco"
+    wall_seconds: dict[tuple[str, str], float] = field(default_factory=dict)
+
+    def row(self, trajectory: str, controller: str) -> RunSummary:
+        return next(r for r in self.rows if r.trajectory == trajectory and r.controller == controller)
+
+
+def _unique_labels(specs: Sequence[str]) -> list[str]:
+    labels, seen = [], {}
+    for spec in specs:
+        label = controller_label(spec)
+        seen[label] = seen.get(label, 0) + 1
+        labels.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
+    return labels
+
+
+def run_comparison(
+    controllers: Sequence[str] = DEFAULT_CONTROLLERS,
+    suite: Sequence[str] = DEFAULT_SUITE,
+    *,
+    engine: str = "mujoco",
+    duration: float | None = None,
+    params: QuadParams = PAPER_PARAMS,
+    on_run: Callable[[RunSummary, float], None] | None = None,
+) -> Comparison:
+    """Run every controller (registry name or FILE.py:CLASS) on every trajectory (scenario name or file).
+
+    Scenarios and controllers are all resolved before the first run, so a bad name fails at once.
+    ``duration`` [s] caps every trajectory's horizon (default: the scenario files' durations).
+    ``on_run(summary, wall_seconds)`` is called after each run (progress printing).
+    """
+    if not controllers:
+        raise QuadflError("--controllers: give at least one controller")
+    if not suite:
+        raise QuadflError("--suite: give at least one trajectory")
+    scenarios = []
+    for name in suite:
+        sc = load_scenario(name).with_overrides(engine=engine)
+        if duration is not None and duration < sc.duration:
+            sc = sc.with_overrides(duration=max(1, round(duration / sc.dt)) * sc.dt)
+        scenarios.append((name, sc))
+    labels = _unique_labels(controllers)
+    # Build each controller once up front: every error in a spec is reported before any run.
+    for spec in controllers:
+        resolve_controller(spec, params, scenarios[0][1].gains, option="--controllers")
+    comp = Comparison(trajectories=[n for n, _ in scenarios], controllers=labels, engine=engine)
+    for name, sc in scenarios:
+        comp.descriptions[name] = sc.description
+        comp.durations[name] = sc.duration
+        for spec, label in zip(controllers, labels):
+            t0 = time.perf_counter()
+            inner = resolve_controller(spec, params, sc.gains, option="--controllers")
+            ctrl = CheckedController(inner, label=label, max_position_error=LOST_TRACK_LIMIT)
+            try:
+                log = simulate(sc, engine, params=params, controller=ctrl)
+                comp.logs[(name, label)] = log
+                summary = summarize_run(name, label, log)
+            except ControllerError as exc:
+                summary = summarize_run(name, label, None, failure=f"controller error: {exc}")
+            wall = time.perf_counter() - t0
+            comp.wall_seconds[(name, label)] = wall
+            comp.rows.append(summary)
+            if on_run is not None:
+                on_run(summary, wall)
+    return comp
+
+
+# ---- output -------------------------------------------------------------------------------------
+
+_COLUMNS = [
+    ("rms_error", "RMS ‖e_p‖ [m]", "{:.3g}"),
+    ("max_error", "max ‖e_p‖ [m]", "{:.3g}"),
+    ("final_error", "final ‖e_p‖ [m]", "{:.2e}"),
+    ("yaw_rms", "RMS yaw err [deg]", "{:.2g}"),
+    ("yaw_final", "final yaw err [deg]", "{:.2g}"),
+    ("settling_time", "settling [s]", "{:.2f}"),
+    ("peak_force", "peak rotor force [N]", "{:.0f}"),
+    ("effort", "∫Σf_i² dt [N² s]", "{:.3g}"),
+    ("max_tilt", "max tilt [deg]", "{:.0f}"),
+]
+
+
+def _fmt(value: float, spec: str) -> str:
+    return "–" if not np.isfinite(value) else spec.format(value)
+
+
+def _csv_value(v):
+    if isinstance(v, float):
+        return "nan" if not np.isfinite(v) else repr(v)
+    return v
+
+
+def write_csv(comp: Comparison, path: Path) -> Path:
+    names = [f.name for f in fields(RunSummary)]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for r in comp.rows:
+            d = asdict(r)
+            w.writerow([_csv_value(d[n]) for n in names])
+    return path
+
+
+def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, videos: dict[str, str] | None = None) -> str:
+    lines = [
+        "# Controller comparison",
+        "",
+        f"Engine: {comp.engine}. Controllers: {', '.join(comp.controllers)}. Every controller starts each trajectory "
+        "from the scenario's initial state, with the scenario's gains (baselines matched to them).",
+        f"A run is stopped as failed when the law is singular, the state diverges, or |e_p| > {LOST_TRACK_LIMIT:g} m; "
+        "its figures (marked †) cover the part flown.",
+        f"Settling: last time ‖e_p‖ > max({SETTLE_FRACTION:.0%} of ‖e_p(0)‖, {SETTLE_FLOOR * 100:g} cm); – = not settled. "
+        "Yaw error is psi - psi_r in the XYZ Euler angles, wrapped; n/a where |theta| came within "
+        f"{90 - YAW_UNDEFINED_THETA:g} deg of 90 deg (there the Euler angles jump and psi is not defined). "
+        "Peak rotor force: max over rotors and time of the magnitude of f_i. Best completed RMS in bold.",
+        "",
+    ]
+    head = "| controller | status | " + " | ".join(c[1] for c in _COLUMNS) + " |"
+    sep = "|" + "---|" * (len(_COLUMNS) + 2)
+    for traj in comp.trajectories:
+        rows = [r for r in comp.rows if r.trajectory == traj]
+        done = [r.rms_error for r in rows if r.completed and np.isfinite(r.rms_error)]
+        best = min(done) if done else None
+        lines += [f"## {traj} ({comp.durations.get(traj, float('nan')):g} s)", "", comp.descriptions.get(traj, ""), "", head, sep]
+        for r in rows:
+            cells = []
+            yaw_na = r.max_abs_theta >= YAW_UNDEFINED_THETA
+            for key, _, spec in _COLUMNS:
+                text = _fmt(getattr(r, key), spec)
+                if yaw_na and key.startswith("yaw"):
+                    text = "n/a"
+                if key == "rms_error" and best is not None and r.completed and getattr(r, key) == best:
+                    text = f"**{text}**"
+                cells.append(text + ("†" if not r.completed and text not in ("–", "n/a") else ""))
+            status = r.status
+            lines.append(f"| {r.controller} | {status} | " + " | ".join(cells) + " |")
+        failed = [r for r in rows if r.failure]
+        if failed:
+            lines.append("")
+            lines += [f"- {r.controller}: {r.failure}" for r in failed]
+        if plots and traj in plots:
+            lines += ["", f"![{traj}]({plots[traj]})"]
+        if videos and traj in videos:
+            lines += ["", f"Video: [{videos[traj]}]({videos[traj]})"]
+        lines.append("")
+    return "\n".join(lines)
+
+
+_COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
+
+
+def plot_trajectory(comp: Comparison, traj: str, path: Path) -> Path:
+    """Position error |e_p| (log scale) and tilt against time, one line per controller; x marks a failure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_e, ax_t) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i, label in enumerate(comp.controllers):
+        log = comp.logs.get((traj, label))
+        if log is None or log.n == 0:
+            continue
+        colour = _COLOURS[i % len(_COLOURS)]
+        err = np.maximum(np.linalg.norm(log.position_error, axis=1), 1e-6)  # log axis floor [m]
+        tilt = np.degrees(tilt_angle(log.attitude))
+        ax_e.semilogy(log.t, err, color=colour, lw=1.2, label=label)
+        ax_t.plot(log.t, tilt, color=colour, lw=1.2, label=label)
+        if log.status is not ExitStatus.COMPLETED:
+            ax_e.plot(log.t[-1], err[-1], "x", color=colour, ms=10, mew=2)
+            ax_t.plot(log.t[-1], tilt[-1], "x", color=colour, ms=10, mew=2)
+    ax_e.set_ylabel("|p - p_r| [m]")
+    ax_e.set_title(f"{traj}: position error and tilt (x = run failed)")
+    ax_e.grid(True, which="both", alpha=0.3)
+    ax_e.legend(loc="best", fontsize=8)
+    ax_t.axhline(90.0, color="k", lw=0.6, ls="--")
+    ax_t.set_ylabel("tilt [deg]")
+    ax_t.set_xlabel("t [s]")
+    ax_t.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
+def write_report(comp: Comparison, out_dir: str | Path, *, video: bool = False, progress: bool = False) -> dict[str, Path]:
+    """Write CSV, Markdown, plots (and videos) to ``out_dir``; returns the paths by kind."""
+    out = Path(out_dir)
+    try:
+        (out / "plots").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QuadflError(f"--out: cannot create {str(out)!r}: {exc.strerror or exc}") from None
+    paths: dict[str, Path] = {}
+    plots = {}
+    for traj in comp.trajectories:
+        plot_trajectory(comp, traj, out / "plots" / f"{traj}.png")
+        plots[traj] = f"plots/{traj}.png"
+    videos = {}
+    if video:
+        from .render import render_video
+
+        (out / "videos").mkdir(exist_ok=True)
+        for traj in comp.trajectories:
+            logs = [comp.logs[(traj, c)] for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1]
+            labels = [c for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1]
+            if logs:
+                render_video(logs, out / "videos" / f"{traj}.mp4", labels=labels, progress=progress)
+                videos[traj] = f"videos/{traj}.mp4"
+    paths["csv"] = write_csv(comp, out / "comparison.csv")
+    md = out / "comparison.md"
+    md.write_text(format_markdown(comp, plots, videos))
+    paths["markdown"] = md
+    return paths
