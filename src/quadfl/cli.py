@@ -43,6 +43,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario).with_overrides(engine=args.engine, dt=args.dt, duration=args.duration)
     _check_writable(args.out, "--out")
     _check_writable(args.csv, "--csv")
+    from .report import prepare_outputs, write_outputs  # --video / --plot (issue 3)
+
+    prepare_outputs(args)
     controller = None
     if args.controller:
         from .controllers import resolve_controller
@@ -56,6 +59,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.csv:
         saved.append(log.save_csv(args.csv))
     print(format_summary(log))
+    if log.n:
+        saved.extend(write_outputs(log, args))
     for path in saved:
         print(f"  wrote {path}")
     if log.status is not ExitStatus.COMPLETED:
@@ -67,8 +72,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     import time
 
+    from .report import prepare_reproduce, write_reproduce  # videos, figures, report.html (issue 3)
     from .reproduce import format_claims, reproduce
 
+    prepare_reproduce(args)
     t0 = time.perf_counter()
     rep = reproduce(engine=args.engine, cross_check=None if args.no_cross_check else ("analytic" if args.engine == "mujoco" else "mujoco"),
                     progress=sys.stderr.isatty())
@@ -77,6 +84,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print()
     print(format_claims(rep))
     print(f"wall time {time.perf_counter() - t0:.1f} s")
+    write_reproduce(rep, args)
     return EXIT_OK if rep.all_hold else EXIT_FAILED_RUN
 
 
@@ -146,11 +154,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--controller", metavar="NAME|FILE.py:CLASS",
                      help="controller: paper (default), small-angle, se3, pid, or a user class built as CLASS(params=, gains=)")
+    from .report import add_reproduce_options, add_video_options, render_command  # issue 3
+
+    add_video_options(run)
     run.set_defaults(func=cmd_run)
+
+    ren = sub.add_parser("render", help="render saved logs (one vehicle each) to an MP4")
+    ren.add_argument("logs", nargs="+", metavar="LOG.npz", help="log(s) saved with 'quadfl run --out'")
+    add_video_options(ren, video_required=True)
+    ren.set_defaults(func=render_command)
 
     rep = sub.add_parser("reproduce", help="run the paper's simulations and check each claim")
     rep.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
     rep.add_argument("--no-cross-check", action="store_true", help="skip the second-engine comparison")
+    add_reproduce_options(rep)
     rep.set_defaults(func=cmd_reproduce)
 
     cmp = sub.add_parser("compare", help="run several controllers on a trajectory suite; table, plots, videos")
