@@ -37,12 +37,36 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
 
+import numpy as np
+
+from .errors import QuadflError
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # the package __init__ does this too; before importing mujoco
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
 
-from .errors import QuadflError  # noqa: E402
+class RenderError(QuadflError):
+    """A video cannot be rendered or written (bad size, no OpenGL, unwritable path)."""
+
+
+def _import_mujoco():
+    """``import mujoco``, with a one-line :class:`RenderError` when its GL backend breaks the import
+    (MUJOCO_GL=osmesa without libosmesa6 fails inside ``import mujoco`` with an AttributeError)."""
+    try:
+        import mujoco
+    except ImportError as exc:
+        raise RenderError(f"cannot import mujoco ({exc}); install it with pip install mujoco") from None
+    except Exception as exc:
+        backend = os.environ.get("MUJOCO_GL", "")
+        raise RenderError(
+            f"cannot import mujoco with MUJOCO_GL={backend!r}: its OpenGL backend failed to load "
+            f"({type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}); set MUJOCO_GL=egl "
+            "(Mesa's EGL, Debian: libegl1 libgl1-mesa-dri) or install the backend's library (osmesa: libosmesa6)"
+        ) from None
+    return mujoco
+
+
+mujoco = _import_mujoco()
+
 from .kinematics import quat_from_euler  # noqa: E402
 from .log import SimLog  # noqa: E402
 from .model import load_model  # noqa: E402
@@ -88,10 +112,6 @@ CHASE_DISTANCE = 4.5
 """Chase camera distance [m] (grows with the spread of several vehicles)."""
 REFERENCE_SEGMENTS = 400
 TRAIL_SEGMENTS = 400
-
-
-class RenderError(QuadflError):
-    """A video cannot be rendered or written (bad size, no OpenGL, unwritable path)."""
 
 
 @dataclass(frozen=True)
@@ -189,8 +209,12 @@ def _gl_hint() -> str:
 
 
 def _open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int) -> mujoco.Renderer:
+    import warnings
+
     try:
-        return mujoco.Renderer(model, height=height, width=width, max_geom=max_geom)
+        with warnings.catch_warnings():  # glfw warns (no DISPLAY) before it fails; the error below says it all
+            warnings.simplefilter("ignore")
+            return mujoco.Renderer(model, height=height, width=width, max_geom=max_geom)
     except ValueError as exc:  # size beyond the off-screen buffer
         raise RenderError(str(exc).strip().splitlines()[0]) from None
     except Exception as exc:  # ImportError, RuntimeError, mujoco.FatalError, OSError, AttributeError...

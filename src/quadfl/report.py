@@ -286,3 +286,110 @@ def write_report(rep, art: Artifacts, *, predictions: Mapping | None = None, vid
     except OSError as exc:
         raise ReportError(f"cannot write {str(art.report)!r}: {exc.strerror or exc}") from None
     return art.report
+
+
+# ---- command-line glue (called from quadfl.cli) ---------------------------------------------------
+
+
+def _render_module():
+    """quadfl.render, imported while the parser is built: that imports mujoco, so a broken MUJOCO_GL
+    backend is reported as one line (exit 2) before any command runs, not as a traceback."""
+    try:
+        from . import render
+    except QuadflError as exc:
+        print(f"quadfl: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return render
+
+
+def add_video_options(parser, *, video_required: bool = False, plot: bool = True) -> None:
+    """--video, --camera, --fps, --size (and --plot) on a ``quadfl`` sub-command."""
+    render = _render_module()
+    CAMERAS, DEFAULT_FPS, DEFAULT_SIZE = render.CAMERAS, render.DEFAULT_FPS, render.DEFAULT_SIZE
+
+    parser.add_argument("--video", metavar="OUT.mp4", required=video_required, help="render an H.264 MP4 of the run")
+    parser.add_argument("--camera", choices=CAMERAS, default="chase", help="chase (follows the vehicle, default) or wide (fixed, whole path)")
+    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"video frame rate (default {DEFAULT_FPS:g})")
+    parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}",
+                        help=f"video WIDTHxHEIGHT, even (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})")
+    if plot:
+        parser.add_argument("--plot", metavar="DIR", help="write the run's figures (PNG and SVG) into DIR")
+
+
+def prepare_outputs(args) -> None:
+    """Validate --video/--size/--fps/--plot and start a GL context, before any simulation.
+
+    Stores the parsed size on ``args.video_size``. Raises a one-line :class:`QuadflError`.
+    """
+    from .render import check_fps, check_gl, check_video_path, parse_size
+
+    args.video_size = parse_size(args.size)
+    check_fps(args.fps)
+    if getattr(args, "plot", None):
+        check_out_dir(args.plot, "--plot")
+    if getattr(args, "video", None):
+        check_video_path(args.video)
+        check_gl()
+
+
+def write_outputs(logs, args, labels: Sequence[str] | None = None) -> list[Path]:
+    """The video (one vehicle per log) and the figures (of the first log) that ``args`` asks for."""
+    from .plots import run_figures
+    from .render import render_video
+
+    if not isinstance(logs, (list, tuple)):
+        logs = [logs]
+    written: list[Path] = []
+    if getattr(args, "plot", None):
+        for i, log in enumerate(logs):
+            stem = str(log.metadata.get("scenario", "run")) + (f"-{i + 1}" if len(logs) > 1 else "")
+            for paths in run_figures(log, args.plot, stem).values():
+                written.extend(paths)
+    if getattr(args, "video", None):
+        result = render_video(list(logs), args.video, camera=args.camera, fps=args.fps, size=args.video_size,
+                              labels=labels, progress=sys.stderr.isatty())
+        written.append(result.path)
+    return written
+
+
+def render_command(args) -> int:
+    """``quadfl render LOG.npz [LOG2.npz ...] --video OUT.mp4``: replay saved logs (either engine)."""
+    from .log import load_log
+
+    prepare_outputs(args)
+    logs = [load_log(p) for p in args.logs]
+    for path in write_outputs(logs, args):
+        print(f"  wrote {path}")
+    return 0
+
+
+def add_reproduce_options(parser) -> None:
+    render = _render_module()
+    DEFAULT_FPS, DEFAULT_SIZE = render.DEFAULT_FPS, render.DEFAULT_SIZE
+
+    parser.add_argument("--out", metavar="DIR", default="videos", help="folder for the MP4s, figures/ and report.html (default videos/)")
+    parser.add_argument("--no-video", action="store_true", help="skip rendering (figures and report only)")
+    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"video frame rate (default {DEFAULT_FPS:g})")
+    parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", help="video WIDTHxHEIGHT, even")
+
+
+def prepare_reproduce(args) -> None:
+    """Before the simulations: the output folder is writable, the video options valid, GL starts."""
+    from .render import check_fps, check_gl, parse_size
+
+    check_out_dir(args.out)
+    args.video_size = parse_size(args.size)
+    check_fps(args.fps)
+    if not args.no_video:
+        check_gl()
+
+
+def write_reproduce(rep, args) -> Artifacts:
+    """Write the artefacts of ``quadfl reproduce`` and print where they are."""
+    t0 = time.perf_counter()
+    art = write_reproduction(rep, args.out, video=not args.no_video, fps=args.fps, size=args.video_size,
+                             progress=sys.stderr.isatty())
+    n_fig = len(art.figures)
+    print(f"report {art.report} ({n_fig} figures in {art.out_dir / 'figures'}, "
+          f"{len(art.videos)} videos in {art.out_dir}) written in {time.perf_counter() - t0:.1f} s")
+    return art
