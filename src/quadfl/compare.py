@@ -28,6 +28,7 @@ import numpy as np
 
 from .controllers import CheckedController, ControllerError, controller_label, resolve_controller
 from .errors import QuadflError
+from .gains import CG1
 from .log import ExitStatus, SimLog
 from .metrics import tilt_angle
 from .params import PAPER_PARAMS, QuadParams
@@ -179,6 +180,10 @@ def run_comparison(
         raise QuadflError("--controllers: give at least one controller")
     if not suite:
         raise QuadflError("--suite: give at least one trajectory")
+    # Build each controller once up front (with the paper's CG1; each run gets its scenario's
+    # gains): an error in any spec is reported before the scenarios are parsed and run.
+    for spec in controllers:
+        resolve_controller(spec, params, CG1, option="--controllers")
     scenarios = []
     for name in suite:
         sc = load_scenario(name).with_overrides(engine=engine)
@@ -186,9 +191,6 @@ def run_comparison(
             sc = sc.with_overrides(duration=max(1, round(duration / sc.dt)) * sc.dt)
         scenarios.append((name, sc))
     labels = _unique_labels(controllers)
-    # Build each controller once up front: every error in a spec is reported before any run.
-    for spec in controllers:
-        resolve_controller(spec, params, scenarios[0][1].gains, option="--controllers")
     comp = Comparison(trajectories=[n for n, _ in scenarios], controllers=labels, engine=engine)
     for name, sc in scenarios:
         comp.descriptions[name] = sc.description
@@ -350,8 +352,10 @@ def write_report(comp: Comparison, out_dir: str | Path, *, video: bool = False, 
             logs = [comp.logs[(traj, c)] for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1]
             labels = [c for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1]
             if logs:
-                render_video(logs, out / "videos" / f"{traj}.mp4", labels=labels, progress=progress)
+                # The fixed wide camera frames every vehicle's path (they separate when one fails).
+                result = render_video(logs, out / "videos" / f"{traj}.mp4", camera="wide", labels=labels, progress=progress)
                 videos[traj] = f"videos/{traj}.mp4"
+                paths[f"video {traj}"] = result.path
     paths["csv"] = write_csv(comp, out / "comparison.csv")
     md = out / "comparison.md"
     md.write_text(format_markdown(comp, plots, videos))

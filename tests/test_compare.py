@@ -1,0 +1,148 @@
+"""The comparison benchmark (issue 5): the trajectory suite, the figures of a run, determinism, the
+``quadfl compare`` command with a user controller, and its one-line errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_cli
+from quadfl.cli import main
+from quadfl.compare import DEFAULT_SUITE, LOST_TRACK_LIMIT, run_comparison, summarize_run, write_report
+from quadfl.log import LOG_ARRAYS, SimLog
+from quadfl.params import PAPER_PARAMS as P
+from quadfl.scenarios import builtin_names, load_scenario
+
+EXAMPLE = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePD"
+G = 9.81
+
+
+def _required_tilt_deg(name: str, n: int = 4001) -> np.ndarray:
+    """Flatness: the thrust axis of any exact tracker is along p_r'' + g k, so its tilt is the angle
+    of that vector from vertical."""
+    sc = load_scenario(name)
+    r = sc.reference.sample(np.linspace(0.0, sc.duration, n))
+    f = r.position[:, 2] + np.array([0.0, 0.0, G])
+    return np.degrees(np.arccos(f[:, 2] / np.linalg.norm(f, axis=1)))
+
+
+def test_suite_is_built_in_and_each_trajectory_does_its_job():
+    assert set(DEFAULT_SUITE) <= set(builtin_names())
+    assert {"sim1", "sim2-cg1"} <= set(DEFAULT_SUITE) and sum(n.startswith("suite-") for n in DEFAULT_SUITE) == 5
+    fast = _required_tilt_deg("suite-fast-circle")
+    assert fast.max() > 45.0  # atan(1.5) = 56.3 deg once omega has ramped up
+    assert abs(fast.max() - math.degrees(math.atan(1.5))) < 0.1
+    assert _required_tilt_deg("suite-loop").max() > 90.0  # passes theta = 90 deg: inverted at the top
+    assert _required_tilt_deg("suite-helix").max() < 5.0 and _required_tilt_deg("suite-figure8").max() < 20.0
+    step = load_scenario("suite-step").reference.sample(np.array([0.0, 10.0])).position
+    assert np.linalg.norm(step[1, 0] - step[0, 0]) > 5.0  # several metres
+    assert np.abs(step[:, 1:3]).max() < 0.1  # nearly at rest at both ends (0.5 % of the peak speed)
+
+
+def _hover_log(n: int, dt: float, force: float) -> SimLog:
+    arrays = {k: np.zeros((n, *shape)) for k, (shape, _) in LOG_ARRAYS.items()}
+    arrays["t"] = np.arange(n) * dt
+    arrays["rotor_forces"][:] = force
+    return SimLog(arrays=arrays, metadata={"dt": dt, "status": "completed"})
+
+
+def test_run_figures_on_a_synthetic_log():
+    """Effort of held hover forces: 4 (m g / 4)^2 over the n - 1 applied steps, exactly; settling
+    is the first sample after the last one outside the band."""
+    log = _hover_log(101, 0.01, P.hover_thrust / 4)
+    r = summarize_run("t", "c", log)
+    assert r.effort == pytest.approx(4 * (P.hover_thrust / 4) ** 2 * 1.0, rel=1e-12)
+    assert r.peak_force == P.hover_thrust / 4 and r.max_tilt == 0.0 and r.settling_time == 0.0
+    log.arrays["position"][:50, 0] = np.linspace(1.0, 0.5, 50)  # outside 2 % of 1 m until row 49
+    log.arrays["position"][50:, 0] = 0.01
+    r = summarize_run("t", "c", log)
+    assert r.settling_time == pytest.approx(0.50) and r.max_error == 1.0 and r.final_error == 0.01
+    log.arrays["position"][-1, 0] = 0.5  # leaves the band at the end: not settled
+    assert math.isnan(summarize_run("t", "c", log).settling_time)
+
+
+def test_loop_reports_the_paper_singularity_and_se3_flies_through():
+    comp = run_comparison(["paper", "se3"], ["suite-loop"], duration=2.0)
+    paper, se3 = comp.row("suite-loop", "paper"), comp.row("suite-loop", "se3")
+    assert paper.status == "singular" and "singular" in paper.failure and "cos(theta)" in paper.failure
+    assert paper.max_abs_theta > 85.0
+    assert se3.completed and se3.max_tilt > 90.0 and se3.max_error < 1.0
+    # Same initial state for both.
+    a, b = comp.logs[("suite-loop", "paper")], comp.logs[("suite-loop", "se3")]
+    for k in ("position", "velocity", "attitude", "attitude_rate"):
+        np.testing.assert_array_equal(a.arrays[k][0], b.arrays[k][0])
+
+
+def test_comparison_is_deterministic(tmp_path):
+    """Two runs give identical logs and byte-identical CSV, Markdown and PNG files."""
+    kw = dict(controllers=["paper", "small-angle", "se3", "pid"], suite=["suite-step"], duration=0.5)
+    first, second = run_comparison(**kw), run_comparison(**kw)
+    for key, log in first.logs.items():
+        for name, arr in log.arrays.items():
+            np.testing.assert_array_equal(arr, second.logs[key].arrays[name])
+    a = write_report(first, tmp_path / "a")
+    b = write_report(second, tmp_path / "b")
+    for kind in ("csv", "markdown"):
+        assert a[kind].read_bytes() == b[kind].read_bytes()
+    assert (tmp_path / "a/plots/suite-step.png").read_bytes() == (tmp_path / "b/plots/suite-step.png").read_bytes()
+
+
+def test_compare_cli_with_a_user_controller(tmp_path):
+    out = tmp_path / "cmp"
+    proc = run_cli("compare", "--controllers", "paper", "pid", EXAMPLE, "--suite", "suite-step,sim2-cg1",
+                   "--duration", "1", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    lines = (out / "comparison.csv").read_text().splitlines()
+    assert lines[0].startswith("trajectory,controller,status,end_time,rms_error,max_error,final_error,yaw_rms")
+    rows = [ln.split(",")[:3] for ln in lines[1:]]
+    assert rows == [[t, c, "completed"] for t in ("suite-step", "sim2-cg1") for c in ("paper", "pid", "ExamplePD")]
+    md = (out / "comparison.md").read_text()
+    assert "## suite-step (1 s)" in md and "| ExamplePD | completed |" in md and "![sim2-cg1](plots/sim2-cg1.png)" in md
+    for traj in ("suite-step", "sim2-cg1"):
+        assert (out / "plots" / f"{traj}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--controllers", "paper", "nope"], "unknown controller 'nope'"),
+        (["--controllers", "missing.py:X"], "--controllers: no such file 'missing.py'"),
+        (["--suite", "no-such-trajectory"], "no such file or built-in scenario"),
+    ],
+)
+def test_compare_bad_input_is_one_line(tmp_path, capsys, args, needle):
+    code = main(["compare", "--out", str(tmp_path / "o"), *args])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "o" / "comparison.csv").exists()
+
+
+def test_lost_track_is_a_failure_not_a_hang():
+    """A controller that commands nothing falls; it is stopped once |e_p| > LOST_TRACK_LIMIT."""
+    from quadfl.control_api import Command
+
+    class Off:
+        name = "off"
+
+        def __init__(self, params, gains):
+            pass
+
+        def reset(self):
+            pass
+
+        def step(self, t, state, ref, dt):
+            return Command(rotor_forces=np.zeros(4), thrust=0.0, torque=np.zeros(3))
+
+    import quadfl.controllers as registry
+
+    registry.REGISTRY["test-off"] = Off
+    try:
+        comp = run_comparison(["test-off"], ["suite-step"])
+    finally:
+        del registry.REGISTRY["test-off"]
+    r = comp.row("suite-step", "test-off")
+    assert r.status == "diverged" and "lost track" in r.failure and r.max_error > LOST_TRACK_LIMIT - 1
+    # free fall: 50 m takes sqrt(2 * 50 / g) = 3.2 s
+    assert 3.0 < r.end_time < 3.4
