@@ -171,10 +171,10 @@ def check_fps(fps: float, option: str = "--fps") -> float:
 def check_video_path(path: str | Path, option: str = "--video") -> Path:
     """An ``.mp4`` path whose folder exists or can be created, and is writable."""
     path = Path(path)
-    if path.suffix.lower() != ".mp4":
-        raise RenderError(f"{option}: expected a file name ending in .mp4, got {str(path)!r}")
     if path.is_dir():
         raise RenderError(f"{option}: {str(path)!r} is a directory")
+    if path.suffix.lower() != ".mp4":
+        raise RenderError(f"{option}: expected a file name ending in .mp4, got {str(path)!r}")
     parent = path.parent
     probe = parent
     while not probe.exists() and probe != probe.parent:

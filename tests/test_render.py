@@ -1,0 +1,249 @@
+"""Videos: an MP4 of a short run reads back with the promised frames, codec and content; bad input
+gives one-line errors. Short clips at small even sizes keep this file to a few seconds."""
+
+from __future__ import annotations
+
+import ctypes.util
+
+import imageio.v3 as iio
+import imageio_ffmpeg
+import numpy as np
+import pytest
+
+from conftest import assert_one_line_error, run_cli
+from quadfl.render import (
+    REFERENCE_RGBA,
+    LogReplay,
+    RenderError,
+    check_video_path,
+    parse_size,
+    render_video,
+)
+from quadfl.scenarios import load_scenario
+from quadfl.simulate import simulate
+
+FPS = 10
+DURATION = 1.5
+SIZE = (320, 240)
+
+
+def _masks(frame: np.ndarray) -> dict[str, np.ndarray]:
+    """Pixels of the drawn colours, with margins for H.264 and lighting."""
+    f = frame.astype(int)
+    r, g, b = f[..., 0], f[..., 1], f[..., 2]
+    return {
+        "reference": (r > 160) & (g < 90) & (b < 90),  # dashed red path, red marker
+        "thrust+": (g > 160) & (r < 140) & (b < 150),  # green arrows
+        "thrust-": (r > 160) & (b > 160) & (g < 120),  # magenta arrows
+        "trail1": (b > 170) & (r < 110) & (g > 70) & (g < 190),  # blue trail
+        "trail2": (r > 180) & (g > 150) & (b < 90),  # yellow trail
+    }
+
+
+@pytest.fixture(scope="module")
+def sim1_log():
+    return simulate(load_scenario("sim1").with_overrides(duration=DURATION), "mujoco")
+
+
+@pytest.fixture(scope="module")
+def clip(sim1_log, tmp_path_factory):
+    path = tmp_path_factory.mktemp("video") / "sim1.mp4"
+    result = render_video(sim1_log, path, camera="wide", fps=FPS, size=SIZE)
+    return path, result
+
+
+@pytest.fixture(scope="module")
+def frames(clip):
+    return iio.imread(clip[0], plugin="FFMPEG")
+
+
+def test_clip_reads_back_as_h264_yuv420p_with_duration_times_fps_frames(clip):
+    path, result = clip
+    n, seconds = imageio_ffmpeg.count_frames_and_secs(str(path))
+    assert n == round(DURATION * FPS) == result.frames
+    assert seconds == pytest.approx(DURATION, abs=0.5 / FPS)
+    gen = imageio_ffmpeg.read_frames(str(path))
+    meta = next(gen)
+    gen.close()
+    assert meta["codec"] == "h264"
+    assert meta["pix_fmt"].startswith("yuv420p")
+    assert tuple(meta["size"]) == SIZE
+    assert meta["fps"] == pytest.approx(FPS)
+    assert not path.with_name("sim1.part.mp4").exists()  # the temporary file was renamed
+
+
+def test_frames_decode_to_the_requested_size(frames):
+    assert frames.shape == (round(DURATION * FPS), SIZE[1], SIZE[0], 3)
+    assert frames.dtype == np.uint8
+
+
+def test_vehicle_region_moves_between_first_and_last_frame(frames):
+    # The vehicle carries the thrust arrows (green up, magenta down); in the fixed wide view their
+    # pixels move with it. Sim 1 flies about 1 m in the first 1.5 s.
+    def centroid(frame):
+        m = _masks(frame)
+        region = m["thrust+"] | m["thrust-"]
+        region[: SIZE[1] // 3] = False  # below the overlay
+        assert region.sum() > 20, "no vehicle (thrust arrow) pixels found"
+        return np.argwhere(region).mean(axis=0)
+
+    shift = np.linalg.norm(centroid(frames[0]) - centroid(frames[-1]))
+    assert shift > 15.0, shift
+
+
+def test_reference_path_and_trail_are_drawn(frames):
+    last = _masks(frames[-1])
+    below = slice(SIZE[1] // 3, None)
+    assert last["reference"][below].sum() > 15  # dashed red polyline and marker
+    assert last["trail1"][below].sum() > 30  # flown trail, blue
+    # the trail grows: at t = 0 there is none
+    assert _masks(frames[0])["trail1"][below].sum() < last["trail1"][below].sum() / 4
+
+
+HOVER_TOML = """
+name = "hover"
+duration = 0.2
+dt = 0.001
+gains = "CG1"
+engine = "mujoco"
+[initial]
+position = [0.0, 0.0, 1.0]
+velocity = [0.0, 0.0, 0.0]
+attitude = [0.0, 0.0, 0.0]
+attitude_rate = [0.0, 0.0, 0.0]
+[reference]
+x = "0"
+y = "0"
+z = "1"
+yaw = "0"
+"""
+
+
+def test_negative_rotor_force_has_its_own_colour(sim1_log, frames, tmp_path):
+    # Sim 1 starts with two rotors at about -520 N (the law asks for negative thrust): magenta arrows.
+    assert sim1_log.rotor_forces[0].min() < -100
+    assert _masks(frames[0])["thrust-"].sum() > 20
+    # Hover: four rotors at m g / 4 > 0, green arrows only.
+    path = tmp_path / "hover.toml"
+    path.write_text(HOVER_TOML)
+    hover = simulate(load_scenario(path), "mujoco")
+    assert np.all(hover.rotor_forces > 4.0)
+    with LogReplay([hover], 320, 240, "chase", overlay=False) as replay:
+        frame = replay.render(0.1, hover.position[100])
+    m = _masks(frame)
+    assert m["thrust+"].sum() > 20
+    assert m["thrust-"].sum() == 0
+
+
+def test_overlay_changes_and_the_scene_is_not_static(frames):
+    top = frames[:, : SIZE[1] // 6, : SIZE[0] // 2].astype(int)
+    assert np.abs(top[0] - top[-1]).mean() > 1.0  # the time and errors in the text changed
+    assert (top[0] > 200).all(axis=-1).sum() > 50  # white text present
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 2.0
+
+
+def test_two_vehicles_in_one_scene_with_their_own_trails():
+    sc1 = load_scenario("sim2-cg1").with_overrides(duration=1.0)
+    sc2 = load_scenario("sim2-cg2").with_overrides(duration=1.0)
+    logs = [simulate(sc1, "mujoco"), simulate(sc2, "mujoco")]
+    with LogReplay(logs, 320, 240, "chase", overlay=False) as replay:
+        times = replay.frame_times(FPS)
+        assert len(times) == FPS  # 1 s at 10 fps
+        frame = replay.render(float(times[-1]), replay.chase_lookat(times)[-1])
+        scn = replay.renderer.scene
+        vehicle_geoms = sum(1 for g in scn.geoms[: scn.ngeom] if g.objtype == 5 and g.objid in replay.vehicle_geoms)  # mjOBJ_GEOM
+    assert vehicle_geoms == 2 * len(replay.vehicle_geoms)
+    m = _masks(frame)
+    assert m["trail1"].sum() > 10 and m["trail2"].sum() > 10
+
+
+def test_frames_are_sampled_from_the_log_at_the_video_rate(sim1_log):
+    with LogReplay([sim1_log], 64, 64, "wide", overlay=False) as replay:
+        t = replay.frame_times(30.0)
+        assert len(t) == 45 and t[1] - t[0] == pytest.approx(1 / 30)
+        rows = replay.update_scene(float(t[7]))
+        assert sim1_log.t[rows[0]] == pytest.approx(t[7], abs=0.5e-3)  # the nearest logged sample
+        np.testing.assert_allclose(replay.datas[0].qpos[:3], sim1_log.position[rows[0]])
+
+
+def test_reference_colour_constant_is_red():
+    assert REFERENCE_RGBA[0] > 0.9 and max(REFERENCE_RGBA[1:3]) < 0.2
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [("321x240", "odd"), ("320x241", "odd"), ("100000x100000", "off-screen buffer"), ("0x0", "too small"),
+     ("abc", "WIDTHxHEIGHT"), ("320", "WIDTHxHEIGHT"), ("-320x240", "WIDTHxHEIGHT")],
+)
+def test_bad_sizes_are_rejected(text, match):
+    with pytest.raises(RenderError, match=match):
+        parse_size(text)
+
+
+def test_video_path_checks(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    with pytest.raises(RenderError, match="not a directory"):
+        check_video_path(blocker / "v.mp4")
+    with pytest.raises(RenderError, match=r"\.mp4"):
+        check_video_path(tmp_path / "v.avi")
+    with pytest.raises(RenderError, match="directory"):
+        check_video_path(tmp_path)
+    assert check_video_path(tmp_path / "new" / "v.mp4").name == "v.mp4"
+
+
+# ---- the CLI ---------------------------------------------------------------------------------------
+
+
+def test_cli_render_of_a_saved_analytic_log(tmp_path):
+    log = simulate(load_scenario("sim1").with_overrides(duration=0.5), "analytic")
+    saved = log.save(tmp_path / "a.npz")
+    out = tmp_path / "clips" / "a.mp4"
+    proc = run_cli("render", str(saved), "--video", str(out), "--size", "128x96", "--fps", "12", "--camera", "wide")
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert imageio_ffmpeg.count_frames_and_secs(str(out))[0] == 6
+
+
+@pytest.mark.parametrize(
+    "extra, needles",
+    [
+        (["--size", "321x240"], ["--size", "even"]),
+        (["--size", "99999x99999"], ["--size", "off-screen"]),
+        (["--fps", "0"], ["--fps"]),
+    ],
+)
+def test_cli_bad_video_options_are_one_line_errors(tmp_path, extra, needles):
+    # checked before the log is even read
+    proc = run_cli("render", str(tmp_path / "missing.npz"), "--video", str(tmp_path / "v.mp4"), *extra)
+    assert_one_line_error(proc, *needles)
+    assert not (tmp_path / "v.mp4").exists()
+
+
+def test_cli_unwritable_video_path_is_a_one_line_error(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    proc = run_cli("run", "sim1", "--duration", "0.1", "--video", str(blocker / "v.mp4"))
+    assert_one_line_error(proc, "--video", "not a directory")
+
+
+def test_cli_render_rejects_a_file_that_is_not_a_log(tmp_path):
+    bogus = tmp_path / "not-a-log.npz"
+    bogus.write_text("hello")
+    proc = run_cli("render", str(bogus), "--video", str(tmp_path / "v.mp4"))
+    assert_one_line_error(proc, "not a quadfl log")
+    other = tmp_path / "other.npz"
+    np.savez(other, t=np.zeros(3))
+    assert_one_line_error(run_cli("render", str(other), "--video", str(tmp_path / "v.mp4")), "not a quadfl log")
+
+
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed: that backend would work")
+def test_cli_without_a_working_gl_backend_names_the_fix(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, MUJOCO_GL="osmesa")
+    proc = subprocess.run([sys.executable, "-m", "quadfl.cli", "render", "x.npz", "--video", str(tmp_path / "v.mp4")],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert_one_line_error(proc, "MUJOCO_GL", "egl")
