@@ -184,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     lst = sub.add_parser("scenarios", help="list the built-in scenarios")
     lst.set_defaults(func=cmd_scenarios)
+
+    from .sweep_cli import add_sweep_command  # issue 4: quadfl sweep
+
+    add_sweep_command(sub)
     return parser
 
 
