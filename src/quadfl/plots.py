@@ -15,6 +15,7 @@ forces near t = 0 of Sim 1) survive; SVGs stay small.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -282,6 +283,14 @@ class LinearPrediction:
         return float(np.nanmax(d)) if d.size else float("nan")
 
 
+@functools.lru_cache(maxsize=32)
+def _trajectory(expressions: tuple[str, str, str, str]):
+    """The reference of a log from its expression strings (sympy differentiation is slow: cached)."""
+    from .reference import Trajectory
+
+    return Trajectory.from_strings(*expressions)
+
+
 def linear_prediction(log: SimLog) -> LinearPrediction:
     """The linear error dynamics the design promises, from the log's own initial state and gains.
 
@@ -293,14 +302,13 @@ def linear_prediction(log: SimLog) -> LinearPrediction:
     from .controller import feedback_linearization_law
     from .gains import Gains, error_system
     from .params import QuadParams
-    from .reference import Trajectory
     from .state import QuadState
 
     md = log.metadata
     try:
         g = md["gains"]
         gains = Gains(k_psi=tuple(g["k_psi"]), K=np.array(g["K"], dtype=float), name=str(g.get("name", "custom")))
-        ref = Trajectory.from_strings(**{k: md["reference"][k] for k in ("x", "y", "z", "yaw")})
+        ref = _trajectory(tuple(str(md["reference"][k]) for k in ("x", "y", "z", "yaw")))
         params = QuadParams(**md["params"])
     except (KeyError, TypeError, ValueError, QuadflError) as exc:
         raise PlotError(f"log of {md.get('scenario', '?')!r} lacks the gains, reference or parameters for eq. (15) ({exc})") from None

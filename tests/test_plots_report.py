@@ -1,0 +1,154 @@
+"""Figures (Figs. 4-8, engine gap, linear prediction) and the reproduction report.
+
+One shortened reproduction (5 % of every horizon) feeds all tests; its videos are tiny.
+"""
+
+from __future__ import annotations
+
+import html
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import imageio.v3 as iio
+import imageio_ffmpeg
+import numpy as np
+import pytest
+
+from conftest import assert_one_line_error, run_cli
+from quadfl.log import SimLog
+from quadfl.plots import PAPER_FIGURES, _decimate, linear_prediction
+from quadfl.report import Artifacts, write_report, write_reproduction
+from quadfl.reproduce import reproduce
+from quadfl.scenarios import load_scenario
+from quadfl.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def rep():
+    return reproduce(engine="mujoco", cross_check="analytic", duration_scale=0.05)
+
+
+@pytest.fixture(scope="module")
+def artifacts(rep, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    return write_reproduction(rep, out, video=True, fps=8, size=(128, 96))
+
+
+def test_every_paper_figure_is_written_as_png_and_svg(artifacts):
+    for key in PAPER_FIGURES:
+        paths = artifacts.figures[key]
+        assert {p.suffix for p in paths} == {".png", ".svg"}
+        for p in paths:
+            assert p.is_file() and p.stat().st_size > 10_000, p
+        png = next(p for p in paths if p.suffix == ".png")
+        img = iio.imread(png)
+        assert img.ndim == 3 and min(img.shape[:2]) > 300
+        assert img[..., :3].std() > 10  # not a blank canvas
+        svg = next(p for p in paths if p.suffix == ".svg")
+        assert ET.parse(svg).getroot().tag.endswith("svg")
+
+
+def test_beyond_the_paper_figures_are_written(artifacts, rep):
+    assert artifacts.figures["engine-gap"][0].stat().st_size > 10_000
+    for name in rep.logs:
+        assert artifacts.figures[f"linear-{name}"][0].stat().st_size > 10_000
+
+
+def test_report_references_files_that_exist(artifacts):
+    text = artifacts.report.read_text()
+    refs = re.findall(r'(?:src|href)="([^"]+)"', text)
+    local = [html.unescape(r) for r in refs if not r.startswith("data:")]
+    assert local, "the report links nothing"
+    for ref in local:
+        assert not Path(ref).is_absolute()
+        assert (artifacts.report.parent / ref).is_file(), ref
+    # every video is a <video> tag, every paper figure is embedded
+    for spec, result in artifacts.videos:
+        assert f'<video controls preload="metadata" width="128" src="{spec.name}"' in text
+        assert imageio_ffmpeg.count_frames_and_secs(str(result.path))[0] == result.frames
+    assert text.count("data:image/png;base64,") >= len(PAPER_FIGURES) + 1
+
+
+def test_report_puts_each_claim_beside_its_figure_and_states_the_setup(artifacts, rep):
+    import mujoco
+
+    text = artifacts.report.read_text()
+    for claim in rep.claims:
+        assert html.escape(claim.paper) in text
+        assert html.escape(claim.measured) in text
+    # a claim about Fig. 6 sits in the section whose figure is Fig. 6
+    section = text.split("<h3>Sim 1, Fig. 6</h3>")[1].split("<h3>")[0]
+    assert "fig6-sim1-thrusts.png" in section and "peak |f_1..4|" in section
+    section7 = text.split("<h3>Sim 2, Fig. 7</h3>")[1].split("<h3>")[0]
+    assert "fig7-sim2-tracking.png" in section7 and "sim2-cg1-vs-cg2.mp4" in section7
+    assert mujoco.__version__ in text
+    assert "<td>0.001</td>" in text  # dt
+    assert "held" in text and "mujoco" in text  # control mode and engine
+    held = sum(c.holds for c in rep.claims)
+    assert f"{held} of {len(rep.claims)} paper claims hold" in text
+
+
+def test_report_without_videos(rep, artifacts, tmp_path):
+    art = Artifacts(out_dir=tmp_path, report=tmp_path / "report.html", figures=artifacts.figures)
+    text = write_report(rep, art, video_requested=False).read_text()
+    assert "<video" not in text and "--no-video" in text
+    for ref in re.findall(r'href="([^"]+)"', text):  # links to the figures elsewhere still resolve
+        assert (tmp_path / html.unescape(ref)).is_file(), ref
+
+
+def test_linear_prediction_initial_error_state_from_the_model(rep):
+    # Sim 1: p(0) = (0, -1, 0) at hover (p'' = 0, p''' = 0), p_r = (cos t, sin t, sqrt(t + 0.1)).
+    pred = linear_prediction(rep.logs["sim1"])
+    z0 = np.sqrt(0.1)
+    np.testing.assert_allclose(pred.e0[0], [-1.0, -1.0, -z0], atol=1e-12)  # e_p
+    np.testing.assert_allclose(pred.e0[1], [0.0, -1.0, -0.5 / z0], atol=1e-12)  # -p_r'
+    np.testing.assert_allclose(pred.e0[2], [1.0, 0.0, 0.25 * 0.1**-1.5], atol=1e-9)  # -p_r''
+    np.testing.assert_allclose(pred.e0[3], [0.0, 1.0, -0.375 * 0.1**-2.5], atol=1e-7)  # -p_r'''
+    np.testing.assert_allclose(pred.position_predicted[0], pred.e0[0], atol=1e-12)
+
+
+def test_linear_prediction_matches_the_continuous_closed_loop_and_catches_wrong_gains():
+    log = simulate(load_scenario("sim2-cg1").with_overrides(duration=3.0), "analytic")
+    assert log.metadata["control"] == "continuous"
+    pred = linear_prediction(log)
+    # exact linearization: only the RK4 error of the 1 ms step remains (errors of metres here)
+    assert pred.max_position_deviation < 1e-5
+    assert pred.max_yaw_deviation < 1e-6
+    assert np.abs(pred.position_measured).max() > 1.0
+    # the same log described with CG2's gains does not match: the check has teeth
+    md = dict(log.metadata)
+    from quadfl.gains import CG2
+
+    md["gains"] = CG2.as_dict()
+    wrong = linear_prediction(SimLog(arrays=log.arrays, metadata=md))
+    assert wrong.max_position_deviation > 0.1
+
+
+def test_decimation_keeps_peaks():
+    t = np.linspace(0, 20, 20001)
+    y = np.sin(t)
+    y[12345] = 500.0
+    y[777] = -400.0
+    idx = _decimate(t, y, n=1000)
+    assert len(idx) < 1100
+    assert 12345 in idx and 777 in idx and idx[0] == 0 and idx[-1] == len(t) - 1
+
+
+def test_cli_run_writes_plots_and_video(tmp_path):
+    proc = run_cli("run", "sim1", "--duration", "0.5", "--plot", str(tmp_path / "figs"),
+                   "--video", str(tmp_path / "v" / "run.mp4"), "--size", "128x96", "--fps", "10", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    for kind in ("tracking", "path3d", "thrusts", "linear-prediction"):
+        assert f"paper-sim1-{kind}.png" in names and f"paper-sim1-{kind}.svg" in names
+    assert imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "v" / "run.mp4"))[0] == 5
+    assert "run.mp4" in proc.stdout
+
+
+def test_cli_reproduce_rejects_an_unwritable_out_before_simulating(tmp_path):
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    proc = run_cli("reproduce", "--out", str(blocker), "--no-video")
+    assert_one_line_error(proc, "--out", "not a directory")
+    assert "paper claims" not in proc.stdout
