@@ -59,6 +59,7 @@ def test_run_figures_on_a_synthetic_log():
     log.arrays["position"][50:, 0] = 0.01
     r = summarize_run("t", "c", log)
     assert r.settling_time == pytest.approx(0.50) and r.max_error == 1.0 and r.final_error == 0.01
+    assert r.late_rms_error == pytest.approx(0.01, rel=1e-12)  # rows with t >= 0.5 s
     log.arrays["position"][-1, 0] = 0.5  # leaves the band at the end: not settled
     assert math.isnan(summarize_run("t", "c", log).settling_time)
 
@@ -95,7 +96,7 @@ def test_compare_cli_with_a_user_controller(tmp_path):
                    "--duration", "1", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     lines = (out / "comparison.csv").read_text().splitlines()
-    assert lines[0].startswith("trajectory,controller,status,end_time,rms_error,max_error,final_error,yaw_rms")
+    assert lines[0].startswith("trajectory,controller,status,end_time,rms_error,max_error,final_error,late_rms_error,yaw_rms")
     rows = [ln.split(",")[:3] for ln in lines[1:]]
     assert rows == [[t, c, "completed"] for t in ("suite-step", "sim2-cg1") for c in ("paper", "pid", "ExamplePD")]
     md = (out / "comparison.md").read_text()

@@ -62,7 +62,9 @@ YAW_UNDEFINED_THETA = 89.0
 class RunSummary:
     """Figures of one run. Lengths in m, angles in deg, forces in N, times in s; NaN where undefined.
 
-    rms/max/final_error: |p - p_r| over the flown part. yaw_rms/yaw_final: psi - psi_r wrapped to
+    rms/max/final_error: |p - p_r| over the flown part. late_rms_error: RMS of |p - p_r| over the
+    second half of the horizon (the tracking error once the start-up transient is over; NaN for a
+    run that stopped early). yaw_rms/yaw_final: psi - psi_r wrapped to
     [-180, 180) deg. settling_time: the last time |e_p| is outside the settling band (0 if never;
     NaN if still outside at the end). peak_force: max |f_i|. effort: int sum f_i^2 dt [N^2 s] (the
     held commands). max_tilt: max angle between body and world z. failure: "" or the reason. max_abs_theta: max
@@ -76,6 +78,7 @@ class RunSummary:
     rms_error: float
     max_error: float
     final_error: float
+    late_rms_error: float
     yaw_rms: float
     yaw_final: float
     settling_time: float
@@ -98,7 +101,8 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
     """The figures of :class:`RunSummary` from a log (None: the run could not start)."""
     nan = float("nan")
     if log is None or log.n == 0:
-        return RunSummary(trajectory, controller, "error", nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, failure or "no samples")
+        return RunSummary(trajectory, controller, "error", nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
+                          failure or "no samples")
     t = log.t
     err = np.linalg.norm(log.position_error, axis=1)
     yaw = (log.yaw_error + math.pi) % (2 * math.pi) - math.pi
@@ -114,6 +118,8 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
     dt = float(log.metadata.get("dt", t[1] - t[0] if len(t) > 1 else 0.0))
     # Row k is held over [t_k, t_k + dt); the last row of a completed run is never applied.
     applied = forces[:-1] if len(forces) > 1 else forces[:0]
+    late = t >= 0.5 * float(log.metadata.get("duration", t[-1]))
+    late_rms = float(np.sqrt(np.mean(err[late] ** 2))) if log.status is ExitStatus.COMPLETED and late.any() else nan
     if failure == "" and log.status is not ExitStatus.COMPLETED:
         failure = _short_reason(log.message) or log.status.value
     return RunSummary(
@@ -124,6 +130,7 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
         rms_error=float(np.sqrt(np.mean(err**2))),
         max_error=float(err.max()),
         final_error=float(err[-1]),
+        late_rms_error=late_rms,
         yaw_rms=float(np.degrees(np.sqrt(np.mean(yaw**2)))),
         yaw_final=float(np.degrees(yaw[-1])),
         settling_time=settle,
@@ -219,6 +226,7 @@ _COLUMNS = [
     ("rms_error", "RMS ‖e_p‖ [m]", "{:.3g}"),
     ("max_error", "max ‖e_p‖ [m]", "{:.3g}"),
     ("final_error", "final ‖e_p‖ [m]", "{:.2e}"),
+    ("late_rms_error", "RMS ‖e_p‖ 2nd half [m]", "{:.2e}"),
     ("yaw_rms", "RMS yaw err [deg]", "{:.2g}"),
     ("yaw_final", "final yaw err [deg]", "{:.2g}"),
     ("settling_time", "settling [s]", "{:.2f}"),
@@ -260,15 +268,19 @@ def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, video
         f"Settling: last time ‖e_p‖ > max({SETTLE_FRACTION:.0%} of ‖e_p(0)‖, {SETTLE_FLOOR * 100:g} cm); – = not settled. "
         "Yaw error is psi - psi_r in the XYZ Euler angles, wrapped; n/a where |theta| came within "
         f"{90 - YAW_UNDEFINED_THETA:g} deg of 90 deg (there the Euler angles jump and psi is not defined). "
-        "Peak rotor force: max over rotors and time of the magnitude of f_i. Best completed RMS in bold.",
+        "Peak rotor force: max over rotors and time of the magnitude of f_i. "
+        "RMS over the whole run is dominated by the start-up transient; the 2nd-half RMS is the tracking "
+        "error after it. Best completed value of each RMS column in bold.",
         "",
     ]
     head = "| controller | status | " + " | ".join(c[1] for c in _COLUMNS) + " |"
     sep = "|" + "---|" * (len(_COLUMNS) + 2)
     for traj in comp.trajectories:
         rows = [r for r in comp.rows if r.trajectory == traj]
-        done = [r.rms_error for r in rows if r.completed and np.isfinite(r.rms_error)]
-        best = min(done) if done else None
+        best = {}
+        for key in ("rms_error", "late_rms_error"):
+            done = [getattr(r, key) for r in rows if r.completed and np.isfinite(getattr(r, key))]
+            best[key] = min(done) if done else None
         lines += [f"## {traj} ({comp.durations.get(traj, float('nan')):g} s)", "", comp.descriptions.get(traj, ""), "", head, sep]
         for r in rows:
             cells = []
@@ -277,7 +289,7 @@ def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, video
                 text = _fmt(getattr(r, key), spec)
                 if yaw_na and key.startswith("yaw"):
                     text = "n/a"
-                if key == "rms_error" and best is not None and r.completed and getattr(r, key) == best:
+                if best.get(key) is not None and r.completed and getattr(r, key) == best[key]:
                     text = f"**{text}**"
                 cells.append(text + ("†" if not r.completed and text not in ("–", "n/a") else ""))
             status = r.status
