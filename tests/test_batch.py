@@ -243,3 +243,16 @@ def test_bad_realism_tables_name_the_key(table, needle):
     with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace("[", r"\[")) as exc:
         parse_scenario(text)
     assert "\n" not in str(exc.value)
+
+
+def test_thread_groups_change_nothing():
+    """nthread=2 with groups (each thread its own Batch and share of the law) = one Batch on 2 threads."""
+    sc = SIM1.with_overrides(duration=0.05)
+    ov = {"initial.position.x": np.linspace(-0.3, 0.3, 5), "initial.attitude.theta": np.array([0, 0, 1.5707, 0, 0.0])}
+    a = simulate_batch(sc, overrides=ov, nthread=2, group=True)
+    b = simulate_batch(sc, overrides=ov, nthread=2, group=False)
+    assert list(a.status) == list(b.status) and a.messages == b.messages
+    for name in a.arrays:
+        np.testing.assert_array_equal(a.arrays[name], b.arrays[name], err_msg=name)
+    for name in a.metrics:
+        np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)

@@ -19,6 +19,7 @@ while the others run on. Per-simulation values are given as ``overrides``: a dic
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field, replace
 from typing import Callable, Literal
 
@@ -64,6 +65,8 @@ PARAMETERS: dict[str, str] = {
 """Names of per-simulation values a batch (and a sweep) can set."""
 
 DIVERGENCE_LIMIT = 1e6  # as quadfl.simulate.DIVERGENCE_LIMIT
+GROUP_MIN = 64
+"""Fewest simulations per thread for which the threads run separate Batches (see :func:`_groups`)."""
 
 
 def _check_overrides(overrides: dict, n: int) -> dict[str, np.ndarray]:
@@ -207,6 +210,14 @@ def _per_sim(scenario: Scenario, ov: dict[str, np.ndarray], n: int, params: Quad
     return out
 
 
+def _colmax(f: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(f[:, 0], f[:, 1]), np.maximum(f[:, 2], f[:, 3]))
+
+
+def _colmin(f: np.ndarray) -> np.ndarray:
+    return np.minimum(np.minimum(f[:, 0], f[:, 1]), np.minimum(f[:, 2], f[:, 3]))
+
+
 def _readout(qpos: np.ndarray, qvel: np.ndarray, yaw_prev: np.ndarray) -> tuple[QuadState, np.ndarray]:
     """MujocoPlant.measure on (N, 7) qpos and (N, 6) qvel: the same formulas on arrays."""
     w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
@@ -268,6 +279,7 @@ def simulate_batch(
     band: float = 0.1,
     envelope_points: int = 201,
     progress: Callable[[int], None] | None = None,
+    group: bool | None = None,
 ) -> BatchResult:
     """Run N simulations of ``scenario`` on MuJoCo, closed loop with the paper's law.
 
@@ -277,7 +289,9 @@ def simulate_batch(
     n : number of simulations (default: the overrides' length, else 1).
     overrides : name (one of :data:`PARAMETERS`) -> (N,) per-simulation values.
     params : the controller's nominal model (the plant's default as well).
-    nthread : Batch threads (0: all CPUs).
+    nthread : threads (0: all CPUs). With ``group`` (default: when every thread gets at least
+        :data:`GROUP_MIN` simulations) each thread runs its own share on its own Batch, law included,
+        so that numpy and physics overlap; otherwise one Batch steps on ``nthread`` threads.
     record : "full" keeps (N, n_steps + 1, ...) logs (memory!); "metrics" keeps only the figures.
     band : convergence band on the final position error [m].
     envelope_points : about how many samples of the error norm to keep per simulation.
@@ -292,12 +306,100 @@ def simulate_batch(
     n = n if n is not None else (len(next(iter(ov.values()))) if ov else 1)
     inputs = _per_sim(scenario, ov, n, params)
     dt = scenario.dt
+    control_dt = scenario.realism.control_every(dt) * dt
+    groups = _groups(n, nthread, group)
+    args = (scenario, params, record, envelope_points)
+    if len(groups) == 1:
+        parts = [_run_group(*args, inputs, n, nthread if nthread > 0 else 0, progress)]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(len(groups)) as pool:
+            futures = [pool.submit(_run_group, *args, _slice(inputs, g), g.stop - g.start, 1, progress if j == 0 else None)
+                       for j, g in enumerate(groups)]
+            parts = [f.result() for f in futures]
+    merged = {k: (np.concatenate([pt[k] for pt in parts]) if k not in ("messages", "arrays", "env_t", "acc") else None)
+              for k in parts[0]}
+    status, rows, acc, envelope = merged["status"], merged["rows"], {}, merged["envelope"]
+    messages = sum((pt["messages"] for pt in parts), [])
+    for key in parts[0]["acc"]:
+        acc[key] = np.concatenate([pt["acc"][key] for pt in parts])
+    arrays = {}
+    if record == "full":
+        arrays = {k: np.concatenate([pt["arrays"][k] for pt in parts]) for k in parts[0]["arrays"]}
+    env_t = parts[0]["env_t"]
+    a = acc
+    count = np.maximum(rows, 1)
+    completed = status == ExitStatus.COMPLETED.value
+    metrics = {
+        "final_time": a["final_t"],
+        "final_position_error": a["final_err"],
+        "rms_position_error": np.where(rows > 0, np.sqrt(a["sumsq"] / count), np.nan),
+        "max_position_error": np.where(rows > 0, a["max_err"], np.nan),
+        "final_yaw_error": a["final_yaw"],
+        "peak_rotor_force": np.where(rows > 0, np.maximum(a["fmax"], -a["fmin"]), np.nan),  # max |f_cmd|
+        "min_rotor_force": np.where(rows > 0, a["fmin"], np.nan),
+        "peak_applied_force": np.where(rows > 0, a["amax"], np.nan),
+        "min_applied_force": np.where(rows > 0, a["amin"], np.nan),
+        "time_in_saturation": a["sat"] * dt,
+        "max_tilt": np.where(rows > 0, np.arccos(np.clip(a["mincos"], -1.0, 1.0)), np.nan),
+        "converged": completed & (a["final_err"] < band),
+    }
+    metadata = {
+        "scenario": scenario.name,
+        "engine": "mujoco",
+        "control": "held",
+        "dt": dt,
+        "control_dt": control_dt,
+        "duration": scenario.duration,
+        "controller": FeedbackLinearizationController.name,
+        "gains": scenario.gains.as_dict(),
+        "params": {k: getattr(params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length")},
+        "realism": scenario.realism.as_dict(),
+        "overrides": sorted(ov),
+        "band": band,
+        "nsim": n,
+        "nthread": nthread,
+        "mujoco_version": mujoco.__version__,
+    }
+    return BatchResult(scenario=scenario, status=status.astype(str), messages=messages, rows=rows, arrays=arrays,
+                       metrics=metrics, envelope_t=env_t, envelope=envelope, metadata=metadata)
+
+
+def _groups(n: int, nthread: int, group: bool | None) -> list[slice]:
+    """Split the simulations over threads: each thread runs its own Batch (nthread=1) and its own
+    share of the control law, so that one thread's numpy work overlaps the other's physics."""
+    k = nthread if nthread > 0 else (os.cpu_count() or 1)
+    if group is None:
+        group = k > 1 and n >= GROUP_MIN * k
+    if not group or k <= 1:
+        return [slice(0, n)]
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def _slice(inputs: dict, g: slice) -> dict:
+    def cut(v):
+        if isinstance(v, dict):
+            return {k: cut(x) for k, x in v.items()}
+        if isinstance(v, tuple):
+            return tuple(cut(x) for x in v)
+        if v is None:
+            return None
+        return v[g]
+
+    return {k: cut(v) for k, v in inputs.items()}
+
+
+def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int,
+               nthread: int, progress) -> dict:
+    """The closed loop of ``n`` simulations on one Batch; see :func:`simulate_batch`."""
+    dt = scenario.dt
     steps = scenario.n_steps
     every = scenario.realism.control_every(dt)
     control_dt = every * dt
     t_grid = np.arange(steps + 1) * dt
     ref = scenario.reference.sample(t_grid)
-
     controller = FeedbackLinearizationController(scenario.gains, params, batch_shape=(n,))
     b = _build_batch(scenario, inputs, n, nthread, params.hover_thrust / 4.0)
     qpos, qvel, ctrl = b.qpos, b.qvel, b.ctrl
@@ -340,6 +442,7 @@ def simulate_batch(
     report = max(1, steps // 100)
 
     out = None
+    alive_all = True
     with np.errstate(all="ignore"):  # frozen (failed) simulations may carry non-finite values
         for k in range(steps + 1):
             t = t_grid[k]
@@ -356,11 +459,13 @@ def simulate_batch(
                         messages[i] = describe_singularity(t, _state_row(measured, i), controller.thrust[i])
                     rows[newly] = k
                     alive &= ~newly
+                    alive_all = bool(alive.all())
                 controller.advance(control_dt, out.thrust_accel)
             forces = out.rotor_forces
             if lo is not None:
                 clipped = np.clip(forces, lo, hi)
-                saturated = np.any(clipped != forces, axis=1)
+                ne = clipped != forces
+                saturated = (ne[:, 0] | ne[:, 1]) | (ne[:, 2] | ne[:, 3])
                 forces = clipped
             else:
                 saturated = None
@@ -370,22 +475,26 @@ def simulate_batch(
             applied = act.copy() if act is not None else forces
 
             # --- record row k of the simulations alive at k
+            # (Row reductions over the short trailing axis, x.max(axis=1), cost 10x a column-wise
+            # np.maximum in numpy: the metrics use the latter.)
+            w = True if alive_all else alive
             err_v = state.position - ref.position[k, 0]
-            err = np.sqrt(err_v[:, 0] ** 2 + err_v[:, 1] ** 2 + err_v[:, 2] ** 2)
+            e0, e1, e2 = err_v[:, 0], err_v[:, 1], err_v[:, 2]
+            err = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
             a = acc
-            np.add(a["sumsq"], err * err, out=a["sumsq"], where=alive)
-            np.maximum(a["max_err"], err, out=a["max_err"], where=alive)
-            np.copyto(a["final_err"], err, where=alive)
-            np.copyto(a["final_yaw"], state.attitude[:, 2] - ref.yaw[k, 0], where=alive)
-            np.copyto(a["final_t"], t, where=alive)
+            np.add(a["sumsq"], err * err, out=a["sumsq"], where=w)
+            np.maximum(a["max_err"], err, out=a["max_err"], where=w)
+            np.copyto(a["final_err"], err, where=w)
+            np.copyto(a["final_yaw"], state.attitude[:, 2] - ref.yaw[k, 0], where=w)
+            np.copyto(a["final_t"], t, where=w)
             f_cmd = out.rotor_forces
-            np.maximum(a["fmax"], np.abs(f_cmd).max(axis=1), out=a["fmax"], where=alive)
-            np.minimum(a["fmin"], f_cmd.min(axis=1), out=a["fmin"], where=alive)
-            np.maximum(a["amax"], applied.max(axis=1), out=a["amax"], where=alive)
-            np.minimum(a["amin"], applied.min(axis=1), out=a["amin"], where=alive)
+            np.maximum(a["fmax"], _colmax(f_cmd), out=a["fmax"], where=w)
+            np.minimum(a["fmin"], _colmin(f_cmd), out=a["fmin"], where=w)
+            np.maximum(a["amax"], _colmax(applied), out=a["amax"], where=w)
+            np.minimum(a["amin"], _colmin(applied), out=a["amin"], where=w)
             if saturated is not None and k < steps:
                 a["sat"] += saturated & alive
-            np.minimum(a["mincos"], np.cos(state.attitude[:, 0]) * np.cos(state.attitude[:, 1]), out=a["mincos"], where=alive)
+            np.minimum(a["mincos"], np.cos(state.attitude[:, 0]) * np.cos(state.attitude[:, 1]), out=a["mincos"], where=w)
             if k % env_every == 0:
                 envelope[:, k // env_every] = np.where(alive, err, np.nan)
             if full:
@@ -407,7 +516,7 @@ def simulate_batch(
                 break
 
             # --- step the simulations still alive
-            if alive.all():
+            if alive_all:
                 ctrl[:] = forces
                 b.step()
             else:
@@ -415,9 +524,13 @@ def simulate_batch(
                 ids = np.flatnonzero(alive)
                 if len(ids):
                     b.step(ids=ids)
-            ok = (np.abs(qvel).max(axis=1) <= DIVERGENCE_LIMIT) & (np.abs(qpos).max(axis=1) <= DIVERGENCE_LIMIT)
-            newly = alive & ~ok
-            if newly.any():
+            # NaN fails <=: one whole-array test per step; per simulation only when it fails.
+            if alive_all and np.abs(qvel).max() <= DIVERGENCE_LIMIT and np.abs(qpos).max() <= DIVERGENCE_LIMIT:
+                newly = None
+            else:
+                ok = (np.abs(qvel).max(axis=1) <= DIVERGENCE_LIMIT) & (np.abs(qpos).max(axis=1) <= DIVERGENCE_LIMIT)
+                newly = alive & ~ok
+            if newly is not None and newly.any():
                 msg = (f"diverged at t = {t_grid[k + 1]:.4f} s: state left the finite range "
                        f"(|x| > {DIVERGENCE_LIMIT:g} or non-finite)")
                 for i in np.flatnonzero(newly):
@@ -425,6 +538,7 @@ def simulate_batch(
                     messages[i] = msg
                 rows[newly] = k + 1
                 alive &= ~newly
+            alive_all = bool(alive.all())
             if progress is not None and (k + 1) % report == 0:
                 progress(k + 1)
             if not alive.any():
@@ -435,42 +549,8 @@ def simulate_batch(
             for name, arr in arrays.items():
                 arr[i, rows[i]:] = False if arr.dtype == bool else np.nan
 
-    a = acc
-    count = np.maximum(rows, 1)
-    completed = status == ExitStatus.COMPLETED.value
-    metrics = {
-        "final_time": a["final_t"],
-        "final_position_error": a["final_err"],
-        "rms_position_error": np.where(rows > 0, np.sqrt(a["sumsq"] / count), np.nan),
-        "max_position_error": np.where(rows > 0, a["max_err"], np.nan),
-        "final_yaw_error": a["final_yaw"],
-        "peak_rotor_force": np.where(rows > 0, a["fmax"], np.nan),
-        "min_rotor_force": np.where(rows > 0, a["fmin"], np.nan),
-        "peak_applied_force": np.where(rows > 0, a["amax"], np.nan),
-        "min_applied_force": np.where(rows > 0, a["amin"], np.nan),
-        "time_in_saturation": a["sat"] * dt,
-        "max_tilt": np.where(rows > 0, np.arccos(np.clip(a["mincos"], -1.0, 1.0)), np.nan),
-        "converged": completed & (a["final_err"] < band),
-    }
-    metadata = {
-        "scenario": scenario.name,
-        "engine": "mujoco",
-        "control": "held",
-        "dt": dt,
-        "control_dt": control_dt,
-        "duration": scenario.duration,
-        "controller": controller.name,
-        "gains": scenario.gains.as_dict(),
-        "params": {k: getattr(params, k) for k in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length")},
-        "realism": scenario.realism.as_dict(),
-        "overrides": sorted(ov),
-        "band": band,
-        "nsim": n,
-        "nthread": nthread,
-        "mujoco_version": mujoco.__version__,
-    }
-    return BatchResult(scenario=scenario, status=status.astype(str), messages=messages, rows=rows, arrays=arrays,
-                       metrics=metrics, envelope_t=t_grid[env_rows], envelope=envelope, metadata=metadata)
+    return {"status": status, "messages": messages, "rows": rows, "acc": acc, "envelope": envelope,
+            "env_t": t_grid[env_rows], "arrays": arrays}
 
 
 def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int) -> float:
