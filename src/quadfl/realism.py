@@ -19,7 +19,7 @@ simulation equals its single run bit for bit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -59,7 +59,6 @@ class Realism:
     gust_time: float = 1.0
     drag: float = 0.0
     seed: int = 0
-    table: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def has_noise(self) -> bool:
@@ -191,7 +190,10 @@ def run_held_realism(engine: str, controller, scenario, t_grid, ref, recorder, p
     dt = scenario.dt
     every = r.control_every(dt)
     control_dt = every * dt
-    rotor0 = np.full(4, controller.params.hover_thrust / 4.0)
+    # Rotors start at the controller's hover split (the paper's law starts at u = m g); a lagged rotor
+    # holds that force at t = 0. Controllers without a model (issue 5 baselines) use the plant's.
+    hover = getattr(getattr(controller, "params", None), "hover_thrust", plant_params.hover_thrust)
+    rotor0 = np.full(4, hover / 4.0)
     if engine == "mujoco":
         plant = MujocoPlant(dt, model=build_mujoco_model(dt, plant_params, r.rotor_lag))
         plant.reset(scenario.initial)
