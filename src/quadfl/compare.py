@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -32,7 +33,7 @@ from .gains import CG1
 from .log import ExitStatus, SimLog
 from .metrics import tilt_angle
 from .params import PAPER_PARAMS, QuadParams
-from .scenarios import load_scenario
+from .scenarios import builtin_names, load_scenario
 from .simulate import simulate
 
 __all__ = [
@@ -196,7 +197,9 @@ def run_comparison(
         sc = load_scenario(name).with_overrides(engine=engine)
         if duration is not None and duration < sc.duration:
             sc = sc.with_overrides(duration=max(1, round(duration / sc.dt)) * sc.dt)
-        scenarios.append((name, sc))
+        # A built-in is named by itself; a TOML file by its file stem (names become file names).
+        label = name if name in builtin_names() else re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem)
+        scenarios.append((label, sc))
     labels = _unique_labels(controllers)
     comp = Comparison(trajectories=[n for n, _ in scenarios], controllers=labels, engine=engine)
     for name, sc in scenarios:
