@@ -146,10 +146,10 @@ def test_two_vehicles_in_one_scene_with_their_own_trails():
     sc1 = load_scenario("sim2-cg1").with_overrides(duration=1.0)
     sc2 = load_scenario("sim2-cg2").with_overrides(duration=1.0)
     logs = [simulate(sc1, "mujoco"), simulate(sc2, "mujoco")]
-    with LogReplay(logs, 320, 240, "chase", overlay=False) as replay:
+    with LogReplay(logs, 320, 240, "wide", overlay=False) as replay:
         times = replay.frame_times(FPS)
         assert len(times) == FPS  # 1 s at 10 fps
-        frame = replay.render(float(times[-1]), replay.chase_lookat(times)[-1])
+        frame = replay.render(float(times[-1]))
         scn = replay.renderer.scene
         vehicle_geoms = sum(1 for g in scn.geoms[: scn.ngeom] if g.objtype == 5 and g.objid in replay.vehicle_geoms)  # mjOBJ_GEOM
     assert vehicle_geoms == 2 * len(replay.vehicle_geoms)

@@ -110,8 +110,14 @@ CHASE_TIME_CONSTANT = 0.35
 """Low-pass time constant of the chase camera's look-at point [s]."""
 CHASE_DISTANCE = 4.5
 """Chase camera distance [m] (grows with the spread of several vehicles)."""
-REFERENCE_SEGMENTS = 400
-TRAIL_SEGMENTS = 400
+PATH_SAMPLES = 2000
+"""Samples of each log's reference and flown path before simplification."""
+PATH_TOLERANCE = 0.004
+"""Polylines are simplified (Ramer-Douglas-Peucker) to this deviation [m] times the scene scale:
+about one pixel at the default size; each drawn segment costs Python time per frame."""
+DASH_LENGTH = 0.12
+"""Length of a dash of the reference polyline [m] times the scene scale."""
+MAX_DASHES = 400
 
 
 @dataclass(frozen=True)
@@ -250,6 +256,30 @@ def _nearest_index(t_log: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(np.abs(t - left) <= np.abs(right - t), i - 1, i)
 
 
+def _simplify(points: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of a Ramer-Douglas-Peucker simplification of a polyline (n, 3) to deviation ``tol``."""
+    n = len(points)
+    if n <= 2:
+        return np.arange(n)
+    keep = np.zeros(n, dtype=bool)
+    keep[[0, n - 1]] = True
+    stack = [(0, n - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b <= a + 1:
+            continue
+        rel = points[a + 1 : b] - points[a]
+        seg = points[b] - points[a]
+        length = float(np.linalg.norm(seg))
+        d = np.linalg.norm(np.cross(rel, seg / length), axis=1) if length > 1e-12 else np.linalg.norm(rel, axis=1)
+        i = int(np.argmax(d))
+        if d[i] > tol:
+            m = a + 1 + i
+            keep[m] = True
+            stack += [(a, m), (m, b)]
+    return np.nonzero(keep)[0]
+
+
 def _finite_rows(a: np.ndarray) -> np.ndarray:
     return a[np.all(np.isfinite(a), axis=1)]
 
@@ -294,18 +324,24 @@ class LogReplay:
         self.datas = [mujoco.MjData(self.model) for _ in self.logs]
         self.option = mujoco.MjvOption()
         self.pert = mujoco.MjvPerturb()
-        n_extra = REFERENCE_SEGMENTS * len(self.logs) + (TRAIL_SEGMENTS + 8) * len(self.logs) + 16
+        self.t0 = min(float(log.t[0]) for log in self.logs)
+        self.t1 = max(float(log.t[-1]) for log in self.logs)
+        self.cam = mujoco.MjvCamera()
+        self.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self._setup_camera()  # sets self.scale, used by the tolerances below
+        tol = PATH_TOLERANCE * self.scale
+        self._dashes = self._reference_dashes(tol)
+        self._trails = []  # per vehicle: (times, points) of the simplified flown path
+        for log in self.logs:
+            grid = np.linspace(float(log.t[0]), float(log.t[-1]), PATH_SAMPLES + 1)
+            pts = log.position[_nearest_index(log.t, grid)]
+            ok = np.all(np.isfinite(pts), axis=1)
+            keep = _simplify(pts[ok], tol)
+            self._trails.append((grid[ok][keep], pts[ok][keep]))
+        n_extra = len(self._dashes) + sum(len(p) for _, p in self._trails) + 8 * len(self.logs) + 16
         max_geom = int(self.model.ngeom * (len(self.logs) + 1) + n_extra)
         self.renderer = _open_renderer(self.model, width, height, max_geom)
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
-        self.t0 = min(float(log.t[0]) for log in self.logs)
-        self.t1 = max(float(log.t[-1]) for log in self.logs)
-        self._reference_paths = self._distinct_reference_paths()
-        self._trail_grid = np.linspace(self.t0, self.t1, TRAIL_SEGMENTS + 1)
-        self._trail_points = [log.position[_nearest_index(log.t, self._trail_grid)] for log in self.logs]
-        self.cam = mujoco.MjvCamera()
-        self.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        self._setup_camera()
         self._overlay = _Overlay(width, height, self.labels, len(self.logs)) if overlay else None
 
     # -- set-up ----------------------------------------------------------------------------------
@@ -315,14 +351,25 @@ class LogReplay:
         gains = (md.get("gains") or {}).get("name")
         return str(gains or md.get("scenario") or f"vehicle {i + 1}")
 
-    def _distinct_reference_paths(self) -> list[np.ndarray]:
+    def _reference_dashes(self, tol: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(start, end) of the dashes of every distinct reference path (the paper draws it dashed)."""
         paths: list[np.ndarray] = []
         for log in self.logs:
-            grid = np.linspace(float(log.t[0]), float(log.t[-1]), REFERENCE_SEGMENTS + 1)
+            grid = np.linspace(float(log.t[0]), float(log.t[-1]), PATH_SAMPLES + 1)
             pts = _finite_rows(log.ref_position[_nearest_index(log.t, grid)])
-            if not any(p.shape == pts.shape and np.allclose(p, pts) for p in paths):
+            if len(pts) and not any(p.shape == pts.shape and np.allclose(p, pts) for p in paths):
                 paths.append(pts)
-        return paths
+        dashes: list[tuple[np.ndarray, np.ndarray]] = []
+        for pts in paths:
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+            if arc[-1] < 1e-9:
+                continue  # a constant reference: only the marker
+            dash = max(DASH_LENGTH * self.scale, arc[-1] / (2 * MAX_DASHES))
+            starts = np.arange(0.0, arc[-1], 2 * dash)
+            a = np.stack([np.interp(starts, arc, pts[:, j]) for j in range(3)], axis=1)
+            b = np.stack([np.interp(np.minimum(starts + dash, arc[-1]), arc, pts[:, j]) for j in range(3)], axis=1)
+            dashes.extend(zip(a, b))
+        return dashes
 
     def _all_points(self) -> np.ndarray:
         pts = [_finite_rows(log.position) for log in self.logs] + [_finite_rows(log.ref_position) for log in self.logs]
@@ -395,9 +442,11 @@ class LogReplay:
         rows = self._pose(t)
         if lookat is not None and self.camera_name == "chase":
             self.cam.lookat[:] = lookat
-            if len(self.logs) > 1:
-                spread = np.ptp(np.array([d.xpos[self.body_id] for d in self.datas]), axis=0).max()
-                self.cam.distance = max(CHASE_DISTANCE, 1.6 * spread)
+            # Back off when a vehicle is far from the (lagging, or mean) look-at point, so that every
+            # vehicle stays in view: the radius changes smoothly, and so does the distance.
+            radius = max(float(np.linalg.norm(d.xpos[self.body_id] - lookat)) for d in self.datas)
+            half = math.radians(float(self.model.vis.global_.fovy)) / 2
+            self.cam.distance = max(CHASE_DISTANCE, (1.6 * radius + 0.6) / math.tan(half))
         r = self.renderer
         r.update_scene(self.datas[0], camera=self.cam, scene_option=self.option)
         scn = r.scene
@@ -450,14 +499,13 @@ class LogReplay:
     def _add_extras(self, t: float, rows: list[int]) -> None:
         line = mujoco.mjtGeom.mjGEOM_LINE
         s = self.scale
-        for pts in self._reference_paths:  # dashed: every other segment
-            for k in range(0, len(pts) - 1, 2):
-                self._geom(line, 3.0, pts[k], pts[k + 1], REFERENCE_RGBA)
+        for a, b in self._dashes:
+            self._geom(line, 3.0, a, b, REFERENCE_RGBA)
         for i, (log, d, k) in enumerate(zip(self.logs, self.datas, rows)):
             colour = TRAIL_RGBA[i % len(TRAIL_RGBA)]
             self._sphere(log.ref_position[k], 0.06 * s, REFERENCE_RGBA)
-            pts = self._trail_points[i][self._trail_grid <= t]
-            pts = np.vstack([pts, log.position[k][None]])
+            times, pts = self._trails[i]
+            pts = np.vstack([pts[times < log.t[k]], log.position[k][None]])
             for j in range(len(pts) - 1):
                 self._geom(line, 3.0, pts[j], pts[j + 1], colour)
             z_axis = d.xmat[self.body_id].reshape(3, 3)[:, 2]
