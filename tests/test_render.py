@@ -13,6 +13,7 @@ import pytest
 from conftest import assert_one_line_error, run_cli
 from quadfl.render import (
     REFERENCE_RGBA,
+    TRAIL_RGBA,
     LogReplay,
     RenderError,
     check_video_path,
@@ -151,10 +152,17 @@ def test_two_vehicles_in_one_scene_with_their_own_trails():
         assert len(times) == FPS  # 1 s at 10 fps
         frame = replay.render(float(times[-1]))
         scn = replay.renderer.scene
-        vehicle_geoms = sum(1 for g in scn.geoms[: scn.ngeom] if g.objtype == 5 and g.objid in replay.vehicle_geoms)  # mjOBJ_GEOM
-    assert vehicle_geoms == 2 * len(replay.vehicle_geoms)
-    m = _masks(frame)
-    assert m["trail1"].sum() > 10 and m["trail2"].sum() > 10
+        geoms = list(scn.geoms[: scn.ngeom])
+        vehicle_geoms = sum(1 for g in geoms if g.objtype == 5 and g.objid in replay.vehicle_geoms)  # mjOBJ_GEOM
+        trail_rgba = [tuple(np.round(g.rgba, 3)) for g in geoms if g.type == 103]  # mjGEOM_LINE
+        qpos = [d.qpos[:3].copy() for d in replay.datas]
+    assert vehicle_geoms == 2 * len(replay.vehicle_geoms)  # both vehicles, every geom of the MJCF
+    np.testing.assert_allclose(qpos[0], logs[0].position[-100], atol=0.2)
+    np.testing.assert_allclose(qpos[1], logs[1].position[-100], atol=0.2)
+    assert not np.allclose(qpos[0], qpos[1], atol=0.5)  # CG1 is ahead of CG2
+    for colour in TRAIL_RGBA[:2]:  # one trail per vehicle, in its own colour
+        assert tuple(np.round(np.float32(colour), 3)) in trail_rgba
+    assert _masks(frame)["trail1"].sum() > 10
 
 
 def test_frames_are_sampled_from_the_log_at_the_video_rate(sim1_log):
