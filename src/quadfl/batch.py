@@ -553,14 +553,15 @@ def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_poi
             "env_t": t_grid[env_rows], "arrays": arrays}
 
 
-def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int) -> float:
-    """Seconds for ``steps`` bare ``Batch.step`` calls of the same model and N (hover ctrl): the benchmark's baseline."""
+def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``steps`` bare ``Batch.step`` calls of the same model and N (hover ctrl):
+    the benchmark's baseline. CPU time sums all threads of the process."""
     import time
 
     inputs = _per_sim(scenario, {}, n, PAPER_PARAMS)
     b = _build_batch(scenario, inputs, n, nthread, PAPER_PARAMS.hover_thrust / 4.0)
     b.ctrl[:] = PAPER_PARAMS.hover_thrust / 4.0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         b.step()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
