@@ -9,6 +9,10 @@ from pathlib import Path
 
 import pytest
 
+# Off-screen rendering (tests/test_render.py): the GL backend is fixed when mujoco is first imported,
+# and some test modules import mujoco before quadfl (which would set this default itself).
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
