@@ -310,13 +310,19 @@ def simulate_batch(
     groups = _groups(n, nthread, group)
     args = (scenario, params, record, envelope_points)
     if len(groups) == 1:
-        parts = [_run_group(*args, inputs, n, nthread if nthread > 0 else 0, progress)]
+        b = _build_batch(scenario, inputs, n, nthread if nthread > 0 else 0, params.hover_thrust / 4.0)
+        parts = [_run_group(*args, inputs, n, b, progress)]
     else:
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(len(groups)) as pool:
-            futures = [pool.submit(_run_group, *args, _slice(inputs, g), g.stop - g.start, 1, progress if j == 0 else None)
-                       for j, g in enumerate(groups)]
+            # Models are compiled and batches built here, in this thread: MuJoCo's XML compiler is
+            # not meant to run concurrently; stepping separate Batches on separate threads is.
+            shares = [_slice(inputs, g) for g in groups]
+            batches = [_build_batch(scenario, sh, g.stop - g.start, 1, params.hover_thrust / 4.0)
+                       for sh, g in zip(shares, groups)]
+            futures = [pool.submit(_run_group, *args, sh, g.stop - g.start, b, progress if j == 0 else None)
+                       for j, (sh, g, b) in enumerate(zip(shares, groups, batches))]
             parts = [f.result() for f in futures]
     merged = {k: (np.concatenate([pt[k] for pt in parts]) if k not in ("messages", "arrays", "env_t", "acc") else None)
               for k in parts[0]}
@@ -392,7 +398,7 @@ def _slice(inputs: dict, g: slice) -> dict:
 
 
 def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int,
-               nthread: int, progress) -> dict:
+               b: mjbatch.Batch, progress) -> dict:
     """The closed loop of ``n`` simulations on one Batch; see :func:`simulate_batch`."""
     dt = scenario.dt
     steps = scenario.n_steps
@@ -401,11 +407,10 @@ def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_poi
     t_grid = np.arange(steps + 1) * dt
     ref = scenario.reference.sample(t_grid)
     controller = FeedbackLinearizationController(scenario.gains, params, batch_shape=(n,))
-    b = _build_batch(scenario, inputs, n, nthread, params.hover_thrust / 4.0)
     qpos, qvel, ctrl = b.qpos, b.qvel, b.ctrl
     act = b.act if inputs["lag"] is not None else None
     xfrc = b.xfrc_applied if inputs["wind"] is not None else None
-    body = b.get_model(0).body("quad").id if xfrc is not None else 0
+    body = b.model.body("quad").id if xfrc is not None else 0
     seeds = inputs["seeds"]
     noise_std = inputs["noise"]
     noise = BatchNoiseStream(seeds, MEASUREMENT_STREAM, 12) if noise_std is not None else None
