@@ -147,3 +147,17 @@ def test_lost_track_is_a_failure_not_a_hang():
     assert r.status == "diverged" and "lost track" in r.failure and r.max_error > LOST_TRACK_LIMIT - 1
     # free fall: 50 m takes sqrt(2 * 50 / g) = 3.2 s
     assert 3.0 < r.end_time < 3.4
+
+
+def test_small_angle_claim_script_checks_itself():
+    """scripts/small_angle_claim.py: both findings PASS (exit 0) on the full-length trajectories."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "small_angle_claim.py")], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("PASS") == 2 and "FAIL" not in proc.stdout
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "small_angle_claim.py"), "--engine", "nope"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
