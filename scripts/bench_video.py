@@ -3,14 +3,16 @@
 ``Renderer.render`` of the same scene at the same size, in the same run; and the wall time of
 ``quadfl reproduce`` with and without video.
 
-    python scripts/bench_video.py                   # 960x540, 120 frames, best of 3, plus reproduce
+    python scripts/bench_video.py                   # 960x540, 240 frames, best of 2, plus reproduce
     python scripts/bench_video.py --size 1280x720 --no-reproduce
 
 "Bare" is what any MuJoCo video needs at least: pose the model (mj_kinematics), ``update_scene``
 and ``Renderer.render`` per frame, same model, camera, size and shadow setting. The video path adds
 the reference polyline, trail, thrust arrows, markers, the text overlay, H.264 encoding and the
 file. Aim: ratio >= 0.8. Timings on a shared machine are noisy: each is the best of ``--repeat``,
-bare and video interleaved.
+bare and video interleaved. Profile (960x540, llvmpipe): mjr_readPixels, where llvmpipe finishes the
+frame, is ~85 % of the time; the extras cost ~2 ms/frame of Python, the overlay ~1.5 ms; the rest
+of the gap is x264 (veryfast) competing with llvmpipe for the 2 cores.
 """
 
 from __future__ import annotations
@@ -110,10 +112,10 @@ def _bench_reproduce() -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", default="960x540", help="WIDTHxHEIGHT (default 960x540, the video default)")
-    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--frames", type=int, default=240, help="frames per measurement (default 240: 8 s of video)")
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--camera", choices=("chase", "wide"), default="chase")
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--no-reproduce", action="store_true", help="skip the quadfl reproduce timings (about 3 minutes)")
     args = parser.parse_args(argv)
     if _wrong_gl_backend():
