@@ -10,10 +10,9 @@ import pytest
 
 from conftest import assert_one_line_error, run_cli
 from quadfl import cli
-from quadfl.batch import case
 from quadfl.metrics import summarize
 from quadfl.simulate import simulate
-from quadfl.sweep import load_spec, parse_spec, run_sweep, sample, write_outputs
+from quadfl.sweep import load_spec, parse_spec, run_case, run_sweep, sample, write_outputs
 
 SPEC = """
 scenario = "sim1"
@@ -80,9 +79,9 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
     # next ones fall into it as the vehicle, at 90 deg pitch, cannot hold its attitude.
     assert np.all(c["failure_time"][singular] < 0.05)
     # Every row is the single run of its sampled parameters (quadfl.batch.case).
-    overrides = {k: c[k] for k in res.parameters + ["realism.seed"]}
     for i in np.flatnonzero(~singular)[:2]:
-        sc, plant = case(spec.scenario, overrides, i)
+        sc, plant = run_case(spec, i)
+        assert plant.mass == c["plant.mass"][i] and sc.realism.seed == c["realism.seed"][i]
         m = summarize(simulate(sc, plant_params=plant))
         for key in ("final_position_error", "rms_position_error", "max_position_error", "peak_rotor_force", "max_tilt"):
             # running sums vs numpy's pairwise mean: a few ulp (see tests/test_batch.py)

@@ -37,11 +37,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .batch import PARAMETERS, simulate_batch
+from .batch import PARAMETERS, case, simulate_batch
 from .errors import ScenarioError
 from .scenarios import Scenario, load_scenario, parse_realism
 
-__all__ = ["SweepSpec", "load_spec", "parse_spec", "sample", "run_sweep", "SweepResult", "write_outputs", "format_summary"]
+__all__ = ["SweepSpec", "load_spec", "parse_spec", "sample", "run_case", "run_sweep", "SweepResult", "write_outputs", "format_summary"]
 
 _SPEC_KEYS = {"scenario", "n", "seed", "chunk", "band", "duration", "dt", "realism", "vary", "name", "envelope_points"}
 _DISTRIBUTIONS = ("uniform", "normal", "list")
@@ -204,6 +204,16 @@ def sample(spec: SweepSpec) -> dict[str, np.ndarray]:
         if np.any(lo_v >= hi_v):
             raise ScenarioError("vary.realism.rotor_limits: a sampled f_min is not below f_max")
     return out
+
+
+def run_case(spec: SweepSpec, i: int):
+    """Run i of a sweep as a single run: ``simulate(sc, plant_params=pp)`` reproduces its row exactly.
+
+    Returns ``(scenario, plant_params)`` (see :func:`quadfl.batch.case`).
+    """
+    if not 0 <= i < spec.n:
+        raise IndexError(f"run {i} is not in 0..{spec.n - 1}")
+    return case(spec.scenario, sample(spec), i)
 
 
 # ---- execution --------------------------------------------------------------------------------
