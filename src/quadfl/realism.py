@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 from .errors import DivergenceError
@@ -182,6 +181,8 @@ def run_held_realism(engine: str, controller, scenario, t_grid, ref, recorder, p
     Per physics step k: read the true state; at control steps, add noise and evaluate the controller
     (held ``control_dt``); clip to the rotor limits; set the wind force; record; step the plant.
     """
+    import mujoco
+
     from .plants import AnalyticRealismPlant, MujocoPlant, build_mujoco_model
     from .simulate import _check_finite, _ref_at
 
