@@ -309,7 +309,8 @@ class LogReplay:
         check_size(width, height)
         self.logs = list(logs)
         self.width, self.height, self.camera_name = width, height, camera
-        self.labels = list(labels) if labels else [self._default_label(i, log) for i, log in enumerate(self.logs)]
+        given = list(labels or [])
+        self.labels = [str(given[i]) if i < len(given) else self._default_label(i, log) for i, log in enumerate(self.logs)]
         self.model = _video_model()
         self.body_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "quad")
         self.site_ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"thrust{i}") for i in range(1, 5)]
