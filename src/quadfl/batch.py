@@ -65,8 +65,7 @@ PARAMETERS: dict[str, str] = {
 """Names of per-simulation values a batch (and a sweep) can set."""
 
 DIVERGENCE_LIMIT = 1e6  # as quadfl.simulate.DIVERGENCE_LIMIT
-GROUP_MIN = 64
-"""Fewest simulations per thread for which the threads run separate Batches (see :func:`_groups`)."""
+
 
 
 def _check_overrides(overrides: dict, n: int) -> dict[str, np.ndarray]:
@@ -289,9 +288,9 @@ def simulate_batch(
     n : number of simulations (default: the overrides' length, else 1).
     overrides : name (one of :data:`PARAMETERS`) -> (N,) per-simulation values.
     params : the controller's nominal model (the plant's default as well).
-    nthread : threads (0: all CPUs). With ``group`` (default: when every thread gets at least
-        :data:`GROUP_MIN` simulations) each thread runs its own share on its own Batch, law included,
-        so that numpy and physics overlap; otherwise one Batch steps on ``nthread`` threads.
+    nthread : threads of the Batch (0: all CPUs).
+    group : split into one Batch per thread and pipeline numpy work against physics (see
+        :func:`_groups`; off by default, results identical either way).
     record : "full" keeps (N, n_steps + 1, ...) logs (memory!); "metrics" keeps only the figures.
     band : convergence band on the final position error [m].
     envelope_points : about how many samples of the error norm to keep per simulation.
@@ -313,17 +312,12 @@ def simulate_batch(
         b = _build_batch(scenario, inputs, n, nthread if nthread > 0 else 0, params.hover_thrust / 4.0)
         parts = [_run_group(*args, inputs, n, b, progress)]
     else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(len(groups)) as pool:
-            # Models are compiled and batches built here, in this thread: MuJoCo's XML compiler is
-            # not meant to run concurrently; stepping separate Batches on separate threads is.
-            shares = [_slice(inputs, g) for g in groups]
-            batches = [_build_batch(scenario, sh, g.stop - g.start, 1, params.hover_thrust / 4.0)
-                       for sh, g in zip(shares, groups)]
-            futures = [pool.submit(_run_group, *args, sh, g.stop - g.start, b, progress if j == 0 else None)
-                       for j, (sh, g, b) in enumerate(zip(shares, groups, batches))]
-            parts = [f.result() for f in futures]
+        # Models are compiled and batches built in this thread (MuJoCo's XML compiler is not meant to
+        # run concurrently); only Batch.step runs on the worker threads.
+        shares = [_slice(inputs, g) for g in groups]
+        sizes = [g.stop - g.start for g in groups]
+        batches = [_build_batch(scenario, sh, m, 1, params.hover_thrust / 4.0) for sh, m in zip(shares, sizes)]
+        parts = _run_pipelined(args, shares, sizes, batches, progress)
     merged = {k: (np.concatenate([pt[k] for pt in parts]) if k not in ("messages", "arrays", "env_t", "acc") else None)
               for k in parts[0]}
     status, rows, acc, envelope = merged["status"], merged["rows"], {}, merged["envelope"]
@@ -373,11 +367,11 @@ def simulate_batch(
 
 
 def _groups(n: int, nthread: int, group: bool | None) -> list[slice]:
-    """Split the simulations over threads: each thread runs its own Batch (nthread=1) and its own
-    share of the control law, so that one thread's numpy work overlaps the other's physics."""
+    """With ``group``, split the simulations into one group per thread, each on its own Batch
+    (nthread=1), pipelined by :func:`_run_pipelined`. Measured on 2 cores at N = 1024 it is slower
+    (5.3 vs 4.7 us/sim-step: twice the numpy calls, and Batches stepped from Python threads scale
+    worse than one Batch's own threads), so it is off by default."""
     k = nthread if nthread > 0 else (os.cpu_count() or 1)
-    if group is None:
-        group = k > 1 and n >= GROUP_MIN * k
     if not group or k <= 1:
         return [slice(0, n)]
     edges = np.linspace(0, n, k + 1).round().astype(int)
@@ -399,7 +393,49 @@ def _slice(inputs: dict, g: slice) -> dict:
 
 def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int,
                b: mjbatch.Batch, progress) -> dict:
-    """The closed loop of ``n`` simulations on one Batch; see :func:`simulate_batch`."""
+    """The closed loop of ``n`` simulations on one Batch, stepped here; see :func:`simulate_batch`."""
+    loop = _group_loop(scenario, params, record, envelope_points, inputs, n, b, progress)
+    try:
+        while True:
+            b.step(ids=next(loop))
+    except StopIteration as stop:
+        return stop.value
+
+
+def _run_pipelined(args: tuple, shares: list, sizes: list, batches: list, progress) -> list[dict]:
+    """Several groups, each on its own Batch (nthread=1): while one group's physics runs on a worker
+    thread (``Batch.step`` releases the GIL), this thread runs the other groups' numpy work. All
+    Python runs on this one thread, so the threads never contend for the GIL."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    loops = [_group_loop(*args, sh, m, b, progress if j == 0 else None)
+             for j, (sh, m, b) in enumerate(zip(shares, sizes, batches))]
+    results: list = [None] * len(loops)
+    with ThreadPoolExecutor(len(loops)) as pool:
+
+        def resume(j, first=False):
+            try:
+                ids = next(loops[j]) if first else loops[j].send(None)
+            except StopIteration as stop:
+                results[j] = stop.value
+                return None
+            return pool.submit(batches[j].step, ids)
+
+        pending = {j: resume(j, first=True) for j in range(len(loops))}
+        while pending:
+            for j in list(pending):
+                fut = pending[j]
+                if fut is None:
+                    del pending[j]
+                    continue
+                fut.result()
+                pending[j] = resume(j)
+    return results
+
+
+def _group_loop(scenario: Scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int,
+                b: mjbatch.Batch, progress):
+    """Generator: the closed loop of one group; yields the ids to step (None: all), returns its results."""
     dt = scenario.dt
     steps = scenario.n_steps
     every = scenario.realism.control_every(dt)
@@ -520,15 +556,15 @@ def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_poi
             if k == steps:
                 break
 
-            # --- step the simulations still alive
+            # --- step the simulations still alive: the driver calls b.step(ids) and resumes here
             if alive_all:
                 ctrl[:] = forces
-                b.step()
+                yield None
             else:
                 ctrl[:] = np.where(alive[:, None], forces, 0.0)
                 ids = np.flatnonzero(alive)
                 if len(ids):
-                    b.step(ids=ids)
+                    yield ids
             # NaN fails <=: one whole-array test per step; per simulation only when it fails.
             if alive_all and np.abs(qvel).max() <= DIVERGENCE_LIMIT and np.abs(qpos).max() <= DIVERGENCE_LIMIT:
                 newly = None
