@@ -13,7 +13,6 @@ from quadfl.log import ExitStatus
 from quadfl.params import PAPER_PARAMS as P
 from quadfl.scenarios import load_scenario, parse_scenario
 from quadfl.simulate import simulate
-from quadfl.state import QuadState
 
 HORIZON = 4.0  # s of Sim 1: covers the large initial transient (|f| > 500 N)
 

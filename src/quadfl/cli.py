@@ -93,7 +93,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
     for name in builtin_names():
         sc = load_scenario(name)
-        print(f"{name:<10} {sc.duration:g} s, dt {sc.dt:g} s, gains {sc.gains.name}: {sc.description}")
+        print(f"{name:<18} {sc.duration:g} s, dt {sc.dt:g} s, gains {sc.gains.name}: {sc.description}")
     return EXIT_OK
 
 

@@ -5,7 +5,7 @@ Table 2 of the paper is reproduced by :data:`CG1` and :data:`CG2`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import control
 import numpy as np

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DivergenceError
 from .params import QuadParams
 from .state import QuadState
 
@@ -181,10 +180,9 @@ def run_held_realism(engine: str, controller, scenario, t_grid, ref, recorder, p
     Per physics step k: read the true state; at control steps, add noise and evaluate the controller
     (held ``control_dt``); clip to the rotor limits; set the wind force; record; step the plant.
     """
-    import mujoco
 
     from .plants import AnalyticRealismPlant, MujocoPlant, build_mujoco_model
-    from .simulate import _check_finite, _ref_at
+    from .simulate import _ref_at, check_plant
 
     r: Realism = scenario.realism
     n = len(t_grid) - 1
@@ -237,12 +235,6 @@ def run_held_realism(engine: str, controller, scenario, t_grid, ref, recorder, p
         if k == n:
             break
         plant.step(forces)
-        if engine == "mujoco":
-            if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
-                raise DivergenceError(f"diverged at t = {t_grid[k + 1]:.4f} s: MuJoCo reported a bad acceleration", t=t)
-            _check_finite(t_grid[k + 1], plant.data.qvel)
-            _check_finite(t_grid[k + 1], plant.data.qpos)
-        else:
-            _check_finite(t_grid[k + 1], plant.x)
+        check_plant(plant, t_grid[k + 1])
         if pbar is not None and k % 1000 == 999:
             pbar.update(1000)

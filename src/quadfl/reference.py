@@ -12,7 +12,6 @@ import numpy as np
 import sympy as sp
 from sympy.parsing.sympy_parser import (
     convert_xor,
-    implicit_multiplication_application,
     parse_expr,
     standard_transformations,
 )
@@ -95,7 +94,7 @@ def _check_smooth(axis: str, text: str, exprs: list[sp.Expr]) -> None:
 
 
 def _compile(exprs: list[sp.Expr]):
-    fn = sp.lambdify(T, exprs, modules="numpy")
+    fn = sp.lambdify(T, exprs, modules="numpy", cse=True)
 
     def evaluate(t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -128,7 +127,9 @@ class Trajectory:
             order = YAW_ORDER if axis == "yaw" else POSITION_ORDER
             chain = [expr]
             for _ in range(order):
-                chain.append(sp.simplify(sp.diff(chain[-1], T)) if chain[-1].count_ops() < 40 else sp.diff(chain[-1], T))
+                # No simplify(): it costs seconds on long expressions and changes nothing numerically;
+                # common subexpressions are shared when compiling (lambdify cse=True).
+                chain.append(sp.diff(chain[-1], T))
             _check_smooth(axis, str(text), chain)
             derivs[axis] = chain
         # position: order-major list [x, y, z, x', y', z', ...]

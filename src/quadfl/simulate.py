@@ -67,6 +67,17 @@ def _check_finite(t: float, x: np.ndarray) -> None:
         )
 
 
+def check_plant(plant, t: float) -> None:
+    """Raise :class:`DivergenceError` if the plant's state after a step (ending at t) is not sane."""
+    if isinstance(plant, MujocoPlant):
+        if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+            raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad acceleration", t=t)
+        _check_finite(t, plant.data.qvel)
+        _check_finite(t, plant.data.qpos)
+    else:
+        _check_finite(t, plant.x)
+
+
 def simulate(
     scenario: Scenario,
     engine: str | None = None,
@@ -157,7 +168,6 @@ def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
 def _run_held(plant, controller, scenario, t_grid, ref, recorder, pbar) -> None:
     n = len(t_grid) - 1
     plant.reset(scenario.initial)
-    is_mujoco = isinstance(plant, MujocoPlant)
     for k in range(n + 1):
         t = t_grid[k]
         state = plant.measure()
@@ -166,13 +176,7 @@ def _run_held(plant, controller, scenario, t_grid, ref, recorder, pbar) -> None:
         if k == n:
             break
         plant.step(out.rotor_forces)
-        if is_mujoco:
-            if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
-                raise DivergenceError(f"diverged at t = {t_grid[k + 1]:.4f} s: MuJoCo reported a bad acceleration", t=t)
-            _check_finite(t_grid[k + 1], plant.data.qvel)
-            _check_finite(t_grid[k + 1], plant.data.qpos)
-        else:
-            _check_finite(t_grid[k + 1], plant.x)
+        check_plant(plant, t_grid[k + 1])
         if pbar is not None and k % 1000 == 999:
             pbar.update(1000)
 
@@ -189,7 +193,7 @@ def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar) -
 
     def law(t: float, z: np.ndarray, r: ReferenceSample, check: bool = True) -> ControlOutput:
         state = QuadState.from_vector(z[:12])
-        out = feedback_linearization_law(state, z[12], z[13], r, gains, ctrl_params)
+        out = feedback_linearization_law(state, z[12], z[13], r, gains, ctrl_params, thrust_model=controller.thrust_model)
         if check and out.singular:
             raise SingularityError(describe_singularity(t, state, z[12]), t=t)
         return out

@@ -91,7 +91,6 @@ class GeometricController:
         b3 = Rcols[2]
         W = matvec(euler_jacobian_rows(c), ad)  # body angular velocity [rad/s]
 
-        e3 = (0.0, 0.0, 1.0)
         kx, kv = self.k_x, self.k_v
         ex, ev = sub(pos, pr[0]), sub(vel, pr[1])
         F = tuple(-kx[i] * ex[i] - kv[i] * ev[i] + m * pr[2][i] + (m * g if i == 2 else 0.0) for i in range(3))
