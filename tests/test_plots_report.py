@@ -152,3 +152,18 @@ def test_cli_reproduce_rejects_an_unwritable_out_before_simulating(tmp_path):
     proc = run_cli("reproduce", "--out", str(blocker), "--no-video")
     assert_one_line_error(proc, "--out", "not a directory")
     assert "paper claims" not in proc.stdout
+
+
+def test_report_links_the_controller_comparison(rep, artifacts, tmp_path):
+    """With a comparison in OUT/compare (quadfl reproduce --compare), the report links its files."""
+    from quadfl.compare import run_comparison
+    from quadfl.compare import write_report as write_comparison
+
+    art = Artifacts(out_dir=tmp_path, report=tmp_path / "report.html", figures=artifacts.figures)
+    assert "quadfl reproduce --compare" in write_report(rep, art, video_requested=False).read_text()
+    comp = run_comparison(["paper", "small-angle"], ["suite-helix"], duration=0.3)
+    write_comparison(comp, tmp_path / "compare")
+    text = write_report(rep, art, video_requested=False).read_text()
+    for ref in ("compare/comparison.md", "compare/comparison.csv", "compare/plots/suite-helix.png"):
+        assert f'href="{ref}"' in text and (tmp_path / ref).is_file(), ref
+    assert "small-angle" in text  # the table itself is shown

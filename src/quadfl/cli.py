@@ -84,6 +84,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print()
     print(format_claims(rep))
     print(f"wall time {time.perf_counter() - t0:.1f} s")
+    if args.compare:
+        from .compare import run_comparison, write_report
+
+        comp = run_comparison(engine=args.engine)
+        paths = write_report(comp, Path(args.out) / "compare", video=False)
+        print(f"comparison of {len(comp.controllers)} controllers on {len(comp.trajectories)} trajectories: {paths['csv'].parent}")
     write_reproduce(rep, args)
     return EXIT_OK if rep.all_hold else EXIT_FAILED_RUN
 

@@ -278,6 +278,19 @@ def write_report(rep, art: Artifacts, *, predictions: Mapping | None = None, vid
         if key in art.figures:
             parts.append(_img(art.figures[key], base, f"{name}: measured tracking error vs eq. (15)"))
 
+    parts.append("<h3>Comparison with other controllers</h3>")
+    compare_md = base / "compare" / "comparison.md"
+    if compare_md.is_file():
+        parts.append(f'<p>The paper\'s law against its small-angle version, SE(3) and cascaded PID on the trajectory suite '
+                     f'(<code>quadfl compare</code>): <a href="{_rel(compare_md, base)}">comparison.md</a>, '
+                     f'<a href="{_rel(compare_md.with_suffix(".csv"), base)}">comparison.csv</a>; error plots: '
+                     + ", ".join(f'<a href="{_rel(p, base)}">{html.escape(p.stem)}</a>' for p in sorted((base / "compare" / "plots").glob("*.png")))
+                     + f'.</p><pre>{html.escape(compare_md.read_text(encoding="utf-8"))}</pre>')
+    else:
+        parts.append(f"<p>Not run. <code>quadfl reproduce --compare</code> (or <code>quadfl compare --out "
+                     f"{html.escape(str(base / 'compare'))}</code>) adds the paper's law against its small-angle version, "
+                     "SE(3) and cascaded PID on the trajectory suite here.</p>")
+
     parts.append("<h2>Claims table (as printed by <code>quadfl reproduce</code>)</h2>")
     parts.append(f"<pre>{html.escape(format_claims(rep))}</pre>")
     parts.append("</body></html>")
@@ -369,6 +382,8 @@ def add_reproduce_options(parser) -> None:
 
     parser.add_argument("--out", metavar="DIR", default="videos", help="folder for the MP4s, figures/ and report.html (default videos/)")
     parser.add_argument("--no-video", action="store_true", help="skip rendering (figures and report only)")
+    parser.add_argument("--compare", action="store_true",
+                        help="also run quadfl compare (every controller on the suite, no videos) into OUT/compare and link it")
     parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"video frame rate (default {DEFAULT_FPS:g})")
     parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", help="video WIDTHxHEIGHT, even")
 
