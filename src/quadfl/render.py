@@ -639,7 +639,7 @@ def render_video(
             bar = tqdm(total=len(times), desc=path.name, unit="frame", leave=False)
         try:
             writer = mediapy.VideoWriter(tmp, shape=(height, width), fps=fps, codec="h264", crf=23,
-                                         encoded_format="yuv420p", ffmpeg_args=["-preset", "veryfast", "-movflags", "+faststart"])
+                                         encoded_format="yuv420p", ffmpeg_args=["-preset", "superfast", "-movflags", "+faststart"])
             with writer:
                 for frame in replay.frames(fps):
                     writer.add_image(frame)
