@@ -13,6 +13,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import QuadflError
+from .paths import check_output_dir, check_output_file
 
 __all__ = ["main", "build_parser"]
 
@@ -41,8 +42,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .simulate import simulate
 
     scenario = load_scenario(args.scenario).with_overrides(engine=args.engine, dt=args.dt, duration=args.duration)
-    _check_writable(args.out, "--out")
-    _check_writable(args.csv, "--csv")
+    check_output_file(args.out, "--out")
+    check_output_file(args.csv, "--csv")
     from .report import prepare_outputs, write_outputs  # --video / --plot (issue 3)
 
     prepare_outputs(args)
@@ -108,7 +109,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     controllers = [c for item in (args.controllers or DEFAULT_CONTROLLERS) for c in item.split(",") if c]
     suite = [s for item in (args.suite or DEFAULT_SUITE) for s in item.split(",") if s]
-    _check_writable(str(Path(args.out) / "comparison.csv"), "--out")
+    check_output_dir(args.out, "--out")
     if args.video:
         from .render import check_gl
 
@@ -125,24 +126,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for path in paths.values():
         print(f"  wrote {path}")
     return EXIT_OK
-
-
-def _check_writable(path: str | None, option: str) -> None:
-    """Fail before any simulation if ``path`` cannot be written (creates missing parent folders)."""
-    if not path:
-        return
-    import os
-
-    p = Path(path)
-    if p.is_dir():
-        raise QuadflError(f"{option}: {path!r} is a directory")
-    parent = p.parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise QuadflError(f"{option}: cannot write {path!r} (cannot create {str(parent)!r}: {exc.strerror})") from None
-    if not os.access(parent, os.W_OK):
-        raise QuadflError(f"{option}: cannot write {path!r} (no write permission in {str(parent)!r})")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,8 +27,9 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 from .errors import QuadflError
+from .paths import check_output_dir
 
-__all__ = ["ReportError", "Artifacts", "VideoSpec", "paper_videos", "write_reproduction", "write_report", "check_out_dir", "versions"]
+__all__ = ["ReportError", "Artifacts", "VideoSpec", "paper_videos", "write_reproduction", "write_report", "versions"]
 
 
 class ReportError(QuadflError):
@@ -68,20 +69,6 @@ class Artifacts:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def check_out_dir(out_dir: str | Path, option: str = "--out") -> Path:
-    """Create ``out_dir`` (and parents) or raise a one-line :class:`ReportError`."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ReportError(f"{option}: {str(out)!r} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ReportError(f"{option}: cannot create {str(out)!r}: {exc.strerror or exc}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise ReportError(f"{option}: cannot write into {str(out)!r} (no write permission)")
-    return out
-
-
 def versions() -> dict[str, str]:
     """Versions of Python, the platform and the packages that produced the results."""
     from importlib import metadata
@@ -103,7 +90,7 @@ def write_reproduction(rep, out_dir: str | Path = "videos", *, video: bool = Tru
     """Figures, videos (unless ``video`` is False) and ``report.html`` of a :class:`~quadfl.reproduce.Reproduction`."""
     from . import plots
 
-    out = check_out_dir(out_dir)
+    out = check_output_dir(out_dir)
     art = Artifacts(out_dir=out, report=out / "report.html")
     t0 = time.perf_counter()
     predictions = {name: plots.linear_prediction(log) for name, log in rep.logs.items()}
@@ -339,7 +326,7 @@ def prepare_outputs(args) -> None:
     args.video_size = parse_size(args.size)
     check_fps(args.fps)
     if getattr(args, "plot", None):
-        check_out_dir(args.plot, "--plot")
+        check_output_dir(args.plot, "--plot")
     if getattr(args, "video", None):
         check_video_path(args.video)
         check_gl()
@@ -392,7 +379,7 @@ def prepare_reproduce(args) -> None:
     """Before the simulations: the output folder is writable, the video options valid, GL starts."""
     from .render import check_fps, check_gl, parse_size
 
-    check_out_dir(args.out)
+    check_output_dir(args.out)
     args.video_size = parse_size(args.size)
     check_fps(args.fps)
     if not args.no_video:

@@ -35,15 +35,11 @@ def add_sweep_command(sub) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from .errors import QuadflError
+    from .paths import check_output_dir
     from .sweep import format_summary, load_spec, run_sweep, write_outputs
 
     spec = load_spec(args.spec)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise QuadflError(f"--out: {args.out!r} exists and is not a directory")
+    out = check_output_dir(args.out, "--out")
     if args.threads == 0:
         args.threads = None if args.scheduler is None else 0
     res = run_sweep(spec, threads=args.threads, scheduler=args.scheduler,
