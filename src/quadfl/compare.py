@@ -18,7 +18,6 @@ videos are deterministic: two runs write identical files.
 from __future__ import annotations
 
 import csv
-import math
 import re
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -31,7 +30,8 @@ from .controllers import CheckedController, ControllerError, controller_label, r
 from .errors import QuadflError
 from .gains import CG1
 from .log import ExitStatus, SimLog
-from .metrics import tilt_angle
+from .kinematics import wrap_angle
+from .metrics import settling_time, tilt_angle
 from .params import PAPER_PARAMS, QuadParams
 from .scenarios import builtin_names, load_scenario
 from .simulate import simulate
@@ -106,15 +106,10 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
                           failure or "no samples")
     t = log.t
     err = np.linalg.norm(log.position_error, axis=1)
-    yaw = (log.yaw_error + math.pi) % (2 * math.pi) - math.pi
-    band = max(SETTLE_FRACTION * err[0], SETTLE_FLOOR)
-    outside = np.nonzero(err > band)[0]
-    if len(outside) == 0:
-        settle = 0.0
-    elif outside[-1] + 1 < len(t) and log.status is ExitStatus.COMPLETED:
-        settle = float(t[outside[-1] + 1])
-    else:
-        settle = nan
+    yaw = wrap_angle(log.yaw_error)
+    settle = settling_time(t, err, SETTLE_FRACTION, floor=SETTLE_FLOOR)
+    if log.status is not ExitStatus.COMPLETED and settle > t[0]:
+        settle = nan  # settled only while it flew: a failed run has no settling time
     forces = log.rotor_forces
     dt = float(log.metadata.get("dt", t[1] - t[0] if len(t) > 1 else 0.0))
     # Row k is held over [t_k, t_k + dt); the last row of a completed run is never applied.

@@ -17,14 +17,15 @@ def tilt_angle(attitude: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(np.cos(a[..., 0]) * np.cos(a[..., 1]), -1.0, 1.0))
 
 
-def settling_time(t: np.ndarray, error_norm: np.ndarray, fraction: float = 0.02) -> float:
-    """First time after which ``error_norm`` stays within ``fraction`` of its initial value [s].
+def settling_time(t: np.ndarray, error_norm: np.ndarray, fraction: float = 0.02, floor: float = 0.0) -> float:
+    """First time after which ``error_norm`` stays within max(``fraction`` of its initial value,
+    ``floor``) [s].
 
     Returns NaN when the error never settles within the log.
     """
     if len(t) == 0:
         return float("nan")
-    band = fraction * error_norm[0]
+    band = max(fraction * error_norm[0], floor)
     outside = np.nonzero(error_norm > band)[0]
     if len(outside) == 0:
         return float(t[0])
