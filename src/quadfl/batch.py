@@ -402,8 +402,9 @@ def simulate_batch(
         controller=...)`` of the same controller bit for bit (a batched controller's: where its
         arithmetic is elementwise).
     nthread : threads of the Batch (0: all CPUs).
-    group : split into one Batch per thread and pipeline numpy work against physics (see
-        :func:`_groups`; off by default, results identical either way).
+    group : compiled batches: None (default) runs one lane per thread, each with its own Batch and its
+        share of the law (:func:`_run_lanes`), where there are at least :data:`LANE_MIN` simulations
+        per lane; True always, False one Batch on ``nthread`` threads. Results are identical either way.
     record : "full" keeps (N, n_steps + 1, ...) logs (memory!); "metrics" keeps only the figures.
     band : convergence band on the final position error [m].
     envelope_points : about how many samples of the error norm to keep per simulation.
@@ -421,8 +422,9 @@ def simulate_batch(
     inputs = _per_sim(scenario, ov, n, scenario.plant_vehicle.params)
     dt = scenario.dt
     control_dt = scenario.realism.control_every(dt) * dt
-    # Thread groups pipeline one controller's batches; a list (one per simulation) stays one Batch.
-    groups = _groups(n, nthread, group) if mode == "compiled" and not isinstance(controller, list) else [slice(0, n)]
+    # Compiled batches run in lanes, one per thread (see _groups); the Python-driven loop of a batched
+    # controller stays one Batch.
+    groups = _groups(n, nthread, group) if mode == "compiled" else [slice(0, n)]
     args = (scenario, params, record, envelope_points)
     if isinstance(controller, list):
         from .engine import compiled_law
@@ -450,8 +452,10 @@ def simulate_batch(
         # run concurrently); only Batch.step runs on the worker threads.
         shares = [_slice(inputs, g) for g in groups]
         sizes = [g.stop - g.start for g in groups]
-        batches = [_build_batch(scenario, sh, m, 1, params.hover_forces) for sh, m in zip(shares, sizes)]
-        parts = _run_pipelined(args, shares, sizes, batches, progress, controller=controller)
+        per_lane = [controller[g] for g in groups] if isinstance(controller, list) else [controller] * len(groups)
+        lane_rotor0 = [rotor0[g] for g in groups] if isinstance(controller, list) else [rotor0] * len(groups)
+        batches = [_build_batch(scenario, sh, m, 1, r0) for sh, m, r0 in zip(shares, sizes, lane_rotor0)]
+        parts = _run_lanes(args, shares, sizes, batches, progress, per_lane)
     merged = {k: (np.concatenate([pt[k] for pt in parts]) if k not in ("messages", "arrays", "env_t", "acc") else None)
               for k in parts[0]}
     status, rows, acc, envelope = merged["status"], merged["rows"], {}, merged["envelope"]
@@ -590,12 +594,14 @@ def _per_simulation(scenario: Scenario, ov: dict, n: int, controller, params: Qu
 
 
 def _groups(n: int, nthread: int, group: bool | None) -> list[slice]:
-    """With ``group``, split the simulations into one group per thread, each on its own Batch
-    (nthread=1), pipelined by :func:`_run_pipelined`. Measured on 2 cores at N = 1024 it is slower
-    (5.3 vs 4.7 us/sim-step: twice the numpy calls, and Batches stepped from Python threads scale
-    worse than one Batch's own threads), so it is off by default."""
+    """The lanes of a compiled batch: one group of simulations per thread, each on its own Batch
+    (nthread=1), run by :func:`_run_lanes`. ``group`` None (the default) splits when there are at
+    least two threads and :data:`LANE_MIN` simulations per lane; True splits whenever there are two
+    threads; False keeps one Batch stepped on its own threads (the law then runs on one thread
+    between steps)."""
     k = nthread if nthread > 0 else (os.cpu_count() or 1)
-    if not group or k <= 1:
+    k = min(k, n)
+    if group is False or k <= 1 or (group is None and n < LANE_MIN * k):
         return [slice(0, n)]
     edges = np.linspace(0, n, k + 1).round().astype(int)
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
@@ -622,45 +628,67 @@ def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_poi
     return _drive(batch_group_loop(scenario, params, record, envelope_points, inputs, n, b, progress, controller), b)
 
 
-def _drive(loop, b: mjbatch.Batch) -> dict:
-    """Step ``b`` as the loop generator says until it returns its results."""
+def _drive(loop, b: mjbatch.Batch, abort=None, ids=None, started: bool = False) -> dict:
+    """Step ``b`` as the loop generator says until it returns its results. ``started``: the loop has
+    already yielded ``ids`` (the first step's). ``abort`` (a threading.Event): stop at the next step."""
     try:
+        if not started:
+            ids = next(loop)
         while True:
-            b.step(ids=next(loop))
+            if abort is not None and abort.is_set():
+                loop.close()
+                raise _Aborted
+            b.step(ids=ids)
+            ids = loop.send(None)
     except StopIteration as stop:
         return stop.value
 
 
-def _run_pipelined(args: tuple, shares: list, sizes: list, batches: list, progress, controller=None) -> list[dict]:
-    """Several groups, each on its own Batch (nthread=1): while one group's physics runs on a worker
-    thread (``Batch.step`` releases the GIL), this thread runs the other groups' numpy work. All
-    Python runs on this one thread, so the threads never contend for the GIL."""
-    from concurrent.futures import ThreadPoolExecutor
+class _Aborted(Exception):
+    """A lane stopped because another lane failed or the run was interrupted."""
+
+
+LANE_MIN = 16
+"""Fewest simulations per lane for :func:`_groups` to split a batch by default: below it a lane's
+``Batch.step`` is too short for the other lane's law to hide behind it."""
+
+
+def _run_lanes(args: tuple, shares: list, sizes: list, batches: list, progress, controllers: list) -> list[dict]:
+    """Several groups ("lanes"), each on its own Batch (nthread=1) and its own thread: a lane runs its
+    compiled law for its simulations, then its ``Batch.step``, which releases the GIL, so each lane's
+    law runs while the other lanes' physics does, and the law runs on every core. The kernels hold
+    the GIL, so two lanes' laws never run at once (they need not: a lane's law is about 5 % of its
+    physics). Loops are set up and run to their first step here, in the calling thread; an exception
+    in a lane (or Ctrl-C here) stops every lane at its next step and is raised here."""
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     from .engine import batch_group_loop
 
-    loops = [batch_group_loop(*args, sh, m, b, progress if j == 0 else None, controller)
-             for j, (sh, m, b) in enumerate(zip(shares, sizes, batches))]
-    results: list = [None] * len(loops)
-    with ThreadPoolExecutor(len(loops)) as pool:
-
-        def resume(j, first=False):
-            try:
-                ids = next(loops[j]) if first else loops[j].send(None)
-            except StopIteration as stop:
-                results[j] = stop.value
-                return None
-            return pool.submit(batches[j].step, ids)
-
-        pending = {j: resume(j, first=True) for j in range(len(loops))}
-        while pending:
-            for j in list(pending):
-                fut = pending[j]
-                if fut is None:
-                    del pending[j]
-                    continue
-                fut.result()
-                pending[j] = resume(j)
+    abort = threading.Event()
+    lanes = []  # (loop, batch, first ids) of each loop still running
+    results: list = [None] * len(batches)
+    for j, (sh, m, b, c) in enumerate(zip(shares, sizes, batches, controllers)):
+        loop = batch_group_loop(*args, sh, m, b, progress if j == 0 else None, c)
+        try:
+            lanes.append((j, loop, b, next(loop)))
+        except StopIteration as stop:
+            results[j] = stop.value
+    with ThreadPoolExecutor(max(1, len(lanes))) as pool:
+        futures = {pool.submit(_drive, loop, b, abort, ids, True): j for j, loop, b, ids in lanes}
+        try:
+            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+            if any(f.exception() is not None for f in done):
+                abort.set()
+                wait(futures)
+        except BaseException:  # Ctrl-C while waiting: stop the lanes, then raise it
+            abort.set()
+            raise
+        errors = [f.exception() for f in futures if f.exception() is not None]
+        real = [e for e in errors if not isinstance(e, _Aborted)]
+        if real:
+            raise real[0]
+        for f, j in futures.items():
+            results[j] = f.result()
     return results
 
 

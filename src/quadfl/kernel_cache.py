@@ -33,6 +33,12 @@ __all__ = ["load", "module_path"]
 
 _LOADED: SimpleNamespace | None = None
 
+BUILD_FLAGS = "nrt=off"
+"""How the module is built (part of its name's hash): without numba's reference-counted runtime
+(:data:`quadfl.kernels.NJIT_OPTIONS`). The kernels allocate nothing, and each array view they take
+would otherwise cost an atomic increment and decrement of its parent's count (measured: 38 % of a
+batch step's kernel time)."""
+
 
 def _tag() -> str:
     """Hash of what the built module depends on: the kernels' source, numba and Python."""
@@ -43,7 +49,7 @@ def _tag() -> str:
     except Exception:  # pragma: no cover - numba metadata missing
         numba_version = "?"
     h = hashlib.sha256(Path(K.__file__).read_bytes())
-    h.update(f"{numba_version} {sys.version} {sys.platform}".encode())
+    h.update(f"{numba_version} {sys.version} {sys.platform} {BUILD_FLAGS}".encode())
     return h.hexdigest()[:16]
 
 
@@ -81,6 +87,7 @@ def _build(path: Path) -> None:
         name = path.name.split(".")[0]
         cc = CC(name)
         cc.verbose = False
+        cc.use_nrt = False  # as K.NJIT_OPTIONS: the kernels allocate nothing (BUILD_FLAGS)
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
             cc.output_dir = tmp
