@@ -69,6 +69,7 @@ def test_compiled_law_equals_the_python_law(params, thrust_model):
     for state, ref, u, ud in _random_cases():
         want = feedback_linearization_law(state, u, ud, ref, CG1, params, thrust_model)
         s[:12] = state.as_vector()
+        K.fill_trig(s)  # the law takes sin, cos of alpha from the state (the read-out fills them)
         r = E.reference_table(ReferenceSample(ref.position[None], ref.yaw[None]))[0]
         singular = K.fl_law(s, u, ud, r, gn, veh, thrust_model == "small-angle", out)
         assert singular == bool(want.singular)
@@ -126,6 +127,8 @@ def test_compiled_readout_equals_mujoco_plant_measure(com):
             np.testing.assert_array_equal(getattr(measured, name).ravel(), s[off:off + getattr(measured, name).size])
         np.testing.assert_array_equal(measured.rotation.ravel(), s[K.S_R:K.S_R + 9])
         assert yaw == want.attitude[2]
+        # The trigonometry the laws and metrics take from the state: math.sin, math.cos of its angles.
+        assert list(s[K.S_TRIG:K.S_TRIG + 6]) == [f(a) for a in s[K.S_A:K.S_A + 3] for f in (math.sin, math.cos)]
         np.testing.assert_array_equal(s[K.S_A:K.S_A + 3], want.attitude)
         np.testing.assert_array_equal(s[K.S_AD:K.S_AD + 3], want.attitude_rate)
         tol = 0.0 if not any(com) else 1e-15  # R from the quaternion here, from the Euler angles there
@@ -139,6 +142,20 @@ def test_compiled_readout_equals_mujoco_plant_measure(com):
         np.testing.assert_array_equal(s[K.S_W:K.S_W + 3], plant.data.qvel[3:6])
         _, qvel = mujoco_state(st)
         np.testing.assert_allclose(s[K.S_W:K.S_W + 3], qvel[3:], atol=1e-14)
+
+
+def test_every_state_filler_caches_the_same_trigonometry():
+    """complete_state (analytic plants) and fill_trig (noisy measurements, continuous stages) store
+    math.sin, math.cos of the angles, as the read-out does: a law sees the same numbers from each."""
+    rng = np.random.default_rng(5)
+    a, b = np.zeros(K.STATE_SIZE), np.zeros(K.STATE_SIZE)
+    for _ in range(50):
+        a[:12] = b[:12] = rng.normal(size=12) * 2.0
+        a[K.S_TRIG:] = b[K.S_TRIG:] = np.nan
+        K.complete_state(a)
+        K.fill_trig(b)
+        want = [f(x) for x in a[K.S_A:K.S_A + 3] for f in (math.sin, math.cos)]
+        assert list(a[K.S_TRIG:]) == want and list(b[K.S_TRIG:]) == want
 
 
 class _Hidden:

@@ -85,12 +85,14 @@ def test_se3_kernel_equals_the_class_bit_for_bit(params):
     for state, ref in _cases(200, 0):
         want = ctrl.step(0.0, state, ref, 0.001)
         s[:12] = state.as_vector()
+        K.fill_trig(s)  # the laws take sin, cos of alpha from the state (the read-out fills them)
         why, u, u_dot, _ = K.se3_law(s, _row(ref), lg, veh, out)
         assert why == K.SE3_OK
         _assert_command(out, u, want)
         assert u_dot == want.thrust_rate
     # The two singular cases: free fall (F = 0: p_r'' = -g, no error) and F along the heading b1d.
     s[:12] = 0.0
+    K.fill_trig(s)
     for acc, why_want, needle in (((0.0, 0.0, -params.g), K.SE3_FREE_FALL, "free fall"),
                                   ((2.0, 0.0, -params.g), K.SE3_HEADING, "parallel to the heading")):
         pos = np.zeros((5, 3))
@@ -110,6 +112,7 @@ def test_pid_kernel_equals_the_class_step_by_step_with_its_integral(params):
     for state, ref in _cases(200, 1):  # one sequence: the integral carries over, dt large enough to clamp
         want = ctrl.step(0.0, state, ref, 0.2)
         s[:12] = state.as_vector()
+        K.fill_trig(s)
         singular, u = K.pid_law(s, _row(ref), lg, veh, integral, 0.2, out)
         assert not singular
         _assert_command(out, u, want)
@@ -122,7 +125,9 @@ def test_pid_kernel_equals_the_class_step_by_step_with_its_integral(params):
     ctrl.reset()
     with pytest.raises(SingularityError, match="free fall"):
         ctrl.step(0.0, QuadState.from_vector(np.zeros(12)), ref, 0.001)
-    assert K.pid_law(np.zeros(K.STATE_SIZE), _row(ref), lg, veh, np.zeros(3), 0.001, out)[0]
+    s[:] = 0.0
+    K.fill_trig(s)
+    assert K.pid_law(s, _row(ref), lg, veh, np.zeros(3), 0.001, out)[0]
 
 
 class _Hidden:

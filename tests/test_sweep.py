@@ -70,6 +70,8 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
     res = run_sweep(spec, threads=1)
     rechunked = run_sweep(parse_spec({**spec.data, "chunk": 5}, tmp_path), threads=2)
     _same_table(res.columns, rechunked.columns)
+    side_by_side = run_sweep(spec, threads=2)  # 3 chunks of a compiled controller at once, one lane each
+    _same_table(res.columns, side_by_side.columns)
     c = res.columns
     # theta = 1.5707 draws are singular at t = 0 (|cos theta| < 1e-3); the rest complete.
     singular = c["initial.attitude.theta"] == 1.5707
@@ -95,6 +97,26 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
     assert len(rows) == spec.n and rows[0]["plant.mass"] == repr(float(c["plant.mass"][0]))
     summary = (tmp_path / "out" / "summary.txt").read_text()
     assert "nan" not in summary.lower() and f"singular {singular.sum()}" in summary
+
+
+def test_a_failing_chunk_stops_the_sweep_and_its_error_is_raised(tmp_path, monkeypatch):
+    """Chunks run side by side: one that raises stops the others and its error reaches the caller."""
+    import quadfl.sweep as S
+
+    real = S.run_chunk
+    started = []
+
+    def flaky(data, base_dir, start, overrides, nthread, progress=None):
+        started.append(start)
+        if start == 2:
+            raise RuntimeError("chunk 2 broke")
+        return real(data, base_dir, start, overrides, nthread, progress)
+
+    monkeypatch.setattr(S, "run_chunk", flaky)
+    spec = load_spec(_spec(tmp_path, SPEC.replace("n = 5", "n = 12")))
+    with pytest.raises(RuntimeError, match="chunk 2 broke"):
+        run_sweep(spec, threads=2)
+    assert 2 in started
 
 
 def test_dask_local_cluster_gives_the_same_table(tmp_path):

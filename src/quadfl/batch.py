@@ -594,14 +594,16 @@ def _per_simulation(scenario: Scenario, ov: dict, n: int, controller, params: Qu
 
 
 def _groups(n: int, nthread: int, group: bool | None) -> list[slice]:
-    """The lanes of a compiled batch: one group of simulations per thread, each on its own Batch
-    (nthread=1), run by :func:`_run_lanes`. ``group`` None (the default) splits when there are at
-    least two threads and :data:`LANE_MIN` simulations per lane; True splits whenever there are two
-    threads; False keeps one Batch stepped on its own threads (the law then runs on one thread
-    between steps)."""
-    k = nthread if nthread > 0 else (os.cpu_count() or 1)
-    k = min(k, n)
-    if group is False or k <= 1 or (group is None and n < LANE_MIN * k):
+    """The lanes of a compiled batch, each on its own Batch (nthread=1) and thread (:func:`_run_lanes`):
+    :data:`LANES_PER_THREAD` per thread, fewer where a lane would get under :data:`LANE_MIN`
+    simulations. ``group`` None (the default): lanes when there are at least two threads and two
+    lanes of LANE_MIN; True: lanes whenever there are two threads; False: one Batch stepped on its
+    own threads (the law then runs on one thread between steps)."""
+    threads = nthread if nthread > 0 else (os.cpu_count() or 1)
+    k = min(threads * LANES_PER_THREAD, n)
+    if group is not True:
+        k = min(k, n // LANE_MIN)
+    if group is False or threads <= 1 or k <= 1:
         return [slice(0, n)]
     edges = np.linspace(0, n, k + 1).round().astype(int)
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
@@ -650,7 +652,12 @@ class _Aborted(Exception):
 
 LANE_MIN = 16
 """Fewest simulations per lane for :func:`_groups` to split a batch by default: below it a lane's
-``Batch.step`` is too short for the other lane's law to hide behind it."""
+``Batch.step`` is too short for the other lanes' laws to hide behind it."""
+
+LANES_PER_THREAD = 2
+"""Lanes per thread: with more lanes than cores the OS scheduler balances them, so that a core
+slowed by other work delays the run by less than its whole share (the lanes of one thread would
+otherwise wait for the slowest)."""
 
 
 def _run_lanes(args: tuple, shares: list, sizes: list, batches: list, progress, controllers: list) -> list[dict]:
@@ -910,16 +917,28 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
             "env_t": t_grid[env_rows], "arrays": arrays}
 
 
-def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int) -> tuple[float, float]:
-    """(wall, CPU) seconds of ``steps`` bare ``Batch.step`` calls of the same model and N (hover ctrl):
-    the benchmark's baseline. CPU time sums all threads of the process."""
+def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int, overrides: dict | None = None,
+                    commands: np.ndarray | None = None) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``steps`` bare ``Batch.step`` calls of the same model and N: the
+    benchmark's baseline. CPU time sums all threads of the process.
+
+    ``commands`` None: hover forces held (a vehicle at rest). ``commands`` (steps, N, 4): replay
+    these applied forces, one row per step (a copy into ``ctrl`` per step, under 0.1 % of a step at
+    N >= 64): MuJoCo alone flying the motion a closed loop flew, with its ``overrides``' plants.
+    """
     import time
 
     params = scenario.plant_vehicle.params
-    inputs = _per_sim(scenario, {}, n, params)
+    inputs = _per_sim(scenario, _check_overrides(overrides or {}, n), n, params)
     b = _build_batch(scenario, inputs, n, nthread, params.hover_forces)
     b.ctrl[:] = params.hover_forces
+    ctrl = b.ctrl
     t0, c0 = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        b.step()
+    if commands is None:
+        for _ in range(steps):
+            b.step()
+    else:
+        for k in range(steps):
+            ctrl[:] = commands[k]
+            b.step()
     return time.perf_counter() - t0, time.process_time() - c0

@@ -144,7 +144,7 @@ class NoiseBlocks:
 
     def refill(self) -> None:
         for i, g in enumerate(self._rngs):
-            self.block[i] = g.standard_normal(self.block.shape[1:])
+            g.standard_normal(out=self.block[i])  # in place: the same numbers as a new array
 
 
 # ---- which controllers compile -------------------------------------------------------------------

@@ -24,6 +24,7 @@ import os
 import sys
 import sysconfig
 import tempfile
+import threading
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -32,6 +33,7 @@ from . import kernels as K
 __all__ = ["load", "module_path"]
 
 _LOADED: SimpleNamespace | None = None
+_LOCK = threading.Lock()  # threads that load at once (sweep chunks, compare's batches) build once
 
 BUILD_FLAGS = "nrt=off"
 """How the module is built (part of its name's hash): without numba's reference-counted runtime
@@ -100,6 +102,13 @@ def _build(path: Path) -> None:
 
 def load() -> SimpleNamespace:
     """The entry points (see the module docstring); cached per process."""
+    if _LOADED is not None:
+        return _LOADED
+    with _LOCK:
+        return _load()
+
+
+def _load() -> SimpleNamespace:
     global _LOADED
     if _LOADED is not None:
         return _LOADED

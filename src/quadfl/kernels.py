@@ -16,7 +16,10 @@ Layouts (offsets are module constants):
   c_B (3,) [m] from the MJCF body origin (body frame), m g [N], and rotor limits lo (4,), hi (4,) [N];
   see :func:`quadfl.engine.vehicle_vector`.
 * state ``s`` (:data:`STATE_SIZE`): p (3) [m], p' (3) [m/s], alpha (3) [rad], alpha' (3) [rad/s],
-  R_WB (9, row-major), quaternion (w, x, y, z), omega_B (3) [rad/s].
+  R_WB (9, row-major), quaternion (w, x, y, z), omega_B (3) [rad/s], then the trigonometry of alpha:
+  sin phi, cos phi, sin theta, cos theta, sin psi, cos psi (:func:`fill_trig`; the laws and the
+  batch metrics take it from here, so that each is computed once per state: the same values, bit
+  for bit, as ``math.sin``/``math.cos`` of the angles where they are used).
 * reference row ``r`` (18): p_r and its derivatives 1..4 (5 x 3), then psi_r, psi_r', psi_r''.
 * gains ``gn`` (14): K_1..K_4 diagonals (4 x 3, row k = K_(k+1)), then k_psi1, k_psi2.
 * law output ``out`` (:data:`OUT_SIZE`): rotor forces f_1..f_4 [N], tau_B (3) [N m], v_u [N/s^2].
@@ -69,8 +72,8 @@ __all__ = [
 V_M, V_G, V_I, V_IINV, V_DIAG, V_B, V_BINV, V_COM, V_HOVER, V_LO, V_HI = 0, 1, 2, 11, 20, 21, 37, 53, 56, 57, 61
 VEH_SIZE = 65
 
-S_P, S_V, S_A, S_AD, S_R, S_Q, S_W = 0, 3, 6, 9, 12, 21, 25
-STATE_SIZE = 28
+S_P, S_V, S_A, S_AD, S_R, S_Q, S_W, S_TRIG = 0, 3, 6, 9, 12, 21, 25, 28
+STATE_SIZE = 34
 
 R_YAW = 15
 REF_SIZE = 18
@@ -101,7 +104,8 @@ def readout_mujoco(qpos, qvel, veh, has_com, yaw_prev, s):
     As :meth:`quadfl.plants.MujocoPlant.measure`: normalise the quaternion, XYZ Euler angles
     (kinematics.euler_components_from_quat), yaw unwrapped to the previous yaw, alpha' = J^-1 omega_B
     (eq. 2 inverted). With a COM offset c_B (``has_com``): p = qpos[:3] + R c_B and
-    p' = qvel[:3] + R (omega_B x c_B); R_WB, the unit quaternion and omega_B are stored as well.
+    p' = qvel[:3] + R (omega_B x c_B); R_WB, the unit quaternion, omega_B
+    and the trigonometry of alpha are stored as well.
     """
     w0, x0, y0, z0 = qpos[3], qpos[4], qpos[5], qpos[6]
     norm = math.sqrt(w0 * w0 + x0 * x0 + y0 * y0 + z0 * z0)
@@ -122,6 +126,8 @@ def readout_mujoco(qpos, qvel, veh, has_com, yaw_prev, s):
     psi = unwrap_near(math.atan2(-r01, r00), yaw_prev)
     wx, wy, wz = qvel[3], qvel[4], qvel[5]
     sp, cp, st, ct = math.sin(psi), math.cos(psi), math.sin(theta), math.cos(theta)
+    s[S_TRIG], s[S_TRIG + 1] = math.sin(phi), math.cos(phi)
+    s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5] = st, ct, sp, cp
     dphi = (cp * wx - sp * wy) / ct
     s[S_A], s[S_A + 1], s[S_A + 2] = phi, theta, psi
     s[S_AD], s[S_AD + 1], s[S_AD + 2] = dphi, sp * wx + cp * wy, wz - st * dphi
@@ -148,8 +154,18 @@ def readout_mujoco(qpos, qvel, veh, has_com, yaw_prev, s):
 
 
 @kernel
+def fill_trig(s):
+    """The trigonometry of ``s``'s Euler angles into s[S_TRIG:]: sin, cos of phi, theta, psi."""
+    phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
+    s[S_TRIG], s[S_TRIG + 1] = math.sin(phi), math.cos(phi)
+    s[S_TRIG + 2], s[S_TRIG + 3] = math.sin(theta), math.cos(theta)
+    s[S_TRIG + 4], s[S_TRIG + 5] = math.sin(psi), math.cos(psi)
+
+
+@kernel
 def complete_state(s):
-    """Fill R_WB, the quaternion and omega_B of ``s`` from alpha and alpha' (the analytic plant).
+    """Fill R_WB, the quaternion, omega_B and the trigonometry of ``s`` from alpha and alpha' (the
+    analytic plant).
 
     R = Rx(phi) Ry(theta) Rz(psi) (kinematics.rotation_rows), omega_B = J(alpha) alpha' (eq. 2),
     q = qx(phi) qy(theta) qz(psi) with w >= 0 (kinematics.quat_from_euler).
@@ -157,6 +173,7 @@ def complete_state(s):
     phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
     dphi, dtheta, dpsi = s[S_AD], s[S_AD + 1], s[S_AD + 2]
     sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
+    s[S_TRIG], s[S_TRIG + 1], s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5] = sf, cf, st, ct, sp, cp
     s[S_R], s[S_R + 1], s[S_R + 2] = cp * ct, -sp * ct, st
     s[S_R + 3], s[S_R + 4], s[S_R + 5] = sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf
     s[S_R + 6], s[S_R + 7], s[S_R + 8] = sp * sf - cp * st * cf, sf * cp + sp * st * cf, ct * cf
@@ -189,9 +206,7 @@ def fl_law(s, u, u_dot, r, gn, veh, small_angle, out):
     m, g = veh[V_M], veh[V_G]
     phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
     dphi, dtheta, dpsi = s[S_AD], s[S_AD + 1], s[S_AD + 2]
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    sp, cp = math.sin(psi), math.cos(psi)
+    sf, cf, st, ct, sp, cp = s[S_TRIG], s[S_TRIG + 1], s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5]
     tol_u = SINGULAR_TOLERANCE * veh[V_HOVER]
     singular = abs(ct) < SINGULAR_TOLERANCE or abs(u) < tol_u
     u_safe = 1.0 if singular else u
@@ -407,9 +422,7 @@ def se3_law(s, r, lg, veh, out):
     m, g = veh[V_M], veh[V_G]
     phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
     ad = (s[S_AD], s[S_AD + 1], s[S_AD + 2])
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    sp, cp = math.sin(psi), math.cos(psi)
+    sf, cf, st, ct, sp, cp = s[S_TRIG], s[S_TRIG + 1], s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5]
     # Rows of R_WB = Rx(phi) Ry(theta) Rz(psi) (kinematics.rotation_rows); b3 = R e3.
     R0 = (cp * ct, -sp * ct, st)
     R1 = (sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf)
@@ -517,9 +530,7 @@ def pid_law(s, r, lg, veh, integral, dt, out):
     if nF < PID_SINGULAR_TOLERANCE * m * g:
         return True, 0.0
     phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    sp, cp = math.sin(psi), math.cos(psi)
+    sf, cf, st, ct, sp, cp = s[S_TRIG], s[S_TRIG + 1], s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5]
     u = F0 * st + F1 * (-ct * sf) + F2 * (ct * cf)  # F . R k
 
     theta_d = math.asin(_pymax(-1.0, _pymin(1.0, F0 / nF)))
@@ -617,9 +628,12 @@ CFG_SIZE = C_LGAINS + LGAINS_SIZE
 
 LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
 
-W_EXT, W_YAW, W_GUST, W_OUT, W_LU, W_LUD, W_MEAS, W_TRUE = 0, 2, 3, 6, 14, 15, 16, 44
-W_INT, W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = 72, 75, 76, 80, 83, 84, 85, 86, 88
-WORK_SIZE = 104
+W_EXT, W_YAW, W_GUST, W_OUT, W_LU, W_LUD, W_MEAS = 0, 2, 3, 6, 14, 15, 16
+W_TRUE = W_MEAS + STATE_SIZE
+W_INT = W_TRUE + STATE_SIZE
+W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = (W_INT + 3, W_INT + 4, W_INT + 8, W_INT + 11, W_INT + 12,
+                                                       W_INT + 13, W_INT + 14, W_INT + 16)
+WORK_SIZE = W_X + 16
 
 # Log row columns (NCOL): the schema of quadfl.log.LOG_ARRAYS, then applied forces and saturation.
 L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = 0, 1, 4, 7, 10, 13, 14, 15, 18, 22, 25, 26, 30
@@ -651,15 +665,28 @@ def control(k, s, cfg, wk, ref, noise):
     every = int(cfg[C_EVERY])
     if k % every != 0:
         return OK
+    if cfg[C_NOISE] == 0.0:
+        code = _control_law(k, s, cfg, wk, ref)
+        if code == SINGULAR:
+            for i in range(STATE_SIZE):  # the state the law saw (the failure message reads W_MEAS)
+                wk[W_MEAS + i] = s[i]
+        return code
     m = wk[W_MEAS:W_MEAS + STATE_SIZE]
     for i in range(STATE_SIZE):
         m[i] = s[i]
-    if cfg[C_NOISE] != 0.0:
-        xi = noise[(k // every) % noise.shape[0]]
-        for f in range(4):
-            sd = cfg[C_NSTD + f]
-            for i in range(3):
-                m[3 * f + i] = s[3 * f + i] + sd * xi[3 * f + i]
+    xi = noise[(k // every) % noise.shape[0]]
+    for f in range(4):
+        sd = cfg[C_NSTD + f]
+        for i in range(3):
+            m[3 * f + i] = s[3 * f + i] + sd * xi[3 * f + i]
+    fill_trig(m)
+    return _control_law(k, m, cfg, wk, ref)
+
+
+@kernel
+def _control_law(k, m, cfg, wk, ref):
+    """:func:`control`'s work on the measured state ``m``: the lost-track check, the law, the
+    non-finite command check and the law's state over control_dt. Returns an exit code."""
     r = ref[k]
     lim = cfg[C_LOST]
     if lim > 0.0:
@@ -886,6 +913,7 @@ def _continuous_derivative(z, r, cfg, s, out, w, dz):
     code: OK, SINGULAR, or NONFINITE_CMD (non-finite rotor forces, as the held loops' check)."""
     for i in range(12):
         s[i] = z[i]
+    fill_trig(s)
     if fl_law(s, z[12], z[13], r, cfg[C_GAINS:C_GAINS + GAINS_SIZE], cfg[C_VEH:C_VEH + VEH_SIZE],
               cfg[C_LAW] == LAW_SMALL_ANGLE, out):
         return SINGULAR
@@ -991,8 +1019,9 @@ def _nanmin(a, b):
 
 
 @kernel
-def accumulate(k, steps, row, acc, env, env_every):
-    """Online metrics of one simulation from its log row k (quadfl.batch's figures)."""
+def accumulate(k, steps, row, acc, env, env_every, trig):
+    """Online metrics of one simulation from its log row k (quadfl.batch's figures); ``trig`` the
+    logged state's sin, cos of phi, theta, psi (s[S_TRIG:])."""
     e0, e1, e2 = row[L_P] - row[L_RP], row[L_P + 1] - row[L_RP + 1], row[L_P + 2] - row[L_RP + 2]
     err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
     acc[A_SUMSQ] += err * err
@@ -1008,7 +1037,7 @@ def accumulate(k, steps, row, acc, env, env_every):
     acc[A_AMIN] = _nanmin(acc[A_AMIN], _nanmin(_nanmin(a[0], a[1]), _nanmin(a[2], a[3])))
     if k < steps and row[L_SAT] != 0.0:
         acc[A_SAT] += 1.0
-    acc[A_MINCOS] = _nanmin(acc[A_MINCOS], math.cos(row[L_A]) * math.cos(row[L_A + 1]))
+    acc[A_MINCOS] = _nanmin(acc[A_MINCOS], trig[1] * trig[3])  # cos phi cos theta
     if k % env_every == 0:
         env[k // env_every] = err
 
@@ -1034,7 +1063,7 @@ def batch_step(k, steps, qpos, qvel, ctrl, act, xfrc, body, warn, cfg, wk, ref, 
                 ctrl[i, j] = 0.0
             failed += 1
             continue
-        accumulate(k, steps, row, acc[i], env[i], env_every)
+        accumulate(k, steps, row, acc[i], env[i], env_every, wk[i, W_TRUE + S_TRIG:W_TRUE + S_TRIG + 6])
     return failed
 
 

@@ -333,19 +333,7 @@ def run_sweep(spec: SweepSpec, *, threads: int | None = None, scheduler: str | N
     try:
         if scheduler is None and client is None:
             nthread = threads if threads is not None else (os.cpu_count() or 1)
-            for start, ov in chunks:
-                size = len(ov["realism.seed"])
-                done = [0]
-
-                def tick(k, size=size, done=done):
-                    if bar is not None:
-                        new = size * k / steps
-                        bar.update(new - done[0])
-                        done[0] = new
-
-                parts.append(run_chunk(spec.data, spec.base_dir, start, ov, nthread, tick))
-                if bar is not None:
-                    bar.update(size - done[0])
+            parts = _run_in_process(spec, chunks, nthread, steps, bar)
         else:
             parts = _run_dask(spec, chunks, threads or 1, scheduler, client, bar)
     finally:
@@ -353,6 +341,81 @@ def run_sweep(spec: SweepSpec, *, threads: int | None = None, scheduler: str | N
             bar.close()
     parts.sort(key=lambda p: p["start"])
     return _assemble(spec, values, parts, time.perf_counter() - t0)
+
+
+class _Stop(Exception):
+    """Raised from a chunk's progress callback to stop it (another chunk failed, or Ctrl-C)."""
+
+
+def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar) -> list[dict]:
+    """The chunks in this process. A compiled controller's chunks run side by side, each one Batch
+    on one thread (a lane, as inside :func:`quadfl.batch.simulate_batch`), up to
+    ``quadfl.batch.LANES_PER_THREAD`` per thread, taken in order as lanes finish: every core stays
+    busy until the last chunk ends, instead of idling at the end of each chunk while its slowest
+    lane finishes, and a chunk's set-up overlaps the others' physics. Other controllers (their
+    Python runs hold the GIL) run one chunk after another on ``nthread`` threads. The table does
+    not depend on which (each run has its own inputs and seeds)."""
+    import threading
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
+    from . import batch as B
+
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def ticker(size: int):
+        done = [0.0]
+
+        def tick(k):
+            if stop.is_set():
+                raise _Stop
+            if bar is not None:
+                with lock:
+                    new = size * k / steps
+                    bar.update(new - done[0])
+                    done[0] = new
+
+        def finish():
+            if bar is not None:
+                with lock:
+                    bar.update(size - done[0])
+
+        return tick, finish
+
+    mode = B.batch_mode(make_sweep_controller(spec.controller_ref, spec.scenario))
+    workers = min(len(chunks), nthread * B.LANES_PER_THREAD) if mode == "compiled" and nthread > 1 else 1
+    if workers <= 1:
+        parts = []
+        for start, ov in chunks:
+            tick, finish = ticker(len(ov["realism.seed"]))
+            parts.append(run_chunk(spec.data, spec.base_dir, start, ov, nthread, tick))
+            finish()
+        return parts
+
+    def one(start, ov):
+        tick, finish = ticker(len(ov["realism.seed"]))
+        part = run_chunk(spec.data, spec.base_dir, start, ov, 1, tick)
+        finish()
+        return part
+
+    _spec_from(spec.data, spec.base_dir)  # parsed once here, not by the first chunks at once
+    with ThreadPoolExecutor(workers) as pool:
+        futures = [pool.submit(one, start, ov) for start, ov in chunks]
+        try:
+            wait(futures, return_when=FIRST_EXCEPTION)
+        except BaseException:  # Ctrl-C: stop the running chunks at their next progress report
+            stop.set()
+            raise
+        finally:
+            if any(f.done() and f.exception() is not None for f in futures) or stop.is_set():
+                stop.set()
+                for f in futures:
+                    f.cancel()
+        errors = [f.exception() for f in futures if f.done() and not f.cancelled() and f.exception() is not None]
+        real = [e for e in errors if not isinstance(e, _Stop)]
+        if real:
+            raise real[0]
+        return [f.result() for f in futures]
 
 
 def _run_dask(spec, chunks, nthread, scheduler, client, bar):
