@@ -16,7 +16,8 @@ and prints closed / bare and closed / replay. Targets: <= 1.1 at N = 1024 and <=
 threads), against bare. ``--monte-carlo N`` also runs an N-run Monte Carlo sweep of Sim 1 (20 s at
 dt = 1 ms; ``examples/sweep-sim1.toml`` without its rotor-limit sweep, i.e. +-20 % mass and inertia,
 sensor noise, rotor limits [-600, 600] N) and compares its wall time with N x 20 000 bare
-``Batch.step`` sim-steps at the sweep's chunk size, measured in the same run (target <= 1.15).
+``Batch.step`` sim-steps at the sweep's chunk size, run in full before and after it (target
+<= 1.15; ``--mc-baseline probe`` for short probes instead).
 
     python scripts/bench_batch.py --sizes 64,1024 --threads 2        # ratios (about a minute)
     python scripts/bench_batch.py --sizes 1024 --threads 2 --monte-carlo 1000   # plus the Monte Carlo
@@ -96,10 +97,15 @@ def _sweep_spec(n: int):
     return parse_spec(data, spec.base_dir)
 
 
-def monte_carlo(n: int, threads: int | None, repeat: int = 3) -> dict:
+def monte_carlo(n: int, threads: int | None, baseline: str = "full", repeat: int = 3) -> dict:
     """An n-run Monte Carlo of Sim 1 (20 s, dt 1 ms): wall time [s], its summary, and the same-run
-    baseline: n x steps bare Batch.step sim-steps at the sweep's chunk size and thread count (best
-    of ``repeat`` bare runs of 2000 steps, measured before and after the sweep)."""
+    baseline of n x steps bare ``Batch.step`` sim-steps at the sweep's chunk size and thread count.
+
+    ``baseline`` "full": that bare work itself, chunk by chunk, once before and once after the sweep
+    (each as long as the sweep's physics: on a machine whose speed drifts over minutes a short probe
+    is not comparable with a 90 s run); the ratio uses their mean. "probe": best of ``repeat`` bare
+    runs of 2000 steps before and after (quick, optimistic: the best moment of the baseline).
+    """
     import os
 
     from quadfl.batch import bare_step_batch
@@ -108,19 +114,25 @@ def monte_carlo(n: int, threads: int | None, repeat: int = 3) -> dict:
     spec = _sweep_spec(n)
     th = threads if threads is not None else (os.cpu_count() or 1)
     chunk = min(spec.chunk, n)
-    probe = spec.scenario.with_overrides(duration=2.0)
+    sizes = [min(chunk, n - a) for a in range(0, n, chunk)]
+    sc = spec.scenario
 
-    def bare_us() -> float:
-        return min(bare_step_batch(probe, chunk, th, probe.n_steps)[0] for _ in range(repeat)) / probe.n_steps / chunk * 1e6
+    def bare_s() -> float:
+        if baseline == "full":
+            return sum(bare_step_batch(sc, m, th, sc.n_steps)[0] for m in sizes)
+        probe = sc.with_overrides(duration=2.0)
+        best = min(bare_step_batch(probe, chunk, th, probe.n_steps)[0] for _ in range(repeat))
+        return best / probe.n_steps / chunk * n * sc.n_steps
 
-    before = bare_us()
+    before = bare_s()
     t0 = time.perf_counter()
     res = run_sweep(spec, threads=threads, progress=sys.stderr.isatty())
     wall = time.perf_counter() - t0
-    bare = min(before, bare_us())
-    budget = n * spec.scenario.n_steps * bare * 1e-6
-    return {"wall": wall, "summary": format_summary(res), "bare_us": bare, "bare_s": budget, "ratio": wall / budget,
-            "chunk": chunk, "threads": th, "steps": spec.scenario.n_steps}
+    after = bare_s()
+    budget = 0.5 * (before + after) if baseline == "full" else min(before, after)
+    return {"wall": wall, "summary": format_summary(res), "bare_before": before, "bare_after": after,
+            "bare_s": budget, "ratio": wall / budget, "chunk": chunk, "threads": th, "steps": sc.n_steps,
+            "baseline": baseline}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--one-batch", action="store_true",
                     help="closed loop on one Batch stepped on its threads (the law on one thread) instead of lanes")
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="also run an N-run Monte Carlo of Sim 1")
+    ap.add_argument("--mc-baseline", choices=("full", "probe"), default="full",
+                    help="Monte Carlo baseline: the same bare work before and after (full, default) or short probes")
     ap.add_argument("--controller", default="paper",
                     help="paper, small-angle, se3, pid or FILE.py:CLASS, e.g. a batched controller: "
                          "scripts/example_controller.py:ExamplePDBatched (default paper)")
@@ -146,11 +160,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['N']:>6} {r['threads']:>7} {r['bare_us']:>8.2f} {r['replay_us']:>10.2f} {r['closed_us']:>10.2f} "
               f"{r['ratio']:>6.3f} {r['replay_ratio']:>8.3f} {r['cpu_ratio']:>10.3f}")
     if args.monte_carlo:
-        mc = monte_carlo(args.monte_carlo, None)
+        mc = monte_carlo(args.monte_carlo, None, args.mc_baseline)
         print(f"\nMonte Carlo: {args.monte_carlo} runs of Sim 1 ({mc['steps']} steps at dt 1 ms), chunks of {mc['chunk']} "
               f"on {mc['threads']} threads: {mc['wall']:.1f} s wall")
-        print(f"  same-run baseline: {args.monte_carlo} x {mc['steps']} bare Batch.step sim-steps at N = {mc['chunk']} "
-              f"({mc['bare_us']:.2f} us each) = {mc['bare_s']:.1f} s; ratio {mc['ratio']:.3f}")
+        print(f"  same-run baseline ({mc['baseline']}): {args.monte_carlo} x {mc['steps']} bare Batch.step sim-steps at "
+              f"N = {mc['chunk']}: {mc['bare_before']:.1f} s before, {mc['bare_after']:.1f} s after; "
+              f"ratio {mc['ratio']:.3f} (target <= 1.15)")
         print(mc["summary"])
     return 0
 

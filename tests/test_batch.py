@@ -256,3 +256,34 @@ def test_thread_groups_change_nothing():
         np.testing.assert_array_equal(a.arrays[name], b.arrays[name], err_msg=name)
     for name in a.metrics:
         np.testing.assert_array_equal(a.metrics[name], b.metrics[name], err_msg=name)
+
+
+def test_an_error_in_a_lane_reaches_the_caller():
+    """Lanes run on worker threads: an exception in one (here its progress callback) is raised by
+    simulate_batch, not lost in the thread, and the lane stops where it was raised."""
+    sc = SIM1.with_overrides(duration=2.0)
+    seen = []
+
+    def progress(k):
+        seen.append(k)
+        if k >= 100:
+            raise RuntimeError("stopped at step 100")
+
+    with pytest.raises(RuntimeError, match="stopped at step 100"):
+        simulate_batch(sc, 64, {"initial.position.x": np.linspace(-0.1, 0.1, 64)}, nthread=2, record="metrics",
+                       progress=progress)
+    assert max(seen) == 100  # only the first lane reports; it stopped where it raised
+
+
+def test_lanes_take_one_controller_per_simulation():
+    """A list of compiled controllers (one per simulation, as compare passes them) is split with the
+    simulations: lanes give the same runs as one Batch."""
+    sc = SIM1.with_overrides(duration=0.05)
+    names = ["paper", "se3", "pid", "small-angle"] * 2
+    a = simulate_batch(sc, len(names), controller=names, nthread=2, group=True)
+    b = simulate_batch(sc, len(names), controller=names, nthread=2, group=False)
+    assert list(a.status) == list(b.status) == ["completed"] * len(names)
+    for name in a.arrays:
+        np.testing.assert_array_equal(a.arrays[name], b.arrays[name], err_msg=name)
+    # and the simulations did fly their own laws: the paper's and SE(3)'s commands differ
+    assert not np.array_equal(a.arrays["rotor_forces"][0], a.arrays["rotor_forces"][1])

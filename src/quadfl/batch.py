@@ -654,10 +654,10 @@ LANE_MIN = 16
 """Fewest simulations per lane for :func:`_groups` to split a batch by default: below it a lane's
 ``Batch.step`` is too short for the other lanes' laws to hide behind it."""
 
-LANES_PER_THREAD = 2
-"""Lanes per thread: with more lanes than cores the OS scheduler balances them, so that a core
-slowed by other work delays the run by less than its whole share (the lanes of one thread would
-otherwise wait for the slowest)."""
+LANES_PER_THREAD = 1
+"""Lanes per thread. Two per thread let the OS balance lanes across cores when one core is slowed
+by other work, but on the 2-core machine they measured no better at N = 1024 and worse at N = 64
+(1.12 vs 1.10 x bare ``Batch.step``, best of 8): one lane per thread."""
 
 
 def _run_lanes(args: tuple, shares: list, sizes: list, batches: list, progress, controllers: list) -> list[dict]:

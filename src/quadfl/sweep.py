@@ -343,6 +343,12 @@ def run_sweep(spec: SweepSpec, *, threads: int | None = None, scheduler: str | N
     return _assemble(spec, values, parts, time.perf_counter() - t0)
 
 
+CHUNKS_PER_THREAD = 2
+"""In-process sweeps of a compiled controller: chunks run at once per thread. With more lanes than
+cores the OS balances them, so that a core slowed by other work delays the sweep by less than its
+whole share, and the chunks' set-up overlaps the others' physics."""
+
+
 class _Stop(Exception):
     """Raised from a chunk's progress callback to stop it (another chunk failed, or Ctrl-C)."""
 
@@ -350,7 +356,7 @@ class _Stop(Exception):
 def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar) -> list[dict]:
     """The chunks in this process. A compiled controller's chunks run side by side, each one Batch
     on one thread (a lane, as inside :func:`quadfl.batch.simulate_batch`), up to
-    ``quadfl.batch.LANES_PER_THREAD`` per thread, taken in order as lanes finish: every core stays
+    :data:`CHUNKS_PER_THREAD` per thread, taken in order as lanes finish: every core stays
     busy until the last chunk ends, instead of idling at the end of each chunk while its slowest
     lane finishes, and a chunk's set-up overlaps the others' physics. Other controllers (their
     Python runs hold the GIL) run one chunk after another on ``nthread`` threads. The table does
@@ -383,7 +389,7 @@ def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar
         return tick, finish
 
     mode = B.batch_mode(make_sweep_controller(spec.controller_ref, spec.scenario))
-    workers = min(len(chunks), nthread * B.LANES_PER_THREAD) if mode == "compiled" and nthread > 1 else 1
+    workers = min(len(chunks), nthread * CHUNKS_PER_THREAD) if mode == "compiled" and nthread > 1 else 1
     if workers <= 1:
         parts = []
         for start, ov in chunks:
