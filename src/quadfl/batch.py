@@ -639,15 +639,46 @@ def _drive(loop, b: mjbatch.Batch, abort=None, ids=None, started: bool = False) 
         while True:
             if abort is not None and abort.is_set():
                 loop.close()
-                raise _Aborted
+                raise Stopped
             b.step(ids=ids)
             ids = loop.send(None)
     except StopIteration as stop:
         return stop.value
 
 
-class _Aborted(Exception):
-    """A lane stopped because another lane failed or the run was interrupted."""
+class Stopped(Exception):
+    """A task of :func:`side_by_side` stopped because another failed or the run was interrupted."""
+
+
+def side_by_side(calls: list, workers: int, stop: threading.Event) -> list:
+    """Run ``calls`` (no arguments each) on ``workers`` threads and return their results in order.
+
+    The first exception in a call, or Ctrl-C here, sets ``stop``: calls not started are cancelled,
+    the running ones are expected to check ``stop`` and raise :class:`Stopped`, and once they have
+    the first real exception is raised here (Ctrl-C at once)."""
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        futures = [pool.submit(c) for c in calls]
+
+        def halt():
+            stop.set()
+            for f in futures:
+                f.cancel()
+
+        try:
+            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
+        except BaseException:  # Ctrl-C while waiting: stop the others (the pool waits for them), raise it
+            halt()
+            raise
+        if any(f.exception() is not None for f in done):
+            halt()
+            wait(futures)
+        errors = [f.exception() for f in futures if not f.cancelled() and f.exception() is not None]
+        real = [e for e in errors if not isinstance(e, Stopped)]
+        if real:
+            raise real[0]
+        return [f.result() for f in futures]
 
 
 LANE_MIN = 16
@@ -667,12 +698,10 @@ def _run_lanes(args: tuple, shares: list, sizes: list, batches: list, progress, 
     the GIL, so two lanes' laws never run at once (they need not: a lane's law is about 5 % of its
     physics). Loops are set up and run to their first step here, in the calling thread; an exception
     in a lane (or Ctrl-C here) stops every lane at its next step and is raised here."""
-    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
-
     from .engine import batch_group_loop
 
     abort = threading.Event()
-    lanes = []  # (loop, batch, first ids) of each loop still running
+    lanes = []  # (index, loop, batch, the first step's ids) of each loop still running
     results: list = [None] * len(batches)
     for j, (sh, m, b, c) in enumerate(zip(shares, sizes, batches, controllers)):
         loop = batch_group_loop(*args, sh, m, b, progress if j == 0 else None, c)
@@ -680,22 +709,9 @@ def _run_lanes(args: tuple, shares: list, sizes: list, batches: list, progress, 
             lanes.append((j, loop, b, next(loop)))
         except StopIteration as stop:
             results[j] = stop.value
-    with ThreadPoolExecutor(max(1, len(lanes))) as pool:
-        futures = {pool.submit(_drive, loop, b, abort, ids, True): j for j, loop, b, ids in lanes}
-        try:
-            done, _ = wait(futures, return_when=FIRST_EXCEPTION)
-            if any(f.exception() is not None for f in done):
-                abort.set()
-                wait(futures)
-        except BaseException:  # Ctrl-C while waiting: stop the lanes, then raise it
-            abort.set()
-            raise
-        errors = [f.exception() for f in futures if f.exception() is not None]
-        real = [e for e in errors if not isinstance(e, _Aborted)]
-        if real:
-            raise real[0]
-        for f, j in futures.items():
-            results[j] = f.result()
+    calls = [lambda loop=loop, b=b, ids=ids: _drive(loop, b, abort, ids, True) for _, loop, b, ids in lanes]
+    for (j, *_), res in zip(lanes, side_by_side(calls, len(calls), abort)):
+        results[j] = res
     return results
 
 

@@ -349,10 +349,6 @@ cores the OS balances them, so that a core slowed by other work delays the sweep
 whole share, and the chunks' set-up overlaps the others' physics."""
 
 
-class _Stop(Exception):
-    """Raised from a chunk's progress callback to stop it (another chunk failed, or Ctrl-C)."""
-
-
 def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar) -> list[dict]:
     """The chunks in this process. A compiled controller's chunks run side by side, each one Batch
     on one thread (a lane, as inside :func:`quadfl.batch.simulate_batch`), up to
@@ -362,7 +358,6 @@ def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar
     Python runs hold the GIL) run one chunk after another on ``nthread`` threads. The table does
     not depend on which (each run has its own inputs and seeds)."""
     import threading
-    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     from . import batch as B
 
@@ -373,8 +368,8 @@ def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar
         done = [0.0]
 
         def tick(k):
-            if stop.is_set():
-                raise _Stop
+            if stop.is_set():  # another chunk failed, or Ctrl-C
+                raise B.Stopped
             if bar is not None:
                 with lock:
                     new = size * k / steps
@@ -405,23 +400,7 @@ def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar
         return part
 
     _spec_from(spec.data, spec.base_dir)  # parsed once here, not by the first chunks at once
-    with ThreadPoolExecutor(workers) as pool:
-        futures = [pool.submit(one, start, ov) for start, ov in chunks]
-        try:
-            wait(futures, return_when=FIRST_EXCEPTION)
-        except BaseException:  # Ctrl-C: stop the running chunks at their next progress report
-            stop.set()
-            raise
-        finally:
-            if any(f.done() and f.exception() is not None for f in futures) or stop.is_set():
-                stop.set()
-                for f in futures:
-                    f.cancel()
-        errors = [f.exception() for f in futures if f.done() and not f.cancelled() and f.exception() is not None]
-        real = [e for e in errors if not isinstance(e, _Stop)]
-        if real:
-            raise real[0]
-        return [f.result() for f in futures]
+    return B.side_by_side([lambda start=start, ov=ov: one(start, ov) for start, ov in chunks], workers, stop)
 
 
 def _run_dask(spec, chunks, nthread, scheduler, client, bar):
