@@ -134,17 +134,22 @@ def noise_table(seed: int, stream: int, dim: int, rows: int) -> np.ndarray:
 
 
 class NoiseBlocks:
-    """N simulations' streams side by side, one block (N, NOISE_BLOCK, dim) at a time: block b of
-    simulation i holds samples b * NOISE_BLOCK ... of its single stream (:func:`noise_table`)."""
+    """N simulations' streams side by side, one block (NOISE_BLOCK, N, dim) at a time: block b of
+    simulation i, ``block[:, i]``, holds samples b * NOISE_BLOCK ... of its single stream
+    (:func:`noise_table`). Step-major, so that one step's samples of all simulations are adjacent
+    in memory: simulation-major blocks put each simulation's row of a step 24 kB from the next
+    one's, a cache and TLB miss per simulation and step (measured: +0.3 us per sim-step)."""
 
     def __init__(self, seeds, stream: int, dim: int):
         self._rngs = [_generator(s, stream) for s in np.asarray(seeds).tolist()]
-        self.block = np.empty((len(self._rngs), NOISE_BLOCK, dim))
+        self.block = np.empty((NOISE_BLOCK, len(self._rngs), dim))
+        self._draw = np.empty((NOISE_BLOCK, dim))
         self.refill()
 
     def refill(self) -> None:
         for i, g in enumerate(self._rngs):
-            g.standard_normal(out=self.block[i])  # in place: the same numbers as a new array
+            g.standard_normal(out=self._draw)  # the same numbers as g.standard_normal((NOISE_BLOCK, dim))
+            self.block[:, i] = self._draw
 
 
 # ---- which controllers compile -------------------------------------------------------------------
@@ -466,8 +471,8 @@ def batch_group_loop(scenario, params: QuadParams, record: str, envelope_points:
     wk[:, K.W_YAW] = inputs["initial"]["attitude"][:, 2]
     noise = NoiseBlocks(seeds, MEASUREMENT_STREAM, 12) if noise_std is not None else None
     gust = NoiseBlocks(seeds, GUST_STREAM, 3) if wind is not None else None
-    noise_blk = noise.block if noise is not None else np.zeros((n, 1, 12))
-    gust_blk = gust.block if gust is not None else np.zeros((n, 1, 3))
+    noise_blk = noise.block if noise is not None else np.zeros((1, n, 12))
+    gust_blk = gust.block if gust is not None else np.zeros((1, n, 3))
     full = record == "full"
     log = np.full((n, steps + 1 if full else 1, K.NCOL), np.nan)
     acc = np.zeros((n, K.ACC_SIZE))

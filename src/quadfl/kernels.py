@@ -1047,14 +1047,15 @@ def batch_step(k, steps, qpos, qvel, ctrl, act, xfrc, body, warn, cfg, wk, ref, 
                env_every, alive, codes, rows):
     """Step k of every live simulation of a batch (one :func:`mujoco_vehicle_step` each), then its
     metrics. A simulation that fails is marked (alive False, its code and rows = k) and its ctrl
-    zeroed. Returns the number that failed at this step."""
+    zeroed. ``noise`` (rows, N, 12) and ``gust`` (rows, N, 3) are step-major (quadfl.engine.NoiseBlocks):
+    simulation i's stream is ``noise[:, i]``. Returns the number that failed at this step."""
     failed = 0
     for i in range(qpos.shape[0]):
         if not alive[i]:
             continue
         row = log[i, k] if full else log[i, 0]
         code = mujoco_vehicle_step(k, qpos[i], qvel[i], ctrl[i], act[i], xfrc[i, body], warn[i], cfg[i], wk[i], ref,
-                                   noise[i], gust[i], row)
+                                   noise[:, i], gust[:, i], row)
         if code != OK:
             alive[i] = False
             codes[i] = code
