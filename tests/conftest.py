@@ -25,6 +25,15 @@ def run_cli(*args: str, timeout: float = 120, cwd: Path | None = None) -> subpro
     )
 
 
+def run_without_jit(script: str, *args: str, timeout: float = 300) -> None:
+    """Run ``python -c script ARGS`` with ``NUMBA_DISABLE_JIT=1`` (quadfl's kernels as the plain Python
+    they are written in); the script writes its results to a file named in ARGS."""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    proc = subprocess.run([sys.executable, "-c", script, *args], env=env, cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+    assert proc.returncode == 0, proc.stderr
+
+
 def assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
     """A user error: non-zero exit, no traceback, one line on stderr containing every needle."""
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)

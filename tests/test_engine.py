@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from dataclasses import replace
 
 import mujoco
 import numpy as np
 import pytest
+
+from conftest import run_without_jit
 
 from quadfl import engine as E
 from quadfl import kernels as K
@@ -35,7 +34,6 @@ from quadfl.simulate import DIVERGENCE_LIMIT, simulate
 from quadfl.state import QuadState
 
 K.jit()  # the kernels called one by one below, compiled (the runs use quadfl.kernel_cache's entry points)
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FULL = QuadParams(Ixx=1.3, Iyy=1.1, Izz=2.3, Ixy=0.05, Ixz=-0.03, Iyz=0.02)
 
 REALISM = {"rotor_limits": [0.5, 14.0], "rotor_lag": 0.02, "control_dt": 0.002, "seed": 3,
@@ -221,10 +219,7 @@ np.savez(sys.argv[1], **{f"{k}:{n}": v for k, log in logs.items() for n, v in lo
 def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
     """NUMBA_DISABLE_JIT=1: the kernels run as the Python they are written in."""
     out = tmp_path / "nojit.npz"
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    proc = subprocess.run([sys.executable, "-c", DISABLED, str(out), json.dumps(REALISM)], env=env, cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    run_without_jit(DISABLED, str(out), json.dumps(REALISM))
     sc = _sim1(0.15)
     rs = replace(sc, realism=parse_realism(REALISM, sc.dt))
     logs = {"mujoco": simulate(sc, "mujoco"), "continuous": simulate(sc, "analytic"),

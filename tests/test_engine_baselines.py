@@ -15,13 +15,12 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
+
+from conftest import run_without_jit
 
 from quadfl import engine as E
 from quadfl import kernels as K
@@ -39,7 +38,6 @@ from quadfl.simulate import simulate
 from quadfl.state import QuadState
 
 K.jit()  # the law kernels called one by one below, compiled
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Products of inertia and the X layout (B is not eq. (1)'s).
 FULL = QuadParams(Ixx=1.3, Iyy=1.1, Izz=2.3, Ixy=0.05, Ixz=-0.03, Iyz=0.02, frame="x")
 CLASSES = {"se3": GeometricController, "pid": CascadedPID}
@@ -279,10 +277,7 @@ np.savez(sys.argv[1], **{f"{k}:{n}": v for k, log in logs.items() for n, v in lo
 def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
     """NUMBA_DISABLE_JIT=1: the baseline kernels run as the Python they are written in."""
     out = tmp_path / "nojit.npz"
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    proc = subprocess.run([sys.executable, "-c", DISABLED, str(out), json.dumps(REALISM)], env=env, cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    run_without_jit(DISABLED, str(out), json.dumps(REALISM))
     with np.load(out) as npz:
         keys = sorted({k.split(":")[0] for k in npz.files})
         assert len(keys) == 6
