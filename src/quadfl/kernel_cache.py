@@ -35,11 +35,11 @@ __all__ = ["load", "module_path"]
 _LOADED: SimpleNamespace | None = None
 _LOCK = threading.Lock()  # threads that load at once (sweep chunks, compare's batches) build once
 
-BUILD_FLAGS = "nrt=off"
-"""How the module is built (part of its name's hash): without numba's reference-counted runtime
-(:data:`quadfl.kernels.NJIT_OPTIONS`). The kernels allocate nothing, and each array view they take
-would otherwise cost an atomic increment and decrement of its parent's count (measured: 38 % of a
-batch step's kernel time)."""
+BUILD_FLAGS = f"nrt={K.NJIT_OPTIONS['_nrt']}"
+"""How the module is built (part of its name's hash): with or without numba's reference-counted
+runtime, as :data:`quadfl.kernels.NJIT_OPTIONS` says (without: the kernels allocate nothing, and
+each array view they take would otherwise cost an atomic increment and decrement of its parent's
+count, measured at 38 % of a batch step's kernel time)."""
 
 
 def _tag() -> str:
@@ -89,7 +89,7 @@ def _build(path: Path) -> None:
         name = path.name.split(".")[0]
         cc = CC(name)
         cc.verbose = False
-        cc.use_nrt = False  # as K.NJIT_OPTIONS: the kernels allocate nothing (BUILD_FLAGS)
+        cc.use_nrt = K.NJIT_OPTIONS["_nrt"]  # as the JIT dispatchers (BUILD_FLAGS)
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
             cc.output_dir = tmp
