@@ -37,3 +37,18 @@ class DivergenceError(QuadflError):
 
 class LogError(QuadflError):
     """A file is not a quadfl log, or a log cannot be written."""
+
+
+def did_you_mean(name: str, choices, what: str = "") -> str:
+    """A short hint for an unknown ``name``: the nearest valid names (difflib), else all of them.
+
+    Returns e.g. ``"did you mean 'plant.mass'?"`` or ``"valid: a, b, c"``; ``what`` prefixes the
+    list ("valid keys: ...").
+    """
+    import difflib
+
+    choices = sorted(str(c) for c in choices)
+    close = difflib.get_close_matches(str(name), choices, n=3, cutoff=0.6)
+    if close:
+        return "did you mean " + " or ".join(repr(c) for c in close) + "?"
+    return f"valid{(' ' + what) if what else ''}: {', '.join(choices)}"

@@ -1,0 +1,81 @@
+"""Warnings from numpy, scipy and MuJoCo, captured so that they never precede quadfl's own line.
+
+MuJoCo prints its warnings to stderr and appends them to ``MUJOCO_LOG.TXT`` in the working
+directory; numpy and scipy print ``RuntimeWarning`` lines. Inside :func:`captured` all of them are
+collected instead, in order, as plain one-line strings (:attr:`Captured.messages`); the command then
+folds them into its one error line or prints them as ``quadfl: warning:`` lines of its own.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from dataclasses import dataclass, field
+from typing import Iterator
+
+__all__ = ["Captured", "captured", "one_line"]
+
+
+def one_line(text: object, limit: int = 300) -> str:
+    """``text`` on one line (whitespace runs folded), cut to ``limit`` characters with an ellipsis."""
+    s = " ".join(str(text).split())
+    return s if len(s) <= limit else s[: limit - 1] + "\u2026"
+
+
+@dataclass
+class Captured:
+    """Messages caught inside :func:`captured`, oldest first, each on one line, without repeats."""
+
+    messages: list[str] = field(default_factory=list)
+
+    def add(self, source: str, text: object) -> None:
+        msg = f"{source}: {one_line(text)}"
+        if msg not in self.messages:
+            self.messages.append(msg)
+
+    def summary(self, limit: int = 2) -> str:
+        """The first ``limit`` messages joined by '; ' (and how many more), '' when none."""
+        if not self.messages:
+            return ""
+        more = len(self.messages) - limit
+        return "; ".join(self.messages[:limit]) + (f"; and {more} more" if more > 0 else "")
+
+
+@contextlib.contextmanager
+def captured(mujoco_too: bool = True) -> Iterator[Captured]:
+    """Collect Python warnings (all categories) and, if ``mujoco_too``, MuJoCo's warnings.
+
+    MuJoCo's handler is process-global: it is restored on exit, and its log file is switched off
+    meanwhile (no ``MUJOCO_LOG.TXT`` in the user's folder).
+    """
+    cap = Captured()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        old_cb = old_cfg = None
+        mj = None
+        if mujoco_too:
+            try:
+                import mujoco as mj
+            except ImportError:  # pragma: no cover - mujoco is a dependency
+                mj = None
+        if mj is not None:
+            old_cb = mj.get_mju_user_warning()
+            mj.set_mju_user_warning(lambda text: cap.add("MuJoCo", text))
+            try:
+                old_cfg = mj.MjLogConfig.get()
+                cfg = mj.MjLogConfig.get()
+                cfg.logto_file = False
+                cfg.logto_console = False
+                cfg.set()
+            except Exception:  # pragma: no cover - older bindings without MjLogConfig
+                old_cfg = None
+        try:
+            yield cap
+        finally:
+            if mj is not None:
+                mj.set_mju_user_warning(old_cb)
+                if old_cfg is not None:
+                    old_cfg.set()
+            for w in caught:
+                cap.add(w.category.__name__, w.message)
+            caught.clear()
