@@ -12,6 +12,16 @@ class ScenarioError(QuadflError):
     """A scenario file or option is invalid. The message names the offending key."""
 
 
+class VehicleError(ScenarioError, ValueError):
+    """A vehicle's numbers are invalid (:class:`~quadfl.params.QuadParams` validation, an imported
+    MJCF). ``key`` is the offending parameter (``"mass"``, ``"inertia"``, ...), which the message
+    starts with; also a ValueError, which callers of QuadParams caught before."""
+
+    def __init__(self, message: str, key: str = ""):
+        super().__init__(message)
+        self.key = key
+
+
 class ReferenceError_(QuadflError):
     """A reference expression does not parse or is not smooth. The message names the axis."""
 

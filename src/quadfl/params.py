@@ -15,12 +15,14 @@ parameters are read from a user's MJCF (:mod:`quadfl.vehicle`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .errors import VehicleError
+
 __all__ = ["QuadParams", "PAPER_PARAMS", "FRAMES", "PLUS_DIRECTIONS", "X_DIRECTIONS", "PAPER_SPIN",
-           "allocation_from_rotors"]
+           "allocation_from_rotors", "MIN_VALUE", "MAX_MAGNITUDE", "MAX_CONDITION", "MAX_COM_OFFSET", "MAX_SPIN_UP"]
 
 FRAMES = ("plus", "x", "custom")
 """Rotor layouts: ``plus`` (eq. 1), ``x`` (the '+' layout turned by -45 deg about z), ``custom``
@@ -38,6 +40,65 @@ PAPER_SPIN = (-1.0, 1.0, -1.0, 1.0)
 """Sign of each rotor's reaction torque about body z in eq. (1): -c f for rotors 1, 3, +c f for 2, 4."""
 
 _INERTIA_FIELDS = ("Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz")
+
+MIN_VALUE = 1e-15
+"""MuJoCo's ``mjMINVAL`` [SI units]: MuJoCo refuses a moving body whose mass or principal moment of
+inertia is at or below it, so a vehicle's mass, principal moments and g must exceed it."""
+
+MAX_MAGNITUDE = 1e7
+"""Largest magnitude of a vehicle's number (mass [kg], inertia [kg m^2], lengths [m], c [m], g
+[m/s^2], B's entries) and of a hover actuator command [N or N m]: 1e-3 of MuJoCo's ``mjMAXVAL``
+(1e10), the value of a control, acceleration or position at which MuJoCo declares a simulation
+diverged (and zeroes the controls). The three decades leave room for manoeuvres about hover, and
+products of such numbers (m g, I omega^2, B^-1 w) stay far inside float64."""
+
+MAX_CONDITION = 1e8
+"""Largest condition number of the allocation B: beyond it B^-1 amplifies rounding in the commanded
+wrench by more than 1e8 (the bound the MJCF importer uses)."""
+
+
+MAX_COM_OFFSET = 1e6
+"""Largest m |c|^2 / I_min of a COM c off the body origin: MuJoCo integrates the free body about its
+origin, whose rotational inertia is I + m (|c|^2 1 - c c^T); beyond this ratio its mass matrix loses
+more than six of float64's sixteen digits (at 1e16 MuJoCo declares it singular). A real vehicle's
+COM sits within its own size of the origin: the ratio is about 1."""
+
+
+MAX_SPIN_UP = 1e6
+"""Largest angular acceleration [rad/s^2] that one actuator's hover command alone gives the body,
+|I^-1 tau_i|: about 0.8 for the paper's vehicle, 200 for a Crazyflie, 1e3 for a 1 g rotorcraft. Far
+beyond, the body's attitude is lost in float64 rounding of the nearly cancelling rotor moments
+(rounding eps x this rate), and no rigid rotorcraft has such a small inertia for its mass and arms."""
+
+
+def _finite_real(value) -> bool:
+    """A finite real scalar (Python or numpy number, 0-d array); not a bool or a string."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return False
+    try:
+        return np.ndim(value) == 0 and math.isfinite(float(value))
+    except (TypeError, ValueError, OverflowError):  # ragged sequences, objects
+        return False
+
+
+def _show(value) -> str:
+    """A value for an error line: numpy scalars as plain floats (1e+308, not np.float64(1e+308)), long
+    values cut to 80 characters."""
+    try:
+        text = repr(float(value)) if np.ndim(value) == 0 and not isinstance(value, (str, bytes, bool)) else repr(value)
+    except (TypeError, ValueError, OverflowError):
+        text = repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= 80 else text[:79] + "\u2026"
+
+
+def _array(value, shape: tuple[int, ...]) -> np.ndarray | None:
+    """``value`` as a float array of ``shape``, or None when it is not one (ragged, strings, wrong shape)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return arr if arr.shape == shape else None
 
 
 def allocation_from_rotors(positions_B: np.ndarray, spin: np.ndarray, c: float, com_B: np.ndarray) -> np.ndarray:
@@ -108,40 +169,71 @@ class QuadParams:
     _inertia_inv: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("mass", "Ixx", "Iyy", "Izz", "g", "c", "arm_length"):
+        def bad(key: str, detail: str) -> VehicleError:
+            return VehicleError(f"{key}: {detail}", key)
+
+        for name in ("mass", "g", "c", "arm_length"):
             value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"QuadParams.{name} must be positive and finite, got {value!r}")
-        for name in ("Ixy", "Ixz", "Iyz"):
-            if not np.isfinite(getattr(self, name)):
-                raise ValueError(f"QuadParams.{name} must be finite, got {getattr(self, name)!r}")
-        if self.frame not in FRAMES:
-            raise ValueError(f"QuadParams.frame must be one of {', '.join(FRAMES)}, got {self.frame!r}")
-        inertia = np.array([[self.Ixx, self.Ixy, self.Ixz], [self.Ixy, self.Iyy, self.Iyz], [self.Ixz, self.Iyz, self.Izz]])
+            if not _finite_real(value):
+                raise bad(name, f"must be a finite number, got {_show(value)}")
+            if not value > 0:
+                raise bad(name, f"must be positive, got {_show(value)}")
+            if value > MAX_MAGNITUDE:
+                raise bad(name, f"{_show(value)} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+                                "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)")
+        for name in ("mass", "g"):
+            if getattr(self, name) <= MIN_VALUE:
+                raise bad(name, f"{_show(getattr(self, name))} is at or below MuJoCo's mjMINVAL ({MIN_VALUE:g})")
+        for name in _INERTIA_FIELDS:
+            value = getattr(self, name)
+            if not _finite_real(value):
+                raise bad(name, f"must be a finite number, got {_show(value)}")
+            if abs(value) > MAX_MAGNITUDE:
+                raise bad(name, f"{_show(value)} kg m^2 is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+                                "(1e-3 of MuJoCo's mjMAXVAL)")
+        if not isinstance(self.frame, str) or self.frame not in FRAMES:
+            raise bad("frame", f"must be one of {', '.join(FRAMES)}, got {_show(self.frame)}")
+        inertia = np.array([[self.Ixx, self.Ixy, self.Ixz], [self.Ixy, self.Iyy, self.Iyz], [self.Ixz, self.Iyz, self.Izz]],
+                           dtype=float)
         eig = np.linalg.eigvalsh(inertia)
         if not eig[0] > 0:
-            raise ValueError(f"QuadParams inertia is not positive definite (eigenvalues {eig.tolist()})")
+            raise bad("inertia", f"the tensor is not positive definite (eigenvalues {eig.tolist()})")
+        if eig[0] <= MIN_VALUE:
+            raise bad("inertia", f"principal moment {float(eig[0])!r} kg m^2 is at or below MuJoCo's mjMINVAL ({MIN_VALUE:g})")
+        if eig[0] + eig[1] < eig[2] * (1 - 1e-9):
+            raise bad("inertia", f"principal moments {eig.tolist()} violate I1 + I2 >= I3 (not a rigid body)")
         inertia_inv = np.linalg.inv(inertia)
         inertia.setflags(write=False)
         inertia_inv.setflags(write=False)
         object.__setattr__(self, "_inertia", inertia)
         object.__setattr__(self, "_inertia_inv", inertia_inv)
-        spin = np.asarray(self.rotor_spin, float)
-        if spin.shape != (4,) or not np.all(np.abs(spin) == 1):
-            raise ValueError(f"QuadParams.rotor_spin must be four values of +-1, got {self.rotor_spin!r}")
-        if self.rotor_positions_B is not None and np.asarray(self.rotor_positions_B, float).shape != (4, 3):
-            raise ValueError("QuadParams.rotor_positions_B must be 4 rows of (x, y, z)")
+        spin = _array(self.rotor_spin, (4,))
+        if spin is None or not np.all(np.abs(spin) == 1):
+            raise bad("rotor_spin", f"must be four values of +-1, got {_show(self.rotor_spin)}")
+        for name, shape, unit in (("rotor_positions_B", (4, 3), "m"), ("com_B", (3,), "m"), ("allocation_B", (4, 4), "")):
+            value = getattr(self, name)
+            if value is None and name != "com_B":
+                continue
+            arr = _array(value, shape)
+            if arr is None or not np.all(np.isfinite(arr)):
+                raise bad(name, f"must be {' x '.join(map(str, shape))} finite numbers, got {_show(value)}")
+            if np.abs(arr).max(initial=0.0) > MAX_MAGNITUDE:
+                raise bad(name, f"{_show(np.abs(arr).max())} {unit} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may "
+                                "reach (1e-3 of MuJoCo's mjMAXVAL)")
+        offset = self.mass * float(np.dot(self.com_B, self.com_B)) / eig[0]
+        if offset > MAX_COM_OFFSET:
+            raise bad("com_B", f"the COM {_show(float(np.linalg.norm(self.com_B)))} m from the body origin gives "
+                               f"m |c|^2 / I_min = {offset:.3g} > {MAX_COM_OFFSET:g}: MuJoCo's mass matrix about the body "
+                               "origin would be singular to working precision")
         if self.frame == "custom" and self.rotor_positions_B is None and self.allocation_B is None:
-            raise ValueError("QuadParams.frame 'custom' needs rotor_positions_B (or allocation_B)")
+            raise bad("frame", "'custom' needs rotor_positions_B (or allocation_B)")
         if self.rotor_limits is not None:
-            lim = np.asarray(self.rotor_limits, float)
-            if lim.shape != (4, 2) or not np.all(lim[:, 0] < lim[:, 1]):
-                raise ValueError(f"QuadParams.rotor_limits must be 4 rows of (lo, hi) with lo < hi, got {self.rotor_limits!r}")
+            lim = _array(self.rotor_limits, (4, 2))
+            if lim is None or np.any(np.isnan(lim)) or not np.all(lim[:, 0] < lim[:, 1]):
+                raise bad("rotor_limits", f"must be 4 rows of (lo, hi) with lo < hi, got {_show(self.rotor_limits)}")
         l, c = self.arm_length, self.c
         if self.allocation_B is not None:
             mixer = np.array(self.allocation_B, dtype=float)
-            if mixer.shape != (4, 4) or not np.all(np.isfinite(mixer)):
-                raise ValueError("QuadParams.allocation_B must be a finite 4 x 4 matrix")
         elif self.is_paper_layout:
             # Eq. (1) as printed: [u, tau_x, tau_y, tau_z] = M [f1, f2, f3, f4].
             mixer = np.array(
@@ -156,11 +248,25 @@ class QuadParams:
             mixer = allocation_from_rotors(self.rotor_positions, spin, c, np.asarray(self.com_B, float))
         mixer.setflags(write=False)
         if np.linalg.matrix_rank(mixer) < 4:
-            raise ValueError("QuadParams allocation B is singular")
+            raise bad("allocation", "B is singular")
+        s = np.linalg.svd(mixer, compute_uv=False)
+        if s[0] / s[-1] > MAX_CONDITION:
+            raise bad("allocation", f"B is singular to working precision (condition number {s[0] / s[-1]:.3g} "
+                                    f"> {MAX_CONDITION:g})")
         inv = np.linalg.inv(mixer)
         inv.setflags(write=False)
         object.__setattr__(self, "_mixer", mixer)
         object.__setattr__(self, "_mixer_inv", inv)
+        hover = np.abs(self.hover_forces).max()
+        if not hover <= MAX_MAGNITUDE:
+            raise bad("mass", f"hovering m g = {self.hover_thrust:.4g} N needs actuator commands up to {hover:.4g}, "
+                              f"beyond the {MAX_MAGNITUDE:g} a command may reach (1e-3 of MuJoCo's mjMAXVAL, at "
+                              "which MuJoCo zeroes the controls)")
+        spin_up = float(np.abs(inertia_inv @ (mixer[1:] * self.hover_forces)).max())
+        if spin_up > MAX_SPIN_UP:
+            raise bad("inertia", f"one actuator's hover command alone would turn the body at {spin_up:.3g} rad/s^2 "
+                                 f"(I^-1 tau_i), beyond {MAX_SPIN_UP:g}: the inertia is too small for the vehicle's "
+                                 "mass and arms")
 
     @property
     def is_paper_layout(self) -> bool:
@@ -264,13 +370,23 @@ class QuadParams:
     @classmethod
     def from_dict(cls, d: dict) -> "QuadParams":
         """Inverse of :meth:`as_dict` (lists become tuples)."""
+        if not isinstance(d, dict):
+            raise VehicleError(f"params: expected a table, got {type(d).__name__}", "params")
         kw = dict(d)
-        for key in ("rotor_positions_B", "allocation_B", "rotor_limits"):
-            if kw.get(key) is not None:
-                kw[key] = tuple(tuple(float(x) for x in row) for row in kw[key])
-        for key in ("rotor_spin", "com_B"):
-            if key in kw:
-                kw[key] = tuple(float(x) for x in kw[key])
+        known = {f.name for f in fields(cls) if f.init}
+        unknown = sorted(set(map(str, kw)) - known)
+        if unknown:
+            raise VehicleError(f"{unknown[0]}: not a vehicle parameter", unknown[0])
+        for key in ("rotor_positions_B", "allocation_B", "rotor_limits", "rotor_spin", "com_B"):
+            if kw.get(key) is None:
+                continue
+            try:
+                if key in ("rotor_spin", "com_B"):
+                    kw[key] = tuple(float(x) for x in kw[key])
+                else:
+                    kw[key] = tuple(tuple(float(x) for x in row) for row in kw[key])
+            except (TypeError, ValueError, OverflowError):
+                raise VehicleError(f"{key}: expected numbers, got {_show(kw[key])}", key) from None
         return cls(**kw)
 
 

@@ -23,11 +23,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from .errors import ScenarioError
+from .errors import LogError, ScenarioError, VehicleError, did_you_mean
 from .model import model_path
-from .params import FRAMES, PAPER_PARAMS, PLUS_DIRECTIONS, X_DIRECTIONS, QuadParams, allocation_from_rotors
+from .params import FRAMES, MAX_MAGNITUDE, PAPER_PARAMS, PLUS_DIRECTIONS, X_DIRECTIONS, QuadParams, allocation_from_rotors
 
-__all__ = ["Vehicle", "PRESETS", "PAPER_VEHICLE", "parse_vehicle", "import_mjcf", "generate_spec",
+__all__ = ["Vehicle", "PRESETS", "PAPER_VEHICLE", "parse_vehicle", "import_mjcf", "generate_spec", "check_mjcf_size",
            "set_body_inertia", "principal_inertia", "vehicle_from_metadata", "vehicle_from_option"]
 
 # ---- presets ----------------------------------------------------------------------------------------
@@ -108,13 +108,20 @@ class Vehicle:
 
     @property
     def cross_validated(self) -> bool:
-        """False when the MuJoCo model has forces the analytic model lacks (kept fluid / contacts)."""
+        """False when the MuJoCo model has forces the analytic model lacks (kept fluid / contacts).
+
+        Every other such physics is refused at import (:func:`import_mjcf`), so True means that
+        MuJoCo and eqs. (3)-(4) with these parameters agree to integration precision
+        (tests/test_vehicle_inputs.py flies both)."""
         return not self.keep_fluid
 
     def spec(self) -> mujoco.MjSpec:
         """The MjSpec of the simulated model (template, generated or imported)."""
         if self.kind == "mjcf":
             spec = _load_spec(self.mjcf_path)
+            if self.mjcf_sha256 is not None and _sha256(self.mjcf_path) != self.mjcf_sha256:
+                raise ScenarioError(f"vehicle.mjcf: {self.mjcf_path.name} changed since it was imported "
+                                    "(its numbers were read from the earlier contents); import it again")
             if not self.keep_fluid:
                 spec.option.density = 0.0
                 spec.option.viscosity = 0.0
@@ -145,7 +152,18 @@ class Vehicle:
                 act.dyntype = mujoco.mjtDyn.mjDYN_FILTER
                 act.dynprm[0] = rotor_lag
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
-        model = spec.compile()
+        from .diagnostics import captured
+
+        with captured() as cap:
+            try:
+                model = spec.compile()
+            except Exception as exc:  # noqa: BLE001 - MuJoCo's ValueError, multi-line
+                err = exc
+            else:
+                err = None
+        if err is not None:
+            more = f" ({cap.summary()})" if cap.messages else ""
+            raise ScenarioError(f"vehicle: the MuJoCo model of {self.name} does not compile: {_one_line(err)}{more}") from None
         model.opt.timestep = dt
         return model
 
@@ -165,17 +183,39 @@ PAPER_VEHICLE = Vehicle(params=PAPER_PARAMS)
 # ---- the [vehicle] table ----------------------------------------------------------------------------
 
 
+def _key_text(key: str) -> str:
+    """A user's key on one line, at most 40 characters (quoted only where it is not plain text)."""
+    from .diagnostics import one_line
+
+    return key if key.isidentifier() and len(key) <= 40 else one_line(repr(key), 40)
+
+
+def _short(value: Any) -> str:
+    """repr of a user's value on one line, at most 80 characters (a 10^5-element list stays short)."""
+    from .diagnostics import one_line
+
+    return one_line(repr(value), 80)
+
+
 def _number(value: Any, key: str, positive: bool = True) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ScenarioError(f"{key}: expected a finite number, got {value!r}")
+        raise ScenarioError(f"{key}: expected a finite number, got {_short(value)}")
     if positive and value <= 0:
-        raise ScenarioError(f"{key}: must be positive, got {value!r}")
+        raise ScenarioError(f"{key}: must be positive, got {_short(value)}")
+    _bounded(value, key)
     return float(value)
+
+
+def _bounded(value: float, key: str) -> None:
+    """Refuse a magnitude beyond :data:`~quadfl.params.MAX_MAGNITUDE` (before any arithmetic on it)."""
+    if abs(value) > MAX_MAGNITUDE:
+        raise ScenarioError(f"{key}: {float(value)!r} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+                            "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)")
 
 
 def _matrix(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
     def bad():
-        return ScenarioError(f"{key}: expected {' x '.join(map(str, shape))} finite numbers, got {value!r}")
+        return ScenarioError(f"{key}: expected {' x '.join(map(str, shape))} finite numbers, got {_short(value)}")
 
     if not isinstance(value, list):
         raise bad()
@@ -188,6 +228,8 @@ def _matrix(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
     for v in arr.flat:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise bad()
+    for v in arr.flat:
+        _bounded(v, key)
     return arr.astype(float)
 
 
@@ -215,24 +257,40 @@ def _inertia(value: Any, key: str) -> dict[str, float]:
     return {"Ixx": full[0, 0], "Iyy": full[1, 1], "Izz": full[2, 2], "Ixy": full[0, 1], "Ixz": full[0, 2], "Iyz": full[1, 2]}
 
 
+MAX_NAME = 80
+"""Characters of a vehicle's name (it is printed in summaries, labels and file metadata)."""
+
+
+def _vehicle_name(value: Any, key: str) -> str:
+    """A vehicle name: a non-empty one-line string of at most :data:`MAX_NAME` characters."""
+    if not isinstance(value, str) or not value.strip() or len(value) > MAX_NAME or not value.isprintable():
+        raise ScenarioError(f"{key}: expected a name (printable text of 1 to {MAX_NAME} characters), got {_short(value)}")
+    return value
+
+
 def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle") -> Vehicle:
     """Validate a ``[vehicle]`` (or ``[plant]``) table; one-line :class:`ScenarioError` naming the key."""
     if not isinstance(value, dict):
-        raise ScenarioError(f"{key}: expected a table, got {value!r}")
+        raise ScenarioError(f"{key}: expected a table, got {_short(value)}")
+    if "name" in value:
+        _vehicle_name(value["name"], f"{key}.name")
     if "mjcf" in value:
         unknown = set(value) - _MJCF_KEYS
         if unknown:
-            raise ScenarioError(f"{key}.{sorted(unknown)[0]}: not allowed with {key}.mjcf; use {', '.join(sorted(_MJCF_KEYS))}")
+            bad = sorted(unknown)[0]
+            hint = did_you_mean(bad, _MJCF_KEYS, "keys with mjcf") if bad not in _PARAM_KEYS else \
+                f"parameters come from the MJCF itself; valid keys with mjcf: {', '.join(sorted(_MJCF_KEYS))}"
+            raise ScenarioError(f"{key}.{_key_text(bad)}: not allowed with {_mjcf_key(key)}; {hint}")
         path = value["mjcf"]
         if not isinstance(path, str) or not path:
-            raise ScenarioError(f"{key}.mjcf: expected a path string, got {path!r}")
+            raise ScenarioError(f"{_mjcf_key(key)}: expected a path string, got {_short(path)}")
         full = Path(path) if Path(path).is_absolute() or base_dir is None else Path(base_dir) / path
         body = value.get("body")
         if body is not None and (not isinstance(body, str) or not body):
-            raise ScenarioError(f"{key}.body: expected a body name, got {body!r}")
+            raise ScenarioError(f"{key}.body: expected a body name, got {_short(body)}")
         keep = value.get("keep_fluid", False)
         if not isinstance(keep, bool):
-            raise ScenarioError(f"{key}.keep_fluid: expected true or false, got {keep!r}")
+            raise ScenarioError(f"{key}.keep_fluid: expected true or false, got {_short(keep)}")
         vehicle = import_mjcf(full, body=body, keep_fluid=keep, key=key)
         changes: dict[str, Any] = {}
         if "rotor_limits" in value:
@@ -244,13 +302,14 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         return vehicle
     unknown = set(value) - _PARAM_KEYS
     if unknown:
-        raise ScenarioError(f"{key}.{sorted(unknown)[0]}: unknown key; use preset, {', '.join(sorted(_PARAM_KEYS - {'preset'}))} or mjcf")
+        bad = sorted(unknown)[0]
+        raise ScenarioError(f"{key}.{_key_text(bad)}: unknown key; {did_you_mean(bad, _PARAM_KEYS | {'mjcf'}, 'keys')}")
     table = dict(value)
     kind = "parameters"
     if "preset" in table:
         name = table.pop("preset")
         if not isinstance(name, str) or name not in PRESETS:
-            raise ScenarioError(f"{key}.preset: unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+            raise ScenarioError(f"{key}.preset: unknown preset {_short(name)}; choose one of {', '.join(PRESETS)}")
         base = dict(PRESETS[name])
         if name == "paper" and not table:
             return PAPER_VEHICLE
@@ -259,7 +318,7 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         table = base
         kind = "preset" if not value.keys() - {"preset"} else "parameters"
     elif "mass" not in table:
-        raise ScenarioError(f"{key}.mass: missing key (or give {key}.preset or {key}.mjcf)")
+        raise ScenarioError(f"{key}.mass: missing key (or give {key}.preset or {_mjcf_key(key)})")
     return Vehicle(params=_params_from_table(table, key, PAPER_PARAMS if "preset" in value else None), kind=kind,
                    name=str(table.get("name", "custom")))
 
@@ -275,7 +334,7 @@ def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> Qu
     kw["c"] = _number(table.get("c", base.c), f"{key}.c")
     frame = table.get("frame", "custom" if "rotor_positions" in table else "plus")
     if frame not in FRAMES[:2] and not (frame == "custom" and "rotor_positions" in table):
-        raise ScenarioError(f"{key}.frame: expected \"plus\" or \"x\" (or give rotor_positions), got {frame!r}")
+        raise ScenarioError(f"{key}.frame: expected \"plus\" or \"x\" (or give rotor_positions), got {_short(frame)}")
     kw["frame"] = frame
     if "rotor_positions" in table:
         pos = _matrix(table["rotor_positions"], f"{key}.rotor_positions", (4, 3))
@@ -289,7 +348,7 @@ def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> Qu
     if "rotor_spin" in table:
         spin = _matrix(table["rotor_spin"], f"{key}.rotor_spin", (4,))
         if not np.all(np.abs(spin) == 1):
-            raise ScenarioError(f"{key}.rotor_spin: expected four values of +1 or -1, got {table['rotor_spin']!r}")
+            raise ScenarioError(f"{key}.rotor_spin: expected four values of +1 or -1, got {_short(table['rotor_spin'])}")
         kw["rotor_spin"] = tuple(spin.tolist())
     if "com" in table:
         kw["com_B"] = tuple(_matrix(table["com"], f"{key}.com", (3,)).tolist())
@@ -298,9 +357,31 @@ def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> Qu
     kw["g"] = base.g
     try:
         params = QuadParams(**kw)
-    except ValueError as exc:
-        raise ScenarioError(f"{key}: {_singular_message(kw) if 'singular' in str(exc) else exc}") from None
+    except VehicleError as exc:
+        if exc.key == "allocation":
+            raise ScenarioError(f"{key}: {_singular_message(kw)}") from None
+        field_key = _TABLE_KEYS.get(exc.key, exc.key)
+        raise ScenarioError(f"{key}.{field_key}{str(exc)[len(exc.key):]}") from None
+    _check_generated_size(params, key)
     return params
+
+
+_TABLE_KEYS = {"Ixx": "inertia", "Iyy": "inertia", "Izz": "inertia", "Ixy": "inertia", "Ixz": "inertia", "Iyz": "inertia",
+               "rotor_positions_B": "rotor_positions", "com_B": "com", "g": "g (gravity)"}
+"""QuadParams fields -> the [vehicle] table's keys (for error lines)."""
+
+MIN_GENERATED_SIZE = 1e-4
+"""Smallest size [m] (largest rotor distance from the body origin in the xy plane) of a generated
+model: its visual geoms scale with the size, and MuJoCo refuses geoms shorter than about 1e-6 m
+(``fromto points too close``); 0.1 mm is two decades below the smallest rotorcraft (about 1 cm)."""
+
+
+def _check_generated_size(params: QuadParams, key: str) -> None:
+    size = float(np.max(np.linalg.norm(params.rotor_positions[:, :2], axis=1)))
+    if size < MIN_GENERATED_SIZE:
+        which = "rotor_positions" if params.rotor_positions_B is not None else "arm_length"
+        raise ScenarioError(f"{key}.{which}: the rotors are at most {size:.3g} m from the body origin; a generated "
+                            f"model needs at least {MIN_GENERATED_SIZE:g} m")
 
 
 def _singular_message(kw: dict) -> str:
@@ -364,7 +445,8 @@ def generate_spec(params: QuadParams, spec: mujoco.MjSpec | None = None) -> mujo
     vehicle's size. A vehicle with an explicit allocation B has no rotor geometry and is refused.
     """
     if params.allocation_B is not None:
-        raise ValueError("a vehicle with an explicit allocation B comes from its own MJCF; it cannot be generated")
+        raise ScenarioError("vehicle: a vehicle with an explicit allocation B comes from its own MJCF; it cannot be "
+                            "generated (give vehicle.mjcf)")
     spec = mujoco.MjSpec.from_file(str(model_path())) if spec is None else spec
     body = spec.body("quad")
     body.mass = params.mass
@@ -382,8 +464,9 @@ def generate_spec(params: QuadParams, spec: mujoco.MjSpec | None = None) -> mujo
         disc = spec.geom(f"rotor{i + 1}")
         disc.pos = r + np.array([0.0, 0.0, 0.1 * size])
         disc.size = [0.4 * size, 0.02 * size, 0.0]
-        body.add_geom(default=spec.find_default("visual"), name=f"arm{i + 1}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                      fromto=[0.0, 0.0, 0.0, *r.tolist()], size=[0.06 * size, 0.0, 0.0], material="arm")
+        if np.linalg.norm(r) > 0.01 * size:  # an arm to each rotor not at the centre (MuJoCo refuses a null fromto)
+            body.add_geom(default=spec.find_default("visual"), name=f"arm{i + 1}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                          fromto=[0.0, 0.0, 0.0, *r.tolist()], size=[0.06 * size, 0.0, 0.0], material="arm")
     hub = spec.geom("hub")
     hub.size = [0.3 * size, 0.3 * size, 0.125 * size]
     nose = spec.geom("nose")
@@ -399,11 +482,225 @@ def generate_spec(params: QuadParams, spec: mujoco.MjSpec | None = None) -> mujo
 # ---- imported models --------------------------------------------------------------------------------
 
 
-def _load_spec(path: Path) -> mujoco.MjSpec:
+# Bounds on a user's MJCF, checked on the XML before MuJoCo parses or compiles it: MuJoCo expands
+# <replicate> (and <composite>/<flexcomp> counts) while compiling, so 30,000 copies, or 1000 x 1000
+# nested, compile for minutes and can exhaust memory; <size memory>, <numeric size>, textures and
+# height fields allocate what they ask for. A quadrotor model has tens of elements (Menagerie's
+# largest robots a few thousand), so these limits refuse only what no vehicle needs.
+MAX_MJCF_BYTES = 8 * 2**20
+"""Largest MJCF file (each, includes too) [bytes]."""
+MAX_MJCF_ELEMENTS = 10_000
+"""Largest number of XML elements after expanding replicate counts and includes."""
+MAX_MJCF_DEPTH = 100
+"""Deepest element nesting."""
+MAX_MJCF_INCLUDES = 100
+"""Most <include> / <model> files."""
+MAX_ASSET_BYTES = 32 * 2**20
+"""Largest total size of the files a model references (meshes, textures, height fields) [bytes]:
+the convex hulls of 28 MiB of random STL triangles take 4 s to compile (Menagerie's drone meshes are
+a few MiB)."""
+MAX_GRID = 2**24
+"""Largest texture (width x height) or height field (nrow x ncol) [samples]."""
+MAX_MEMORY_BYTES = 2**30
+"""Largest ``<size memory=...>`` arena [bytes]."""
+MAX_SIZE_COUNT = 10**6
+"""Largest other ``<size>`` count (nuserdata, nuser_body, nkey, ...) and ``<numeric size>``."""
+
+_MEMORY_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40, "P": 2**50, "E": 2**60}
+
+
+def _count(text: str | None) -> float:
+    """Product of the integers in a count attribute ("30000", "10 10 1"); 1 when absent or unreadable
+    (MuJoCo then reports the attribute itself)."""
+    if not text:
+        return 1.0
     try:
-        return mujoco.MjSpec.from_file(str(path))
-    except Exception as exc:  # noqa: BLE001 - MuJoCo raises ValueError with a multi-line text
-        raise ScenarioError(f"vehicle.mjcf: cannot load {str(path)!r}: {_one_line(exc)}") from None
+        values = [float(v) for v in text.split()]
+    except ValueError:
+        return 1.0
+    values = [v for v in values if not math.isnan(v)]  # MuJoCo refuses those itself
+    return float(np.prod([max(v, 1.0) for v in values])) if values else 1.0
+
+
+def _number_attr(text: str | None) -> float:
+    try:
+        return float(text) if text is not None else 0.0
+    except ValueError:
+        return 0.0
+
+
+def check_mjcf_size(path: Path, key: str = "vehicle") -> None:
+    """Refuse (one-line :class:`ScenarioError` naming the element) an MJCF whose expanded size is
+    beyond the bounds above, before MuJoCo parses it: file sizes, element count with replicate,
+    composite and flexcomp counts multiplied out and includes followed, nesting depth, the memory it
+    asks for, and the size of the files it references."""
+    import xml.etree.ElementTree as ET
+
+    main = Path(path)
+    total = [0.0]
+    asset_bytes = [0]
+    files_seen: list[Path] = []
+    models: dict[str, Path] = {}  # <model name file> assets (MuJoCo's attach)
+    attach: dict[str, float] = {}  # model name -> expanded number of <attach> uses
+
+    def refuse(where: Path, detail: str) -> ScenarioError:
+        return ScenarioError(f"{_mjcf_key(key)}: {where.name}: {detail}")
+
+    def resolve(name: str, here: Path, *dirs: str) -> Path | None:
+        for base in (here.parent, main.parent):
+            for sub in (*dirs, ""):
+                candidate = (base / sub / name) if sub else base / name
+                if candidate.is_file():
+                    return candidate
+        return None
+
+    def scan(file: Path, multiplier: float, depth0: int, ancestors: tuple[Path, ...] = ()) -> None:
+        if len(files_seen) > MAX_MJCF_INCLUDES:
+            raise refuse(main, f"more than {MAX_MJCF_INCLUDES} included files")
+        files_seen.append(file)
+        try:
+            size = file.stat().st_size
+        except OSError as exc:
+            raise refuse(main, f"cannot read {str(file)!r}: {exc.strerror}") from None
+        if size > MAX_MJCF_BYTES:
+            raise refuse(file, f"{size} bytes; an MJCF file may have at most {MAX_MJCF_BYTES} (quadfl's bound)")
+        stack = [multiplier]
+        chain = [""]  # the replicate / composite / flexcomp counts enclosing each level
+        depth = depth0
+        compiler: dict[str, str] = {}
+        try:
+            with open(file, "rb") as stream:  # closed also when a bound is hit mid-file
+                for event, elem in ET.iterparse(stream, events=("start", "end")):
+                    tag = elem.tag if isinstance(elem.tag, str) else ""
+                    if event == "end":
+                        stack.pop()
+                        chain.pop()
+                        depth -= 1
+                        elem.clear()
+                        continue
+                    depth += 1
+                    if depth > MAX_MJCF_DEPTH:
+                        raise refuse(file, f"<{tag}> is nested {depth} deep; at most {MAX_MJCF_DEPTH} levels (quadfl's bound)")
+                    mult, where = stack[-1], chain[-1]
+                    if tag in ("replicate", "composite", "flexcomp"):
+                        mult *= _count(elem.get("count"))
+                        where = (where + " in " if where else "") + f"<{tag} count=\"{elem.get('count')}\">"
+                    total[0] += stack[-1]
+                    stack.append(mult)
+                    chain.append(where)
+                    if total[0] > MAX_MJCF_ELEMENTS:
+                        what = where or f"<{tag}>"
+                        raise refuse(file, f"{what} expands the model beyond {MAX_MJCF_ELEMENTS} elements "
+                                           f"({int(min(stack[-2], 1e18))} copies of <{tag}>); quadfl's bound on a model's size")
+                    if tag == "compiler":
+                        compiler.update(elem.attrib)
+                    elif tag == "size":
+                        for attr, text in elem.attrib.items():
+                            if attr == "memory":
+                                digits = text.strip().upper().rstrip("B")
+                                unit = digits[-1:] if digits[-1:] in _MEMORY_UNITS else ""
+                                amount = _number_attr(digits[: len(digits) - len(unit)]) * _MEMORY_UNITS[unit]
+                                if amount > MAX_MEMORY_BYTES:
+                                    raise refuse(file, f"<size memory=\"{text}\"> asks for more than {MAX_MEMORY_BYTES} bytes")
+                            elif _number_attr(text) > MAX_SIZE_COUNT:
+                                raise refuse(file, f"<size {attr}=\"{text}\"> is beyond {MAX_SIZE_COUNT}")
+                    elif tag == "numeric" and _number_attr(elem.get("size")) > MAX_SIZE_COUNT:
+                        raise refuse(file, f"<numeric size=\"{elem.get('size')}\"> is beyond {MAX_SIZE_COUNT}")
+                    elif tag == "texture" and _number_attr(elem.get("width")) * _number_attr(elem.get("height")) > MAX_GRID:
+                        raise refuse(file, f"<texture width=\"{elem.get('width')}\" height=\"{elem.get('height')}\"> is "
+                                           f"beyond {MAX_GRID} texels")
+                    elif tag == "hfield" and _number_attr(elem.get("nrow")) * _number_attr(elem.get("ncol")) > MAX_GRID:
+                        raise refuse(file, f"<hfield nrow=\"{elem.get('nrow')}\" ncol=\"{elem.get('ncol')}\"> is beyond "
+                                           f"{MAX_GRID} samples")
+                    name = elem.get("file")
+                    if tag == "include" and name:
+                        inc = resolve(name, file)
+                        if inc is None:
+                            continue  # MuJoCo reports the missing file
+                        if inc.resolve() in {f.resolve() for f in (*ancestors, file)}:
+                            raise refuse(file, f"<include file=\"{name}\"> includes itself")
+                        scan(inc, mult, depth, (*ancestors, file))
+                    elif tag == "model" and name:
+                        models[elem.get("name") or Path(name).stem] = resolve(name, file) or file
+                    elif tag == "attach" and elem.get("model"):
+                        attach[elem.get("model")] = attach.get(elem.get("model"), 0.0) + mult
+                    else:  # mesh, texture (file, fileright, ...), hfield, skin: files read while compiling
+                        for attr, ref_name in elem.attrib.items():
+                            if not attr.startswith("file") or not ref_name:
+                                continue
+                            ref = resolve(ref_name, file, compiler.get("assetdir", ""), compiler.get("meshdir", ""),
+                                          compiler.get("texturedir", ""))
+                            if ref is not None:
+                                try:
+                                    asset_bytes[0] += ref.stat().st_size
+                                except OSError:
+                                    continue  # MuJoCo reports an unreadable file
+                                if asset_bytes[0] > MAX_ASSET_BYTES:
+                                    raise refuse(file, f"the files it references (<{tag} {attr}=\"{ref_name}\">...) "
+                                                       f"exceed {MAX_ASSET_BYTES} bytes in all")
+        except ET.ParseError as exc:
+            raise refuse(file, f"not well-formed XML ({exc})") from None
+        except RecursionError:
+            raise refuse(file, "includes nested too deep") from None
+        except OSError as exc:
+            raise refuse(file, f"cannot read it: {exc.strerror}") from None
+
+    scan(main, 1.0, 0)
+    for name, file in models.items():
+        if name in attach and file is not None and file not in files_seen:
+            scan(file, attach[name], 0)
+
+
+def _load_spec(path: Path, key: str = "vehicle", notes: list[str] | None = None) -> mujoco.MjSpec:
+    """MjSpec of a user's MJCF, size-checked first; MuJoCo's warnings folded into the error line
+    (a NaN in the file is refused), others appended to ``notes``."""
+    from .diagnostics import captured
+
+    check_mjcf_size(path, key)
+    with captured() as cap:
+        try:
+            spec = mujoco.MjSpec.from_file(str(path))
+        except Exception as exc:  # noqa: BLE001 - MuJoCo raises ValueError with a multi-line text
+            err = exc
+        else:
+            err = None
+    if err is not None:
+        more = f" ({cap.summary()})" if cap.messages else ""
+        raise ScenarioError(f"{_mjcf_key(key)}: cannot load {str(path)!r}: {_one_line(err)}{more}") from None
+    nan = [m for m in cap.messages if "'nan'" in m.lower()]
+    if nan:
+        # Not fatal to MuJoCo ("XML contains a 'NaN'"), but a NaN in a model is a mistake that would
+        # only surface later as a diverged run or a failed decomposition.
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {nan[0]}; give finite numbers")
+    if notes is not None:
+        notes.extend(f"{path.name}: {m}" for m in cap.messages)
+    return spec
+
+
+def _compile(spec: mujoco.MjSpec, path: Path, key: str) -> tuple[mujoco.MjModel, list[str]]:
+    """Compile a user's spec; MuJoCo's errors and warnings as one line, warnings kept as notices."""
+    from .diagnostics import captured
+
+    with captured() as cap:
+        try:
+            model = spec.compile()
+        except Exception as exc:  # noqa: BLE001
+            err = exc
+        else:
+            err = None
+    if err is not None:
+        more = f" ({cap.summary()})" if cap.messages else ""
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} does not compile: {_one_line(err)}{more}") from None
+    return model, list(cap.messages)
+
+
+def _mjcf_key(key: str) -> str:
+    """What an MJCF error line names: ``vehicle.mjcf`` for a table, the option (``--vehicle``) itself."""
+    return key if key.startswith("-") else f"{key}.mjcf"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _one_line(exc: BaseException) -> str:
@@ -421,42 +718,134 @@ def _subtree(model: mujoco.MjModel, root: int) -> list[int]:
     return out
 
 
+def _name(model: mujoco.MjModel, obj, i: int, kind: str) -> str:
+    """``kind 'name'`` of element ``i`` (``kind '#i'`` when unnamed), for error lines."""
+    return f"{kind} {mujoco.mj_id2name(model, obj, i) or f'#{i}'!r}"
+
+
+def _check_finite(model: mujoco.MjModel, subtree: list[int], path: Path, key: str) -> None:
+    """Refuse a NaN, inf or beyond-bound number in the vehicle's bodies, sites and actuators, naming
+    the element (such numbers otherwise reach the inertia sum and B's SVD as NaN)."""
+    def check(values, what: str, bound: float = MAX_MAGNITUDE) -> None:
+        v = np.asarray(values, float)
+        if not np.all(np.isfinite(v)):
+            raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {what} is not finite ({v.tolist()})")
+        if np.abs(v).max(initial=0.0) > bound:
+            raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {what} has magnitude {np.abs(v).max():.4g}, beyond the "
+                                f"{bound:g} a vehicle's numbers may reach (1e-3 of MuJoCo's mjMAXVAL)")
+
+    B, S, A = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_ACTUATOR
+    for b in subtree:
+        name = _name(model, B, b, "body")
+        check(model.body_pos[b] if b != subtree[0] else [0.0], f"{name} pos")
+        check(model.body_quat[b], f"{name} quat")
+        check(model.body_ipos[b], f"{name} inertial pos")
+        check(model.body_iquat[b], f"{name} inertial quat")
+        check(model.body_mass[b:b + 1], f"{name} mass")
+        check(model.body_inertia[b], f"{name} inertia")
+    for i in range(model.nsite):
+        if int(model.site_bodyid[i]) in subtree:
+            check(model.site_pos[i], f"{_name(model, S, i, 'site')} pos")
+            check(model.site_quat[i], f"{_name(model, S, i, 'site')} quat")
+    for i in range(model.nu):
+        name = _name(model, A, i, "actuator")
+        check(model.actuator_gear[i, :6], f"{name} gear")
+        check(model.actuator_gainprm[i, :1], f"{name} gain")
+        check(model.actuator_gear[i, :6] * model.actuator_gainprm[i, 0], f"{name} gain x gear")
+        for field_name in ("ctrlrange", "forcerange"):
+            if np.any(np.isnan(getattr(model, f"actuator_{field_name}")[i])):
+                raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {name} {field_name} is NaN")
+
+
+def _refuse_unmodelled_physics(model: mujoco.MjModel, root: int, subtree: list[int], path: Path, key: str) -> None:
+    """Refuse what MuJoCo would simulate but eqs. (3)-(4) lack, so that an accepted model is the free
+    rigid body under the actuator wrench B f and gravity that the analytic plant and the controller
+    assume (its cross-validation then holds: tests/test_vehicle_inputs.py flies both). Fluid forces
+    and contacts are the exception: they are turned off for the cross-validated plant, or kept (then
+    not cross-validated) with ``keep_fluid``."""
+    where = f"{_mjcf_key(key)}: {path.name}"
+    fix = "the analytic plant (and the paper's law) has no such physics; remove it"
+    for count, what in ((model.neq, "equality constraint(s) (<equality>)"), (model.ntendon, "tendon(s)"),
+                        (model.nflex, "flex object(s)"), (model.nplugin, "engine plugin(s)")):
+        if count:
+            raise ScenarioError(f"{where} has {count} {what}; {fix}")
+    for i in range(model.nu):
+        if model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_SITE and model.actuator_trnid[i, 1] >= 0:
+            name = _name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i, "actuator")
+            raise ScenarioError(f"{where}: {name} has a refsite (a Cartesian transmission); quadfl reads rotors and "
+                                "body moments from plain site actuators, force and moment in the site frame")
+    for b in subtree:
+        if model.body_gravcomp[b] != 0:
+            raise ScenarioError(f"{where}: {_name(model, mujoco.mjtObj.mjOBJ_BODY, b, 'body')} has gravcomp = "
+                                f"{model.body_gravcomp[b]:g}; {fix}")
+    jnt = int(np.flatnonzero(model.jnt_bodyid == root)[0])
+    dofs = slice(int(model.jnt_dofadr[jnt]), int(model.jnt_dofadr[jnt]) + 6)
+    for field_name in ("damping", "armature", "frictionloss"):
+        values = getattr(model, f"dof_{field_name}")[dofs]
+        if np.any(values != 0):
+            raise ScenarioError(f"{where}: the free joint has {field_name} {values.tolist()}; {fix}")
+    if model.jnt_stiffness[jnt] != 0:
+        raise ScenarioError(f"{where}: the free joint has stiffness {model.jnt_stiffness[jnt]:g}; {fix}")
+    off = model.opt.disableflags
+    for flag, what in ((mujoco.mjtDisableBit.mjDSBL_GRAVITY, "gravity"), (mujoco.mjtDisableBit.mjDSBL_ACTUATION, "actuation")):
+        if off & flag:
+            raise ScenarioError(f"{where}: <option><flag {what}=\"disable\"/> switches {what} off; the analytic "
+                                f"plant has {what}")
+    sleep = getattr(mujoco.mjtEnableBit, "mjENBL_SLEEP", 0)
+    if model.opt.enableflags & sleep:
+        raise ScenarioError(f"{where}: <option><flag sleep=\"enable\"/> lets MuJoCo freeze a body at rest; the "
+                            "analytic plant integrates the vehicle at every step")
+
+
 def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = False, key: str = "vehicle") -> Vehicle:
     """Read a user's MJCF: subtree mass, COM, full inertia about the COM (body frame) and B.
 
-    Refuses (one-line :class:`ScenarioError`) a model without exactly one free body, with other
+    Refuses (one-line :class:`ScenarioError`) a model beyond the size bounds (:func:`check_mjcf_size`,
+    before MuJoCo parses it), one with a NaN, inf or beyond-bound number in the vehicle's bodies,
+    sites, actuators or gravity (naming the element), without exactly one free body, with other
     joints, without exactly four actuators, with an actuator that is not a plain site transmission
-    (fixed gain, no bias) on the vehicle, whose force is off the body z axis, or whose B is singular
-    or ill-conditioned (naming the rank and the torques that are tied). A limited ``ctrlrange``
-    becomes the vehicle's actuator limits. Fluid forces and contacts are turned off for the
-    simulated plant (with a notice) unless ``keep_fluid``.
+    (fixed gain, no bias, no dynamics, no refsite) on the vehicle, whose force is off the body z
+    axis, or whose B is singular or ill-conditioned (naming the rank and the torques that are tied);
+    and every element whose physics eqs. (3)-(4) lack (:func:`_refuse_unmodelled_physics`:
+    equalities, tendons, flex, plugins, gravity compensation, free-joint damping, armature,
+    friction or stiffness, gravity or actuation switched off, sleep), so that an accepted model is
+    cross-validated. A limited ``ctrlrange`` (and ``forcerange`` / gain) becomes the vehicle's
+    actuator limits. Fluid forces and contacts are turned off for the simulated plant (with a
+    notice) unless ``keep_fluid``. MuJoCo's warnings never reach stderr: they are folded into the
+    error line, or become notices when the model is accepted.
     """
     path = Path(path)
     if not path.is_file():
-        raise ScenarioError(f"{key}.mjcf: no such file {str(path)!r}")
+        raise ScenarioError(f"{_mjcf_key(key)}: no such file {str(path)!r}")
+    notes: list[str] = []
+    spec = _load_spec(path, key, notes)  # size-checked first (check_mjcf_size)
     raw = path.read_bytes()
-    spec = _load_spec(path)
-    try:
-        model = spec.compile()
-    except Exception as exc:  # noqa: BLE001
-        raise ScenarioError(f"{key}.mjcf: {path.name} does not compile: {_one_line(exc)}") from None
+    model, compile_notes = _compile(spec, path, key)
+    notes.extend(f"{path.name}: {m}" for m in compile_notes)
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
     if len(free) != 1:
-        raise ScenarioError(f"{key}.mjcf: {path.name} has {len(free)} free bodies; quadfl needs exactly one (the vehicle)")
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} has {len(free)} free bodies; quadfl needs exactly one (the vehicle)")
     root = int(model.jnt_bodyid[free[0]])
     root_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root)
+    if not root_name:
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: the free body has no name; name it (<body name=\"...\">) "
+                            "so that quadfl can find it")
     if body is not None and body != root_name:
         raise ScenarioError(f"{key}.body: {body!r} is not the model's free body (that is {root_name!r})")
     if model.njnt != 1:
-        raise ScenarioError(f"{key}.mjcf: {path.name} has {model.njnt - 1} joint(s) besides the free joint; "
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} has {model.njnt - 1} joint(s) besides the free joint; "
                             "the vehicle must be one rigid body (weld child bodies)")
     if model.nu != 4:
-        raise ScenarioError(f"{key}.mjcf: {path.name} has {model.nu} actuators; the allocation B must be 4 x 4 "
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} has {model.nu} actuators; the allocation B must be 4 x 4 "
                             "(four rotors, or a body thrust and three body moments)")
+    if not np.all(np.isfinite(model.opt.gravity)):
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: gravity {model.opt.gravity.tolist()} is not finite")
     g = -float(model.opt.gravity[2])
     if not g > 0 or np.any(model.opt.gravity[:2] != 0):
-        raise ScenarioError(f"{key}.mjcf: gravity {model.opt.gravity.tolist()} is not along world -z")
+        raise ScenarioError(f"{_mjcf_key(key)}: gravity {model.opt.gravity.tolist()} is not along world -z")
     subtree = _subtree(model, root)
+    _check_finite(model, subtree, path, key)
+    _refuse_unmodelled_physics(model, root, subtree, path, key)
     data = mujoco.MjData(model)
     data.qpos[:] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # body frame = world frame
     mujoco.mj_kinematics(model, data)
@@ -470,23 +859,23 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
         inertia += R @ np.diag(model.body_inertia[b]) @ R.T + model.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
     inertia = 0.5 * (inertia + inertia.T)
     if not mass > 0:
-        raise ScenarioError(f"{key}.mjcf: the vehicle's mass is {mass:g} kg; it must be positive")
+        raise ScenarioError(f"{_mjcf_key(key)}: the vehicle's mass is {mass:g} kg; it must be positive")
     eig = np.linalg.eigvalsh(inertia)
     if not eig[0] > 0:
-        raise ScenarioError(f"{key}.mjcf: the vehicle's inertia is not positive definite (eigenvalues {eig.tolist()})")
+        raise ScenarioError(f"{_mjcf_key(key)}: the vehicle's inertia is not positive definite (eigenvalues {eig.tolist()})")
     B = np.zeros((4, 4))
     limits = []
     for i in range(4):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) or f"#{i}"
         if model.actuator_trntype[i] != mujoco.mjtTrn.mjTRN_SITE:
-            raise ScenarioError(f"{key}.mjcf: actuator {name!r} is not a site transmission; quadfl reads rotors "
+            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} is not a site transmission; quadfl reads rotors "
                                 "and body moments from site actuators")
         site = int(model.actuator_trnid[i, 0])
         if int(model.site_bodyid[site]) not in subtree:
-            raise ScenarioError(f"{key}.mjcf: actuator {name!r} acts on a site outside the vehicle {root_name!r}")
+            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} acts on a site outside the vehicle {root_name!r}")
         if (model.actuator_gaintype[i] != mujoco.mjtGain.mjGAIN_FIXED or model.actuator_biastype[i] != mujoco.mjtBias.mjBIAS_NONE
                 or model.actuator_dyntype[i] != mujoco.mjtDyn.mjDYN_NONE):
-            raise ScenarioError(f"{key}.mjcf: actuator {name!r} is not a plain force/moment actuator "
+            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} is not a plain force/moment actuator "
                                 "(fixed gain, no bias, no dynamics)")
         gain = float(model.actuator_gainprm[i, 0])
         R = data.site_xmat[site].reshape(3, 3)
@@ -494,18 +883,22 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
         force = gain * (R @ gear[:3])
         moment = gain * (R @ gear[3:6])
         if np.hypot(force[0], force[1]) > 1e-9 * max(np.linalg.norm(force), 1e-300):
-            raise ScenarioError(f"{key}.mjcf: actuator {name!r} produces force {np.round(force, 6).tolist()} off the body "
+            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} produces force {np.round(force, 6).tolist()} off the body "
                                 "z axis; the paper's law needs thrust along body z")
         r = data.site_xpos[site] - com
         B[:, i] = [force[2], *(np.cross(r, force) + moment)]
-        if model.actuator_ctrllimited[i]:
-            limits.append(tuple(float(x) for x in model.actuator_ctrlrange[i]))
-        else:
-            limits.append((-math.inf, math.inf))
+        lo, hi = (float(x) for x in model.actuator_ctrlrange[i]) if model.actuator_ctrllimited[i] else (-math.inf, math.inf)
+        if model.actuator_forcelimited[i] and gain != 0:
+            # MuJoCo clamps the force gain * ctrl to forcerange: as a command range, forcerange / gain
+            f_lo, f_hi = sorted(float(x) / gain for x in model.actuator_forcerange[i])
+            lo, hi = max(lo, f_lo), min(hi, f_hi)
+            if not lo < hi:
+                raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r}: ctrlrange and forcerange leave no command range")
+        limits.append((lo, hi))
     s = np.linalg.svd(B, compute_uv=False)
     if s[-1] <= 1e-9 * s[0] or s[0] / s[-1] > 1e8:
-        raise ScenarioError(f"{key}.mjcf: {path.name}: {describe_rank_deficiency(B)}; the paper's law cannot fly this model")
-    notices = []
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {describe_rank_deficiency(B)}; the paper's law cannot fly this model")
+    notices = list(notes)
     if not keep_fluid:
         off = []
         if model.opt.density or model.opt.viscosity:
@@ -519,12 +912,18 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
     if any(math.isfinite(lo) or math.isfinite(hi) for lo, hi in limits):
         lim = tuple((lo, hi) for lo, hi in limits)
     arm = float(np.max(np.hypot(*(data.site_xpos[model.actuator_trnid[:, 0]] - com)[:, :2].T))) or 1.0
-    params = QuadParams(
-        mass=mass, Ixx=inertia[0, 0], Iyy=inertia[1, 1], Izz=inertia[2, 2], Ixy=inertia[0, 1], Ixz=inertia[0, 2],
-        Iyz=inertia[1, 2], g=g, c=max(abs(B[3]).max(), 1e-12), arm_length=arm, frame="custom",
-        com_B=tuple(com.tolist()), allocation_B=tuple(tuple(row) for row in B.tolist()), rotor_limits=lim,
-        name=path.stem,
-    )
+    try:
+        params = QuadParams(
+            mass=mass, Ixx=inertia[0, 0], Iyy=inertia[1, 1], Izz=inertia[2, 2], Ixy=inertia[0, 1], Ixz=inertia[0, 2],
+            Iyz=inertia[1, 2], g=g, c=max(abs(B[3]).max(), 1e-12), arm_length=arm, frame="custom",
+            com_B=tuple(com.tolist()), allocation_B=tuple(tuple(row) for row in B.tolist()), rotor_limits=lim,
+            name=path.stem,
+        )
+    except VehicleError as exc:
+        name = {"g": "gravity", "allocation_B": "the actuators' allocation B", "com_B": "the COM",
+                "arm_length": "the rotor sites' distance", "c": "the yaw gears"}.get(exc.key)
+        detail = str(exc) if name is None else name + str(exc)[len(exc.key):]
+        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: the vehicle's {detail}") from None
     return Vehicle(params=params, kind="mjcf", name=path.stem, mjcf_path=path.resolve(),
                    mjcf_sha256=hashlib.sha256(raw).hexdigest(), body=root_name, keep_fluid=keep_fluid,
                    notices=tuple(notices))
@@ -543,10 +942,17 @@ def vehicle_from_metadata(md: dict | None) -> Vehicle:
     """The vehicle of a saved log (its ``metadata["vehicle"]``); the paper's when absent."""
     if not md:
         return PAPER_VEHICLE
+    if not isinstance(md, dict):
+        raise LogError(f"log metadata: vehicle: expected a table, got {_one_line(repr(md))}")
     if md.get("kind") == "mjcf":
-        v = import_mjcf(md["mjcf"], body=md.get("body"), keep_fluid=bool(md.get("keep_fluid", False)))
-        return v
-    params = QuadParams.from_dict(md["params"])
-    return PAPER_VEHICLE if params == PAPER_PARAMS else Vehicle(params=params, kind=md.get("kind", "parameters"),
+        path, body = md.get("mjcf"), md.get("body")
+        if not isinstance(path, str) or not path or not (body is None or isinstance(body, str)):
+            raise LogError(f"log metadata: vehicle.mjcf: expected a path (and a body name), got {_one_line(repr(path))}")
+        return import_mjcf(path, body=body, keep_fluid=bool(md.get("keep_fluid", False)))
+    try:
+        params = QuadParams.from_dict(md["params"])
+    except (KeyError, TypeError, ValueError) as exc:  # VehicleError is a ValueError too
+        raise LogError(f"log metadata: vehicle.params: {_one_line(exc)}") from None
+    return PAPER_VEHICLE if params == PAPER_PARAMS else Vehicle(params=params, kind=str(md.get("kind", "parameters")),
                                                                 name=str(md.get("name", "custom")))
 
