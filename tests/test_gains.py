@@ -57,3 +57,15 @@ def test_stored_gains_equal_a_fresh_design():
     for w, g in ((CG1_WEIGHTS, CG1), (CG2_WEIGHTS, CG2)):
         fresh = position_gain_diagonals(w.q, w.r, cached=False)
         np.testing.assert_allclose(g.K, fresh, rtol=1e-12, atol=0)
+
+
+def test_extreme_weights_fail_as_one_value_error_without_warnings():
+    """q = 1e300: scipy's Riccati solver overflows; its RuntimeWarnings are caught in lqr_position_gains
+    (issue 15), and the failure is one ValueError, not a warning printed before the user's line."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(ValueError):
+            lqr_position_gains((1e300, 0.0, 0.5, 0.0), 1.0)
+    assert not caught, [str(w.message) for w in caught]

@@ -221,7 +221,7 @@ def _with_reference(**changes) -> dict:
     (dict(method="min-jerk"), r"reference\.method: unknown method 'min-jerk'"),
     (dict(start=[[1, 0, 0]]), r"reference\.start\[0\]: expected a row of 4 numbers"),
     (dict(start=[[0, 0, 0, 0]] * 4), r"reference\.start: expected 1 to 3 rows"),
-    (dict(end=[[1, 0, 0, 0]]), r"reference\.end: the course is not at rest at its last waypoint"),
+    (dict(end=[[1, 0, 0, 0]]), r"^duration: 12 s runs the waypoint course past its last waypoint \(t = 11 s\), where it is not at rest"),
 ])
 def test_bad_waypoints_name_the_key(changes, match):
     with pytest.raises(ScenarioError, match=match):

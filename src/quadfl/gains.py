@@ -87,10 +87,22 @@ def lqr_position_gains(q: tuple[float, float, float, float], r: float) -> np.nda
         raise ValueError("LQR weights need q >= 0 and r > 0")
     A, B = error_system()
     Q = np.kron(np.diag(np.asarray(q, dtype=float)), np.eye(3))
+    import warnings
+
     import control  # here, not at module level: importing python-control takes about 1.3 s
 
-    K, _, _ = control.lqr(A, B, Q, r * np.eye(3))
-    return np.asarray(K)
+    # Extreme weights (q = 1e300) make scipy's Riccati solver overflow: its RuntimeWarnings are
+    # caught here, at the source, and the failure is one ValueError (the caller's one-line message).
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        try:
+            K, _, _ = control.lqr(A, B, Q, r * np.eye(3))
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+            raise ValueError(" ".join(str(exc).split()) or type(exc).__name__) from None
+    K = np.asarray(K, dtype=float)
+    if not np.isfinite(K).all():
+        raise ValueError("the LQR gain is not finite")
+    return K
 
 
 # Designed gains keyed by their LQR weights (q, r): the diagonals (4, 3) of K, as gains_from_weights

@@ -44,7 +44,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import scipy.linalg
 
-from .errors import ScenarioError
+from .errors import ScenarioError, did_you_mean
 from .reference import POSITION_ORDER, YAW_ORDER, ReferenceSample
 
 __all__ = [
@@ -56,6 +56,8 @@ __all__ = [
     "parse_waypoint_reference",
     "reference_from_metadata",
     "WAYPOINT_KEYS",
+    "MAX_WAYPOINTS",
+    "check_duration",
 ]
 
 METHODS = ("min-snap",)
@@ -63,6 +65,15 @@ METHODS = ("min-snap",)
 
 WAYPOINT_KEYS = ("waypoints", "method", "start", "end")
 """Keys of a waypoint ``[reference]`` table."""
+
+MAX_WAYPOINTS = 100_000
+"""Most rows in a course: the solve is O(n) (about 5 ms per 1000 waypoints), parsing the rows too."""
+VALUE_LIMIT = 1e10
+"""Largest |x|, |y|, |z| [m] or |yaw| [rad] of a waypoint: MuJoCo's mjMAXVAL (as for the initial state)."""
+TIME_LIMIT = 1e9
+"""Largest |t| [s] of a waypoint (about 32 years; far beyond any horizon of MAX_STEPS steps)."""
+MIN_SEGMENT = 1e-6
+"""Shortest segment [s]: with |values| <= VALUE_LIMIT the snap, ~ |dx| / h^4 and the cost ~ h^-7, stay finite."""
 
 SNAP = 4
 """Order of the minimised derivative (4: snap). Segments have degree 2 * SNAP - 1 = 7."""
@@ -145,6 +156,11 @@ def min_derivative_knots(times: Sequence[float], values: np.ndarray, start: np.n
     times : (n,) strictly increasing [s], n >= 2.
     values : (n, m) waypoint values.
     start, end : (3, m) derivatives of orders 1..3 at t_0 and t_n.
+
+    The free unknowns (orders 1..3 at the n - 2 interior knots) couple only to the adjacent knots, so
+    the reduced system is banded (half-bandwidth 2 r - 1 - 1 = 5) and is solved by a banded Cholesky
+    factorisation (``scipy.linalg.solveh_banded``): O(n) time and memory, where a dense matrix would
+    need (4 n)^2 doubles (47.7 GiB at n = 20 000). Non-finite results (overflow) raise ValueError.
     """
     times = np.asarray(times, dtype=float)
     values = np.asarray(values, dtype=float)
@@ -164,23 +180,52 @@ def min_derivative_knots(times: Sequence[float], values: np.ndarray, start: np.n
     T[0], T[-1] = h[0], h[-1]
     T[1:-1] = 0.5 * (h[:-1] + h[1:])
     h_ref = float(np.mean(h))
-    size = n * r
-    Hm = np.zeros((size, size))
-    for s in range(n - 1):
-        # b = G z for the segment's 2r endpoint derivatives: b_k = h^k p^(k) = (h / T)^k z_k.
-        idx = np.r_[s * r : (s + 1) * r, (s + 1) * r : (s + 2) * r]
-        g = np.concatenate([(h[s] / T[s]) ** np.arange(r), (h[s] / T[s + 1]) ** np.arange(r)])
-        w = (h_ref / h[s]) ** (2 * r - 1)
-        Hm[np.ix_(idx, idx)] += w * (g[:, None] * Q * g[None, :])
-    z = knots * (T[:, None] ** np.arange(r))[..., None]
-    z = z.reshape(size, m)
-    free = np.zeros((n, r), dtype=bool)
-    free[1:-1, 1:] = True
-    free = free.reshape(size)
-    fixed = ~free
-    rhs = -Hm[np.ix_(free, fixed)] @ z[fixed]
-    z[free] = scipy.linalg.solve(Hm[np.ix_(free, free)], rhs, assume_a="pos")
-    knots = z.reshape(n, r, m) / (T[:, None] ** np.arange(r))[..., None]
+    powers = np.arange(r)
+    # Segment s couples knot s (local rows 0..r-1) and knot s+1 (rows r..2r-1): M_s = w_s G_s Q G_s with
+    # b = G z for the segment's 2r endpoint derivatives, b_k = h^k p^(k) = (h / T)^k z_k.
+    g = np.concatenate([(h / T[:-1])[:, None] ** powers, (h / T[1:])[:, None] ** powers], axis=1)  # (S, 2r)
+    w = (h_ref / h) ** (2 * r - 1)
+    M = w[:, None, None] * g[:, :, None] * Q[None] * g[:, None, :]  # (S, 2r, 2r)
+    z = knots * (T[:, None] ** powers)[..., None]  # (n, r, m)
+    # Free unknowns: knot i in 1..n-2, order k in 1..r-1 -> index (i - 1) (r - 1) + (k - 1).
+    nf = r - 1
+    size = (n - 2) * nf
+    bw = 2 * nf - 1  # knot i's last free unknown to knot i + 1's last: (i nf + nf - 1) - ((i - 1) nf) = 2 nf - 1
+    ab = np.zeros((bw + 1, size))  # upper banded form: ab[bw + a - b, b] = A[a, b], a <= b
+    rhs = np.zeros((size, m))
+    # Assemble per segment s: the free local rows are orders 1..r-1 of knot s (if interior) and of
+    # knot s+1 (if interior); the others are fixed (values, and the end derivatives).
+    loc_free = np.r_[1:r, r + 1 : 2 * r]  # local indices of orders 1..r-1 of both knots
+    zb = np.concatenate([z[:-1], z[1:]], axis=1)  # (S, 2r, m) local unknowns
+    fixed_mask = np.ones((n - 1, 2 * r), dtype=bool)
+    fixed_mask[:, loc_free] = False
+    fixed_mask[0, 1:r] = True  # knot 0: end derivatives given
+    fixed_mask[-1, r + 1 :] = True  # knot n-1 likewise
+    zf = np.where(fixed_mask[..., None], zb, 0.0)
+    contrib = -np.einsum("sab,sbm->sam", M, zf)  # (S, 2r, m): -M_{., fixed} z_fixed
+    # Global free index of each local row (-1 where fixed).
+    seg = np.arange(n - 1)
+    gidx = np.full((n - 1, 2 * r), -1)
+    gidx[:, 1:r] = (seg - 1)[:, None] * nf + np.arange(nf)  # knot s, interior if s >= 1
+    gidx[:, r + 1 :] = seg[:, None] * nf + np.arange(nf)  # knot s+1, interior if s+1 <= n-2
+    gidx[fixed_mask] = -1
+    for a in range(2 * r):
+        ia = gidx[:, a]
+        ok = ia >= 0
+        np.add.at(rhs, ia[ok], contrib[ok, a])
+        for b in range(2 * r):
+            ib = gidx[:, b]
+            sel = ok & (ib >= ia) & (ib >= 0)
+            if sel.any():
+                np.add.at(ab, (bw + ia[sel] - ib[sel], ib[sel]), M[sel, a, b])
+    if not (np.isfinite(ab).all() and np.isfinite(rhs).all()):
+        raise ValueError("the snap system overflows")
+    try:
+        sol = scipy.linalg.solveh_banded(ab, rhs, check_finite=False)
+    except np.linalg.LinAlgError as exc:
+        raise ValueError(f"the snap system is not positive definite ({exc})") from None
+    z[1:-1, 1:] = sol.reshape(n - 2, nf, m)
+    knots = z / (T[:, None] ** powers)[..., None]
     knots[:, 0] = values  # exact, not round-tripped through the scaling
     return knots
 
@@ -272,10 +317,14 @@ class WaypointTrajectory:
         orders = POSITION_ORDER
         powers = tau[:, None] ** np.arange(_NCOEF)  # (N, 8); tau in [0, 1]
         vals = np.empty((flat.size, orders + 1, 4))
-        for s in np.unique(seg):  # a few segments: one small matrix product each
-            rows = np.nonzero(seg == s)[0]
-            vals[rows] = (powers[rows] @ self._matrix[s]).reshape(-1, orders + 1, 4)
-        vals *= (h[:, None] ** -np.arange(orders + 1)[None, :])[..., None]  # d^k/dt^k = h^-k d^k/dtau^k
+        # One small matrix product per segment sampled; the samples grouped by segment (a stable sort)
+        # so that a course of many segments costs O(N log N), not one pass over the N times per segment.
+        order = np.argsort(seg, kind="stable")
+        bounds = np.flatnonzero(np.diff(seg[order])) + 1
+        for rows in np.split(order, bounds) if flat.size else ():
+            vals[rows] = (powers[rows] @ self._matrix[seg[rows[0]]]).reshape(-1, orders + 1, 4)
+        with np.errstate(over="ignore"):  # an overflow is a non-finite sample, refused by the callers
+            vals *= (h[:, None] ** -np.arange(orders + 1)[None, :])[..., None]  # d^k/dt^k = h^-k d^k/dtau^k
         outside = before | after
         if outside.any():
             vals[outside, 1:] = 0.0  # held at rest outside the course
@@ -300,13 +349,17 @@ class WaypointTrajectory:
 
 def _number_row(row: Any, key: str, length: int) -> list[float]:
     if not isinstance(row, list | tuple | np.ndarray) or len(row) != length:
-        raise ScenarioError(f"{key}: expected a row of {length} numbers, got {row!r}")
+        raise ScenarioError(f"{key}: expected a row of {length} numbers, got {_show(row)}")
     out = []
     for v in row:
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise ScenarioError(f"{key}: expected numbers, got {v!r}")
-        if not math.isfinite(v):
-            raise ScenarioError(f"{key}: values must be finite, got {v!r}")
+            raise ScenarioError(f"{key}: expected numbers, got {_show(v)}")
+        try:
+            finite = math.isfinite(v)
+        except OverflowError:  # an integer beyond the float range (tomllib reads integers of any size)
+            finite = False
+        if not finite:
+            raise ScenarioError(f"{key}: values must be finite, got {_show(v)}")
         out.append(float(v))
     return out
 
@@ -318,7 +371,7 @@ def _derivative_rows(value: Any, key: str) -> np.ndarray:
         return rows
     if not isinstance(value, list | tuple | np.ndarray) or not 1 <= len(value) <= SNAP - 1:
         raise ScenarioError(f"{key}: expected 1 to {SNAP - 1} rows [x, y, z, yaw] of derivatives "
-                            f"(velocity, acceleration, jerk), got {value!r}")
+                            f"(velocity, acceleration, jerk), got {_show(value)}")
     for k, row in enumerate(value):
         rows[k] = _number_row(row, f"{key}[{k}]", 4)
     return rows
@@ -328,20 +381,33 @@ def parse_waypoint_reference(table: Mapping[str, Any], duration: float | None = 
     """Validate a waypoint ``[reference]`` table and solve the course; one-line :class:`ScenarioError`.
 
     ``duration`` [s], the scenario's horizon: a course not at rest at its end must not be run past its
-    last waypoint (nor one not at rest at its start begin before its first one, at t = 0).
+    last waypoint (:func:`check_duration`), nor one not at rest at its start begin before its first
+    one, at t = 0. At most :data:`MAX_WAYPOINTS` rows; times and values bounded by :data:`TIME_LIMIT`
+    and :data:`VALUE_LIMIT`; a course whose derivatives overflow is refused.
     """
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"{key}: expected a table, got {_show(table)}")
     for k in ("x", "y", "z", "yaw"):
         if k in table:
             raise ScenarioError(f"{key}.{k}: give either waypoints or x, y, z, yaw expressions, not both")
     unknown = set(table) - set(WAYPOINT_KEYS)
     if unknown:
-        raise ScenarioError(f"{key}.{sorted(unknown)[0]}: unknown key; a waypoint reference takes {', '.join(WAYPOINT_KEYS)}")
+        bad = sorted(map(str, unknown))[0]
+        shown = bad if bad.isidentifier() and len(bad) <= 40 else _show(bad, 40)
+        raise ScenarioError(f"{key}.{shown}: unknown key in a waypoint reference; {did_you_mean(bad, WAYPOINT_KEYS, 'keys')}")
     rows = table.get("waypoints")
     if not isinstance(rows, list | tuple | np.ndarray):
-        raise ScenarioError(f"{key}.waypoints: expected a list of rows [t, x, y, z, yaw], got {rows!r}")
+        raise ScenarioError(f"{key}.waypoints: expected a list of rows [t, x, y, z, yaw], got {_show(rows)}")
     if len(rows) < 2:
         raise ScenarioError(f"{key}.waypoints: need at least 2 rows [t, x, y, z, yaw], got {len(rows)}")
+    if len(rows) > MAX_WAYPOINTS:
+        raise ScenarioError(f"{key}.waypoints: {len(rows)} rows exceed the limit of {MAX_WAYPOINTS}")
     data = np.array([_number_row(r, f"{key}.waypoints[{i}]", 5) for i, r in enumerate(rows)])
+    for col, (what, limit, unit) in enumerate((("time", TIME_LIMIT, "s"),) + (("value", VALUE_LIMIT, "m or rad"),) * 4):
+        big = np.abs(data[:, col]) > limit
+        if big.any():
+            i = int(np.argmax(big))
+            raise ScenarioError(f"{key}.waypoints[{i}]: {what} {data[i, col]:g} exceeds {limit:g} {unit} in magnitude")
     times = data[:, 0]
     steps = np.diff(times)
     if np.any(steps <= 0):
@@ -351,19 +417,56 @@ def parse_waypoint_reference(table: Mapping[str, Any], duration: float | None = 
     if steps.min() < 1e-6 * steps.max():
         raise ScenarioError(f"{key}.waypoints: segment lengths from {steps.min():g} to {steps.max():g} s differ by "
                             "more than 10^6 (the course would be ill-conditioned)")
+    if steps.min() < MIN_SEGMENT:
+        i = int(np.argmin(steps)) + 1
+        raise ScenarioError(f"{key}.waypoints[{i}]: a segment of {steps.min():g} s is shorter than {MIN_SEGMENT:g} s "
+                            "(its derivatives would overflow)")
     method = table.get("method", "min-snap")
     if method not in METHODS:
-        raise ScenarioError(f"{key}.method: unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        raise ScenarioError(f"{key}.method: unknown method {_show(method)}; choose one of {', '.join(METHODS)}")
     start = _derivative_rows(table.get("start"), f"{key}.start")
     end = _derivative_rows(table.get("end"), f"{key}.end")
+    if np.any(start != 0) and times[0] > 0 and duration is not None:
+        raise ScenarioError(f"{key}.start: the course is not at rest at its first waypoint (t = {times[0]:g} s) "
+                            "but the run starts before it, at t = 0; start the waypoints at t = 0")
+    try:
+        with np.errstate(all="ignore"):
+            traj = WaypointTrajectory._solve(times.copy(), data[:, 1:].copy(), start, end, str(method))
+    except ValueError as exc:
+        raise ScenarioError(f"{key}.waypoints: the minimum-snap course cannot be solved ({exc})") from None
+    if not (np.isfinite(traj.knots).all() and np.isfinite(traj._matrix).all()):
+        raise ScenarioError(f"{key}.waypoints: the course's derivatives overflow (values up to "
+                            f"{np.abs(data[:, 1:]).max():g} over segments as short as {steps.min():g} s)")
     if duration is not None:
-        if np.any(start != 0) and times[0] > 0:
-            raise ScenarioError(f"{key}.start: the course is not at rest at its first waypoint (t = {times[0]:g} s) "
-                                "but the run starts before it, at t = 0; start the waypoints at t = 0")
-        if np.any(end != 0) and duration > times[-1]:
-            raise ScenarioError(f"{key}.end: the course is not at rest at its last waypoint (t = {times[-1]:g} s) "
-                                f"but duration = {duration:g} s runs past it; end the waypoints at t >= {duration:g} s")
-    return WaypointTrajectory._solve(times.copy(), data[:, 1:].copy(), start, end, str(method))
+        check_duration(traj, duration, "duration")
+    return traj
+
+
+def check_duration(reference: Any, duration: float, key: str = "duration") -> None:
+    """Refuse a horizon that runs a waypoint course past its last waypoint while it is not at rest there.
+
+    Parameters
+    ----------
+    reference : the scenario's reference; anything but a :class:`WaypointTrajectory` passes.
+    duration : the run's horizon [s] (the run covers [0, duration]).
+    key : the key or option that set ``duration`` (``"duration"``, ``"--duration"``, a sweep's key).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming ``key`` and the course's last time.
+    """
+    if not isinstance(reference, WaypointTrajectory):
+        return
+    t_end = float(reference.times[-1])
+    if np.any(reference.end != 0) and duration > t_end:
+        raise ScenarioError(f"{key}: {duration:g} s runs the waypoint course past its last waypoint (t = {t_end:g} s), "
+                            f"where it is not at rest (reference.end); use a duration <= {t_end:g} s or end the course at rest")
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 @functools.lru_cache(maxsize=32)

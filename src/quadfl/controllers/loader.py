@@ -1,8 +1,11 @@
 """Load a user's controller class from a Python file: ``--controller path/to/file.py:ClassName``.
 
-The class is instantiated as ``ClassName(params=params, gains=gains)`` (keyword arguments, so the
-order in the user's ``__init__`` does not matter) with the vehicle's :class:`~quadfl.params.QuadParams`
-and the scenario's :class:`~quadfl.gains.Gains`; the instance must satisfy
+The class is instantiated as ``ClassName(params=params, gains=gains, **options)`` (keyword arguments,
+so the order in the user's ``__init__`` does not matter) with the vehicle's
+:class:`~quadfl.params.QuadParams`, the scenario's :class:`~quadfl.gains.Gains` (each only if the
+constructor takes it) and the options of the scenario's ``[controller]`` table and of
+``--controller-option KEY=VALUE`` (an option the constructor does not take is refused, naming the
+nearest one it does); the instance must satisfy
 :class:`~quadfl.control_api.Controller` (a ``name``, ``reset()`` and ``step(t, state, ref, dt)``
 returning a :class:`~quadfl.control_api.Command`). Every problem is a one-line
 :class:`ControllerError`.
@@ -13,18 +16,20 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import inspect
+import math
 import sys
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
 
 from ..control_api import Controller
-from ..errors import DivergenceError, QuadflError, SingularityError
+from ..errors import DivergenceError, QuadflError, SingularityError, did_you_mean
 from ..gains import Gains
 from ..params import QuadParams
 from ..state import QuadState
 
-__all__ = ["ControllerError", "load_controller_class", "instantiate", "CheckedController", "check_controller",
+__all__ = ["ControllerError", "load_controller_class", "instantiate", "constructor_arguments", "CheckedController", "check_controller",
            "SingleFromBatched", "is_batched", "batched_core"]
 
 
@@ -90,14 +95,91 @@ def check_controller(obj, label: str) -> None:
     assert isinstance(obj, Controller)
 
 
-def instantiate(cls: type, params: QuadParams, gains: Gains, label: str) -> Controller:
-    """``cls(params=params, gains=gains)``, checked against the protocol."""
+def _signature(cls: type) -> inspect.Signature | None:
     try:
-        obj = cls(params=params, gains=gains)
+        return inspect.signature(cls)
+    except (TypeError, ValueError):  # no signature available (a builtin or C extension type)
+        return None
+
+
+def constructor_arguments(cls: type, params: QuadParams, gains: Gains, label: str, options: Mapping[str, Any] | None = None,
+                          *, gains_given: bool = True, sources: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The keyword arguments ``cls`` is built with: ``params`` and ``gains`` where its constructor takes
+    them, and ``options``, each checked against the constructor's signature.
+
+    Parameters
+    ----------
+    cls : the controller class.
+    params, gains : the vehicle's parameters and the scenario's gains.
+    label : names the controller in messages.
+    options : keyword arguments (``[controller] options``, ``--controller-option``).
+    gains_given : whether the scenario gave gains; if not, a constructor that requires ``gains`` is refused
+        (one that has a default for it gets none passed).
+    sources : per option, the key or flag that gave it (``controller.options.k``, ``--controller-option k``),
+        for the messages.
+
+    Raises
+    ------
+    ControllerError
+        An option the constructor does not take (with the nearest names it does take), or gains missing.
+    """
+    options = dict(options or {})
+    sources = dict(sources or {})
+    sig = _signature(cls)
+    if sig is None:
+        return {"params": params, "gains": gains, **options}
+    accepted = {n: p for n, p in sig.parameters.items()
+                if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}
+    var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
+    kwargs: dict[str, Any] = {}
+    if "params" in accepted or var_kw:
+        kwargs["params"] = params
+    if "gains" in accepted:
+        if gains_given:
+            kwargs["gains"] = gains
+        elif accepted["gains"].default is inspect.Parameter.empty:
+            raise ControllerError(f"gains: missing key in the scenario; {label}: {cls.__name__}() requires gains "
+                                  "(give gains = \"CG1\", \"CG2\" or a [gains] table)")
+    elif var_kw and gains_given:
+        kwargs["gains"] = gains
+    choices = sorted(n for n in accepted if n not in ("params", "gains", "self"))
+    for key, value in options.items():
+        where = sources.get(key, f"option {key}")
+        if key in ("params", "gains"):
+            raise ControllerError(f"{where}: {key} is passed by quadfl itself (the vehicle's params, the scenario's gains)")
+        if key not in accepted and not var_kw:
+            hint = did_you_mean(key, choices, "options") if choices else "it takes no options"
+            raise ControllerError(f"{where}: {cls.__name__}() takes no option {key!r}; {hint}")
+        kwargs[key] = value
+    return kwargs
+
+
+def instantiate(cls: type, params: QuadParams, gains: Gains, label: str, options: Mapping[str, Any] | None = None,
+                *, gains_given: bool = True, sources: Mapping[str, str] | None = None) -> Controller:
+    """``cls(params=params, gains=gains, **options)`` (see :func:`constructor_arguments`), checked
+    against the protocol."""
+    kwargs = constructor_arguments(cls, params, gains, label, options, gains_given=gains_given, sources=sources)
+    shown = ", ".join(f"{k}=..." for k in kwargs)
+    try:
+        obj = cls(**kwargs)
+    except QuadflError:
+        raise
     except Exception as exc:
-        raise ControllerError(f"{label}: {cls.__name__}(params=..., gains=...) failed: {type(exc).__name__}: {_one_line(exc)}") from None
+        raise ControllerError(f"{label}: {cls.__name__}({shown}) failed: {type(exc).__name__}: {_one_line(exc)}") from None
     check_controller(obj, label)
     return obj
+
+
+def _field(out, name: str, shape: tuple[int, ...], label: str, t: float, allow_nan: bool = False) -> np.ndarray:
+    """A Command field as a float array of ``shape`` (a scalar may be a 1-element array)."""
+    try:
+        a = np.asarray(getattr(out, name), dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise ControllerError(f"controller {label}: {name} must be numbers, got {_one_line(repr(getattr(out, name)))[:60]} "
+                              f"at t = {t:.4f} s") from None
+    if a.shape != shape and not (shape == () and a.shape == (1,)):
+        raise ControllerError(f"controller {label}: {name} must have shape {shape}, got {a.shape} at t = {t:.4f} s")
+    return a
 
 
 class CheckedController:
@@ -145,10 +227,28 @@ class CheckedController:
             raise ControllerError(
                 f"controller {self.label}: step() must return a Command (rotor_forces, thrust, torque), got {type(out).__name__}"
             )
-        if np.shape(forces) != (4,):
-            raise ControllerError(f"controller {self.label}: rotor_forces must have shape (4,), got {np.shape(forces)} at t = {t:.4f} s")
+        if not (isinstance(forces, np.ndarray) and forces.dtype == np.float64 and forces.shape == (4,)):
+            forces = _field(out, "rotor_forces", (4,), self.label, t)
         if not np.all(np.isfinite(forces)):
             raise DivergenceError(f"controller {self.label} commanded non-finite rotor forces at t = {t:.4f} s", t=t)
+        # Every field is logged: a finite rotor_forces with thrust = nan or torque = inf would fill the
+        # log with NaN while the run "completes". thrust_rate may be NaN ("not available"), not inf.
+        thrust, torque, rate = out.thrust, out.torque, getattr(out, "thrust_rate", 0.0)
+        if (isinstance(thrust, float) and isinstance(torque, np.ndarray) and torque.shape == (3,) and isinstance(rate, float)
+                and math.isfinite(thrust) and math.isfinite(torque[0]) and math.isfinite(torque[1])
+                and math.isfinite(torque[2]) and not math.isinf(rate)):
+            return out  # the common case, checked with scalar arithmetic (a few hundred ns)
+        label = self.label
+        for name, shape in (("thrust", ()), ("torque", (3,))):
+            a = _field(out, name, shape, label, t)
+            if not np.all(np.isfinite(a)):
+                raise DivergenceError(f"controller {label} returned non-finite {name} ({_one_line(a.tolist())}) "
+                                      f"at t = {t:.4f} s", t=t)
+        if hasattr(out, "thrust_rate"):
+            a = _field(out, "thrust_rate", (), label, t)
+            if np.any(np.isinf(a)):
+                raise DivergenceError(f"controller {label} returned an infinite thrust_rate at t = {t:.4f} s "
+                                      "(NaN means 'not available')", t=t)
         return out
 
 
