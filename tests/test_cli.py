@@ -8,7 +8,7 @@ import numpy as np
 
 from conftest import assert_one_line_error, run_cli
 from quadfl.cli import main
-from quadfl.log import LOG_ARRAYS, load_log
+from quadfl.log import ATTITUDE_ARRAYS, LOG_ARRAYS, load_log
 
 SCENARIO = """
 name = "cli-test"
@@ -32,7 +32,8 @@ def test_run_builtin_writes_npz_and_csv(tmp_path):
     for needle in ("position error: final", "RMS", "yaw error: final", "peak |f|", "max tilt"):
         assert needle in proc.stdout
     with np.load(out, allow_pickle=False) as npz:
-        assert set(npz.files) == set(LOG_ARRAYS) | {"metadata"}
+        # the core schema, the derived attitude arrays, no limit arrays (the paper's vehicle has none)
+        assert set(npz.files) == set(LOG_ARRAYS) | set(ATTITUDE_ARRAYS) | {"metadata"}
         meta = json.loads(str(npz["metadata"]))
         assert npz["t"].shape == (301,) and npz["position"].shape == (301, 3) and npz["rotor_forces"].shape == (301, 4)
     assert meta["engine"] == "analytic" and meta["dt"] == 0.001 and meta["gains"]["name"] == "CG1"

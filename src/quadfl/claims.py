@@ -12,7 +12,7 @@ import numpy as np
 
 from .gains import CG1, CG2
 from .log import SimLog
-from .metrics import settling_time
+from .metrics import SETTLE_FLOOR, SETTLE_FRACTION, position_settling_time
 
 __all__ = [
     "Claim",
@@ -132,13 +132,16 @@ def sim2_claims(log_cg1: SimLog, log_cg2: SimLog) -> list[Claim]:
     out.append(
         Claim("Sim 2, Fig. 8", "CG2 needs smaller rotor thrusts than CG1", f"peak |f|: CG1 {p1:.1f} N, CG2 {p2:.1f} N", bool(p2 < p1))
     )
-    s1 = settling_time(log_cg1.t, np.linalg.norm(log_cg1.position_error, axis=1)) if log_cg1.n else float("nan")
-    s2 = settling_time(log_cg2.t, np.linalg.norm(log_cg2.position_error, axis=1)) if log_cg2.n else float("nan")
+    # The settling time of every command (quadfl.metrics): |e_p| within max(2 % of |e_p(0)|, 2 cm).
+    # From |e_p(0)| = |(5, 10, 15)| = 18.7 m the band is 0.37 m, so the 2 cm floor plays no part here.
+    s1 = position_settling_time(log_cg1)
+    s2 = position_settling_time(log_cg2)
     out.append(
         Claim(
             "Sim 2, Fig. 7",
             "CG2 settles more slowly than CG1 (performance deteriorates)",
-            f"2 % settling time of |e_p|: CG1 {s1:.2f} s, CG2 {s2:.2f} s",
+            f"settling time of |e_p| (within max({SETTLE_FRACTION:.0%} of |e_p(0)|, {SETTLE_FLOOR * 100:g} cm)): "
+            f"CG1 {s1:.2f} s, CG2 {s2:.2f} s",
             bool(s2 > s1),
         )
     )

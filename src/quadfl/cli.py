@@ -1,8 +1,13 @@
 """The ``quadfl`` command.
 
 Errors a user can cause (bad scenario, bad option, unwritable path) print one line
-``quadfl: error: ...`` and exit 2, with no traceback. A run that fails midway (singular, diverged)
-still writes its partial log and exits 1.
+``quadfl: error: ...`` and exit 2, with no traceback. A run that fails midway (singular, diverged,
+lost track) still writes its partial log and exits 1.
+
+Every command runs inside :func:`quadfl.diagnostics.captured`: warnings of numpy, scipy and MuJoCo
+never precede quadfl's own lines. On an error they are folded into its one line; a failed run's
+MuJoCo warnings go into its failure message; otherwise they follow the output as
+``quadfl: warning: ...`` lines. MuJoCo writes no ``MUJOCO_LOG.TXT``.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ def print_vehicle_notices(scenario) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from .log import ExitStatus
-    from .metrics import format_summary
+    from .metrics import LOST_TRACK_LIMIT, format_summary
     from .scenarios import load_scenario
     from .simulate import simulate
 
@@ -61,16 +66,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_output_file(args.csv, "--csv")
     from .report import prepare_outputs, write_outputs  # --video / --plot (issue 3)
 
-    prepare_outputs(args)
-    controller = None
-    if args.controller:
-        from .controllers import resolve_controller
+    prepare_outputs(args, duration=scenario.duration)  # video size and length checked before simulating
+    from .controllers import parse_controller_options, scenario_controller  # [controller], --controller-option
 
-        controller = resolve_controller(args.controller, scenario.vehicle.params, scenario.gains)
+    controller = scenario_controller(scenario, args.controller, parse_controller_options(args.controller_option))
     from .check import warn_if_infeasible  # issue 11: one warning line when the rotors cannot fly it
 
     warn_if_infeasible(scenario, controller)
-    log = simulate(scenario, controller=controller, progress=not args.quiet and sys.stderr.isatty())
+    log = simulate(scenario, controller=controller, progress=not args.quiet and sys.stderr.isatty(),
+                   max_position_error=LOST_TRACK_LIMIT)
+    cap = getattr(args, "captured", None)
+    if log.status is not ExitStatus.COMPLETED and cap is not None:
+        # MuJoCo's warnings of a failed run (a bad acceleration, say) belong to its reason.
+        mj = [m for m in cap.messages if m.startswith("MuJoCo:")]
+        if mj:
+            cap.messages[:] = [m for m in cap.messages if m not in mj]
+            log.metadata["message"] = f"{log.message} ({'; '.join(mj[:2])}{'; ...' if len(mj) > 2 else ''})"
     saved = []
     if args.out:
         saved.append(log.save(args.out))
@@ -118,7 +129,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
     for name in builtin_names():
         sc = load_scenario(name)
-        print(f"{name:<18} {sc.duration:g} s, dt {sc.dt:g} s, gains {sc.gains.name}: {sc.description}")
+        gains = getattr(getattr(sc, "gains", None), "name", None)
+        print(f"{name:<18} {sc.duration:g} s, dt {sc.dt:g} s{f', gains {gains}' if gains else ''}: {sc.description}")
     return EXIT_OK
 
 
@@ -129,13 +141,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     suite = [s for item in (args.suite or DEFAULT_SUITE) for s in item.split(",") if s]
     check_output_dir(args.out, "--out")
     if args.video:
-        from .render import check_gl
+        from .render import DEFAULT_SIZE, check_gl
 
-        check_gl()
+        check_gl(DEFAULT_SIZE)  # compare's videos are drawn at the default size: check it before any run
 
     def report(r, wall):
         if not args.quiet:
-            what = f"RMS |e_p| {r.rms_error:.3g} m" if r.completed else r.failure
+            what = r.brief()  # significant digits (quadfl.compare.RunSummary.brief)
             print(f"  {r.trajectory:<18} {r.controller:<14} {r.status:<9} {what}  ({wall:.1f} s)", flush=True)
 
     vehicle = None
@@ -172,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fly this vehicle instead of the scenario's [vehicle] (paper, crazyflie, iris, or an MJCF)")
     run.add_argument("--controller", metavar="NAME|FILE.py:CLASS",
                      help="controller: paper (default), small-angle, se3, pid, or a user class built as CLASS(params=, gains=)")
+    run.add_argument("--controller-option", action="append", metavar="KEY=VALUE",
+                     help="keyword argument of the controller's constructor (repeatable; VALUE is a TOML value: "
+                          "3, 1e-6, [1, 2, 3], true, \"text\"); updates the scenario's [controller] options")
     from .report import add_reproduce_options, add_video_options, render_command  # issue 3
 
     add_video_options(run)
@@ -213,17 +228,61 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_QUIET_WARNINGS = ("DeprecationWarning:", "PendingDeprecationWarning:", "ImportWarning:", "ResourceWarning:")
+"""Warning categories Python hides from users by default: about libraries' code, not the user's input."""
+
+
+def _user_warnings(cap) -> list[str]:
+    """The captured messages that concern the user (not a library's deprecations)."""
+    return [m for m in cap.messages if not m.startswith(_QUIET_WARNINGS)]
+
+
+def _error_line(exc: QuadflError, cap) -> str:
+    """The one error line, with the warnings caught on the way folded in (those the message does not
+    already say), so that nothing precedes or follows it."""
+    text = " ".join(str(exc).split())
+    extra = [m for m in _user_warnings(cap) if m.split(": ", 1)[-1] not in text]
+    if extra:
+        more = len(extra) - 2
+        text += f" ({'; '.join(extra[:2])}{f'; and {more} more' if more > 0 else ''})"
+    return f"quadfl: error: {text}"
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not fail on a closed pipe."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
+    from .diagnostics import captured
+
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except QuadflError as exc:
-        print(f"quadfl: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("quadfl: interrupted", file=sys.stderr)
-        return 130
+    error = None
+    with captured() as cap:  # Python warnings join cap.messages when it closes
+        args.captured = cap
+        try:
+            code = args.func(args)
+        except QuadflError as exc:
+            error, code = exc, EXIT_USAGE
+        except KeyboardInterrupt:
+            print("quadfl: interrupted", file=sys.stderr)
+            code = 130
+        except BrokenPipeError:  # `quadfl check ... | head`: the reader left; nothing more to say
+            _quiet_stdout()
+            return 141
+    if error is not None:  # one line, the warnings folded in
+        print(_error_line(error, cap), file=sys.stderr)
+        return code
+    for message in _user_warnings(cap):  # after the command's own output
+        print(f"quadfl: warning: {message}", file=sys.stderr)
+    return code
 
 
 if __name__ == "__main__":

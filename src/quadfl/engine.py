@@ -237,7 +237,8 @@ def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) ->
 
 
 def log_arrays(log: np.ndarray, rows: int, extended: bool) -> dict[str, np.ndarray]:
-    """The log dict (quadfl.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``)."""
+    """The log dict (quadfl.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``;
+    :class:`quadfl.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
     L = log[:rows]
     out = {
         "t": L[:, K.L_T].copy(),
@@ -267,14 +268,17 @@ def _limits(r):
 
 
 def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray, ref, plant_params: QuadParams,
-               extended: bool, pbar=None) -> tuple[dict[str, np.ndarray], Exception | None]:
+               extended: bool, pbar=None, lost_track: float | None = None) -> tuple[dict[str, np.ndarray], Exception | None]:
     """One closed-loop run of a compiled controller (see :func:`compiled_law`); returns the log arrays
     and the exception that ended it early (None if it completed).
 
     ``mode`` is "held" or "continuous" (analytic only); ``extended`` says whether the scenario's
     realism toggles (or a plant-parameter override) are in play, as in :func:`quadfl.simulate.simulate`.
+    ``lost_track`` [m]: a lost-track limit (the tighter of it and a CheckedController's own).
     """
     law, fl, lost, label = compiled_law(controller)
+    if lost_track is not None:
+        lost = lost_track if lost is None else min(lost, lost_track)
     if mode != "held" and law not in (K.LAW_PAPER, K.LAW_SMALL_ANGLE):
         raise ValueError(f"controller {label}: the analytic continuous mode is the paper's law only; run it held")
     n = len(t_grid) - 1
@@ -328,7 +332,13 @@ def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray,
         fl.thrust, fl.thrust_rate = np.asarray(wk[K.W_EXT]), np.asarray(wk[K.W_EXT + 1])
     rows = n + 1 if code == K.OK else k
     err = None if code == K.OK else failure(code, float(t), wk, cfg, label)
-    return log_arrays(log, rows, extended), err
+    arrays = log_arrays(log, rows, extended)
+    if extended and mode != "held":
+        # The continuous loop runs only without realism toggles (a plant mismatch alone): the rotors
+        # produce exactly the commanded forces, which its kernel does not copy into L_APP.
+        arrays["applied_forces"] = arrays["rotor_forces"].copy()
+        arrays["saturated"] = np.zeros(rows, dtype=bool)
+    return arrays, err
 
 
 def _chunks(run, wk: np.ndarray, n: int, pbar, size: int = 1000) -> tuple[int, int]:

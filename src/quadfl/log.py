@@ -1,7 +1,10 @@
 """The simulation log: named arrays, metadata and exit status; saved as ``.npz`` (and CSV).
 
-The ``.npz`` holds exactly the arrays of :data:`LOG_ARRAYS` plus ``metadata``, a JSON string, so
-``np.load(path, allow_pickle=False)`` reads everything.
+The ``.npz`` holds the arrays of :data:`LOG_ARRAYS` (every log), those of :data:`OPTIONAL_ARRAYS`
+that the run has, and ``metadata``, a JSON string, so ``np.load(path, allow_pickle=False)`` reads
+everything. :data:`ATTITUDE_ARRAYS` (``quaternion``, ``body_rate``) are derived from ``attitude``
+and ``attitude_rate`` by :func:`attitude_arrays` whenever a log is built or loaded without them
+(logs written before they existed), so every :class:`SimLog` has them.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import numpy as np
 
 from .errors import LogError
 
-__all__ = ["ExitStatus", "SimLog", "LOG_ARRAYS", "load_log"]
+__all__ = ["ExitStatus", "SimLog", "LOG_ARRAYS", "OPTIONAL_ARRAYS", "ATTITUDE_ARRAYS", "LIMIT_ARRAYS", "load_log",
+           "attitude_arrays", "heading", "wrap_pi"]
 
 # name -> (trailing shape, unit/description)
 LOG_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
@@ -32,6 +36,64 @@ LOG_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
     "ref_position": ((3,), "p_r [m]"),
     "ref_yaw": ((), "psi_r [rad]"),
 }
+"""The arrays of every log: name -> (trailing shape, unit/description). Rotors are in the vehicle's
+order (columns of its allocation B; the paper's layout of eq. (1) is one case)."""
+
+ATTITUDE_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
+    "quaternion": ((4,), "q_WB (w, x, y, z), body -> world, w >= 0 [-]"),
+    "body_rate": ((3,), "omega_B = J(alpha) alpha', body frame [rad/s]"),
+}
+"""Derived from ``attitude`` and ``attitude_rate`` (:func:`attitude_arrays`); in every saved log."""
+
+LIMIT_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
+    "applied_forces": ((4,), "f_1..f_4 the rotors produce: the clipped command, or the lag's state [N]"),
+    "saturated": ((), "row k's command was clipped to the rotor limits [bool]"),
+}
+"""Runs with realism toggles or a plant mismatch (rotor limits, lag, ...): what the rotors really did."""
+
+OPTIONAL_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {**ATTITUDE_ARRAYS, **LIMIT_ARRAYS}
+"""Arrays a log may hold besides :data:`LOG_ARRAYS`; :func:`load_log` reads logs with or without them."""
+
+_BOOL_ARRAYS = frozenset({"saturated"})
+_CSV_BLOCK = 4096  # rows per block written by SimLog.save_csv
+
+_CSV_SUFFIXES = {"position": "xyz", "velocity": "xyz", "ref_position": "xyz", "torque": "xyz",
+                 "attitude": ("phi", "theta", "psi"), "attitude_rate": ("phi", "theta", "psi"),
+                 "quaternion": "wxyz", "body_rate": "xyz"}
+
+
+def attitude_arrays(attitude: np.ndarray, attitude_rate: np.ndarray) -> dict[str, np.ndarray]:
+    """``quaternion`` (..., 4) (w, x, y, z) of R_WB with w >= 0 and ``body_rate`` omega_B (..., 3)
+    [rad/s] = J(alpha) alpha' of XYZ Euler angles ``attitude`` (..., 3) [rad] and their rates
+    ``attitude_rate`` (..., 3) [rad/s], by :mod:`quadfl.kinematics` (the one home of both formulas).
+    Every log (single runs of both engines, batch logs, loaded logs) gets them from here."""
+    from .kinematics import euler_jacobian_rows, matvec, quat_from_euler, trig
+
+    att = np.asarray(attitude, dtype=float)
+    rate = np.asarray(attitude_rate, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):  # a diverged or hostile row derives to NaN, silently
+        omega = matvec(euler_jacobian_rows(trig(att)), (rate[..., 0], rate[..., 1], rate[..., 2]))
+        return {"quaternion": quat_from_euler(att), "body_rate": np.stack(omega, axis=-1)}
+
+
+def heading(attitude: np.ndarray) -> np.ndarray:
+    """Heading [rad] in (-pi, pi]: the angle about world z of the body x axis projected on the
+    horizontal plane, atan2(R_10, R_00) of R_WB(alpha) (``attitude`` (..., 3), XYZ Euler [rad]).
+
+    Equals psi at zero tilt; at tilt the two differ (R_00 = cos psi cos theta,
+    R_10 = sin psi cos phi + cos psi sin theta sin phi). SE(3)-style controllers track it.
+    """
+    from .kinematics import rotation_rows, trig
+
+    rows = rotation_rows(trig(np.asarray(attitude, dtype=float)))
+    return np.arctan2(rows[1][0], rows[0][0])
+
+
+def wrap_pi(angle):
+    """Angles [rad] wrapped to (-pi, pi] (:func:`quadfl.kinematics.wrap_angle` wraps to [-pi, pi))."""
+    from .kinematics import wrap_angle
+
+    return -wrap_angle(-np.asarray(angle, dtype=float)) + 0.0  # + 0.0: no -0.0 in a summary
 
 
 class ExitStatus(str, enum.Enum):
@@ -48,7 +110,10 @@ class SimLog:
     """A closed-loop run. Row 0 is the initial state; a completed run's last row is t = duration.
 
     ``rotor_forces``, ``torque`` and ``thrust`` in row k are the commands computed from the state of
-    row k (and, for held control, applied over [t_k, t_k + dt)).
+    row k (and, for held control, applied over [t_k, t_k + dt)); ``applied_forces`` and
+    ``saturated`` (runs with rotor limits, lag or other realism) what the rotors produced over it.
+    ``quaternion`` and ``body_rate`` are derived from the Euler angles when not given
+    (:func:`attitude_arrays`).
     """
 
     arrays: dict[str, np.ndarray]
@@ -58,6 +123,9 @@ class SimLog:
         missing = set(LOG_ARRAYS) - set(self.arrays)
         if missing:
             raise LogError(f"log lacks arrays: {', '.join(sorted(missing))}")
+        if not set(ATTITUDE_ARRAYS) <= set(self.arrays):
+            for name, arr in attitude_arrays(self.arrays["attitude"], self.arrays["attitude_rate"]).items():
+                self.arrays.setdefault(name, arr)
 
     def __getattr__(self, name: str) -> np.ndarray:
         arrays = self.__dict__.get("arrays", {})
@@ -85,8 +153,21 @@ class SimLog:
 
     @property
     def yaw_error(self) -> np.ndarray:
-        """psi - psi_r [rad], (n,)."""
+        """psi - psi_r [rad], (n,): the XYZ-Euler yaw error (not wrapped; psi is continuous)."""
         return self.arrays["attitude"][:, 2] - self.arrays["ref_yaw"]
+
+    @property
+    def heading_error(self) -> np.ndarray:
+        """Heading error [rad] in (-pi, pi], (n,): :func:`heading` of the attitude minus psi_r, wrapped.
+
+        Equal to the wrapped :attr:`yaw_error` at zero tilt; SE(3)-style controllers are judged on it.
+        """
+        return wrap_pi(heading(self.arrays["attitude"]) - self.arrays["ref_yaw"])
+
+    def saved_arrays(self) -> list[str]:
+        """Names of the arrays :meth:`save` and :meth:`save_csv` write: the core schema, then the
+        optional arrays this log has, in :data:`OPTIONAL_ARRAYS` order."""
+        return list(LOG_ARRAYS) + [k for k in OPTIONAL_ARRAYS if k in self.arrays]
 
     # --- I/O ------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -96,35 +177,38 @@ class SimLog:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "wb") as fh:
-                np.savez(fh, metadata=np.array(json.dumps(self.metadata)), **{k: self.arrays[k] for k in LOG_ARRAYS})
+                np.savez(fh, metadata=np.array(json.dumps(self.metadata)), **{k: self.arrays[k] for k in self.saved_arrays()})
         except OSError as exc:
             raise LogError(f"cannot write log {str(path)!r}: {exc.strerror or exc}") from None
         return path
 
     def save_csv(self, path: str | Path) -> Path:
-        """One row per sample, one column per scalar (e.g. position_x), metadata in a comment line."""
+        """One row per sample, one column per scalar (e.g. position_x, quaternion_w, applied_forces_1),
+        metadata in a comment line; ``saturated`` is written as 1.0 / 0.0. Written in blocks of rows
+        (no table of the whole log in memory)."""
         path = Path(path)
         columns: list[str] = []
         data: list[np.ndarray] = []
-        for name, (shape, _) in LOG_ARRAYS.items():
+        schema = {**LOG_ARRAYS, **OPTIONAL_ARRAYS}
+        for name in self.saved_arrays():
+            shape = schema[name][0]
             arr = self.arrays[name]
             if shape == ():
                 columns.append(name)
                 data.append(arr[:, None])
             else:
-                suffixes = {"position": "xyz", "velocity": "xyz", "ref_position": "xyz", "torque": "xyz",
-                            "attitude": ("phi", "theta", "psi"), "attitude_rate": ("phi", "theta", "psi")}
-                sfx = suffixes.get(name, [str(i + 1) for i in range(shape[0])])
+                sfx = _CSV_SUFFIXES.get(name, [str(i + 1) for i in range(shape[0])])
                 columns += [f"{name}_{s}" for s in sfx]
                 data.append(arr)
-        table = np.hstack(data) if data else np.zeros((0, 0))
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "w", newline="") as fh:
                 fh.write("# " + json.dumps(self.metadata) + "\n")
                 writer = csv.writer(fh)
                 writer.writerow(columns)
-                writer.writerows(table.tolist())
+                for start in range(0, self.n, _CSV_BLOCK):
+                    block = np.hstack([np.asarray(a[start:start + _CSV_BLOCK], dtype=float) for a in data])
+                    writer.writerows(block.tolist())
         except OSError as exc:
             raise LogError(f"cannot write CSV {str(path)!r}: {exc.strerror or exc}") from None
         return path
@@ -193,7 +277,8 @@ def load_log(path: str | Path) -> SimLog:
     """Read a log written by :meth:`SimLog.save`; a one-line :class:`LogError` for anything else.
 
     Nothing of the file is trusted: it must be a zip of ``.npy`` members (no pickles, no object
-    arrays), each array's header is checked (float dtype, the schema's shape, at most
+    arrays), each array's header is checked (float dtype, bool for ``saturated``, the schema's
+    shape (:data:`LOG_ARRAYS`, and :data:`OPTIONAL_ARRAYS` where present: older logs lack them), at most
     :data:`MAX_LOG_ROWS` rows and :data:`MAX_LOG_BYTES` in all) before anything is read, and the
     metadata must be a JSON object of bounded size whose known keys have the right types.
     Reference expressions in it are parsed later, like a scenario's, by :mod:`quadfl.expr`.
@@ -217,11 +302,15 @@ def load_log(path: str | Path) -> SimLog:
             if shape != () or dtype.kind != "U" or dtype.itemsize // 4 > MAX_METADATA_CHARS:
                 raise _not_a_log(path, f"metadata must be one string of at most {MAX_METADATA_CHARS} characters")
             total, n = 0, None
-            for name, (trailing, _) in LOG_ARRAYS.items():
+            present = list(LOG_ARRAYS) + [k for k in OPTIONAL_ARRAYS if k in names]
+            schema = {**LOG_ARRAYS, **OPTIONAL_ARRAYS}
+            for name in present:
+                trailing = schema[name][0]
                 info = infos[f"{name}.npy"]
                 shape, dtype = _header(zf, info, path)
-                if dtype.kind != "f" or dtype.hasobject:
-                    raise _not_a_log(path, f"array {name!r} has dtype {dtype}, not float")
+                kind = "b" if name in _BOOL_ARRAYS else "f"
+                if dtype.kind != kind or dtype.hasobject:
+                    raise _not_a_log(path, f"array {name!r} has dtype {dtype}, not {'bool' if kind == 'b' else 'float'}")
                 if len(shape) != 1 + len(trailing) or tuple(shape[1:]) != trailing:
                     raise _not_a_log(path, f"array {name!r} has shape {shape}")
                 if n is None:
@@ -234,9 +323,10 @@ def load_log(path: str | Path) -> SimLog:
             if total > MAX_LOG_BYTES:
                 raise _not_a_log(path, f"its arrays would take {total / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:g} GiB)")
             arrays = {}
-            for name in LOG_ARRAYS:
+            for name in present:
                 with zf.open(infos[f"{name}.npy"]) as fh:
-                    arrays[name] = np.asarray(np.lib.format.read_array(fh, allow_pickle=False), dtype=float)
+                    arrays[name] = np.asarray(np.lib.format.read_array(fh, allow_pickle=False),
+                                              dtype=bool if name in _BOOL_ARRAYS else float)
             with zf.open(infos["metadata.npy"]) as fh:
                 text = str(np.lib.format.read_array(fh, allow_pickle=False))
         metadata = json.loads(text)

@@ -23,8 +23,9 @@ from . import __version__
 from .control_api import Controller
 from .controller import ControlOutput, FeedbackLinearizationController, describe_singularity, feedback_linearization_law
 from .engine import compiled_law
-from .errors import DivergenceError, SingularityError
+from .errors import ScenarioError, DivergenceError, SingularityError
 from .log import LOG_ARRAYS, ExitStatus, SimLog
+from .gains import Gains
 from .params import QuadParams
 from .plants import AnalyticPlant, AnalyticRealismPlant, MujocoPlant, make_mujoco_plant
 from .realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
@@ -32,10 +33,22 @@ from .reference import ReferenceSample
 from .scenarios import ENGINES, Scenario
 from .state import QuadState
 
-__all__ = ["simulate", "run_metadata", "DIVERGENCE_LIMIT"]
+__all__ = ["simulate", "run_metadata", "DIVERGENCE_LIMIT", "estimate_run_bytes", "log_bytes", "check_run_memory",
+           "RUN_BYTES_PER_ROW", "MAX_RUN_BYTES_FRACTION", "hover_shortfall", "first_nonfinite_row", "controller_gains"]
 
 DIVERGENCE_LIMIT = 1e6
 """A state component beyond this magnitude (m, m/s, rad, rad/s) counts as divergence."""
+
+RUN_BYTES_PER_ROW = 1100
+"""[B] Peak memory of a run per log row (step): the reference samples (p_r^(0..4), psi_r^(0..2):
+144 B, again for the continuous mode's half steps), the engine's log buffer (31 floats) and its
+named arrays, the derived quaternion and body rate, and the temporaries of the summary and of saving
+the log (.npz and CSV). Measured (tracemalloc, 2e5 steps, run + summary + .npz + CSV; see
+:func:`estimate_run_bytes`): at most 896 B, and 893 B from the peak RSS of a 2e6-step analytic run
+(1.70 GiB above the interpreter's); the constant has ~20 % margin. ``tests/test_output.py`` checks it."""
+MAX_RUN_BYTES_FRACTION = 0.5
+"""A run may ask for at most this fraction of the memory available when it starts
+(:func:`_available_bytes`): refused with its estimate rather than killed for memory halfway."""
 
 
 class _Recorder:
@@ -59,7 +72,8 @@ class _Recorder:
         self.rows = k + 1
 
     def result(self) -> dict[str, np.ndarray]:
-        return {k: v[: self.rows].copy() for k, v in self.arrays.items()}
+        """The recorded rows (the buffers themselves when every row was recorded: no second copy)."""
+        return {k: v if len(v) == self.rows else v[: self.rows].copy() for k, v in self.arrays.items()}
 
 
 def _check_finite(t: float, x: np.ndarray) -> None:
@@ -101,6 +115,113 @@ def check_plant(plant, t: float) -> None:
         _check_finite(t, plant.x)
 
 
+def _available_bytes() -> int | None:
+    """Memory available to a new allocation now [B] (Linux MemAvailable; else free pages), or None."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def estimate_run_bytes(n_steps: int) -> int:
+    """Peak memory [B] of a run of ``n_steps`` steps (n_steps + 1 log rows): rows x
+    :data:`RUN_BYTES_PER_ROW`. Measured peak per row with tracemalloc on 2e5 steps (run, summary,
+    .npz and CSV): analytic continuous 896 B, analytic held with rotor limits 785 B, MuJoCo 752 B,
+    MuJoCo with rotor limits 785 B, a Python controller held 588 B."""
+    return (int(n_steps) + 1) * RUN_BYTES_PER_ROW
+
+
+def log_bytes(n_steps: int) -> int:
+    """Bytes [B] of the arrays of a log of ``n_steps`` steps with every array of the schema
+    (:data:`~quadfl.log.LOG_ARRAYS` and :data:`~quadfl.log.OPTIONAL_ARRAYS`): what ``load_log``
+    counts against :data:`~quadfl.log.MAX_LOG_BYTES`."""
+    from .log import OPTIONAL_ARRAYS
+
+    per_row = sum(8 * int(np.prod(shape)) for shape, _ in {**LOG_ARRAYS, **OPTIONAL_ARRAYS}.values()) - 7  # bool: 1 B
+    return (int(n_steps) + 1) * per_row
+
+
+def check_run_memory(scenario: Scenario) -> None:
+    """Refuse (one-line :class:`~quadfl.errors.ScenarioError`, before anything is allocated) a run
+    whose log would exceed :data:`quadfl.log.MAX_LOG_BYTES` (``load_log`` could not read it back:
+    no render, no plot) or whose memory estimate (:func:`estimate_run_bytes`) exceeds
+    :data:`MAX_RUN_BYTES_FRACTION` of the memory available now."""
+    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt)
+
+
+def check_steps_memory(n: int, duration: float, dt: float) -> None:
+    """:func:`check_run_memory` for a run of ``n`` steps (``duration`` and ``dt`` [s] for the message):
+    also called by :mod:`quadfl.scenarios` before it samples the reference over the horizon, which
+    for 1e7 steps takes longer than the refusal should."""
+    from .log import MAX_LOG_BYTES
+
+    what = f"duration: {duration:g} s at dt = {dt:g} s is {n} steps"
+    fix = "shorten the duration or lengthen dt"
+    if log_bytes(n) > MAX_LOG_BYTES:
+        raise ScenarioError(f"{what}, whose log would take {log_bytes(n) / 2**30:.3g} GiB, more than the "
+                            f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}")
+    need = estimate_run_bytes(n)
+    avail = _available_bytes()
+    if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
+        raise ScenarioError(f"{what}, which needs about {need / 2**30:.3g} GiB of memory ({RUN_BYTES_PER_ROW} B per "
+                            f"step), more than {MAX_RUN_BYTES_FRACTION:.0%} of the {avail / 2**30:.3g} GiB available; {fix}")
+
+
+def hover_shortfall(scenario: Scenario, plant_params: QuadParams | None = None) -> str:
+    """"" if the plant's rotors can hold it up, else the reason in words: the most thrust their limits
+    give, sum_i max(B_0i lo_i, B_0i hi_i) [N], is below m g."""
+    from .flatness import rotor_limits
+
+    params = plant_params if plant_params is not None else scenario.plant_vehicle.params
+    try:
+        lim, _ = rotor_limits(scenario, params)
+    except Exception:  # a reason is an extra: never let it hide the run's own outcome
+        return ""
+    if lim is None:
+        return ""
+    row = np.asarray(params.mixer, float)[0]
+    most = float(np.sum(np.maximum(row * lim[:, 0], row * lim[:, 1])))
+    weight = float(params.mass * params.g)
+    if not most < weight:
+        return ""
+    return (f"the vehicle cannot hover: its rotor limits give at most {most:.4g} N of thrust, "
+            f"less than its weight m g = {weight:.4g} N")
+
+
+_FINITE_CHECKED = ("position", "velocity", "attitude", "attitude_rate", "thrust", "thrust_rate", "torque",
+                   "rotor_forces", "applied_forces", "ref_position", "ref_yaw")
+
+
+def first_nonfinite_row(arrays: dict[str, np.ndarray]) -> tuple[int, str] | None:
+    """(row, array name) of the first row holding a NaN or inf in any logged quantity, or None.
+
+    ``thrust_rate`` may be NaN throughout: a controller without a thrust rate (the Command default)."""
+    first = None
+    for name in _FINITE_CHECKED:
+        arr = arrays.get(name)
+        if arr is None or len(arr) == 0:
+            continue
+        ok = np.isfinite(arr)
+        if name == "thrust_rate" and not ok.any() and not np.isinf(arr).any():
+            continue  # NaN in every row: undefined for this controller
+        if ok.all():
+            continue
+        bad = ~ok.reshape(len(arr), -1).all(axis=1)
+        row = int(np.argmax(bad))
+        if first is None or row < first[0]:
+            first = (row, name)
+    return first
+
+
 def simulate(
     scenario: Scenario,
     engine: str | None = None,
@@ -110,8 +231,16 @@ def simulate(
     controller: Controller | None = None,
     progress: bool = False,
     plant_params: QuadParams | None = None,
+    max_position_error: float | None = None,
 ) -> SimLog:
     """Run ``scenario`` closed loop and return its log (partial, with a status, if it failed).
+
+    ``max_position_error`` [m]: stop the run as diverged ("lost track") once |p - p_r| exceeds it
+    (``quadfl run`` and ``quadfl compare`` use :data:`quadfl.metrics.LOST_TRACK_LIMIT`). A failed
+    run's message says when the vehicle cannot hover (:func:`hover_shortfall`). A run whose log
+    holds a NaN or inf (a controller's thrust or torque, say) never completes: it ends as diverged
+    with the rows before the first such row. A run whose log would not fit in memory is refused
+    before it starts (:func:`check_run_memory`).
 
     ``controller`` defaults to the paper's law with the scenario's gains and ``params`` (default: the
     scenario's ``[vehicle]``); any object implementing :class:`~quadfl.control_api.Controller` can
@@ -124,11 +253,12 @@ def simulate(
         raise ValueError(f"unknown engine {engine!r}")
     if analytic_control not in ("continuous", "held"):
         raise ValueError(f"unknown analytic_control {analytic_control!r}")
+    check_run_memory(scenario)
     n = scenario.n_steps
     dt = scenario.dt
     t_grid = np.arange(n + 1) * dt
     ref = scenario.reference.sample(t_grid)
-    recorder = _Recorder(n + 1)
+    recorder = _Recorder(0)  # the Python loops size it (the compiled engine returns its own arrays)
     params = scenario.vehicle.params if params is None else params
     if plant_params is None and scenario.plant is not None:
         plant_params = scenario.plant.params
@@ -146,6 +276,19 @@ def simulate(
     extended = (realism is not None and realism.active) or plant_params is not None
     plant_params = params if plant_params is None else plant_params
     mode = "held" if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active) else analytic_control
+    compiled = compiled_law(controller) is not None
+    lost_track = None if max_position_error is None else float(max_position_error)
+    if lost_track is not None and not compiled and mode == "held":
+        # The Python held loop: the lost-track check of compare's CheckedController (the compiled
+        # engine checks the same in its kernel, the continuous loop in _run_continuous).
+        from .controllers.loader import CheckedController
+
+        if isinstance(controller, CheckedController):
+            lim = controller.max_position_error
+            controller = CheckedController(controller.inner, label=controller.label,
+                                           max_position_error=lost_track if lim is None else min(lim, lost_track))
+        else:
+            controller = CheckedController(controller, max_position_error=lost_track)
     status, message = ExitStatus.COMPLETED, ""
 
     bar = nullcontext()
@@ -155,19 +298,21 @@ def simulate(
         bar = tqdm(total=n, desc=f"{scenario.name} [{engine}]", unit="step", unit_scale=True, leave=False)
     try:
         with bar as pbar:
-            if compiled_law(controller) is not None:
+            if compiled:
                 # The paper's law (exact or small-angle): the compiled engine (quadfl.engine).
                 from .engine import run_single
 
                 recorder.arrays, err = run_single(engine, mode, controller, scenario, t_grid, ref, plant_params,
-                                                  extended, pbar)
+                                                  extended, pbar, lost_track=lost_track)
                 recorder.rows = len(recorder.arrays["t"])
                 if err is not None:
                     raise err
             elif mode == "held":
+                recorder = _Recorder(n + 1)
                 _run_held(engine, controller, scenario, t_grid, ref, recorder, params, plant_params, extended, pbar)
             else:
-                _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar)
+                recorder = _Recorder(n + 1)
+                _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar, lost_track)
     except SingularityError as exc:
         status, message = ExitStatus.SINGULAR, str(exc)
     except DivergenceError as exc:
@@ -175,8 +320,33 @@ def simulate(
     except KeyboardInterrupt:
         status, message = ExitStatus.INTERRUPTED, "interrupted by the user"
 
+    arrays = recorder.result()
+    del recorder
+    bad = first_nonfinite_row(arrays) if status is ExitStatus.COMPLETED else None
+    if bad is not None:
+        row, name = bad
+        t_bad = float(arrays["t"][row])
+        who = "the state" if name in ("position", "velocity", "attitude", "attitude_rate") else (
+            "the reference" if name.startswith("ref_") else
+            f"controller {getattr(controller, 'label', None) or getattr(controller, 'name', type(controller).__name__)}")
+        status = ExitStatus.DIVERGED
+        message = f"non-finite {name} at t = {t_bad:.4f} s ({who} gave NaN or inf); the log ends before it"
+        arrays = {k: v[:row] for k, v in arrays.items()}
+    if status is not ExitStatus.COMPLETED and status is not ExitStatus.INTERRUPTED:
+        why = hover_shortfall(scenario, plant_params)
+        if why:
+            message = f"{message}; {why}"
     metadata = run_metadata(scenario, engine, mode, controller, params, plant_params, extended, status, message)
-    return SimLog(arrays=recorder.result(), metadata=metadata)
+    return SimLog(arrays=arrays, metadata=metadata)
+
+
+def controller_gains(controller) -> Gains | None:
+    """The paper-style gains the controller flies with (its ``gains`` attribute, a
+    :class:`~quadfl.gains.Gains`: the paper's law, small-angle, and the baselines se3 and pid, whose
+    gains are matched to them), else None: a controller that holds none (a user's own) does not use
+    them, and its log and summary name no gains."""
+    gains = getattr(controller, "gains", None)
+    return gains if isinstance(gains, Gains) else None
 
 
 def run_metadata(scenario: Scenario, engine: str, mode: str, controller, params: QuadParams, plant_params: QuadParams,
@@ -184,7 +354,7 @@ def run_metadata(scenario: Scenario, engine: str, mode: str, controller, params:
     """A run's log metadata (what :func:`simulate` records; the batch runner builds the same for the
     runs it returns as logs). ``plant_params`` is the plant's (``params`` where there is no mismatch)."""
     realism = getattr(scenario, "realism", None)
-    is_paper_law = isinstance(controller, FeedbackLinearizationController)
+    gains = controller_gains(controller)
     return {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -193,7 +363,7 @@ def run_metadata(scenario: Scenario, engine: str, mode: str, controller, params:
         "dt": scenario.dt,
         "duration": scenario.duration,
         "controller": getattr(controller, "name", type(controller).__name__),
-        "gains": controller.gains.as_dict() if is_paper_law else scenario.gains.as_dict(),
+        **({"gains": gains.as_dict()} if gains is not None else {}),
         "reference": dict(scenario.reference.expressions),
         "initial": {k: np.asarray(getattr(scenario.initial, k)).tolist() for k in ("position", "velocity", "attitude", "attitude_rate")},
         "params": params.as_dict(),
@@ -285,8 +455,9 @@ def _run_held(engine: str, controller, scenario, t_grid, ref, recorder, params: 
             pbar.update(1000)
 
 
-def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar) -> None:
-    """RK4 on z = (x, u, u') with the law evaluated at every stage (no hold)."""
+def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar, lost_track: float | None = None) -> None:
+    """RK4 on z = (x, u, u') with the law evaluated at every stage (no hold); ``lost_track`` [m]
+    stops the run at the first row whose |p - p_r| exceeds it (before the row is recorded)."""
     from .dynamics import state_derivative
 
     n = len(t_grid) - 1
@@ -318,6 +489,11 @@ def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar) -
     for k in range(n + 1):
         t = t_grid[k]
         r0 = _ref_at(ref, k)
+        if lost_track is not None:
+            e = z[:3] - ref.position[k, 0]
+            err = float(np.sqrt(e @ e))
+            if not err <= lost_track:
+                raise DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {err:.3g} m > {lost_track:g} m", t=t)
         out = law(t, z, r0)
         recorder.record(k, t, QuadState.from_vector(z[:12]), out, ref.position[k, 0], ref.yaw[k, 0])
         if k == n:
