@@ -5,6 +5,7 @@
 
     python scripts/bench_video.py                   # 960x540, 240 frames, best of 2, plus reproduce
     python scripts/bench_video.py --size 1280x720 --no-reproduce
+    python scripts/bench_video.py --scenario examples/xframe-mjcf.toml --no-reproduce   # an imported MJCF
 
 "Bare" is what any MuJoCo video needs at least: pose the model (mj_kinematics), ``update_scene``
 and ``Renderer.render`` per frame, same model, camera, size and shadow setting. The video path adds
@@ -40,7 +41,7 @@ def _wrong_gl_backend() -> bool:
         return False
 
 
-def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str, repeat: int) -> None:
+def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str, repeat: int, scenario: str = "sim1") -> None:
     import mujoco
 
     from quadfl.render import LogReplay, render_video
@@ -48,7 +49,7 @@ def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str,
     from quadfl.simulate import simulate
 
     duration = round(n_frames / fps + 0.001, 3)
-    log = simulate(load_scenario("sim1").with_overrides(duration=duration), "mujoco")
+    log = simulate(load_scenario(scenario).with_overrides(duration=duration), "mujoco")
     width, height = size
     with LogReplay([log], width, height, camera) as replay:
         times = replay.frame_times(fps)[:n_frames]
@@ -60,7 +61,7 @@ def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str,
                 replay._pose(float(t))
                 if la is not None:
                     replay.cam.lookat[:] = la
-                r.update_scene(replay.datas[0], camera=replay.cam, scene_option=replay.option)
+                r.update_scene(replay.data, camera=replay.cam, scene_option=replay.option)
                 r.render()
 
         def scene_and_extras() -> None:
@@ -86,7 +87,7 @@ def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str,
         n = len(times)
         assert res.frames == n, (res.frames, n)
     fps_of = {k: n / v for k, v in best.items()}
-    print(f"== video: {n} frames of Sim 1 at {width}x{height}, {camera} camera, shadows off, llvmpipe (MUJOCO_GL="
+    print(f"== video: {n} frames of {scenario} at {width}x{height}, {camera} camera, shadows off, llvmpipe (MUJOCO_GL="
           f"{os.environ.get('MUJOCO_GL')}), mujoco {mujoco.__version__}, best of {repeat} ==")
     print(f"bare update_scene + Renderer.render        {fps_of['bare']:7.1f} frames/s")
     print(f"+ reference, trail, arrows, markers        {fps_of['extras']:7.1f} frames/s   ratio {fps_of['extras'] / fps_of['bare']:5.2f}")
@@ -116,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--camera", choices=("chase", "wide"), default="chase")
     parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--scenario", default="sim1", help="built-in scenario name or TOML path (default sim1)")
     parser.add_argument("--no-reproduce", action="store_true", help="skip the quadfl reproduce timings (about 3 minutes)")
     args = parser.parse_args(argv)
     if _wrong_gl_backend():
@@ -126,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     import quadfl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
     from quadfl.render import parse_size
 
-    _bench_frames(parse_size(args.size), args.frames, args.fps, args.camera, args.repeat)
+    _bench_frames(parse_size(args.size), args.frames, args.fps, args.camera, args.repeat, args.scenario)
     if not args.no_reproduce:
         _bench_reproduce()
     return 0

@@ -155,8 +155,11 @@ def test_two_vehicles_in_one_scene_with_their_own_trails():
         geoms = list(scn.geoms[: scn.ngeom])
         vehicle_geoms = sum(1 for g in geoms if g.objtype == 5 and g.objid in replay.vehicle_geoms)  # mjOBJ_GEOM
         trail_rgba = [tuple(np.round(g.rgba, 3)) for g in geoms if g.type == 103]  # mjGEOM_LINE
-        qpos = [d.qpos[:3].copy() for d in replay.datas]
-    assert vehicle_geoms == 2 * len(replay.vehicle_geoms)  # both vehicles, every geom of the MJCF
+        qpos = [replay.data.qpos[v.qpos: v.qpos + 3].copy() for v in replay.drawn]
+        per_vehicle = [len(v.geoms) for v in replay.drawn]
+    # both vehicles, every geom of the paper's MJCF each (hub, 2 arms, 4 rotor discs, nose)
+    assert per_vehicle == [8, 8]
+    assert vehicle_geoms == len(replay.vehicle_geoms) == 16
     np.testing.assert_allclose(qpos[0], logs[0].position[-100], atol=0.2)
     np.testing.assert_allclose(qpos[1], logs[1].position[-100], atol=0.2)
     assert not np.allclose(qpos[0], qpos[1], atol=0.5)  # CG1 is ahead of CG2
@@ -171,7 +174,8 @@ def test_frames_are_sampled_from_the_log_at_the_video_rate(sim1_log):
         assert len(t) == 45 and t[1] - t[0] == pytest.approx(1 / 30)
         rows = replay.update_scene(float(t[7]))
         assert sim1_log.t[rows[0]] == pytest.approx(t[7], abs=0.5e-3)  # the nearest logged sample
-        np.testing.assert_allclose(replay.datas[0].qpos[:3], sim1_log.position[rows[0]])
+        v = replay.drawn[0]
+        np.testing.assert_allclose(replay.data.qpos[v.qpos: v.qpos + 3], sim1_log.position[rows[0]])
 
 
 def test_reference_colour_constant_is_red():

@@ -265,9 +265,12 @@ def write_report(rep, art: Artifacts, *, predictions: Mapping | None = None, vid
         parts.append("<p>Videos were not rendered (<code>--no-video</code>).</p>")
     elif art.videos:
         parts.append("<p>In the videos: dashed red line = reference path, red sphere = current reference point, "
-                     "blue (and yellow) line = flown trail; arrows at the rotors = commanded rotor forces, length "
-                     "proportional to the force (clipped), green = positive, magenta = negative (pointing down: a "
-                     "thrust no propeller can give); orange bar = heading (body +x). Overlay: time, |e_p|, e_psi, rotor forces.</p>")
+                     "blue (and yellow) line = flown trail; arrows at the rotors = the rotor forces applied (the "
+                     "commands, without rotor limits), length proportional to the force on the vehicle's own scale "
+                     "(clipped), green = positive, magenta = negative (pointing down: a thrust no propeller can give), "
+                     "white = saturated (clipped to its limit; a thin white line reaches out to the command); orange bar = "
+                     "heading (body +x). Overlay: time, |e_p|, e_psi, commanded and applied rotor forces (saturated in red, "
+                     "marked !).</p>")
 
     # beyond the paper
     parts.append("<h2>Beyond the paper</h2>")
@@ -344,12 +347,15 @@ def add_video_options(parser, *, video_required: bool = False, plot: bool = True
         parser.add_argument("--plot", metavar="DIR", help="write the run's figures (PNG and SVG) into DIR")
 
 
-def prepare_outputs(args) -> None:
+def prepare_outputs(args, duration: float | None = None) -> None:
     """Validate --video/--size/--fps/--plot and start a GL context, before any simulation.
 
+    With --video: the path is writable, a renderer opens at the requested size on a model whose
+    off-screen buffer is that size (as every video model gets, whatever the vehicle), and, given the
+    run's ``duration`` [s], the video's frame count is within :data:`quadfl.render.MAX_FRAMES`.
     Stores the parsed size on ``args.video_size``. Raises a one-line :class:`QuadflError`.
     """
-    from .render import check_fps, check_gl, check_video_path, parse_size
+    from .render import check_fps, check_frames, check_gl, check_video_path, parse_size
 
     args.video_size = parse_size(args.size)
     check_fps(args.fps)
@@ -357,7 +363,9 @@ def prepare_outputs(args) -> None:
         check_output_dir(args.plot, "--plot")
     if getattr(args, "video", None):
         check_video_path(args.video)
-        check_gl()
+        if duration is not None:
+            check_frames(duration, args.fps, "the run")
+        check_gl(args.video_size)
 
 
 def write_outputs(logs, args, labels: Sequence[str] | None = None) -> list[Path]:
@@ -369,9 +377,15 @@ def write_outputs(logs, args, labels: Sequence[str] | None = None) -> list[Path]
         logs = [logs]
     written: list[Path] = []
     if getattr(args, "plot", None):
+        from .plots import run_labels, several_run_figures
+
+        plot_labels = run_labels(logs) if len(logs) > 1 else [None]  # several logs: by what differs
         for i, log in enumerate(logs):
             stem = str(log.metadata.get("scenario", "run")) + (f"-{i + 1}" if len(logs) > 1 else "")
-            for paths in run_figures(log, args.plot, stem).values():
+            for paths in run_figures(log, args.plot, stem, label=plot_labels[i]).values():
+                written.extend(paths)
+        if len(logs) > 1:
+            for paths in several_run_figures(logs, args.plot).values():
                 written.extend(paths)
     if getattr(args, "video", None):
         result = render_video(list(logs), args.video, camera=args.camera, fps=args.fps, size=args.video_size,
@@ -411,7 +425,7 @@ def prepare_reproduce(args) -> None:
     args.video_size = parse_size(args.size)
     check_fps(args.fps)
     if not args.no_video:
-        check_gl()
+        check_gl(args.video_size)
 
 
 def write_reproduce(rep, args, figures=None) -> Artifacts:
