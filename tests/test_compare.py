@@ -196,7 +196,8 @@ def test_comparison_plots_thinned_and_drawn_in_workers_equal_in_process(tmp_path
     comp = run_comparison(["paper", "pid"], ["suite-loop"], duration=3.0)
     for label, _, t, err, tilt, failed in plot_series(comp, "suite-loop"):
         log = comp.logs[("suite-loop", label)]
-        full = np.maximum(np.linalg.norm(log.position_error, axis=1), 1e-6)
+        norm = np.linalg.norm(log.position_error, axis=1)
+        full = np.maximum(norm, norm.max() * 1e-9)  # the log axis' floor: 9 decades below the largest error
         assert len(t) <= 3002 and err.max() == full.max() and err[-1] == full[-1] and t[-1] == log.t[-1]
         assert failed == (log.status.value != "completed")
     here = write_report(comp, tmp_path / "here")

@@ -3,7 +3,10 @@
 Prints a short table (:meth:`quadfl.flatness.Feasibility.table`): peak and minimum rotor force,
 maximum tilt and body rate, and where each occurs, along the reference (a vehicle started exactly on
 it) and for the paper's closed loop from the scenario's initial state (eq. 15), against the rotor
-limits; then the verdict. Exit 0 feasible, 1 infeasible, 2 bad input.
+limits; then the verdict. Exit 0 feasible, 1 infeasible, 2 bad input (also a vehicle or reference
+whose numbers give a non-finite weight, hover command or prediction: one line naming the quantity,
+never a verdict on NaN). A vehicle whose rotors cannot hold its weight is named as the cause in
+words ("cannot hover: 4 x f_max = 1.2 N < m g = 11.8 N", :func:`quadfl.flatness.hover_shortfall`).
 
 :func:`warn_if_infeasible` is the one-line form that ``quadfl run`` and ``quadfl sweep`` print before
 simulating, when the vehicle has rotor limits and the scenario is infeasible.
@@ -15,7 +18,7 @@ import argparse
 import math
 import sys
 
-__all__ = ["add_check_command", "cmd_check", "warn_if_infeasible", "WARNING_SAMPLES"]
+__all__ = ["add_check_command", "cmd_check", "warn_if_infeasible", "vehicle_line", "WARNING_SAMPLES"]
 
 WARNING_SAMPLES = 4001
 """The warning of ``run``/``sweep`` thins the sample grid to this many samples (about 30 ms)."""
@@ -53,13 +56,27 @@ def cmd_check(args: argparse.Namespace) -> int:
     from .scenarios import load_scenario
 
     scenario = load_scenario(args.scenario).with_overrides(dt=args.dt, duration=args.duration)
-    if args.rotor_limits is not None:
-        scenario = replace(scenario, realism=replace(scenario.realism, rotor_limits=args.rotor_limits))
-    result = check_feasibility(scenario)
-    print(f"quadfl check {scenario.name}: gains {scenario.gains.name}, 0 .. {scenario.duration:g} s, "
-          f"{len(result.reference.t)} samples")
+    if args.rotor_limits is not None:  # the option's limits, no longer the vehicle's own
+        scenario = replace(scenario, realism=replace(scenario.realism, rotor_limits=args.rotor_limits), vehicle_limits=False)
+    result = check_feasibility(scenario)  # a non-finite vehicle or prediction: ScenarioError, exit 2
+    gains = f"gains {scenario.gains.name}" if scenario.gains_given else f"controller {scenario.controller} (no gains)"
+    print(f"quadfl check {scenario.name}: {vehicle_line(scenario)}, {gains}, "
+          f"0 .. {scenario.duration:g} s, {len(result.reference.t)} samples")
     print(result.table())
     return 0 if result.feasible else 1
+
+
+def vehicle_line(scenario) -> str:
+    """'vehicle crazyflie (m g = 0.2747 N, hover 0.06867 N per rotor)': the weight and what each
+    rotor holds at hover, B^-1 (m g, 0, 0, 0), with significant digits."""
+    from .flatness import scenario_params
+
+    params = scenario_params(scenario)
+    name = getattr(getattr(scenario, "vehicle", None), "name", None) or params.name
+    f_h = [float(v) for v in params.hover_forces]
+    hover = f"hover {f_h[0]:.4g} N per rotor" if max(f_h) - min(f_h) <= 1e-12 * max(abs(v) for v in f_h) else (
+        "hover [" + ", ".join(f"{v:.4g}" for v in f_h) + "] N")
+    return f"vehicle {name} (m g = {params.mass * params.g:.4g} N, {hover})"
 
 
 def warn_if_infeasible(scenario, controller=None, *, what: str = "") -> str | None:
@@ -70,6 +87,7 @@ def warn_if_infeasible(scenario, controller=None, *, what: str = "") -> str | No
     predicted for the paper's exact law only; for another controller the reference alone decides.
     """
     from .controller import FeedbackLinearizationController
+    from .errors import QuadflError
     from .flatness import check_feasibility, rotor_limits
 
     if rotor_limits(scenario)[0] is None:
@@ -78,6 +96,9 @@ def warn_if_infeasible(scenario, controller=None, *, what: str = "") -> str | No
                                    and getattr(controller, "thrust_model", "exact") == "exact")
     try:
         result = check_feasibility(scenario, transient=paper, max_samples=WARNING_SAMPLES)
+    except QuadflError as exc:  # a non-finite vehicle or prediction: said, and the run decides
+        text = str(exc).removeprefix(f"{scenario.name}: ")
+        line = f"quadfl: warning: {what or scenario.name}: feasibility not checked: {text}"
     except Exception as exc:  # a warning must never stop a run
         line = f"quadfl: warning: feasibility check skipped ({type(exc).__name__}: {exc})"
     else:

@@ -32,7 +32,7 @@ from .errors import QuadflError
 from .gains import CG1
 from .log import ExitStatus, SimLog
 from .kinematics import wrap_angle
-from .metrics import settling_time, tilt_angle
+from .metrics import LOST_TRACK_LIMIT, SETTLE_FLOOR, SETTLE_FRACTION, position_settling_time, saturation, significant, tilt_angle
 from .params import PAPER_PARAMS, QuadParams
 from .vehicle import Vehicle
 from .scenarios import builtin_names, load_scenario
@@ -55,10 +55,8 @@ __all__ = [
 DEFAULT_SUITE = ("sim1", "sim2-cg1", "suite-helix", "suite-figure8", "suite-fast-circle", "suite-step", "suite-loop",
                  "suite-waypoints")
 DEFAULT_CONTROLLERS = ("paper", "small-angle", "se3", "pid")
-LOST_TRACK_LIMIT = 50.0
-"""[m] A run whose position error exceeds this has lost the trajectory; it is stopped as diverged."""
-SETTLE_FRACTION, SETTLE_FLOOR = 0.02, 0.02
-"""Settling band: |e_p| <= max(2 % of |e_p(0)|, 2 cm)."""
+# LOST_TRACK_LIMIT (|e_p| [m] beyond which a run has lost track) and the settling band
+# SETTLE_FRACTION, SETTLE_FLOOR have their one home in quadfl.metrics (also used by quadfl run).
 YAW_UNDEFINED_THETA = 89.0
 """[deg] Past this |theta| the XYZ yaw psi of a run is reported as n/a (Euler angles near their singularity)."""
 
@@ -71,7 +69,10 @@ class RunSummary:
     second half of the horizon (the tracking error once the start-up transient is over; NaN for a
     run that stopped early). yaw_rms/yaw_final: psi - psi_r wrapped to
     [-180, 180) deg. settling_time: the last time |e_p| is outside the settling band (0 if never;
-    NaN if still outside at the end). peak_force: max |f_i|. effort: int sum f_i^2 dt [N^2 s] (the
+    NaN if still outside at the end). peak_force: max |f_i| commanded; peak_applied_force: max |f_i|
+    the rotors gave (the commands clipped to the rotor limits; = peak_force without limits);
+    saturated_time: time with a clipped command (:func:`quadfl.metrics.saturation`). vehicle: the
+    simulated vehicle's name. effort: int sum f_i^2 dt [N^2 s] (the
     held commands). max_tilt: max angle between body and world z. failure: "" or the reason. max_abs_theta: max
     |theta| (the Euler pitch whose cos(theta) = 0 is the singularity of J and of the paper's N).
     """
@@ -92,10 +93,25 @@ class RunSummary:
     max_tilt: float
     failure: str = ""
     max_abs_theta: float = float("nan")
+    vehicle: str = ""
+    peak_applied_force: float = float("nan")
+    saturated_time: float = float("nan")
 
     @property
     def completed(self) -> bool:
         return self.status == ExitStatus.COMPLETED.value
+
+    def brief(self) -> str:
+        """The per-run progress text: 'RMS |e_p| 0.0123 m, peak f 0.0879 N' (significant digits, so
+        a 28 g vehicle's forces do not read 0), or the failure."""
+        if not self.completed:
+            return self.failure
+        return f"RMS |e_p| {_sig(self.rms_error)} m, peak f {_sig(self.peak_force)} N"
+
+
+def _sig(value: float, digits: int = 3) -> str:
+    """``value`` to ``digits`` significant digits ('0.0879', '552', '1.23e+04'); '–' if not finite."""
+    return "–" if not np.isfinite(value) else significant(value, digits)
 
 
 def _short_reason(message: str) -> str:
@@ -111,9 +127,7 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
     t = log.t
     err = np.linalg.norm(log.position_error, axis=1)
     yaw = wrap_angle(log.yaw_error)
-    settle = settling_time(t, err, SETTLE_FRACTION, floor=SETTLE_FLOOR)
-    if log.status is not ExitStatus.COMPLETED and settle > t[0]:
-        settle = nan  # settled only while it flew: a failed run has no settling time
+    settle = position_settling_time(log)  # the one definition (quadfl.metrics); NaN for a failed run
     forces = log.rotor_forces
     dt = float(log.metadata.get("dt", t[1] - t[0] if len(t) > 1 else 0.0))
     # Row k is held over [t_k, t_k + dt); the last row of a completed run is never applied.
@@ -139,7 +153,16 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
         max_tilt=float(np.degrees(tilt_angle(log.attitude).max())),
         failure=failure,
         max_abs_theta=float(np.degrees(np.abs(log.attitude[:, 1]).max())),
+        vehicle=str((log.metadata.get("plant_vehicle") or log.metadata.get("vehicle") or {}).get("name", "")),
+        peak_applied_force=_peak_applied(log),
+        saturated_time=saturation(log)[1],
     )
+
+
+def _peak_applied(log: SimLog) -> float:
+    """max |f_i| the rotors gave: ``applied_forces`` (NaN rows never applied are skipped), else the commands."""
+    applied = np.abs(log.arrays.get("applied_forces", log.rotor_forces))
+    return float(np.nanmax(applied)) if np.isfinite(applied).any() else float("nan")
 
 
 @dataclass
@@ -154,18 +177,52 @@ class Comparison:
     durations: dict[str, float] = field(default_factory=dict)
     engine: str = "mujoco"
     wall_seconds: dict[tuple[str, str], float] = field(default_factory=dict)
+    vehicles: dict[str, str] = field(default_factory=dict)
+    """Per trajectory: the vehicle flown, in words (:func:`_vehicle_text`)."""
 
     def row(self, trajectory: str, controller: str) -> RunSummary:
         return next(r for r in self.rows if r.trajectory == trajectory and r.controller == controller)
 
 
 def _unique_labels(specs: Sequence[str]) -> list[str]:
-    labels, seen = [], {}
-    for spec in specs:
-        label = controller_label(spec)
+    """Labels of the controller specs, told apart by what differs: the class name of FILE.py:CLASS,
+    or ``file:CLASS`` (the file's stem) where two files hold classes of one name; a repeated spec
+    gets ``-2``, ``-3``."""
+    short = [controller_label(spec) for spec in specs]
+    labels = []
+    for spec, label in zip(specs, short):
+        if short.count(label) > 1 and ":" in spec and spec.rpartition(":")[0]:
+            label = f"{Path(spec.rpartition(':')[0]).stem}:{label}"
+        labels.append(label)
+    out, seen = [], {}
+    for label in labels:
         seen[label] = seen.get(label, 0) + 1
-        labels.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
-    return labels
+        out.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
+    return out
+
+
+def _trajectory_labels(names: Sequence[str], scenarios: Sequence) -> list[str]:
+    """Labels of the suite's trajectories (they name files): a built-in by itself, a TOML file by its
+    stem; where two would share a label, the vehicle is added if theirs differ, else the file's
+    folder, else ``-2``, ``-3``."""
+    base = [name if name in builtin_names() else re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem) for name in names]
+    labels = list(base)
+    for i, label in enumerate(base):
+        same = [j for j, b in enumerate(base) if b == label]
+        if len(same) < 2:
+            continue
+        vehicles = {scenarios[j].vehicle.name for j in same}
+        folders = {Path(names[j]).parent.name for j in same}
+        if len(vehicles) == len(same):
+            labels[i] = f"{label}-{scenarios[i].vehicle.name}"
+        elif len(folders) == len(same) and Path(names[i]).parent.name:
+            labels[i] = f"{Path(names[i]).parent.name}-{label}"
+    labels = [re.sub(r"[^A-Za-z0-9_.-]+", "_", label) for label in labels]
+    out, seen = [], {}
+    for label in labels:
+        seen[label] = seen.get(label, 0) + 1
+        out.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
+    return out
 
 
 def run_comparison(
@@ -204,16 +261,17 @@ def run_comparison(
     # gains): an error in any spec is reported before the scenarios are parsed and run.
     for spec in controllers:
         resolve_controller(spec, params or PAPER_PARAMS, CG1, option="--controllers")
-    scenarios = []
+    loaded = []
     for name in suite:
         sc = load_scenario(name).with_overrides(engine=engine)
         if vehicle is not None:
             sc = sc.with_vehicle(vehicle)
         if duration is not None and duration < sc.duration:
             sc = sc.with_overrides(duration=max(1, round(duration / sc.dt)) * sc.dt)
-        # A built-in is named by itself; a TOML file by its file stem (names become file names).
-        label = name if name in builtin_names() else re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem)
-        scenarios.append((label, sc))
+        loaded.append(sc)
+    # A built-in is named by itself; a TOML file by its file stem (names become file names), told
+    # apart by vehicle or folder where two files share a stem.
+    scenarios = list(zip(_trajectory_labels(suite, loaded), loaded))
     labels = _unique_labels(controllers)
     comp = Comparison(trajectories=[n for n, _ in scenarios], controllers=labels, engine=engine)
     batched = batch and engine == "mujoco"
@@ -222,8 +280,10 @@ def run_comparison(
     for name, sc in scenarios:
         comp.descriptions[name] = sc.description
         comp.durations[name] = sc.duration
+        comp.vehicles[name] = _vehicle_text(sc)
         vehicle_params = sc.vehicle.params if params is None else params
-        ctrls = [CheckedController(resolve_controller(spec, vehicle_params, sc.gains, option="--controllers"),
+        ctrls = [CheckedController(resolve_controller(spec, vehicle_params, sc.gains, option="--controllers",
+                                                      gains_given=sc.gains_given),
                                    label=label, max_position_error=LOST_TRACK_LIMIT)
                  for spec, label in zip(controllers, labels)]
         modes = [batch_mode(c) if batched else "per-simulation" for c in ctrls]
@@ -281,6 +341,23 @@ def run_comparison(
     return comp
 
 
+def _vehicle_text(sc) -> str:
+    """'crazyflie (m = 0.028 kg, hover 0.0687 N per rotor, rotor limits [0, 0.0879] N)'."""
+    v = sc.plant_vehicle
+    p = v.params
+    hover = [float(f) for f in p.hover_forces]
+    per = (f"hover {_sig(hover[0])} N per rotor" if max(hover) - min(hover) <= 1e-12 * max(map(abs, hover))
+           else "hover [" + ", ".join(_sig(f) for f in hover) + "] N")
+    lim = getattr(sc.realism, "rotor_limits", None)
+    if lim is None:
+        lim_text = "no rotor limits"
+    else:
+        arr = np.broadcast_to(np.asarray(lim, float), (4, 2))
+        lim_text = ("rotor limits [" + ", ".join(_sig(x) for x in arr[0]) + "] N" if np.all(arr == arr[0])
+                    else "rotor limits [" + ", ".join("[" + ", ".join(_sig(x) for x in row) + "]" for row in arr) + "] N")
+    return f"{v.name} (m = {_sig(p.mass)} kg, {per}, {lim_text})"
+
+
 def _batch_job(sc, ctrls, modes, vehicle_params) -> dict[int, tuple]:
     """One trajectory's compiled and batched controllers as batches (``batch.simulate_logs``, each Batch on
     one thread): controller index -> (log, "", wall seconds per run). Empty if a batched controller
@@ -313,9 +390,11 @@ _COLUMNS = [
     ("yaw_rms", "RMS yaw err [deg]", "{:.2g}"),
     ("yaw_final", "final yaw err [deg]", "{:.2g}"),
     ("settling_time", "settling [s]", "{:.2f}"),
-    ("peak_force", "peak rotor force [N]", "{:.0f}"),
+    ("peak_force", "peak rotor force [N]", "{:.3g}"),  # significant digits: a Crazyflie's 0.0879 N
+    ("peak_applied_force", "peak applied [N]", "{:.3g}"),
+    ("saturated_time", "saturated [s]", "{:.3g}"),
     ("effort", "∫Σf_i² dt [N² s]", "{:.3g}"),
-    ("max_tilt", "max tilt [deg]", "{:.0f}"),
+    ("max_tilt", "max tilt [deg]", "{:.3g}"),
 ]
 
 
@@ -351,7 +430,8 @@ def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, video
         f"Settling: last time ‖e_p‖ > max({SETTLE_FRACTION:.0%} of ‖e_p(0)‖, {SETTLE_FLOOR * 100:g} cm); – = not settled. "
         "Yaw error is psi - psi_r in the XYZ Euler angles, wrapped; n/a where |theta| came within "
         f"{90 - YAW_UNDEFINED_THETA:g} deg of 90 deg (there the Euler angles jump and psi is not defined). "
-        "Peak rotor force: max over rotors and time of the magnitude of f_i. "
+        "Peak rotor force: max over rotors and time of the magnitude of the commanded f_i; peak applied: of what "
+        "the rotors gave (the commands clipped to the vehicle's rotor limits); saturated: time with a clipped command. "
         "RMS over the whole run is dominated by the start-up transient; the 2nd-half RMS is the tracking "
         "error after it. Best completed value of each RMS column in bold.",
         "",
@@ -364,7 +444,10 @@ def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, video
         for key in ("rms_error", "late_rms_error"):
             done = [getattr(r, key) for r in rows if r.completed and np.isfinite(getattr(r, key))]
             best[key] = min(done) if done else None
-        lines += [f"## {traj} ({comp.durations.get(traj, float('nan')):g} s)", "", comp.descriptions.get(traj, ""), "", head, sep]
+        lines += [f"## {traj} ({comp.durations.get(traj, float('nan')):g} s)", "", comp.descriptions.get(traj, ""), ""]
+        if traj in comp.vehicles:
+            lines += [f"Vehicle: {comp.vehicles[traj]}.", ""]
+        lines += [head, sep]
         for r in rows:
             cells = []
             yaw_na = r.max_abs_theta >= YAW_UNDEFINED_THETA
@@ -403,7 +486,11 @@ def plot_series(comp: Comparison, traj: str) -> list[tuple]:
         log = comp.logs.get((traj, label))
         if log is None or log.n == 0:
             continue
-        err = np.maximum(np.linalg.norm(log.position_error, axis=1), 1e-6)  # log axis floor [m]
+        err = np.linalg.norm(log.position_error, axis=1)
+        # log axis floor: 9 decades below the run's largest error (an exact 0 at the start would
+        # otherwise pull the axis down), not a fixed length that a small vehicle's errors could reach
+        top = float(np.nanmax(err)) if np.isfinite(err).any() else 1.0
+        err = np.maximum(err, max(top, 1e-300) * 1e-9)
         tilt = np.degrees(tilt_angle(log.attitude))
         idx = _decimate(log.t, err, tilt)
         series.append((label, _COLOURS[i % len(_COLOURS)], log.t[idx], err[idx], tilt[idx],
@@ -411,9 +498,12 @@ def plot_series(comp: Comparison, traj: str) -> list[tuple]:
     return series
 
 
-def draw_trajectory_plot(traj: str, series: list[tuple], path: Path) -> Path:
+def draw_trajectory_plot(traj: str, series: list[tuple], path: Path, horizon: float | None = None,
+                         vehicle: str = "") -> Path:
     """Position error |e_p| (log scale) and tilt against time, one line per controller; x marks a
-    failure (its last sample). ``series`` from :func:`plot_series`; runs in a figure worker."""
+    failure (its last sample). ``series`` from :func:`plot_series`; runs in a figure worker.
+    ``horizon`` [s]: the x axis spans [0, horizon] (a failed run's line stops where it failed);
+    ``vehicle``: named in the title."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -427,10 +517,13 @@ def draw_trajectory_plot(traj: str, series: list[tuple], path: Path) -> Path:
             ax_e.plot(t[-1], err[-1], "x", color=colour, ms=10, mew=2)
             ax_t.plot(t[-1], tilt[-1], "x", color=colour, ms=10, mew=2)
     ax_e.set_ylabel("|p - p_r| [m]")
-    ax_e.set_title(f"{traj}: position error and tilt (x = run failed)")
+    ax_e.set_title(f"{traj}{f' on {vehicle}' if vehicle else ''}: position error and tilt (x = run failed)")
+    if horizon is not None and np.isfinite(horizon) and horizon > 0:
+        ax_t.set_xlim(0.0, float(horizon))
     ax_e.grid(True, which="both", alpha=0.3)
     ax_e.legend(loc="best", fontsize=8)
-    ax_t.axhline(90.0, color="k", lw=0.6, ls="--")
+    if any(np.nanmax(tilt, initial=0.0) > 45.0 for _, _, _, _, tilt, _ in series):
+        ax_t.axhline(90.0, color="k", lw=0.6, ls="--")  # 90 deg: the Euler singularity, drawn where a run nears it
     ax_t.set_ylabel("tilt [deg]")
     ax_t.set_xlabel("t [s]")
     ax_t.grid(True, alpha=0.3)
@@ -442,7 +535,13 @@ def draw_trajectory_plot(traj: str, series: list[tuple], path: Path) -> Path:
 
 def plot_trajectory(comp: Comparison, traj: str, path: Path) -> Path:
     """Position error |e_p| (log scale) and tilt against time, one line per controller; x marks a failure."""
-    return draw_trajectory_plot(traj, plot_series(comp, traj), path)
+    return draw_trajectory_plot(traj, plot_series(comp, traj), path, *_plot_context(comp, traj))
+
+
+def _plot_context(comp: Comparison, traj: str) -> tuple[float | None, str]:
+    """(horizon [s], vehicle name) of a trajectory's plot."""
+    names = sorted({r.vehicle for r in comp.rows if r.trajectory == traj and r.vehicle})
+    return comp.durations.get(traj), ", ".join(names)
 
 
 def start_plot_workers(workers: int | None = None):
@@ -485,7 +584,7 @@ def write_report(comp: Comparison, out_dir: str | Path, *, video: bool = False, 
             if workers is None:
                 plot_trajectory(comp, traj, path)
             else:
-                jobs.append(workers.submit(draw_trajectory_plot, traj, plot_series(comp, traj), path))
+                jobs.append(workers.submit(draw_trajectory_plot, traj, plot_series(comp, traj), path, *_plot_context(comp, traj)))
             plots[traj] = f"plots/{traj}.png"
         for job in jobs:
             job.result()

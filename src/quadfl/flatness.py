@@ -29,7 +29,10 @@ Two uses:
   (held) loop departs from it by O(dt).
 
 :func:`check_feasibility` compares both with the vehicle's rotor limits (the scenario's
-``realism.rotor_limits``: its ``[realism]`` table, else the simulated vehicle's actuator limits).
+``realism.rotor_limits``: its ``[realism]`` table, else the simulated vehicle's actuator limits), and
+names a vehicle whose rotors cannot hold its weight (:func:`hover_shortfall`: "cannot hover: 4 x f_max
+= 1.2 N < m g = 11.8 N"). A vehicle or reference whose numbers give a non-finite weight or prediction
+gets no verdict: :class:`~quadfl.errors.ScenarioError` naming the quantity.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import numpy as np
 import scipy.linalg
 
 from .controller import SINGULAR_TOLERANCE, FeedbackLinearizationController, feedback_linearization_law
+from .errors import ScenarioError
 from .gains import Gains, error_system
 from .kinematics import (
     Trig,
@@ -68,11 +72,16 @@ __all__ = [
     "scenario_params",
     "Violation",
     "check_feasibility",
+    "hover_shortfall",
     "MAX_SAMPLES",
 ]
 
 MAX_SAMPLES = 40_001
 """The verdict samples the scenario's own step grid, thinned to at most this many samples."""
+
+MIN_WEIGHT = 1e-100
+"""[N] A weight m g below this (an underflow: no vehicle weighs 1e-100 N) gets no verdict; the law
+divides by u = m g."""
 
 FORCE_TOLERANCE = 1e-9
 """[N] Forces within this of a limit count as within it (rounding of the exact inversion)."""
@@ -336,6 +345,56 @@ def rotor_limits(scenario, params: QuadParams | None = None) -> tuple[np.ndarray
     return None, "none"
 
 
+def _two(a: float, b: float, digits: int = 3) -> tuple[str, str]:
+    """``a`` and ``b`` with ``digits`` significant digits, more where that would print them equal."""
+    for d in range(digits, 17):
+        sa, sb = f"{a:.{d}g}", f"{b:.{d}g}"
+        if sa != sb or a == b:
+            return sa, sb
+    return sa, sb
+
+
+def hover_shortfall(params: QuadParams, limits: np.ndarray | None) -> str | None:
+    """Why the rotors cannot hold the vehicle still, in words, or None when they can (or no limits).
+
+    Hover needs the actuator commands f_h = B^-1 (m g, 0, 0, 0) (:attr:`QuadParams.hover_forces`;
+    m g / 4 each on a symmetric frame). Where B's thrust row is all ones (u = f_1 + ... + f_4) the
+    totals are compared first: "cannot hover: 4 x f_max = 1.2 N < m g = 2.9 N" (or the sum of the
+    f_max, or the f_min sum above m g); otherwise (unequal arms, an MJCF's B) the rotor whose hover
+    command is beyond its limit is named.
+    """
+    if limits is None:
+        return None
+    lim = np.broadcast_to(np.asarray(limits, float), (4, 2))
+    mg = float(params.mass * params.g)
+    f_h = np.asarray(params.hover_forces, float)
+    if not (math.isfinite(mg) and np.all(np.isfinite(f_h))):
+        return None  # check_feasibility refuses non-finite vehicles before this
+    lo, hi = lim[:, 0], lim[:, 1]
+    uniform = bool(np.all(lim == lim[0]))
+    if np.allclose(params.mixer[0], 1.0, rtol=0.0, atol=1e-12):
+        top, bottom = float(hi.sum()), float(lo.sum())
+        if top < mg - FORCE_TOLERANCE:
+            a, b = _two(top, mg)
+            what = "4 x f_max" if uniform else "the rotors' f_max sum to"
+            return f"cannot hover: {what}{' =' if uniform else ''} {a} N < m g = {b} N"
+        if bottom > mg + FORCE_TOLERANCE:
+            a, b = _two(bottom, mg)
+            what = "4 x f_min" if uniform else "the rotors' f_min sum to"
+            return (f"cannot hover: {what}{' =' if uniform else ''} {a} N > m g = {b} N "
+                    "(the rotors cannot push less than the weight)")
+    above = f_h - hi
+    below = lo - f_h
+    i = int(np.argmax(np.maximum(above, below)))
+    if above[i] > FORCE_TOLERANCE:
+        a, b = _two(float(f_h[i]), float(hi[i]))
+        return f"cannot hover: hover needs {a} N on rotor {i + 1} > its f_max = {b} N (m g = {mg:.4g} N)"
+    if below[i] > FORCE_TOLERANCE:
+        a, b = _two(float(f_h[i]), float(lo[i]))
+        return f"cannot hover: hover needs {a} N on rotor {i + 1} < its f_min = {b} N (m g = {mg:.4g} N)"
+    return None
+
+
 @dataclass(frozen=True)
 class Extremes:
     """Peaks of a :class:`FlatTrajectory` over its valid samples: value, time [s], rotor (1-based)."""
@@ -466,6 +525,7 @@ class Feasibility:
         loop leaves them where the reference alone does not (see :data:`TRANSIENT_SHARE`).
     transient_times : (first, last) [s] of the closed-loop violations put down to the initial
         transient, or None.
+    hover : why the rotors cannot hold the vehicle in hover (:func:`hover_shortfall`), or None.
     """
 
     scenario: str
@@ -480,6 +540,7 @@ class Feasibility:
     closed_loop_violations: list[Violation]
     causes: tuple[str, ...]
     transient_times: tuple[float, float] | None
+    hover: str | None = None
 
     @property
     def feasible(self) -> bool:
@@ -497,16 +558,22 @@ class Feasibility:
             if self.reference_violations:
                 text += (f"; started on the reference, {ref}; but from the initial state the vehicle is not on "
                          "the reference then")
+            if self.hover:
+                text += f"; the vehicle {self.hover}, but this reference never asks it to"
             return text
         if self.closed_loop is None:
-            return f"infeasible with {lim}: along the reference itself, {ref}"
+            hover = f"; cause: the vehicle {self.hover}" if self.hover else ""
+            return f"infeasible with {lim}: along the reference itself, {ref}{hover}"
         parts = []
         if "initial transient" in self.causes:
             parts.append(f"the transient from the initial error (beyond the limits where the reference alone is "
                          f"not, {_window(*self.transient_times)})")
         cl = _summary(self.closed_loop_violations)
         if "reference" in self.causes:
-            parts.append("the reference itself" + ("" if ref == cl else f" (started on it, {ref})"))
+            parts.append("the reference itself" + (" (the rotors cannot fly it even started on it)" if ref == cl
+                                                   else f" (started on it, {ref})"))
+        if self.hover:  # it explains the reference's part: no reference asks less than hover for long
+            parts = [f"the vehicle {self.hover}"] + parts[:1 if "initial transient" in self.causes else 0]
         return f"infeasible with {lim}: {cl}; cause: {' and '.join(parts)}"
 
     def table(self) -> str:
@@ -534,6 +601,8 @@ class Feasibility:
             lines.append((f"{label:<23}" + "".join(f"{fn(e):<{w}}" for _, e in cols)).rstrip())
         lim = "none" if self.limits is None else f"{_limits_text(self.limits)} ({self.limits_source})"
         lines.append(f"{'rotor limits':<23}{lim}")
+        if self.hover:
+            lines.append(f"{'hover':<23}{self.hover}")
         if self.initial_forces is not None:
             lines.append(f"{'law at t = 0':<23}f = [" + ", ".join(f"{v:+.4g}" for v in self.initial_forces)
                          + "] N (initial state, u = m g, u' = 0)")
@@ -563,9 +632,56 @@ def check_feasibility(scenario, params: QuadParams | None = None, *, transient: 
     limits : (2,) or (4, 2) rotor limits [N] overriding :func:`rotor_limits`.
     max_samples : thin the default grid to at most this many samples (a quick check).
     """
+    params = scenario_params(scenario) if params is None else params
+    _require_finite_vehicle(scenario, params)
     with np.errstate(all="ignore"):
-        return _check(scenario, scenario_params(scenario) if params is None else params, transient,
-                      _grid(scenario, max_samples) if t is None else np.asarray(t, dtype=float), limits)
+        result = _check(scenario, params, transient, _grid(scenario, max_samples) if t is None else np.asarray(t, dtype=float),
+                        limits)
+    _require_finite(result)
+    return result
+
+
+def _require_finite_vehicle(scenario, params: QuadParams) -> None:
+    """Refuse (:class:`~quadfl.errors.ScenarioError`) a vehicle whose weight m g, hover commands or
+    allocation are not finite doubles (mass 1.8e308 kg: m g overflows to inf), naming the quantity."""
+    name = getattr(scenario, "name", "?")
+    mg = params.mass * params.g
+    if not math.isfinite(mg):
+        raise ScenarioError(f"{name}: the vehicle's weight m g = {mg} N is not finite (mass {params.mass:.4g} kg, "
+                            f"g {params.g:.4g} m/s^2): no rotor force can be predicted")
+    if not mg >= MIN_WEIGHT:  # the law divides by u = m g: an underflowed weight is a division by 0
+        raise ScenarioError(f"{name}: the vehicle's weight m g = {mg:.4g} N is below {MIN_WEIGHT:g} N (mass "
+                            f"{params.mass:.4g} kg, g {params.g:.4g} m/s^2): no rotor force can be predicted")
+    if not np.all(np.isfinite(params.hover_forces)):
+        raise ScenarioError(f"{name}: the vehicle's hover commands B^-1 (m g, 0, 0, 0) = "
+                            f"{np.asarray(params.hover_forces).tolist()} N are not finite")
+    if not (np.all(np.isfinite(params.inertia)) and np.all(np.isfinite(params.mixer_inverse))):
+        raise ScenarioError(f"{name}: the vehicle's inertia or allocation inverse B^-1 is not finite")
+
+
+_FINITE_SERIES = (("rotor_forces", "rotor forces", "N"), ("thrust", "thrust u", "N"), ("torque", "torque", "N m"),
+                  ("body_rate", "body rate", "rad/s"), ("tilt", "tilt", "rad"))
+
+
+def _require_finite(result: "Feasibility") -> None:
+    """A prediction with a non-finite value where the law is not singular is no verdict: refuse it
+    (:class:`~quadfl.errors.ScenarioError`) naming the quantity, the prediction and the first time."""
+    for label, f in (("along the reference", result.reference), ("from the initial state", result.closed_loop)):
+        if f is None:
+            continue
+        valid = ~f.singular
+        if label.startswith("from") and f.singular.any():
+            valid[int(np.argmax(f.singular)):] = False
+        for key, what, unit in _FINITE_SERIES:
+            x = np.asarray(getattr(f, key), float)
+            bad = ~np.isfinite(x.reshape(len(f.t), -1)).all(axis=1) & valid
+            if bad.any():
+                k = int(np.argmax(bad))
+                row = x[k]
+                value = row if np.ndim(row) == 0 else next(v for v in np.ravel(row) if not np.isfinite(v))
+                raise ScenarioError(f"{result.scenario}: non-finite predicted {what} {label}: {value} {unit} at "
+                                    f"t = {float(f.t[k]):.3f} s (the vehicle's or the reference's numbers overflow "
+                                    "double precision); no verdict")
 
 
 def _check(scenario, params: QuadParams, transient: bool, t: np.ndarray, limits) -> Feasibility:
@@ -606,4 +722,4 @@ def _check(scenario, params: QuadParams, transient: bool, t: np.ndarray, limits)
     return Feasibility(scenario=scenario.name, limits=lim, limits_source=source, reference=ref, closed_loop=cl,
                        reference_extremes=Extremes.of(ref, ref_valid), closed_loop_extremes=cl_x,
                        initial_forces=forces0, reference_violations=ref_v, closed_loop_violations=cl_v,
-                       causes=tuple(causes), transient_times=window)
+                       causes=tuple(causes), transient_times=window, hover=hover_shortfall(params, lim))

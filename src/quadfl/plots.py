@@ -5,6 +5,9 @@
 * Fig. 6: the four rotor thrusts vs time (Sim 1), with the claims' 100 N and 50 N levels;
 * Fig. 7: Sim 2 trajectories with CG1 (solid blue) and CG2 (dashed black), reference dashed red;
 * Fig. 8: their rotor thrusts;
+* a run's rotor forces at its vehicle's scale (``quadfl run --plot``, :func:`fig_rotor_forces`):
+  the vehicle's rotor limits and hover force per rotor, commanded and applied, over the run's
+  horizon; several runs are labelled by what differs between them (:func:`run_labels`);
 * engine gap: MuJoCo vs analytic trajectory difference vs time, per scenario;
 * linear prediction: the measured tracking error against the linear error dynamics of eq. (15),
   e(t) = expm((A - B K) t) e(0), and the yaw error against e_psi'' + k_psi2 e_psi' + k_psi1 e_psi = 0.
@@ -27,6 +30,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import QuadflError
+from .labels import PAPER_LAW, run_label, run_labels
 from .log import SimLog
 
 __all__ = [
@@ -38,6 +42,12 @@ __all__ = [
     "fig_thrusts",
     "fig_compare_tracking",
     "fig_compare_thrusts",
+    "fig_rotor_forces",
+    "run_label",
+    "run_labels",
+    "RunScale",
+    "run_scale",
+    "several_run_figures",
     "fig_engine_gap",
     "fig_linear_prediction",
     "save_figure",
@@ -111,9 +121,23 @@ def _decimate(t: np.ndarray, *ys: np.ndarray, n: int = MAX_POINTS) -> np.ndarray
     return idx[idx < m]
 
 
+MAX_DRAWN = 1e150
+"""Values beyond +-this (a diverged or hand-made log's 1e308) are drawn as gaps: matplotlib's axis
+and tick arithmetic overflows on a span near the largest double."""
+
+
+def _drawable(y) -> np.ndarray:
+    """``y`` as floats with values beyond :data:`MAX_DRAWN` (and infinities) replaced by NaN (gaps)."""
+    y = np.asarray(y, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.abs(y) <= MAX_DRAWN, y, np.nan)
+
+
 def _plot_thinned(ax, t: np.ndarray, y: np.ndarray, method: str = "plot", floor: float | None = None, **style):
     """``ax.plot`` (or ``ax.semilogy``) of y(t) thinned by :func:`_decimate`, each line on its own
-    extremes; ``floor`` clips from below (log axes: exact zeros)."""
+    extremes; ``floor`` clips from below (log axes: exact zeros). Values beyond :data:`MAX_DRAWN`
+    are gaps (:func:`_drawable`)."""
+    t, y = _drawable(t), _drawable(y)
     idx = _decimate(t, y)
     yy = y[idx] if floor is None else np.maximum(y[idx], floor)
     return getattr(ax, method)(t[idx], yy, **style)
@@ -143,7 +167,135 @@ def _log_floor(ax, values: Sequence[np.ndarray], decades: float = 9.0) -> None:
 
 
 def _label(log: SimLog, default: str) -> str:
-    return str((log.metadata.get("gains") or {}).get("name") or default)
+    return run_label(log.metadata) or default
+
+
+
+
+@dataclass(frozen=True)
+class RunScale:
+    """What a run's figures are scaled to, from its log's metadata.
+
+    Attributes
+    ----------
+    t0, t_end : the run's horizon [s]: its first time and the scenario's duration (a run that
+        stopped early still spans the horizon it was asked to fly).
+    vehicle : name of the simulated vehicle.
+    limits : (4, 2) rotor limits [N] the simulation applied (``realism.rotor_limits``, else the
+        vehicle's own), or None.
+    hover : (4,) what each rotor holds at hover, B^-1 (m g, 0, 0, 0) [N], or None when the log
+        lacks the vehicle's numbers.
+    """
+
+    t0: float
+    t_end: float
+    vehicle: str
+    limits: np.ndarray | None
+    hover: np.ndarray | None
+
+
+def run_scale(log: SimLog) -> RunScale:
+    """The horizon, rotor limits and hover forces of a run (:class:`RunScale`). The vehicle is the
+    one the log's metadata records (``plant_vehicle`` where the plant differed, else ``vehicle``; its
+    parameters as :func:`quadfl.vehicle.vehicle_from_metadata` reads them, without re-importing an
+    MJCF file); logs without it (older, or hand-made) get no levels."""
+    from .params import QuadParams
+
+    md = log.metadata
+    t0 = float(log.t[0]) if log.n else 0.0
+    t_end = float(log.t[-1]) if log.n else t0
+    duration = md.get("duration")
+    if isinstance(duration, (int, float)) and np.isfinite(duration) and duration > t0:
+        t_end = max(float(duration), t_end if np.isfinite(t_end) else float(duration))
+    if not np.isfinite(t_end) or t_end <= t0:
+        t_end = t0 + 1.0
+    params = None
+    name = "?"
+    for key in ("plant_vehicle", "vehicle"):
+        v = md.get(key)
+        if isinstance(v, Mapping) and isinstance(v.get("params"), Mapping):
+            try:
+                params = QuadParams.from_dict(v["params"])
+            except (AttributeError, TypeError, ValueError, QuadflError):
+                continue
+            name = str(v.get("name") or params.name)
+            break
+    if params is None and isinstance(md.get("params"), Mapping):
+        try:
+            params = QuadParams.from_dict(md["params"])
+            name = params.name
+        except (AttributeError, TypeError, ValueError, QuadflError):
+            params = None
+    limits = None
+    realism = md.get("realism")
+    raw = realism.get("rotor_limits") if isinstance(realism, Mapping) else None
+    if raw is None and params is not None:
+        raw = params.rotor_limits
+    if raw is not None:
+        try:
+            limits = np.broadcast_to(np.asarray(raw, float), (4, 2)).copy()
+        except (TypeError, ValueError):
+            limits = None
+        if limits is not None and not np.all(np.isfinite(limits)):
+            limits = None
+    hover = None
+    if params is not None:
+        with np.errstate(all="ignore"):
+            hover = np.asarray(params.hover_forces, float)
+        if not np.all(np.isfinite(hover)):
+            hover = None
+    return RunScale(t0=t0, t_end=t_end, vehicle=name, limits=limits, hover=hover)
+
+
+def _set_horizon(axes, scale: RunScale) -> None:
+    for ax in np.ravel(axes):
+        ax.set_xlim(scale.t0, scale.t_end)
+
+
+def _levels(values: np.ndarray) -> list[float]:
+    """The distinct values of ``values`` (to 1e-12 relative), in order."""
+    out: list[float] = []
+    for v in np.ravel(values):
+        v = float(v)
+        if not any(abs(v - u) <= 1e-12 * max(abs(u), abs(v), 1e-300) for u in out):
+            out.append(v)
+    return out
+
+
+def _padded(lo: float, hi: float, pad: float = 0.08) -> tuple[float, float]:
+    """(lo, hi) widened by ``pad`` of its span (a flat span by 10 % of its value, or 1)."""
+    span = hi - lo
+    if not span > 0:
+        span = abs(hi) * 0.2 if hi != 0 else 2.0
+        return lo - span / 2, hi + span / 2
+    return lo - pad * span, hi + pad * span
+
+
+def _finite_range(*arrays) -> tuple[float, float] | None:
+    vals = [_drawable(a).ravel() for a in arrays if np.size(a)]
+    vals = [v[np.isfinite(v)] for v in vals]
+    vals = [v for v in vals if v.size]
+    if not vals:
+        return None
+    return float(min(v.min() for v in vals)), float(max(v.max() for v in vals))
+
+
+def _mask_spans(t: np.ndarray, mask: np.ndarray, min_gap: float) -> list[tuple[float, float]]:
+    """Time spans [t_start, t_end) where ``mask`` holds (row k held over [t_k, t_k+1)); spans closer
+    than ``min_gap`` [s] are merged, so a chattering saturation is drawn as a few bands, not 10^5."""
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    tt = np.append(t, t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0.0))
+    spans: list[tuple[float, float]] = []
+    for a, b in zip(tt[starts], tt[ends]):
+        if spans and a - spans[-1][1] < min_gap:
+            spans[-1] = (spans[-1][0], float(b))
+        else:
+            spans.append((float(a), float(b)))
+    return spans
 
 
 def save_figure(fig, out_dir: str | Path, stem: str) -> list[Path]:
@@ -166,8 +318,9 @@ def save_figure(fig, out_dir: str | Path, stem: str) -> list[Path]:
             engine.execute(fig)  # axes and titles placed in figure fractions, kept for both files
             with matplotlib.rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
                 fig.set_layout_engine(None)
-        fig.savefig(paths[0], dpi=150)
-        fig.savefig(paths[1])
+        with np.errstate(over="ignore", invalid="ignore"):  # matplotlib's tick maths on a log's 1e308 values
+            fig.savefig(paths[0], dpi=150)
+            fig.savefig(paths[1])
     except OSError as exc:
         raise PlotError(f"cannot write figure {stem!r} into {str(out_dir)!r}: {exc.strerror or exc}") from None
     finally:
@@ -192,10 +345,18 @@ def fig_compare_tracking(logs: Mapping[str, SimLog], title: str):
             _plot_thinned(ax, log.t, y, label=label, **RUN_STYLES[j % len(RUN_STYLES)])
         ax.set_ylabel(names[k])
         ax.grid(True, alpha=0.3)
+    _set_horizon(axes, _common_horizon(logs.values()))
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(title)
     return fig
+
+
+def _common_horizon(logs) -> RunScale:
+    """The span of every log's horizon (first time to the latest duration)."""
+    scales = [run_scale(log) for log in logs]
+    return RunScale(t0=min(sc.t0 for sc in scales), t_end=max(sc.t_end for sc in scales), vehicle="",
+                    limits=None, hover=None)
 
 
 def fig_tracking(log: SimLog, title: str = "Fig. 4: position and yaw (solid blue) against the reference (dashed red)"):
@@ -210,17 +371,20 @@ def fig_path3d(logs: Mapping[str, SimLog] | SimLog, title: str = "Fig. 5: path (
     fig = plt.figure(figsize=(7.0, 6.0), layout="constrained")
     ax = fig.add_subplot(projection="3d")
     first = next(iter(logs.values()))
-    i = _decimate(first.t, first.ref_position)
-    r = first.ref_position[i]
+    ref_position = _drawable(first.ref_position)
+    i = _decimate(first.t, ref_position)
+    r = ref_position[i]
     style = dict(REF_STYLE)
     ax.plot(r[:, 0], r[:, 1], r[:, 2], **style)
-    if np.ptp(first.ref_position, axis=0).max() < 1e-9:
-        ax.scatter(*first.ref_position[0], color="tab:red", s=40, marker="x")
+    if len(r) and np.all(np.isfinite(ref_position)) and np.ptp(ref_position, axis=0).max() < 1e-9:
+        ax.scatter(*ref_position[0], color="tab:red", s=40, marker="x")
     for j, (label, log) in enumerate(logs.items()):
-        idx = _decimate(log.t, log.position)
-        p = log.position[idx]
+        position = _drawable(log.position)
+        idx = _decimate(log.t, position)
+        p = position[idx]
         ax.plot(p[:, 0], p[:, 1], p[:, 2], label=label, **RUN_STYLES[j % len(RUN_STYLES)])
-        ax.scatter(*log.position[0], color=RUN_STYLES[j % len(RUN_STYLES)]["color"], s=20, marker="o")
+        if len(p):
+            ax.scatter(*position[0], color=RUN_STYLES[j % len(RUN_STYLES)]["color"], s=20, marker="o")
     ax.set_xlabel("p_x [m]")
     ax.set_ylabel("p_y [m]")
     ax.set_zlabel("p_z [m]")
@@ -257,20 +421,115 @@ def fig_thrusts(log: SimLog, title: str = "Fig. 6: rotor thrusts", peak_window: 
     return fig
 
 
-def fig_compare_thrusts(logs: Mapping[str, SimLog], title: str = "Fig. 8: rotor thrusts, CG1 (solid blue) and CG2 (dashed black)"):
-    """f_1..f_4 [N] vs t, one panel per rotor, one line style per log."""
+def fig_compare_thrusts(logs: Mapping[str, SimLog], title: str = "Fig. 8: rotor thrusts, CG1 (solid blue) and CG2 (dashed black)",
+                        normalize: bool | None = None):
+    """f_1..f_4 [N] vs t, one panel per rotor, one line style per log, with each vehicle's rotor
+    limits (dotted, in its line's colour) where the logs record them.
+
+    ``normalize``: draw f_i / f_hover,i (each vehicle's own hover force, B^-1 (m g, 0, 0, 0)), so that
+    vehicles of different sizes share one scale; None (default): only where the logs' hover forces
+    differ by more than 1 % (a 28 g and a 1.2 kg vehicle), else newtons as in Fig. 8.
+    """
     plt = _plt()
     fig, axes = plt.subplots(2, 2, figsize=(8.5, 6.0), sharex=True, layout="constrained")
+    scales = {label: run_scale(log) for label, log in logs.items()}
+    hovers = [sc.hover for sc in scales.values()]
+    if normalize is None:
+        known = [h for h in hovers if h is not None]
+        normalize = len(known) == len(hovers) and len(known) > 1 and bool(
+            np.max([np.max(np.abs(h / known[0] - 1.0)) for h in known]) > 0.01)
     for k, ax in enumerate(axes.ravel()):
         for j, (label, log) in enumerate(logs.items()):
-            _plot_thinned(ax, log.t, log.rotor_forces[:, k], label=label, **RUN_STYLES[j % len(RUN_STYLES)])
+            style = RUN_STYLES[j % len(RUN_STYLES)]
+            sc = scales[label]
+            unit = sc.hover[k] if normalize else 1.0
+            _plot_thinned(ax, log.t, log.rotor_forces[:, k] / unit, label=label, **style)
+            if sc.limits is not None:
+                ax.hlines(sc.limits[k] / unit, sc.t0, sc.t_end, colors=style["color"], linestyles=":", linewidth=0.9)
         ax.set_title(f"rotor {k + 1}", fontsize=9)
         ax.grid(True, alpha=0.3)
-        ax.set_ylabel("f [N]")
+        ax.set_ylabel("f / f_hover [-]" if normalize else "f [N]")
+    _set_horizon(axes, _common_horizon(logs.values()))
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(title)
+    fig.suptitle(title + (" (each vehicle's force over its own hover force; dotted: its rotor limits)" if normalize else ""))
+    return fig
+
+
+def fig_rotor_forces(log: SimLog, title: str | None = None):
+    """The rotor forces of one run at its vehicle's scale (``quadfl run --plot``).
+
+    Top: the commanded f_1..f_4 [N] over the run's horizon, with the vehicle's rotor limits (red
+    dotted, where it has any) and the force each rotor holds at hover (grey dash-dot,
+    B^-1 (m g, 0, 0, 0)). Bottom: where the log has ``applied_forces`` (a vehicle with rotor limits),
+    what the rotors gave, with the saturated time shaded; otherwise the second half of the horizon,
+    zoomed to the forces there. The y axes span the forces drawn and these levels, nothing fixed:
+    a 28 g vehicle's 0.09 N limit fills its panel as a 2 kg vehicle's 20 N does.
+    """
+    plt = _plt()
+    sc = run_scale(log)
+    md = log.metadata
+    title = title or f"{md.get('scenario', 'run')}: rotor forces"
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True, layout="constrained")
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
+    t = log.t
+    commanded = log.rotor_forces
+    applied = log.arrays.get("applied_forces")
+    if applied is not None and not np.isfinite(applied).any():
+        applied = None
+    levels: list[tuple[float, str, dict]] = []
+    if sc.limits is not None:
+        for bound, word in ((1, "f_max"), (0, "f_min")):
+            for v in _levels(sc.limits[:, bound]):
+                levels.append((v, f"{word} {v:.4g} N", dict(colors="tab:red", linestyles=":", linewidth=1.2)))
+    if sc.hover is not None:
+        for v in _levels(sc.hover):
+            levels.append((v, f"hover {v:.4g} N", dict(colors="0.4", linestyles="-.", linewidth=1.0)))
+
+    def draw_levels(ax):
+        for v, label, style in levels:
+            ax.hlines([v], sc.t0, sc.t_end, label=label, **style)
+
+    for k in range(4):
+        _plot_thinned(top, t, commanded[:, k], color=colours[k], linewidth=1.1, label=f"f_{k + 1}")
+    draw_levels(top)
+    level_values = [v for v, _, _ in levels]
+    span = _finite_range(commanded, level_values)
+    if span is not None:
+        top.set_ylim(*_padded(*span))
+    top.set_title("commanded" + (" (before the rotor limits)" if sc.limits is not None else ""), fontsize=9)
+    if applied is not None:
+        for k in range(4):
+            _plot_thinned(bottom, t, applied[:, k], color=colours[k], linewidth=1.1, label=f"f_{k + 1}")
+        draw_levels(bottom)
+        saturated = log.arrays.get("saturated")
+        if saturated is not None and len(saturated) == len(t) and np.any(saturated):
+            spans = _mask_spans(t, saturated, (sc.t_end - sc.t0) / 1000.0)
+            total = float(sum(b - a for a, b in spans))
+            for i, (a, b) in enumerate(spans):
+                bottom.axvspan(a, b, color="tab:red", alpha=0.12, linewidth=0,
+                               label=f"saturated (~{total:.3g} s)" if i == 0 else None)
+        span = _finite_range(applied, level_values)
+        bottom.set_title("applied (what the rotors gave)", fontsize=9)
+    else:
+        late = t >= sc.t0 + 0.5 * (sc.t_end - sc.t0)
+        for k in range(4):
+            if late.any():
+                _plot_thinned(bottom, t[late], commanded[late, k], color=colours[k], linewidth=1.1, label=f"f_{k + 1}")
+        draw_levels(bottom)
+        span = _finite_range(commanded[late], [] if sc.hover is None else sc.hover)
+        bottom.set_title("second half of the horizon (zoom)", fontsize=9)
+    if span is not None:
+        bottom.set_ylim(*_padded(*span))
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+        ax.set_ylabel("rotor force [N]")
+    _set_horizon((top, bottom), sc)
+    top.legend(loc="upper right", fontsize=7, ncol=4)
+    bottom.legend(loc="upper right", fontsize=7, ncol=4)
+    bottom.set_xlabel("t [s]")
+    fig.suptitle(title if sc.vehicle in title else f"{title}, vehicle {sc.vehicle}")
     return fig
 
 
@@ -464,6 +723,7 @@ def fig_linear_prediction(log: SimLog, name: str | None = None, pred: LinearPred
     for ax in axes[2]:
         ax.grid(True, which="both", alpha=0.3)
         ax.set_xlabel("t [s]")
+    _set_horizon(axes, run_scale(log))
     fig.suptitle(f"{name or md.get('scenario', '')}: tracking error vs eq. (15) e(t) = expm((A - BK) t) e(0) "
                  f"[{md.get('engine', '?')}, {md.get('control', '?')} control, dt {md.get('dt', '?')} s]", fontsize=10)
     return fig
@@ -472,17 +732,36 @@ def fig_linear_prediction(log: SimLog, name: str | None = None, pred: LinearPred
 # ---- sets of figures ------------------------------------------------------------------------------
 
 
-def run_figures(log: SimLog, out_dir: str | Path, stem: str | None = None) -> dict[str, list[Path]]:
-    """Figures of one run (``quadfl run --plot DIR``): tracking, 3-D path, thrusts, linear prediction."""
+def run_figures(log: SimLog, out_dir: str | Path, stem: str | None = None, label: str | None = None) -> dict[str, list[Path]]:
+    """Figures of one run (``quadfl run --plot DIR``): tracking, 3-D path, rotor forces at the
+    vehicle's scale (:func:`fig_rotor_forces`), linear prediction; each over the run's horizon.
+    ``label``: the run's legend label (default :func:`run_label`; :func:`run_labels` tells several
+    runs apart)."""
     stem = stem or str(log.metadata.get("scenario", "run"))
+    label = label or run_label(log.metadata) or "run"
+    named = f"{stem} ({label})" if label not in stem else stem
     out: dict[str, list[Path]] = {}
-    out["tracking"] = save_figure(fig_tracking(log, f"{stem}: position and yaw (solid blue) against the reference (dashed red)"), out_dir, f"{stem}-tracking")
-    out["path3d"] = save_figure(fig_path3d(log, f"{stem}: path (blue) against the reference (red)"), out_dir, f"{stem}-path3d")
-    out["thrusts"] = save_figure(fig_thrusts(log, f"{stem}: rotor thrusts"), out_dir, f"{stem}-thrusts")
+    out["tracking"] = save_figure(fig_compare_tracking({label: log}, f"{named}: position and yaw, reference dashed red"),
+                                  out_dir, f"{stem}-tracking")
+    out["path3d"] = save_figure(fig_path3d({label: log}, f"{named}: path, reference red"), out_dir, f"{stem}-path3d")
+    out["thrusts"] = save_figure(fig_rotor_forces(log, f"{named}: rotor forces"), out_dir, f"{stem}-thrusts")
     try:
         out["linear"] = save_figure(fig_linear_prediction(log, stem), out_dir, f"{stem}-linear-prediction")
     except PlotError:
         pass  # another controller's log: no eq. (15) to compare with
+    return out
+
+
+def several_run_figures(logs: Sequence[SimLog], out_dir: str | Path, stem: str = "runs") -> dict[str, list[Path]]:
+    """Several runs in one set of figures (``quadfl render A.npz B.npz --plot DIR``): tracking, 3-D
+    paths and rotor forces, each run labelled by what differs between them (:func:`run_labels`);
+    forces over each vehicle's hover force where the vehicles differ in size."""
+    labelled = dict(zip(run_labels(logs), logs))
+    out: dict[str, list[Path]] = {}
+    out["tracking"] = save_figure(fig_compare_tracking(labelled, f"{stem}: position and yaw against the reference (dashed red)"),
+                                  out_dir, f"{stem}-tracking")
+    out["path3d"] = save_figure(fig_path3d(labelled, f"{stem}: paths against the reference (red)"), out_dir, f"{stem}-path3d")
+    out["thrusts"] = save_figure(fig_compare_thrusts(labelled, f"{stem}: rotor forces"), out_dir, f"{stem}-thrusts")
     return out
 
 
