@@ -78,7 +78,7 @@ def test_batch_equals_single_runs_with_every_toggle_and_plant_mismatch():
     ov = {
         "plant.mass": np.array([2.0, 2.3, 1.7]),
         "plant.inertia_scale": np.array([1.0, 1.2, 0.8]),
-        "plant.Izz": np.array([2.4832, 2.0, 3.0]),
+        "plant.Izz": np.array([2.4832, 2.0, 2.4]),  # each a rigid body: Izz <= Ixx + Iyy = 2.4832
         "plant.arm_length": np.array([0.2, 0.22, 0.18]),
         "plant.c": np.array([0.01, 0.012, 0.008]),
         "realism.seed": np.array([1, 2, 3]),

@@ -144,10 +144,10 @@ def test_cli_sweep_subprocess(tmp_path):
     [
         (("n = 5\n", ""), "n: missing key"),
         (("seed = 11", "seed = 11\nsamples = 3"), "samples: unknown key"),
-        (('"plant.mass"', '"plant.mas"'), "vary.plant.mas: unknown parameter"),
+        (('"plant.mass"', '"plant.mas"'), "vary.plant.mas: unknown parameter; did you mean 'plant.mass'"),
         (("{ uniform = [1.6, 2.4] }", "{ beta = [1, 2] }"), "vary.plant.mass: expected one of"),
         (("{ uniform = [1.6, 2.4] }", "{ uniform = [2.4, 1.6] }"), "vary.plant.mass.uniform: need lo <= hi"),
-        (("{ uniform = [1.6, 2.4] }", "{ normal = [0.1, 1.0] }"), "vary.plant.mass: sampled value"),
+        (("{ uniform = [1.6, 2.4] }", "{ normal = [0.1, 1.0] }"), "vary.plant.mass: sample 1 (plant.mass = -1.74732) is refused"),
         (("rotor_limits = [-600.0, 600.0]", "rotor_limits = [600.0, -600.0]"), "realism.rotor_limits"),
         (('scenario = "sim1"', 'scenario = "nope"'), "scenario: no such file or built-in scenario"),
         (("band = 0.5", "band = -1"), "band: must be positive"),

@@ -40,7 +40,7 @@ from .reference import ReferenceSample
 from .scenarios import INITIAL_LIMIT, Scenario
 from .state import QuadState
 
-__all__ = ["PARAMETERS", "BatchResult", "simulate_batch", "case", "bare_step_batch"]
+__all__ = ["PARAMETERS", "BatchResult", "simulate_batch", "case", "check_plant_variation", "bare_step_batch"]
 
 _AXES = {"position": "xyz", "velocity": "xyz", "attitude": ("phi", "theta", "psi"), "attitude_rate": ("phi", "theta", "psi")}
 _NOISE = ("position", "velocity", "attitude", "attitude_rate")
@@ -75,11 +75,15 @@ _WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarnin
 
 
 
-def _check_overrides(overrides: dict, n: int) -> dict[str, np.ndarray]:
+def _check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.ndarray]:
+    """The overrides as float arrays (n,), checked: known names, shapes, finite values, initial states
+    within :data:`~quadfl.scenarios.INITIAL_LIMIT` (``key`` prefixes the name in errors)."""
+    from .errors import did_you_mean
+
     out = {}
     for name, values in overrides.items():
         if name not in PARAMETERS:
-            raise ValueError(f"unknown batch parameter {name!r}")
+            raise ScenarioError(f"{key}{name}: unknown batch parameter; {did_you_mean(name, PARAMETERS, 'parameters')}")
         arr = np.asarray(values, dtype=float)
         if arr.shape != (n,):
             raise ValueError(f"{name}: expected shape ({n},), got {arr.shape}")
@@ -87,10 +91,51 @@ def _check_overrides(overrides: dict, n: int) -> dict[str, np.ndarray]:
             bad = ~(np.abs(arr) <= INITIAL_LIMIT)  # NaN too; beyond 1e10 MuJoCo resets instead of diverging
             if bad.any():
                 i = int(np.argmax(bad))
-                raise ScenarioError(f"{name}: {arr[i]:.3g} (simulation {i}) exceeds {INITIAL_LIMIT:g} (MuJoCo would "
+                raise ScenarioError(f"{key}{name}: {arr[i]:.3g} (simulation {i}) exceeds {INITIAL_LIMIT:g} (MuJoCo would "
                                     "reset the simulation instead of diverging)")
+        else:  # a rotor limit may be infinite (no limit on that side), nothing may be NaN
+            bad = np.isnan(arr) if name.startswith("realism.rotor_limits.") else ~np.isfinite(arr)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ScenarioError(f"{key}{name}: value {arr[i]!r} (simulation {i}) is not finite")
         out[name] = arr
     return out
+
+
+PLANT_GEOMETRY = ("plant.arm_length", "plant.c")
+"""Plant parameters set through the generated model's rotor sites and actuator gears (a generated
+vehicle's), as opposed to its body mass and inertia."""
+
+
+def check_plant_variation(vehicle, names, key: str = "", model: mujoco.MjModel | None = None) -> None:
+    """Refuse varying the ``plant.*`` parameters ``names`` on a plant ``vehicle`` that cannot take them.
+
+    The one home of the rule (:func:`_make_batch` applies it to a batch's values, :mod:`quadfl.sweep`
+    to a spec's names before any run): an imported MJCF's rotor geometry and yaw coefficient are its
+    own sites and gears (``plant.arm_length`` and ``plant.c`` cannot vary), and its mass and inertia
+    vary only when the vehicle is one body (a welded child body keeps its own); a vehicle with
+    explicit rotor positions has no arm length to vary. ``key`` prefixes the parameter in the
+    one-line :class:`ScenarioError` (e.g. ``"vary."``); ``model``: the compiled plant model, when at hand.
+    """
+    plant = sorted(n for n in names if n.startswith("plant."))
+    if not plant:
+        return
+    what = f"the plant vehicle {vehicle.name!r}"
+    if vehicle.kind == "mjcf":
+        geometry = [n for n in plant if n in PLANT_GEOMETRY]
+        if geometry:
+            raise ScenarioError(f"{key}{geometry[0]}: {what} is an imported MJCF whose rotor sites and gears are its "
+                                "own; only plant.mass, the plant.I* entries and plant.inertia_scale can vary")
+        if model is None:
+            model = vehicle.build_model(0.001)
+        body = model.body(vehicle.body).id
+        if model.body_subtreemass[body] != model.body_mass[body]:
+            raise ScenarioError(f"{key}{plant[0]}: {what} is an imported MJCF of several bodies "
+                                f"({model.body_subtreemass[body]:.6g} kg in all, {model.body_mass[body]:.6g} kg in "
+                                f"{vehicle.body!r}); its mass and inertia vary only for a single-body model")
+    elif "plant.arm_length" in plant and vehicle.params.frame == "custom":
+        raise ScenarioError(f"{key}plant.arm_length: {what} has explicit rotor positions; the arm length varies "
+                            "only on the plus and x layouts")
 
 
 def case(scenario: Scenario, overrides: dict, i: int, params: QuadParams | None = None) -> tuple[Scenario, QuadParams | None]:
@@ -128,22 +173,29 @@ def case(scenario: Scenario, overrides: dict, i: int, params: QuadParams | None 
         seed=int(v.get("realism.seed", r.seed)),
     )
     sc = replace(scenario, initial=QuadState(**fields), realism=realism)
-    plant = None
-    if any(k.startswith("plant.") for k in v):
-        s = v.get("plant.inertia_scale", 1.0)
-        plant = replace(
-            params,
-            mass=v.get("plant.mass", params.mass),
-            Ixx=v.get("plant.Ixx", params.Ixx) * s,
-            Iyy=v.get("plant.Iyy", params.Iyy) * s,
-            Izz=v.get("plant.Izz", params.Izz) * s,
-            Ixy=v.get("plant.Ixy", params.Ixy) * s,
-            Ixz=v.get("plant.Ixz", params.Ixz) * s,
-            Iyz=v.get("plant.Iyz", params.Iyz) * s,
-            c=v.get("plant.c", params.c),
-            arm_length=v.get("plant.arm_length", params.arm_length),
-        )
-    return sc, plant
+    return sc, plant_params(params, v)
+
+
+def plant_params(params: QuadParams, values: dict[str, float]) -> QuadParams | None:
+    """The plant of one simulation: ``params`` with its ``plant.*`` values (name -> float; the
+    inertia entries set, then every entry scaled by ``plant.inertia_scale``), validated by
+    :class:`QuadParams`; None when no ``plant.*`` value is given."""
+    v = values
+    if not any(k.startswith("plant.") for k in v):
+        return None
+    s = v.get("plant.inertia_scale", 1.0)
+    return replace(
+        params,
+        mass=v.get("plant.mass", params.mass),
+        Ixx=v.get("plant.Ixx", params.Ixx) * s,
+        Iyy=v.get("plant.Iyy", params.Iyy) * s,
+        Izz=v.get("plant.Izz", params.Izz) * s,
+        Ixy=v.get("plant.Ixy", params.Ixy) * s,
+        Ixz=v.get("plant.Ixz", params.Ixz) * s,
+        Iyz=v.get("plant.Iyz", params.Iyz) * s,
+        c=v.get("plant.c", params.c),
+        arm_length=v.get("plant.arm_length", params.arm_length),
+    )
 
 
 @dataclass
@@ -291,13 +343,10 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
     if plant is not None:
         nominal = vehicle.params
         body = model.body(vehicle.body).id
-        if vehicle.kind == "mjcf" and (model.body_subtreemass[body] != model.body_mass[body]
-                                       or np.any(plant["arm_length"] != nominal.arm_length) or np.any(plant["c"] != nominal.c)):
-            raise ValueError(f"plant: {vehicle.name} is an imported MJCF: only its mass and inertia can vary, "
-                             "and only for a single-body model")
-        if nominal.frame == "custom" and np.any(plant["arm_length"] != nominal.arm_length):
-            raise ValueError("plant.arm_length: the vehicle has explicit rotor positions; arm length varies only "
-                             "on the plus and x layouts")
+        varied = {"plant.mass"}  # mass and inertia are always set: the single-body question
+        varied |= {"plant.arm_length"} if np.any(plant["arm_length"] != nominal.arm_length) else set()
+        varied |= {"plant.c"} if np.any(plant["c"] != nominal.c) else set()
+        check_plant_variation(vehicle, varied, model=model)
         b.expand("body_mass")[:, body] = plant["mass"]
         principal = [principal_inertia(I) for I in plant["inertia"]]
         b.expand("body_inertia")[:, body] = np.array([p[0] for p in principal])
@@ -331,6 +380,18 @@ BATCH_MODES = ("compiled", "batched", "per-simulation")
 """How :func:`simulate_batch` runs a controller: the compiled kernels inside one Batch, a batched
 controller's array step in a Python-driven loop on one Batch, or one :func:`quadfl.simulate.simulate`
 after another (a controller without either: slower)."""
+
+
+def _metadata_gains(controller):
+    """The gains the batch's controller flies with (:func:`quadfl.simulate.controller_gains`; for a
+    list, the gains all of them share), else None: the metadata then names no gains."""
+    from .simulate import controller_gains
+
+    if not isinstance(controller, list):
+        return controller_gains(controller)
+    gains = [controller_gains(c) for c in controller]
+    first = gains[0] if gains else None
+    return first if first is not None and all(g is not None and g.as_dict() == first.as_dict() for g in gains) else None
 
 
 def batch_mode(controller) -> str:
@@ -493,7 +554,7 @@ def simulate_batch(
         "controller": ([getattr(c, "name", type(c).__name__) for c in controller] if isinstance(controller, list)
                        else getattr(controller, "name", type(controller).__name__)),
         "controller_mode": mode,
-        "gains": scenario.gains.as_dict(),
+        **({"gains": gains.as_dict()} if (gains := _metadata_gains(controller)) is not None else {}),
         "params": params.as_dict(),
         "vehicle": scenario.vehicle.metadata(),
         **({"plant_vehicle": scenario.plant.metadata()} if scenario.plant is not None else {}),
