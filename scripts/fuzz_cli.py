@@ -1,0 +1,474 @@
+"""Hostile inputs through the whole ``quadfl`` command: every outcome must be honest.
+
+Each case is one command line (``run``, ``check``, ``render``, ``sweep``) over a file this script
+writes with one mutation of a valid input: a ``[vehicle]`` table, an MJCF attribute or element, an
+``[initial]`` table, a waypoint table, a saved log, a sweep spec, a command-line option or a TOML
+file itself. The case runs in a forked child (``quadfl.cli.main`` in-process, so 800 cases take
+minutes, not an interpreter start each) with a wall-clock limit and an address-space limit, and its
+outcome is classified:
+
+* ``ok``: exit 0 with no traceback and, for ``run``, a saved log whose numbers are all finite;
+* ``failed``: exit 1 with a ``quadfl: run failed:`` reason (a run that stopped midway);
+* ``error``: exit 2 with exactly one stderr line, ``quadfl: error: ...``;
+* anything else is a finding: ``traceback``, ``hang`` (over the time limit), ``oom`` (a
+  MemoryError or a kill), ``noisy`` (exit 2 with more than the one line, e.g. a warning first),
+  ``nonfinite`` (exit 0 with NaN/inf in the log).
+
+    python scripts/fuzz_cli.py --cases 800 --seed 0            # table of family x outcome
+    python scripts/fuzz_cli.py --family mjcf --cases 100 -v    # one family, print each finding
+
+Exit status 1 when any finding is left, so a CI job can run a short fuzz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import io
+import json
+import math
+import os
+import random
+import resource
+import signal
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections import Counter, defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+XFRAME = ROOT / "examples" / "vehicles" / "xframe.xml"
+
+HOSTILE_NUMBERS = [0.0, -0.0, -1.0, 1e-300, 5e-324, 1e-16, 1e308, 1.7976931348623157e308, -1e308,
+                   math.inf, -math.inf, math.nan, 1e30, 3.0, 30.0, 90.0, 1e9]
+HOSTILE_OTHER = ["x", "", [], [1.0, 2.0], True, {"a": 1}, [[1.0], [2.0, 3.0]], "1e308", [math.nan] * 3]
+HOSTILE_XML = ["nan", "inf", "-inf", "1e308", "1e-300", "0", "-1", "abc", "1 2", "", "0 0 0 0 0 0 0 0 0 0",
+               "nan nan nan", "1e308 1e308 1e308", "5e-324"]
+
+
+# ---- a minimal TOML writer (tomllib reads only) ---------------------------------------------------
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int,)) and not isinstance(v, bool):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def to_toml(data: dict) -> str:
+    lines, tables = [], []
+    for k, v in data.items():
+        (tables if isinstance(v, dict) and k not in ("vary_inline",) else lines).append((k, v))
+    out = [f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in lines]
+    for k, v in tables:
+        out.append(f"\n[{json.dumps(str(k))}]")
+        for kk, vv in v.items():
+            out.append(f"{json.dumps(str(kk))} = {_toml_value(vv)}")
+    return "\n".join(out) + "\n"
+
+
+def base_scenario(engine: str = "analytic") -> dict:
+    return {"name": "fuzz", "duration": 0.05, "dt": 0.001, "engine": engine, "gains": "CG1",
+            "initial": {"position": [0.0, 0.0, 1.0]},
+            "reference": {"x": "0.1*t", "y": "0", "z": "1", "yaw": "0"}}
+
+
+def _mutate_value(rng: random.Random, value):
+    if rng.random() < 0.7:
+        v = rng.choice(HOSTILE_NUMBERS)
+        if isinstance(value, list) and value and rng.random() < 0.6:
+            value = copy.deepcopy(value)
+            flat = value
+            while isinstance(flat, list) and flat and isinstance(flat[0], list):
+                flat = rng.choice(flat)
+            if isinstance(flat, list) and flat:
+                flat[rng.randrange(len(flat))] = v
+                return value
+        return v
+    return copy.deepcopy(rng.choice(HOSTILE_OTHER))
+
+
+# ---- families -------------------------------------------------------------------------------------
+VEHICLE_TABLES = [
+    {"mass": 1.2, "inertia": [0.01, 0.012, 0.02], "arm_length": 0.2, "c": 0.02, "frame": "x",
+     "rotor_limits": [0.0, 8.0]},
+    {"preset": "crazyflie"},
+    {"preset": "iris"},
+    {"mass": 1.5, "inertia": [[0.03, 0.001, 0.0], [0.001, 0.03, 0.0], [0.0, 0.0, 0.05]], "c": 0.06,
+     "rotor_positions": [[0.13, -0.22, 0.0], [-0.13, -0.2, 0.0], [-0.13, 0.2, 0.0], [0.13, 0.22, 0.0]],
+     "rotor_spin": [-1, 1, -1, 1], "com": [0.0, 0.0, 0.01]},
+]
+VEHICLE_KEYS = ["mass", "inertia", "arm_length", "c", "frame", "rotor_limits", "com", "rotor_positions",
+                "rotor_spin", "preset", "gravity", "name"]
+
+
+def case_vehicle(rng: random.Random, tmp: Path):
+    data = base_scenario(rng.choice(["analytic", "mujoco"]))
+    table = copy.deepcopy(rng.choice(VEHICLE_TABLES))
+    for _ in range(rng.choice([1, 1, 1, 2])):
+        key = rng.choice(VEHICLE_KEYS)
+        table[key] = _mutate_value(rng, table.get(key, 1.0))
+    data["vehicle"] = table
+    if rng.random() < 0.3:
+        data["plant"] = {"mass": _mutate_value(rng, 1.0) if rng.random() < 0.5 else 2.2}
+    path = tmp / "scenario.toml"
+    path.write_text(to_toml(data))
+    cmd = rng.choice(["run", "run", "check"])
+    return [cmd, str(path)] + (["--out", str(tmp / "log.npz")] if cmd == "run" else [])
+
+
+def _mutate_mjcf(rng: random.Random) -> str:
+    tree = ET.parse(XFRAME)
+    root = tree.getroot()
+    kind = rng.random()
+    if kind < 0.55:  # one attribute set to a hostile value
+        targets = [(el, a) for el in root.iter() for a in el.attrib if a not in ("name", "site", "type", "model")]
+        el, attr = rng.choice(targets)
+        el.set(attr, rng.choice(HOSTILE_XML))
+    elif kind < 0.85:  # one element whose physics the analytic plant lacks, or a huge model
+        body = root.find(".//body[@name='frame']")
+        extra = rng.choice(["weld", "refsite", "tendon", "joint", "gravcomp", "replicate", "nested", "mesh",
+                            "biastype", "dyntype", "connect"])
+        if extra == "weld":
+            ET.SubElement(ET.SubElement(root, "equality"), "weld", body1="frame")
+        elif extra == "connect":
+            ET.SubElement(ET.SubElement(root, "equality"), "connect", body1="frame", anchor="0 0 0")
+        elif extra == "refsite":
+            ET.SubElement(body, "site", name="ref", pos="0 0 0", euler="0 0 90")
+            for act in root.find("actuator"):
+                act.set("refsite", "ref")
+        elif extra == "tendon":
+            child = ET.SubElement(body, "body", name="pend", pos="0 0 -0.1")
+            ET.SubElement(child, "joint", name="hinge", type="hinge")
+            ET.SubElement(child, "geom", type="sphere", size="0.01", mass="0.01")
+            ET.SubElement(ET.SubElement(ET.SubElement(root, "tendon"), "fixed", name="t"), "joint",
+                          joint="hinge", coef="1")
+        elif extra == "joint":
+            child = ET.SubElement(body, "body", name="pend", pos="0 0 -0.1")
+            ET.SubElement(child, "joint", name="hinge", type="hinge")
+            ET.SubElement(child, "geom", type="sphere", size="0.01", mass="0.05")
+        elif extra == "gravcomp":
+            body.set("gravcomp", "1")
+        elif extra == "replicate":
+            rep = ET.SubElement(root.find("worldbody"), "replicate", count=str(rng.choice([30000, 100000])),
+                                offset="0.01 0 0")
+            ET.SubElement(rep, "geom", type="sphere", size="0.001", contype="0", conaffinity="0")
+        elif extra == "nested":
+            outer = ET.SubElement(root.find("worldbody"), "replicate", count="1000", offset="0.01 0 0")
+            inner = ET.SubElement(outer, "replicate", count="1000", offset="0 0.01 0")
+            ET.SubElement(inner, "geom", type="sphere", size="0.001", contype="0", conaffinity="0")
+        elif extra == "mesh":
+            ET.SubElement(ET.SubElement(root, "asset"), "mesh", name="m", file="nowhere")
+            ET.SubElement(body, "geom", type="mesh", mesh="m", mass="0")
+        elif extra == "biastype":
+            root.find("actuator")[0].set("biastype", "affine")
+            root.find("actuator")[0].set("biasprm", "0 -1 0")
+        elif extra == "dyntype":
+            root.find("actuator")[0].set("dyntype", "integrator")
+    else:  # structure: remove or duplicate a piece
+        act = root.find("actuator")
+        if rng.random() < 0.5 and len(act):
+            act.remove(rng.choice(list(act)))
+        else:
+            act.append(copy.deepcopy(act[0]))
+            act[-1].set("name", "m5")
+    return ET.tostring(root, encoding="unicode")
+
+
+def case_mjcf(rng: random.Random, tmp: Path):
+    (tmp / "v.xml").write_text(_mutate_mjcf(rng))
+    data = base_scenario(rng.choice(["analytic", "mujoco"]))
+    data["vehicle"] = {"mjcf": "v.xml"}
+    (tmp / "scenario.toml").write_text(to_toml(data))
+    if rng.random() < 0.3:
+        return ["run", "sim1", "--duration", "0.05", "--vehicle", str(tmp / "v.xml")]
+    return [rng.choice(["run", "check"]), str(tmp / "scenario.toml")]
+
+
+INITIAL_KEYS = ["position", "velocity", "attitude", "attitude_rate", "attitude_deg", "quaternion", "body_rate"]
+
+
+def case_initial(rng: random.Random, tmp: Path):
+    data = base_scenario(rng.choice(["analytic", "mujoco"]))
+    key = rng.choice(INITIAL_KEYS)
+    base = [1.0, 0.0, 0.0, 0.0] if key == "quaternion" else [0.0, 0.0, 0.0]
+    data["initial"][key] = _mutate_value(rng, base) if rng.random() < 0.8 else [30.0, 0.0, 0.0]
+    if rng.random() < 0.2:  # a top-level key mutated or misspelt
+        data[rng.choice(["duration", "dt", "gains", "engine", "durration", "gain"])] = _mutate_value(rng, 1.0)
+    (tmp / "scenario.toml").write_text(to_toml(data))
+    return ["run", str(tmp / "scenario.toml"), "--out", str(tmp / "log.npz")]
+
+
+def case_waypoints(rng: random.Random, tmp: Path):
+    data = base_scenario(rng.choice(["analytic", "mujoco"]))
+    n = rng.choice([2, 3, 6, 20, 200, 5000, 20000])
+    rows = [[3.0 * i, math.sin(i), math.cos(i), 1.0 + 0.1 * i % 1, 0.05 * i] for i in range(n)]
+    r = rng.random()
+    if r < 0.5:
+        row = rng.choice(rows)
+        row[rng.randrange(5)] = rng.choice(HOSTILE_NUMBERS)
+    elif r < 0.6:
+        rows[rng.randrange(n)] = rng.choice(HOSTILE_OTHER)
+    elif r < 0.7:
+        rows = [[i * 1e-300, 0.0, 0.0, 1.0, 0.0] for i in range(n)]
+    elif r < 0.8:
+        rows = [[3.0 * i, 1e308 * (-1) ** i, 0.0, 1.0, 0.0] for i in range(n)]
+    data["reference"] = {"method": rng.choice(["min-snap"] * 6 + ["min-jerk", "x"]), "waypoints": rows}
+    if rng.random() < 0.3:
+        data["reference"]["end"] = [[1.0, 0.0, 0.0, 0.0]] * 3  # a course that does not end at rest
+        data["duration"] = 3.0 * (n - 1) + rng.choice([0.0, 1.0])
+    data["initial"]["position"] = [0.0, 1.0, 1.0]
+    (tmp / "scenario.toml").write_text(to_toml(data))
+    extra = ["--duration", rng.choice(["0.05", "1e6"])] if rng.random() < 0.3 else []
+    return [rng.choice(["run", "check"]), str(tmp / "scenario.toml")] + extra
+
+
+def case_log(rng: random.Random, tmp: Path, base_log: Path):
+    import numpy as np
+
+    with np.load(base_log, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    md = json.loads(str(arrays["metadata"]))
+    r = rng.random()
+    if r < 0.35:
+        arrays["t"] = arrays["t"].copy()
+        arrays["t"][-1] = rng.choice([1e5, 1e9, 1e300, math.inf, math.nan, -1.0, 0.0])
+    elif r < 0.55:
+        name = rng.choice(["position", "attitude", "ref_position", "rotor_forces", "velocity"])
+        a = arrays[name].astype(float).copy()
+        a.flat[rng.randrange(a.size)] = rng.choice(HOSTILE_NUMBERS)
+        if rng.random() < 0.5:
+            a[:] = rng.choice([1e308, -1e308, math.nan])
+        arrays[name] = a
+    elif r < 0.75:
+        md.setdefault("reference", {})
+        md["reference"] = rng.choice([{"waypoints": [1, 2, 3]}, {"waypoints": "abc"}, {"waypoints": [[0, 1], [1, 2, 3]]},
+                                      {"waypoints": [[0, 0, 0, 1, 0], ["a", 0, 0, 1, 0]]}, "x", [1, 2], None,
+                                      {"type": "waypoints", "waypoints": [[0, 0, 0, 1, 0]] * 3}])
+    elif r < 0.85:
+        del arrays[rng.choice([k for k in arrays if k != "metadata"])]
+    else:
+        name = rng.choice([k for k in arrays if k != "metadata"])
+        arrays[name] = rng.choice([np.zeros((0,)), np.zeros((3, 7, 2)), np.array(["x"] * 3)])
+    if "metadata" in arrays:
+        arrays["metadata"] = np.array(json.dumps(md))
+    path = tmp / "bad.npz"
+    np.savez(path, **arrays)
+    return ["render", str(path), "--video", str(tmp / "v.mp4"), "--size", "320x240", "--fps", "5"]
+
+
+SWEEP_KEYS = ["plant.mass", "plant.Ixx", "plant.Izz", "plant.Ixy", "plant.arm_length", "plant.c",
+              "plant.inertia_scale", "realism.rotor_limits.max", "realism.rotor_lag", "realism.noise.position",
+              "initial.position.x", "plant.mas", "realism.wind.velocity.x", "realism.seed"]
+
+
+def case_sweep(rng: random.Random, tmp: Path):
+    spec = {"scenario": rng.choice(["sim1", "crazyflie-step", "iris-step", "suite-waypoints"]), "n": 4,
+            "duration": 0.05, "seed": 1}
+    key = rng.choice(SWEEP_KEYS)
+    lo, hi = rng.choice([(0.9, 1.1), (0.9, 1.1), (0.9, 1.1), (5.0, 6.0), (100.0, 200.0), (-1.0, 1.0), (0.0, 1e308),
+                         (math.nan, 1.0)])
+    dist = rng.choice([{"uniform": [lo, hi]}, {"uniform": [lo, hi]}, {"normal": [lo, abs(hi)]}, {"list": [lo, hi]}, {"uniform": [hi, lo]},
+                       {"uniform": "x"}, {"beta": [1, 2]}, {"uniform": [lo]}])
+    spec["vary"] = {key: dist}
+    if rng.random() < 0.2:
+        spec[rng.choice(["n", "duration", "chunk", "band", "seed"])] = _mutate_value(rng, 1.0)
+    if rng.random() < 0.1:
+        spec["scenario"] = "examples/xframe-mjcf.toml"
+    (tmp / "spec.toml").write_text(to_toml(spec))
+    return ["sweep", str(tmp / "spec.toml"), "--out", str(tmp / "out"), "--no-plots", "--quiet", "--threads", "1"]
+
+
+def case_options(rng: random.Random, tmp: Path):
+    bad = ["0", "-1", "nan", "inf", "1e-300", "1e308", "x", "", "1e-9"]
+    r = rng.random()
+    if r < 0.4:
+        return ["run", "sim1", "--duration", rng.choice(bad + ["0.05"]), "--dt", rng.choice(bad + ["0.001"])]
+    if r < 0.6:
+        return ["run", "sim1", "--duration", "0.05", "--video", str(tmp / "v.mp4"),
+                "--size", rng.choice(["0x0", "1x1", "99999x99999", "321x241", "abc", "-2x4", "640x480"]),
+                "--fps", rng.choice(bad + ["5"])]
+    if r < 0.8:
+        return ["run", "sim1", "--duration", "0.05", "--controller", rng.choice(["nope", "x.py:Y", "se3", "pid", ":"]),
+                "--controller-option", rng.choice(["k=1", "=", "k", "gain=nan", "k_p=[1,2,3]"])]
+    return ["sweep", "nowhere.toml", "--out", str(tmp / "o"), "--scheduler", rng.choice(["tcp://127.0.0.1:1", "x", ""])]
+
+
+def case_toml(rng: random.Random, tmp: Path):
+    path = tmp / "scenario.toml"
+    r = rng.random()
+    if r < 0.3:
+        depth = rng.choice([1000, 200_000])
+        path.write_text("x = " + "[" * depth + "]" * depth + "\n")
+    elif r < 0.5:
+        path.write_bytes(b"\xff\xfe\x00garbage\x80")
+    elif r < 0.7:
+        path.write_text("name = 'x'\n" + "# " + "a" * (60 << 20) + "\n")
+    else:
+        base = to_toml(base_scenario())
+        cut = rng.randrange(len(base))
+        path.write_text(base[:cut] + rng.choice(["[", "=", "\"", "]]", "\x00", "[vehicle]\n[vehicle]\n"]) + base[cut:])
+    return [rng.choice(["run", "check"]), str(path)]
+
+
+FAMILIES = {"vehicle": case_vehicle, "mjcf": case_mjcf, "initial": case_initial, "waypoints": case_waypoints,
+            "log": case_log, "sweep": case_sweep, "options": case_options, "toml": case_toml}
+
+
+# ---- running one case -----------------------------------------------------------------------------
+def _child(argv: list[str], out: Path, mem_bytes: int) -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (mem_bytes, mem_bytes))
+    fd_out = os.open(out / "stdout", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    fd_err = os.open(out / "stderr", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    os.dup2(fd_out, 1)
+    os.dup2(fd_err, 2)
+    sys.stdout = io.TextIOWrapper(os.fdopen(1, "wb", 0), write_through=True)
+    sys.stderr = io.TextIOWrapper(os.fdopen(2, "wb", 0), write_through=True)
+    os.chdir(out)
+    code = 99
+    try:
+        from quadfl.cli import main
+
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 2
+    except MemoryError:
+        code = 98
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+        code = 99
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code if isinstance(code, int) else 99)
+
+
+def run_case(argv: list[str], tmp: Path, timeout: float, mem_bytes: int) -> tuple[str, str]:
+    pid = os.fork()
+    if pid == 0:
+        _child(argv, tmp, mem_bytes)
+    t0 = time.monotonic()
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if time.monotonic() - t0 > timeout:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return "hang", f"over {timeout:g} s"
+        time.sleep(0.01)
+    err = (tmp / "stderr").read_text(errors="replace")
+    if os.WIFSIGNALED(status):
+        return "oom", f"killed by signal {os.WTERMSIG(status)}"
+    code = os.WEXITSTATUS(status)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    if code == 98 or "MemoryError" in err:
+        return "oom", lines[-1] if lines else "MemoryError"
+    if "Traceback" in err or code == 99:
+        return "traceback", lines[-1] if lines else f"exit {code}"
+    if code == 2:
+        if len(lines) == 1 and lines[0].startswith("quadfl: error: "):
+            return "error", lines[0]
+        return "noisy", " | ".join(lines[:3])
+    if code == 1:
+        if any(ln.startswith("quadfl: run failed:") for ln in lines) or any("FAIL" in ln for ln in lines) \
+                or (tmp / "stdout").read_text(errors="replace").strip():
+            return "failed", next((ln for ln in lines if "failed" in ln), "exit 1")
+        return "noisy", " | ".join(lines[:3]) or "exit 1 without a reason"
+    if code == 0:
+        log = tmp / "log.npz"
+        if argv[0] == "run" and log.exists():
+            import numpy as np
+
+            with np.load(log, allow_pickle=False) as z:
+                bad = [k for k in z.files if k != "metadata" and z[k].dtype.kind == "f" and not np.isfinite(z[k]).all()
+                       and k not in ("applied_forces",)]
+            if bad:
+                return "nonfinite", f"non-finite {', '.join(bad)} in a completed run"
+        if any("nan" in ln.lower().split() for ln in (tmp / "stdout").read_text().splitlines() if "FEASIBLE" in ln):
+            return "nonfinite", "FEASIBLE with nan"
+        return "ok", ""
+    return "noisy", f"exit {code}: " + " | ".join(lines[:2])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=400, help="number of cases, spread over the families")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--family", action="append", choices=sorted(FAMILIES), help="only these families")
+    ap.add_argument("--timeout", type=float, default=60.0, help="wall-clock limit per case [s]")
+    ap.add_argument("--memory", type=float, default=6.0, help="address-space limit per case [GiB]")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print every finding")
+    ap.add_argument("--keep", metavar="DIR", help="write the cases into DIR and keep them (to reproduce a finding)")
+    args = ap.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    # Import everything a case needs before forking, so each child starts warm.
+    import numpy  # noqa: F401
+
+    import quadfl.cli  # noqa: F401
+    import quadfl.scenarios  # noqa: F401
+
+    families = args.family or sorted(FAMILIES)
+    rng = random.Random(args.seed)
+    counts: dict[str, Counter] = defaultdict(Counter)
+    findings: list[tuple[str, str, str, list[str]]] = []
+    keep = Path(args.keep) if args.keep else None
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="quadfl-fuzz-") as root:
+        root = keep or Path(root)
+        base_log = root / "base.npz"
+        from quadfl.cli import main as qmain
+
+        rc = qmain(["run", "sim1", "--duration", "0.2", "--quiet", "--out", str(base_log)])
+        assert rc == 0 and base_log.exists(), "the base log could not be made"
+        t0 = time.monotonic()
+        for i in range(args.cases):
+            family = families[i % len(families)]
+            tmp = root / f"c{i}"
+            tmp.mkdir(exist_ok=True)
+            crng = random.Random(rng.getrandbits(64))
+            gen = FAMILIES[family]
+            argv = gen(crng, tmp, base_log) if family == "log" else gen(crng, tmp)
+            outcome, detail = run_case(argv, tmp, args.timeout, int(args.memory * 2**30))
+            counts[family][outcome] += 1
+            if outcome not in ("ok", "failed", "error"):
+                findings.append((family, outcome, detail, argv))
+                if args.verbose:
+                    print(f"[{family}] {outcome}: {detail}\n    quadfl {' '.join(argv)}", flush=True)
+            elif args.verbose and outcome == "error":
+                print(f"[{family}] {detail}", flush=True)
+        wall = time.monotonic() - t0
+    outcomes = ["ok", "failed", "error", "noisy", "traceback", "hang", "oom", "nonfinite"]
+    print(f"\n{args.cases} cases, seed {args.seed}, {wall:.0f} s")
+    print(f"{'family':<10}" + "".join(f"{o:>10}" for o in outcomes))
+    for fam in families:
+        print(f"{fam:<10}" + "".join(f"{counts[fam][o]:>10}" for o in outcomes))
+    total = Counter()
+    for c in counts.values():
+        total.update(c)
+    print(f"{'all':<10}" + "".join(f"{total[o]:>10}" for o in outcomes))
+    if findings and not args.verbose:
+        print("\nfindings:")
+        for family, outcome, detail, argv in findings[:40]:
+            print(f"  [{family}] {outcome}: {detail}\n      quadfl {' '.join(argv)}")
+    return 1 if findings else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
