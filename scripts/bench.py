@@ -60,10 +60,14 @@ def bench_core(repeat: int = 3, steps: int = 5000) -> None:
     simulate(sc, "mujoco"), simulate(sc, "analytic")  # load (or build) the compiled kernels first
     from quadfl.controllers import CascadedPID, GeometricController
 
-    runs = {"bare": bare, "mujoco": lambda: simulate(sc, "mujoco"), "continuous": lambda: simulate(sc, "analytic"),
-            "held": lambda: simulate(sc, "analytic", analytic_control="held"),
-            "se3": lambda: simulate(sc, "mujoco", controller=GeometricController(PAPER_PARAMS, sc.gains)),
-            "pid": lambda: simulate(sc, "mujoco", controller=CascadedPID(PAPER_PARAMS, sc.gains))}
+    runs = {
+        "bare": bare,
+        "mujoco": lambda: simulate(sc, "mujoco"),
+        "continuous": lambda: simulate(sc, "analytic"),
+        "held": lambda: simulate(sc, "analytic", analytic_control="held"),
+        "se3": lambda: simulate(sc, "mujoco", controller=GeometricController(PAPER_PARAMS, sc.gains)),
+        "pid": lambda: simulate(sc, "mujoco", controller=CascadedPID(PAPER_PARAMS, sc.gains)),
+    }
     best = {k: float("inf") for k in runs}
     for _ in range(repeat):  # interleaved: load from other processes hurts every figure alike
         for k, fn in runs.items():
@@ -71,11 +75,13 @@ def bench_core(repeat: int = 3, steps: int = 5000) -> None:
     t_bare = best["bare"] / steps
     print("== core: single closed-loop run (Sim 1, dt = 1 ms, RK4), best of", repeat, "==")
     print(f"bare mj_step (Python loop)               {t_bare * 1e6:8.2f} us/step")
-    for key, label, aim in (("mujoco", "closed loop on MuJoCo (with logging)", 1.5),
-                            ("continuous", "closed loop, analytic continuous", 1.0),
-                            ("held", "closed loop, analytic held", 1.0),
-                            ("se3", "baseline SE(3) on MuJoCo (with logging)", 1.5),
-                            ("pid", "baseline PID on MuJoCo (with logging)", 1.5)):
+    for key, label, aim in (
+        ("mujoco", "closed loop on MuJoCo (with logging)", 1.5),
+        ("continuous", "closed loop, analytic continuous", 1.0),
+        ("held", "closed loop, analytic held", 1.0),
+        ("se3", "baseline SE(3) on MuJoCo (with logging)", 1.5),
+        ("pid", "baseline PID on MuJoCo (with logging)", 1.5),
+    ):
         t = best[key] / (steps + 1)
         print(f"{label:<40} {t * 1e6:8.2f} us/step   ratio {t / t_bare:5.2f}x bare mj_step (target <= {aim}x)")
     cmd = [sys.executable, "-m", "quadfl.cli", "run", "sim1", "--duration", "0.01", "--quiet"]

@@ -39,14 +39,23 @@ def _overrides(n: int) -> dict:
     return {"initial.position.x": np.linspace(-0.1, 0.1, n)}
 
 
-def _closed_loop_seconds_per_step(scenario, n: int, threads: int, group: bool | None = None,
-                                  controller: str = "paper") -> tuple[float, float]:
+def _closed_loop_seconds_per_step(
+    scenario, n: int, threads: int, group: bool | None = None, controller: str = "paper"
+) -> tuple[float, float]:
     """(wall, CPU) seconds per step of the closed loop, between its first and last progress report."""
     from quadfl.batch import simulate_batch
 
     marks: list[tuple[int, float, float]] = []
-    simulate_batch(scenario, n, _overrides(n), nthread=threads, record="metrics", group=group, controller=controller,
-                   progress=lambda k: marks.append((k, time.perf_counter(), time.process_time())))
+    simulate_batch(
+        scenario,
+        n,
+        _overrides(n),
+        nthread=threads,
+        record="metrics",
+        group=group,
+        controller=controller,
+        progress=lambda k: marks.append((k, time.perf_counter(), time.process_time())),
+    )
     (k0, t0, c0), (k1, t1, c1) = marks[0], marks[-1]
     return (t1 - t0) / (k1 - k0), (c1 - c0) / (k1 - k0)
 
@@ -59,8 +68,14 @@ def _commands(scenario, n: int, threads: int, controller: str) -> np.ndarray:
     return np.ascontiguousarray(res.arrays["applied_forces"].transpose(1, 0, 2))
 
 
-def measure(sizes=(64, 1024), threads=(2,), repeat: int = 3, work: float = 3e5, controller: str = "paper",
-            group: bool | None = None) -> list[dict]:
+def measure(
+    sizes=(64, 1024),
+    threads=(2,),
+    repeat: int = 3,
+    work: float = 3e5,
+    controller: str = "paper",
+    group: bool | None = None,
+) -> list[dict]:
     """Rows of {N, threads, bare_us, replay_us, closed_us, ratio, replay_ratio, cpu_ratio} (us per
     simulation-step, wall clock). ``cpu_ratio`` compares process CPU time (all threads) with bare's:
     the work ratio, which load from other processes distorts far less than the wall-clock ratio."""
@@ -83,8 +98,19 @@ def measure(sizes=(64, 1024), threads=(2,), repeat: int = 3, work: float = 3e5, 
                 closed.append(_closed_loop_seconds_per_step(sc, n, th, group=group, controller=controller))
             b, c, r = min(x[0] for x in bare) / n * 1e6, min(x[0] for x in closed) / n * 1e6, min(replay) / n * 1e6
             bc, cc = min(x[1] for x in bare), min(x[1] for x in closed)
-            rows.append({"N": n, "threads": th, "steps": steps, "bare_us": b, "replay_us": r, "closed_us": c,
-                         "ratio": c / b, "replay_ratio": c / r, "cpu_ratio": cc / bc})
+            rows.append(
+                {
+                    "N": n,
+                    "threads": th,
+                    "steps": steps,
+                    "bare_us": b,
+                    "replay_us": r,
+                    "closed_us": c,
+                    "ratio": c / b,
+                    "replay_ratio": c / r,
+                    "cpu_ratio": cc / bc,
+                }
+            )
     return rows
 
 
@@ -130,9 +156,18 @@ def monte_carlo(n: int, threads: int | None, baseline: str = "full", repeat: int
     wall = time.perf_counter() - t0
     after = bare_s()
     budget = 0.5 * (before + after) if baseline == "full" else min(before, after)
-    return {"wall": wall, "summary": format_summary(res), "bare_before": before, "bare_after": after,
-            "bare_s": budget, "ratio": wall / budget, "chunk": chunk, "threads": th, "steps": sc.n_steps,
-            "baseline": baseline}
+    return {
+        "wall": wall,
+        "summary": format_summary(res),
+        "bare_before": before,
+        "bare_after": after,
+        "bare_s": budget,
+        "ratio": wall / budget,
+        "chunk": chunk,
+        "threads": th,
+        "steps": sc.n_steps,
+        "baseline": baseline,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,32 +175,57 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="64,1024", help="comma-separated N (default 64,1024)")
     ap.add_argument("--threads", default="2", help="comma-separated thread counts (default 2)")
     ap.add_argument("--repeat", type=int, default=5, help="best of this many (default 5)")
-    ap.add_argument("--one-batch", action="store_true",
-                    help="closed loop on one Batch stepped on its threads (the law on one thread) instead of lanes")
+    ap.add_argument(
+        "--one-batch",
+        action="store_true",
+        help="closed loop on one Batch stepped on its threads (the law on one thread) instead of lanes",
+    )
     ap.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="also run an N-run Monte Carlo of Sim 1")
-    ap.add_argument("--mc-baseline", choices=("full", "probe"), default="full",
-                    help="Monte Carlo baseline: the same bare work before and after (full, default) or short probes")
-    ap.add_argument("--controller", default="paper",
-                    help="paper, small-angle, se3, pid or FILE.py:CLASS, e.g. a batched controller: "
-                         "scripts/example_controller.py:ExamplePDBatched (default paper)")
+    ap.add_argument(
+        "--mc-baseline",
+        choices=("full", "probe"),
+        default="full",
+        help="Monte Carlo baseline: the same bare work before and after (full, default) or short probes",
+    )
+    ap.add_argument(
+        "--controller",
+        default="paper",
+        help="paper, small-angle, se3, pid or FILE.py:CLASS, e.g. a batched controller: "
+        "scripts/example_controller.py:ExamplePDBatched (default paper)",
+    )
     args = ap.parse_args(argv)
     import os
 
-    print(f"quadfl batched closed loop ({args.controller}) vs bare Batch.step, Sim 1 model, dt 1 ms, {os.cpu_count()} CPUs")
-    print(f"{'N':>6} {'threads':>7} {'bare us':>8} {'replay us':>10} {'closed us':>10} {'/bare':>6} {'/replay':>8} "
-          f"{'CPU /bare':>10}   (us per sim-step)")
-    rows = measure(tuple(int(x) for x in args.sizes.split(",")), tuple(int(x) for x in args.threads.split(",")),
-                   args.repeat, controller=args.controller, group=False if args.one_batch else None)
+    print(
+        f"quadfl batched closed loop ({args.controller}) vs bare Batch.step, Sim 1 model, dt 1 ms, {os.cpu_count()} CPUs"
+    )
+    print(
+        f"{'N':>6} {'threads':>7} {'bare us':>8} {'replay us':>10} {'closed us':>10} {'/bare':>6} {'/replay':>8} "
+        f"{'CPU /bare':>10}   (us per sim-step)"
+    )
+    rows = measure(
+        tuple(int(x) for x in args.sizes.split(",")),
+        tuple(int(x) for x in args.threads.split(",")),
+        args.repeat,
+        controller=args.controller,
+        group=False if args.one_batch else None,
+    )
     for r in rows:
-        print(f"{r['N']:>6} {r['threads']:>7} {r['bare_us']:>8.2f} {r['replay_us']:>10.2f} {r['closed_us']:>10.2f} "
-              f"{r['ratio']:>6.3f} {r['replay_ratio']:>8.3f} {r['cpu_ratio']:>10.3f}")
+        print(
+            f"{r['N']:>6} {r['threads']:>7} {r['bare_us']:>8.2f} {r['replay_us']:>10.2f} {r['closed_us']:>10.2f} "
+            f"{r['ratio']:>6.3f} {r['replay_ratio']:>8.3f} {r['cpu_ratio']:>10.3f}"
+        )
     if args.monte_carlo:
         mc = monte_carlo(args.monte_carlo, None, args.mc_baseline)
-        print(f"\nMonte Carlo: {args.monte_carlo} runs of Sim 1 ({mc['steps']} steps at dt 1 ms), chunks of {mc['chunk']} "
-              f"on {mc['threads']} threads: {mc['wall']:.1f} s wall")
-        print(f"  same-run baseline ({mc['baseline']}): {args.monte_carlo} x {mc['steps']} bare Batch.step sim-steps at "
-              f"N = {mc['chunk']}: {mc['bare_before']:.1f} s before, {mc['bare_after']:.1f} s after; "
-              f"ratio {mc['ratio']:.3f} (target <= 1.15)")
+        print(
+            f"\nMonte Carlo: {args.monte_carlo} runs of Sim 1 ({mc['steps']} steps at dt 1 ms), chunks of {mc['chunk']} "
+            f"on {mc['threads']} threads: {mc['wall']:.1f} s wall"
+        )
+        print(
+            f"  same-run baseline ({mc['baseline']}): {args.monte_carlo} x {mc['steps']} bare Batch.step sim-steps at "
+            f"N = {mc['chunk']}: {mc['bare_before']:.1f} s before, {mc['bare_after']:.1f} s after; "
+            f"ratio {mc['ratio']:.3f} (target <= 1.15)"
+        )
         print(mc["summary"])
     return 0
 

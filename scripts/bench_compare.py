@@ -28,9 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="best of this many (default 3)")
     args = ap.parse_args(argv)
-    from quadfl.compare import run_comparison, write_report
+    from quadfl.compare import DEFAULT_SUITE, run_comparison, write_report
     from quadfl.scenarios import load_scenario
-    from quadfl.compare import DEFAULT_SUITE
 
     for name in DEFAULT_SUITE:  # parse once outside the timings' first round too
         load_scenario(name)
@@ -47,16 +46,27 @@ def main(argv: list[str] | None = None) -> int:
             write_report(comp, Path(tmp) / "report")
             best["report"] = min(best["report"], time.perf_counter() - t0)
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "quadfl.cli", "compare", "--out", str(Path(tmp) / "cli"), "--quiet"],
-                           check=True, capture_output=True, cwd=ROOT)
+            subprocess.run(
+                [sys.executable, "-m", "quadfl.cli", "compare", "--out", str(Path(tmp) / "cli"), "--quiet"],
+                check=True,
+                capture_output=True,
+                cwd=ROOT,
+            )
             best["cli"] = min(best["cli"], time.perf_counter() - t0)
-    print(f"quadfl compare, default suite and controllers, {os.cpu_count()} CPUs, load {min(load):.2f}-{max(load):.2f}, "
-          f"best of {args.repeat}")
-    rows = [("run_comparison as batches", best["batched"], ""),
-            ("run_comparison one run after another", best["sequential"],
-             f"({best['sequential'] / best['batched']:.2f}x the batches)"),
-            ("write_report (CSV, Markdown, 8 figures)", best["report"], ""),
-            ("quadfl compare --quiet (whole command)", best["cli"], "(target <= 6 s)")]
+    print(
+        f"quadfl compare, default suite and controllers, {os.cpu_count()} CPUs, load {min(load):.2f}-{max(load):.2f}, "
+        f"best of {args.repeat}"
+    )
+    rows = [
+        ("run_comparison as batches", best["batched"], ""),
+        (
+            "run_comparison one run after another",
+            best["sequential"],
+            f"({best['sequential'] / best['batched']:.2f}x the batches)",
+        ),
+        ("write_report (CSV, Markdown, 8 figures)", best["report"], ""),
+        ("quadfl compare --quiet (whole command)", best["cli"], "(target <= 6 s)"),
+    ]
     for label, seconds, note in rows:
         print(f"{label:<42} {seconds:6.2f} s  {note}")
     return 0

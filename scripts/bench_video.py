@@ -41,7 +41,9 @@ def _wrong_gl_backend() -> bool:
         return False
 
 
-def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str, repeat: int, scenario: str = "sim1") -> None:
+def _bench_frames(
+    size: tuple[int, int], n_frames: int, fps: float, camera: str, repeat: int, scenario: str = "sim1"
+) -> None:
     import mujoco
 
     from quadfl.render import LogReplay, render_video
@@ -87,13 +89,21 @@ def _bench_frames(size: tuple[int, int], n_frames: int, fps: float, camera: str,
         n = len(times)
         assert res.frames == n, (res.frames, n)
     fps_of = {k: n / v for k, v in best.items()}
-    print(f"== video: {n} frames of {scenario} at {width}x{height}, {camera} camera, shadows off, llvmpipe (MUJOCO_GL="
-          f"{os.environ.get('MUJOCO_GL')}), mujoco {mujoco.__version__}, best of {repeat} ==")
+    print(
+        f"== video: {n} frames of {scenario} at {width}x{height}, {camera} camera, shadows off, llvmpipe (MUJOCO_GL="
+        f"{os.environ.get('MUJOCO_GL')}), mujoco {mujoco.__version__}, best of {repeat} =="
+    )
     print(f"bare update_scene + Renderer.render        {fps_of['bare']:7.1f} frames/s")
-    print(f"+ reference, trail, arrows, markers        {fps_of['extras']:7.1f} frames/s   ratio {fps_of['extras'] / fps_of['bare']:5.2f}")
-    print(f"+ text overlay (frames, no encoding)       {fps_of['frames']:7.1f} frames/s   ratio {fps_of['frames'] / fps_of['bare']:5.2f}")
-    print(f"video path: render_video (H.264 MP4)       {fps_of['video']:7.1f} frames/s   ratio {fps_of['video'] / fps_of['bare']:5.2f}"
-          f"  (aim >= 0.8)")
+    print(
+        f"+ reference, trail, arrows, markers        {fps_of['extras']:7.1f} frames/s   ratio {fps_of['extras'] / fps_of['bare']:5.2f}"
+    )
+    print(
+        f"+ text overlay (frames, no encoding)       {fps_of['frames']:7.1f} frames/s   ratio {fps_of['frames'] / fps_of['bare']:5.2f}"
+    )
+    print(
+        f"video path: render_video (H.264 MP4)       {fps_of['video']:7.1f} frames/s   ratio {fps_of['video'] / fps_of['bare']:5.2f}"
+        f"  (aim >= 0.8)"
+    )
 
 
 def _bench_reproduce() -> None:
@@ -103,8 +113,13 @@ def _bench_reproduce() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for label, extra in (("--no-video", ["--no-video"]), ("with video", [])):
             t0 = time.perf_counter()
-            proc = subprocess.run([*quadfl, "--out", str(Path(tmp) / label.strip("-").replace(" ", "-")), *extra],
-                                  capture_output=True, text=True, env=env, cwd=ROOT)
+            proc = subprocess.run(
+                [*quadfl, "--out", str(Path(tmp) / label.strip("-").replace(" ", "-")), *extra],
+                capture_output=True,
+                text=True,
+                env=env,
+                cwd=ROOT,
+            )
             wall = time.perf_counter() - t0
             tail = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr.strip()[-200:]
             print(f"quadfl reproduce {label:<11} {wall:7.1f} s wall (exit {proc.returncode}); {tail}")
@@ -118,12 +133,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera", choices=("chase", "wide"), default="chase")
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--scenario", default="sim1", help="built-in scenario name or TOML path (default sim1)")
-    parser.add_argument("--no-reproduce", action="store_true", help="skip the quadfl reproduce timings (about 3 minutes)")
+    parser.add_argument(
+        "--no-reproduce", action="store_true", help="skip the quadfl reproduce timings (about 3 minutes)"
+    )
     args = parser.parse_args(argv)
     if _wrong_gl_backend():
         # mujoco is bound to a display backend already (imported before MUJOCO_GL was set): rerun clean.
         env = dict(os.environ, MUJOCO_GL="egl")
-        return subprocess.call([sys.executable, str(Path(__file__).resolve()), *(argv if argv is not None else sys.argv[1:])], env=env)
+        return subprocess.call(
+            [sys.executable, str(Path(__file__).resolve()), *(argv if argv is not None else sys.argv[1:])], env=env
+        )
     os.environ.setdefault("MUJOCO_GL", "egl")
     import quadfl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
     from quadfl.render import parse_size

@@ -99,18 +99,31 @@ class ExamplePDBatched:
         thrust = fx * st + fy * (-ct * sf) + fz * (ct * cf)  # F . R k
         norm = np.sqrt(fx * fx + fy * fy + fz * fz)
         # Euler-angle setpoints from R k = F / |F|, then the attitude PD on (phi, theta, psi).
-        acc = [-self.k_att * (state.attitude[:, 0] - np.arctan2(-fy, fz)) - self.k_rate * state.attitude_rate[:, 0],
-               -self.k_att * (state.attitude[:, 1] - np.arcsin(fx / norm)) - self.k_rate * state.attitude_rate[:, 1],
-               -self.k_att * (state.attitude[:, 2] - ref.yaw[:, 0]) - self.k_rate * (state.attitude_rate[:, 2] - ref.yaw[:, 1])]
+        acc = [
+            -self.k_att * (state.attitude[:, 0] - np.arctan2(-fy, fz)) - self.k_rate * state.attitude_rate[:, 0],
+            -self.k_att * (state.attitude[:, 1] - np.arcsin(fx / norm)) - self.k_rate * state.attitude_rate[:, 1],
+            -self.k_att * (state.attitude[:, 2] - ref.yaw[:, 0])
+            - self.k_rate * (state.attitude_rate[:, 2] - ref.yaw[:, 1]),
+        ]
         # omega_B' ~ J(alpha) alpha''_c (eq. 2; J' alpha' and gyroscopic terms neglected), times I.
         inertia = self.params.inertia_diag
-        torque = np.stack([inertia[0] * (cp * ct * acc[0] + sp * acc[1]),
-                           inertia[1] * (-ct * sp * acc[0] + cp * acc[1]),
-                           inertia[2] * (st * acc[0] + acc[2])], axis=-1)
+        torque = np.stack(
+            [
+                inertia[0] * (cp * ct * acc[0] + sp * acc[1]),
+                inertia[1] * (-ct * sp * acc[0] + cp * acc[1]),
+                inertia[2] * (st * acc[0] + acc[2]),
+            ],
+            axis=-1,
+        )
         self.z_integral = self.z_integral + e[:, 2] * dt
         # Rotor forces through B^-1 (the inverse of eq. 1), summed term by term.
         binv = self.params.mixer_inverse
         wrench = (thrust, torque[:, 0], torque[:, 1], torque[:, 2])
-        forces = np.stack([binv[i, 0] * wrench[0] + binv[i, 1] * wrench[1] + binv[i, 2] * wrench[2]
-                           + binv[i, 3] * wrench[3] for i in range(4)], axis=-1)
+        forces = np.stack(
+            [
+                binv[i, 0] * wrench[0] + binv[i, 1] * wrench[1] + binv[i, 2] * wrench[2] + binv[i, 3] * wrench[3]
+                for i in range(4)
+            ],
+            axis=-1,
+        )
         return Command(rotor_forces=forces, thrust=thrust, torque=torque)

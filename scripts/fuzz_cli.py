@@ -41,11 +41,42 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 XFRAME = ROOT / "examples" / "vehicles" / "xframe.xml"
 
-HOSTILE_NUMBERS = [0.0, -0.0, -1.0, 1e-300, 5e-324, 1e-16, 1e308, 1.7976931348623157e308, -1e308,
-                   math.inf, -math.inf, math.nan, 1e30, 3.0, 30.0, 90.0, 1e9]
+HOSTILE_NUMBERS = [
+    0.0,
+    -0.0,
+    -1.0,
+    1e-300,
+    5e-324,
+    1e-16,
+    1e308,
+    1.7976931348623157e308,
+    -1e308,
+    math.inf,
+    -math.inf,
+    math.nan,
+    1e30,
+    3.0,
+    30.0,
+    90.0,
+    1e9,
+]
 HOSTILE_OTHER = ["x", "", [], [1.0, 2.0], True, {"a": 1}, [[1.0], [2.0, 3.0]], "1e308", [math.nan] * 3]
-HOSTILE_XML = ["nan", "inf", "-inf", "1e308", "1e-300", "0", "-1", "abc", "1 2", "", "0 0 0 0 0 0 0 0 0 0",
-               "nan nan nan", "1e308 1e308 1e308", "5e-324"]
+HOSTILE_XML = [
+    "nan",
+    "inf",
+    "-inf",
+    "1e308",
+    "1e-300",
+    "0",
+    "-1",
+    "abc",
+    "1 2",
+    "",
+    "0 0 0 0 0 0 0 0 0 0",
+    "nan nan nan",
+    "1e308 1e308 1e308",
+    "5e-324",
+]
 
 
 # ---- a minimal TOML writer (tomllib reads only) ---------------------------------------------------
@@ -82,9 +113,15 @@ def to_toml(data: dict) -> str:
 
 
 def base_scenario(engine: str = "analytic") -> dict:
-    return {"name": "fuzz", "duration": 0.05, "dt": 0.001, "engine": engine, "gains": "CG1",
-            "initial": {"position": [0.0, 0.0, 1.0]},
-            "reference": {"x": "0.1*t", "y": "0", "z": "1", "yaw": "0"}}
+    return {
+        "name": "fuzz",
+        "duration": 0.05,
+        "dt": 0.001,
+        "engine": engine,
+        "gains": "CG1",
+        "initial": {"position": [0.0, 0.0, 1.0]},
+        "reference": {"x": "0.1*t", "y": "0", "z": "1", "yaw": "0"},
+    }
 
 
 def _mutate_value(rng: random.Random, value):
@@ -104,16 +141,39 @@ def _mutate_value(rng: random.Random, value):
 
 # ---- families -------------------------------------------------------------------------------------
 VEHICLE_TABLES = [
-    {"mass": 1.2, "inertia": [0.01, 0.012, 0.02], "arm_length": 0.2, "c": 0.02, "frame": "x",
-     "rotor_limits": [0.0, 8.0]},
+    {
+        "mass": 1.2,
+        "inertia": [0.01, 0.012, 0.02],
+        "arm_length": 0.2,
+        "c": 0.02,
+        "frame": "x",
+        "rotor_limits": [0.0, 8.0],
+    },
     {"preset": "crazyflie"},
     {"preset": "iris"},
-    {"mass": 1.5, "inertia": [[0.03, 0.001, 0.0], [0.001, 0.03, 0.0], [0.0, 0.0, 0.05]], "c": 0.06,
-     "rotor_positions": [[0.13, -0.22, 0.0], [-0.13, -0.2, 0.0], [-0.13, 0.2, 0.0], [0.13, 0.22, 0.0]],
-     "rotor_spin": [-1, 1, -1, 1], "com": [0.0, 0.0, 0.01]},
+    {
+        "mass": 1.5,
+        "inertia": [[0.03, 0.001, 0.0], [0.001, 0.03, 0.0], [0.0, 0.0, 0.05]],
+        "c": 0.06,
+        "rotor_positions": [[0.13, -0.22, 0.0], [-0.13, -0.2, 0.0], [-0.13, 0.2, 0.0], [0.13, 0.22, 0.0]],
+        "rotor_spin": [-1, 1, -1, 1],
+        "com": [0.0, 0.0, 0.01],
+    },
 ]
-VEHICLE_KEYS = ["mass", "inertia", "arm_length", "c", "frame", "rotor_limits", "com", "rotor_positions",
-                "rotor_spin", "preset", "gravity", "name"]
+VEHICLE_KEYS = [
+    "mass",
+    "inertia",
+    "arm_length",
+    "c",
+    "frame",
+    "rotor_limits",
+    "com",
+    "rotor_positions",
+    "rotor_spin",
+    "preset",
+    "gravity",
+    "name",
+]
 
 
 def case_vehicle(rng: random.Random, tmp: Path):
@@ -141,8 +201,21 @@ def _mutate_mjcf(rng: random.Random) -> str:
         el.set(attr, rng.choice(HOSTILE_XML))
     elif kind < 0.85:  # one element whose physics the analytic plant lacks, or a huge model
         body = root.find(".//body[@name='frame']")
-        extra = rng.choice(["weld", "refsite", "tendon", "joint", "gravcomp", "replicate", "nested", "mesh",
-                            "biastype", "dyntype", "connect"])
+        extra = rng.choice(
+            [
+                "weld",
+                "refsite",
+                "tendon",
+                "joint",
+                "gravcomp",
+                "replicate",
+                "nested",
+                "mesh",
+                "biastype",
+                "dyntype",
+                "connect",
+            ]
+        )
         if extra == "weld":
             ET.SubElement(ET.SubElement(root, "equality"), "weld", body1="frame")
         elif extra == "connect":
@@ -155,8 +228,9 @@ def _mutate_mjcf(rng: random.Random) -> str:
             child = ET.SubElement(body, "body", name="pend", pos="0 0 -0.1")
             ET.SubElement(child, "joint", name="hinge", type="hinge")
             ET.SubElement(child, "geom", type="sphere", size="0.01", mass="0.01")
-            ET.SubElement(ET.SubElement(ET.SubElement(root, "tendon"), "fixed", name="t"), "joint",
-                          joint="hinge", coef="1")
+            ET.SubElement(
+                ET.SubElement(ET.SubElement(root, "tendon"), "fixed", name="t"), "joint", joint="hinge", coef="1"
+            )
         elif extra == "joint":
             child = ET.SubElement(body, "body", name="pend", pos="0 0 -0.1")
             ET.SubElement(child, "joint", name="hinge", type="hinge")
@@ -164,8 +238,9 @@ def _mutate_mjcf(rng: random.Random) -> str:
         elif extra == "gravcomp":
             body.set("gravcomp", "1")
         elif extra == "replicate":
-            rep = ET.SubElement(root.find("worldbody"), "replicate", count=str(rng.choice([30000, 100000])),
-                                offset="0.01 0 0")
+            rep = ET.SubElement(
+                root.find("worldbody"), "replicate", count=str(rng.choice([30000, 100000])), offset="0.01 0 0"
+            )
             ET.SubElement(rep, "geom", type="sphere", size="0.001", contype="0", conaffinity="0")
         elif extra == "nested":
             outer = ET.SubElement(root.find("worldbody"), "replicate", count="1000", offset="0.01 0 0")
@@ -256,9 +331,18 @@ def case_log(rng: random.Random, tmp: Path, base_log: Path):
         arrays[name] = a
     elif r < 0.75:
         md.setdefault("reference", {})
-        md["reference"] = rng.choice([{"waypoints": [1, 2, 3]}, {"waypoints": "abc"}, {"waypoints": [[0, 1], [1, 2, 3]]},
-                                      {"waypoints": [[0, 0, 0, 1, 0], ["a", 0, 0, 1, 0]]}, "x", [1, 2], None,
-                                      {"type": "waypoints", "waypoints": [[0, 0, 0, 1, 0]] * 3}])
+        md["reference"] = rng.choice(
+            [
+                {"waypoints": [1, 2, 3]},
+                {"waypoints": "abc"},
+                {"waypoints": [[0, 1], [1, 2, 3]]},
+                {"waypoints": [[0, 0, 0, 1, 0], ["a", 0, 0, 1, 0]]},
+                "x",
+                [1, 2],
+                None,
+                {"type": "waypoints", "waypoints": [[0, 0, 0, 1, 0]] * 3},
+            ]
+        )
     elif r < 0.85:
         del arrays[rng.choice([k for k in arrays if k != "metadata"])]
     else:
@@ -271,19 +355,47 @@ def case_log(rng: random.Random, tmp: Path, base_log: Path):
     return ["render", str(path), "--video", str(tmp / "v.mp4"), "--size", "320x240", "--fps", "5"]
 
 
-SWEEP_KEYS = ["plant.mass", "plant.Ixx", "plant.Izz", "plant.Ixy", "plant.arm_length", "plant.c",
-              "plant.inertia_scale", "realism.rotor_limits.max", "realism.rotor_lag", "realism.noise.position",
-              "initial.position.x", "plant.mas", "realism.wind.velocity.x", "realism.seed"]
+SWEEP_KEYS = [
+    "plant.mass",
+    "plant.Ixx",
+    "plant.Izz",
+    "plant.Ixy",
+    "plant.arm_length",
+    "plant.c",
+    "plant.inertia_scale",
+    "realism.rotor_limits.max",
+    "realism.rotor_lag",
+    "realism.noise.position",
+    "initial.position.x",
+    "plant.mas",
+    "realism.wind.velocity.x",
+    "realism.seed",
+]
 
 
 def case_sweep(rng: random.Random, tmp: Path):
-    spec = {"scenario": rng.choice(["sim1", "crazyflie-step", "iris-step", "suite-waypoints"]), "n": 4,
-            "duration": 0.05, "seed": 1}
+    spec = {
+        "scenario": rng.choice(["sim1", "crazyflie-step", "iris-step", "suite-waypoints"]),
+        "n": 4,
+        "duration": 0.05,
+        "seed": 1,
+    }
     key = rng.choice(SWEEP_KEYS)
-    lo, hi = rng.choice([(0.9, 1.1), (0.9, 1.1), (0.9, 1.1), (5.0, 6.0), (100.0, 200.0), (-1.0, 1.0), (0.0, 1e308),
-                         (math.nan, 1.0)])
-    dist = rng.choice([{"uniform": [lo, hi]}, {"uniform": [lo, hi]}, {"normal": [lo, abs(hi)]}, {"list": [lo, hi]}, {"uniform": [hi, lo]},
-                       {"uniform": "x"}, {"beta": [1, 2]}, {"uniform": [lo]}])
+    lo, hi = rng.choice(
+        [(0.9, 1.1), (0.9, 1.1), (0.9, 1.1), (5.0, 6.0), (100.0, 200.0), (-1.0, 1.0), (0.0, 1e308), (math.nan, 1.0)]
+    )
+    dist = rng.choice(
+        [
+            {"uniform": [lo, hi]},
+            {"uniform": [lo, hi]},
+            {"normal": [lo, abs(hi)]},
+            {"list": [lo, hi]},
+            {"uniform": [hi, lo]},
+            {"uniform": "x"},
+            {"beta": [1, 2]},
+            {"uniform": [lo]},
+        ]
+    )
     spec["vary"] = {key: dist}
     if rng.random() < 0.2:
         spec[rng.choice(["n", "duration", "chunk", "band", "seed"])] = _mutate_value(rng, 1.0)
@@ -299,12 +411,29 @@ def case_options(rng: random.Random, tmp: Path):
     if r < 0.4:
         return ["run", "sim1", "--duration", rng.choice(bad + ["0.05"]), "--dt", rng.choice(bad + ["0.001"])]
     if r < 0.6:
-        return ["run", "sim1", "--duration", "0.05", "--video", str(tmp / "v.mp4"),
-                "--size", rng.choice(["0x0", "1x1", "99999x99999", "321x241", "abc", "-2x4", "640x480"]),
-                "--fps", rng.choice(bad + ["5"])]
+        return [
+            "run",
+            "sim1",
+            "--duration",
+            "0.05",
+            "--video",
+            str(tmp / "v.mp4"),
+            "--size",
+            rng.choice(["0x0", "1x1", "99999x99999", "321x241", "abc", "-2x4", "640x480"]),
+            "--fps",
+            rng.choice(bad + ["5"]),
+        ]
     if r < 0.8:
-        return ["run", "sim1", "--duration", "0.05", "--controller", rng.choice(["nope", "x.py:Y", "se3", "pid", ":"]),
-                "--controller-option", rng.choice(["k=1", "=", "k", "gain=nan", "k_p=[1,2,3]"])]
+        return [
+            "run",
+            "sim1",
+            "--duration",
+            "0.05",
+            "--controller",
+            rng.choice(["nope", "x.py:Y", "se3", "pid", ":"]),
+            "--controller-option",
+            rng.choice(["k=1", "=", "k", "gain=nan", "k_p=[1,2,3]"]),
+        ]
     return ["sweep", "nowhere.toml", "--out", str(tmp / "o"), "--scheduler", rng.choice(["tcp://127.0.0.1:1", "x", ""])]
 
 
@@ -321,12 +450,20 @@ def case_toml(rng: random.Random, tmp: Path):
     else:
         base = to_toml(base_scenario())
         cut = rng.randrange(len(base))
-        path.write_text(base[:cut] + rng.choice(["[", "=", "\"", "]]", "\x00", "[vehicle]\n[vehicle]\n"]) + base[cut:])
+        path.write_text(base[:cut] + rng.choice(["[", "=", '"', "]]", "\x00", "[vehicle]\n[vehicle]\n"]) + base[cut:])
     return [rng.choice(["run", "check"]), str(path)]
 
 
-FAMILIES = {"vehicle": case_vehicle, "mjcf": case_mjcf, "initial": case_initial, "waypoints": case_waypoints,
-            "log": case_log, "sweep": case_sweep, "options": case_options, "toml": case_toml}
+FAMILIES = {
+    "vehicle": case_vehicle,
+    "mjcf": case_mjcf,
+    "initial": case_initial,
+    "waypoints": case_waypoints,
+    "log": case_log,
+    "sweep": case_sweep,
+    "options": case_options,
+    "toml": case_toml,
+}
 
 
 # ---- running one case -----------------------------------------------------------------------------
@@ -386,8 +523,11 @@ def run_case(argv: list[str], tmp: Path, timeout: float, mem_bytes: int) -> tupl
             return "error", lines[0]
         return "noisy", " | ".join(lines[:3])
     if code == 1:
-        if any(ln.startswith("quadfl: run failed:") for ln in lines) or any("FAIL" in ln for ln in lines) \
-                or (tmp / "stdout").read_text(errors="replace").strip():
+        if (
+            any(ln.startswith("quadfl: run failed:") for ln in lines)
+            or any("FAIL" in ln for ln in lines)
+            or (tmp / "stdout").read_text(errors="replace").strip()
+        ):
             return "failed", next((ln for ln in lines if "failed" in ln), "exit 1")
         return "noisy", " | ".join(lines[:3]) or "exit 1 without a reason"
     if code == 0:
@@ -396,8 +536,14 @@ def run_case(argv: list[str], tmp: Path, timeout: float, mem_bytes: int) -> tupl
             import numpy as np
 
             with np.load(log, allow_pickle=False) as z:
-                bad = [k for k in z.files if k != "metadata" and z[k].dtype.kind == "f" and not np.isfinite(z[k]).all()
-                       and k not in ("applied_forces",)]
+                bad = [
+                    k
+                    for k in z.files
+                    if k != "metadata"
+                    and z[k].dtype.kind == "f"
+                    and not np.isfinite(z[k]).all()
+                    and k not in ("applied_forces",)
+                ]
             if bad:
                 return "nonfinite", f"non-finite {', '.join(bad)} in a completed run"
         if any("nan" in ln.lower().split() for ln in (tmp / "stdout").read_text().splitlines() if "FEASIBLE" in ln):

@@ -81,8 +81,10 @@ def digests() -> dict[str, str]:
         (tmp / "spec.toml").write_text(SPEC)
         assert main(["sweep", str(tmp / "spec.toml"), "--out", str(tmp / "sweep"), "--no-plots", "--quiet"]) in (0, 1)
         out["sweep runs.csv"] = _csv_digest(tmp / "sweep" / "runs.csv")
-        assert main(["compare", "--suite", "sim1", "suite-step", "--duration", "3", "--out", str(tmp / "cmp"),
-                     "--quiet"]) == 0
+        assert (
+            main(["compare", "--suite", "sim1", "suite-step", "--duration", "3", "--out", str(tmp / "cmp"), "--quiet"])
+            == 0
+        )
         out["compare comparison.csv"] = _csv_digest(tmp / "cmp" / "comparison.csv")
     return out
 
@@ -95,7 +97,9 @@ def main() -> int:
     lines = [f"{v}  {k}" for k, v in got.items()]
     print("\n".join(lines))
     if args.check:
-        want = {ln.split("  ", 1)[1]: ln.split("  ", 1)[0] for ln in Path(args.check).read_text().splitlines() if "  " in ln}
+        want = {
+            ln.split("  ", 1)[1]: ln.split("  ", 1)[0] for ln in Path(args.check).read_text().splitlines() if "  " in ln
+        }
         bad = [k for k in got if want.get(k) != got[k]]
         for k in bad:
             print(f"DIFFERS: {k}: {want.get(k)} -> {got[k]}", file=sys.stderr)

@@ -26,7 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dt", type=float, default=None, help="step [s] (default: the scenario's 0.001)")
     args = parser.parse_args(argv)
     try:
-        logs = [simulate(load_scenario(name).with_overrides(engine=args.engine, dt=args.dt)) for name in ("sim2-cg1", "sim2-cg2")]
+        logs = [
+            simulate(load_scenario(name).with_overrides(engine=args.engine, dt=args.dt))
+            for name in ("sim2-cg1", "sim2-cg2")
+        ]
     except QuadflError as exc:
         print(f"sim2: error: {exc}", file=sys.stderr)
         return 2

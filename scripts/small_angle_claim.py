@@ -42,14 +42,28 @@ def main(argv: list[str] | None = None) -> int:
             what = f"RMS 2nd half {r.late_rms_error:.3g} m, max tilt {r.max_tilt:.0f} deg" if r.completed else r.failure
             print(f"{r.trajectory:<18} {r.controller:<12} {r.status:<9} {what}")
     paper, small = circle.row("suite-fast-circle", "paper"), circle.row("suite-fast-circle", "small-angle")
-    f1 = paper.completed and paper.late_rms_error < 0.05 and paper.max_tilt > 45 and (
-        not small.completed or small.late_rms_error > 10 * paper.late_rms_error)
+    f1 = (
+        paper.completed
+        and paper.late_rms_error < 0.05
+        and paper.max_tilt > 45
+        and (not small.completed or small.late_rms_error > 10 * paper.late_rms_error)
+    )
     lp, ls = loop.row("suite-loop", "paper"), loop.row("suite-loop", "se3")
-    f2 = lp.status == "singular" and "cos(theta)" in lp.failure and ls.completed and ls.max_error < 1.0 and ls.max_tilt > 90
-    print(f"{'PASS' if f1 else 'FAIL'}  no small-angle approximation needed: at 56 deg tilt the exact law tracks "
-          f"({paper.late_rms_error:.2g} m), the small-angle variant does not ({small.late_rms_error:.2g} m)")
-    print(f"{'PASS' if f2 else 'FAIL'}  Euler-angle limit: the paper's law is singular at cos(theta) = 0 "
-          f"({lp.failure or lp.status}); SE(3) flies the loop (max error {ls.max_error:.2g} m)")
+    f2 = (
+        lp.status == "singular"
+        and "cos(theta)" in lp.failure
+        and ls.completed
+        and ls.max_error < 1.0
+        and ls.max_tilt > 90
+    )
+    print(
+        f"{'PASS' if f1 else 'FAIL'}  no small-angle approximation needed: at 56 deg tilt the exact law tracks "
+        f"({paper.late_rms_error:.2g} m), the small-angle variant does not ({small.late_rms_error:.2g} m)"
+    )
+    print(
+        f"{'PASS' if f2 else 'FAIL'}  Euler-angle limit: the paper's law is singular at cos(theta) = 0 "
+        f"({lp.failure or lp.status}); SE(3) flies the loop (max error {ls.max_error:.2g} m)"
+    )
     return 0 if f1 and f2 else 1
 
 

@@ -29,7 +29,11 @@ from quadfl.simulate import simulate
 from quadfl.vehicle import PRESETS, parse_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT = [*PRESETS, str(ROOT / "examples" / "vehicles" / "xframe.xml"), str(ROOT / "examples" / "vehicles" / "micro-wrench.xml")]
+DEFAULT = [
+    *PRESETS,
+    str(ROOT / "examples" / "vehicles" / "xframe.xml"),
+    str(ROOT / "examples" / "vehicles" / "micro-wrench.xml"),
+]
 
 
 def vehicle_of(name: str):
@@ -38,23 +42,37 @@ def vehicle_of(name: str):
 
 def closed_loop_gap(vehicle, dt: float, duration: float = 2.0) -> float:
     """max |p_mujoco - p_analytic| [m] of the paper's law on a ramped circle started at hover."""
-    size = float(np.max(np.linalg.norm(vehicle.params.rotor_positions[:, :2], axis=1))) if vehicle.params.allocation_B is None else 0.05
+    size = (
+        float(np.max(np.linalg.norm(vehicle.params.rotor_positions[:, :2], axis=1)))
+        if vehicle.params.allocation_B is None
+        else 0.05
+    )
     r = float(np.clip(10 * size, 0.2, 2.0))  # a circle of about ten arm lengths
     s = "(0.5*(t - 1 + exp(-t)))"
     # CG2 (soft) suits a moment-limited micro quad as well as the rest; limits off: the continuous
     # analytic loop has none.
-    data = {"name": "crossval", "duration": duration, "dt": dt, "gains": "CG2", "initial": {"position": [r, 0.0, 1.0]},
-            "reference": {"x": f"{r}*cos{s}", "y": f"{r}*sin{s}", "z": "1", "yaw": f"0.2*{s}"}}
+    data = {
+        "name": "crossval",
+        "duration": duration,
+        "dt": dt,
+        "gains": "CG2",
+        "initial": {"position": [r, 0.0, 1.0]},
+        "reference": {"x": f"{r}*cos{s}", "y": f"{r}*sin{s}", "z": "1", "yaw": f"0.2*{s}"},
+    }
     sc = replace(parse_scenario(data), vehicle=replace(vehicle, params=replace(vehicle.params, rotor_limits=None)))
     return float(np.abs(simulate(sc, "mujoco").position - simulate(sc, "analytic").position).max())
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("vehicles", nargs="*", default=DEFAULT, help="presets or MJCF paths (default: all presets and examples)")
+    parser.add_argument(
+        "vehicles", nargs="*", default=DEFAULT, help="presets or MJCF paths (default: all presets and examples)"
+    )
     args = parser.parse_args(argv)
     ok = True
-    print(f"{'vehicle':<18} {'held 4 ms':>10} {'held 2 ms':>10} {'ratio':>6}   {'loop 2 ms':>10} {'loop 1 ms':>10} {'ratio':>6}")
+    print(
+        f"{'vehicle':<18} {'held 4 ms':>10} {'held 2 ms':>10} {'ratio':>6}   {'loop 2 ms':>10} {'loop 1 ms':>10} {'ratio':>6}"
+    )
     for name in args.vehicles:
         v = vehicle_of(name)
         (g4, w4), (g2, w2) = held_command_gap(v, 0.004), held_command_gap(v, 0.002)
@@ -62,8 +80,10 @@ def main(argv: list[str] | None = None) -> int:
         r_held, r_loop = g4.max() / g2.max(), c2 / c1
         good = 10 < r_held < 25 and 1.6 < r_loop < 2.5 and w4 == w2 == 0
         ok &= good
-        print(f"{v.name:<18} {g4.max():10.2e} {g2.max():10.2e} {r_held:6.1f}   {c2:10.2e} {c1:10.2e} {r_loop:6.2f}"
-              f"{'' if good else '   FAILED'}")
+        print(
+            f"{v.name:<18} {g4.max():10.2e} {g2.max():10.2e} {r_held:6.1f}   {c2:10.2e} {c1:10.2e} {r_loop:6.2f}"
+            f"{'' if good else '   FAILED'}"
+        )
     return 0 if ok else 1
 
 

@@ -21,7 +21,12 @@ def run_cli(*args: str, timeout: float = 120, cwd: Path | None = None) -> subpro
     env = dict(os.environ)
     env.setdefault("MUJOCO_GL", "egl")
     return subprocess.run(
-        [sys.executable, "-m", "quadfl.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=cwd or ROOT, env=env
+        [sys.executable, "-m", "quadfl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd or ROOT,
+        env=env,
     )
 
 
@@ -29,8 +34,9 @@ def run_without_jit(script: str, *args: str, timeout: float = 300) -> None:
     """Run ``python -c script ARGS`` with ``NUMBA_DISABLE_JIT=1`` (quadfl's kernels as the plain Python
     they are written in); the script writes its results to a file named in ARGS."""
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    proc = subprocess.run([sys.executable, "-c", script, *args], env=env, cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-c", script, *args], env=env, cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
     assert proc.returncode == 0, proc.stderr
 
 

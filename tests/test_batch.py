@@ -54,8 +54,15 @@ def test_batch_equals_single_runs_paper_model():
         # Online metrics agree with quadfl.metrics.summarize of the full log (summation order differs:
         # running sum vs numpy's pairwise mean, so a few ulp; 1e-12 relative is far above that).
         m = summarize(single)
-        for key in ("final_position_error", "rms_position_error", "max_position_error", "final_yaw_error",
-                    "peak_rotor_force", "min_rotor_force", "max_tilt"):
+        for key in (
+            "final_position_error",
+            "rms_position_error",
+            "max_position_error",
+            "final_yaw_error",
+            "peak_rotor_force",
+            "min_rotor_force",
+            "max_tilt",
+        ):
             np.testing.assert_allclose(res.metrics[key][i], getattr(m, key), rtol=1e-12, atol=1e-15, err_msg=key)
 
 
@@ -70,11 +77,20 @@ def test_n_equals_one_and_default_scenario_path():
 
 def test_batch_equals_single_runs_with_every_toggle_and_plant_mismatch():
     sc = SIM1.with_overrides(duration=0.25)
-    sc = replace(sc, realism=parse_realism({
-        "rotor_limits": [0.5, 14.0], "rotor_lag": 0.02, "control_dt": 0.002, "seed": 3,
-        "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
-        "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1},
-    }, sc.dt))
+    sc = replace(
+        sc,
+        realism=parse_realism(
+            {
+                "rotor_limits": [0.5, 14.0],
+                "rotor_lag": 0.02,
+                "control_dt": 0.002,
+                "seed": 3,
+                "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
+                "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1},
+            },
+            sc.dt,
+        ),
+    )
     ov = {
         "plant.mass": np.array([2.0, 2.3, 1.7]),
         "plant.inertia_scale": np.array([1.0, 1.2, 0.8]),
@@ -123,7 +139,10 @@ def test_mass_mismatch_gives_the_steady_offset_of_eqs_4_and_15():
     factor (10 here; the initial error is (0, 0) in e, e', and e_ss sets the scale).
     """
     text = {
-        "name": "hover", "duration": 15.0, "dt": 0.005, "gains": "CG1",
+        "name": "hover",
+        "duration": 15.0,
+        "dt": 0.005,
+        "gains": "CG1",
         "initial": {"position": [0.0, 0.0, 1.0]},
         "reference": {"x": "0", "y": "0", "z": "1", "yaw": "0"},
     }
@@ -214,14 +233,21 @@ def test_toggles_off_keep_the_paper_path_and_analytic_supports_toggles():
     assert "realism" not in log.metadata and "applied_forces" not in log.arrays
     # The analytic plant with lag, wind and limits matches MuJoCo to rounding over a short horizon
     # (both RK4 with the same held inputs; the core tests bound the engines' difference the same way).
-    s = replace(sc, realism=parse_realism({"rotor_lag": 0.02, "rotor_limits": [0.0, 20.0],
-                                           "wind": {"velocity": [3.0, 0.0, 0.0], "drag": 0.2}}, sc.dt))
+    s = replace(
+        sc,
+        realism=parse_realism(
+            {"rotor_lag": 0.02, "rotor_limits": [0.0, 20.0], "wind": {"velocity": [3.0, 0.0, 0.0], "drag": 0.2}}, sc.dt
+        ),
+    )
     mj, an = simulate(s), simulate(s, engine="analytic")
     assert an.metadata["control"] == "held"
     np.testing.assert_allclose(an.position, mj.position, atol=1e-12)
     np.testing.assert_allclose(an.arrays["applied_forces"], mj.arrays["applied_forces"], atol=1e-12)
     # The wind pushes the vehicle along +x relative to the windless run (F = drag |w - v| (w - v)).
-    assert mj.position[-1, 0] > simulate(replace(s, realism=replace(s.realism, drag=0.0, wind_velocity=(0.0, 0.0, 0.0)))).position[-1, 0]
+    assert (
+        mj.position[-1, 0]
+        > simulate(replace(s, realism=replace(s.realism, drag=0.0, wind_velocity=(0.0, 0.0, 0.0)))).position[-1, 0]
+    )
 
 
 @pytest.mark.parametrize(
@@ -238,8 +264,15 @@ def test_toggles_off_keep_the_paper_path_and_analytic_supports_toggles():
     ],
 )
 def test_bad_realism_tables_name_the_key(table, needle):
-    text = {"name": "x", "duration": 1.0, "dt": 0.001, "gains": "CG1", "initial": {"position": [0, 0, 0]},
-            "reference": {"x": "0", "y": "0", "z": "0", "yaw": "0"}, "realism": table}
+    text = {
+        "name": "x",
+        "duration": 1.0,
+        "dt": 0.001,
+        "gains": "CG1",
+        "initial": {"position": [0, 0, 0]},
+        "reference": {"x": "0", "y": "0", "z": "0", "yaw": "0"},
+        "realism": table,
+    }
     with pytest.raises(ScenarioError, match=needle.replace(".", r"\.").replace("[", r"\[")) as exc:
         parse_scenario(text)
     assert "\n" not in str(exc.value)
@@ -270,8 +303,9 @@ def test_an_error_in_a_lane_reaches_the_caller():
             raise RuntimeError("stopped at step 100")
 
     with pytest.raises(RuntimeError, match="stopped at step 100"):
-        simulate_batch(sc, 64, {"initial.position.x": np.linspace(-0.1, 0.1, 64)}, nthread=2, record="metrics",
-                       progress=progress)
+        simulate_batch(
+            sc, 64, {"initial.position.x": np.linspace(-0.1, 0.1, 64)}, nthread=2, record="metrics", progress=progress
+        )
     assert max(seen) == 100  # only the first lane reports; it stopped where it raised
 
 

@@ -21,9 +21,14 @@ from quadfl.simulate import simulate
 
 BATCHED = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePDBatched"
 SIM1 = load_scenario("sim1")
-REALISM = {"rotor_limits": [0.5, 14.0], "rotor_lag": 0.02, "control_dt": 0.002, "seed": 3,
-           "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
-           "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1}}
+REALISM = {
+    "rotor_limits": [0.5, 14.0],
+    "rotor_lag": 0.02,
+    "control_dt": 0.002,
+    "seed": 3,
+    "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
+    "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1},
+}
 
 
 def _same(res, scenario, overrides, i, controller, extra=("applied_forces", "saturated")):
@@ -37,8 +42,12 @@ def _same(res, scenario, overrides, i, controller, extra=("applied_forces", "sat
 
 def test_batched_example_equals_its_single_runs_with_every_toggle():
     sc = replace(SIM1.with_overrides(duration=0.25), realism=parse_realism(REALISM, SIM1.dt))
-    ov = {"plant.mass": np.array([2.0, 2.3, 1.7]), "plant.inertia_scale": np.array([1.0, 1.2, 0.8]),
-          "realism.seed": np.array([1, 2, 3]), "initial.attitude.psi": np.array([0.0, 1.0, 3.1])}
+    ov = {
+        "plant.mass": np.array([2.0, 2.3, 1.7]),
+        "plant.inertia_scale": np.array([1.0, 1.2, 0.8]),
+        "realism.seed": np.array([1, 2, 3]),
+        "initial.attitude.psi": np.array([0.0, 1.0, 3.1]),
+    }
     ctrl = resolve_controller(BATCHED, SIM1.vehicle.params, SIM1.gains)
     assert batch_mode(ctrl) == "batched"
     res = simulate_batch(sc, overrides=ov, controller=ctrl, nthread=2)
@@ -73,13 +82,24 @@ class GeometricBatched:
         def col(A, B, i, j):  # (A^T B)_ij element by element
             return A[:, 0, i] * B[:, 0, j] + A[:, 1, i] * B[:, 1, j] + A[:, 2, i] * B[:, 2, j]
 
-        eR = 0.5 * np.stack([col(Rd, R, 2, 1) - col(R, Rd, 2, 1), col(Rd, R, 0, 2) - col(R, Rd, 0, 2),
-                             col(Rd, R, 1, 0) - col(R, Rd, 1, 0)], -1)
+        eR = 0.5 * np.stack(
+            [
+                col(Rd, R, 2, 1) - col(R, Rd, 2, 1),
+                col(Rd, R, 0, 2) - col(R, Rd, 0, 2),
+                col(Rd, R, 1, 0) - col(R, Rd, 1, 0),
+            ],
+            -1,
+        )
         tau = np.array([ixx, iyy, izz]) * (-36.0 * eR - 12.0 * w)
         u = F[:, 0] * R[:, 0, 2] + F[:, 1] * R[:, 1, 2] + F[:, 2] * R[:, 2, 2]
         binv = self.params.mixer_inverse
-        f = np.stack([binv[i, 0] * u + binv[i, 1] * tau[:, 0] + binv[i, 2] * tau[:, 1] + binv[i, 3] * tau[:, 2]
-                      for i in range(4)], -1)
+        f = np.stack(
+            [
+                binv[i, 0] * u + binv[i, 1] * tau[:, 0] + binv[i, 2] * tau[:, 1] + binv[i, 3] * tau[:, 2]
+                for i in range(4)
+            ],
+            -1,
+        )
         if self.fail_at is not None and t >= self.fail_at[0]:
             if self.fail_at[1] == "singular":
                 raise SingularityError(f"test singularity at t = {t:.4f} s", t=t)
@@ -89,10 +109,18 @@ class GeometricBatched:
 
 def test_batched_state_fields_noise_and_com_offset_match_single_runs():
     """R, q, omega_B from the compiled read-out (as MujocoPlant.measure), noise on a COM-offset vehicle."""
-    sc = parse_scenario({"name": "yaw", "duration": 0.3, "dt": 0.001, "gains": "CG1", "initial": {"position": [0, 0, 1]},
-                         "reference": {"x": "0", "y": "0", "z": "1", "yaw": "3.0"},
-                         "vehicle": {"preset": "paper", "com": [0.01, -0.005, 0.02]},
-                         "realism": {"noise": {"attitude": 0.01, "attitude_rate": 0.02}, "seed": 5}})
+    sc = parse_scenario(
+        {
+            "name": "yaw",
+            "duration": 0.3,
+            "dt": 0.001,
+            "gains": "CG1",
+            "initial": {"position": [0, 0, 1]},
+            "reference": {"x": "0", "y": "0", "z": "1", "yaw": "3.0"},
+            "vehicle": {"preset": "paper", "com": [0.01, -0.005, 0.02]},
+            "realism": {"noise": {"attitude": 0.01, "attitude_rate": 0.02}, "seed": 5},
+        }
+    )
     ctrl = GeometricBatched(sc.vehicle.params)
     ov = {"initial.attitude.psi": np.array([0.0, 2.5]), "realism.seed": np.array([5, 6])}
     res = simulate_batch(sc, overrides=ov, controller=ctrl)
@@ -142,7 +170,11 @@ def test_a_controller_without_a_batch_runs_per_simulation_with_the_compiled_figu
         def step(self, t, state, ref, dt):
             return self.inner.step(t, state, ref, dt)
 
-    ov = {"plant.mass": np.array([2.0, 1.7]), "realism.seed": np.array([1, 2]), "initial.attitude.theta": np.array([0, 1.5707])}
+    ov = {
+        "plant.mass": np.array([2.0, 1.7]),
+        "realism.seed": np.array([1, 2]),
+        "initial.attitude.theta": np.array([0, 1.5707]),
+    }
     hidden = Hidden(FeedbackLinearizationController(sc.gains, sc.vehicle.params))
     assert batch_mode(hidden) == "per-simulation"
     a, b = simulate_batch(sc, overrides=ov), simulate_batch(sc, overrides=ov, controller=hidden)
@@ -160,8 +192,10 @@ def test_one_compiled_controller_per_simulation_and_simulate_logs():
     and metadata; with a batched controller beside them in a Batch of its own."""
     sc = load_scenario("suite-step").with_overrides(duration=0.3)
     p = sc.vehicle.params
-    ctrls = [CheckedController(make_controller(n, p, sc.gains), label=n, max_position_error=50.0)
-             for n in ("paper", "small-angle", "se3", "pid")]
+    ctrls = [
+        CheckedController(make_controller(n, p, sc.gains), label=n, max_position_error=50.0)
+        for n in ("paper", "small-angle", "se3", "pid")
+    ]
     ctrls.append(CheckedController(resolve_controller(BATCHED, p, sc.gains), label="batched", max_position_error=50.0))
     logs = simulate_logs(sc, ctrls, params=p)
     for ctrl, log in zip(ctrls, logs):

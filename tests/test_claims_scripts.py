@@ -26,5 +26,7 @@ def test_scenario_scripts(script):
 
 
 def test_scenario_script_bad_input():
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "sim1.py"), "--dt", "0"], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "sim1.py"), "--dt", "0"], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--dt" in proc.stderr

@@ -77,7 +77,10 @@ def test_bad_inputs_one_line(tmp_path, capsys):
         (SCENARIO.replace('gains = "CG1"', 'gains = "fast"'), "gains: unknown gains 'fast'"),
         (SCENARIO.replace("[initial]", "[initial]\nattitude = [0.0, 1.5707963267948966, 0.0]"), "singular"),
         (SCENARIO.replace("duration = 0.5", ""), "duration: missing key"),
-        (SCENARIO.replace("position = [0.0, -1.0, 0.0]", "position = [0.0, nan, 0.0]"), "initial.position: values must be finite"),
+        (
+            SCENARIO.replace("position = [0.0, -1.0, 0.0]", "position = [0.0, nan, 0.0]"),
+            "initial.position: values must be finite",
+        ),
         ("not = [toml", "not valid TOML"),
     ]
     for text, needle in cases:
@@ -91,7 +94,11 @@ def test_bad_inputs_one_line(tmp_path, capsys):
 def test_failed_run_writes_partial_log_and_exits_1(tmp_path):
     path = tmp_path / "fall.toml"
     # p_r'' = -g k: the law must drive u -> 0, where N is singular
-    text = SCENARIO.replace('x = "cos(t)"', 'x = "0"').replace('y = "sin(t)"', 'y = "0"').replace('z = "sqrt(t + 0.1)"', 'z = "-4.905*t**2"')
+    text = (
+        SCENARIO.replace('x = "cos(t)"', 'x = "0"')
+        .replace('y = "sin(t)"', 'y = "0"')
+        .replace('z = "sqrt(t + 0.1)"', 'z = "-4.905*t**2"')
+    )
     path.write_text(text.replace("duration = 0.5", "duration = 5.0").replace("[0.0, -1.0, 0.0]", "[0.0, 0.0, 0.0]"))
     out = tmp_path / "fall.npz"
     proc = run_cli("run", str(path), "--out", str(out))

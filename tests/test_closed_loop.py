@@ -26,7 +26,9 @@ def _linear_prediction(log, scenario):
     A, B = error_system()
     Acl = A - B @ scenario.gains.K_matrix
     x0 = scenario.initial
-    e0 = feedback_linearization_law(x0, P.hover_thrust, 0.0, scenario.reference.sample(0.0), scenario.gains, P).position_error
+    e0 = feedback_linearization_law(
+        x0, P.hover_thrust, 0.0, scenario.reference.sample(0.0), scenario.gains, P
+    ).position_error
     dt = scenario.dt
     Phi = expm(Acl * dt)
     e = np.empty((log.n, 12))
@@ -106,7 +108,12 @@ def test_any_scenario_runs_on_both_engines(tmp_path):
             "duration": 3.0,
             "dt": 0.001,
             "gains": {"q": [1.0, 0.0, 0.5, 0.0], "r": 0.01, "omega_n": 2.0},
-            "initial": {"position": [1.0, 0.0, 0.5], "velocity": [0.0, 0.5, 0.0], "attitude": [0.1, -0.1, 0.3], "attitude_rate": [0.0, 0.2, 0.0]},
+            "initial": {
+                "position": [1.0, 0.0, 0.5],
+                "velocity": [0.0, 0.5, 0.0],
+                "attitude": [0.1, -0.1, 0.3],
+                "attitude_rate": [0.0, 0.2, 0.0],
+            },
             "reference": {"x": "cos(0.5*t)", "y": "sin(0.5*t)", "z": "0.5 + 0.2*t", "yaw": "0.3 + 0.1*t"},
         }
     )

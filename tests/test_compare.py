@@ -93,11 +93,24 @@ def test_comparison_is_deterministic(tmp_path):
 
 def test_compare_cli_with_a_user_controller(tmp_path):
     out = tmp_path / "cmp"
-    proc = run_cli("compare", "--controllers", "paper", "pid", EXAMPLE, "--suite", "suite-step,sim2-cg1",
-                   "--duration", "1", "--out", str(out))
+    proc = run_cli(
+        "compare",
+        "--controllers",
+        "paper",
+        "pid",
+        EXAMPLE,
+        "--suite",
+        "suite-step,sim2-cg1",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+    )
     assert proc.returncode == 0, proc.stderr
     lines = (out / "comparison.csv").read_text().splitlines()
-    assert lines[0].startswith("trajectory,controller,status,end_time,rms_error,max_error,final_error,late_rms_error,yaw_rms")
+    assert lines[0].startswith(
+        "trajectory,controller,status,end_time,rms_error,max_error,final_error,late_rms_error,yaw_rms"
+    )
     rows = [ln.split(",")[:3] for ln in lines[1:]]
     assert rows == [[t, c, "completed"] for t in ("suite-step", "sim2-cg1") for c in ("paper", "pid", "ExamplePD")]
     md = (out / "comparison.md").read_text()
@@ -155,12 +168,17 @@ def test_small_angle_claim_script_checks_itself():
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "small_angle_claim.py")], capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "small_angle_claim.py")], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.count("PASS") == 2 and "FAIL" not in proc.stdout
-    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "small_angle_claim.py"), "--engine", "nope"],
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "small_angle_claim.py"), "--engine", "nope"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
 
 
@@ -171,13 +189,18 @@ def test_batched_comparison_equals_the_sequential_one(tmp_path):
     from quadfl.compare import format_markdown, write_csv
 
     batched = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePDBatched"
-    kw = dict(controllers=["paper", "small-angle", "se3", "pid", batched, EXAMPLE], suite=["suite-step", "suite-loop"],
-              duration=0.4)
+    kw = dict(
+        controllers=["paper", "small-angle", "se3", "pid", batched, EXAMPLE],
+        suite=["suite-step", "suite-loop"],
+        duration=0.4,
+    )
     notes: list[str] = []
     a = run_comparison(**kw, notice=notes.append)
     b = run_comparison(**kw, batch=False, notice=notes.append)
-    assert notes == ["controller ExamplePD has no batched step (batched = True): it runs one simulation after "
-                     "another, slower than a batch"]
+    assert notes == [
+        "controller ExamplePD has no batched step (batched = True): it runs one simulation after "
+        "another, slower than a batch"
+    ]
     assert repr(a.rows) == repr(b.rows) and list(a.logs) == list(b.logs)  # repr: NaN figures compare equal
     for key, log in a.logs.items():
         assert log.metadata == b.logs[key].metadata, key
@@ -194,7 +217,7 @@ def test_comparison_plots_thinned_and_drawn_in_workers_equal_in_process(tmp_path
     from quadfl.compare import plot_series, run_comparison, start_plot_workers, write_report
 
     comp = run_comparison(["paper", "pid"], ["suite-loop"], duration=3.0)
-    for label, _, t, err, tilt, failed in plot_series(comp, "suite-loop"):
+    for label, _, t, err, _tilt, failed in plot_series(comp, "suite-loop"):
         log = comp.logs[("suite-loop", label)]
         norm = np.linalg.norm(log.position_error, axis=1)
         full = np.maximum(norm, norm.max() * 1e-9)  # the log axis' floor: 9 decades below the largest error
@@ -204,5 +227,7 @@ def test_comparison_plots_thinned_and_drawn_in_workers_equal_in_process(tmp_path
     workers = start_plot_workers(2)
     assert workers is not None  # Linux forks them
     there = write_report(comp, tmp_path / "there", workers=workers)
-    assert (tmp_path / "here" / "plots" / "suite-loop.png").read_bytes() == (tmp_path / "there" / "plots" / "suite-loop.png").read_bytes()
+    assert (tmp_path / "here" / "plots" / "suite-loop.png").read_bytes() == (
+        tmp_path / "there" / "plots" / "suite-loop.png"
+    ).read_bytes()
     assert here["csv"].read_bytes() == there["csv"].read_bytes()

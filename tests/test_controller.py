@@ -29,7 +29,12 @@ RNG = np.random.default_rng(5)
 
 
 def _random_case(rng):
-    state = QuadState(rng.normal(0, 1, 3), rng.normal(0, 1, 3), np.array([rng.uniform(-1.2, 1.2), rng.uniform(-1.3, 1.3), rng.uniform(-3, 3)]), rng.normal(0, 1, 3))
+    state = QuadState(
+        rng.normal(0, 1, 3),
+        rng.normal(0, 1, 3),
+        np.array([rng.uniform(-1.2, 1.2), rng.uniform(-1.3, 1.3), rng.uniform(-3, 3)]),
+        rng.normal(0, 1, 3),
+    )
     ref = ReferenceSample(position=rng.normal(0, 1, (5, 3)), yaw=rng.normal(0, 1, 3))
     return state, rng.uniform(5, 40), rng.normal(0, 10), ref
 
@@ -38,7 +43,13 @@ def _matrix_law(state, u, u_dot, ref, gains, params):
     """Eqs. (14), (12), (7) transcribed literally with matrices and a general linear solve."""
     m, I = params.mass, params.inertia
     a, ad = state.attitude, state.attitude_rate
-    Rk, H, Hd, J, Jd = thrust_direction(a), thrust_direction_jacobian(a), thrust_direction_jacobian_dot(a, ad), euler_jacobian(a), euler_jacobian_dot(a, ad)
+    Rk, H, Hd, J, Jd = (
+        thrust_direction(a),
+        thrust_direction_jacobian(a),
+        thrust_direction_jacobian_dot(a, ad),
+        euler_jacobian(a),
+        euler_jacobian_dot(a, ad),
+    )
     k = np.array([0, 0, 1.0])
     p2 = -params.g * k + Rk * u / m  # eq. (4), z up
     p3 = (H @ ad * u + Rk * u_dot) / m
@@ -68,9 +79,13 @@ def test_law_equals_matrix_transcription_of_the_paper():
 
 def test_batch_equals_single():
     cases = [_random_case(RNG) for _ in range(16)]
-    batch_state = QuadState(*(np.stack([getattr(c[0], f) for c in cases]) for f in ("position", "velocity", "attitude", "attitude_rate")))
+    batch_state = QuadState(
+        *(np.stack([getattr(c[0], f) for c in cases]) for f in ("position", "velocity", "attitude", "attitude_rate"))
+    )
     ref = ReferenceSample(np.stack([c[3].position for c in cases]), np.stack([c[3].yaw for c in cases]))
-    out = feedback_linearization_law(batch_state, np.array([c[1] for c in cases]), np.array([c[2] for c in cases]), ref, CG1, P)
+    out = feedback_linearization_law(
+        batch_state, np.array([c[1] for c in cases]), np.array([c[2] for c in cases]), ref, CG1, P
+    )
     for i, (s, u, ud, r) in enumerate(cases):
         single = feedback_linearization_law(s, u, ud, r, CG1, P)
         # math.sin vs np.sin may differ in the last bit
@@ -100,7 +115,9 @@ def test_singularity_raises_with_time_and_state(attitude, thrust, needle):
     ctrl.reset(thrust=thrust)
     state = QuadState(np.array([0.5, -0.5, 1.0]), np.zeros(3), np.array(attitude), np.zeros(3))
     ref = Trajectory.from_strings("0", "0", "1", "0").sample(1.25)
-    with pytest.raises(SingularityError, match=rf"singular.*t = 1\.2500 s.*{needle}.*p = \[0\.5, -0\.5, 1\.0\].*alpha = "):
+    with pytest.raises(
+        SingularityError, match=rf"singular.*t = 1\.2500 s.*{needle}.*p = \[0\.5, -0\.5, 1\.0\].*alpha = "
+    ):
         ctrl.compute(1.25, state, ref)
 
 
@@ -134,6 +151,8 @@ def test_mujoco_attitude_acceleration_equals_v():
             mujoco.mj_forward(plant.model, plant.data)
             a, ad = state.attitude, state.attitude_rate
             alpha_ddot = euler_rates_from_body_rates(a, plant.data.qacc[3:6] - euler_jacobian_dot(a, ad) @ ad)
-            worst = max(worst, float(np.abs(alpha_ddot - out.attitude_accel).max() / (1 + np.abs(out.attitude_accel).max())))
+            worst = max(
+                worst, float(np.abs(alpha_ddot - out.attitude_accel).max() / (1 + np.abs(out.attitude_accel).max()))
+            )
         mujoco.mj_step(plant.model, plant.data)
     assert worst < 1e-9

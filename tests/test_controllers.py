@@ -38,11 +38,16 @@ def _hover_ref(z: float = 1.0) -> ReferenceSample:
 
 
 def _scenario(x: str, y: str, z: str, yaw: str, duration: float, position, dt: float = 0.002, attitude=(0.0, 0.0, 0.0)):
-    return parse_scenario({
-        "name": "test", "duration": duration, "dt": dt, "gains": "CG1",
-        "initial": {"position": list(position), "attitude": list(attitude)},
-        "reference": {"x": x, "y": y, "z": z, "yaw": yaw},
-    })
+    return parse_scenario(
+        {
+            "name": "test",
+            "duration": duration,
+            "dt": dt,
+            "gains": "CG1",
+            "initial": {"position": list(position), "attitude": list(attitude)},
+            "reference": {"x": x, "y": y, "z": z, "yaw": yaw},
+        }
+    )
 
 
 # ---- hover and convergence ------------------------------------------------------------------
@@ -159,10 +164,17 @@ def test_small_angle_batch_equals_single_and_default_law_is_unchanged():
     batch = feedback_linearization_law(state, u, ud, ref, CG1, P, "small-angle")
     for i in range(n):
         s_i = QuadState(state.position[i], state.velocity[i], state.attitude[i], state.attitude_rate[i])
-        one = feedback_linearization_law(s_i, u[i], ud[i], ReferenceSample(ref.position[i], ref.yaw[i]), CG1, P, "small-angle")
+        one = feedback_linearization_law(
+            s_i, u[i], ud[i], ReferenceSample(ref.position[i], ref.yaw[i]), CG1, P, "small-angle"
+        )
         np.testing.assert_allclose(batch.rotor_forces[i], one.rotor_forces, rtol=1e-12, atol=1e-12)
     # The default argument is the exact model, bit for bit.
-    for a, b in ((feedback_linearization_law(state, u, ud, ref, CG1, P), feedback_linearization_law(state, u, ud, ref, CG1, P, "exact")),):
+    for a, b in (
+        (
+            feedback_linearization_law(state, u, ud, ref, CG1, P),
+            feedback_linearization_law(state, u, ud, ref, CG1, P, "exact"),
+        ),
+    ):
         np.testing.assert_array_equal(a.rotor_forces, b.rotor_forces)
     with pytest.raises(ValueError, match="thrust_model"):
         FeedbackLinearizationController(CG1, P, thrust_model="tiny-angle")
@@ -172,8 +184,14 @@ def test_fast_circle_paper_law_tracks_where_small_angle_degrades():
     """suite-fast-circle needs 56 deg of tilt: the paper's exact law and SE(3) track it, the
     small-angle variant (same gains, same extension) loses it -- ordering with a wide margin."""
     sc = load_scenario("suite-fast-circle")
-    m = {name: summarize(simulate(sc, "mujoco", controller=CheckedController(make_controller(name, P, sc.gains), max_position_error=50.0)))
-         for name in ("paper", "small-angle")}
+    m = {
+        name: summarize(
+            simulate(
+                sc, "mujoco", controller=CheckedController(make_controller(name, P, sc.gains), max_position_error=50.0)
+            )
+        )
+        for name in ("paper", "small-angle")
+    }
     assert m["paper"].status == "completed" and np.degrees(m["paper"].max_tilt) > 45
     small = m["small-angle"]
     assert small.status != "completed" or small.rms_position_error > 3 * m["paper"].rms_position_error, (m,)
@@ -235,12 +253,14 @@ def test_example_controller_runs_through_the_cli(tmp_path):
 def _tiny_scenario(tmp_path) -> str:
     """A hover scenario that parses fast (constant reference), 10 steps."""
     path = tmp_path / "tiny.toml"
-    path.write_text('name = "tiny"\nduration = 0.01\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
-                    '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n')
+    path.write_text(
+        'name = "tiny"\nduration = 0.01\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
+        '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
+    )
     return str(path)
 
 
-BAD = '''
+BAD = """
 import numpy as np
 from quadfl.control_api import command_from_wrench
 
@@ -271,7 +291,7 @@ class ReturnsArray:
     def reset(self): pass
     def step(self, t, state, ref, dt):
         return np.ones(4)
-'''
+"""
 
 
 @pytest.mark.parametrize(
@@ -303,8 +323,13 @@ def test_loader_errors_are_one_line(tmp_path, capsys, spec, needles):
     assert len(err) == 1 and err[0].startswith("quadfl: error: --controller"), err
 
 
-@pytest.mark.parametrize("cls, needle", [("Raises", "raised ZeroDivisionError at t = 0.0000 s: boom on two lines"),
-                                         ("ReturnsArray", "must return a Command")])
+@pytest.mark.parametrize(
+    "cls, needle",
+    [
+        ("Raises", "raised ZeroDivisionError at t = 0.0000 s: boom on two lines"),
+        ("ReturnsArray", "must return a Command"),
+    ],
+)
 def test_a_misbehaving_controller_is_a_one_line_error(tmp_path, capsys, cls, needle):
     bad = tmp_path / "bad_ctrl.py"
     bad.write_text(BAD)

@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 
 from conftest import run_without_jit
-
 from quadfl import engine as E
 from quadfl import kernels as K
 from quadfl.controller import SINGULAR_TOLERANCE, FeedbackLinearizationController, feedback_linearization_law
@@ -36,9 +35,14 @@ from quadfl.state import QuadState
 K.jit()  # the kernels called one by one below, compiled (the runs use quadfl.kernel_cache's entry points)
 FULL = QuadParams(Ixx=1.3, Iyy=1.1, Izz=2.3, Ixy=0.05, Ixz=-0.03, Iyz=0.02)
 
-REALISM = {"rotor_limits": [0.5, 14.0], "rotor_lag": 0.02, "control_dt": 0.002, "seed": 3,
-           "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
-           "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1}}
+REALISM = {
+    "rotor_limits": [0.5, 14.0],
+    "rotor_lag": 0.02,
+    "control_dt": 0.002,
+    "seed": 3,
+    "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
+    "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1},
+}
 
 
 def test_constants_agree_with_the_python_side():
@@ -71,8 +75,8 @@ def test_compiled_law_equals_the_python_law(params, thrust_model):
         r = E.reference_table(ReferenceSample(ref.position[None], ref.yaw[None]))[0]
         singular = K.fl_law(s, u, ud, r, gn, veh, thrust_model == "small-angle", out)
         assert singular == bool(want.singular)
-        np.testing.assert_array_equal(out[K.O_TAU:K.O_TAU + 3], want.torque)
-        np.testing.assert_array_equal(out[K.O_F:K.O_F + 4], want.rotor_forces)
+        np.testing.assert_array_equal(out[K.O_TAU : K.O_TAU + 3], want.torque)
+        np.testing.assert_array_equal(out[K.O_F : K.O_F + 4], want.rotor_forces)
         assert out[K.O_VU] == want.thrust_accel
 
 
@@ -111,35 +115,43 @@ def _python_measure(plant, yaw_prev):
 def test_compiled_readout_equals_mujoco_plant_measure(com):
     plant = MujocoPlant(0.001, com_B=np.array(com))
     veh = E.vehicle_vector(P)
-    veh[K.V_COM:K.V_COM + 3] = com
+    veh[K.V_COM : K.V_COM + 3] = com
     s = np.zeros(K.STATE_SIZE)
     rng = np.random.default_rng(2)
     for _ in range(30):
-        st = QuadState(rng.normal(size=3), rng.normal(size=3), np.array([0.5, -0.4, 3.0]) * rng.normal(size=3), rng.normal(size=3))
+        st = QuadState(
+            rng.normal(size=3), rng.normal(size=3), np.array([0.5, -0.4, 3.0]) * rng.normal(size=3), rng.normal(size=3)
+        )
         plant.reset(st)
         measured = plant.measure()  # the kernel itself (single runs, batches and batched controllers share it)
         want = _python_measure(plant, float(st.attitude[2]))
         yaw = K.readout_mujoco(plant.data.qpos, plant.data.qvel, veh, any(com), float(st.attitude[2]), s)
-        for name, off in (("position", K.S_P), ("velocity", K.S_V), ("attitude", K.S_A), ("attitude_rate", K.S_AD),
-                          ("body_rate", K.S_W), ("quaternion", K.S_Q)):
-            np.testing.assert_array_equal(getattr(measured, name).ravel(), s[off:off + getattr(measured, name).size])
-        np.testing.assert_array_equal(measured.rotation.ravel(), s[K.S_R:K.S_R + 9])
+        for name, off in (
+            ("position", K.S_P),
+            ("velocity", K.S_V),
+            ("attitude", K.S_A),
+            ("attitude_rate", K.S_AD),
+            ("body_rate", K.S_W),
+            ("quaternion", K.S_Q),
+        ):
+            np.testing.assert_array_equal(getattr(measured, name).ravel(), s[off : off + getattr(measured, name).size])
+        np.testing.assert_array_equal(measured.rotation.ravel(), s[K.S_R : K.S_R + 9])
         assert yaw == want.attitude[2]
         # The trigonometry the laws and metrics take from the state: math.sin, math.cos of its angles.
-        assert list(s[K.S_TRIG:K.S_TRIG + 6]) == [f(a) for a in s[K.S_A:K.S_A + 3] for f in (math.sin, math.cos)]
-        np.testing.assert_array_equal(s[K.S_A:K.S_A + 3], want.attitude)
-        np.testing.assert_array_equal(s[K.S_AD:K.S_AD + 3], want.attitude_rate)
+        assert list(s[K.S_TRIG : K.S_TRIG + 6]) == [f(a) for a in s[K.S_A : K.S_A + 3] for f in (math.sin, math.cos)]
+        np.testing.assert_array_equal(s[K.S_A : K.S_A + 3], want.attitude)
+        np.testing.assert_array_equal(s[K.S_AD : K.S_AD + 3], want.attitude_rate)
         tol = 0.0 if not any(com) else 1e-15  # R from the quaternion here, from the Euler angles there
-        np.testing.assert_allclose(s[K.S_P:K.S_P + 3], want.position, rtol=0, atol=tol)
-        np.testing.assert_allclose(s[K.S_V:K.S_V + 3], want.velocity, rtol=0, atol=4 * tol)
+        np.testing.assert_allclose(s[K.S_P : K.S_P + 3], want.position, rtol=0, atol=tol)
+        np.testing.assert_allclose(s[K.S_V : K.S_V + 3], want.velocity, rtol=0, atol=4 * tol)
         # The extra state: R_WB, the unit quaternion, omega_B.
         q = plant.data.qpos[3:7] / np.linalg.norm(plant.data.qpos[3:7])
         R = np.zeros(9)
         mujoco.mju_quat2Mat(R, q)
-        np.testing.assert_allclose(s[K.S_R:K.S_R + 9], R, atol=1e-15)
-        np.testing.assert_array_equal(s[K.S_W:K.S_W + 3], plant.data.qvel[3:6])
+        np.testing.assert_allclose(s[K.S_R : K.S_R + 9], R, atol=1e-15)
+        np.testing.assert_array_equal(s[K.S_W : K.S_W + 3], plant.data.qvel[3:6])
         _, qvel = mujoco_state(st)
-        np.testing.assert_allclose(s[K.S_W:K.S_W + 3], qvel[3:], atol=1e-14)
+        np.testing.assert_allclose(s[K.S_W : K.S_W + 3], qvel[3:], atol=1e-14)
 
 
 def test_every_state_filler_caches_the_same_trigonometry():
@@ -149,11 +161,11 @@ def test_every_state_filler_caches_the_same_trigonometry():
     a, b = np.zeros(K.STATE_SIZE), np.zeros(K.STATE_SIZE)
     for _ in range(50):
         a[:12] = b[:12] = rng.normal(size=12) * 2.0
-        a[K.S_TRIG:] = b[K.S_TRIG:] = np.nan
+        a[K.S_TRIG :] = b[K.S_TRIG :] = np.nan
         K.complete_state(a)
         K.fill_trig(b)
-        want = [f(x) for x in a[K.S_A:K.S_A + 3] for f in (math.sin, math.cos)]
-        assert list(a[K.S_TRIG:]) == want and list(b[K.S_TRIG:]) == want
+        want = [f(x) for x in a[K.S_A : K.S_A + 3] for f in (math.sin, math.cos)]
+        assert list(a[K.S_TRIG :]) == want and list(b[K.S_TRIG :]) == want
 
 
 class _Hidden:
@@ -196,8 +208,12 @@ def test_singular_and_diverged_runs_report_as_the_python_loop():
     sc = _sim1(1.0)
     sc = replace(sc, initial=replace(sc.initial, attitude=np.array([0.0, 1.5705, 0.0])))
     for engine in ("mujoco", "analytic"):
-        a, b = simulate(sc, engine, analytic_control="held"), simulate(sc, engine, analytic_control="held",
-                                                                       controller=_Hidden(FeedbackLinearizationController(sc.gains, P)))
+        a, b = (
+            simulate(sc, engine, analytic_control="held"),
+            simulate(
+                sc, engine, analytic_control="held", controller=_Hidden(FeedbackLinearizationController(sc.gains, P))
+            ),
+        )
         assert a.metadata["status"] == b.metadata["status"] == "singular"
         assert a.metadata["message"] == b.metadata["message"] and a.n == b.n
 
@@ -222,8 +238,12 @@ def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
     run_without_jit(DISABLED, str(out), json.dumps(REALISM))
     sc = _sim1(0.15)
     rs = replace(sc, realism=parse_realism(REALISM, sc.dt))
-    logs = {"mujoco": simulate(sc, "mujoco"), "continuous": simulate(sc, "analytic"),
-            "held-realism": simulate(rs, "analytic"), "mujoco-realism": simulate(rs, "mujoco")}
+    logs = {
+        "mujoco": simulate(sc, "mujoco"),
+        "continuous": simulate(sc, "analytic"),
+        "held-realism": simulate(rs, "analytic"),
+        "mujoco-realism": simulate(rs, "mujoco"),
+    }
     with np.load(out) as npz:
         for key, log in logs.items():
             for name, arr in log.arrays.items():
@@ -242,16 +262,30 @@ def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     plant.data.warning[w].number = 1
     with pytest.raises(Exception) as python_side:
         check_plant(plant, 0.001)
-    cfg = E.make_config(dt=0.001, every=1, law=K.LAW_PAPER, params=P, gains=CG1, plant_vehicle=E.vehicle_vector(P),
-                        check_warnings=True)
+    cfg = E.make_config(
+        dt=0.001, every=1, law=K.LAW_PAPER, params=P, gains=CG1, plant_vehicle=E.vehicle_vector(P), check_warnings=True
+    )
     ref = np.zeros((2, K.REF_SIZE))
     qpos, qvel = mujoco_state(QuadState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)))
     warn = np.zeros(8, np.int32)
     warn[w] = 1
     wk = np.zeros(K.WORK_SIZE)
     wk[K.W_EXT] = P.hover_thrust
-    code = K.mujoco_run_step(1, qpos, qvel, np.zeros(4), np.zeros(1), np.zeros(6), warn, cfg, wk, ref,
-                             np.zeros((1, 12)), np.zeros((1, 3)), np.zeros((2, K.NCOL)))
+    code = K.mujoco_run_step(
+        1,
+        qpos,
+        qvel,
+        np.zeros(4),
+        np.zeros(1),
+        np.zeros(6),
+        warn,
+        cfg,
+        wk,
+        ref,
+        np.zeros((1, 12)),
+        np.zeros((1, 3)),
+        np.zeros((2, K.NCOL)),
+    )
     assert code == K.BAD_QPOS
     assert str(E.failure(code, 0.001, wk, cfg, "paper")) == str(python_side.value)
     assert str(python_side.value) == "diverged at t = 0.0010 s: MuJoCo reported a bad position or velocity"
@@ -261,10 +295,30 @@ def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     warns[1, w] = 1
     cfgs, wks = np.stack([cfg, cfg]), np.stack([wk, wk])
     alive, codes, rows = np.ones(n, np.bool_), np.zeros(n, np.int64), np.full(n, 2, np.int64)
-    failed = K.batch_step(1, 1, np.stack([qpos, qpos]), np.stack([qvel, qvel]), np.zeros((n, 4)), np.zeros((n, 0)),
-                          np.zeros((n, 1, 6)), 0, warns, cfgs, wks, ref, np.zeros((n, 1, 12)), np.zeros((n, 1, 3)),
-                          np.zeros((n, 1, K.NCOL)), False, np.zeros((n, K.ACC_SIZE)), np.zeros((n, 2)), 1, alive,
-                          codes, rows)
+    failed = K.batch_step(
+        1,
+        1,
+        np.stack([qpos, qpos]),
+        np.stack([qvel, qvel]),
+        np.zeros((n, 4)),
+        np.zeros((n, 0)),
+        np.zeros((n, 1, 6)),
+        0,
+        warns,
+        cfgs,
+        wks,
+        ref,
+        np.zeros((n, 1, 12)),
+        np.zeros((n, 1, 3)),
+        np.zeros((n, 1, K.NCOL)),
+        False,
+        np.zeros((n, K.ACC_SIZE)),
+        np.zeros((n, 2)),
+        1,
+        alive,
+        codes,
+        rows,
+    )
     assert failed == 1 and list(alive) == [True, False] and list(codes) == [K.OK, K.BAD_QPOS] and rows[1] == 1
 
 
@@ -272,8 +326,8 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     """Compiled and Python continuous loops: a NaN force (here from a NaN snap in the reference at
     t = 5 ms, met first by the last RK4 stage of step 4) ends the run as diverged after row 4, with
     the held loops' message."""
-    from quadfl.errors import DivergenceError
     from quadfl import simulate as S
+    from quadfl.errors import DivergenceError
 
     sc = _sim1(0.01)
     t_grid = np.arange(sc.n_steps + 1) * sc.dt

@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 
 from conftest import run_without_jit
-
 from quadfl import engine as E
 from quadfl import kernels as K
 from quadfl.batch import case, simulate_batch
@@ -41,15 +40,23 @@ K.jit()  # the law kernels called one by one below, compiled
 # Products of inertia and the X layout (B is not eq. (1)'s).
 FULL = QuadParams(Ixx=1.3, Iyy=1.1, Izz=2.3, Ixy=0.05, Ixz=-0.03, Iyz=0.02, frame="x")
 CLASSES = {"se3": GeometricController, "pid": CascadedPID}
-REALISM = {"rotor_limits": [0.5, 14.0], "rotor_lag": 0.02, "control_dt": 0.002, "seed": 3,
-           "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
-           "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1}}
+REALISM = {
+    "rotor_limits": [0.5, 14.0],
+    "rotor_lag": 0.02,
+    "control_dt": 0.002,
+    "seed": 3,
+    "noise": {"position": 0.01, "velocity": 0.02, "attitude": 0.002, "attitude_rate": 0.01},
+    "wind": {"velocity": [2.0, -1.0, 0.0], "gust_std": 1.0, "gust_time": 0.5, "drag": 0.1},
+}
 
 
 def test_constants_agree_with_the_python_side():
     assert K.SE3_SINGULAR_TOLERANCE == SE3_SINGULAR_TOLERANCE
     assert E.compiled_law(GeometricController(P, CG1))[0] == K.LAW_SE3
-    assert E.compiled_law(CheckedController(CascadedPID(P, CG1), label="x", max_position_error=1.0))[::2] == (K.LAW_PID, 1.0)
+    assert E.compiled_law(CheckedController(CascadedPID(P, CG1), label="x", max_position_error=1.0))[::2] == (
+        K.LAW_PID,
+        1.0,
+    )
 
     class Sub(GeometricController):  # a subclass may change the law: not compiled
         pass
@@ -70,8 +77,8 @@ def _row(ref):
 
 
 def _assert_command(out, u, want):
-    np.testing.assert_array_equal(out[K.O_F:K.O_F + 4], want.rotor_forces)
-    np.testing.assert_array_equal(out[K.O_TAU:K.O_TAU + 3], want.torque)
+    np.testing.assert_array_equal(out[K.O_F : K.O_F + 4], want.rotor_forces)
+    np.testing.assert_array_equal(out[K.O_TAU : K.O_TAU + 3], want.torque)
     assert u == want.thrust
 
 
@@ -91,8 +98,10 @@ def test_se3_kernel_equals_the_class_bit_for_bit(params):
     # The two singular cases: free fall (F = 0: p_r'' = -g, no error) and F along the heading b1d.
     s[:12] = 0.0
     K.fill_trig(s)
-    for acc, why_want, needle in (((0.0, 0.0, -params.g), K.SE3_FREE_FALL, "free fall"),
-                                  ((2.0, 0.0, -params.g), K.SE3_HEADING, "parallel to the heading")):
+    for acc, why_want, needle in (
+        ((0.0, 0.0, -params.g), K.SE3_FREE_FALL, "free fall"),
+        ((2.0, 0.0, -params.g), K.SE3_HEADING, "parallel to the heading"),
+    ):
         pos = np.zeros((5, 3))
         pos[2] = acc
         ref = ReferenceSample(pos, np.zeros(3))
@@ -154,8 +163,9 @@ def _assert_same_runs(a, b, exact=True):
 
 
 @pytest.mark.parametrize("name", ["se3", "pid"])
-@pytest.mark.parametrize("engine, realism", [("mujoco", False), ("mujoco", True), ("analytic", False),
-                                             ("analytic", True)])
+@pytest.mark.parametrize(
+    "engine, realism", [("mujoco", False), ("mujoco", True), ("analytic", False), ("analytic", True)]
+)
 def test_compiled_run_equals_the_python_loop(name, engine, realism):
     sc = load_scenario("sim1").with_overrides(duration=0.4)
     if realism:
@@ -183,17 +193,30 @@ def test_full_tensor_vehicle_runs_equal_the_python_loop(name):
 
 
 def _failing(reference: dict, duration: float = 0.2) -> object:
-    return parse_scenario({"name": "fail", "duration": duration, "dt": 0.001, "gains": "CG1",
-                           "initial": {"position": [0.0, 0.0, 1.0]}, "reference": reference})
+    return parse_scenario(
+        {
+            "name": "fail",
+            "duration": duration,
+            "dt": 0.001,
+            "gains": "CG1",
+            "initial": {"position": [0.0, 0.0, 1.0]},
+            "reference": reference,
+        }
+    )
 
 
 FREE_FALL = {"x": "0", "y": "0", "z": "1 - 0.5*9.81*t**2", "yaw": "0"}
 HEADING = {"x": "t**2", "y": "0", "z": "1 - 0.5*9.81*t**2", "yaw": "0"}  # F = (2 m, 0, 0): along b1d
 
 
-@pytest.mark.parametrize("name, reference, needle", [("se3", FREE_FALL, "desired force |F|"),
-                                                     ("se3", HEADING, "parallel to the heading"),
-                                                     ("pid", FREE_FALL, "desired thrust vector ~ 0")])
+@pytest.mark.parametrize(
+    "name, reference, needle",
+    [
+        ("se3", FREE_FALL, "desired force |F|"),
+        ("se3", HEADING, "parallel to the heading"),
+        ("pid", FREE_FALL, "desired thrust vector ~ 0"),
+    ],
+)
 def test_failures_report_as_the_python_loop(name, reference, needle):
     sc = _failing(reference)
     for engine in ("mujoco", "analytic"):
@@ -226,10 +249,14 @@ def test_checked_controller_compiles_with_its_lost_track_limit(name):
 def test_batch_equals_single_runs(name):
     sc = load_scenario("sim1").with_overrides(duration=0.25)
     sc = replace(sc, realism=parse_realism(REALISM, sc.dt))
-    ov = {"plant.mass": np.array([2.0, 2.3, 1.7, 2.0]), "plant.inertia_scale": np.array([1.0, 1.2, 0.8, 1.0]),
-          "realism.seed": np.array([1, 2, 3, 4]), "realism.rotor_lag": np.array([0.02, 0.04, 0.01, 0.02]),
-          "initial.attitude.psi": np.array([0.0, 1.0, 3.1, 0.0]),
-          "initial.velocity.x": np.array([0.0, 0.0, 0.0, 2e6])}  # the last one diverges
+    ov = {
+        "plant.mass": np.array([2.0, 2.3, 1.7, 2.0]),
+        "plant.inertia_scale": np.array([1.0, 1.2, 0.8, 1.0]),
+        "realism.seed": np.array([1, 2, 3, 4]),
+        "realism.rotor_lag": np.array([0.02, 0.04, 0.01, 0.02]),
+        "initial.attitude.psi": np.array([0.0, 1.0, 3.1, 0.0]),
+        "initial.velocity.x": np.array([0.0, 0.0, 0.0, 2e6]),
+    }  # the last one diverges
     res = simulate_batch(sc, overrides=ov, controller=name, nthread=2)
     assert list(res.status) == ["completed"] * 3 + ["diverged"] and res.metadata["controller"] == name
     for i in range(4):
@@ -283,10 +310,15 @@ def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
         assert len(keys) == 6
         for key in keys:
             name, engine = key.split("-")[0], key.split("-")[1]
-            sc = load_scenario("crazyflie-circle").with_overrides(duration=0.15, dt=0.002) if "full" in key else \
-                replace(load_scenario("sim1").with_overrides(duration=0.15),
-                        realism=parse_realism(REALISM, 0.001))
-            log = simulate(sc, "mujoco" if engine != "analytic" else "analytic",
-                           controller=make_controller(name, sc.vehicle.params, sc.gains))
+            sc = (
+                load_scenario("crazyflie-circle").with_overrides(duration=0.15, dt=0.002)
+                if "full" in key
+                else replace(load_scenario("sim1").with_overrides(duration=0.15), realism=parse_realism(REALISM, 0.001))
+            )
+            log = simulate(
+                sc,
+                "mujoco" if engine != "analytic" else "analytic",
+                controller=make_controller(name, sc.vehicle.params, sc.gains),
+            )
             for arr_name, arr in log.arrays.items():
                 np.testing.assert_array_equal(arr, npz[f"{key}:{arr_name}"], err_msg=f"{key}: {arr_name}")

@@ -34,8 +34,10 @@ from quadfl.state import QuadState
 from quadfl.waypoints import WaypointTrajectory
 
 # A course that starts in motion (start rows), so the flat start has u != m g, u' != 0, tilt and rates.
-COURSE = {"waypoints": [[0.0, 0.0, 0.0, 1.0, 0.2], [1.5, 1.0, 0.8, 1.6, 0.25], [3.0, 2.0, 0.5, 1.2, 0.3]],
-          "start": [[0.8, 0.2, 0.3, 0.02], [0.5, -0.4, 0.2, 0.0], [0.3, 0.2, -0.1, 0.0]]}
+COURSE = {
+    "waypoints": [[0.0, 0.0, 0.0, 1.0, 0.2], [1.5, 1.0, 0.8, 1.6, 0.25], [3.0, 2.0, 0.5, 1.2, 0.3]],
+    "start": [[0.8, 0.2, 0.3, 0.02], [0.5, -0.4, 0.2, 0.0], [0.3, 0.2, -0.1, 0.0]],
+}
 # A full, non-diagonal inertia tensor (the products of inertia exercise eq. (7) in full).
 FULL_INERTIA = QuadParams(Ixx=1.2, Iyy=1.3, Izz=2.4, Ixy=0.05, Ixz=-0.03, Iyz=0.02)
 
@@ -62,7 +64,9 @@ def test_inversion_equals_the_law_at_zero_tracking_error(source, params):
     scale = max(1.0, np.abs(f.rotor_forces).max())
     np.testing.assert_allclose(out.position_error, 0.0, atol=1e-12 * max(1.0, np.abs(ref.position).max()))
     np.testing.assert_allclose(out.rotor_forces, f.rotor_forces, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(out.thrust_accel, f.thrust_accel, rtol=0, atol=1e-12 * max(1.0, np.abs(f.thrust_accel).max()))
+    np.testing.assert_allclose(
+        out.thrust_accel, f.thrust_accel, rtol=0, atol=1e-12 * max(1.0, np.abs(f.thrust_accel).max())
+    )
     if source == "suite-fast-circle":
         assert np.degrees(f.tilt).max() > 50  # far from hover: the angles are not small
 
@@ -74,17 +78,31 @@ def test_inversion_reproduces_the_model_it_inverts():
     ref = _course().sample(t)
     for params in (PAPER_PARAMS, FULL_INERTIA):
         f = flat_inputs(ref, params, t)
-        np.testing.assert_allclose(translational_acceleration(f.attitude, f.thrust, params), ref.position[:, 2], atol=1e-12)
-        np.testing.assert_allclose(angular_acceleration(f.attitude, f.attitude_rate, f.torque, params), f.attitude_accel,
-                                   atol=1e-9 * max(1.0, np.abs(f.attitude_accel).max()))
+        np.testing.assert_allclose(
+            translational_acceleration(f.attitude, f.thrust, params), ref.position[:, 2], atol=1e-12
+        )
+        np.testing.assert_allclose(
+            angular_acceleration(f.attitude, f.attitude_rate, f.torque, params),
+            f.attitude_accel,
+            atol=1e-9 * max(1.0, np.abs(f.attitude_accel).max()),
+        )
         np.testing.assert_allclose(params.wrench(f.rotor_forces)[:, 0], f.thrust, atol=1e-12 * f.thrust.max())
 
 
 def _course_scenario(dt: float, params: QuadParams = PAPER_PARAMS):
     state, u0, du0 = flat_start(_course(), params)
     initial = {k: np.asarray(getattr(state, k)).tolist() for k in ("position", "velocity", "attitude", "attitude_rate")}
-    sc = parse_scenario({"name": "flat-start", "duration": 3.0, "dt": dt, "gains": "CG1", "engine": "mujoco",
-                         "initial": initial, "reference": COURSE})
+    sc = parse_scenario(
+        {
+            "name": "flat-start",
+            "duration": 3.0,
+            "dt": dt,
+            "gains": "CG1",
+            "engine": "mujoco",
+            "initial": initial,
+            "reference": COURSE,
+        }
+    )
     return sc, u0, du0
 
 
@@ -167,18 +185,28 @@ def test_check_gentle_course_is_feasible_and_fast_one_infeasible_along_the_refer
     sc = load_scenario("suite-waypoints")
     rows = np.array(sc.reference.expressions["waypoints"])
     rows[:, 0] /= 3.0
-    fast = parse_scenario({"name": "fast", "duration": 5.0, "dt": 0.001, "gains": "CG1",
-                           "initial": {"position": rows[0, 1:4].tolist()},
-                           "reference": {"waypoints": rows.tolist()}, "realism": {"rotor_limits": [0.0, 20.0]}})
+    fast = parse_scenario(
+        {
+            "name": "fast",
+            "duration": 5.0,
+            "dt": 0.001,
+            "gains": "CG1",
+            "initial": {"position": rows[0, 1:4].tolist()},
+            "reference": {"waypoints": rows.tolist()},
+            "realism": {"rotor_limits": [0.0, 20.0]},
+        }
+    )
     v = check_feasibility(fast)
     assert not v.feasible and v.causes == ("reference",)
     assert v.reference_extremes.peak_force > 20.0
     assert "the reference itself" in v.verdict()
     # The command line: a table, exit 0 / 1; run prints the verdict as one warning line first.
     path = tmp_path / "fast.toml"
-    path.write_text('name = "fast"\nduration = 5.0\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = '
-                    f"{rows[0, 1:4].tolist()}\n[reference]\nwaypoints = {rows.tolist()}\n"
-                    "[realism]\nrotor_limits = [0.0, 20.0]\n")
+    path.write_text(
+        'name = "fast"\nduration = 5.0\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = '
+        f"{rows[0, 1:4].tolist()}\n[reference]\nwaypoints = {rows.tolist()}\n"
+        "[realism]\nrotor_limits = [0.0, 20.0]\n"
+    )
     proc = run_cli("check", str(path))
     assert proc.returncode == 1, proc.stderr
     assert "max rotor force" in proc.stdout and "INFEASIBLE" in proc.stdout and "reference itself" in proc.stdout

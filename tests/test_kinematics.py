@@ -14,7 +14,9 @@ from scipy.spatial.transform import Rotation
 from quadfl import kinematics as kin
 
 RNG = np.random.default_rng(42)
-ALPHAS = np.column_stack([RNG.uniform(-math.pi, math.pi, 50), RNG.uniform(-1.5, 1.5, 50), RNG.uniform(-math.pi, math.pi, 50)])
+ALPHAS = np.column_stack(
+    [RNG.uniform(-math.pi, math.pi, 50), RNG.uniform(-1.5, 1.5, 50), RNG.uniform(-math.pi, math.pi, 50)]
+)
 RATES = RNG.normal(0, 2, (50, 3))
 
 
@@ -93,11 +95,15 @@ def test_H_is_derivative_of_Rk():
     # central differences: error ~ h^2 |d^3(Rk)| <= 1e-12 with h = 1e-6, plus rounding eps/h ~ 1e-10
     for i in range(3):
         e = np.eye(3)[i]
-        np.testing.assert_allclose(_fd(kin.thrust_direction, ALPHAS, e), kin.thrust_direction_jacobian(ALPHAS)[..., i], atol=1e-9)
+        np.testing.assert_allclose(
+            _fd(kin.thrust_direction, ALPHAS, e), kin.thrust_direction_jacobian(ALPHAS)[..., i], atol=1e-9
+        )
 
 
 def test_time_derivatives_of_H_and_J():
-    np.testing.assert_allclose(_fd(kin.thrust_direction_jacobian, ALPHAS, RATES), kin.thrust_direction_jacobian_dot(ALPHAS, RATES), atol=1e-8)
+    np.testing.assert_allclose(
+        _fd(kin.thrust_direction_jacobian, ALPHAS, RATES), kin.thrust_direction_jacobian_dot(ALPHAS, RATES), atol=1e-8
+    )
     np.testing.assert_allclose(_fd(kin.euler_jacobian, ALPHAS, RATES), kin.euler_jacobian_dot(ALPHAS, RATES), atol=1e-8)
 
 

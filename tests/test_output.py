@@ -121,8 +121,9 @@ def _main(capsys, *args: str) -> tuple[int, str, str]:
 
 def test_applied_forces_and_saturated_round_trip_npz_and_csv(tmp_path, capsys):
     out, csv_path = tmp_path / "iris.npz", tmp_path / "iris.csv"
-    code, stdout, err = _main(capsys, "run", "iris-step", "--duration", "1.0", "--quiet", "--out", str(out),
-                              "--csv", str(csv_path))
+    code, stdout, err = _main(
+        capsys, "run", "iris-step", "--duration", "1.0", "--quiet", "--out", str(out), "--csv", str(csv_path)
+    )
     assert code == 0, err
     ref = simulate(load_scenario("iris-step").with_overrides(duration=1.0))  # what the run had in memory
     sat = ref.arrays["saturated"]
@@ -156,8 +157,12 @@ def test_old_logs_without_optional_arrays_still_load(tmp_path):
     np.testing.assert_array_equal(back.quaternion, log.quaternion)
     np.testing.assert_array_equal(back.body_rate, log.body_rate)
     bad = tmp_path / "bad.npz"  # a saturated array that is not bool is refused (one line)
-    np.savez(bad, metadata=np.array(json.dumps(log.metadata)), saturated=np.zeros(log.n),
-             **{k: log.arrays[k] for k in LOG_ARRAYS})
+    np.savez(
+        bad,
+        metadata=np.array(json.dumps(log.metadata)),
+        saturated=np.zeros(log.n),
+        **{k: log.arrays[k] for k in LOG_ARRAYS},
+    )
     with pytest.raises(Exception, match="saturated.*not bool"):
         load_log(bad)
 
@@ -170,7 +175,8 @@ def test_summary_shows_applied_range_and_time_in_saturation(capsys):
     assert steps > 0
     line = next(ln for ln in stdout.splitlines() if "rotor forces applied" in ln)
     lo, hi, t_sat, n_sat, n_all = re.search(
-        r"applied:\s+(\S+) \.\. (\S+) N, saturated (\S+) s \((\d+) of (\d+) steps\)", line).groups()
+        r"applied:\s+(\S+) \.\. (\S+) N, saturated (\S+) s \((\d+) of (\d+) steps\)", line
+    ).groups()
     assert float(lo) == pytest.approx(log.applied_forces.min(), abs=1e-12)
     assert float(hi) == pytest.approx(7.07, abs=0.005)  # the iris rotors' 7.0664 N, to 3 digits
     assert int(n_sat) == steps and int(n_all) == log.n - 1
@@ -185,7 +191,9 @@ def test_forces_printed_to_significant_digits_on_a_crazyflie():
     text = format_summary(log)
     m = re.search(r"commanded: (\S+) \.\. (\S+) N", text)
     lo, hi = float(m.group(1)), float(m.group(2))
-    assert lo == pytest.approx(log.rotor_forces.min(), rel=5e-3) and hi == pytest.approx(log.rotor_forces.max(), rel=5e-3)
+    assert lo == pytest.approx(log.rotor_forces.min(), rel=5e-3) and hi == pytest.approx(
+        log.rotor_forces.max(), rel=5e-3
+    )
     assert 0.01 < lo < 0.1 and "0.0 " not in text.split("commanded:")[1].split("\n")[0]
 
 
@@ -255,11 +263,14 @@ def test_lost_track_in_the_python_loop_matches_the_compiled_criterion(ctrl_file,
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """R of a unit quaternion (w, x, y, z), written out here (not quadfl's code)."""
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 @pytest.mark.parametrize("engine", ["analytic", "mujoco"])
@@ -273,8 +284,7 @@ def test_quaternion_and_body_rate_are_the_kinematics_of_the_attitude(engine):
     assert np.all(q[:, 0] >= 0)
     np.testing.assert_allclose(_quat_to_matrix(q), rotation_matrix(log.attitude), atol=1e-14)
     # omega_B = J(alpha) alpha' (eq. 2): three products per component, |alpha'| <= a few rad/s here.
-    np.testing.assert_allclose(w, np.einsum("nij,nj->ni", euler_jacobian(log.attitude), log.attitude_rate),
-                               atol=1e-13)
+    np.testing.assert_allclose(w, np.einsum("nij,nj->ni", euler_jacobian(log.attitude), log.attitude_rate), atol=1e-13)
     assert np.abs(w).max() > 0.5 and np.degrees(np.abs(log.attitude[:, :2]).max()) > 20  # a tilting run
 
 
@@ -337,8 +347,18 @@ def test_heading_error_equals_yaw_error_at_zero_tilt_and_differs_at_tilt():
 
 
 def test_summary_prints_heading_error_and_names_no_gains_for_a_controller_without_them(ctrl_file, capsys):
-    code, stdout, err = _main(capsys, "run", "sim1", "--duration", "0.1", "--quiet", "--controller", f"{ctrl_file}:Hover",
-                              "--out", str(ctrl_file.parent / "h.npz"))
+    code, stdout, err = _main(
+        capsys,
+        "run",
+        "sim1",
+        "--duration",
+        "0.1",
+        "--quiet",
+        "--controller",
+        f"{ctrl_file}:Hover",
+        "--out",
+        str(ctrl_file.parent / "h.npz"),
+    )
     assert code == 0, err
     assert "heading error: final" in stdout and "controller hover" in stdout and "gains" not in stdout
     assert "gains" not in load_log(ctrl_file.parent / "h.npz").metadata
@@ -358,19 +378,33 @@ def test_warnings_never_precede_the_error_line(ctrl_file, tmp_path):
 
 
 def test_warnings_of_a_successful_run_follow_its_output(ctrl_file, capsys):
-    code, stdout, err = _main(capsys, "run", "sim1", "--duration", "0.05", "--quiet", "--controller", f"{ctrl_file}:Warn")
+    code, stdout, err = _main(
+        capsys, "run", "sim1", "--duration", "0.05", "--quiet", "--controller", f"{ctrl_file}:Warn"
+    )
     assert code == 0 and stdout.startswith("paper-sim1 on mujoco")
     assert err.strip().splitlines()[-1].startswith("quadfl: warning: RuntimeWarning: overflow")
 
 
 def test_diverging_mujoco_run_writes_no_mujoco_log_and_folds_its_warning(ctrl_file, tmp_path):
-    proc = run_cli("run", "sim1", "--duration", "0.2", "--quiet", "--controller", f"{ctrl_file}:Huge",
-                   "--out", str(tmp_path / "h.npz"), cwd=tmp_path)
+    proc = run_cli(
+        "run",
+        "sim1",
+        "--duration",
+        "0.2",
+        "--quiet",
+        "--controller",
+        f"{ctrl_file}:Huge",
+        "--out",
+        str(tmp_path / "h.npz"),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 1, proc.stderr
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert all(ln.startswith("quadfl: ") for ln in lines), proc.stderr  # no bare "WARNING: ..." of MuJoCo
-    assert lines[-1].startswith("quadfl: run failed: diverged at t = ") and "MuJoCo: Nan, Inf or huge value" in lines[-1]
+    assert (
+        lines[-1].startswith("quadfl: run failed: diverged at t = ") and "MuJoCo: Nan, Inf or huge value" in lines[-1]
+    )
     assert "MuJoCo: Nan, Inf or huge value" in load_log(tmp_path / "h.npz").message
 
 
@@ -406,8 +440,11 @@ def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatc
     # with_overrides would first check the reference at all 1.5e7 sample times, ~10 s.)
     huge = dataclasses.replace(load_scenario("sim1"), duration=15000.0)
     assert huge.n_steps == 15_000_000
-    with pytest.raises(ScenarioError, match=r"duration: 15000 s at dt = 0.001 s is 15000000 steps, whose log would "
-                                            r"take 4\.15 GiB, more than the 4 GiB"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"duration: 15000 s at dt = 0.001 s is 15000000 steps, whose log would "
+        r"take 4\.15 GiB, more than the 4 GiB",
+    ):
         simulate(huge)
     # Within that, but more than half the memory available now: refused with the estimate, one line,
     # exit 2, before any allocation (the run would take ~110 MB; pretend 100 MiB are available).
@@ -415,8 +452,11 @@ def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatc
     code = main(["run", "sim1", "--duration", "100", "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
-    assert re.match(r"quadfl: error: duration: 100 s at dt = 0.001 s is 100000 steps, which needs about 0\.102 GiB "
-                    r"of memory \(1100 B per step\), more than 50% of the 0\.0977 GiB available", err[0]), err[0]
+    assert re.match(
+        r"quadfl: error: duration: 100 s at dt = 0.001 s is 100000 steps, which needs about 0\.102 GiB "
+        r"of memory \(1100 B per step\), more than 50% of the 0\.0977 GiB available",
+        err[0],
+    ), err[0]
     monkeypatch.setattr(S, "_available_bytes", lambda: 4 * 2**30)
     check_run_memory(load_scenario("sim1").with_overrides(duration=100.0))  # fits
 
@@ -478,12 +518,18 @@ def test_a_plant_mismatch_on_the_continuous_analytic_loop_completes_with_applied
 def test_a_sweep_flies_the_scenario_own_controller_with_its_options_and_names_no_gains(tmp_path):
     """A scenario whose [controller] is a user class without gains: a sweep of it flies that class
     (not the paper's law), passes the table's options, and its metadata claims no gains."""
-    (tmp_path / "ctrl.py").write_text(CONTROLLER.replace("def __init__(self, params, gains):",
-                                                         "def __init__(self, params, scale=1.0):\n        self.scale = scale"))
-    (tmp_path / "s.toml").write_text(PLANT_MISMATCH.replace('gains = "CG1"\n', "").replace("[plant]\nmass = 2.2\n", "")
-                                     + '[controller]\nname = "ctrl.py:Hover"\noptions = { scale = 2.0 }\n')
-    (tmp_path / "spec.toml").write_text('scenario = "s.toml"\nn = 3\nduration = 0.05\n'
-                                        '[vary]\n"plant.mass" = { uniform = [1.9, 2.1] }\n')
+    (tmp_path / "ctrl.py").write_text(
+        CONTROLLER.replace(
+            "def __init__(self, params, gains):", "def __init__(self, params, scale=1.0):\n        self.scale = scale"
+        )
+    )
+    (tmp_path / "s.toml").write_text(
+        PLANT_MISMATCH.replace('gains = "CG1"\n', "").replace("[plant]\nmass = 2.2\n", "")
+        + '[controller]\nname = "ctrl.py:Hover"\noptions = { scale = 2.0 }\n'
+    )
+    (tmp_path / "spec.toml").write_text(
+        'scenario = "s.toml"\nn = 3\nduration = 0.05\n[vary]\n"plant.mass" = { uniform = [1.9, 2.1] }\n'
+    )
     from quadfl.sweep import load_spec, make_sweep_controller, run_sweep, sweep_metadata
 
     spec = load_spec(tmp_path / "spec.toml")

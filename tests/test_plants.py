@@ -23,7 +23,9 @@ START_STATES = {
     "at rest": QuadState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)),
     "with velocity": QuadState(np.array([1.0, 2.0, 3.0]), np.array([1.0, -2.0, 0.5]), np.zeros(3), np.zeros(3)),
     "with angular velocity": QuadState(np.zeros(3), np.zeros(3), np.zeros(3), np.array([0.5, -0.4, 0.8])),
-    "arbitrary": QuadState(np.array([0.3, -0.2, 1.0]), np.array([1.0, -2.0, 0.5]), np.array([0.2, -0.3, 0.5]), np.array([0.5, -0.4, 0.8])),
+    "arbitrary": QuadState(
+        np.array([0.3, -0.2, 1.0]), np.array([1.0, -2.0, 0.5]), np.array([0.2, -0.3, 0.5]), np.array([0.5, -0.4, 0.8])
+    ),
 }
 
 

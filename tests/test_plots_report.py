@@ -155,9 +155,19 @@ def test_thinned_series_keep_global_extremes_first_and_last_samples():
     # in a figure: every rotor line of Fig. 6 keeps its extremes and ends
     forces = np.column_stack([np.sin(t * (k + 1)) * 40.0 for k in range(4)])
     forces[2, 0], forces[5, 2] = 551.5, -523.25
-    arrays = {"t": t, "position": np.zeros((m, 3)), "velocity": np.zeros((m, 3)), "attitude": np.zeros((m, 3)),
-              "attitude_rate": np.zeros((m, 3)), "thrust": np.zeros(m), "thrust_rate": np.zeros(m), "torque": np.zeros((m, 3)),
-              "rotor_forces": forces, "ref_position": np.zeros((m, 3)), "ref_yaw": np.zeros(m)}
+    arrays = {
+        "t": t,
+        "position": np.zeros((m, 3)),
+        "velocity": np.zeros((m, 3)),
+        "attitude": np.zeros((m, 3)),
+        "attitude_rate": np.zeros((m, 3)),
+        "thrust": np.zeros(m),
+        "thrust_rate": np.zeros(m),
+        "torque": np.zeros((m, 3)),
+        "rotor_forces": forces,
+        "ref_position": np.zeros((m, 3)),
+        "ref_yaw": np.zeros(m),
+    }
     fig = fig_thrusts(SimLog(arrays=arrays, metadata={}))
     lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label().startswith("f_")]
     assert len(lines) == 4
@@ -172,8 +182,9 @@ def test_thinned_series_keep_global_extremes_first_and_last_samples():
 
 
 def test_figure_workers_draw_the_same_files_and_raise_a_figures_error(rep, tmp_path):
-    from quadfl.plots import FigureRenderer, PlotError, _expm, _linear_figure, fig_thrusts
     from scipy.linalg import expm
+
+    from quadfl.plots import FigureRenderer, PlotError, _expm, _linear_figure, fig_thrusts
 
     log = rep.logs["sim1"]
     no_gains = SimLog(arrays=log.arrays, metadata={"scenario": "x"})
@@ -188,19 +199,36 @@ def test_figure_workers_draw_the_same_files_and_raise_a_figures_error(rep, tmp_p
     # eq. (15)'s matrix exponential without scipy's import
     A = np.random.default_rng(3).normal(size=(12, 12))
     for scale in (1e-3, 0.1, 3.0):
-        np.testing.assert_allclose(_expm(A * scale), expm(A * scale), rtol=1e-12, atol=1e-13 * np.abs(expm(A * scale)).max())
+        np.testing.assert_allclose(
+            _expm(A * scale), expm(A * scale), rtol=1e-12, atol=1e-13 * np.abs(expm(A * scale)).max()
+        )
 
 
 def test_reproduce_reports_each_run_as_it_finishes():
     calls = []
-    rep = reproduce(engine="mujoco", cross_check="analytic", duration_scale=0.01, on_log=lambda *a: calls.append((a[0], a[2])))
+    rep = reproduce(
+        engine="mujoco", cross_check="analytic", duration_scale=0.01, on_log=lambda *a: calls.append((a[0], a[2]))
+    )
     assert calls == [(n, False) for n in rep.logs] + [(n, True) for n in rep.cross_logs]
     assert list(rep.logs) == list(rep.cross_logs) == ["sim1", "sim2-cg1", "sim2-cg2"]
 
 
 def test_cli_run_writes_plots_and_video(tmp_path):
-    proc = run_cli("run", "sim1", "--duration", "0.5", "--plot", str(tmp_path / "figs"),
-                   "--video", str(tmp_path / "v" / "run.mp4"), "--size", "128x96", "--fps", "10", "--quiet")
+    proc = run_cli(
+        "run",
+        "sim1",
+        "--duration",
+        "0.5",
+        "--plot",
+        str(tmp_path / "figs"),
+        "--video",
+        str(tmp_path / "v" / "run.mp4"),
+        "--size",
+        "128x96",
+        "--fps",
+        "10",
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
     for kind in ("tracking", "path3d", "thrusts", "linear-prediction"):

@@ -60,7 +60,15 @@ def test_non_smooth_rejected_naming_axis(axis, expr, needle):
         Trajectory.from_strings(**texts)
 
 
-@pytest.mark.parametrize("expr, needle", [("t +", "cannot parse"), ("sin(q)", "unknown symbol"), ("cos(t", "cannot parse"), ("[1, 2]", "not a scalar|cannot parse")])
+@pytest.mark.parametrize(
+    "expr, needle",
+    [
+        ("t +", "cannot parse"),
+        ("sin(q)", "unknown symbol"),
+        ("cos(t", "cannot parse"),
+        ("[1, 2]", "not a scalar|cannot parse"),
+    ],
+)
 def test_unparsable_rejected(expr, needle):
     with pytest.raises(ReferenceError_, match=rf"^reference\.yaw: .*({needle})"):
         Trajectory.from_strings("0", "0", "0", expr)

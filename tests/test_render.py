@@ -155,7 +155,7 @@ def test_two_vehicles_in_one_scene_with_their_own_trails():
         geoms = list(scn.geoms[: scn.ngeom])
         vehicle_geoms = sum(1 for g in geoms if g.objtype == 5 and g.objid in replay.vehicle_geoms)  # mjOBJ_GEOM
         trail_rgba = [tuple(np.round(g.rgba, 3)) for g in geoms if g.type == 103]  # mjGEOM_LINE
-        qpos = [replay.data.qpos[v.qpos: v.qpos + 3].copy() for v in replay.drawn]
+        qpos = [replay.data.qpos[v.qpos : v.qpos + 3].copy() for v in replay.drawn]
         per_vehicle = [len(v.geoms) for v in replay.drawn]
     # both vehicles, every geom of the paper's MJCF each (hub, 2 arms, 4 rotor discs, nose)
     assert per_vehicle == [8, 8]
@@ -175,7 +175,7 @@ def test_frames_are_sampled_from_the_log_at_the_video_rate(sim1_log):
         rows = replay.update_scene(float(t[7]))
         assert sim1_log.t[rows[0]] == pytest.approx(t[7], abs=0.5e-3)  # the nearest logged sample
         v = replay.drawn[0]
-        np.testing.assert_allclose(replay.data.qpos[v.qpos: v.qpos + 3], sim1_log.position[rows[0]])
+        np.testing.assert_allclose(replay.data.qpos[v.qpos : v.qpos + 3], sim1_log.position[rows[0]])
 
 
 def test_reference_colour_constant_is_red():
@@ -184,8 +184,15 @@ def test_reference_colour_constant_is_red():
 
 @pytest.mark.parametrize(
     "text, match",
-    [("321x240", "odd"), ("320x241", "odd"), ("100000x100000", "off-screen buffer"), ("0x0", "too small"),
-     ("abc", "WIDTHxHEIGHT"), ("320", "WIDTHxHEIGHT"), ("-320x240", "WIDTHxHEIGHT")],
+    [
+        ("321x240", "odd"),
+        ("320x241", "odd"),
+        ("100000x100000", "off-screen buffer"),
+        ("0x0", "too small"),
+        ("abc", "WIDTHxHEIGHT"),
+        ("320", "WIDTHxHEIGHT"),
+        ("-320x240", "WIDTHxHEIGHT"),
+    ],
 )
 def test_bad_sizes_are_rejected(text, match):
     with pytest.raises(RenderError, match=match):
@@ -249,13 +256,20 @@ def test_cli_render_rejects_a_file_that_is_not_a_log(tmp_path):
     assert_one_line_error(run_cli("render", str(other), "--video", str(tmp_path / "v.mp4")), "not a quadfl log")
 
 
-@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed: that backend would work")
+@pytest.mark.skipif(
+    ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed: that backend would work"
+)
 def test_cli_without_a_working_gl_backend_names_the_fix(tmp_path):
     import os
     import subprocess
     import sys
 
     env = dict(os.environ, MUJOCO_GL="osmesa")
-    proc = subprocess.run([sys.executable, "-m", "quadfl.cli", "render", "x.npz", "--video", str(tmp_path / "v.mp4")],
-                          capture_output=True, text=True, env=env, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadfl.cli", "render", "x.npz", "--video", str(tmp_path / "v.mp4")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert_one_line_error(proc, "MUJOCO_GL", "egl")

@@ -126,11 +126,25 @@ def test_the_off_screen_buffer_follows_the_requested_size_beyond_the_template():
 def test_size_and_length_are_checked_before_simulating(tmp_path):
     # The run would take long and its log would be written; both errors come first.
     log_path = tmp_path / "never.npz"
-    proc = run_cli("run", "crazyflie-circle", "--duration", "5000", "--dt", "0.01", "--engine", "analytic",
-                   "--video", str(tmp_path / "v.mp4"), "--out", str(log_path))
+    proc = run_cli(
+        "run",
+        "crazyflie-circle",
+        "--duration",
+        "5000",
+        "--dt",
+        "0.01",
+        "--engine",
+        "analytic",
+        "--video",
+        str(tmp_path / "v.mp4"),
+        "--out",
+        str(log_path),
+    )
     assert_one_line_error(proc, "5000 s", "maximum video length", str(render.MAX_FRAMES))
     assert not log_path.exists()
-    proc = run_cli("run", "crazyflie-circle", "--video", str(tmp_path / "v.mp4"), "--size", "8000x4000", "--out", str(log_path))
+    proc = run_cli(
+        "run", "crazyflie-circle", "--video", str(tmp_path / "v.mp4"), "--size", "8000x4000", "--out", str(log_path)
+    )
     assert_one_line_error(proc, "--size", "8000x4000", "off-screen buffer")
     assert not log_path.exists()
 
@@ -276,8 +290,13 @@ def test_the_paper_vehicle_keeps_its_arrow_scale():
 
 def test_overlay_marks_saturated_rotors():
     overlay = render._Overlay(W, H, ["iris"], [True])
-    entry = render._Entry(0.5, 0.1, np.array([10.1, 3.4, 7.6, 3.3]), np.array([7.07, 3.4, 7.07, 3.3]),
-                          np.array([True, False, True, False]))
+    entry = render._Entry(
+        0.5,
+        0.1,
+        np.array([10.1, 3.4, 7.6, 3.3]),
+        np.array([7.07, 3.4, 7.07, 3.3]),
+        np.array([True, False, True, False]),
+    )
     plain = render._Entry(0.5, 0.1, entry.commanded, entry.commanded, np.zeros(4, dtype=bool))
 
     def marked_pixels(e):
@@ -323,9 +342,16 @@ def _mutated(base: Path, out: Path, arrays=None, metadata=None) -> Path:
     return out
 
 
-@pytest.mark.parametrize("t_last, needle", [(1e5, "maximum video length"), (1e9, "maximum video length"),
-                                            (1e300, "maximum video length"), (math.inf, "not finite"),
-                                            (math.nan, "not finite")])
+@pytest.mark.parametrize(
+    "t_last, needle",
+    [
+        (1e5, "maximum video length"),
+        (1e9, "maximum video length"),
+        (1e300, "maximum video length"),
+        (math.inf, "not finite"),
+        (math.nan, "not finite"),
+    ],
+)
 def test_a_hostile_last_time_is_refused_before_anything_is_allocated(base_log, tmp_path, t_last, needle):
     path = _mutated(base_log, tmp_path / "t.npz", {"t": lambda t: t.__setitem__(-1, t_last)})
     log = load_log(path)
@@ -379,16 +405,19 @@ def test_positions_of_1e308_are_left_undrawn_and_the_video_is_written(base_log, 
         render_video(load_log(path), tmp_path / "w.mp4", fps=10, size=(128, 96))
 
 
-@pytest.mark.parametrize("waypoints, drawn", [
-    ([0, 1, 2, 3], 0),                                  # a flat list
-    (["a", "b"], 0),                                    # strings
-    ([[0, 1, 2, 3], [1, 2]], 1),                        # ragged rows: the good one is drawn
-    ([[0, "x", 1, 2], [1, 0.5, 0.5, 1.0, 0.0]], 1),     # a string inside a row
-    ([[[1]]], 0),                                       # nested too deep
-    ({"t": 1}, 0),                                      # a table
-    ([[0, 1e308, 1e308, -1e308]], 0),                   # beyond reach
-    ([[0, True, 1, 2]], 0),                             # a boolean is not a coordinate
-])
+@pytest.mark.parametrize(
+    "waypoints, drawn",
+    [
+        ([0, 1, 2, 3], 0),  # a flat list
+        (["a", "b"], 0),  # strings
+        ([[0, 1, 2, 3], [1, 2]], 1),  # ragged rows: the good one is drawn
+        ([[0, "x", 1, 2], [1, 0.5, 0.5, 1.0, 0.0]], 1),  # a string inside a row
+        ([[[1]]], 0),  # nested too deep
+        ({"t": 1}, 0),  # a table
+        ([[0, 1e308, 1e308, -1e308]], 0),  # beyond reach
+        ([[0, True, 1, 2]], 0),  # a boolean is not a coordinate
+    ],
+)
 def test_malformed_waypoint_metadata_is_not_drawn(base_log, tmp_path, waypoints, drawn):
     def change(md):
         md["reference"]["waypoints"] = waypoints
@@ -425,8 +454,13 @@ HOSTILE = st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 1e300, 
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(changes=st.lists(st.tuples(st.sampled_from(sorted(LOG_ARRAYS)), st.integers(0, 20), st.integers(1, 21), HOSTILE),
-                        min_size=1, max_size=4))
+@given(
+    changes=st.lists(
+        st.tuples(st.sampled_from(sorted(LOG_ARRAYS)), st.integers(0, 20), st.integers(1, 21), HOSTILE),
+        min_size=1,
+        max_size=4,
+    )
+)
 def test_property_mutated_log_arrays_give_a_video_or_one_line(base_log, tmp_path, changes):
     """Every outcome is a video of bounded length or one QuadflError line, with no warning printed.
     Time is bounded by construction: at most MAX_FRAMES frames (patched to 20 here) of 64x64."""
@@ -434,7 +468,7 @@ def test_property_mutated_log_arrays_give_a_video_or_one_line(base_log, tmp_path
         arrays = {k: z[k].copy() for k in LOG_ARRAYS}
         md = json.loads(str(z["metadata"]))
     for name, start, length, value in changes:
-        arrays[name][start: start + length] = value
+        arrays[name][start : start + length] = value
     with np.errstate(all="ignore"):  # SimLog derives quaternion/body_rate from the (hostile) attitude
         log = SimLog(arrays=arrays, metadata=md)
     out = tmp_path / "p.mp4"

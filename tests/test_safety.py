@@ -36,7 +36,7 @@ from quadfl.cli import main
 from quadfl.control_api import Command
 from quadfl.errors import LogError, ReferenceError_, ScenarioError
 from quadfl.log import LOG_ARRAYS, load_log
-from quadfl.reference import Trajectory, check_horizon
+from quadfl.reference import Trajectory
 from quadfl.scenarios import MAX_STEPS, builtin_names, load_scenario, parse_scenario
 from quadfl.simulate import simulate
 
@@ -46,8 +46,9 @@ AXES = ("x", "y", "z", "yaw")
 
 def _old_parse(text: str) -> sp.Expr:
     """What quadfl did before issue 8 (trusted input only: it evaluates Python)."""
-    return parse_expr(text, local_dict={"t": E.T, "pi": sp.pi, "e": sp.E},
-                      transformations=standard_transformations + (convert_xor,))
+    return parse_expr(
+        text, local_dict={"t": E.T, "pi": sp.pi, "e": sp.E}, transformations=standard_transformations + (convert_xor,)
+    )
 
 
 def _run(*args: str) -> tuple[int, str, str]:
@@ -104,8 +105,12 @@ BASE = {
     "dt": 0.001,
     "gains": "CG1",
     "engine": "analytic",
-    "initial": {"position": [0.0, -1.0, 0.0], "velocity": [0.0, 0.0, 0.0], "attitude": [0.0, 0.0, 0.0],
-                "attitude_rate": [0.0, 0.0, 0.0]},
+    "initial": {
+        "position": [0.0, -1.0, 0.0],
+        "velocity": [0.0, 0.0, 0.0],
+        "attitude": [0.0, 0.0, 0.0],
+        "attitude_rate": [0.0, 0.0, 0.0],
+    },
     "reference": {"x": "cos(t)", "y": "sin(t)", "z": "sqrt(t + 0.1)", "yaw": "sin(t + 0.1)/(t + 0.1)"},
 }
 
@@ -131,9 +136,30 @@ def _expression_corpus() -> list[str]:
         ref = tomllib.loads(path.read_text()).get("reference", {})
         texts += [str(ref[a]) for a in AXES if a in ref]
     # references written in the tests and the README
-    texts += ["cos(0.5*t)", "sin(0.5*t)", "0.5 + 0.2*t", "0.3 + 0.1*t", "10 - 4.905*t**2", "1.5*t", "-4.905*t**2",
-              "cos(0.3*t)", "sin(0.3*t)", "0.7", "1/(t - 1)", "t^2 + 1", "e**(-t)", "E*t", "1e-3*t", "2**-3*t",
-              "(1 + t)**(1/3)", "t**(3/2)", "0x10*t", "1_000.5*t", " t ", "0.12345678901234567890*t"]
+    texts += [
+        "cos(0.5*t)",
+        "sin(0.5*t)",
+        "0.5 + 0.2*t",
+        "0.3 + 0.1*t",
+        "10 - 4.905*t**2",
+        "1.5*t",
+        "-4.905*t**2",
+        "cos(0.3*t)",
+        "sin(0.3*t)",
+        "0.7",
+        "1/(t - 1)",
+        "t^2 + 1",
+        "e**(-t)",
+        "E*t",
+        "1e-3*t",
+        "2**-3*t",
+        "(1 + t)**(1/3)",
+        "t**(3/2)",
+        "0x10*t",
+        "1_000.5*t",
+        " t ",
+        "0.12345678901234567890*t",
+    ]
     return sorted(set(texts))
 
 
@@ -177,7 +203,7 @@ def _old_chain(sc, axis, order):
 PAYLOADS = [
     "__import__('os').system('touch {m}')",
     "__import__('os').system('touch {m}') + t",
-    "__import__(\"pathlib\").Path(\"{m}\").touch()",
+    '__import__("pathlib").Path("{m}").touch()',
     "().__class__.__mro__[1].__subclasses__()",
     "[c for c in ().__class__.__base__.__subclasses__() if c.__name__ == 'Popen'][0](['touch', '{m}'])",
     "(lambda: __import__('os').system('touch {m}'))()",
@@ -342,8 +368,8 @@ def test_rk4_half_steps_are_checked():
 
 
 def test_overrides_and_sweep_specs_check_the_new_horizon(tmp_path):
-    bad_dt = 3 * 0.00125         # on the grid of --dt 0.00125, not on that of dt = 0.001 (nor its half steps)
-    bad_end = 30 * 0.001         # beyond the file's horizon (0.02 s), inside --duration 0.04
+    bad_dt = 3 * 0.00125  # on the grid of --dt 0.00125, not on that of dt = 0.001 (nor its half steps)
+    bad_end = 30 * 0.001  # beyond the file's horizon (0.02 s), inside --duration 0.04
     path = _scenario_file(tmp_path, x=f"1/(t - {bad_dt!r})", yaw=f"1/(t - {bad_end!r})")
     sc = load_scenario(str(path))
     with pytest.raises(ScenarioError, match=rf"^reference\.x: .*t = {bad_dt:.6g} s"):
@@ -389,7 +415,7 @@ def test_unallocatable_step_counts_are_one_line_before_any_allocation(tmp_path):
 
 # ---- non-finite commands end the run ---------------------------------------------------------------
 
-NAN_CONTROLLER = '''
+NAN_CONTROLLER = """
 import numpy as np
 from quadfl.control_api import Command
 
@@ -407,7 +433,7 @@ class NaNAfter:
         if t >= 0.005:
             f[1] = np.nan
         return Command(rotor_forces=f, thrust=float(np.sum(f)), torque=np.zeros(3))
-'''
+"""
 
 
 class _Bad:
@@ -433,8 +459,19 @@ def test_a_non_finite_command_ends_the_run_as_diverged(tmp_path, engine):
     ctrl = tmp_path / "nan_ctrl.py"
     ctrl.write_text(NAN_CONTROLLER)
     out = tmp_path / "run.npz"
-    rc, _, err = _run("run", "sim2-cg1", "--quiet", "--duration", "0.02", "--engine", engine,
-                      "--controller", f"{ctrl}:NaNAfter", "--out", str(out))
+    rc, _, err = _run(
+        "run",
+        "sim2-cg1",
+        "--quiet",
+        "--duration",
+        "0.02",
+        "--engine",
+        engine,
+        "--controller",
+        f"{ctrl}:NaNAfter",
+        "--out",
+        str(out),
+    )
     assert rc == 1 and "Traceback" not in err
     assert "quadfl: run failed: controller NaNAfter commanded non-finite rotor forces at t = 0.0050 s" in err
     log = load_log(out)
@@ -481,8 +518,10 @@ def test_initial_states_mujoco_would_reset_are_refused():
     from quadfl.batch import simulate_batch
 
     with pytest.raises(ScenarioError, match=r"^initial\.velocity\.x: 1e\+12 \(simulation 1\)"):
-        simulate_batch(load_scenario("sim2-cg1").with_overrides(duration=0.01),
-                       overrides={"initial.velocity.x": np.array([0.0, 1e12])})
+        simulate_batch(
+            load_scenario("sim2-cg1").with_overrides(duration=0.01),
+            overrides={"initial.velocity.x": np.array([0.0, 1e12])},
+        )
 
 
 # ---- hostile log files ------------------------------------------------------------------------------
@@ -537,10 +576,75 @@ def test_hostile_log_files_are_one_line_errors(tmp_path):
 
 # ---- property tests ----------------------------------------------------------------------------
 
-TOKENS = ["t", "t", "pi", "E", "e", "1", "2.5", "1e3", "0", "7", "+", "-", "*", "/", "**", "^", "(", ")", "(", ")",
-          "sin", "cos", "exp", "log", "sqrt", "tan", "asin", "atanh", "abs", ",", ".", "[", "]", "'", '"', " ",
-          "__import__", "os", "lambda", ":", "=", "<", "x", "_", "!", "%", "@", "{", "}", "9", "**9", "if", "else",
-          "for", "in", "f'", "\\", "\n", "#", "factorial", "Symbol", "__class__", ";", "j", "nan", "inf", "oo"]
+TOKENS = [
+    "t",
+    "t",
+    "pi",
+    "E",
+    "e",
+    "1",
+    "2.5",
+    "1e3",
+    "0",
+    "7",
+    "+",
+    "-",
+    "*",
+    "/",
+    "**",
+    "^",
+    "(",
+    ")",
+    "(",
+    ")",
+    "sin",
+    "cos",
+    "exp",
+    "log",
+    "sqrt",
+    "tan",
+    "asin",
+    "atanh",
+    "abs",
+    ",",
+    ".",
+    "[",
+    "]",
+    "'",
+    '"',
+    " ",
+    "__import__",
+    "os",
+    "lambda",
+    ":",
+    "=",
+    "<",
+    "x",
+    "_",
+    "!",
+    "%",
+    "@",
+    "{",
+    "}",
+    "9",
+    "**9",
+    "if",
+    "else",
+    "for",
+    "in",
+    "f'",
+    "\\",
+    "\n",
+    "#",
+    "factorial",
+    "Symbol",
+    "__class__",
+    ";",
+    "j",
+    "nan",
+    "inf",
+    "oo",
+]
 
 expression_text = st.one_of(st.lists(st.sampled_from(TOKENS), max_size=24).map("".join), st.text(max_size=40))
 
@@ -559,14 +663,18 @@ def test_random_expression_strings_are_accepted_or_one_line(text):
 
 
 def _grammar():
-    leaf = st.one_of(st.sampled_from(["t", "t", "pi", "E", "e"]), st.integers(0, 2000).map(str),
-                     st.sampled_from(["0.1", "2.7125", "1e-3", "4.905", "0.5", "3.0", "1e2"]))
+    leaf = st.one_of(
+        st.sampled_from(["t", "t", "pi", "E", "e"]),
+        st.integers(0, 2000).map(str),
+        st.sampled_from(["0.1", "2.7125", "1e-3", "4.905", "0.5", "3.0", "1e2"]),
+    )
 
     def extend(inner):
         return st.one_of(
             st.tuples(inner, st.sampled_from(["+", "-", "*", "/"]), inner).map(lambda x: f"({x[0]} {x[1]} {x[2]})"),
-            st.tuples(inner, st.sampled_from(["**", "^"]), st.sampled_from(["2", "3", "-1", "(1/2)", "(3/2)", "0.5", "t"])).map(
-                lambda x: f"{x[0]}{x[1]}{x[2]}"),
+            st.tuples(
+                inner, st.sampled_from(["**", "^"]), st.sampled_from(["2", "3", "-1", "(1/2)", "(3/2)", "0.5", "t"])
+            ).map(lambda x: f"{x[0]}{x[1]}{x[2]}"),
             st.tuples(st.sampled_from(sorted(E.FUNCTIONS)), inner).map(lambda x: f"{x[0]}({x[1]})"),
             inner.map(lambda x: f"-{x}"),
         )
@@ -586,12 +694,46 @@ def test_valid_expressions_mean_what_parse_expr_made_of_them(text):
 
 
 _VALUES = st.one_of(
-    st.sampled_from([math.nan, math.inf, -math.inf, 0, -1, 1e-12, 1e300, -1e300, 0.5, 2, 3.0, True, "", "abc",
-                     "nan", "CG1", "mujoco", [], [1], [1.0, 2.0], [1, 2, 3, 4], [math.nan, 0, 0], {}, {"a": 1},
-                     "1/(t-0.005)", "9**9**9", "__import__('os')", "t", "sin(t)", [0.0, 1.5, 0.0], [1e9, 0.0, 0.0],
-                     "1e9*t", "exp(20*t)", "1/(t - 0.0105)"]),
+    st.sampled_from(
+        [
+            math.nan,
+            math.inf,
+            -math.inf,
+            0,
+            -1,
+            1e-12,
+            1e300,
+            -1e300,
+            0.5,
+            2,
+            3.0,
+            True,
+            "",
+            "abc",
+            "nan",
+            "CG1",
+            "mujoco",
+            [],
+            [1],
+            [1.0, 2.0],
+            [1, 2, 3, 4],
+            [math.nan, 0, 0],
+            {},
+            {"a": 1},
+            "1/(t-0.005)",
+            "9**9**9",
+            "__import__('os')",
+            "t",
+            "sin(t)",
+            [0.0, 1.5, 0.0],
+            [1e9, 0.0, 0.0],
+            "1e9*t",
+            "exp(20*t)",
+            "1/(t - 0.0105)",
+        ]
+    ),
     st.floats(allow_nan=True, allow_infinity=True, width=64),
-    st.integers(-10**20, 10**20),
+    st.integers(-(10**20), 10**20),
     st.text(max_size=12),
     st.lists(st.floats(-1e3, 1e3), max_size=5),
 )
@@ -631,10 +773,21 @@ def _mutated(draw):
         elif action == "expression" and isinstance(d.get("reference"), dict):
             d["reference"][draw(st.sampled_from(AXES))] = draw(expression_text)
         elif action == "realism":
-            d["realism"] = draw(st.sampled_from([
-                {"noise": {"position": 0.01}, "seed": 3}, {"rotor_limits": [-600.0, 600.0]}, {"rotor_lag": 0.01},
-                {"control_dt": 0.002}, {"wind": {"velocity": [1.0, 0.0, 0.0], "drag": 0.05}},
-                {"noise": {"position": math.nan}}, {"rotor_limits": [1.0]}, {"seed": -1}, {"control_dt": 0.0015}]))
+            d["realism"] = draw(
+                st.sampled_from(
+                    [
+                        {"noise": {"position": 0.01}, "seed": 3},
+                        {"rotor_limits": [-600.0, 600.0]},
+                        {"rotor_lag": 0.01},
+                        {"control_dt": 0.002},
+                        {"wind": {"velocity": [1.0, 0.0, 0.0], "drag": 0.05}},
+                        {"noise": {"position": math.nan}},
+                        {"rotor_limits": [1.0]},
+                        {"seed": -1},
+                        {"control_dt": 0.0015},
+                    ]
+                )
+            )
     text = _toml(d)
     if draw(st.integers(0, 5)) == 0:  # broken TOML
         i = draw(st.integers(0, len(text)))

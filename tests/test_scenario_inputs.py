@@ -150,10 +150,14 @@ def test_controller_table_options_reach_the_constructor(ctrl_dir):
 def test_wrong_option_names_the_option_and_the_nearest_name(ctrl_dir):
     data = _with("controller", {"name": "ctrl.py:Hover", "options": {"k_et": 2.5}})
     sc = parse_scenario(data, "s.toml", ctrl_dir)
-    with pytest.raises(ControllerError, match=r"^controller\.options\.k_et: Hover\(\) takes no option 'k_et'; did you mean 'k_eta'\?$"):
+    with pytest.raises(
+        ControllerError, match=r"^controller\.options\.k_et: Hover\(\) takes no option 'k_et'; did you mean 'k_eta'\?$"
+    ):
         scenario_controller(sc)
     sc = parse_scenario(_with("controller", {"name": "ctrl.py:Hover"}), "s.toml", ctrl_dir)
-    with pytest.raises(ControllerError, match=r"^--controller-option kpp: Hover\(\) takes no option 'kpp'; did you mean 'kp'\?"):
+    with pytest.raises(
+        ControllerError, match=r"^--controller-option kpp: Hover\(\) takes no option 'kpp'; did you mean 'kp'\?"
+    ):
         scenario_controller(sc, None, {"kpp": 1})
     # A built-in controller takes its constructor's keywords as options, and refuses others.
     pid = resolve_controller("pid", sc.vehicle.params, CG1, options={"integral_limit": 0.25})
@@ -167,7 +171,8 @@ def test_wrong_option_names_the_option_and_the_nearest_name(ctrl_dir):
 
 def test_controller_option_on_the_command_line(ctrl_dir):
     scenario = ctrl_dir / "s.toml"
-    scenario.write_text(textwrap.dedent('''
+    scenario.write_text(
+        textwrap.dedent("""
         name = "hover"
         duration = 0.01
         dt = 0.001
@@ -182,10 +187,13 @@ def test_controller_option_on_the_command_line(ctrl_dir):
         [controller]
         name = "ctrl.py:Hover"
         options = { k_eta = 2.0 }
-    '''))
+    """)
+    )
     proc = run_cli("run", str(scenario), "--quiet", "--controller-option", "k_etaa=3")
     assert_one_line_error(proc, "--controller-option k_etaa", "did you mean 'k_eta'?")
-    proc = run_cli("run", str(scenario), "--quiet", "--controller-option", "kp=[1, 2, 3]", "--controller-option", "k_eta=3")
+    proc = run_cli(
+        "run", str(scenario), "--quiet", "--controller-option", "kp=[1, 2, 3]", "--controller-option", "k_eta=3"
+    )
     assert proc.returncode == 0, proc.stderr
 
 
@@ -206,20 +214,28 @@ def test_gains_optional_only_for_a_controller_that_takes_none(ctrl_dir):
     sc = parse_scenario(_with("controller", {"name": "ctrl.py:NeedsGains"}), "s.toml", ctrl_dir)
     assert sc.gains_given and scenario_controller(sc).inner.gains == CG1
     # Unknown [controller] keys suggest the nearest.
-    _error(_with("controller", {"name": "ctrl.py:Hover", "optoins": {}}), r"^controller\.optoins: unknown key; did you mean 'options'\?",
-           base_dir=ctrl_dir)
+    _error(
+        _with("controller", {"name": "ctrl.py:Hover", "optoins": {}}),
+        r"^controller\.optoins: unknown key; did you mean 'options'\?",
+        base_dir=ctrl_dir,
+    )
     _error(_with("controller", {"options": {"class": 1}}), r"^controller\.options\.class: 'class' is not a keyword")
     # The name is checked when the file is read (a file's code is run only when the controller is built).
     _error(_with("controller", {"name": "sE3"}), r"^controller\.name: unknown controller 'sE3'; did you mean 'se3'\?")
-    _error(_with("controller", {"name": "nope.py:X"}), r"^controller\.name: no such file '.*/nope\.py'", base_dir=ctrl_dir)
+    _error(
+        _with("controller", {"name": "nope.py:X"}), r"^controller\.name: no such file '.*/nope\.py'", base_dir=ctrl_dir
+    )
     _error(_with("controller", {"name": "ctrl.py:"}), r"^controller\.name: expected FILE\.py:CLASS", base_dir=ctrl_dir)
 
 
-@pytest.mark.parametrize("bad, pattern", [
-    ("thrust", r"non-finite thrust \(nan\) at t = 0\.0000 s"),
-    ("torque", r"non-finite torque \(\[0\.0, inf, 0\.0\]\)"),
-    ("thrust_rate", r"infinite thrust_rate"),
-])
+@pytest.mark.parametrize(
+    "bad, pattern",
+    [
+        ("thrust", r"non-finite thrust \(nan\) at t = 0\.0000 s"),
+        ("torque", r"non-finite torque \(\[0\.0, inf, 0\.0\]\)"),
+        ("thrust_rate", r"infinite thrust_rate"),
+    ],
+)
 def test_every_command_field_is_checked(ctrl_dir, bad, pattern):
     """Finite rotor forces with a non-finite thrust, torque or thrust_rate no longer "complete" with NaN
     in every row: the run ends as diverged at the first such step (its partial log kept)."""
@@ -250,9 +266,13 @@ def test_command_field_of_the_wrong_shape_is_one_line(ctrl_dir):
 def _rotation_of_quaternion(q) -> np.ndarray:
     """R of a unit quaternion (w, x, y, z), the textbook formula (independent of quadfl.kinematics)."""
     w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def test_initial_quaternion_and_body_rate():
@@ -264,23 +284,48 @@ def test_initial_quaternion_and_body_rate():
     q = np.array([0.8, 0.3, -0.4, 0.33])
     q4 = np.round(q / np.linalg.norm(q), 4)
     omega = np.array([0.5, -1.0, 2.0])
-    s = parse_scenario(_with("initial", {"position": [0, 0, 0], "quaternion": q4.tolist(), "body_rate": omega.tolist()})).initial
+    s = parse_scenario(
+        _with("initial", {"position": [0, 0, 0], "quaternion": q4.tolist(), "body_rate": omega.tolist()})
+    ).initial
     R = _rotation_of_quaternion(q4 / np.linalg.norm(q4))
     np.testing.assert_allclose(kinematics.rotation_matrix(s.attitude), R, rtol=0, atol=8 * EPS)
     # alpha' = J(alpha)^-1 omega_B: J alpha' gives omega back, to rounding amplified by 1 / cos(theta).
-    np.testing.assert_allclose(kinematics.euler_jacobian(s.attitude) @ s.attitude_rate, omega, rtol=0,
-                               atol=16 * EPS * np.abs(omega).max() / math.cos(s.attitude[1]))
-    _error(_with("initial", {"position": [0, 0, 0], "quaternion": [1.0, 0.1, 0, 0]}), r"^initial\.quaternion: expected a unit quaternion .*norm 1\.00499")
-    _error(_with("initial", {"position": [0, 0, 0], "quaternion": [0, 0, 0, 0]}), r"^initial\.quaternion: expected a unit quaternion")
-    _error(_with("initial", {"position": [0, 0, 0], "quaternion": [1e300, 1e300, 0, 0]}), r"^initial\.quaternion: expected a unit")
-    _error(_with("initial", {"position": [0, 0, 0], "quaternion": [1, 0, 0]}), r"^initial\.quaternion: expected a list of 4 numbers")
-    _error(_with("initial", {"position": [0, 0, 0], "quaternion": [1, 0, 0, 0], "attitude": [0, 0, 0]}),
-           r"^initial\.quaternion: give one of attitude \(rad\), attitude_deg or quaternion, not attitude and quaternion")
-    _error(_with("initial", {"position": [0, 0, 0], "body_rate": [0, 0, 0], "attitude_rate": [0, 0, 0]}),
-           r"^initial\.body_rate: give attitude_rate .* or body_rate .*, not both")
+    np.testing.assert_allclose(
+        kinematics.euler_jacobian(s.attitude) @ s.attitude_rate,
+        omega,
+        rtol=0,
+        atol=16 * EPS * np.abs(omega).max() / math.cos(s.attitude[1]),
+    )
+    _error(
+        _with("initial", {"position": [0, 0, 0], "quaternion": [1.0, 0.1, 0, 0]}),
+        r"^initial\.quaternion: expected a unit quaternion .*norm 1\.00499",
+    )
+    _error(
+        _with("initial", {"position": [0, 0, 0], "quaternion": [0, 0, 0, 0]}),
+        r"^initial\.quaternion: expected a unit quaternion",
+    )
+    _error(
+        _with("initial", {"position": [0, 0, 0], "quaternion": [1e300, 1e300, 0, 0]}),
+        r"^initial\.quaternion: expected a unit",
+    )
+    _error(
+        _with("initial", {"position": [0, 0, 0], "quaternion": [1, 0, 0]}),
+        r"^initial\.quaternion: expected a list of 4 numbers",
+    )
+    _error(
+        _with("initial", {"position": [0, 0, 0], "quaternion": [1, 0, 0, 0], "attitude": [0, 0, 0]}),
+        r"^initial\.quaternion: give one of attitude \(rad\), attitude_deg or quaternion, not attitude and quaternion",
+    )
+    _error(
+        _with("initial", {"position": [0, 0, 0], "body_rate": [0, 0, 0], "attitude_rate": [0, 0, 0]}),
+        r"^initial\.body_rate: give attitude_rate .* or body_rate .*, not both",
+    )
     # 90 deg of pitch from a quaternion: the Euler singularity, named on the key that gave it.
     c = math.cos(math.pi / 4)
-    _error(_with("initial", {"position": [0, 0, 0], "quaternion": [c, 0, c, 0]}), r"^initial\.quaternion: theta = 1\.5708 rad .*singularity")
+    _error(
+        _with("initial", {"position": [0, 0, 0], "quaternion": [c, 0, c, 0]}),
+        r"^initial\.quaternion: theta = 1\.5708 rad .*singularity",
+    )
 
 
 def test_degrees_typed_as_radians_are_refused():
@@ -292,7 +337,9 @@ def test_degrees_typed_as_radians_are_refused():
     _error(_with("initial.attitude_deg", [95, 0, 0]), r"^initial\.attitude_deg: roll phi = 95 deg is beyond")
     _error(_with("initial.attitude_deg", [0, 90, 0]), r"^initial\.attitude_deg: .*")
     # Radians within +-pi/2 still fly as before.
-    np.testing.assert_array_equal(parse_scenario(_with("initial.attitude", [1.5, -1.0, 7.0])).initial.attitude, [1.5, -1.0, 7.0])
+    np.testing.assert_array_equal(
+        parse_scenario(_with("initial.attitude", [1.5, -1.0, 7.0])).initial.attitude, [1.5, -1.0, 7.0]
+    )
 
 
 # ---- item 6: a course not at rest run past its end, unknown keys, [plant] from [vehicle] -----------
@@ -303,7 +350,9 @@ MOVING_END = {"waypoints": [[0, 0, 0, 1, 0], [1, 1, 0, 1, 0], [2, 2, 0, 1, 0]], 
 def test_course_not_at_rest_is_not_run_past_its_end():
     sc = parse_scenario(_with("reference", MOVING_END, _with("duration", 2.0)))
     assert sc.with_overrides(duration=1.5).n_steps == 1500  # shorter: fine
-    with pytest.raises(ScenarioError, match=r"^--duration: 2\.5 s runs the waypoint course past its last waypoint \(t = 2 s\)"):
+    with pytest.raises(
+        ScenarioError, match=r"^--duration: 2\.5 s runs the waypoint course past its last waypoint \(t = 2 s\)"
+    ):
         sc.with_overrides(duration=2.5)
     _error(_with("reference", MOVING_END, _with("duration", 3.0)), r"^duration: 3 s runs the waypoint course past")
     with pytest.raises(ScenarioError, match=r"^sweep\.duration: 9 s runs"):
@@ -316,32 +365,45 @@ def test_course_not_at_rest_is_not_run_past_its_end():
     check_duration(load_scenario("sim1").reference, 1e6, "x")  # expressions: no end
 
 
-@pytest.mark.parametrize("path, value, pattern", [
-    ("durationn", 3.0, r"^durationn: unknown key in <scenario>; did you mean 'duration'"),
-    ("initial.positon", [0, 0, 0], r"^initial\.positon: unknown key; did you mean 'position'\?"),
-    ("initial.attitude_degs", [0, 0, 0], r"^initial\.attitude_degs: unknown key; did you mean 'attitude_deg'"),
-    ("reference.yaww", "0", r"^reference\.yaww: unknown key; did you mean 'yaw'\?"),
-    ("gains", {"q": [1, 0, 0.5, 0], "r": 1.0, "omega": 1.0}, r"^gains\.omega: unknown key; did you mean 'omega_n'"),
-    ("realism.rotor_limit", [0, 10], r"^realism\.rotor_limit: unknown key; did you mean 'rotor_limits'"),
-    ("realism.wind", {"velocty": [1, 0, 0]}, r"^realism\.wind\.velocty: unknown key; did you mean 'velocity'\?"),
-    ("controler", {"name": "se3"}, r"^controler: unknown key in <scenario>; did you mean 'controller'\?"),
-])
+@pytest.mark.parametrize(
+    "path, value, pattern",
+    [
+        ("durationn", 3.0, r"^durationn: unknown key in <scenario>; did you mean 'duration'"),
+        ("initial.positon", [0, 0, 0], r"^initial\.positon: unknown key; did you mean 'position'\?"),
+        ("initial.attitude_degs", [0, 0, 0], r"^initial\.attitude_degs: unknown key; did you mean 'attitude_deg'"),
+        ("reference.yaww", "0", r"^reference\.yaww: unknown key; did you mean 'yaw'\?"),
+        ("gains", {"q": [1, 0, 0.5, 0], "r": 1.0, "omega": 1.0}, r"^gains\.omega: unknown key; did you mean 'omega_n'"),
+        ("realism.rotor_limit", [0, 10], r"^realism\.rotor_limit: unknown key; did you mean 'rotor_limits'"),
+        ("realism.wind", {"velocty": [1, 0, 0]}, r"^realism\.wind\.velocty: unknown key; did you mean 'velocity'\?"),
+        ("controler", {"name": "se3"}, r"^controler: unknown key in <scenario>; did you mean 'controller'\?"),
+    ],
+)
 def test_unknown_keys_suggest_the_nearest(path, value, pattern):
     _error(_with(path, value), pattern)
 
 
 def test_unknown_waypoint_key_suggests_the_nearest():
-    _error(_with("reference", {"waypoints": MOVING_END["waypoints"], "ends": [[0, 0, 0, 0]]}),
-           r"^reference\.ends: unknown key in a waypoint reference; did you mean 'end'")
-    _error(_with("reference", {"waypoint": MOVING_END["waypoints"]}), r"^reference\.waypoint: unknown key; did you mean 'waypoints'")
+    _error(
+        _with("reference", {"waypoints": MOVING_END["waypoints"], "ends": [[0, 0, 0, 0]]}),
+        r"^reference\.ends: unknown key in a waypoint reference; did you mean 'end'",
+    )
+    _error(
+        _with("reference", {"waypoint": MOVING_END["waypoints"]}),
+        r"^reference\.waypoint: unknown key; did you mean 'waypoints'",
+    )
 
 
 def _differing(a, b) -> set[str]:
     """Names of the dataclass fields in which ``a`` and ``b`` differ."""
     from dataclasses import fields
 
-    return {f.name for f in fields(a) if not np.array_equal(np.asarray(getattr(a, f.name), dtype=object),
-                                                             np.asarray(getattr(b, f.name), dtype=object))}
+    return {
+        f.name
+        for f in fields(a)
+        if not np.array_equal(
+            np.asarray(getattr(a, f.name), dtype=object), np.asarray(getattr(b, f.name), dtype=object)
+        )
+    }
 
 
 def test_plant_starts_from_the_vehicle():
@@ -380,7 +442,7 @@ def _dense_knots(times, values, start, end):
     T[0], T[-1], T[1:-1] = h[0], h[-1], 0.5 * (h[:-1] + h[1:])
     Hm = np.zeros((n * r, n * r))
     for s in range(n - 1):
-        idx = np.r_[s * r:(s + 2) * r]
+        idx = np.r_[s * r : (s + 2) * r]
         g = np.concatenate([(h[s] / T[s]) ** np.arange(r), (h[s] / T[s + 1]) ** np.arange(r)])
         Hm[np.ix_(idx, idx)] += (np.mean(h) / h[s]) ** 7 * (g[:, None] * Q * g[None, :])
     z = (knots * (T[:, None] ** np.arange(r))[..., None]).reshape(n * r, m)
@@ -435,13 +497,19 @@ def test_long_course_solves_in_linear_memory(n):
 
 def test_waypoint_count_and_magnitudes_are_bounded():
     rows = [[float(i), 0.0, 0.0, 1.0, 0.0] for i in range(MAX_WAYPOINTS + 1)]
-    _error(_with("reference", {"waypoints": rows}), rf"^reference\.waypoints: {MAX_WAYPOINTS + 1} rows exceed the limit of {MAX_WAYPOINTS}$")
+    _error(
+        _with("reference", {"waypoints": rows}),
+        rf"^reference\.waypoints: {MAX_WAYPOINTS + 1} rows exceed the limit of {MAX_WAYPOINTS}$",
+    )
     big = 1.7976931348623157e308
     cases = [
         ([[0, 0, 0, 1, 0], [1, big, 0, 1, 0]], r"^reference\.waypoints\[1\]: value 1\.79769e\+308 exceeds 1e\+10"),
         ([[0, 0, 0, 1, 0], [1, 0, 0, -1e300, 0]], r"^reference\.waypoints\[1\]: value -1e\+300 exceeds"),
         ([[0, 0, 0, 1, 0], [big, 0, 0, 1, 0]], r"^reference\.waypoints\[1\]: time 1\.79769e\+308 exceeds 1e\+09 s"),
-        ([[0, 0, 0, 1, 0], [1e-300, 1, 0, 1, 0], [2e-300, 2, 0, 1, 0]], r"^reference\.waypoints\[1\]: a segment of 1e-300 s is shorter"),
+        (
+            [[0, 0, 0, 1, 0], [1e-300, 1, 0, 1, 0], [2e-300, 2, 0, 1, 0]],
+            r"^reference\.waypoints\[1\]: a segment of 1e-300 s is shorter",
+        ),
     ]
     for rows, pattern in cases:
         _error(_with("reference", {"waypoints": rows}, _with("duration", 0.001)), pattern)
@@ -450,8 +518,10 @@ def test_waypoint_count_and_magnitudes_are_bounded():
 def test_extreme_waypoints_on_the_command_line(tmp_path):
     """No scipy "array must not contain infs or NaNs", no overflow warning before the one line."""
     f = tmp_path / "w.toml"
-    f.write_text('name = "w"\nduration = 1.0\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
-                 '[reference]\nwaypoints = [[0, 0, 0, 1, 0], [1e-300, 1e308, 0, 1, 0], [1, 0, 0, 1, 0]]\n')
+    f.write_text(
+        'name = "w"\nduration = 1.0\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
+        "[reference]\nwaypoints = [[0, 0, 0, 1, 0], [1e-300, 1e308, 0, 1, 0], [1, 0, 0, 1, 0]]\n"
+    )
     assert_one_line_error(run_cli("run", str(f), "--quiet"), "reference.waypoints[1]: value 1e+308 exceeds")
 
 
@@ -462,7 +532,9 @@ def test_deeply_nested_toml_is_one_line(tmp_path):
     f = tmp_path / "deep.toml"
     f.write_text("a = " + "[" * 200_000 + "]" * 200_000 + "\n")
     t0 = time.perf_counter()
-    with pytest.raises(ScenarioError, match=r"^scenario: .*deep\.toml nests arrays or tables 200000 deep, more than the limit of 64$"):
+    with pytest.raises(
+        ScenarioError, match=r"^scenario: .*deep\.toml nests arrays or tables 200000 deep, more than the limit of 64$"
+    ):
         load_scenario(str(f))
     assert time.perf_counter() - t0 < 30  # a guard against a hang, not a timing test
     with pytest.raises(ScenarioError, match=r"^sweep spec: .* nests arrays"):
@@ -490,22 +562,45 @@ def test_extreme_lqr_weights_give_one_line_and_no_warning(tmp_path):
     _error(_with("gains", {"q": [1e300, 0, 0.5, 0], "r": 1.0, "omega_n": 3.0}), r"^gains\.q: LQR design failed")
     _error(_with("gains", {"q": [1, 0, 0.5, 0], "r": 1.0, "omega_n": 1e300}), r"^gains\.omega_n: yaw gains .* overflow")
     f = tmp_path / "q.toml"
-    f.write_text('name = "q"\nduration = 1.0\ndt = 0.001\n[gains]\nq = [1e300, 0, 0.5, 0]\nr = 1.0\nomega_n = 3.0\n'
-                 '[initial]\nposition = [0.0, 0.0, 0.0]\n[reference]\nx = "0"\ny = "0"\nz = "0"\nyaw = "0"\n')
+    f.write_text(
+        'name = "q"\nduration = 1.0\ndt = 0.001\n[gains]\nq = [1e300, 0, 0.5, 0]\nr = 1.0\nomega_n = 3.0\n'
+        '[initial]\nposition = [0.0, 0.0, 0.0]\n[reference]\nx = "0"\ny = "0"\nz = "0"\nyaw = "0"\n'
+    )
     assert_one_line_error(run_cli("run", str(f), "--quiet"), "gains.q: LQR design failed")
 
 
 # ---- property tests: mutated scenario and waypoint tables --------------------------------------
 
-_NUM = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**400, 10**400),
-                 st.sampled_from([0, 1, -1, 1e-300, 1e308, 30, 90, math.pi / 2, 1.5707963]))
+_NUM = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(10**400), 10**400),
+    st.sampled_from([0, 1, -1, 1e-300, 1e308, 30, 90, math.pi / 2, 1.5707963]),
+)
 _LEAF = st.one_of(_NUM, st.booleans(), st.text(max_size=8), st.none())
-_VALUE = st.recursive(_LEAF, lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
-                      max_leaves=12)
-_TOP = st.sampled_from(["name", "duration", "dt", "gains", "engine", "initial", "reference", "controller", "plant",
-                        "vehicle", "durationn", "controler"])
-_INITIAL = st.sampled_from(["position", "velocity", "attitude", "attitude_deg", "quaternion", "attitude_rate",
-                            "body_rate", "positon"])
+_VALUE = st.recursive(
+    _LEAF,
+    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=12,
+)
+_TOP = st.sampled_from(
+    [
+        "name",
+        "duration",
+        "dt",
+        "gains",
+        "engine",
+        "initial",
+        "reference",
+        "controller",
+        "plant",
+        "vehicle",
+        "durationn",
+        "controler",
+    ]
+)
+_INITIAL = st.sampled_from(
+    ["position", "velocity", "attitude", "attitude_deg", "quaternion", "attitude_rate", "body_rate", "positon"]
+)
 _CONTROLLER = st.sampled_from(["name", "options", "optons"])
 
 
@@ -541,8 +636,18 @@ def _outcome(data: dict) -> None:
 
 
 @settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.tuples(st.sampled_from(["top", "initial", "controller"]), st.one_of(_TOP, _INITIAL, _CONTROLLER),
-                          st.one_of(_VALUE, _vec(3), _vec(4)), st.booleans()), min_size=1, max_size=4))
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["top", "initial", "controller"]),
+            st.one_of(_TOP, _INITIAL, _CONTROLLER),
+            st.one_of(_VALUE, _vec(3), _vec(4)),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=4,
+    )
+)
 def test_mutated_scenario_tables(mutations):
     data = copy.deepcopy(BASE)
     data["controller"] = {"name": "se3", "options": {}}
@@ -561,10 +666,14 @@ _CLEAN_ROW = st.lists(st.floats(-5, 5), min_size=5, max_size=5)
 
 
 @settings(max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(_CLEAN_ROW, min_size=0, max_size=8), st.sampled_from(["scaled", "scaled", "sorted", "raw"]),
-       st.lists(st.tuples(st.integers(0, 7), st.integers(0, 5), st.one_of(_NUM, _VALUE)), max_size=2),
-       st.one_of(st.none(), st.lists(st.lists(st.floats(-2, 2), min_size=4, max_size=4), max_size=3), _VALUE),
-       st.one_of(st.none(), st.lists(_vec(4), min_size=0, max_size=4)), st.sampled_from([0.01, 1.0, 3.5, 100.0]))
+@given(
+    st.lists(_CLEAN_ROW, min_size=0, max_size=8),
+    st.sampled_from(["scaled", "scaled", "sorted", "raw"]),
+    st.lists(st.tuples(st.integers(0, 7), st.integers(0, 5), st.one_of(_NUM, _VALUE)), max_size=2),
+    st.one_of(st.none(), st.lists(st.lists(st.floats(-2, 2), min_size=4, max_size=4), max_size=3), _VALUE),
+    st.one_of(st.none(), st.lists(_vec(4), min_size=0, max_size=4)),
+    st.sampled_from([0.01, 1.0, 3.5, 100.0]),
+)
 def test_mutated_waypoint_tables(rows, order, mutations, start, end, duration):
     """Mostly valid courses (so that the solve itself runs) with a few hostile cells, rows or tables."""
     if order == "scaled":
@@ -609,9 +718,39 @@ options = {}
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.tuples(st.integers(0, len(_SCENARIO_TEXT)), st.integers(0, 4),
-                          st.sampled_from(["[", "]", "{", "}", '"', "'", "#", "\n", "=", ",", "1e308", "-", "nan", "inf",
-                                           "9" * 400, "[" * 100, "\\", "x", "0"])), min_size=1, max_size=6))
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, len(_SCENARIO_TEXT)),
+            st.integers(0, 4),
+            st.sampled_from(
+                [
+                    "[",
+                    "]",
+                    "{",
+                    "}",
+                    '"',
+                    "'",
+                    "#",
+                    "\n",
+                    "=",
+                    ",",
+                    "1e308",
+                    "-",
+                    "nan",
+                    "inf",
+                    "9" * 400,
+                    "[" * 100,
+                    "\\",
+                    "x",
+                    "0",
+                ]
+            ),
+        ),
+        min_size=1,
+        max_size=6,
+    )
+)
 def test_mutated_scenario_text(edits):
     """Characters cut and inserted anywhere in a scenario file: valid TOML that parses, or one line."""
     from quadfl.scenarios import loads_toml
@@ -619,7 +758,7 @@ def test_mutated_scenario_text(edits):
     text = _SCENARIO_TEXT
     for pos, cut, ins in edits:
         pos = min(pos, len(text))
-        text = text[:pos] + ins + text[pos + cut:]
+        text = text[:pos] + ins + text[pos + cut :]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -630,8 +769,15 @@ def test_mutated_scenario_text(edits):
 
 
 @settings(max_examples=300, deadline=None, derandomize=True)
-@given(st.lists(st.text(max_size=20) | st.sampled_from(["k=1", "k=[1,2", "k==", "k=nan", "k=1e999", "k=" + "[" * 200,
-                                                         "k={a=1}", "k='x'", "1k=2", "k=\n[x]"]), max_size=4))
+@given(
+    st.lists(
+        st.text(max_size=20)
+        | st.sampled_from(
+            ["k=1", "k=[1,2", "k==", "k=nan", "k=1e999", "k=" + "[" * 200, "k={a=1}", "k='x'", "1k=2", "k=\n[x]"]
+        ),
+        max_size=4,
+    )
+)
 def test_mutated_controller_options(items):
     """--controller-option values: keyword arguments, or one line naming the option."""
     try:
@@ -642,12 +788,22 @@ def test_mutated_controller_options(items):
         assert all(k.isidentifier() for k in out)
 
 
-_FIELD = st.one_of(_NUM, st.none(), st.text(max_size=3), st.lists(_NUM, max_size=4),
-                   st.builds(np.array, st.lists(_NUM.filter(lambda v: not isinstance(v, int) or abs(v) < 2**53), max_size=4)))
+_FIELD = st.one_of(
+    _NUM,
+    st.none(),
+    st.text(max_size=3),
+    st.lists(_NUM, max_size=4),
+    st.builds(np.array, st.lists(_NUM.filter(lambda v: not isinstance(v, int) or abs(v) < 2**53), max_size=4)),
+)
 
 
 @settings(max_examples=300, deadline=None, derandomize=True)
-@given(_FIELD, _FIELD, _FIELD, st.one_of(_FIELD, st.lists(_NUM, min_size=4, max_size=4), st.lists(st.text(max_size=2), min_size=4, max_size=4)))
+@given(
+    _FIELD,
+    _FIELD,
+    _FIELD,
+    st.one_of(_FIELD, st.lists(_NUM, min_size=4, max_size=4), st.lists(st.text(max_size=2), min_size=4, max_size=4)),
+)
 def test_mutated_commands(thrust, torque, rate, forces):
     """A user controller's command with any thrust, torque and thrust_rate: accepted only when every
     field is finite (thrust_rate may be NaN), else a DivergenceError or one ControllerError line."""

@@ -19,7 +19,12 @@ BASE = {
     "dt": 0.001,
     "gains": "CG1",
     "engine": "mujoco",
-    "initial": {"position": [0.0, -1.0, 0.0], "velocity": [0.0, 0.0, 0.0], "attitude": [0.0, 0.0, 0.0], "attitude_rate": [0.0, 0.0, 0.0]},
+    "initial": {
+        "position": [0.0, -1.0, 0.0],
+        "velocity": [0.0, 0.0, 0.0],
+        "attitude": [0.0, 0.0, 0.0],
+        "attitude_rate": [0.0, 0.0, 0.0],
+    },
     "reference": {"x": "cos(t)", "y": "sin(t)", "z": "sqrt(t + 0.1)", "yaw": "sin(t + 0.1)/(t + 0.1)"},
 }
 
@@ -111,7 +116,10 @@ def test_file_errors(tmp_path):
     with pytest.raises(ScenarioError, match=r"is not valid TOML"):
         load_scenario(str(broken))
     nan_file = tmp_path / "nan.toml"
-    nan_file.write_text((tmp_path / "x").as_posix() and "name='n'\nduration=1.0\ndt=nan\ngains='CG1'\n[initial]\nposition=[0,0,0]\n[reference]\nx='0'\ny='0'\nz='0'\nyaw='0'\n")
+    nan_file.write_text(
+        (tmp_path / "x").as_posix()
+        and "name='n'\nduration=1.0\ndt=nan\ngains='CG1'\n[initial]\nposition=[0,0,0]\n[reference]\nx='0'\ny='0'\nz='0'\nyaw='0'\n"
+    )
     with pytest.raises(ScenarioError, match=r"^dt: must be finite"):
         load_scenario(str(nan_file))
 

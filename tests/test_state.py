@@ -77,8 +77,16 @@ class GeometricAttitude:
 
 def test_a_geometric_controller_on_rotation_and_body_rate_turns_past_two_radians():
     """The issue's new-user case: yaw to 3 rad (where an Euler PD written as tau = I alpha''_c fails)."""
-    sc = parse_scenario({"name": "yaw3", "duration": 4.0, "dt": 0.001, "gains": "CG1", "initial": {"position": [0, 0, 1]},
-                         "reference": {"x": "0", "y": "0", "z": "1", "yaw": "3.0"}})
+    sc = parse_scenario(
+        {
+            "name": "yaw3",
+            "duration": 4.0,
+            "dt": 0.001,
+            "gains": "CG1",
+            "initial": {"position": [0, 0, 1]},
+            "reference": {"x": "0", "y": "0", "z": "1", "yaw": "3.0"},
+        }
+    )
     log = simulate(sc, "mujoco", controller=GeometricAttitude(P))
     assert log.metadata["status"] == "completed"
     assert abs(log.attitude[-1, 2] - 3.0) < 1e-3 and np.abs(log.position[-1] - [0, 0, 1]).max() < 1e-3

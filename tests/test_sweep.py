@@ -91,7 +91,14 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
     # Outputs: one CSV row per run, plots, and no NaN in the printed statistics despite the failures.
     paths = write_outputs(res, tmp_path / "out")
     names = {p.name for p in paths}
-    assert {"runs.csv", "summary.txt", "envelope.png", "hist_final_error.png", "hist_peak_force.png", "failure_rate.png"} <= names
+    assert {
+        "runs.csv",
+        "summary.txt",
+        "envelope.png",
+        "hist_final_error.png",
+        "hist_peak_force.png",
+        "failure_rate.png",
+    } <= names
     with open(tmp_path / "out" / "runs.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == spec.n and rows[0]["plant.mass"] == repr(float(c["plant.mass"][0]))
@@ -123,8 +130,10 @@ def test_dask_local_cluster_gives_the_same_table(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     spec = load_spec(_spec(tmp_path))
     local = run_sweep(spec, threads=1)
-    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0") as cluster, \
-            distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0") as cluster,
+        distributed.Client(cluster) as client,
+    ):
         remote = run_sweep(spec, client=client)
     _same_table(local.columns, remote.columns)
     np.testing.assert_array_equal(local.envelope, remote.envelope)
@@ -135,8 +144,12 @@ def test_cli_sweep_subprocess(tmp_path):
     proc = run_cli("sweep", str(spec), "--out", str(tmp_path / "o"), "--threads", "1")
     assert proc.returncode == 0, proc.stderr
     assert "2 runs of paper-sim1" in proc.stdout and (tmp_path / "o" / "runs.csv").is_file()
-    assert_one_line_error(run_cli("sweep", str(_spec(tmp_path, SPEC.replace("n = 5", "n = 0"), "bad.toml")),
-                                  "--out", str(tmp_path / "o")), "n: expected an integer >= 1")
+    assert_one_line_error(
+        run_cli(
+            "sweep", str(_spec(tmp_path, SPEC.replace("n = 5", "n = 0"), "bad.toml")), "--out", str(tmp_path / "o")
+        ),
+        "n: expected an integer >= 1",
+    )
 
 
 @pytest.mark.parametrize(
@@ -147,7 +160,10 @@ def test_cli_sweep_subprocess(tmp_path):
         (('"plant.mass"', '"plant.mas"'), "vary.plant.mas: unknown parameter; did you mean 'plant.mass'"),
         (("{ uniform = [1.6, 2.4] }", "{ beta = [1, 2] }"), "vary.plant.mass: expected one of"),
         (("{ uniform = [1.6, 2.4] }", "{ uniform = [2.4, 1.6] }"), "vary.plant.mass.uniform: need lo <= hi"),
-        (("{ uniform = [1.6, 2.4] }", "{ normal = [0.1, 1.0] }"), "vary.plant.mass: sample 1 (plant.mass = -1.74732) is refused"),
+        (
+            ("{ uniform = [1.6, 2.4] }", "{ normal = [0.1, 1.0] }"),
+            "vary.plant.mass: sample 1 (plant.mass = -1.74732) is refused",
+        ),
         (("rotor_limits = [-600.0, 600.0]", "rotor_limits = [600.0, -600.0]"), "realism.rotor_limits"),
         (('scenario = "sim1"', 'scenario = "nope"'), "scenario: no such file or built-in scenario"),
         (("band = 0.5", "band = -1"), "band: must be positive"),
@@ -191,8 +207,14 @@ attitude = 0.002
 """
 
 
-@pytest.mark.parametrize("controller, mode", [("se3", "compiled"), ("ctl/example.py:ExamplePDBatched", "batched"),
-                                              ("ctl/example.py:ExamplePD", "per-simulation")])
+@pytest.mark.parametrize(
+    "controller, mode",
+    [
+        ("se3", "compiled"),
+        ("ctl/example.py:ExamplePDBatched", "batched"),
+        ("ctl/example.py:ExamplePD", "per-simulation"),
+    ],
+)
 def test_a_sweep_runs_any_controller_and_records_it(tmp_path, capsys, controller, mode):
     """controller = NAME | FILE.py:CLASS (relative to the spec): every row is the single run of its
     case with that controller; the outputs name it and how it ran; the slower path says so."""
@@ -212,8 +234,9 @@ def test_a_sweep_runs_any_controller_and_records_it(tmp_path, capsys, controller
     assert (c["status"] == "completed").all()
     for i in range(spec.n):
         sc, plant = run_case(spec, i)
-        single = simulate(sc, "mujoco", controller=make_sweep_controller(spec.controller_ref, spec.scenario),
-                          plant_params=plant)
+        single = simulate(
+            sc, "mujoco", controller=make_sweep_controller(spec.controller_ref, spec.scenario), plant_params=plant
+        )
         e = single.position_error[-1]
         assert c["final_position_error"][i] == np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         assert c["peak_rotor_force"][i] == np.abs(single.rotor_forces).max()

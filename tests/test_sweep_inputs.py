@@ -15,8 +15,17 @@ from quadfl import cli
 from quadfl.batch import PARAMETERS
 from quadfl.errors import QuadflError, ScenarioError
 from quadfl.scenarios import parse_scenario
-from quadfl.sweep import (MAX_RUNS, MAX_SWEEP_BYTES, SCHEDULER_TIMEOUT_S, connect, load_spec, parse_spec, run_sweep,
-                          sample, sweep_memory)
+from quadfl.sweep import (
+    MAX_RUNS,
+    MAX_SWEEP_BYTES,
+    SCHEDULER_TIMEOUT_S,
+    connect,
+    load_spec,
+    parse_spec,
+    run_sweep,
+    sample,
+    sweep_memory,
+)
 
 # A generated vehicle whose rotors are given as positions (frame "custom"): no arm length to vary.
 CUSTOM_SCENARIO = """
@@ -37,7 +46,9 @@ z = "0"
 yaw = "0"
 """
 
-MJCF_SCENARIO = CUSTOM_SCENARIO.split("[vehicle]")[0] + """[vehicle]
+MJCF_SCENARIO = (
+    CUSTOM_SCENARIO.split("[vehicle]")[0]
+    + """[vehicle]
 mjcf = "VEHICLE"
 [initial]
 position = [0.0, 0.0, 0.0]
@@ -47,6 +58,7 @@ y = "0"
 z = "0"
 yaw = "0"
 """
+)
 
 # One rigid body in two MJCF bodies: a welded child body (no joint) carries 0.3 kg of the 1.5 kg.
 TWO_BODIES = """<mujoco model="twobody">
@@ -104,13 +116,28 @@ def _one_line(exc: BaseException) -> str:
 # ---- plant parameters the vehicle cannot vary ------------------------------------------------------
 
 
-@pytest.mark.parametrize("which, name, needle", [
-    ("custom", "plant.arm_length", "vary.plant.arm_length: the plant vehicle 'custom' has explicit rotor positions"),
-    ("xframe", "plant.c", "vary.plant.c: the plant vehicle 'xframe' is an imported MJCF whose rotor sites and gears are its own"),
-    ("xframe", "plant.arm_length", "vary.plant.arm_length: the plant vehicle 'xframe' is an imported MJCF"),
-    ("twobody", "plant.mass", "vary.plant.mass: the plant vehicle 'twobody' is an imported MJCF of several bodies (1.5 kg in all, 1.2 kg"),
-    ("twobody", "plant.Izz", "vary.plant.Izz: the plant vehicle 'twobody' is an imported MJCF of several bodies"),
-])
+@pytest.mark.parametrize(
+    "which, name, needle",
+    [
+        (
+            "custom",
+            "plant.arm_length",
+            "vary.plant.arm_length: the plant vehicle 'custom' has explicit rotor positions",
+        ),
+        (
+            "xframe",
+            "plant.c",
+            "vary.plant.c: the plant vehicle 'xframe' is an imported MJCF whose rotor sites and gears are its own",
+        ),
+        ("xframe", "plant.arm_length", "vary.plant.arm_length: the plant vehicle 'xframe' is an imported MJCF"),
+        (
+            "twobody",
+            "plant.mass",
+            "vary.plant.mass: the plant vehicle 'twobody' is an imported MJCF of several bodies (1.5 kg in all, 1.2 kg",
+        ),
+        ("twobody", "plant.Izz", "vary.plant.Izz: the plant vehicle 'twobody' is an imported MJCF of several bodies"),
+    ],
+)
 def test_plant_parameters_the_vehicle_cannot_vary_are_refused_where_the_spec_is_read(tmp_path, which, name, needle):
     data = _data(_base(tmp_path, which), {name: {"uniform": [0.01, 0.02] if name == "plant.c" else [0.9, 1.1]}})
     with pytest.raises(ScenarioError) as exc:
@@ -126,20 +153,31 @@ def test_the_cli_refuses_them_in_one_line_before_any_run(tmp_path, capsys, monke
 
     monkeypatch.setattr(S, "simulate_batch", no_run)
     spec = tmp_path / "spec.toml"
-    spec.write_text(f'scenario = "{_base(tmp_path, "xframe")}"\nn = 3\n[vary]\n"plant.c" = {{ uniform = [0.01, 0.02] }}\n')
+    spec.write_text(
+        f'scenario = "{_base(tmp_path, "xframe")}"\nn = 3\n[vary]\n"plant.c" = {{ uniform = [0.01, 0.02] }}\n'
+    )
     assert cli.main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("quadfl: error: vary.plant.c: the plant vehicle 'xframe' is an imported MJCF"), err
+    assert err.count("\n") == 1 and err.startswith(
+        "quadfl: error: vary.plant.c: the plant vehicle 'xframe' is an imported MJCF"
+    ), err
 
 
 def test_what_the_vehicle_can_vary_still_runs(tmp_path):
     """A single-body MJCF varies its mass and inertia; the paper's layout its arm length and c. The
     rule that refuses the others must not refuse these (rows equal their single runs elsewhere)."""
-    ok = parse_spec(_data(_base(tmp_path, "xframe"), {"plant.mass": {"uniform": [1.1, 1.3]},
-                                                       "plant.inertia_scale": {"uniform": [0.9, 1.1]}}), tmp_path)
+    ok = parse_spec(
+        _data(
+            _base(tmp_path, "xframe"),
+            {"plant.mass": {"uniform": [1.1, 1.3]}, "plant.inertia_scale": {"uniform": [0.9, 1.1]}},
+        ),
+        tmp_path,
+    )
     res = run_sweep(ok, threads=1)
     assert (res.columns["status"] == "completed").all()
-    paper = parse_spec(_data("sim1", {"plant.arm_length": {"uniform": [0.18, 0.22]}, "plant.c": {"list": [0.01, 0.02]}}))
+    paper = parse_spec(
+        _data("sim1", {"plant.arm_length": {"uniform": [0.18, 0.22]}, "plant.c": {"list": [0.01, 0.02]}})
+    )
     assert (run_sweep(paper, threads=1).columns["status"] == "completed").all()
 
 
@@ -149,20 +187,27 @@ def test_a_batch_with_such_overrides_is_a_scenario_error_naming_the_parameter(tm
     from quadfl.scenarios import load_scenario
 
     sc = load_scenario(tmp_path / _base(tmp_path, "custom"))
-    with pytest.raises(ScenarioError, match=r"^plant\.arm_length: the plant vehicle 'custom' has explicit rotor positions"):
+    with pytest.raises(
+        ScenarioError, match=r"^plant\.arm_length: the plant vehicle 'custom' has explicit rotor positions"
+    ):
         simulate_batch(sc, overrides={"plant.arm_length": np.array([0.2, 0.25])})
     two = load_scenario(tmp_path / _base(tmp_path, "twobody"))
-    with pytest.raises(ScenarioError, match=r"^plant\.mass: the plant vehicle 'twobody' is an imported MJCF of several"):
+    with pytest.raises(
+        ScenarioError, match=r"^plant\.mass: the plant vehicle 'twobody' is an imported MJCF of several"
+    ):
         simulate_batch(two, overrides={"plant.mass": np.array([1.5, 1.6])})
 
 
 # ---- sampled plants that are not rigid bodies -------------------------------------------------------
 
 
-@pytest.mark.parametrize("name, lo, hi, reason", [
-    ("plant.Ixy", 5.0, 6.0, "positive definite"),  # |Ixy| > Ixx = Iyy = 1.2416: an eigenvalue < 0
-    ("plant.Izz", 100.0, 200.0, "violate I1 + I2 >= I3"),  # Izz > Ixx + Iyy = 2.4832
-])
+@pytest.mark.parametrize(
+    "name, lo, hi, reason",
+    [
+        ("plant.Ixy", 5.0, 6.0, "positive definite"),  # |Ixy| > Ixx = Iyy = 1.2416: an eigenvalue < 0
+        ("plant.Izz", 100.0, 200.0, "violate I1 + I2 >= I3"),  # Izz > Ixx + Iyy = 2.4832
+    ],
+)
 def test_sampled_inertia_that_is_not_a_rigid_body_is_refused_as_the_plant_table_is(name, lo, hi, reason):
     data = _data("sim1", {name: {"uniform": [lo, hi]}})
     with pytest.raises(ScenarioError) as exc:
@@ -174,8 +219,15 @@ def test_sampled_inertia_that_is_not_a_rigid_body_is_refused_as_the_plant_table_
     entries = {"Ixx": 1.2416, "Iyy": 1.2416, "Izz": 2.4832, "Ixy": 0.0}
     entries[name.split(".")[1]] = float(first)
     tensor = [[entries["Ixx"], entries["Ixy"], 0.0], [entries["Ixy"], entries["Iyy"], 0.0], [0.0, 0.0, entries["Izz"]]]
-    table = {"name": "x", "duration": 1.0, "dt": 0.01, "gains": "CG1", "initial": {"position": [0, 0, 0]},
-             "reference": {"x": "0", "y": "0", "z": "0", "yaw": "0"}, "plant": {"mass": 2.0, "inertia": tensor}}
+    table = {
+        "name": "x",
+        "duration": 1.0,
+        "dt": 0.01,
+        "gains": "CG1",
+        "initial": {"position": [0, 0, 0]},
+        "reference": {"x": "0", "y": "0", "z": "0", "yaw": "0"},
+        "plant": {"mass": 2.0, "inertia": tensor},
+    }
     with pytest.raises(ScenarioError, match=reason.replace("+", r"\+")):
         parse_scenario(table)
 
@@ -191,16 +243,22 @@ def test_the_first_bad_sample_is_named_with_its_index_and_value():
         parse_spec(data)
 
 
-@pytest.mark.parametrize("vary, needle", [
-    ({"plant.mass": {"uniform": [1e-300, 1e-299]}}, "vary.plant.mass: sample 0"),  # below mjMINVAL
-    ({"plant.mass": {"normal": [2.0, 3.0]}}, "(a normal draw can be; narrow it or use uniform)"),
-    ({"plant.inertia_scale": {"uniform": [1e-20, 2e-20]}}, "vary.plant.inertia_scale: sample 0"),  # moments < mjMINVAL
-    ({"plant.Ixx": {"uniform": [1.0, 1.2]}, "plant.Izz": {"uniform": [2.45, 2.5]}}, "vary.plant.Ixx: sample 0"),
-    ({"plant.mass": {"uniform": [-1e308, 1e308]}}, "vary.plant.mass.uniform: the range"),  # hi - lo overflows
-    ({"initial.position.x": {"normal": [0.0, 1e300]}}, "vary.initial.position.x: "),
-    ({"plant.mass": {"list": [2.0, 10**400]}}, "vary.plant.mass.list: expected a finite number, got 1000000000"),
-    ({"realism.seed": {"list": [1.0, 1e300]}}, "vary.realism.seed.list: seeds must be integers from 0 to 2^53"),
-])
+@pytest.mark.parametrize(
+    "vary, needle",
+    [
+        ({"plant.mass": {"uniform": [1e-300, 1e-299]}}, "vary.plant.mass: sample 0"),  # below mjMINVAL
+        ({"plant.mass": {"normal": [2.0, 3.0]}}, "(a normal draw can be; narrow it or use uniform)"),
+        (
+            {"plant.inertia_scale": {"uniform": [1e-20, 2e-20]}},
+            "vary.plant.inertia_scale: sample 0",
+        ),  # moments < mjMINVAL
+        ({"plant.Ixx": {"uniform": [1.0, 1.2]}, "plant.Izz": {"uniform": [2.45, 2.5]}}, "vary.plant.Ixx: sample 0"),
+        ({"plant.mass": {"uniform": [-1e308, 1e308]}}, "vary.plant.mass.uniform: the range"),  # hi - lo overflows
+        ({"initial.position.x": {"normal": [0.0, 1e300]}}, "vary.initial.position.x: "),
+        ({"plant.mass": {"list": [2.0, 10**400]}}, "vary.plant.mass.list: expected a finite number, got 1000000000"),
+        ({"realism.seed": {"list": [1.0, 1e300]}}, "vary.realism.seed.list: seeds must be integers from 0 to 2^53"),
+    ],
+)
 def test_other_bad_samples_are_refused_naming_the_parameter(vary, needle):
     with pytest.raises(ScenarioError) as exc:
         parse_spec(_data("sim1", vary, n=20))
@@ -211,18 +269,33 @@ def test_wind_without_drag_is_refused_as_the_realism_table_refuses_it():
     with pytest.raises(ScenarioError, match=r"^vary\.realism\.wind\.velocity\.x: sample 0 .* with drag 0"):
         parse_spec(_data("sim1", {"realism.wind.velocity.x": {"uniform": [1.0, 2.0]}}))
     with pytest.raises(ScenarioError, match=r"^vary\.realism\.wind\.drag: sample \d+ has realism\.wind\.velocity\.x"):
-        parse_spec(_data("sim1", {"realism.wind.drag": {"list": [0.0, 0.1]}}, n=10,
-                         realism={"wind": {"velocity": [1.0, 0.0, 0.0], "drag": 0.1}}))
+        parse_spec(
+            _data(
+                "sim1",
+                {"realism.wind.drag": {"list": [0.0, 0.1]}},
+                n=10,
+                realism={"wind": {"velocity": [1.0, 0.0, 0.0], "drag": 0.1}},
+            )
+        )
 
 
 # ---- unknown keys suggest the nearest valid name ----------------------------------------------------
 
 
-@pytest.mark.parametrize("data, needle", [
-    (_data("sim1", {"plant.mas": {"uniform": [1.0, 2.0]}}), "vary.plant.mas: unknown parameter; did you mean 'plant.mass'"),
-    (_data("sim1", {"plant.mass": {"unifrom": [1.0, 2.0]}}), "unknown distribution 'unifrom', did you mean 'uniform'?"),
-    ({**_data("sim1", {}), "sed": 4}, "sed: unknown key in <spec>; did you mean 'seed'?"),
-])
+@pytest.mark.parametrize(
+    "data, needle",
+    [
+        (
+            _data("sim1", {"plant.mas": {"uniform": [1.0, 2.0]}}),
+            "vary.plant.mas: unknown parameter; did you mean 'plant.mass'",
+        ),
+        (
+            _data("sim1", {"plant.mass": {"unifrom": [1.0, 2.0]}}),
+            "unknown distribution 'unifrom', did you mean 'uniform'?",
+        ),
+        ({**_data("sim1", {}), "sed": 4}, "sed: unknown key in <spec>; did you mean 'seed'?"),
+    ],
+)
 def test_unknown_keys_suggest_the_nearest_valid_name(data, needle):
     with pytest.raises(ScenarioError) as exc:
         parse_spec(data)
@@ -257,8 +330,9 @@ def test_a_sweep_duration_past_a_moving_course_end_is_refused(tmp_path):
 def test_minus_zero_in_a_distribution_is_zero():
     """-0.0 passes std >= 0 and lo <= hi; numpy refused its sign bit (ValueError: scale < 0, high -
     low < 0). A std of 0 or an empty range is a constant."""
-    spec = parse_spec(_data("sim1", {"initial.position.y": {"normal": [0.5, -0.0]},
-                                     "initial.position.x": {"uniform": [0.0, -0.0]}}))
+    spec = parse_spec(
+        _data("sim1", {"initial.position.y": {"normal": [0.5, -0.0]}, "initial.position.x": {"uniform": [0.0, -0.0]}})
+    )
     values = sample(spec)
     assert (values["initial.position.y"] == 0.5).all() and (values["initial.position.x"] == 0.0).all()
 
@@ -356,22 +430,61 @@ def test_the_reference_term_is_what_a_chunk_holds_per_step():
 
 # ---- fuzz: mutated specs, parse only -----------------------------------------------------------------
 
-HOSTILE = [math.inf, -math.inf, math.nan, 1e308, -1e308, 1.7976931348623157e308, 5e-324, 1e-300, 0.0, -0.0, -1.0,
-           1.0, 2.0, 0.5, 1e10, 1e11, 2**53, 2**63, 10**400, True, "1.0", None, [], {}, [1.0, 2.0]]
-numbers = st.one_of(st.sampled_from(HOSTILE), st.floats(allow_nan=True, allow_infinity=True),
-                    st.integers(min_value=-2**70, max_value=2**70))
-names = st.one_of(st.sampled_from(sorted(PARAMETERS)),
-                  st.sampled_from(sorted(PARAMETERS)).map(lambda s: s[:-1]),  # a typo
-                  st.text(min_size=0, max_size=20))
+HOSTILE = [
+    math.inf,
+    -math.inf,
+    math.nan,
+    1e308,
+    -1e308,
+    1.7976931348623157e308,
+    5e-324,
+    1e-300,
+    0.0,
+    -0.0,
+    -1.0,
+    1.0,
+    2.0,
+    0.5,
+    1e10,
+    1e11,
+    2**53,
+    2**63,
+    10**400,
+    True,
+    "1.0",
+    None,
+    [],
+    {},
+    [1.0, 2.0],
+]
+numbers = st.one_of(
+    st.sampled_from(HOSTILE),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(2**70), max_value=2**70),
+)
+names = st.one_of(
+    st.sampled_from(sorted(PARAMETERS)),
+    st.sampled_from(sorted(PARAMETERS)).map(lambda s: s[:-1]),  # a typo
+    st.text(min_size=0, max_size=20),
+)
 distribution = st.one_of(
-    st.builds(lambda kind, args: {kind: args}, st.sampled_from(["uniform", "normal", "list"]),
-              st.lists(numbers, min_size=0, max_size=4)),
-    st.dictionaries(st.sampled_from(["uniform", "normal", "list", "beta", "unifrom"]),
-                    st.one_of(st.lists(numbers, min_size=0, max_size=5), numbers), min_size=0, max_size=2),
+    st.builds(
+        lambda kind, args: {kind: args},
+        st.sampled_from(["uniform", "normal", "list"]),
+        st.lists(numbers, min_size=0, max_size=4),
+    ),
+    st.dictionaries(
+        st.sampled_from(["uniform", "normal", "list", "beta", "unifrom"]),
+        st.one_of(st.lists(numbers, min_size=0, max_size=5), numbers),
+        min_size=0,
+        max_size=2,
+    ),
     numbers,
 )
 top_value = {
-    "n": st.one_of(st.integers(min_value=-5, max_value=60), st.sampled_from([0, 10**7, 10**7 + 1, 2**63, 10**30]), numbers),
+    "n": st.one_of(
+        st.integers(min_value=-5, max_value=60), st.sampled_from([0, 10**7, 10**7 + 1, 2**63, 10**30]), numbers
+    ),
     "seed": st.one_of(st.integers(min_value=-3, max_value=2**64), numbers),
     "chunk": st.one_of(st.integers(min_value=-2, max_value=10**9), numbers),
     "band": numbers,
@@ -381,16 +494,26 @@ top_value = {
     "name": st.one_of(st.text(max_size=10), numbers),
     "scenario": st.one_of(st.sampled_from(["sim1", "nope", "", "course.toml", "x\x00.toml", "a" * 5000]), numbers),
     "controller": st.one_of(st.sampled_from(["paper", "se3", "pid", "nope", "missing.py:X", ":", "a:b"]), numbers),
-    "realism": st.one_of(st.dictionaries(st.sampled_from(["rotor_limits", "rotor_lag", "seed", "noise", "lag"]),
-                                         st.one_of(numbers, st.lists(numbers, max_size=3)), max_size=2), numbers),
+    "realism": st.one_of(
+        st.dictionaries(
+            st.sampled_from(["rotor_limits", "rotor_lag", "seed", "noise", "lag"]),
+            st.one_of(numbers, st.lists(numbers, max_size=3)),
+            max_size=2,
+        ),
+        numbers,
+    ),
     "zzz": numbers,
 }
 
 
 @st.composite
 def mutated_specs(draw):
-    data = {"scenario": "sim1", "n": 3, "duration": 0.05,
-            "vary": {"plant.mass": {"uniform": [1.6, 2.4]}, "initial.position.x": {"normal": [0.0, 0.1]}}}
+    data = {
+        "scenario": "sim1",
+        "n": 3,
+        "duration": 0.05,
+        "vary": {"plant.mass": {"uniform": [1.6, 2.4]}, "initial.position.x": {"normal": [0.0, 0.1]}},
+    }
     for key in draw(st.lists(st.sampled_from(sorted(top_value)), max_size=3, unique=True)):
         data[key] = draw(top_value[key])
     vary = dict(data["vary"])
@@ -404,23 +527,30 @@ def mutated_specs(draw):
     return data
 
 
-finite = st.one_of(st.sampled_from([1e308, -1e308, 1e-300, -1e-300, 5e-324, 0.0, -0.0, -1.0, 1.0, 2.0, 1e10, 1e11, 3.0, 0.1]),
-                   st.floats(min_value=-1e308, max_value=1e308, allow_nan=False, allow_infinity=False),
-                   st.floats(min_value=-5.0, max_value=5.0))
+finite = st.one_of(
+    st.sampled_from([1e308, -1e308, 1e-300, -1e-300, 5e-324, 0.0, -0.0, -1.0, 1.0, 2.0, 1e10, 1e11, 3.0, 0.1]),
+    st.floats(min_value=-1e308, max_value=1e308, allow_nan=False, allow_infinity=False),
+    st.floats(min_value=-5.0, max_value=5.0),
+)
 
 
 @st.composite
 def hostile_distributions(draw, big_n: bool = False):
     """Well-formed specs whose distributions carry hostile finite numbers (negative ranges, 1e308,
     denormals, huge std), on four plant vehicles; reaches the draws and the per-sample plant check."""
-    data = {"scenario": draw(st.sampled_from(["sim1", "custom.toml", "xframe.toml", "course.toml"])),
-            "n": draw(st.integers(1, 200) | (st.sampled_from([10**5, 10**6, MAX_RUNS]) if big_n else st.just(7))),
-            "seed": draw(st.integers(0, 2**32)), "duration": 0.05,
-            "envelope_points": draw(st.sampled_from([2, 3, 201]))}
+    data = {
+        "scenario": draw(st.sampled_from(["sim1", "custom.toml", "xframe.toml", "course.toml"])),
+        "n": draw(st.integers(1, 200) | (st.sampled_from([10**5, 10**6, MAX_RUNS]) if big_n else st.just(7))),
+        "seed": draw(st.integers(0, 2**32)),
+        "duration": 0.05,
+        "envelope_points": draw(st.sampled_from([2, 3, 201])),
+    }
     vary = {}
     for name in draw(st.lists(st.sampled_from(sorted(PARAMETERS)), min_size=1, max_size=4, unique=True)):
         kind = draw(st.sampled_from(["uniform", "normal", "list"]))
-        args = draw(st.lists(finite, min_size=1, max_size=4) if kind == "list" else st.lists(finite, min_size=2, max_size=2))
+        args = draw(
+            st.lists(finite, min_size=1, max_size=4) if kind == "list" else st.lists(finite, min_size=2, max_size=2)
+        )
         if kind == "uniform" and draw(st.booleans()):
             args = sorted(args)  # mostly lo <= hi, to reach the draws
         vary[name] = {kind: args}
@@ -451,7 +581,9 @@ def _parse_or_one_line(data, base_dir):
     return spec
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(data=hostile_distributions())
 def test_fuzz_hostile_distributions_parse_or_are_one_quadfl_line(fuzz_dir, data):
     """Parse only: every accepted spec's sampled plants are ones QuadParams accepts (a [plant] table
@@ -467,7 +599,9 @@ def test_fuzz_hostile_distributions_parse_or_are_one_quadfl_line(fuzz_dir, data)
         plant_params(spec.scenario.plant_vehicle.params, {k: float(values[k][i]) for k in names})  # raises if not
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(data=mutated_specs())
 def test_fuzz_every_mutated_spec_parses_or_is_one_quadfl_line(fuzz_dir, data):
     """Parse only (no simulation): a SweepSpec whose draws a run can take, or one QuadflError line.
@@ -502,9 +636,13 @@ def mutated_files(draw):
         if op == "insert":
             text = text[:i] + draw(st.text(alphabet=INSERTS, max_size=6)) + text[i:]
         elif op == "delete":
-            text = text[:i] + text[i + draw(st.integers(1, 8)):]
+            text = text[:i] + text[i + draw(st.integers(1, 8)) :]
         elif op == "number":
-            lit = draw(st.sampled_from(["inf", "-inf", "nan", "1e999", "1" + "0" * 400, "-0.0", "5e-324", "1.7976931348623157e308"]))
+            lit = draw(
+                st.sampled_from(
+                    ["inf", "-inf", "nan", "1e999", "1" + "0" * 400, "-0.0", "5e-324", "1.7976931348623157e308"]
+                )
+            )
             text = text.replace(draw(st.sampled_from(["1.6", "2.4", "600.0", "0.05", "3", "0.1"])), lit, 1)
         else:
             depth = draw(st.sampled_from([10, 70, 5000]))
@@ -512,7 +650,9 @@ def mutated_files(draw):
     return text
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(text=mutated_files())
 def test_fuzz_mutated_spec_files_load_or_are_one_quadfl_line(fuzz_dir, text):
     path = fuzz_dir / "mutated.toml"

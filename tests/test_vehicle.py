@@ -21,13 +21,10 @@ import numpy as np
 import pytest
 
 from quadfl.errors import ScenarioError
-from quadfl.kinematics import wrap_angle
-from quadfl.params import PAPER_PARAMS, QuadParams
+from quadfl.params import PAPER_PARAMS
 from quadfl.plants import held_command_gap
-from quadfl.reference import Trajectory
 from quadfl.scenarios import load_scenario, parse_scenario
 from quadfl.simulate import simulate
-from quadfl.state import QuadState
 from quadfl.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "vehicles"
@@ -154,8 +151,11 @@ def test_import_reads_mass_com_full_inertia_and_allocation(vehicles):
 
 def test_import_combines_child_bodies_by_the_parallel_axis_theorem(tmp_path):
     """A welded payload: subtree mass, COM and the tensor about the combined COM, computed by hand."""
-    text = XFRAME.replace('<site name="r1"', '<body name="payload" pos="0.03 0.01 -0.08">'
-                          '<inertial pos="0 0 0" mass="0.3" diaginertia="0.001 0.002 0.0015"/></body>\n      <site name="r1"')
+    text = XFRAME.replace(
+        '<site name="r1"',
+        '<body name="payload" pos="0.03 0.01 -0.08">'
+        '<inertial pos="0 0 0" mass="0.3" diaginertia="0.001 0.002 0.0015"/></body>\n      <site name="r1"',
+    )
     p = import_mjcf(_write(tmp_path, "payload", text)).params
     m1, c1, m2, c2 = 1.2, XFRAME_COM, 0.3, np.array([0.03, 0.01, -0.08])
     com = (m1 * c1 + m2 * c2) / (m1 + m2)
@@ -180,20 +180,36 @@ def test_wrench_actuated_import(vehicles):
 REFUSED = {
     # same-spin rotors 1 and 2 on one edge of the '+' frame: tau_z = (c / l)(tau_x + tau_y)
     # (symmetric arms: tau_z = (c / a) tau_x, yaw tied to roll)
-    "same-spin edge": (XFRAME.replace("0.12 -0.20 0", "0.15 -0.15 0").replace("-0.15 -0.18 0", "-0.15 -0.15 0")
-                       .replace("-0.15 0.18 0", "-0.15 0.15 0").replace("0.12 0.20 0", "0.15 0.15 0")
-                       .replace('name="m2" site="r2" gear="0 0 1 0 0 0.02"', 'name="m2" site="r2" gear="0 0 1 0 0 -0.02"')
-                       .replace('name="m3" site="r3" gear="0 0 1 0 0 -0.02"', 'name="m3" site="r3" gear="0 0 1 0 0 0.02"'),
-                       "rank 3 < 4"),
-    "second free body": (XFRAME.replace("</worldbody>", '<body name="box" pos="2 0 1"><freejoint/>'
-                                        '<inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/></body></worldbody>'),
-                         "2 free bodies"),
-    "sideways thrust": (XFRAME.replace('name="m2" site="r2" gear="0 0 1 0 0 0.02"', 'name="m2" site="r2" gear="1 0 0 0 0 0.02"'),
-                        "off the body z axis"),
+    "same-spin edge": (
+        XFRAME.replace("0.12 -0.20 0", "0.15 -0.15 0")
+        .replace("-0.15 -0.18 0", "-0.15 -0.15 0")
+        .replace("-0.15 0.18 0", "-0.15 0.15 0")
+        .replace("0.12 0.20 0", "0.15 0.15 0")
+        .replace('name="m2" site="r2" gear="0 0 1 0 0 0.02"', 'name="m2" site="r2" gear="0 0 1 0 0 -0.02"')
+        .replace('name="m3" site="r3" gear="0 0 1 0 0 -0.02"', 'name="m3" site="r3" gear="0 0 1 0 0 0.02"'),
+        "rank 3 < 4",
+    ),
+    "second free body": (
+        XFRAME.replace(
+            "</worldbody>",
+            '<body name="box" pos="2 0 1"><freejoint/>'
+            '<inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/></body></worldbody>',
+        ),
+        "2 free bodies",
+    ),
+    "sideways thrust": (
+        XFRAME.replace('name="m2" site="r2" gear="0 0 1 0 0 0.02"', 'name="m2" site="r2" gear="1 0 0 0 0 0.02"'),
+        "off the body z axis",
+    ),
     "three actuators": (XFRAME.replace('<general name="m4" site="r4" gear="0 0 1 0 0 0.02"/>', ""), "3 actuators"),
-    "hinge joint": (XFRAME.replace('<site name="r1"', '<body name="prop"><joint type="hinge"/>'
-                                   '<inertial pos="0 0 0" mass="0.01" diaginertia="1e-5 1e-5 1e-5"/></body>\n      <site name="r1"'),
-                    "besides the free joint"),
+    "hinge joint": (
+        XFRAME.replace(
+            '<site name="r1"',
+            '<body name="prop"><joint type="hinge"/>'
+            '<inertial pos="0 0 0" mass="0.01" diaginertia="1e-5 1e-5 1e-5"/></body>\n      <site name="r1"',
+        ),
+        "besides the free joint",
+    ),
 }
 
 
@@ -211,27 +227,38 @@ def test_refused_model_on_the_command_line(tmp_path):
     _write(tmp_path, "bad", REFUSED["same-spin edge"][0])
     (tmp_path / "s.toml").write_text(
         'name = "bad"\nduration = 0.1\ndt = 0.001\ngains = "CG1"\n[vehicle]\nmjcf = "bad.xml"\n'
-        '[initial]\nposition = [0, 0, 1]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n')
-    proc = subprocess.run([sys.executable, "-m", "quadfl.cli", "run", str(tmp_path / "s.toml"), "--quiet"],
-                          capture_output=True, text=True, timeout=120)
+        '[initial]\nposition = [0, 0, 1]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadfl.cli", "run", str(tmp_path / "s.toml"), "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("quadfl: error: vehicle.mjcf:") and "rank 3" in lines[0]
 
 
-@pytest.mark.parametrize("table, expected", [
-    ({"preset": "nope"}, "vehicle.preset: unknown preset"),
-    ({"mass": 1.0}, "vehicle.inertia: missing"),
-    ({"mass": -1.0, "inertia": [1, 1, 1]}, "vehicle.mass: must be positive"),
-    ({"mass": 1.0, "inertia": [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]}, "vehicle.inertia: the 3 x 3 inertia tensor must be symmetric"),
-    ({"mass": 1.0, "inertia": [1, 1, 3]}, "violate I1 \\+ I2 >= I3"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "frame": "h"}, "vehicle.frame"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_spin": [1, 1, 1, 1]}, "rank 3 < 4"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_limits": [1, 0]}, "vehicle.rotor_limits: need f_min < f_max"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_positions": [[1, 0, 0]]}, "vehicle.rotor_positions"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "wings": 2}, "vehicle.wings: unknown key"),
-    ({"mjcf": "missing.xml"}, "vehicle.mjcf: no such file"),
-])
+@pytest.mark.parametrize(
+    "table, expected",
+    [
+        ({"preset": "nope"}, "vehicle.preset: unknown preset"),
+        ({"mass": 1.0}, "vehicle.inertia: missing"),
+        ({"mass": -1.0, "inertia": [1, 1, 1]}, "vehicle.mass: must be positive"),
+        (
+            {"mass": 1.0, "inertia": [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]},
+            "vehicle.inertia: the 3 x 3 inertia tensor must be symmetric",
+        ),
+        ({"mass": 1.0, "inertia": [1, 1, 3]}, "violate I1 \\+ I2 >= I3"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "frame": "h"}, "vehicle.frame"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_spin": [1, 1, 1, 1]}, "rank 3 < 4"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_limits": [1, 0]}, "vehicle.rotor_limits: need f_min < f_max"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_positions": [[1, 0, 0]]}, "vehicle.rotor_positions"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "wings": 2}, "vehicle.wings: unknown key"),
+        ({"mjcf": "missing.xml"}, "vehicle.mjcf: no such file"),
+    ],
+)
 def test_vehicle_table_errors(table, expected):
     with pytest.raises(ScenarioError, match=expected) as info:
         parse_vehicle(table)
@@ -273,9 +300,14 @@ GENTLE = {  # r [m], omega [rad/s], gains: ramped circles that start at hover on
 def _gentle_scenario(name, v, duration: float, dt: float):
     r, w, gains = GENTLE[name]
     s = f"({w}*(t - 1 + exp(-t)))"
-    data = {"name": f"{name}-gentle", "duration": duration, "dt": dt, "gains": gains,
-            "initial": {"position": [r, 0.0, 1.0]},
-            "reference": {"x": f"{r}*cos{s}", "y": f"{r}*sin{s}", "z": "1", "yaw": f"0.2*{s}"}}
+    data = {
+        "name": f"{name}-gentle",
+        "duration": duration,
+        "dt": dt,
+        "gains": gains,
+        "initial": {"position": [r, 0.0, 1.0]},
+        "reference": {"x": f"{r}*cos{s}", "y": f"{r}*sin{s}", "z": "1", "yaw": f"0.2*{s}"},
+    }
     sc = parse_scenario(data)
     realism = sc.realism if v.params.rotor_limits is None else replace(sc.realism, rotor_limits=v.params.rotor_limits)
     return replace(sc, vehicle=v, realism=realism)
@@ -318,9 +350,11 @@ def test_closed_loop_engines_agree_to_first_order_in_dt(name, vehicles):
 
 def test_plant_table_mismatch_and_log_metadata(tmp_path, vehicles):
     _write(tmp_path, "xframe", XFRAME)
-    text = ('name = "mismatch"\nduration = 1.0\ndt = 0.002\ngains = "CG1"\n'
-            '[vehicle]\nmjcf = "xframe.xml"\n[plant]\nmjcf = "xframe.xml"\n'
-            '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "1"\ny = "0"\nz = "1"\nyaw = "0"\n')
+    text = (
+        'name = "mismatch"\nduration = 1.0\ndt = 0.002\ngains = "CG1"\n'
+        '[vehicle]\nmjcf = "xframe.xml"\n[plant]\nmjcf = "xframe.xml"\n'
+        '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "1"\ny = "0"\nz = "1"\nyaw = "0"\n'
+    )
     (tmp_path / "m.toml").write_text(text)
     sc = load_scenario(tmp_path / "m.toml")
     assert sc.plant is not None and sc.plant_vehicle.params == sc.vehicle.params
@@ -353,13 +387,17 @@ def test_batch_equals_single_runs_on_an_imported_vehicle(tmp_path):
     _write(tmp_path, "xframe", text)
     (tmp_path / "s.toml").write_text(
         'name = "xb"\nduration = 0.3\ndt = 0.002\ngains = "CG1"\n[vehicle]\nmjcf = "xframe.xml"\n'
-        '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "cos(t)"\ny = "sin(t)"\nz = "1"\nyaw = "0.3*t"\n')
+        '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "cos(t)"\ny = "sin(t)"\nz = "1"\nyaw = "0.3*t"\n'
+    )
     sc = load_scenario(tmp_path / "s.toml")
     lim = np.asarray(sc.realism.rotor_limits)
     np.testing.assert_array_equal(lim[[1, 3]], [[0, 3.5], [0, 3.5]])  # ctrlrange of rotors 2 and 4
     assert np.all(np.isinf(lim[[0, 2]]))  # rotors 1 and 3 unlimited
-    ov = {"plant.mass": np.array([1.2, 1.3, 1.1]), "plant.Ixy": np.array([0.002, 0.0, 0.004]),
-          "initial.position.z": np.array([1.0, 1.2, 0.9])}
+    ov = {
+        "plant.mass": np.array([1.2, 1.3, 1.1]),
+        "plant.Ixy": np.array([0.002, 0.0, 0.004]),
+        "initial.position.z": np.array([1.0, 1.2, 0.9]),
+    }
     res = simulate_batch(sc, overrides=ov)
     assert list(res.status) == ["completed"] * 3
     for i in range(3):
@@ -381,19 +419,40 @@ def test_cli_run_imported_vehicle_notice_log_and_video(tmp_path):
     path = _write(tmp_path, "xframe", XFRAME)
     (tmp_path / "s.toml").write_text(
         'name = "xv"\nduration = 0.5\ndt = 0.002\ngains = "CG1"\n[vehicle]\nmjcf = "xframe.xml"\n'
-        '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "1"\ny = "0"\nz = "1.2"\nyaw = "0"\n')
+        '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "1"\ny = "0"\nz = "1.2"\nyaw = "0"\n'
+    )
     log_path, video = tmp_path / "x.npz", tmp_path / "x.mp4"
-    run = subprocess.run([sys.executable, "-m", "quadfl.cli", "run", str(tmp_path / "s.toml"), "--quiet", "--out", str(log_path)],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "quadfl.cli", "run", str(tmp_path / "s.toml"), "--quiet", "--out", str(log_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     notices = [line for line in run.stderr.splitlines() if line.startswith("quadfl: notice:")]
     assert len(notices) == 1 and "fluid forces" in notices[0] and "contacts" in notices[0]
     with np.load(log_path, allow_pickle=False) as f:
         md = json.loads(str(f["metadata"]))
     assert md["vehicle"]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest() and md["cross_validated"] is True
-    ren = subprocess.run([sys.executable, "-m", "quadfl.cli", "render", str(log_path), "--video", str(video),
-                          "--size", "320x240", "--fps", "10"], capture_output=True, text=True, timeout=120,
-                         env={**__import__("os").environ, "MUJOCO_GL": "egl"})
+    ren = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "quadfl.cli",
+            "render",
+            str(log_path),
+            "--video",
+            str(video),
+            "--size",
+            "320x240",
+            "--fps",
+            "10",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**__import__("os").environ, "MUJOCO_GL": "egl"},
+    )
     assert ren.returncode == 0, ren.stderr
     frames, _ = imageio_ffmpeg.count_frames_and_secs(str(video))
     assert frames == 5
@@ -405,8 +464,15 @@ def test_keep_fluid_marks_the_run_not_cross_validated(tmp_path):
     assert not v.cross_validated and v.notices == ()
     model = v.build_model(0.001)
     assert model.opt.density == pytest.approx(1.2)  # MuJoCo's fluid model stays on
-    data = {"name": "kf", "duration": 0.1, "dt": 0.002, "gains": "CG1", "initial": {"position": [0, 0, 1]},
-            "reference": {"x": "0", "y": "0", "z": "1", "yaw": "0"}, "vehicle": {"mjcf": "xframe.xml", "keep_fluid": True}}
+    data = {
+        "name": "kf",
+        "duration": 0.1,
+        "dt": 0.002,
+        "gains": "CG1",
+        "initial": {"position": [0, 0, 1]},
+        "reference": {"x": "0", "y": "0", "z": "1", "yaw": "0"},
+        "vehicle": {"mjcf": "xframe.xml", "keep_fluid": True},
+    }
     log = simulate(parse_scenario(data, base_dir=tmp_path), "mujoco")
     assert log.metadata["cross_validated"] is False
 
@@ -425,8 +491,12 @@ def test_every_baseline_flies_a_vehicle_with_a_full_inertia_tensor(controller):
 
 
 def test_vehicle_crossval_script_checks_itself():
-    proc = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "vehicle_crossval.py")],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "vehicle_crossval.py")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = proc.stdout.strip().splitlines()[1:]
     assert len(rows) == len(PRESETS) + 2 and not any("FAILED" in r for r in rows)
@@ -454,8 +524,25 @@ def test_with_vehicle_and_the_vehicle_option(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("quadfl: error: --vehicle: 'nope' is neither a preset")
     path = EXAMPLES / "xframe.xml"
-    assert main(["compare", "--suite", "suite-step", "--controllers", "paper,se3", "--duration", "0.5", "--quiet",
-                 "--vehicle", str(path), "--out", str(tmp_path / "cmp")]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                "--suite",
+                "suite-step",
+                "--controllers",
+                "paper,se3",
+                "--duration",
+                "0.5",
+                "--quiet",
+                "--vehicle",
+                str(path),
+                "--out",
+                str(tmp_path / "cmp"),
+            ]
+        )
+        == 0
+    )
 
 
 # ---- property test: mutated [vehicle] tables -------------------------------------------------------
@@ -464,19 +551,51 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 _VALUES = st.one_of(
-    st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10), st.booleans(), st.text(max_size=8),
-    st.lists(st.floats(-2, 2), max_size=5), st.lists(st.lists(st.floats(-1, 1), max_size=4), max_size=5), st.none(),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-10, 10),
+    st.booleans(),
+    st.text(max_size=8),
+    st.lists(st.floats(-2, 2), max_size=5),
+    st.lists(st.lists(st.floats(-1, 1), max_size=4), max_size=5),
+    st.none(),
 )
-_KEYS = st.sampled_from(["preset", "mass", "inertia", "arm_length", "c", "frame", "rotor_positions", "rotor_spin",
-                         "rotor_limits", "com", "name", "mjcf", "body", "keep_fluid", "wings"])
-_BASES = [{"preset": "iris"}, {"mass": 1.0, "inertia": [0.01, 0.01, 0.018], "arm_length": 0.2, "c": 0.01, "frame": "x"},
-          {"mass": 1.0, "inertia": [[0.01, 0.001, 0], [0.001, 0.012, 0], [0, 0, 0.02]], "c": 0.01,
-           "rotor_positions": [[0.1, -0.2, 0], [-0.1, -0.2, 0], [-0.1, 0.2, 0], [0.1, 0.2, 0]]}]
+_KEYS = st.sampled_from(
+    [
+        "preset",
+        "mass",
+        "inertia",
+        "arm_length",
+        "c",
+        "frame",
+        "rotor_positions",
+        "rotor_spin",
+        "rotor_limits",
+        "com",
+        "name",
+        "mjcf",
+        "body",
+        "keep_fluid",
+        "wings",
+    ]
+)
+_BASES = [
+    {"preset": "iris"},
+    {"mass": 1.0, "inertia": [0.01, 0.01, 0.018], "arm_length": 0.2, "c": 0.01, "frame": "x"},
+    {
+        "mass": 1.0,
+        "inertia": [[0.01, 0.001, 0], [0.001, 0.012, 0], [0, 0, 0.02]],
+        "c": 0.01,
+        "rotor_positions": [[0.1, -0.2, 0], [-0.1, -0.2, 0], [-0.1, 0.2, 0], [0.1, 0.2, 0]],
+    },
+]
 
 
 @settings(max_examples=150, deadline=3000, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(range(len(_BASES))), st.dictionaries(_KEYS, _VALUES | st.sampled_from(["x", "plus", "paper", "crazyflie"]), max_size=3),
-       st.lists(_KEYS, max_size=2))
+@given(
+    st.sampled_from(range(len(_BASES))),
+    st.dictionaries(_KEYS, _VALUES | st.sampled_from(["x", "plus", "paper", "crazyflie"]), max_size=3),
+    st.lists(_KEYS, max_size=2),
+)
 def test_mutated_vehicle_tables_are_a_vehicle_or_one_line(base, changes, dropped):
     """Wrong types, NaN/inf, wrong lengths, unknown and missing keys: a valid Vehicle whose B is
     invertible and whose tensor is positive definite, or one ScenarioError line naming a vehicle key."""
@@ -500,9 +619,19 @@ def test_sweep_over_a_preset_vehicle_products_of_inertia_and_mass(tmp_path):
     from quadfl.metrics import summarize
     from quadfl.sweep import parse_spec, run_case, run_sweep
 
-    spec = parse_spec({"name": "iris-mass", "scenario": "iris-circle", "n": 4, "seed": 2, "chunk": 4, "duration": 1.0,
-                       "dt": 0.002, "vary": {"plant.mass": {"uniform": [1.3, 1.7]}, "plant.Ixy": {"normal": [0.0, 0.002]}}},
-                      tmp_path)
+    spec = parse_spec(
+        {
+            "name": "iris-mass",
+            "scenario": "iris-circle",
+            "n": 4,
+            "seed": 2,
+            "chunk": 4,
+            "duration": 1.0,
+            "dt": 0.002,
+            "vary": {"plant.mass": {"uniform": [1.3, 1.7]}, "plant.Ixy": {"normal": [0.0, 0.002]}},
+        },
+        tmp_path,
+    )
     res = run_sweep(spec, threads=1)
     c = res.columns
     assert (c["status"] == "completed").all()

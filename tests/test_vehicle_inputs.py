@@ -24,7 +24,7 @@ from quadfl.errors import LogError, QuadflError, ScenarioError, VehicleError
 from quadfl.params import MAX_MAGNITUDE, MIN_VALUE, QuadParams
 from quadfl.plants import AnalyticPlant, held_command_gap, make_mujoco_plant
 from quadfl.state import QuadState
-from quadfl.vehicle import (MAX_MJCF_ELEMENTS, Vehicle, import_mjcf, parse_vehicle, vehicle_from_metadata)
+from quadfl.vehicle import MAX_MJCF_ELEMENTS, Vehicle, import_mjcf, parse_vehicle, vehicle_from_metadata
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "vehicles"
 XFRAME = (EXAMPLES / "xframe.xml").read_text()
@@ -54,27 +54,32 @@ def test_bounds_are_mujocos():
 # ---- QuadParams: every refusal is a VehicleError (a QuadflError) naming the key ------------------------
 
 
-@pytest.mark.parametrize("kw, key", [
-    ({"g": -math.inf}, "g"),
-    ({"g": math.nan}, "g"),
-    ({"mass": math.nan}, "mass"),
-    ({"mass": 1e-300}, "mass"),                       # a denormal-scale mass: below mjMINVAL
-    ({"mass": 1.7976931348623157e308}, "mass"),
-    ({"mass": 9e6}, "mass"),                          # within 1e7 kg, but m g / 4 = 2.2e7 N per rotor
-    ({"Ixx": 1e-300, "Iyy": 1e-300, "Izz": 1e-300}, "inertia"),
-    ({"Ixy": math.inf}, "Ixy"),
-    ({"Izz": 5.0}, "inertia"),                        # I1 + I2 < I3
-    ({"c": 1e308}, "c"),
-    ({"arm_length": -0.2}, "arm_length"),
-    ({"frame": "custom", "rotor_positions_B": ((0.2, 0, 0), (0, -0.2, 0), (-0.2, 0, math.nan), (0, 0.2, 0))},
-     "rotor_positions_B"),
-    ({"com_B": (0.0, math.inf, 0.0)}, "com_B"),
-    ({"rotor_limits": ((0.0, math.nan),) * 4}, "rotor_limits"),
-    ({"allocation_B": ((1.0, 1, 1, 1), (0, -1, 0, 1), (-1, 0, 1, 0), (-1, 1, -1, math.inf))}, "allocation_B"),
-    ({"rotor_spin": (1.0, 1.0)}, "rotor_spin"),
-    ({"c": 1e-12}, "allocation"),                     # B's condition number 2e10
-    ({"mass": 1e5, "Ixx": 1e-3, "Iyy": 1e-3, "Izz": 2e-3}, "inertia"),  # 1e5 kg on 1e-3 kg m^2: 5e7 rad/s^2
-])
+@pytest.mark.parametrize(
+    "kw, key",
+    [
+        ({"g": -math.inf}, "g"),
+        ({"g": math.nan}, "g"),
+        ({"mass": math.nan}, "mass"),
+        ({"mass": 1e-300}, "mass"),  # a denormal-scale mass: below mjMINVAL
+        ({"mass": 1.7976931348623157e308}, "mass"),
+        ({"mass": 9e6}, "mass"),  # within 1e7 kg, but m g / 4 = 2.2e7 N per rotor
+        ({"Ixx": 1e-300, "Iyy": 1e-300, "Izz": 1e-300}, "inertia"),
+        ({"Ixy": math.inf}, "Ixy"),
+        ({"Izz": 5.0}, "inertia"),  # I1 + I2 < I3
+        ({"c": 1e308}, "c"),
+        ({"arm_length": -0.2}, "arm_length"),
+        (
+            {"frame": "custom", "rotor_positions_B": ((0.2, 0, 0), (0, -0.2, 0), (-0.2, 0, math.nan), (0, 0.2, 0))},
+            "rotor_positions_B",
+        ),
+        ({"com_B": (0.0, math.inf, 0.0)}, "com_B"),
+        ({"rotor_limits": ((0.0, math.nan),) * 4}, "rotor_limits"),
+        ({"allocation_B": ((1.0, 1, 1, 1), (0, -1, 0, 1), (-1, 0, 1, 0), (-1, 1, -1, math.inf))}, "allocation_B"),
+        ({"rotor_spin": (1.0, 1.0)}, "rotor_spin"),
+        ({"c": 1e-12}, "allocation"),  # B's condition number 2e10
+        ({"mass": 1e5, "Ixx": 1e-3, "Iyy": 1e-3, "Izz": 2e-3}, "inertia"),  # 1e5 kg on 1e-3 kg m^2: 5e7 rad/s^2
+    ],
+)
 def test_quadparams_refusals_are_vehicle_errors(kw, key):
     with pytest.raises(VehicleError) as info:
         QuadParams(**kw)
@@ -83,21 +88,29 @@ def test_quadparams_refusals_are_vehicle_errors(kw, key):
     _one_line(info.value, f"{key}: ")
 
 
-@pytest.mark.parametrize("table, expected", [
-    ({"mass": 1e-300, "inertia": [1, 1, 1]}, r"^vehicle\.mass: 1e-300 is at or below MuJoCo's mjMINVAL"),
-    ({"mass": 5e-324, "inertia": [1, 1, 1]}, r"^vehicle\.mass: 5e-324 is at or below"),
-    ({"mass": 1.7976931348623157e308, "inertia": [1, 1, 1]}, r"^vehicle\.mass: 1\.79.*e\+308 is beyond"),
-    ({"mass": 1.0, "inertia": [1e-300, 1e-300, 1e-300]}, r"^vehicle\.inertia: principal moment .* mjMINVAL"),
-    ({"mass": 1.0, "inertia": [1e308, 1e308, 1e308]}, r"^vehicle\.inertia: 1e\+308 is beyond"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "arm_length": 1e-6}, r"^vehicle\.arm_length: .* needs at least 0\.0001 m"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "c": 1e308}, r"^vehicle\.c: 1e\+308 is beyond"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "com": [0, 0, 1e300]}, r"^vehicle\.com: 1e\+300 is beyond"),
-    ({"mass": 1.0, "inertia": [1, 1, 1], "rotor_positions": [[1e300, 0, 0], [0, -1, 0], [-1, 0, 0], [0, 1, 0]]},
-     r"^vehicle\.rotor_positions: 1e\+300 is beyond"),
-    # found by the fuzz test: a COM 1 km off the origin made MuJoCo's mass matrix singular ("Inertia
-    # matrix is too close to singular" on stderr) while the analytic plant flew on
-    ({"mass": 1.0, "inertia": [0.01, 0.01, 0.02], "com": [0, 0, 1000]}, r"^vehicle\.com: the COM 1000\.0 m .* 1e\+08 > 1e\+06"),
-])
+@pytest.mark.parametrize(
+    "table, expected",
+    [
+        ({"mass": 1e-300, "inertia": [1, 1, 1]}, r"^vehicle\.mass: 1e-300 is at or below MuJoCo's mjMINVAL"),
+        ({"mass": 5e-324, "inertia": [1, 1, 1]}, r"^vehicle\.mass: 5e-324 is at or below"),
+        ({"mass": 1.7976931348623157e308, "inertia": [1, 1, 1]}, r"^vehicle\.mass: 1\.79.*e\+308 is beyond"),
+        ({"mass": 1.0, "inertia": [1e-300, 1e-300, 1e-300]}, r"^vehicle\.inertia: principal moment .* mjMINVAL"),
+        ({"mass": 1.0, "inertia": [1e308, 1e308, 1e308]}, r"^vehicle\.inertia: 1e\+308 is beyond"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "arm_length": 1e-6}, r"^vehicle\.arm_length: .* needs at least 0\.0001 m"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "c": 1e308}, r"^vehicle\.c: 1e\+308 is beyond"),
+        ({"mass": 1.0, "inertia": [1, 1, 1], "com": [0, 0, 1e300]}, r"^vehicle\.com: 1e\+300 is beyond"),
+        (
+            {"mass": 1.0, "inertia": [1, 1, 1], "rotor_positions": [[1e300, 0, 0], [0, -1, 0], [-1, 0, 0], [0, 1, 0]]},
+            r"^vehicle\.rotor_positions: 1e\+300 is beyond",
+        ),
+        # found by the fuzz test: a COM 1 km off the origin made MuJoCo's mass matrix singular ("Inertia
+        # matrix is too close to singular" on stderr) while the analytic plant flew on
+        (
+            {"mass": 1.0, "inertia": [0.01, 0.01, 0.02], "com": [0, 0, 1000]},
+            r"^vehicle\.com: the COM 1000\.0 m .* 1e\+08 > 1e\+06",
+        ),
+    ],
+)
 def test_vehicle_table_numbers_are_one_line(table, expected):
     with pytest.raises(ScenarioError, match=expected) as info:
         parse_vehicle(table)
@@ -110,8 +123,9 @@ def test_cli_refuses_a_huge_mass_with_one_line(tmp_path, capsys):
 
     (tmp_path / "s.toml").write_text(
         'name = "heavy"\nduration = 0.1\ndt = 0.01\ngains = "CG1"\n'
-        '[vehicle]\nmass = 1.7976931348623157e308\ninertia = [1, 1, 2]\n'
-        '[initial]\nposition = [0, 0, 1]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n')
+        "[vehicle]\nmass = 1.7976931348623157e308\ninertia = [1, 1, 2]\n"
+        '[initial]\nposition = [0, 0, 1]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
+    )
     assert main(["run", str(tmp_path / "s.toml"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("quadfl: error: vehicle.mass: "), err
@@ -120,17 +134,20 @@ def test_cli_refuses_a_huge_mass_with_one_line(tmp_path, capsys):
 # ---- MJCF numbers -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("old, new, expected", [
-    ('gear="0 0 1 0 0 -0.02"', 'gear="0 0 inf 0 0 -0.02"', r"actuator 'm1' gear is not finite"),
-    ('gear="0 0 1 0 0 -0.02"', 'gear="0 0 nan 0 0 -0.02"', r"XML contains a 'NaN'"),
-    ('gear="0 0 1 0 0 -0.02"', 'gear="0 0 1e300 0 0 -0.02"', r"actuator 'm1' gear has magnitude 1e\+300"),
-    ('pos="0.12 -0.20 0"', 'pos="inf -0.20 0"', r"site 'r1' pos is not finite"),
-    ('pos="0.12 -0.20 0"', 'pos="1e300 -0.20 0"', r"site 'r1' pos has magnitude 1e\+300"),
-    ('gravity="0 0 -9.81"', 'gravity="0 0 -inf"', r"gravity \[0\.0, 0\.0, -inf\] is not finite"),
-    ('mass="1.2"', 'mass="1e-300"', r"mjMINVAL Element name 'frame'"),   # MuJoCo's own line names the body
-    ('mass="1.2"', 'mass="1e308"', r"body 'frame' mass has magnitude 1e\+308"),
-    ('gravity="0 0 -9.81"', 'gravity="0 0 -1e300"', r"the vehicle's gravity: 1e\+300 is beyond"),
-])
+@pytest.mark.parametrize(
+    "old, new, expected",
+    [
+        ('gear="0 0 1 0 0 -0.02"', 'gear="0 0 inf 0 0 -0.02"', r"actuator 'm1' gear is not finite"),
+        ('gear="0 0 1 0 0 -0.02"', 'gear="0 0 nan 0 0 -0.02"', r"XML contains a 'NaN'"),
+        ('gear="0 0 1 0 0 -0.02"', 'gear="0 0 1e300 0 0 -0.02"', r"actuator 'm1' gear has magnitude 1e\+300"),
+        ('pos="0.12 -0.20 0"', 'pos="inf -0.20 0"', r"site 'r1' pos is not finite"),
+        ('pos="0.12 -0.20 0"', 'pos="1e300 -0.20 0"', r"site 'r1' pos has magnitude 1e\+300"),
+        ('gravity="0 0 -9.81"', 'gravity="0 0 -inf"', r"gravity \[0\.0, 0\.0, -inf\] is not finite"),
+        ('mass="1.2"', 'mass="1e-300"', r"mjMINVAL Element name 'frame'"),  # MuJoCo's own line names the body
+        ('mass="1.2"', 'mass="1e308"', r"body 'frame' mass has magnitude 1e\+308"),
+        ('gravity="0 0 -9.81"', 'gravity="0 0 -1e300"', r"the vehicle's gravity: 1e\+300 is beyond"),
+    ],
+)
 def test_mjcf_numbers_are_one_line_and_mujoco_stays_quiet(old, new, expected, tmp_path, capfd, monkeypatch):
     """Inf/NaN gears and sites used to reach `LinAlgError: SVD did not converge`, and MuJoCo printed
     "XML contains a 'NaN'" on stderr first: now one line naming the element, and nothing else."""
@@ -147,30 +164,63 @@ def test_mjcf_numbers_are_one_line_and_mujoco_stays_quiet(old, new, expected, tm
 # ---- MJCF size: refused from the XML, before MuJoCo parses or compiles -----------------------------------
 
 
-_REP = '<replicate count="{n}" offset="0 0 0.1"><body><geom size="0.01" contype="0" conaffinity="0"/></body></replicate>'
+_REP = (
+    '<replicate count="{n}" offset="0 0 0.1"><body><geom size="0.01" contype="0" conaffinity="0"/></body></replicate>'
+)
 
 
 def _floor(text: str) -> str:
     return XFRAME.replace('<geom name="floor"', text + '<geom name="floor"', 1)
 
 
-@pytest.mark.parametrize("text, files, expected", [
-    (_floor(_REP.format(n=30000)), {}, r'<replicate count="30000"> expands the model beyond 10000 elements'),
-    (_floor('<replicate count="1000" offset="1 0 0"><replicate count="1000" offset="0 1 0"><geom size="0.01"/>'
-            '</replicate></replicate>'), {}, r'<replicate count="1000"> in <replicate count="1000"> expands .*\(1000000 copies'),
-    (_floor('<include file="inc.xml"/>'), {"inc.xml": "<mujoco>" + _REP.format(n=20000) + "</mujoco>"}, r"inc\.xml: <replicate"),
-    (_floor('<include file="bad.xml"/>'), {}, r'<include file="bad\.xml"> includes itself'),
-    (_floor("<frame>" * 5000 + "</frame>" * 5000), {}, r"<frame> is nested 101 deep"),
-    (XFRAME.replace("<option", '<size memory="100G"/><option'), {}, r'<size memory="100G"> asks for more than'),
-    (XFRAME.replace("<option", '<size nuserdata="10000000000"/><option'), {}, r'<size nuserdata="10000000000"> is beyond'),
-    (XFRAME.replace("<worldbody>", '<asset><texture name="t" builtin="checker" width="100000" height="100000"/></asset>'
-                    '<worldbody>'), {}, r"<texture .* is beyond 16777216 texels"),
-    (XFRAME.replace("<worldbody>", '<asset><hfield name="h" nrow="100000" ncol="100000" size="1 1 1 1"/></asset>'
-                    '<worldbody>'), {}, r"<hfield .* is beyond 16777216 samples"),
-    (XFRAME.replace("<worldbody>", '<custom><numeric name="n" size="1000000000"/></custom><worldbody>'), {},
-     r'<numeric size="1000000000"> is beyond'),
-    (XFRAME[:-20], {}, r"not well-formed XML"),
-])
+@pytest.mark.parametrize(
+    "text, files, expected",
+    [
+        (_floor(_REP.format(n=30000)), {}, r'<replicate count="30000"> expands the model beyond 10000 elements'),
+        (
+            _floor(
+                '<replicate count="1000" offset="1 0 0"><replicate count="1000" offset="0 1 0"><geom size="0.01"/>'
+                "</replicate></replicate>"
+            ),
+            {},
+            r'<replicate count="1000"> in <replicate count="1000"> expands .*\(1000000 copies',
+        ),
+        (
+            _floor('<include file="inc.xml"/>'),
+            {"inc.xml": "<mujoco>" + _REP.format(n=20000) + "</mujoco>"},
+            r"inc\.xml: <replicate",
+        ),
+        (_floor('<include file="bad.xml"/>'), {}, r'<include file="bad\.xml"> includes itself'),
+        (_floor("<frame>" * 5000 + "</frame>" * 5000), {}, r"<frame> is nested 101 deep"),
+        (XFRAME.replace("<option", '<size memory="100G"/><option'), {}, r'<size memory="100G"> asks for more than'),
+        (
+            XFRAME.replace("<option", '<size nuserdata="10000000000"/><option'),
+            {},
+            r'<size nuserdata="10000000000"> is beyond',
+        ),
+        (
+            XFRAME.replace(
+                "<worldbody>",
+                '<asset><texture name="t" builtin="checker" width="100000" height="100000"/></asset><worldbody>',
+            ),
+            {},
+            r"<texture .* is beyond 16777216 texels",
+        ),
+        (
+            XFRAME.replace(
+                "<worldbody>", '<asset><hfield name="h" nrow="100000" ncol="100000" size="1 1 1 1"/></asset><worldbody>'
+            ),
+            {},
+            r"<hfield .* is beyond 16777216 samples",
+        ),
+        (
+            XFRAME.replace("<worldbody>", '<custom><numeric name="n" size="1000000000"/></custom><worldbody>'),
+            {},
+            r'<numeric size="1000000000"> is beyond',
+        ),
+        (XFRAME[:-20], {}, r"not well-formed XML"),
+    ],
+)
 def test_oversized_mjcf_is_refused_before_mujoco_sees_it(text, files, expected, tmp_path, monkeypatch):
     """30,000 replicates or 1000 x 1000 nested ones compiled for minutes; the XML is now measured
     first (MuJoCo's parser is never called: it would raise here)."""
@@ -191,8 +241,13 @@ def test_a_file_included_twice_is_not_called_a_cycle(tmp_path):
     """Two includes of one file are not a cycle: the size check lets MuJoCo judge them (it refuses a
     second include itself), and its reason is the line."""
     (tmp_path / "part.xml").write_text('<mujoco><custom><text name="t" data="x"/></custom></mujoco>')
-    path = _write(tmp_path, "twice", XFRAME.replace("<worldbody>", '<include file="part.xml"/><worldbody>')
-                  .replace("</actuator>", '</actuator><include file="part.xml"/>'))
+    path = _write(
+        tmp_path,
+        "twice",
+        XFRAME.replace("<worldbody>", '<include file="part.xml"/><worldbody>').replace(
+            "</actuator>", '</actuator><include file="part.xml"/>'
+        ),
+    )
     with pytest.raises(ScenarioError, match="already included") as info:
         import_mjcf(path)
     _one_line(info.value, "vehicle.mjcf: cannot load")
@@ -205,7 +260,9 @@ def test_referenced_files_are_bounded(tmp_path, monkeypatch):
 
     monkeypatch.setattr(vehicle, "MAX_ASSET_BYTES", 1000)
     (tmp_path / "big.stl").write_bytes(b"\0" * 2000)
-    path = _write(tmp_path, "mesh", XFRAME.replace("<worldbody>", '<asset><mesh name="m" file="big.stl"/></asset><worldbody>'))
+    path = _write(
+        tmp_path, "mesh", XFRAME.replace("<worldbody>", '<asset><mesh name="m" file="big.stl"/></asset><worldbody>')
+    )
     with pytest.raises(ScenarioError, match=r'<mesh file="big\.stl">\.\.\.\) exceed 1000 bytes') as info:
         import_mjcf(path)
     _one_line(info.value, "vehicle.mjcf: mesh.xml")
@@ -222,7 +279,9 @@ def test_mujoco_compile_warnings_become_notices_not_stderr(tmp_path, capfd):
     """A missing texture decoder (a file with no extension) fails to compile: MuJoCo's reason in the
     one line, nothing on stderr."""
     (tmp_path / "noext").write_text("abc")
-    path = _write(tmp_path, "tex", XFRAME.replace("<worldbody>", '<asset><texture name="t" file="noext"/></asset><worldbody>'))
+    path = _write(
+        tmp_path, "tex", XFRAME.replace("<worldbody>", '<asset><texture name="t" file="noext"/></asset><worldbody>')
+    )
     with pytest.raises(ScenarioError, match="does not compile") as info:
         import_mjcf(path)
     _one_line(info.value, "vehicle.mjcf: tex.xml")
@@ -235,24 +294,54 @@ def test_mujoco_compile_warnings_become_notices_not_stderr(tmp_path, capfd):
 _ACT = "</actuator>"
 UNMODELLED = {
     "weld": (XFRAME.replace(_ACT, _ACT + '<equality><weld body1="frame"/></equality>'), r"1 equality constraint"),
-    "connect": (XFRAME.replace(_ACT, _ACT + '<equality><connect body1="frame" anchor="0 0 0"/></equality>'),
-                r"equality constraint"),
-    "refsite": (XFRAME.replace('<site name="r1"', '<site name="ref" quat="0.7071 0.7071 0 0"/><site name="r1"')
-                .replace('site="r1"', 'site="r1" refsite="ref"'), r"actuator 'm1' has a refsite"),
-    "tendon": (XFRAME.replace(_ACT, _ACT + '<tendon><spatial><site site="r1"/><site site="r2"/></spatial></tendon>'),
-               r"1 tendon"),
-    "gravcomp": (XFRAME.replace('<body name="frame"', '<body name="frame" gravcomp="0.5"'), r"body 'frame' has gravcomp"),
+    "connect": (
+        XFRAME.replace(_ACT, _ACT + '<equality><connect body1="frame" anchor="0 0 0"/></equality>'),
+        r"equality constraint",
+    ),
+    "refsite": (
+        XFRAME.replace('<site name="r1"', '<site name="ref" quat="0.7071 0.7071 0 0"/><site name="r1"').replace(
+            'site="r1"', 'site="r1" refsite="ref"'
+        ),
+        r"actuator 'm1' has a refsite",
+    ),
+    "tendon": (
+        XFRAME.replace(_ACT, _ACT + '<tendon><spatial><site site="r1"/><site site="r2"/></spatial></tendon>'),
+        r"1 tendon",
+    ),
+    "gravcomp": (
+        XFRAME.replace('<body name="frame"', '<body name="frame" gravcomp="0.5"'),
+        r"body 'frame' has gravcomp",
+    ),
     "damping": (XFRAME.replace("<freejoint/>", '<joint type="free" damping="0.1"/>'), r"free joint has damping"),
     "armature": (XFRAME.replace("<freejoint/>", '<joint type="free" armature="0.01"/>'), r"free joint has armature"),
-    "frictionloss": (XFRAME.replace("<freejoint/>", '<joint type="free" frictionloss="0.1"/>'), r"free joint has frictionloss"),
+    "frictionloss": (
+        XFRAME.replace("<freejoint/>", '<joint type="free" frictionloss="0.1"/>'),
+        r"free joint has frictionloss",
+    ),
     "stiffness": (XFRAME.replace("<freejoint/>", '<joint type="free" stiffness="1"/>'), r"free joint has stiffness"),
-    "no gravity": (XFRAME.replace("<option", '<option><flag gravity="disable"/></option><option'), r"switches gravity off"),
-    "no actuation": (XFRAME.replace("<option", '<option><flag actuation="disable"/></option><option'), r"switches actuation off"),
-    "hinge child": (XFRAME.replace('<site name="r1"', '<body><joint type="hinge"/><geom size="0.01" mass="0.01"/></body>'
-                                   '<site name="r1"'), r"joint\(s\) besides the free joint"),
+    "no gravity": (
+        XFRAME.replace("<option", '<option><flag gravity="disable"/></option><option'),
+        r"switches gravity off",
+    ),
+    "no actuation": (
+        XFRAME.replace("<option", '<option><flag actuation="disable"/></option><option'),
+        r"switches actuation off",
+    ),
+    "hinge child": (
+        XFRAME.replace(
+            '<site name="r1"', '<body><joint type="hinge"/><geom size="0.01" mass="0.01"/></body><site name="r1"'
+        ),
+        r"joint\(s\) besides the free joint",
+    ),
     "sleep": (XFRAME.replace("<option", '<option><flag sleep="enable"/></option><option'), r"freeze a body at rest"),
-    "filter": (XFRAME.replace('<general name="m1"', '<general name="m1" dyntype="filter" dynprm="0.02"'), r"not a plain"),
-    "velocity": (XFRAME.replace('<general name="m1"', '<general name="m1" biastype="affine" biasprm="0 0 -1"'), r"not a plain"),
+    "filter": (
+        XFRAME.replace('<general name="m1"', '<general name="m1" dyntype="filter" dynprm="0.02"'),
+        r"not a plain",
+    ),
+    "velocity": (
+        XFRAME.replace('<general name="m1"', '<general name="m1" biastype="affine" biasprm="0 0 -1"'),
+        r"not a plain",
+    ),
 }
 
 
@@ -290,21 +379,36 @@ def _mutations() -> dict[str, str]:
         "xframe": x,
         "micro-wrench": MICRO,
         # site turned 90 deg about its z: thrust and yaw moment still along body z
-        "site turned about z": x.replace('<site name="r1" pos="0.12 -0.20 0"/>', '<site name="r1" pos="0.12 -0.20 0" quat="0.7071068 0 0 0.7071068"/>'),
+        "site turned about z": x.replace(
+            '<site name="r1" pos="0.12 -0.20 0"/>',
+            '<site name="r1" pos="0.12 -0.20 0" quat="0.7071068 0 0 0.7071068"/>',
+        ),
         # site upside down with the gear's sign flipped: the same wrench
-        "site flipped": x.replace('<site name="r2" pos="-0.15 -0.18 0"/>', '<site name="r2" pos="-0.15 -0.18 0" quat="0 1 0 0"/>')
-                         .replace('gear="0 0 1 0 0 0.02"/>\n    <general name="m3"', 'gear="0 0 -1 0 0 -0.02"/>\n    <general name="m3"'),
+        "site flipped": x.replace(
+            '<site name="r2" pos="-0.15 -0.18 0"/>', '<site name="r2" pos="-0.15 -0.18 0" quat="0 1 0 0"/>'
+        ).replace(
+            'gear="0 0 1 0 0 0.02"/>\n    <general name="m3"', 'gear="0 0 -1 0 0 -0.02"/>\n    <general name="m3"'
+        ),
         # a welded child body with its own mass, inertia and a rotor site
-        "child body": x.replace('<site name="r4" pos="0.12 0.20 0"/>',
-                                '<body name="pod" pos="0.12 0.20 0.01" quat="0.9659258 0 0 0.2588190"><inertial pos="0.01 0 0" mass="0.1" '
-                                'diaginertia="1e-4 2e-4 2.5e-4"/><site name="r4" pos="0 0 -0.01"/></body>'),
+        "child body": x.replace(
+            '<site name="r4" pos="0.12 0.20 0"/>',
+            '<body name="pod" pos="0.12 0.20 0.01" quat="0.9659258 0 0 0.2588190"><inertial pos="0.01 0 0" mass="0.1" '
+            'diaginertia="1e-4 2e-4 2.5e-4"/><site name="r4" pos="0 0 -0.01"/></body>',
+        ),
         # principal axes turned off the body axes, a gain of 2, a force range and a control range
-        "inertial quat": x.replace('fullinertia="0.02 0.03 0.045 0.002 -0.001 0.0015"', 'quat="0.9238795 0.3826834 0 0" diaginertia="0.02 0.03 0.045"'),
-        "gain and ranges": x.replace('<general name="m1" site="r1" gear="0 0 1 0 0 -0.02"/>',
-                                     '<general name="m1" site="r1" gear="0 0 1 0 0 -0.02" gainprm="2" forcelimited="true" '
-                                     'forcerange="-20 20" ctrllimited="true" ctrlrange="-10 10"/>'),
+        "inertial quat": x.replace(
+            'fullinertia="0.02 0.03 0.045 0.002 -0.001 0.0015"',
+            'quat="0.9238795 0.3826834 0 0" diaginertia="0.02 0.03 0.045"',
+        ),
+        "gain and ranges": x.replace(
+            '<general name="m1" site="r1" gear="0 0 1 0 0 -0.02"/>',
+            '<general name="m1" site="r1" gear="0 0 1 0 0 -0.02" gainprm="2" forcelimited="true" '
+            'forcerange="-20 20" ctrllimited="true" ctrlrange="-10 10"/>',
+        ),
         # the free body itself rotated in the world, and a heavy micro variant
-        "body quat": x.replace('<body name="frame" pos="0 0 1">', '<body name="frame" pos="0 0 1" quat="0.7071068 0 0.7071068 0">'),
+        "body quat": x.replace(
+            '<body name="frame" pos="0 0 1">', '<body name="frame" pos="0 0 1" quat="0.7071068 0 0.7071068 0">'
+        ),
         "heavy micro": MICRO.replace('mass="0.027"', 'mass="0.03"').replace("-0.00001", "-0.00002"),
     }
 
@@ -332,9 +436,11 @@ def test_an_unnamed_free_body_is_one_line(tmp_path):
 def test_forcerange_becomes_command_limits(tmp_path):
     """MuJoCo clamps gain * ctrl to forcerange: the vehicle's command limits are forcerange / gain,
     within ctrlrange, so quadfl's own clamp is MuJoCo's."""
-    text = XFRAME.replace('<general name="m1" site="r1" gear="0 0 1 0 0 -0.02"/>',
-                          '<general name="m1" site="r1" gear="0 0 1 0 0 -0.02" gainprm="2" forcelimited="true" '
-                          'forcerange="-1 4" ctrllimited="true" ctrlrange="-10 1.5"/>')
+    text = XFRAME.replace(
+        '<general name="m1" site="r1" gear="0 0 1 0 0 -0.02"/>',
+        '<general name="m1" site="r1" gear="0 0 1 0 0 -0.02" gainprm="2" forcelimited="true" '
+        'forcerange="-1 4" ctrllimited="true" ctrlrange="-10 1.5"/>',
+    )
     v = import_mjcf(_write(tmp_path, "fr", text))
     assert v.params.rotor_limits[0] == (-0.5, 1.5)
     assert v.params.rotor_limits[1] == (-math.inf, math.inf)
@@ -351,17 +457,27 @@ def test_a_file_changed_after_import_is_refused_at_build(tmp_path):
 
 def test_generated_model_of_an_explicit_allocation_is_one_line():
     """A parameter vehicle with only an explicit B (e.g. from a doctored log) has no geometry to draw."""
-    md = {"kind": "parameters", "params": {**QuadParams().as_dict(), "frame": "custom",
-                                           "allocation_B": QuadParams().mixer.tolist()}}
+    md = {
+        "kind": "parameters",
+        "params": {**QuadParams().as_dict(), "frame": "custom", "allocation_B": QuadParams().mixer.tolist()},
+    }
     v = vehicle_from_metadata(md)
     with pytest.raises(ScenarioError, match="explicit allocation B") as info:
         v.build_model(0.01)
     _one_line(info.value, "vehicle: ")
 
 
-@pytest.mark.parametrize("md", [[1, 2], {"kind": "mjcf", "mjcf": 3}, {"kind": "parameters", "params": {"mass": "x"}},
-                                {"kind": "parameters", "params": {"wings": 2}}, {"kind": "parameters"},
-                                {"kind": "parameters", "params": {"mass": 1.0, "com_B": ["a", 0, 0]}}])
+@pytest.mark.parametrize(
+    "md",
+    [
+        [1, 2],
+        {"kind": "mjcf", "mjcf": 3},
+        {"kind": "parameters", "params": {"mass": "x"}},
+        {"kind": "parameters", "params": {"wings": 2}},
+        {"kind": "parameters"},
+        {"kind": "parameters", "params": {"mass": 1.0, "com_B": ["a", 0, 0]}},
+    ],
+)
 def test_malformed_vehicle_metadata_is_a_log_error(md):
     with pytest.raises(LogError) as info:
         vehicle_from_metadata(md)
@@ -370,9 +486,34 @@ def test_malformed_vehicle_metadata_is_a_log_error(md):
 
 # ---- property tests ----------------------------------------------------------------------------------
 
-_HOSTILE_NUMBERS = [0, 0.0, -0.0, 5e-324, 1e-310, 1e-300, 1e-15, 1e-16, 1e308, 1.7976931348623157e308, -1e308,
-                    math.inf, -math.inf, math.nan, -1, -1e-3, 1e7, 1e8, True,
-                    1e-5, 1e-3, 0.05, 0.5, 3.0, 1e3, 1e6]  # and plausible ones, so that some tables fly
+_HOSTILE_NUMBERS = [
+    0,
+    0.0,
+    -0.0,
+    5e-324,
+    1e-310,
+    1e-300,
+    1e-15,
+    1e-16,
+    1e308,
+    1.7976931348623157e308,
+    -1e308,
+    math.inf,
+    -math.inf,
+    math.nan,
+    -1,
+    -1e-3,
+    1e7,
+    1e8,
+    True,
+    1e-5,
+    1e-3,
+    0.05,
+    0.5,
+    3.0,
+    1e3,
+    1e6,
+]  # and plausible ones, so that some tables fly
 _HOSTILE = st.one_of(
     st.sampled_from(_HOSTILE_NUMBERS),
     st.floats(allow_nan=True, allow_infinity=True),
@@ -385,8 +526,14 @@ _BASES = [
     {"preset": "iris"},
     {"preset": "crazyflie"},
     {"mass": 1.0, "inertia": [0.01, 0.01, 0.018], "arm_length": 0.2, "c": 0.01, "frame": "x", "rotor_limits": [0, 8]},
-    {"mass": 1.0, "inertia": [[0.01, 0.001, 0], [0.001, 0.012, 0], [0, 0, 0.02]], "c": 0.01, "com": [0, 0, 0.01],
-     "rotor_positions": [[0.1, -0.2, 0], [-0.1, -0.2, 0], [-0.1, 0.2, 0], [0.1, 0.2, 0]], "rotor_spin": [-1, 1, -1, 1]},
+    {
+        "mass": 1.0,
+        "inertia": [[0.01, 0.001, 0], [0.001, 0.012, 0], [0, 0, 0.02]],
+        "c": 0.01,
+        "com": [0, 0, 0.01],
+        "rotor_positions": [[0.1, -0.2, 0], [-0.1, -0.2, 0], [-0.1, 0.2, 0], [0.1, 0.2, 0]],
+        "rotor_spin": [-1, 1, -1, 1],
+    },
 ]
 _TABLE_KEYS = ["mass", "inertia", "arm_length", "c", "frame", "rotor_positions", "rotor_spin", "rotor_limits", "com"]
 
@@ -408,7 +555,7 @@ def _mutated_table(draw):
         hostile = draw(st.booleans())
         scale = 10.0 ** draw(st.floats(-4, 4))  # or a plausible number: the old one scaled by 1e-4..1e4
 
-        def changed(x):
+        def changed(x, hostile=hostile, scale=scale):  # this iteration's draws
             if hostile or isinstance(x, bool) or not isinstance(x, int | float):
                 return draw(_NUMBER)
             return x * scale if x else scale * 1e-2
@@ -457,13 +604,19 @@ def _check_flies(v: Vehicle) -> None:
     # COM read-out rotates its offset from the body origin) and to the cancellation in the commands:
     # where the torques need forces far above the weight (a light body with a large inertia), the
     # thrust is their small difference, rounded at eps |f|
-    size = 1.0 + float(np.abs(p.com).max()) + (float(np.abs(p.rotor_positions).max()) if p.allocation_B is None else 0.0)
+    size = (
+        1.0 + float(np.abs(p.com).max()) + (float(np.abs(p.rotor_positions).max()) if p.allocation_B is None else 0.0)
+    )
     cancellation = max(1.0, float(np.abs(f).max() / p.hover_thrust))
     assert np.abs(a - b).max() < 1e-9 * size * cancellation, (np.abs(a - b).max(), size, cancellation)
 
 
-@settings(max_examples=FUZZ or 60, deadline=3000, derandomize=FUZZ is None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=FUZZ or 60,
+    deadline=3000,
+    derandomize=FUZZ is None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(_mutated_table())
 def test_fuzz_vehicle_tables(table):
     """0, denormals, 1e308, inf, NaN, negatives, strings, wrong shapes in any [vehicle] number or in
@@ -480,13 +633,36 @@ def test_fuzz_vehicle_tables(table):
     _check_flies(v)
 
 
-_FIELDS = ["mass", "Ixx", "Iyy", "Izz", "Ixy", "Ixz", "Iyz", "g", "c", "arm_length", "frame", "rotor_positions_B",
-           "rotor_spin", "com_B", "allocation_B", "rotor_limits"]
-_ANY = st.one_of(_NUMBER, st.text(max_size=3), st.none(), st.booleans(),
-                 st.lists(st.one_of(_NUMBER, st.lists(_NUMBER, min_size=0, max_size=5)), max_size=5).map(tuple))
+_FIELDS = [
+    "mass",
+    "Ixx",
+    "Iyy",
+    "Izz",
+    "Ixy",
+    "Ixz",
+    "Iyz",
+    "g",
+    "c",
+    "arm_length",
+    "frame",
+    "rotor_positions_B",
+    "rotor_spin",
+    "com_B",
+    "allocation_B",
+    "rotor_limits",
+]
+_ANY = st.one_of(
+    _NUMBER,
+    st.text(max_size=3),
+    st.none(),
+    st.booleans(),
+    st.lists(st.one_of(_NUMBER, st.lists(_NUMBER, min_size=0, max_size=5)), max_size=5).map(tuple),
+)
 
 
-@settings(max_examples=FUZZ or 100, deadline=3000, derandomize=FUZZ is None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=FUZZ or 100, deadline=3000, derandomize=FUZZ is None, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(st.dictionaries(st.sampled_from(_FIELDS), _ANY, max_size=3))
 def test_fuzz_quadparams(kw):
     """QuadParams itself, any field set to anything: valid finite numbers, or a VehicleError (a
@@ -504,22 +680,69 @@ def test_fuzz_quadparams(kw):
         assert np.all(np.isfinite(arr))
 
 
-_EXTRA_ATTRS = {"body": ["gravcomp", "quat", "pos", "euler"], "inertial": ["quat", "pos", "diaginertia", "mass"],
-                "site": ["quat", "pos", "euler", "size"], "general": ["gainprm", "biasprm", "dynprm", "ctrlrange",
-                                                                     "forcerange", "ctrllimited", "forcelimited", "refsite", "gaintype"],
-                "option": ["viscosity", "wind", "timestep", "integrator"], "freejoint": ["name", "align"],
-                "geom": ["mass", "density", "size", "type"]}
+_EXTRA_ATTRS = {
+    "body": ["gravcomp", "quat", "pos", "euler"],
+    "inertial": ["quat", "pos", "diaginertia", "mass"],
+    "site": ["quat", "pos", "euler", "size"],
+    "general": [
+        "gainprm",
+        "biasprm",
+        "dynprm",
+        "ctrlrange",
+        "forcerange",
+        "ctrllimited",
+        "forcelimited",
+        "refsite",
+        "gaintype",
+    ],
+    "option": ["viscosity", "wind", "timestep", "integrator"],
+    "freejoint": ["name", "align"],
+    "geom": ["mass", "density", "size", "type"],
+}
 _HOSTILE_ATTR = st.one_of(
-    st.sampled_from(["0", "-0", "1e-300", "5e-324", "1e-16", "1e308", "-1e308", "inf", "-inf", "nan", "-1", "abc", "",
-                     "1 2", "0 0 0 0 0 0 0 0 0 0", "true", "false", "r1", "frame", "1e7", "1e9",
-                     "0.01", "2", "0.1 0.2 0.3", "1 0 0 0", "0.5 0.5 0.5 0.5", "-0.05 0 0.1"]),
-    st.lists(st.sampled_from(["0", "1", "-1", "1e308", "nan", "inf", "1e-300", "0.5", "-0.02"]), min_size=1, max_size=10)
-    .map(" ".join),
+    st.sampled_from(
+        [
+            "0",
+            "-0",
+            "1e-300",
+            "5e-324",
+            "1e-16",
+            "1e308",
+            "-1e308",
+            "inf",
+            "-inf",
+            "nan",
+            "-1",
+            "abc",
+            "",
+            "1 2",
+            "0 0 0 0 0 0 0 0 0 0",
+            "true",
+            "false",
+            "r1",
+            "frame",
+            "1e7",
+            "1e9",
+            "0.01",
+            "2",
+            "0.1 0.2 0.3",
+            "1 0 0 0",
+            "0.5 0.5 0.5 0.5",
+            "-0.05 0 0.1",
+        ]
+    ),
+    st.lists(
+        st.sampled_from(["0", "1", "-1", "1e308", "nan", "inf", "1e-300", "0.5", "-0.02"]), min_size=1, max_size=10
+    ).map(" ".join),
 )
 _INSERTS = [
-    '<equality><weld body1="frame"/></equality>', '<replicate count="30000"><geom size="0.1"/></replicate>',
-    '<tendon><spatial><site site="r1"/><site site="r2"/></spatial></tendon>', '<include file="nope.xml"/>',
-    '<size memory="1T"/>', '<contact><exclude body1="frame" body2="world"/></contact>', '<keyframe><key qpos="nan"/></keyframe>',
+    '<equality><weld body1="frame"/></equality>',
+    '<replicate count="30000"><geom size="0.1"/></replicate>',
+    '<tendon><spatial><site site="r1"/><site site="r2"/></spatial></tendon>',
+    '<include file="nope.xml"/>',
+    '<size memory="1T"/>',
+    '<contact><exclude body1="frame" body2="world"/></contact>',
+    '<keyframe><key qpos="nan"/></keyframe>',
 ]
 
 
@@ -539,8 +762,12 @@ def _mutated_mjcf(draw):
     return text
 
 
-@settings(max_examples=FUZZ or 60, deadline=3000, derandomize=FUZZ is None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=FUZZ or 60,
+    deadline=3000,
+    derandomize=FUZZ is None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.function_scoped_fixture],
+)
 @given(text=_mutated_mjcf())
 def test_fuzz_mjcf_attributes(text, tmp_path):
     """examples/vehicles/xframe.xml with one or two attributes (existing or added) set to hostile

@@ -89,7 +89,11 @@ def test_thrust_figure_of_a_crazyflie_run_is_at_the_vehicles_scale(crazyflie_run
             assert hi - lo <= 1.2 * span
         # the bottom panel is what the rotors gave: within the limits, saturated time shaded
         applied = np.asarray([ln.get_ydata() for ln in bottom.get_lines() if ln.get_label().startswith("f_")])
-        assert applied.shape[0] == 4 and np.nanmax(applied) <= CF_MAX + 1e-12 and np.nanmax(applied) == pytest.approx(CF_MAX)
+        assert (
+            applied.shape[0] == 4
+            and np.nanmax(applied) <= CF_MAX + 1e-12
+            and np.nanmax(applied) == pytest.approx(CF_MAX)
+        )
         bands = [p for p in bottom.patches if p.get_width() > 0]
         steps = int(np.count_nonzero(log.arrays["saturated"][:-1]))
         shaded = sum(p.get_width() for p in bands)
@@ -139,8 +143,11 @@ def test_compare_prints_a_crazyflies_forces_with_significant_digits(tmp_path):
     header = next(ln for ln in md.splitlines() if ln.startswith("| controller"))
     line = next(ln for ln in md.splitlines() if ln.startswith("| paper |"))
     cells = dict(zip([c.strip() for c in header.split("|")[1:-1]], [c.strip() for c in line.split("|")[1:-1]]))
-    for column, value in (("peak rotor force [N]", row.peak_force), ("peak applied [N]", row.peak_applied_force),
-                          ("∫Σf_i² dt [N² s]", row.effort)):
+    for column, value in (
+        ("peak rotor force [N]", row.peak_force),
+        ("peak applied [N]", row.peak_applied_force),
+        ("∫Σf_i² dt [N² s]", row.effort),
+    ):
         text = cells[column].strip("*†")
         # 3 significant digits: the printed number is the value to within half a unit of the 3rd digit
         assert float(text) != 0.0 and float(text) == pytest.approx(value, rel=5e-3), (column, text)
@@ -156,9 +163,11 @@ def test_check_names_a_vehicle_that_cannot_hover(tmp_path):
     """A Crazyflie on 0.05 N rotors: 4 x 0.05 = 0.2 N < m g = 0.275 N. Exit 1 (infeasible, as the
     command documents: 0 feasible, 1 infeasible, 2 bad input), the cause in words."""
     path = tmp_path / "weak.toml"
-    path.write_text('name = "weak"\nduration = 0.5\ndt = 0.01\ngains = "CG1"\n[vehicle]\npreset = "crazyflie"\n'
-                    'rotor_limits = [0.0, 0.05]\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
-                    '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n')
+    path.write_text(
+        'name = "weak"\nduration = 0.5\ndt = 0.01\ngains = "CG1"\n[vehicle]\npreset = "crazyflie"\n'
+        "rotor_limits = [0.0, 0.05]\n[initial]\nposition = [0.0, 0.0, 1.0]\n"
+        '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
+    )
     proc = run_cli("check", str(path))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "INFEASIBLE" in proc.stdout and "cannot hover: 4 x f_max = 0.2 N < m g = 0.275 N" in proc.stdout, proc.stdout
@@ -187,8 +196,9 @@ def test_hover_shortfall_words_for_unequal_limits_and_a_floor_above_the_weight()
     assert text.startswith("cannot hover: hover needs 0.0") and "on rotor 2 > its f_max = 0.05 N" in text
     assert f"{f_h[1]:.3g}" in text
     # a floor above the weight: 4 x 0.08 = 0.32 N > 0.275 N
-    assert hover_shortfall(p, np.array([0.08, 0.2])) == ("cannot hover: 4 x f_min = 0.32 N > m g = 0.275 N "
-                                                         "(the rotors cannot push less than the weight)")
+    assert hover_shortfall(p, np.array([0.08, 0.2])) == (
+        "cannot hover: 4 x f_min = 0.32 N > m g = 0.275 N (the rotors cannot push less than the weight)"
+    )
     # digits are added until the two sides differ: 4 x f_max just below m g
     near = hover_shortfall(p, np.array([0.0, CF_WEIGHT / 4 * (1 - 1e-4)]))
     a, b = near.removeprefix("cannot hover: 4 x f_max = ").split(" N < m g = ")
@@ -201,9 +211,11 @@ def test_check_never_calls_a_non_finite_vehicle_feasible(tmp_path, monkeypatch, 
     'FEASIBLE ... nan'. A vehicle that slipped past the input checks (its mass set after validation,
     as a Python caller could) is refused by the check itself, naming the non-finite quantity."""
     path = tmp_path / "heavy.toml"
-    path.write_text('name = "heavy"\nduration = 0.5\ndt = 0.01\ngains = "CG1"\n[vehicle]\nmass = 1.7976931348623157e308\n'
-                    'inertia = [0.0075, 0.0075, 0.013]\narm_length = 0.23\nc = 0.01\n'
-                    '[reference]\nx = "0"\ny = "0"\nz = "0"\nyaw = "0"\n')
+    path.write_text(
+        'name = "heavy"\nduration = 0.5\ndt = 0.01\ngains = "CG1"\n[vehicle]\nmass = 1.7976931348623157e308\n'
+        "inertia = [0.0075, 0.0075, 0.013]\narm_length = 0.23\nc = 0.01\n"
+        '[reference]\nx = "0"\ny = "0"\nz = "0"\nyaw = "0"\n'
+    )
     proc = run_cli("check", str(path))
     err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(err) == 1 and err[0].startswith("quadfl: error:"), proc.stdout + proc.stderr
@@ -224,7 +236,9 @@ def test_check_never_calls_a_non_finite_vehicle_feasible(tmp_path, monkeypatch, 
     # with rotor limits, run's warning says why it was not checked (and does not stop the run)
     from quadfl.check import warn_if_infeasible
 
-    line = warn_if_infeasible(dataclasses.replace(heavy, realism=dataclasses.replace(heavy.realism, rotor_limits=(0.0, 20.0))))
+    line = warn_if_infeasible(
+        dataclasses.replace(heavy, realism=dataclasses.replace(heavy.realism, rotor_limits=(0.0, 20.0)))
+    )
     assert line.startswith("quadfl: warning: suite-step: feasibility not checked: the vehicle's weight m g = inf N")
 
 
@@ -254,13 +268,20 @@ def test_runs_differing_only_in_vehicle_or_controller_are_labelled_by_it(tmp_pat
     # compare: two files of one stem on two vehicles, two classes of one name from two files
     from quadfl.compare import _unique_labels, format_markdown, run_comparison
 
-    assert _unique_labels(["a/one.py:Ctl", "b/two.py:Ctl", "paper", "paper"]) == ["one:Ctl", "two:Ctl", "paper", "paper-2"]
+    assert _unique_labels(["a/one.py:Ctl", "b/two.py:Ctl", "paper", "paper"]) == [
+        "one:Ctl",
+        "two:Ctl",
+        "paper",
+        "paper-2",
+    ]
     files = []
     for folder, preset in (("a", "crazyflie"), ("b", "iris")):
         (tmp_path / folder).mkdir()
         f = tmp_path / folder / "hover.toml"
-        f.write_text(f'name = "hover"\nduration = 0.2\ndt = 0.001\ngains = "CG1"\n[vehicle]\npreset = "{preset}"\n'
-                     '[initial]\nposition = [0.0, 0.0, 1.0]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n')
+        f.write_text(
+            f'name = "hover"\nduration = 0.2\ndt = 0.001\ngains = "CG1"\n[vehicle]\npreset = "{preset}"\n'
+            '[initial]\nposition = [0.0, 0.0, 1.0]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
+        )
         files.append(str(f))
     comp = run_comparison(["paper"], files)
     assert comp.trajectories == ["hover-crazyflie", "hover-iris"]

@@ -24,8 +24,14 @@ from quadfl.waypoints import (
 
 EPS = np.finfo(float).eps
 
-ROWS = [[0.0, 0.0, 0.0, 1.0, 0.0], [2.5, 2.0, 0.5, 1.5, 0.3], [5.0, 2.5, 2.5, 2.0, 1.0],
-        [6.0, 1.5, 3.0, 2.2, 0.8], [9.5, -1.0, 1.0, 1.0, 0.2], [11.0, 0.0, 0.0, 1.2, 0.0]]
+ROWS = [
+    [0.0, 0.0, 0.0, 1.0, 0.0],
+    [2.5, 2.0, 0.5, 1.5, 0.3],
+    [5.0, 2.5, 2.5, 2.0, 1.0],
+    [6.0, 1.5, 3.0, 2.2, 0.8],
+    [9.5, -1.0, 1.0, 1.0, 0.2],
+    [11.0, 0.0, 0.0, 1.2, 0.0],
+]
 # Not at rest at either end, to exercise the start/end rows: (x, y, z, yaw) velocity, acceleration, jerk.
 START = [[0.5, -0.2, 0.1, 0.05], [0.3, 0.1, -0.2, 0.0], [0.1, 0.0, 0.0, 0.0]]
 END = [[0.2, 0.1, 0.0, 0.0]]
@@ -102,8 +108,10 @@ def test_derivatives_agree_with_finite_differences(course):
     h = 1e-4
     plus, minus = course.sample(t + h), course.sample(t - h)
     n = len(course.times)
-    bound = [max(np.abs(_derivative(course, s, tau, k)).max() for s in range(n - 1) for tau in np.linspace(0, 1, 11))
-             for k in range(7)]
+    bound = [
+        max(np.abs(_derivative(course, s, tau, k)).max() for s in range(n - 1) for tau in np.linspace(0, 1, 11))
+        for k in range(7)
+    ]
     for k in range(1, 5):
         fd = (plus.position[:, k - 1] - minus.position[:, k - 1]) / (2 * h)
         tol = 10 * (h * h / 6 * bound[k + 2] + 2 * EPS * bound[k - 1] / h)
@@ -175,8 +183,9 @@ def test_matches_an_independent_kkt_solve_with_only_c4_continuity(course):
     times = course.times
     for axis in range(4):
         c = _kkt_min_snap(times, course.values[:, axis], course.start[:, axis], course.end[:, axis])
-        np.testing.assert_allclose(c, course.coefficients[:, :, axis], rtol=0,
-                                   atol=1e-8 * np.abs(c).max(), err_msg=f"axis {axis}")
+        np.testing.assert_allclose(
+            c, course.coefficients[:, :, axis], rtol=0, atol=1e-8 * np.abs(c).max(), err_msg=f"axis {axis}"
+        )
 
 
 def test_solver_is_fast_for_six_waypoints():
@@ -192,7 +201,10 @@ def test_solver_is_fast_for_six_waypoints():
 # ---- scenarios, logs, plots, videos -------------------------------------------------------------
 
 BASE = {
-    "name": "wp", "duration": 12.0, "dt": 0.001, "gains": "CG1",
+    "name": "wp",
+    "duration": 12.0,
+    "dt": 0.001,
+    "gains": "CG1",
     "initial": {"position": [0.0, 0.0, 1.0]},
     "reference": {"waypoints": copy.deepcopy(ROWS)},
 }
@@ -208,21 +220,36 @@ def _with_reference(**changes) -> dict:
     return d
 
 
-@pytest.mark.parametrize("changes, match", [
-    (dict(waypoints=[[0, 0, 0, 1, 0], [1, 1, 0, 1, 0], [1, 2, 0, 1, 0]]), r"reference\.waypoints\[2\]: times must be strictly increasing"),
-    (dict(waypoints=[[0, 0, 0, 1, 0], [0.5, 1, 0, 1, 0], [0.2, 2, 0, 1, 0]]), r"reference\.waypoints\[2\]: times must"),
-    (dict(waypoints=[[0, 0, 0, 1, 0], [1, float("nan"), 0, 1, 0]]), r"reference\.waypoints\[1\]: values must be finite"),
-    (dict(waypoints=[[0, 0, 0, 1, 0], [1, 1, 0, 1]]), r"reference\.waypoints\[1\]: expected a row of 5 numbers"),
-    (dict(waypoints=[[0, 0, 0, 1, 0]]), r"reference\.waypoints: need at least 2 rows"),
-    (dict(waypoints=[[0, 0, 0, 1, 0], [1, "a", 0, 1, 0]]), r"reference\.waypoints\[1\]: expected numbers"),
-    (dict(waypoints="0 0 0"), r"reference\.waypoints: expected a list of rows"),
-    (dict(x="cos(t)"), r"reference\.x: give either waypoints or x, y, z, yaw expressions, not both"),
-    (dict(speed=1.0), r"reference\.speed: unknown key"),
-    (dict(method="min-jerk"), r"reference\.method: unknown method 'min-jerk'"),
-    (dict(start=[[1, 0, 0]]), r"reference\.start\[0\]: expected a row of 4 numbers"),
-    (dict(start=[[0, 0, 0, 0]] * 4), r"reference\.start: expected 1 to 3 rows"),
-    (dict(end=[[1, 0, 0, 0]]), r"^duration: 12 s runs the waypoint course past its last waypoint \(t = 11 s\), where it is not at rest"),
-])
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        (
+            dict(waypoints=[[0, 0, 0, 1, 0], [1, 1, 0, 1, 0], [1, 2, 0, 1, 0]]),
+            r"reference\.waypoints\[2\]: times must be strictly increasing",
+        ),
+        (
+            dict(waypoints=[[0, 0, 0, 1, 0], [0.5, 1, 0, 1, 0], [0.2, 2, 0, 1, 0]]),
+            r"reference\.waypoints\[2\]: times must",
+        ),
+        (
+            dict(waypoints=[[0, 0, 0, 1, 0], [1, float("nan"), 0, 1, 0]]),
+            r"reference\.waypoints\[1\]: values must be finite",
+        ),
+        (dict(waypoints=[[0, 0, 0, 1, 0], [1, 1, 0, 1]]), r"reference\.waypoints\[1\]: expected a row of 5 numbers"),
+        (dict(waypoints=[[0, 0, 0, 1, 0]]), r"reference\.waypoints: need at least 2 rows"),
+        (dict(waypoints=[[0, 0, 0, 1, 0], [1, "a", 0, 1, 0]]), r"reference\.waypoints\[1\]: expected numbers"),
+        (dict(waypoints="0 0 0"), r"reference\.waypoints: expected a list of rows"),
+        (dict(x="cos(t)"), r"reference\.x: give either waypoints or x, y, z, yaw expressions, not both"),
+        (dict(speed=1.0), r"reference\.speed: unknown key"),
+        (dict(method="min-jerk"), r"reference\.method: unknown method 'min-jerk'"),
+        (dict(start=[[1, 0, 0]]), r"reference\.start\[0\]: expected a row of 4 numbers"),
+        (dict(start=[[0, 0, 0, 0]] * 4), r"reference\.start: expected 1 to 3 rows"),
+        (
+            dict(end=[[1, 0, 0, 0]]),
+            r"^duration: 12 s runs the waypoint course past its last waypoint \(t = 11 s\), where it is not at rest",
+        ),
+    ],
+)
 def test_bad_waypoints_name_the_key(changes, match):
     with pytest.raises(ScenarioError, match=match):
         parse_scenario(_with_reference(**changes))
@@ -230,8 +257,10 @@ def test_bad_waypoints_name_the_key(changes, match):
 
 def test_bad_waypoints_on_the_command_line(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = "b"\nduration = 1.0\ndt = 0.01\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
-                   "[reference]\nwaypoints = [[0.0, 0, 0, 1, 0], [0.0, 1, 0, 1, 0]]\n")
+    bad.write_text(
+        'name = "b"\nduration = 1.0\ndt = 0.01\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
+        "[reference]\nwaypoints = [[0.0, 0, 0, 1, 0], [0.0, 1, 0, 1, 0]]\n"
+    )
     assert_one_line_error(run_cli("check", str(bad)), "reference.waypoints[1]", "strictly increasing")
 
 
@@ -266,8 +295,7 @@ def test_video_draws_the_waypoints():
     with replay:
         replay.update_scene(0.1)
         scn = replay.renderer.scene
-        spheres = [scn.geoms[i] for i in range(scn.ngeom)
-                   if np.allclose(scn.geoms[i].rgba, WAYPOINT_RGBA, atol=1e-6)]
+        spheres = [scn.geoms[i] for i in range(scn.ngeom) if np.allclose(scn.geoms[i].rgba, WAYPOINT_RGBA, atol=1e-6)]
         expected = sorted({tuple(r[1:4]) for r in log.metadata["reference"]["waypoints"]})
         assert len(spheres) == len(expected) == 5
         centres = sorted(tuple(np.round(g.pos, 6)) for g in spheres)

@@ -23,8 +23,9 @@ from __future__ import annotations
 import math
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable, Literal
+from typing import Literal
 
 import mujoco
 import numpy as np
@@ -34,15 +35,20 @@ from .errors import ScenarioError
 from .log import LOG_ARRAYS, ExitStatus, SimLog
 from .params import X_DIRECTIONS, QuadParams
 from .plants import ROTOR_DIRECTIONS, mujoco_state
-from .vehicle import principal_inertia
 from .realism import GUST_STREAM, MEASUREMENT_STREAM, BatchNoiseStream, GustStream, Realism, add_noise, drag_force
 from .reference import ReferenceSample
 from .scenarios import INITIAL_LIMIT, Scenario
 from .state import QuadState
+from .vehicle import principal_inertia
 
 __all__ = ["PARAMETERS", "BatchResult", "simulate_batch", "case", "check_plant_variation", "bare_step_batch"]
 
-_AXES = {"position": "xyz", "velocity": "xyz", "attitude": ("phi", "theta", "psi"), "attitude_rate": ("phi", "theta", "psi")}
+_AXES = {
+    "position": "xyz",
+    "velocity": "xyz",
+    "attitude": ("phi", "theta", "psi"),
+    "attitude_rate": ("phi", "theta", "psi"),
+}
 _NOISE = ("position", "velocity", "attitude", "attitude_rate")
 
 PARAMETERS: dict[str, str] = {
@@ -70,9 +76,15 @@ PARAMETERS: dict[str, str] = {
 """Names of per-simulation values a batch (and a sweep) can set."""
 
 DIVERGENCE_LIMIT = 1e6  # as quadfl.simulate.DIVERGENCE_LIMIT
-_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL,
-                              mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL)]
-
+_WARNINGS = [
+    int(w)
+    for w in (
+        mujoco.mjtWarning.mjWARN_BADQACC,
+        mujoco.mjtWarning.mjWARN_BADCTRL,
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+    )
+]
 
 
 def _check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.ndarray]:
@@ -91,8 +103,10 @@ def _check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.nda
             bad = ~(np.abs(arr) <= INITIAL_LIMIT)  # NaN too; beyond 1e10 MuJoCo resets instead of diverging
             if bad.any():
                 i = int(np.argmax(bad))
-                raise ScenarioError(f"{key}{name}: {arr[i]:.3g} (simulation {i}) exceeds {INITIAL_LIMIT:g} (MuJoCo would "
-                                    "reset the simulation instead of diverging)")
+                raise ScenarioError(
+                    f"{key}{name}: {arr[i]:.3g} (simulation {i}) exceeds {INITIAL_LIMIT:g} (MuJoCo would "
+                    "reset the simulation instead of diverging)"
+                )
         else:  # a rotor limit may be infinite (no limit on that side), nothing may be NaN
             bad = np.isnan(arr) if name.startswith("realism.rotor_limits.") else ~np.isfinite(arr)
             if bad.any():
@@ -124,21 +138,29 @@ def check_plant_variation(vehicle, names, key: str = "", model: mujoco.MjModel |
     if vehicle.kind == "mjcf":
         geometry = [n for n in plant if n in PLANT_GEOMETRY]
         if geometry:
-            raise ScenarioError(f"{key}{geometry[0]}: {what} is an imported MJCF whose rotor sites and gears are its "
-                                "own; only plant.mass, the plant.I* entries and plant.inertia_scale can vary")
+            raise ScenarioError(
+                f"{key}{geometry[0]}: {what} is an imported MJCF whose rotor sites and gears are its "
+                "own; only plant.mass, the plant.I* entries and plant.inertia_scale can vary"
+            )
         if model is None:
             model = vehicle.build_model(0.001)
         body = model.body(vehicle.body).id
         if model.body_subtreemass[body] != model.body_mass[body]:
-            raise ScenarioError(f"{key}{plant[0]}: {what} is an imported MJCF of several bodies "
-                                f"({model.body_subtreemass[body]:.6g} kg in all, {model.body_mass[body]:.6g} kg in "
-                                f"{vehicle.body!r}); its mass and inertia vary only for a single-body model")
+            raise ScenarioError(
+                f"{key}{plant[0]}: {what} is an imported MJCF of several bodies "
+                f"({model.body_subtreemass[body]:.6g} kg in all, {model.body_mass[body]:.6g} kg in "
+                f"{vehicle.body!r}); its mass and inertia vary only for a single-body model"
+            )
     elif "plant.arm_length" in plant and vehicle.params.frame == "custom":
-        raise ScenarioError(f"{key}plant.arm_length: {what} has explicit rotor positions; the arm length varies "
-                            "only on the plus and x layouts")
+        raise ScenarioError(
+            f"{key}plant.arm_length: {what} has explicit rotor positions; the arm length varies "
+            "only on the plus and x layouts"
+        )
 
 
-def case(scenario: Scenario, overrides: dict, i: int, params: QuadParams | None = None) -> tuple[Scenario, QuadParams | None]:
+def case(
+    scenario: Scenario, overrides: dict, i: int, params: QuadParams | None = None
+) -> tuple[Scenario, QuadParams | None]:
     """Simulation i of a batch as a single run: ``simulate(sc, plant_params=pp)`` reproduces it.
 
     Returns the scenario with simulation i's initial state and realism, and its plant parameters
@@ -254,19 +276,30 @@ def _per_sim(scenario: Scenario, ov: dict[str, np.ndarray], n: int, params: Quad
         out["plant"] = {
             "mass": get("plant.mass", params.mass),
             # (N, 3, 3) tensors: the diagonal overridden, every entry scaled by inertia_scale.
-            "inertia": _tensors(get("plant.Ixx", params.Ixx) * s, get("plant.Iyy", params.Iyy) * s,
-                                get("plant.Izz", params.Izz) * s, get("plant.Ixy", params.Ixy) * s,
-                                get("plant.Ixz", params.Ixz) * s, get("plant.Iyz", params.Iyz) * s),
+            "inertia": _tensors(
+                get("plant.Ixx", params.Ixx) * s,
+                get("plant.Iyy", params.Iyy) * s,
+                get("plant.Izz", params.Izz) * s,
+                get("plant.Ixy", params.Ixy) * s,
+                get("plant.Ixz", params.Ixz) * s,
+                get("plant.Iyz", params.Iyz) * s,
+            ),
             "arm_length": get("plant.arm_length", params.arm_length),
             "c": get("plant.c", params.c),
         }
-    lim = np.broadcast_to(np.asarray(r.rotor_limits if r.rotor_limits is not None else (-math.inf, math.inf), float), (4, 2))
+    lim = np.broadcast_to(
+        np.asarray(r.rotor_limits if r.rotor_limits is not None else (-math.inf, math.inf), float), (4, 2)
+    )
     has_limits = r.rotor_limits is not None or "realism.rotor_limits.min" in ov or "realism.rotor_limits.max" in ov
 
     def per_rotor(name, base):  # (N, 4): an override applies to every actuator
         return np.repeat(ov[name][:, None], 4, axis=1) if name in ov else np.tile(base, (n, 1))
 
-    out["limits"] = (per_rotor("realism.rotor_limits.min", lim[:, 0]), per_rotor("realism.rotor_limits.max", lim[:, 1])) if has_limits else None
+    out["limits"] = (
+        (per_rotor("realism.rotor_limits.min", lim[:, 0]), per_rotor("realism.rotor_limits.max", lim[:, 1]))
+        if has_limits
+        else None
+    )
     lag = get("realism.rotor_lag", r.rotor_lag)
     if np.any(lag > 0) and not np.all(lag > 0):
         raise ValueError("realism.rotor_lag: a batch has rotor lag in every simulation or in none")
@@ -276,7 +309,9 @@ def _per_sim(scenario: Scenario, ov: dict[str, np.ndarray], n: int, params: Quad
     drag = get("realism.wind.drag", r.drag)
     if np.any(drag > 0):
         out["wind"] = {
-            "velocity": np.stack([get(f"realism.wind.velocity.{a}", r.wind_velocity[j]) for j, a in enumerate("xyz")], axis=-1),
+            "velocity": np.stack(
+                [get(f"realism.wind.velocity.{a}", r.wind_velocity[j]) for j, a in enumerate("xyz")], axis=-1
+            ),
             "gust_std": get("realism.wind.gust_std", r.gust_std),
             "gust_time": get("realism.wind.gust_time", r.gust_time),
             "drag": drag,
@@ -301,9 +336,17 @@ def _result_buffers(n: int, steps: int, full: bool, envelope_points: int):
         arrays["applied_forces"] = np.full((n, steps + 1, 4), np.nan)
         arrays["saturated"] = np.zeros((n, steps + 1), dtype=bool)
     acc = {
-        "sumsq": np.zeros(n), "max_err": np.zeros(n), "final_err": np.full(n, np.nan), "final_yaw": np.full(n, np.nan),
-        "fmax": np.full(n, -np.inf), "fmin": np.full(n, np.inf), "amax": np.full(n, -np.inf), "amin": np.full(n, np.inf),
-        "sat": np.zeros(n, dtype=np.int64), "mincos": np.full(n, np.inf), "final_t": np.full(n, np.nan),
+        "sumsq": np.zeros(n),
+        "max_err": np.zeros(n),
+        "final_err": np.full(n, np.nan),
+        "final_yaw": np.full(n, np.nan),
+        "fmax": np.full(n, -np.inf),
+        "fmin": np.full(n, np.inf),
+        "amax": np.full(n, -np.inf),
+        "amin": np.full(n, np.inf),
+        "sat": np.zeros(n, dtype=np.int64),
+        "mincos": np.full(n, np.inf),
+        "final_t": np.full(n, np.nan),
     }
     env_every = max(1, steps // max(1, envelope_points - 1))
     env_rows = np.arange(0, steps + 1, env_every)
@@ -419,8 +462,10 @@ def batch_controller(controller, params: QuadParams, scenario: Scenario):
         bad = [c for c in controller if compiled_law(c) is None]
         if bad:
             label = getattr(bad[0], "label", None) or getattr(bad[0], "name", type(bad[0]).__name__)
-            raise ValueError(f"controller {label} has no compiled kernel: a list of controllers (one per simulation) "
-                             "takes compiled ones (the paper's law, small-angle, SE(3), PID)")
+            raise ValueError(
+                f"controller {label} has no compiled kernel: a list of controllers (one per simulation) "
+                "takes compiled ones (the paper's law, small-angle, SE(3), PID)"
+            )
         return controller, compiled_law(controller[0])[1].params if controller else params, "compiled"
     controller = build(controller)
     mode = batch_mode(controller)
@@ -476,7 +521,9 @@ def simulate_batch(
     ``min_rotor_force`` (min f_cmd), ``peak_applied_force``, ``min_applied_force`` [N],
     ``time_in_saturation`` [s], ``max_tilt`` [rad], ``converged`` (completed and final error < band).
     """
-    ov = _check_overrides(overrides or {}, n if n is not None else (len(next(iter(overrides.values()))) if overrides else 1))
+    ov = _check_overrides(
+        overrides or {}, n if n is not None else (len(next(iter(overrides.values()))) if overrides else 1)
+    )
     n = n if n is not None else (len(next(iter(ov.values()))) if ov else 1)
     params = scenario.vehicle.params if params is None else params
     controller, params, mode = batch_controller(controller, params, scenario)
@@ -517,8 +564,10 @@ def simulate_batch(
         lane_rotor0 = [rotor0[g] for g in groups] if isinstance(controller, list) else [rotor0] * len(groups)
         batches = [_build_batch(scenario, sh, m, 1, r0) for sh, m, r0 in zip(shares, sizes, lane_rotor0)]
         parts = _run_lanes(args, shares, sizes, batches, progress, per_lane)
-    merged = {k: (np.concatenate([pt[k] for pt in parts]) if k not in ("messages", "arrays", "env_t", "acc") else None)
-              for k in parts[0]}
+    merged = {
+        k: (np.concatenate([pt[k] for pt in parts]) if k not in ("messages", "arrays", "env_t", "acc") else None)
+        for k in parts[0]
+    }
     status, rows, acc, envelope = merged["status"], merged["rows"], {}, merged["envelope"]
     messages = sum((pt["messages"] for pt in parts), [])
     for key in parts[0]["acc"]:
@@ -551,8 +600,11 @@ def simulate_batch(
         "dt": dt,
         "control_dt": control_dt,
         "duration": scenario.duration,
-        "controller": ([getattr(c, "name", type(c).__name__) for c in controller] if isinstance(controller, list)
-                       else getattr(controller, "name", type(controller).__name__)),
+        "controller": (
+            [getattr(c, "name", type(c).__name__) for c in controller]
+            if isinstance(controller, list)
+            else getattr(controller, "name", type(controller).__name__)
+        ),
         "controller_mode": mode,
         **({"gains": gains.as_dict()} if (gains := _metadata_gains(controller)) is not None else {}),
         "params": params.as_dict(),
@@ -566,11 +618,22 @@ def simulate_batch(
         "nthread": nthread,
         "mujoco_version": mujoco.__version__,
     }
-    return BatchResult(scenario=scenario, status=status.astype(str), messages=messages, rows=rows, arrays=arrays,
-                       metrics=metrics, envelope_t=env_t, envelope=envelope, metadata=metadata)
+    return BatchResult(
+        scenario=scenario,
+        status=status.astype(str),
+        messages=messages,
+        rows=rows,
+        arrays=arrays,
+        metrics=metrics,
+        envelope_t=env_t,
+        envelope=envelope,
+        metadata=metadata,
+    )
 
 
-def simulate_logs(scenario: Scenario, controllers, *, params: QuadParams | None = None, nthread: int = 2) -> list[SimLog]:
+def simulate_logs(
+    scenario: Scenario, controllers, *, params: QuadParams | None = None, nthread: int = 2
+) -> list[SimLog]:
     """``[simulate(scenario, "mujoco", params=params, controller=c) for c in controllers]``, as batches:
     the compiled controllers in one Batch (one simulation each, each row of the configuration its own
     law), each batched controller (``batched = True``) in a Batch of its own. Every log, arrays and
@@ -583,8 +646,10 @@ def simulate_logs(scenario: Scenario, controllers, *, params: QuadParams | None 
     modes = [batch_mode(c) for c in controllers]
     for c, m in zip(controllers, modes):
         if m == "per-simulation":
-            raise ValueError(f"controller {getattr(c, 'name', type(c).__name__)} is neither compiled nor batched: "
-                             "run it with simulate()")
+            raise ValueError(
+                f"controller {getattr(c, 'name', type(c).__name__)} is neither compiled nor batched: "
+                "run it with simulate()"
+            )
     plant_params = scenario.plant.params if scenario.plant is not None else None
     extended = scenario.realism.active or plant_params is not None
     plant_params = params if plant_params is None else plant_params
@@ -599,14 +664,24 @@ def simulate_logs(scenario: Scenario, controllers, *, params: QuadParams | None 
             rows = int(res.rows[i])
             arrays = {k: res.arrays[k][i, :rows].copy() for k in names}
             c = controllers[j]
-            md = run_metadata(scenario, "mujoco", "held", SingleFromBatched(c) if is_batched(c) else c, params,
-                              plant_params, extended, ExitStatus(res.status[i]), res.messages[i])
+            md = run_metadata(
+                scenario,
+                "mujoco",
+                "held",
+                SingleFromBatched(c) if is_batched(c) else c,
+                params,
+                plant_params,
+                extended,
+                ExitStatus(res.status[i]),
+                res.messages[i],
+            )
             logs[j] = SimLog(arrays=arrays, metadata=md)
     return logs
 
 
-def _per_simulation(scenario: Scenario, ov: dict, n: int, controller, params: QuadParams, record: str,
-                    envelope_points: int, progress) -> dict:
+def _per_simulation(
+    scenario: Scenario, ov: dict, n: int, controller, params: QuadParams, record: str, envelope_points: int, progress
+) -> dict:
     """The results dict of :func:`_run_group` from one :func:`quadfl.simulate.simulate` per simulation
     (``case(scenario, ov, i)``): for controllers neither compiled nor batched. The figures are the
     compiled batch's (:func:`quadfl.kernels.accumulate`), computed from each log in the same order."""
@@ -644,14 +719,21 @@ def _per_simulation(scenario: Scenario, ov: dict, n: int, controller, params: Qu
             acc["fmax"][i], acc["fmin"][i] = f.max(), f.min()
             acc["amax"][i], acc["amin"][i] = applied.max(), applied.min()
             if "saturated" in log.arrays:
-                acc["sat"][i] = int(log.arrays["saturated"][:min(m, steps)].sum())
+                acc["sat"][i] = int(log.arrays["saturated"][: min(m, steps)].sum())
             acc["mincos"][i] = (np.cos(att[:, 0]) * np.cos(att[:, 1])).min()
             env = err[::env_every]
-            envelope[i, :len(env)] = env
+            envelope[i, : len(env)] = env
         if progress is not None:
             progress((i + 1) * steps // n)
-    return {"status": status, "messages": messages, "rows": rows, "acc": acc, "envelope": envelope,
-            "env_t": t_grid[env_rows], "arrays": arrays}
+    return {
+        "status": status,
+        "messages": messages,
+        "rows": rows,
+        "acc": acc,
+        "envelope": envelope,
+        "env_t": t_grid[env_rows],
+        "arrays": arrays,
+    }
 
 
 def _groups(n: int, nthread: int, group: bool | None) -> list[slice]:
@@ -683,8 +765,17 @@ def _slice(inputs: dict, g: slice) -> dict:
     return {k: cut(v) for k, v in inputs.items()}
 
 
-def _run_group(scenario: Scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int,
-               b: mjbatch.Batch, progress, controller=None) -> dict:
+def _run_group(
+    scenario: Scenario,
+    params: QuadParams,
+    record: str,
+    envelope_points: int,
+    inputs: dict,
+    n: int,
+    b: mjbatch.Batch,
+    progress,
+    controller=None,
+) -> dict:
     """The closed loop of ``n`` simulations on one Batch, stepped here; see :func:`simulate_batch`."""
     from .engine import batch_group_loop  # the compiled loop; _group_loop is its numpy reference
 
@@ -782,8 +873,18 @@ def _as_shape(x, shape) -> np.ndarray:
     return a if a.shape == shape else np.broadcast_to(a, shape)
 
 
-def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: dict, n: int, b: mjbatch.Batch,
-                progress, controller, lost: float | None, label: str):
+def _group_loop(
+    scenario: Scenario,
+    record: str,
+    envelope_points: int,
+    inputs: dict,
+    n: int,
+    b: mjbatch.Batch,
+    progress,
+    controller,
+    lost: float | None,
+    label: str,
+):
     """Generator: the closed loop of a batched controller (``batched = True``, quadfl.control_api) on one
     Batch; yields the ids to step (None: all), returns the results dict of :func:`_run_group`.
 
@@ -813,7 +914,7 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
     body = int(b.model.jnt_bodyid[0])  # the vehicle's free body
     com = np.asarray(scenario.plant_vehicle.params.com, float)
     veh = np.zeros(K.VEH_SIZE)
-    veh[K.V_COM:K.V_COM + 3] = com
+    veh[K.V_COM : K.V_COM + 3] = com
     has_com = bool(np.any(com != 0.0))
     readout = load().batch_readout
     states = np.zeros((n, K.STATE_SIZE))
@@ -821,8 +922,11 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
     noise_std = inputs["noise"]
     noise = BatchNoiseStream(seeds, MEASUREMENT_STREAM, 12) if noise_std is not None else None
     wind = inputs["wind"]
-    gust = (GustStream(BatchNoiseStream(seeds, GUST_STREAM, 3), wind["gust_std"], dt, wind["gust_time"])
-            if wind is not None else None)
+    gust = (
+        GustStream(BatchNoiseStream(seeds, GUST_STREAM, 3), wind["gust_std"], dt, wind["gust_time"])
+        if wind is not None
+        else None
+    )
     limits = inputs["limits"]
     lo = hi = None
     if limits is not None:
@@ -847,8 +951,10 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
     report = max(1, steps // 100)
 
     # The reference of every step as (N, 5, 3) and (N, 3) read-only views (one trajectory for all).
-    ref_n = ReferenceSample(position=np.broadcast_to(ref.position[:, None], (steps + 1, n, 5, 3)),
-                            yaw=np.broadcast_to(ref.yaw[:, None], (steps + 1, n, 3)))
+    ref_n = ReferenceSample(
+        position=np.broadcast_to(ref.position[:, None], (steps + 1, n, 5, 3)),
+        yaw=np.broadcast_to(ref.yaw[:, None], (steps + 1, n, 3)),
+    )
     controller.reset()
     forces = thrust = torque = thrust_rate = None
     with np.errstate(all="ignore"):  # frozen (failed) simulations may carry non-finite values
@@ -856,10 +962,14 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
             t = t_grid[k]
             readout(qpos, qvel, veh, has_com, yaw, states)
             state = QuadState.measured(
-                states[:, K.S_P:K.S_P + 3].copy(), states[:, K.S_V:K.S_V + 3].copy(),
-                states[:, K.S_A:K.S_A + 3].copy(), states[:, K.S_AD:K.S_AD + 3].copy(),
-                rotation=states[:, K.S_R:K.S_R + 9].reshape(n, 3, 3).copy(),
-                quaternion=states[:, K.S_Q:K.S_Q + 4].copy(), body_rate=states[:, K.S_W:K.S_W + 3].copy())
+                states[:, K.S_P : K.S_P + 3].copy(),
+                states[:, K.S_V : K.S_V + 3].copy(),
+                states[:, K.S_A : K.S_A + 3].copy(),
+                states[:, K.S_AD : K.S_AD + 3].copy(),
+                rotation=states[:, K.S_R : K.S_R + 9].reshape(n, 3, 3).copy(),
+                quaternion=states[:, K.S_Q : K.S_Q + 4].copy(),
+                body_rate=states[:, K.S_W : K.S_W + 3].copy(),
+            )
             if k % every == 0:
                 measured = add_noise(state, noise.next(), noise_std) if noise is not None else state
                 if lost is not None:  # CheckedController's lost-track test, before the step
@@ -867,8 +977,12 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
                     err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2])
                     newly = alive & ~(err <= lost)
                     for i in np.flatnonzero(newly):
-                        end(np.arange(n) == i, k, ExitStatus.DIVERGED,
-                            f"lost track at t = {t:.4f} s: |p - p_r| = {err[i]:.3g} m > {lost:g} m")
+                        end(
+                            np.arange(n) == i,
+                            k,
+                            ExitStatus.DIVERGED,
+                            f"lost track at t = {t:.4f} s: |p - p_r| = {err[i]:.3g} m > {lost:g} m",
+                        )
                 r_k = ReferenceSample(position=ref_n.position[k], yaw=ref_n.yaw[k])
                 try:
                     out = controller.step(t, measured, r_k, control_dt)
@@ -881,27 +995,38 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
                 except QuadflError:
                     raise
                 except Exception as exc:
-                    raise ControllerError(f"controller {label} raised {type(exc).__name__} at t = {t:.4f} s: "
-                                          f"{_one_line(exc)}") from None
+                    raise ControllerError(
+                        f"controller {label} raised {type(exc).__name__} at t = {t:.4f} s: {_one_line(exc)}"
+                    ) from None
                 forces = getattr(out, "rotor_forces", None)
                 if forces is None or not hasattr(out, "thrust") or not hasattr(out, "torque"):
-                    raise ControllerError(f"controller {label}: step() must return a Command (rotor_forces, thrust, "
-                                          f"torque), got {type(out).__name__}")
+                    raise ControllerError(
+                        f"controller {label}: step() must return a Command (rotor_forces, thrust, "
+                        f"torque), got {type(out).__name__}"
+                    )
                 if np.shape(forces) != (n, 4):
-                    raise ControllerError(f"controller {label}: a batched step() must return rotor_forces of shape "
-                                          f"(N, 4) = ({n}, 4), got {np.shape(forces)} at t = {t:.4f} s")
+                    raise ControllerError(
+                        f"controller {label}: a batched step() must return rotor_forces of shape "
+                        f"(N, 4) = ({n}, 4), got {np.shape(forces)} at t = {t:.4f} s"
+                    )
                 forces = np.array(forces, dtype=float)
                 try:
                     thrust = _as_shape(out.thrust, (n,))
                     torque = _as_shape(out.torque, (n, 3))
                     thrust_rate = _as_shape(getattr(out, "thrust_rate", np.nan), (n,))
                 except (TypeError, ValueError) as exc:
-                    raise ControllerError(f"controller {label}: thrust (N,), torque (N, 3) and thrust_rate (N,) of "
-                                          f"a batched Command: {_one_line(exc)}") from None
+                    raise ControllerError(
+                        f"controller {label}: thrust (N,), torque (N, 3) and thrust_rate (N,) of "
+                        f"a batched Command: {_one_line(exc)}"
+                    ) from None
                 # A non-finite command ends its simulation (never reaching ctrl).
                 if not np.isfinite(forces).all():
-                    end(alive & ~np.isfinite(forces).all(axis=1), k, ExitStatus.DIVERGED,
-                        f"controller {label} commanded non-finite rotor forces at t = {t:.4f} s")
+                    end(
+                        alive & ~np.isfinite(forces).all(axis=1),
+                        k,
+                        ExitStatus.DIVERGED,
+                        f"controller {label} commanded non-finite rotor forces at t = {t:.4f} s",
+                    )
                 if not alive.any():
                     break
             applied = forces
@@ -934,7 +1059,9 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
             np.minimum(a["amin"], _colmin(applied), out=a["amin"], where=w)
             if saturated is not None and k < steps:
                 a["sat"] += saturated & alive
-            np.minimum(a["mincos"], np.cos(state.attitude[:, 0]) * np.cos(state.attitude[:, 1]), out=a["mincos"], where=w)
+            np.minimum(
+                a["mincos"], np.cos(state.attitude[:, 0]) * np.cos(state.attitude[:, 1]), out=a["mincos"], where=w
+            )
             if k % env_every == 0:
                 envelope[:, k // env_every] = np.where(alive, err, np.nan)
             if full:
@@ -968,8 +1095,13 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
                 t1 = t_grid[k + 1]
                 warned = warn[:, _WARNINGS].any(axis=1) & alive
                 for i in np.flatnonzero(warned):
-                    what = ("a bad acceleration" if warn[i, _WARNINGS[0]] else
-                            "a bad control (NaN, inf or huge ctrl)" if warn[i, _WARNINGS[1]] else "a bad position or velocity")
+                    what = (
+                        "a bad acceleration"
+                        if warn[i, _WARNINGS[0]]
+                        else "a bad control (NaN, inf or huge ctrl)"
+                        if warn[i, _WARNINGS[1]]
+                        else "a bad position or velocity"
+                    )
                     status[i] = ExitStatus.DIVERGED.value
                     messages[i] = f"diverged at t = {t1:.4f} s: MuJoCo reported {what}"
                 rows[warned] = k + 1
@@ -977,9 +1109,13 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
             # NaN fails <=: one whole-array test per step; per simulation only when it fails.
             if not (np.abs(qvel).max() <= DIVERGENCE_LIMIT and np.abs(qpos).max() <= DIVERGENCE_LIMIT):
                 ok = (np.abs(qvel).max(axis=1) <= DIVERGENCE_LIMIT) & (np.abs(qpos).max(axis=1) <= DIVERGENCE_LIMIT)
-                end(alive & ~ok, k + 1, ExitStatus.DIVERGED,
+                end(
+                    alive & ~ok,
+                    k + 1,
+                    ExitStatus.DIVERGED,
                     f"diverged at t = {t_grid[k + 1]:.4f} s: state left the finite range "
-                    f"(|x| > {DIVERGENCE_LIMIT:g} or non-finite)")
+                    f"(|x| > {DIVERGENCE_LIMIT:g} or non-finite)",
+                )
             if progress is not None and (k + 1) % report == 0:
                 progress(k + 1)
             if not alive.any():
@@ -987,15 +1123,28 @@ def _group_loop(scenario: Scenario, record: str, envelope_points: int, inputs: d
 
     if full:
         for i in np.flatnonzero(rows < steps + 1):
-            for name, arr in arrays.items():
-                arr[i, rows[i]:] = False if arr.dtype == bool else np.nan
+            for arr in arrays.values():
+                arr[i, rows[i] :] = False if arr.dtype == bool else np.nan
 
-    return {"status": status, "messages": messages, "rows": rows, "acc": acc, "envelope": envelope,
-            "env_t": t_grid[env_rows], "arrays": arrays}
+    return {
+        "status": status,
+        "messages": messages,
+        "rows": rows,
+        "acc": acc,
+        "envelope": envelope,
+        "env_t": t_grid[env_rows],
+        "arrays": arrays,
+    }
 
 
-def bare_step_batch(scenario: Scenario, n: int, nthread: int, steps: int, overrides: dict | None = None,
-                    commands: np.ndarray | None = None) -> tuple[float, float]:
+def bare_step_batch(
+    scenario: Scenario,
+    n: int,
+    nthread: int,
+    steps: int,
+    overrides: dict | None = None,
+    commands: np.ndarray | None = None,
+) -> tuple[float, float]:
     """(wall, CPU) seconds of ``steps`` bare ``Batch.step`` calls of the same model and N: the
     benchmark's baseline. CPU time sums all threads of the process.
 

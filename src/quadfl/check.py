@@ -39,13 +39,20 @@ def add_check_command(sub) -> None:
     """Register ``check`` on the CLI's subparsers."""
     from .cli import _positive_float
 
-    p = sub.add_parser("check", help="feasibility verdict without simulating: rotor forces, tilt and body rate "
-                       "along the reference and over the transient from the initial error")
+    p = sub.add_parser(
+        "check",
+        help="feasibility verdict without simulating: rotor forces, tilt and body rate "
+        "along the reference and over the transient from the initial error",
+    )
     p.add_argument("scenario", help="built-in scenario name (see 'quadfl scenarios') or a TOML file")
     p.add_argument("--dt", type=_positive_float, help="override the step [s] (the sample grid)")
     p.add_argument("--duration", type=_positive_float, help="override the horizon [s]")
-    p.add_argument("--rotor-limits", type=_limits, metavar="LO,HI",
-                   help="rotor force limits [N] for every rotor, overriding the scenario's and the vehicle's")
+    p.add_argument(
+        "--rotor-limits",
+        type=_limits,
+        metavar="LO,HI",
+        help="rotor force limits [N] for every rotor, overriding the scenario's and the vehicle's",
+    )
     p.set_defaults(func=cmd_check)
 
 
@@ -57,11 +64,15 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario).with_overrides(dt=args.dt, duration=args.duration)
     if args.rotor_limits is not None:  # the option's limits, no longer the vehicle's own
-        scenario = replace(scenario, realism=replace(scenario.realism, rotor_limits=args.rotor_limits), vehicle_limits=False)
+        scenario = replace(
+            scenario, realism=replace(scenario.realism, rotor_limits=args.rotor_limits), vehicle_limits=False
+        )
     result = check_feasibility(scenario)  # a non-finite vehicle or prediction: ScenarioError, exit 2
     gains = f"gains {scenario.gains.name}" if scenario.gains_given else f"controller {scenario.controller} (no gains)"
-    print(f"quadfl check {scenario.name}: {vehicle_line(scenario)}, {gains}, "
-          f"0 .. {scenario.duration:g} s, {len(result.reference.t)} samples")
+    print(
+        f"quadfl check {scenario.name}: {vehicle_line(scenario)}, {gains}, "
+        f"0 .. {scenario.duration:g} s, {len(result.reference.t)} samples"
+    )
     print(result.table())
     return 0 if result.feasible else 1
 
@@ -74,8 +85,11 @@ def vehicle_line(scenario) -> str:
     params = scenario_params(scenario)
     name = getattr(getattr(scenario, "vehicle", None), "name", None) or params.name
     f_h = [float(v) for v in params.hover_forces]
-    hover = f"hover {f_h[0]:.4g} N per rotor" if max(f_h) - min(f_h) <= 1e-12 * max(abs(v) for v in f_h) else (
-        "hover [" + ", ".join(f"{v:.4g}" for v in f_h) + "] N")
+    hover = (
+        f"hover {f_h[0]:.4g} N per rotor"
+        if max(f_h) - min(f_h) <= 1e-12 * max(abs(v) for v in f_h)
+        else ("hover [" + ", ".join(f"{v:.4g}" for v in f_h) + "] N")
+    )
     return f"vehicle {name} (m g = {params.mass * params.g:.4g} N, {hover})"
 
 
@@ -92,8 +106,10 @@ def warn_if_infeasible(scenario, controller=None, *, what: str = "") -> str | No
 
     if rotor_limits(scenario)[0] is None:
         return None
-    paper = controller is None or (isinstance(controller, FeedbackLinearizationController)
-                                   and getattr(controller, "thrust_model", "exact") == "exact")
+    paper = controller is None or (
+        isinstance(controller, FeedbackLinearizationController)
+        and getattr(controller, "thrust_model", "exact") == "exact"
+    )
     try:
         result = check_feasibility(scenario, transient=paper, max_samples=WARNING_SAMPLES)
     except QuadflError as exc:  # a non-finite vehicle or prediction: said, and the run decides

@@ -130,7 +130,12 @@ def sim2_claims(log_cg1: SimLog, log_cg2: SimLog) -> list[Claim]:
     p1 = float(np.abs(log_cg1.rotor_forces).max()) if log_cg1.n else float("nan")
     p2 = float(np.abs(log_cg2.rotor_forces).max()) if log_cg2.n else float("nan")
     out.append(
-        Claim("Sim 2, Fig. 8", "CG2 needs smaller rotor thrusts than CG1", f"peak |f|: CG1 {p1:.1f} N, CG2 {p2:.1f} N", bool(p2 < p1))
+        Claim(
+            "Sim 2, Fig. 8",
+            "CG2 needs smaller rotor thrusts than CG1",
+            f"peak |f|: CG1 {p1:.1f} N, CG2 {p2:.1f} N",
+            bool(p2 < p1),
+        )
     )
     # The settling time of every command (quadfl.metrics): |e_p| within max(2 % of |e_p(0)|, 2 cm).
     # From |e_p(0)| = |(5, 10, 15)| = 18.7 m the band is 0.37 m, so the 2 cm floor plays no part here.

@@ -46,8 +46,11 @@ def print_vehicle_notices(scenario) -> None:
         for notice in vehicle.notices:
             print(f"quadfl: notice: {notice}", file=sys.stderr)
         if not vehicle.cross_validated:
-            print(f"quadfl: notice: {vehicle.name} keeps its fluid forces/contacts: this run is not cross-validated "
-                  "against the analytic model", file=sys.stderr)
+            print(
+                f"quadfl: notice: {vehicle.name} keeps its fluid forces/contacts: this run is not cross-validated "
+                "against the analytic model",
+                file=sys.stderr,
+            )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -73,8 +76,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .check import warn_if_infeasible  # issue 11: one warning line when the rotors cannot fly it
 
     warn_if_infeasible(scenario, controller)
-    log = simulate(scenario, controller=controller, progress=not args.quiet and sys.stderr.isatty(),
-                   max_position_error=LOST_TRACK_LIMIT)
+    log = simulate(
+        scenario,
+        controller=controller,
+        progress=not args.quiet and sys.stderr.isatty(),
+        max_position_error=LOST_TRACK_LIMIT,
+    )
     cap = getattr(args, "captured", None)
     if log.status is not ExitStatus.COMPLETED and cap is not None:
         # MuJoCo's warnings of a failed run (a bad acceleration, say) belong to its reason.
@@ -107,8 +114,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     prepare_reproduce(args)
     t0 = time.perf_counter()
     with start_figures(args.out) as figures:  # worker processes draw each figure once its runs are done
-        rep = reproduce(engine=args.engine, cross_check=None if args.no_cross_check else ("analytic" if args.engine == "mujoco" else "mujoco"),
-                        progress=sys.stderr.isatty(), on_log=figures.add)
+        rep = reproduce(
+            engine=args.engine,
+            cross_check=None if args.no_cross_check else ("analytic" if args.engine == "mujoco" else "mujoco"),
+            progress=sys.stderr.isatty(),
+            on_log=figures.add,
+        )
         print("quadfl reproduce: 'Trajectory Tracking Control of a Quadrotor Using Feedback Linearization'")
         print(f"engine {args.engine}, quadfl {__version__}")
         print()
@@ -119,7 +130,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
             comp = run_comparison(engine=args.engine)
             paths = write_report(comp, Path(args.out) / "compare", video=False)
-            print(f"comparison of {len(comp.controllers)} controllers on {len(comp.trajectories)} trajectories: {paths['csv'].parent}")
+            print(
+                f"comparison of {len(comp.controllers)} controllers on {len(comp.trajectories)} trajectories: {paths['csv'].parent}"
+            )
         write_reproduce(rep, args, figures)
     return EXIT_OK if rep.all_hold else EXIT_FAILED_RUN
 
@@ -155,12 +168,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
         from .vehicle import vehicle_from_option
 
         vehicle = vehicle_from_option(args.vehicle)
-    comp = run_comparison(controllers, suite, engine=args.engine, duration=args.duration, on_run=report, vehicle=vehicle)
+    comp = run_comparison(
+        controllers, suite, engine=args.engine, duration=args.duration, on_run=report, vehicle=vehicle
+    )
     # The plots are drawn in worker processes started now: during the runs both cores are busy with
     # the batches, and workers started earlier only compete with them (measured slower).
     workers = start_plot_workers()
-    paths = write_report(comp, args.out, video=args.video, progress=not args.quiet and sys.stderr.isatty(),
-                         workers=workers)
+    paths = write_report(
+        comp, args.out, video=args.video, progress=not args.quiet and sys.stderr.isatty(), workers=workers
+    )
     print(f"compared {len(comp.controllers)} controllers on {len(comp.trajectories)} trajectories")
     for path in paths.values():
         print(f"  wrote {path}")
@@ -168,7 +184,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="quadfl", description="Validate quadrotor trajectory-tracking controllers (feedback linearization).")
+    parser = _Parser(
+        prog="quadfl", description="Validate quadrotor trajectory-tracking controllers (feedback linearization)."
+    )
     parser.add_argument("--version", action="version", version=f"quadfl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -180,13 +198,23 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dt", type=_positive_float, help="override the step [s]")
     run.add_argument("--duration", type=_positive_float, help="override the horizon [s]")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.add_argument("--vehicle", metavar="PRESET|FILE.xml",
-                     help="fly this vehicle instead of the scenario's [vehicle] (paper, crazyflie, iris, or an MJCF)")
-    run.add_argument("--controller", metavar="NAME|FILE.py:CLASS",
-                     help="controller: paper (default), small-angle, se3, pid, or a user class built as CLASS(params=, gains=)")
-    run.add_argument("--controller-option", action="append", metavar="KEY=VALUE",
-                     help="keyword argument of the controller's constructor (repeatable; VALUE is a TOML value: "
-                          "3, 1e-6, [1, 2, 3], true, \"text\"); updates the scenario's [controller] options")
+    run.add_argument(
+        "--vehicle",
+        metavar="PRESET|FILE.xml",
+        help="fly this vehicle instead of the scenario's [vehicle] (paper, crazyflie, iris, or an MJCF)",
+    )
+    run.add_argument(
+        "--controller",
+        metavar="NAME|FILE.py:CLASS",
+        help="controller: paper (default), small-angle, se3, pid, or a user class built as CLASS(params=, gains=)",
+    )
+    run.add_argument(
+        "--controller-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="keyword argument of the controller's constructor (repeatable; VALUE is a TOML value: "
+        '3, 1e-6, [1, 2, 3], true, "text"); updates the scenario\'s [controller] options',
+    )
     from .report import add_reproduce_options, add_video_options, render_command  # issue 3
 
     add_video_options(run)
@@ -204,14 +232,28 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
 
     cmp = sub.add_parser("compare", help="run several controllers on a trajectory suite; table, plots, videos")
-    cmp.add_argument("--controllers", nargs="+", metavar="NAME|FILE.py:CLASS",
-                     help="controllers (space or comma separated; default: paper small-angle se3 pid)")
-    cmp.add_argument("--suite", nargs="+", metavar="SCENARIO",
-                     help="trajectories: built-in names or TOML files (default: sim1 sim2-cg1 and the suite-* built-ins)")
-    cmp.add_argument("--out", required=True, metavar="DIR", help="folder for comparison.md, comparison.csv, plots/, videos/")
+    cmp.add_argument(
+        "--controllers",
+        nargs="+",
+        metavar="NAME|FILE.py:CLASS",
+        help="controllers (space or comma separated; default: paper small-angle se3 pid)",
+    )
+    cmp.add_argument(
+        "--suite",
+        nargs="+",
+        metavar="SCENARIO",
+        help="trajectories: built-in names or TOML files (default: sim1 sim2-cg1 and the suite-* built-ins)",
+    )
+    cmp.add_argument(
+        "--out", required=True, metavar="DIR", help="folder for comparison.md, comparison.csv, plots/, videos/"
+    )
     cmp.add_argument("--engine", choices=("mujoco", "analytic"), default="mujoco")
     cmp.add_argument("--duration", type=_positive_float, help="cap every trajectory's horizon [s]")
-    cmp.add_argument("--vehicle", metavar="PRESET|FILE.xml", help="fly every trajectory on this vehicle (default: each one's [vehicle])")
+    cmp.add_argument(
+        "--vehicle",
+        metavar="PRESET|FILE.xml",
+        help="fly every trajectory on this vehicle (default: each one's [vehicle])",
+    )
     cmp.add_argument("--video", action="store_true", help="also render one MP4 per trajectory with all vehicles")
     cmp.add_argument("--quiet", action="store_true", help="no per-run lines")
     cmp.set_defaults(func=cmd_compare)

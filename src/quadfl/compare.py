@@ -21,23 +21,31 @@ import csv
 import re
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
+from .batch import batch_mode, simulate_logs
 from .controllers import CheckedController, ControllerError, controller_label, resolve_controller
 from .errors import QuadflError
 from .gains import CG1
-from .log import ExitStatus, SimLog
 from .kinematics import wrap_angle
-from .metrics import LOST_TRACK_LIMIT, SETTLE_FLOOR, SETTLE_FRACTION, position_settling_time, saturation, significant, tilt_angle
+from .log import ExitStatus, SimLog
+from .metrics import (
+    LOST_TRACK_LIMIT,
+    SETTLE_FLOOR,
+    SETTLE_FRACTION,
+    position_settling_time,
+    saturation,
+    significant,
+    tilt_angle,
+)
 from .params import PAPER_PARAMS, QuadParams
-from .vehicle import Vehicle
 from .scenarios import builtin_names, load_scenario
-from .batch import batch_mode, simulate_logs
 from .simulate import simulate
+from .vehicle import Vehicle
 
 __all__ = [
     "DEFAULT_SUITE",
@@ -52,8 +60,16 @@ __all__ = [
     "write_report",
 ]
 
-DEFAULT_SUITE = ("sim1", "sim2-cg1", "suite-helix", "suite-figure8", "suite-fast-circle", "suite-step", "suite-loop",
-                 "suite-waypoints")
+DEFAULT_SUITE = (
+    "sim1",
+    "sim2-cg1",
+    "suite-helix",
+    "suite-figure8",
+    "suite-fast-circle",
+    "suite-step",
+    "suite-loop",
+    "suite-waypoints",
+)
 DEFAULT_CONTROLLERS = ("paper", "small-angle", "se3", "pid")
 # LOST_TRACK_LIMIT (|e_p| [m] beyond which a run has lost track) and the settling band
 # SETTLE_FRACTION, SETTLE_FLOOR have their one home in quadfl.metrics (also used by quadfl run).
@@ -122,8 +138,23 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
     """The figures of :class:`RunSummary` from a log (None: the run could not start)."""
     nan = float("nan")
     if log is None or log.n == 0:
-        return RunSummary(trajectory, controller, "error", nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
-                          failure or "no samples")
+        return RunSummary(
+            trajectory,
+            controller,
+            "error",
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            nan,
+            failure or "no samples",
+        )
     t = log.t
     err = np.linalg.norm(log.position_error, axis=1)
     yaw = wrap_angle(log.yaw_error)
@@ -282,16 +313,22 @@ def run_comparison(
         comp.durations[name] = sc.duration
         comp.vehicles[name] = _vehicle_text(sc)
         vehicle_params = sc.vehicle.params if params is None else params
-        ctrls = [CheckedController(resolve_controller(spec, vehicle_params, sc.gains, option="--controllers",
-                                                      gains_given=sc.gains_given),
-                                   label=label, max_position_error=LOST_TRACK_LIMIT)
-                 for spec, label in zip(controllers, labels)]
+        ctrls = [
+            CheckedController(
+                resolve_controller(spec, vehicle_params, sc.gains, option="--controllers", gains_given=sc.gains_given),
+                label=label,
+                max_position_error=LOST_TRACK_LIMIT,
+            )
+            for spec, label in zip(controllers, labels)
+        ]
         modes = [batch_mode(c) if batched else "per-simulation" for c in ctrls]
         for label, mode in zip(labels, modes):
             if batched and mode == "per-simulation" and label not in noticed:
                 noticed.add(label)
-                (notice or _stderr_notice)(f"controller {label} has no batched step (batched = True): it runs one "
-                                           "simulation after another, slower than a batch")
+                (notice or _stderr_notice)(
+                    f"controller {label} has no batched step (batched = True): it runs one "
+                    "simulation after another, slower than a batch"
+                )
         jobs.append((sc, ctrls, modes, vehicle_params))
     # The batches of the trajectories run on ``nthread`` threads, longest first (Batch.step releases the
     # GIL; each Batch steps its few simulations on one thread, so no thread waits on another per step).
@@ -312,7 +349,7 @@ def run_comparison(
             futures = {i: _batch_job(*jobs[i]) for i in order}
     try:
         # Rows in suite order, each trajectory as soon as its batches are done (progress).
-        for i, ((name, _), (sc, ctrls, modes, vehicle_params)) in enumerate(zip(scenarios, jobs)):
+        for i, ((name, _), (sc, ctrls, _modes, vehicle_params)) in enumerate(zip(scenarios, jobs)):
             done = futures.get(i)
             results = dict((done.result() if pool is not None else done) or {})  # index -> (log, failure, wall)
             if len(results) < len(ctrls) and pool is not None:
@@ -346,15 +383,21 @@ def _vehicle_text(sc) -> str:
     v = sc.plant_vehicle
     p = v.params
     hover = [float(f) for f in p.hover_forces]
-    per = (f"hover {_sig(hover[0])} N per rotor" if max(hover) - min(hover) <= 1e-12 * max(map(abs, hover))
-           else "hover [" + ", ".join(_sig(f) for f in hover) + "] N")
+    per = (
+        f"hover {_sig(hover[0])} N per rotor"
+        if max(hover) - min(hover) <= 1e-12 * max(map(abs, hover))
+        else "hover [" + ", ".join(_sig(f) for f in hover) + "] N"
+    )
     lim = getattr(sc.realism, "rotor_limits", None)
     if lim is None:
         lim_text = "no rotor limits"
     else:
         arr = np.broadcast_to(np.asarray(lim, float), (4, 2))
-        lim_text = ("rotor limits [" + ", ".join(_sig(x) for x in arr[0]) + "] N" if np.all(arr == arr[0])
-                    else "rotor limits [" + ", ".join("[" + ", ".join(_sig(x) for x in row) + "]" for row in arr) + "] N")
+        lim_text = (
+            "rotor limits [" + ", ".join(_sig(x) for x in arr[0]) + "] N"
+            if np.all(arr == arr[0])
+            else "rotor limits [" + ", ".join("[" + ", ".join(_sig(x) for x in row) + "]" for row in arr) + "] N"
+        )
     return f"{v.name} (m = {_sig(p.mass)} kg, {per}, {lim_text})"
 
 
@@ -493,13 +536,22 @@ def plot_series(comp: Comparison, traj: str) -> list[tuple]:
         err = np.maximum(err, max(top, 1e-300) * 1e-9)
         tilt = np.degrees(tilt_angle(log.attitude))
         idx = _decimate(log.t, err, tilt)
-        series.append((label, _COLOURS[i % len(_COLOURS)], log.t[idx], err[idx], tilt[idx],
-                       log.status is not ExitStatus.COMPLETED))
+        series.append(
+            (
+                label,
+                _COLOURS[i % len(_COLOURS)],
+                log.t[idx],
+                err[idx],
+                tilt[idx],
+                log.status is not ExitStatus.COMPLETED,
+            )
+        )
     return series
 
 
-def draw_trajectory_plot(traj: str, series: list[tuple], path: Path, horizon: float | None = None,
-                         vehicle: str = "") -> Path:
+def draw_trajectory_plot(
+    traj: str, series: list[tuple], path: Path, horizon: float | None = None, vehicle: str = ""
+) -> Path:
     """Position error |e_p| (log scale) and tilt against time, one line per controller; x marks a
     failure (its last sample). ``series`` from :func:`plot_series`; runs in a figure worker.
     ``horizon`` [s]: the x axis spans [0, horizon] (a failed run's line stops where it failed);
@@ -566,8 +618,9 @@ def start_plot_workers(workers: int | None = None):
     return pool
 
 
-def write_report(comp: Comparison, out_dir: str | Path, *, video: bool = False, progress: bool = False,
-                 workers=None) -> dict[str, Path]:
+def write_report(
+    comp: Comparison, out_dir: str | Path, *, video: bool = False, progress: bool = False, workers=None
+) -> dict[str, Path]:
     """Write CSV, Markdown, plots (and videos) to ``out_dir``; returns the paths by kind. ``workers``
     (from :func:`start_plot_workers`) draws the plots in parallel processes and is shut down here."""
     out = Path(out_dir)
@@ -584,7 +637,11 @@ def write_report(comp: Comparison, out_dir: str | Path, *, video: bool = False, 
             if workers is None:
                 plot_trajectory(comp, traj, path)
             else:
-                jobs.append(workers.submit(draw_trajectory_plot, traj, plot_series(comp, traj), path, *_plot_context(comp, traj)))
+                jobs.append(
+                    workers.submit(
+                        draw_trajectory_plot, traj, plot_series(comp, traj), path, *_plot_context(comp, traj)
+                    )
+                )
             plots[traj] = f"plots/{traj}.png"
         for job in jobs:
             job.result()
@@ -597,11 +654,15 @@ def write_report(comp: Comparison, out_dir: str | Path, *, video: bool = False, 
 
         (out / "videos").mkdir(exist_ok=True)
         for traj in comp.trajectories:
-            logs = [comp.logs[(traj, c)] for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1]
+            logs = [
+                comp.logs[(traj, c)] for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1
+            ]
             labels = [c for c in comp.controllers if (traj, c) in comp.logs and comp.logs[(traj, c)].n > 1]
             if logs:
                 # The fixed wide camera frames every vehicle's path (they separate when one fails).
-                result = render_video(logs, out / "videos" / f"{traj}.mp4", camera="wide", labels=labels, progress=progress)
+                result = render_video(
+                    logs, out / "videos" / f"{traj}.mp4", camera="wide", labels=labels, progress=progress
+                )
                 videos[traj] = f"videos/{traj}.mp4"
                 paths[f"video {traj}"] = result.path
     paths["csv"] = write_csv(comp, out / "comparison.csv")

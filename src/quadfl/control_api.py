@@ -71,7 +71,9 @@ class Command:
 
 def command_from_wrench(thrust, torque_body, params: QuadParams) -> Command:
     """A command from total thrust u [N] and body torque [N m], mapped through the inverse of eq. (1)."""
-    return Command(rotor_forces=params.rotor_forces(thrust, torque_body), thrust=thrust, torque=np.asarray(torque_body, float))
+    return Command(
+        rotor_forces=params.rotor_forces(thrust, torque_body), thrust=thrust, torque=np.asarray(torque_body, float)
+    )
 
 
 @runtime_checkable

@@ -167,7 +167,9 @@ def feedback_linearization_law(
     )
     K = gains.K.tolist()  # K[k][i]: diagonal entry i (axis x, y, z) of K_(k+1)
     # Eq. (14): V = p_r'''' - K4 e''' - K3 e'' - K2 e' - K1 e.
-    V = tuple(pr[4][i] - K[3][i] * e[3][i] - K[2][i] * e[2][i] - K[1][i] * e[1][i] - K[0][i] * e[0][i] for i in range(3))
+    V = tuple(
+        pr[4][i] - K[3][i] * e[3][i] - K[2][i] * e[2][i] - K[1][i] * e[1][i] - K[0][i] * e[0][i] for i in range(3)
+    )
 
     # Eq. (12): gamma = N^-1 (m V - H' alpha' u - 2 H alpha' u'), N = [u H1, u H2, R k].
     # N's columns are orthogonal with norms |u cos(theta)|, |u|, 1, so N^-1 b = (H1.b / (u cos^2),
@@ -214,9 +216,13 @@ def feedback_linearization_law(
     # Inverse of eq. (1), generalised: f = B^-1 (u, tau).
     wrench = (u, *tau)
     Minv = params.mixer_inverse.tolist()
-    forces = [Minv[i][0] * wrench[0] + Minv[i][1] * wrench[1] + Minv[i][2] * wrench[2] + Minv[i][3] * wrench[3] for i in range(4)]
+    forces = [
+        Minv[i][0] * wrench[0] + Minv[i][1] * wrench[1] + Minv[i][2] * wrench[2] + Minv[i][3] * wrench[3]
+        for i in range(4)
+    ]
 
     if batch:
+
         def stack(xs):
             return np.stack(np.broadcast_arrays(*xs), axis=-1)
     else:
@@ -260,8 +266,9 @@ class FeedbackLinearizationController:
 
     name = "feedback-linearization"
 
-    def __init__(self, gains: Gains, params: QuadParams, batch_shape: tuple[int, ...] = (),
-                 thrust_model: str = "exact"):
+    def __init__(
+        self, gains: Gains, params: QuadParams, batch_shape: tuple[int, ...] = (), thrust_model: str = "exact"
+    ):
         if thrust_model not in THRUST_MODELS:
             raise ValueError(f"unknown thrust_model {thrust_model!r}; choose one of {', '.join(THRUST_MODELS)}")
         self.gains = gains
@@ -281,8 +288,9 @@ class FeedbackLinearizationController:
 
     def compute(self, t: float, state: QuadState, ref: ReferenceSample, *, check: bool = True) -> ControlOutput:
         """Evaluate the law at time t [s]. Raises :class:`SingularityError` when ``check`` and singular."""
-        out = feedback_linearization_law(state, self.thrust, self.thrust_rate, ref, self.gains, self.params,
-                                         self.thrust_model)
+        out = feedback_linearization_law(
+            state, self.thrust, self.thrust_rate, ref, self.gains, self.params, self.thrust_model
+        )
         if check and np.any(out.singular):
             index = tuple(np.argwhere(out.singular)[0]) if out.singular.ndim else ()
             raise SingularityError(describe_singularity(t, state, self.thrust, index), t=t)

@@ -51,7 +51,11 @@ def _angular(c: Trig, alpha_dot: tuple, tau: tuple, params: QuadParams) -> tuple
     else:
         # Full tensor: omega' = I^-1 (tau - omega x I omega).
         Iw = matvec(params.inertia.tolist(), (wx, wy, wz))
-        rhs = (tau[0] - (wy * Iw[2] - wz * Iw[1]), tau[1] - (wz * Iw[0] - wx * Iw[2]), tau[2] - (wx * Iw[1] - wy * Iw[0]))
+        rhs = (
+            tau[0] - (wy * Iw[2] - wz * Iw[1]),
+            tau[1] - (wz * Iw[0] - wx * Iw[2]),
+            tau[2] - (wx * Iw[1] - wy * Iw[0]),
+        )
         dwx, dwy, dwz = matvec(params.inertia_inverse.tolist(), rhs)
     dJ = matvec(euler_jacobian_dot_rows(c, alpha_dot[1], alpha_dot[2]), alpha_dot)
     return euler_rates_components(c, dwx - dJ[0], dwy - dJ[1], dwz - dJ[2])

@@ -24,14 +24,23 @@ import math
 import numpy as np
 
 from . import kernels as K
-from .kernel_cache import load as _kernels
 from .errors import DivergenceError, SingularityError
 from .gains import Gains
+from .kernel_cache import load as _kernels
 from .params import QuadParams
 from .state import QuadState
 
-__all__ = ["vehicle_vector", "gains_vector", "law_gains_vector", "make_config", "compiled_law", "run_single",
-           "NoiseBlocks", "noise_table", "warm_up"]
+__all__ = [
+    "vehicle_vector",
+    "gains_vector",
+    "law_gains_vector",
+    "make_config",
+    "compiled_law",
+    "run_single",
+    "NoiseBlocks",
+    "noise_table",
+    "warm_up",
+]
 
 NOISE_BLOCK = 256  # as quadfl.realism.NOISE_BLOCK: samples are drawn per simulation in blocks of this many steps
 MEASUREMENT_STREAM, GUST_STREAM = 0, 1  # as quadfl.realism
@@ -46,20 +55,22 @@ def vehicle_vector(params: QuadParams, limits=None) -> np.ndarray:
     v = np.zeros(K.VEH_SIZE)
     v[K.V_M], v[K.V_G] = params.mass, params.g
     inertia = np.asarray(params.inertia, float)
-    v[K.V_I:K.V_I + 9] = inertia.ravel()
+    v[K.V_I : K.V_I + 9] = inertia.ravel()
     inv = getattr(params, "inertia_inverse", None)
-    v[K.V_IINV:K.V_IINV + 9] = (np.linalg.inv(inertia) if inv is None else np.asarray(inv, float)).ravel()
+    v[K.V_IINV : K.V_IINV + 9] = (np.linalg.inv(inertia) if inv is None else np.asarray(inv, float)).ravel()
     diagonal = getattr(params, "inertia_is_diagonal", None)
     if diagonal is None:
         diagonal = bool(np.all(inertia == np.diag(np.diag(inertia))))
     v[K.V_DIAG] = 1.0 if diagonal else 0.0
-    v[K.V_B:K.V_B + 16] = np.asarray(params.mixer, float).ravel()
-    v[K.V_BINV:K.V_BINV + 16] = np.asarray(params.mixer_inverse, float).ravel()
-    v[K.V_COM:K.V_COM + 3] = np.asarray(getattr(params, "com_B", (0.0, 0.0, 0.0)), float)
+    v[K.V_B : K.V_B + 16] = np.asarray(params.mixer, float).ravel()
+    v[K.V_BINV : K.V_BINV + 16] = np.asarray(params.mixer_inverse, float).ravel()
+    v[K.V_COM : K.V_COM + 3] = np.asarray(getattr(params, "com_B", (0.0, 0.0, 0.0)), float)
     v[K.V_HOVER] = params.hover_thrust
-    lim = np.array([[-math.inf, math.inf]] * 4) if limits is None else np.broadcast_to(np.asarray(limits, float), (4, 2))
-    v[K.V_LO:K.V_LO + 4] = lim[:, 0]
-    v[K.V_HI:K.V_HI + 4] = lim[:, 1]
+    lim = (
+        np.array([[-math.inf, math.inf]] * 4) if limits is None else np.broadcast_to(np.asarray(limits, float), (4, 2))
+    )
+    v[K.V_LO : K.V_LO + 4] = lim[:, 0]
+    v[K.V_HI : K.V_HI + 4] = lim[:, 1]
     return v
 
 
@@ -80,11 +91,27 @@ def law_gains_vector(law: int, controller) -> np.ndarray:
     return v
 
 
-def make_config(*, dt: float, every: int, law: int, params: QuadParams, gains: Gains, plant_vehicle: np.ndarray,
-                limits: bool = False, rotor_lag: float = 0.0, noise_std=(0.0, 0.0, 0.0, 0.0),
-                wind_velocity=(0.0, 0.0, 0.0), drag: float = 0.0, gust_std: float = 0.0, gust_time: float = 1.0,
-                lost_track: float | None = None, check_warnings: bool = False, check_command: bool = True,
-                has_com: bool | None = None, law_gains: np.ndarray | None = None) -> np.ndarray:
+def make_config(
+    *,
+    dt: float,
+    every: int,
+    law: int,
+    params: QuadParams,
+    gains: Gains,
+    plant_vehicle: np.ndarray,
+    limits: bool = False,
+    rotor_lag: float = 0.0,
+    noise_std=(0.0, 0.0, 0.0, 0.0),
+    wind_velocity=(0.0, 0.0, 0.0),
+    drag: float = 0.0,
+    gust_std: float = 0.0,
+    gust_time: float = 1.0,
+    lost_track: float | None = None,
+    check_warnings: bool = False,
+    check_command: bool = True,
+    has_com: bool | None = None,
+    law_gains: np.ndarray | None = None,
+) -> np.ndarray:
     """One run's configuration vector (kernels.C_*); ``law_gains``: a baseline's (:func:`law_gains_vector`)."""
     c = np.zeros(K.CFG_SIZE)
     c[K.C_DT], c[K.C_EVERY] = dt, every
@@ -94,23 +121,23 @@ def make_config(*, dt: float, every: int, law: int, params: QuadParams, gains: G
     c[K.C_LAG], c[K.C_TAU] = (1.0 if rotor_lag > 0 else 0.0), rotor_lag
     std = [float(x) for x in noise_std]
     c[K.C_NOISE] = 1.0 if any(x > 0 for x in std) else 0.0
-    c[K.C_NSTD:K.C_NSTD + 4] = std
+    c[K.C_NSTD : K.C_NSTD + 4] = std
     if drag > 0:
         # Gust: first-order Gauss-Markov, g_(k+1) = a g_k + sigma sqrt(1 - a^2) xi (realism.GustStream).
         a = math.exp(-dt / float(gust_time))
         c[K.C_WIND], c[K.C_DRAG] = 1.0, drag
-        c[K.C_WVEL:K.C_WVEL + 3] = wind_velocity
+        c[K.C_WVEL : K.C_WVEL + 3] = wind_velocity
         c[K.C_GA], c[K.C_GB], c[K.C_GSIG] = a, float(gust_std) * math.sqrt(1.0 - a * a), gust_std
     c[K.C_LOST] = 0.0 if lost_track is None else lost_track
     c[K.C_WARN] = 1.0 if check_warnings else 0.0
     c[K.C_CHECKCMD] = 1.0 if check_command else 0.0
-    c[K.C_GAINS:K.C_GAINS + K.GAINS_SIZE] = gains_vector(gains)
-    c[K.C_VEH:K.C_VEH + K.VEH_SIZE] = vehicle_vector(params)
-    c[K.C_PVEH:K.C_PVEH + K.VEH_SIZE] = plant_vehicle
+    c[K.C_GAINS : K.C_GAINS + K.GAINS_SIZE] = gains_vector(gains)
+    c[K.C_VEH : K.C_VEH + K.VEH_SIZE] = vehicle_vector(params)
+    c[K.C_PVEH : K.C_PVEH + K.VEH_SIZE] = plant_vehicle
     if law_gains is not None:
-        c[K.C_LGAINS:K.C_LGAINS + K.LGAINS_SIZE] = law_gains
+        c[K.C_LGAINS : K.C_LGAINS + K.LGAINS_SIZE] = law_gains
     if has_com is None:
-        has_com = bool(np.any(plant_vehicle[K.V_COM:K.V_COM + 3] != 0.0))
+        has_com = bool(np.any(plant_vehicle[K.V_COM : K.V_COM + 3] != 0.0))
     c[K.C_COM] = 1.0 if has_com else 0.0
     return c
 
@@ -190,7 +217,7 @@ def compiled_law(controller) -> tuple[int, object, float | None, str] | None:
 def _init_work(law: int, ctrl, wk: np.ndarray) -> None:
     """The law's state (after ``ctrl.reset()``) into the work vector: the paper's (u, u'), the PID's integral."""
     if law == K.LAW_PID:
-        wk[..., K.W_INT:K.W_INT + 3] = np.asarray(ctrl.integral, float)
+        wk[..., K.W_INT : K.W_INT + 3] = np.asarray(ctrl.integral, float)
     elif law in (K.LAW_PAPER, K.LAW_SMALL_ANGLE):
         wk[..., K.W_EXT], wk[..., K.W_EXT + 1] = float(ctrl.thrust), float(ctrl.thrust_rate)
 
@@ -216,7 +243,7 @@ def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) ->
         elif law == K.LAW_PID:
             msg = f"singular PID command at t = {t:.4f} s: desired thrust vector ~ 0 (free fall)"
         else:
-            msg = describe_singularity(t, _state_of(wk[K.W_MEAS:K.W_MEAS + 12]), wk[K.W_EXT])
+            msg = describe_singularity(t, _state_of(wk[K.W_MEAS : K.W_MEAS + 12]), wk[K.W_EXT])
         return SingularityError(msg, t=t)
     if code == K.BAD_QACC:
         return DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad acceleration", t=t)
@@ -230,7 +257,8 @@ def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) ->
         lim = cfg[K.C_LOST]
         return DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {wk[K.W_ERR]:.3g} m > {lim:g} m", t=t)
     return DivergenceError(
-        f"diverged at t = {t:.4f} s: state left the finite range (|x| > {K.DIVERGENCE_LIMIT:g} or non-finite)", t=t)
+        f"diverged at t = {t:.4f} s: state left the finite range (|x| > {K.DIVERGENCE_LIMIT:g} or non-finite)", t=t
+    )
 
 
 # ---- single runs ----------------------------------------------------------------------------------
@@ -242,19 +270,19 @@ def log_arrays(log: np.ndarray, rows: int, extended: bool) -> dict[str, np.ndarr
     L = log[:rows]
     out = {
         "t": L[:, K.L_T].copy(),
-        "position": L[:, K.L_P:K.L_P + 3].copy(),
-        "velocity": L[:, K.L_V:K.L_V + 3].copy(),
-        "attitude": L[:, K.L_A:K.L_A + 3].copy(),
-        "attitude_rate": L[:, K.L_AD:K.L_AD + 3].copy(),
+        "position": L[:, K.L_P : K.L_P + 3].copy(),
+        "velocity": L[:, K.L_V : K.L_V + 3].copy(),
+        "attitude": L[:, K.L_A : K.L_A + 3].copy(),
+        "attitude_rate": L[:, K.L_AD : K.L_AD + 3].copy(),
         "thrust": L[:, K.L_U].copy(),
         "thrust_rate": L[:, K.L_UD].copy(),
-        "torque": L[:, K.L_TAU:K.L_TAU + 3].copy(),
-        "rotor_forces": L[:, K.L_F:K.L_F + 4].copy(),
-        "ref_position": L[:, K.L_RP:K.L_RP + 3].copy(),
+        "torque": L[:, K.L_TAU : K.L_TAU + 3].copy(),
+        "rotor_forces": L[:, K.L_F : K.L_F + 4].copy(),
+        "ref_position": L[:, K.L_RP : K.L_RP + 3].copy(),
         "ref_yaw": L[:, K.L_RYAW].copy(),
     }
     if extended:
-        out["applied_forces"] = L[:, K.L_APP:K.L_APP + 4].copy()
+        out["applied_forces"] = L[:, K.L_APP : K.L_APP + 4].copy()
         out["saturated"] = L[:, K.L_SAT] == 1.0
     return out
 
@@ -267,8 +295,18 @@ def _limits(r):
     return lim if lim.shape == (4, 2) else lim.reshape(2)
 
 
-def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray, ref, plant_params: QuadParams,
-               extended: bool, pbar=None, lost_track: float | None = None) -> tuple[dict[str, np.ndarray], Exception | None]:
+def run_single(
+    engine: str,
+    mode: str,
+    controller,
+    scenario,
+    t_grid: np.ndarray,
+    ref,
+    plant_params: QuadParams,
+    extended: bool,
+    pbar=None,
+    lost_track: float | None = None,
+) -> tuple[dict[str, np.ndarray], Exception | None]:
     """One closed-loop run of a compiled controller (see :func:`compiled_law`); returns the log arrays
     and the exception that ended it early (None if it completed).
 
@@ -291,11 +329,24 @@ def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray,
     every = r.control_every(dt)
     fl.reset()
     cfg = make_config(
-        dt=dt, every=every, law=law, params=fl.params, gains=fl.gains,
-        plant_vehicle=vehicle_vector(plant_params, _limits(r)), limits=r.rotor_limits is not None,
-        rotor_lag=r.rotor_lag, noise_std=r.noise_std, wind_velocity=r.wind_velocity, drag=r.drag,
-        gust_std=r.gust_std, gust_time=r.gust_time, lost_track=lost, check_warnings=engine == "mujoco",
-        has_com=False if engine != "mujoco" else None, law_gains=law_gains_vector(law, fl))
+        dt=dt,
+        every=every,
+        law=law,
+        params=fl.params,
+        gains=fl.gains,
+        plant_vehicle=vehicle_vector(plant_params, _limits(r)),
+        limits=r.rotor_limits is not None,
+        rotor_lag=r.rotor_lag,
+        noise_std=r.noise_std,
+        wind_velocity=r.wind_velocity,
+        drag=r.drag,
+        gust_std=r.gust_std,
+        gust_time=r.gust_time,
+        lost_track=lost,
+        check_warnings=engine == "mujoco",
+        has_com=False if engine != "mujoco" else None,
+        law_gains=law_gains_vector(law, fl),
+    )
     wk = np.zeros(K.WORK_SIZE)
     _init_work(law, fl, wk)
     wk[K.W_YAW] = float(np.asarray(scenario.initial.attitude, float)[2])
@@ -309,7 +360,7 @@ def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray,
         code, k = _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
         t = t_grid[min(k, n)]
     elif mode == "held":
-        z = wk[K.W_X:K.W_X + 16]
+        z = wk[K.W_X : K.W_X + 16]
         z[:12] = scenario.initial.as_vector()
         z[12:] = rotor0
         scratch = np.zeros(96)
@@ -317,7 +368,7 @@ def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray,
         code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, noise, gust, log, scratch), wk, n, pbar)
         t = t_grid[min(k, n)]
     else:
-        z = wk[K.W_X:K.W_X + 14]
+        z = wk[K.W_X : K.W_X + 14]
         z[:12] = scenario.initial.as_vector()
         z[12], z[13] = wk[K.W_EXT], wk[K.W_EXT + 1]
         ref_half = reference_table(scenario.reference.sample(t_grid[:-1] + 0.5 * dt)) if n else np.zeros((1, 18))
@@ -327,7 +378,7 @@ def run_single(engine: str, mode: str, controller, scenario, t_grid: np.ndarray,
         t = wk[K.W_T] if code in (K.SINGULAR, K.NONFINITE_CMD) else t_grid[min(k, n)]  # the stage's time
         wk[K.W_EXT] = wk[K.W_LU]
     if law == K.LAW_PID:
-        fl.integral = wk[K.W_INT:K.W_INT + 3].tolist()
+        fl.integral = wk[K.W_INT : K.W_INT + 3].tolist()
     elif mode == "held":
         fl.thrust, fl.thrust_rate = np.asarray(wk[K.W_EXT]), np.asarray(wk[K.W_EXT + 1])
     rows = n + 1 if code == K.OK else k
@@ -362,8 +413,11 @@ def mujoco_plant(scenario, plant_params: QuadParams, extended: bool, rotor_lag: 
     dt = scenario.dt
     vehicle = getattr(scenario, "plant_vehicle", None)
     if not hasattr(plants, "make_mujoco_plant"):
-        return plants.MujocoPlant(dt, model=plants.build_mujoco_model(dt, plant_params, rotor_lag)) if extended \
+        return (
+            plants.MujocoPlant(dt, model=plants.build_mujoco_model(dt, plant_params, rotor_lag))
+            if extended
             else plants.MujocoPlant(dt)
+        )
     if extended:
         return plants.make_mujoco_plant(dt, vehicle, plant_params, rotor_lag)
     return plants.make_mujoco_plant(dt, vehicle)
@@ -380,11 +434,18 @@ def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, nois
     body = int(plant.body_id)
     com = getattr(plant, "com_B", None)
     if com is not None and np.any(np.asarray(com) != 0.0):
-        cfg[K.C_PVEH + K.V_COM:K.C_PVEH + K.V_COM + 3] = np.asarray(com, float)
+        cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = np.asarray(com, float)
         cfg[K.C_COM] = 1.0
     else:
         cfg[K.C_COM] = 0.0
-    qpos, qvel, ctrl, act, xfrc, warn = data.qpos, data.qvel, data.ctrl, data.act, data.xfrc_applied[body], data.warning.number
+    qpos, qvel, ctrl, act, xfrc, warn = (
+        data.qpos,
+        data.qvel,
+        data.ctrl,
+        data.act,
+        data.xfrc_applied[body],
+        data.warning.number,
+    )
     step, kern = mujoco.mj_step, _kernels().mujoco_run_step
     code = K.OK
     k = 0
@@ -403,8 +464,9 @@ def warm_up() -> None:
     from .gains import CG1
     from .params import PAPER_PARAMS
 
-    cfg = make_config(dt=0.001, every=1, law=K.LAW_PAPER, params=PAPER_PARAMS, gains=CG1,
-                      plant_vehicle=vehicle_vector(PAPER_PARAMS))
+    cfg = make_config(
+        dt=0.001, every=1, law=K.LAW_PAPER, params=PAPER_PARAMS, gains=CG1, plant_vehicle=vehicle_vector(PAPER_PARAMS)
+    )
     wk = np.zeros(K.WORK_SIZE)
     wk[K.W_EXT] = PAPER_PARAMS.hover_thrust
     ref = np.zeros((2, 18))
@@ -412,15 +474,17 @@ def warm_up() -> None:
     z = np.zeros(1)
     qpos = np.array([0.0, 0, 0, 1, 0, 0, 0])
     warn = np.zeros(16, np.int32)[1::2]  # strided, as MjData.warning.number
-    _kernels().mujoco_run_step(0, qpos, np.zeros(6), np.zeros(4), z, np.zeros(6), warn, cfg, wk, ref,
-                      np.zeros((1, 12)), np.zeros((1, 3)), log)
+    _kernels().mujoco_run_step(
+        0, qpos, np.zeros(6), np.zeros(4), z, np.zeros(6), warn, cfg, wk, ref, np.zeros((1, 12)), np.zeros((1, 3)), log
+    )
 
 
 # ---- batches ----------------------------------------------------------------------------------------
 
 
-def batch_group_loop(scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int, b,
-                     progress, controller=None):
+def batch_group_loop(
+    scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int, b, progress, controller=None
+):
     """Generator: the closed loop of ``n`` simulations on one ``mujoco.batch.Batch`` ``b``; yields the
     ids to step (None: all) and returns the results dict of quadfl.batch's groups.
 
@@ -456,25 +520,45 @@ def batch_group_loop(scenario, params: QuadParams, record: str, envelope_points:
     t_grid = np.arange(steps + 1) * dt
     reft = reference_table(scenario.reference.sample(t_grid))
     vehicle = getattr(scenario, "plant_vehicle", None)
-    com = np.asarray(vehicle.params.com, float) if vehicle is not None and hasattr(vehicle.params, "com") else np.zeros(3)
+    com = (
+        np.asarray(vehicle.params.com, float) if vehicle is not None and hasattr(vehicle.params, "com") else np.zeros(3)
+    )
     limits, lag, noise_std, wind = inputs["limits"], inputs["lag"], inputs["noise"], inputs["wind"]
     seeds = inputs["seeds"]
     cfg = np.empty((n, K.CFG_SIZE))
     for i in range(n):
         pveh = np.zeros(K.VEH_SIZE)
-        pveh[K.V_COM:K.V_COM + 3] = com
-        pveh[K.V_LO:K.V_LO + 4], pveh[K.V_HI:K.V_HI + 4] = -math.inf, math.inf
+        pveh[K.V_COM : K.V_COM + 3] = com
+        pveh[K.V_LO : K.V_LO + 4], pveh[K.V_HI : K.V_HI + 4] = -math.inf, math.inf
         if limits is not None:
-            pveh[K.V_LO:K.V_LO + 4] = limits[0][i]
-            pveh[K.V_HI:K.V_HI + 4] = limits[1][i]
-        w = {} if wind is None else dict(wind_velocity=wind["velocity"][i], drag=float(wind["drag"][i]),
-                                          gust_std=float(wind["gust_std"][i]), gust_time=float(wind["gust_time"][i]))
+            pveh[K.V_LO : K.V_LO + 4] = limits[0][i]
+            pveh[K.V_HI : K.V_HI + 4] = limits[1][i]
+        w = (
+            {}
+            if wind is None
+            else dict(
+                wind_velocity=wind["velocity"][i],
+                drag=float(wind["drag"][i]),
+                gust_std=float(wind["gust_std"][i]),
+                gust_time=float(wind["gust_time"][i]),
+            )
+        )
         law, holder, lost, _, law_gains = sims[i]
-        cfg[i] = make_config(dt=dt, every=every, law=law, params=holder.params, gains=holder.gains,
-                             plant_vehicle=pveh, limits=limits is not None,
-                             rotor_lag=0.0 if lag is None else float(lag[i]),
-                             noise_std=(0.0,) * 4 if noise_std is None else noise_std[i], lost_track=lost,
-                             check_warnings=True, law_gains=law_gains, **w)
+        cfg[i] = make_config(
+            dt=dt,
+            every=every,
+            law=law,
+            params=holder.params,
+            gains=holder.gains,
+            plant_vehicle=pveh,
+            limits=limits is not None,
+            rotor_lag=0.0 if lag is None else float(lag[i]),
+            noise_std=(0.0,) * 4 if noise_std is None else noise_std[i],
+            lost_track=lost,
+            check_warnings=True,
+            law_gains=law_gains,
+            **w,
+        )
     wk = np.zeros((n, K.WORK_SIZE))
     for i, (law, holder, *_rest) in enumerate(sims):
         _init_work(law, holder, wk[i])
@@ -509,8 +593,30 @@ def batch_group_loop(scenario, params: QuadParams, record: str, envelope_points:
         if gust is not None and (k + 1) % NOISE_BLOCK == 0:
             gust.refill()
         warn = b.warning[:, :, 1]  # (N, mjNWARNING) warning counters after the last step
-        if kern(k, steps, qpos, qvel, ctrl, act, xfrc, body, warn, cfg, wk, reft, noise_blk, gust_blk, log, full, acc,
-                envelope, env_every, alive, codes, rows):
+        if kern(
+            k,
+            steps,
+            qpos,
+            qvel,
+            ctrl,
+            act,
+            xfrc,
+            body,
+            warn,
+            cfg,
+            wk,
+            reft,
+            noise_blk,
+            gust_blk,
+            log,
+            full,
+            acc,
+            envelope,
+            env_every,
+            alive,
+            codes,
+            rows,
+        ):
             for i in np.flatnonzero((codes != K.OK) & (status == ExitStatus.COMPLETED.value)):
                 exc = failure(int(codes[i]), float(t_grid[rows[i]]), wk[i], cfg[i], labels[i])
                 status[i] = (ExitStatus.SINGULAR if codes[i] == K.SINGULAR else ExitStatus.DIVERGED).value
@@ -528,13 +634,27 @@ def batch_group_loop(scenario, params: QuadParams, record: str, envelope_points:
         arrays = {k: v.reshape(n, steps + 1, *v.shape[1:]) for k, v in arrays.items()}
     a = acc
     acc_out = {
-        "sumsq": a[:, K.A_SUMSQ].copy(), "max_err": a[:, K.A_MAXERR].copy(), "final_err": a[:, K.A_FINALERR].copy(),
-        "final_yaw": a[:, K.A_FINALYAW].copy(), "fmax": a[:, K.A_FMAX].copy(), "fmin": a[:, K.A_FMIN].copy(),
-        "amax": a[:, K.A_AMAX].copy(), "amin": a[:, K.A_AMIN].copy(), "sat": a[:, K.A_SAT].astype(np.int64),
-        "mincos": a[:, K.A_MINCOS].copy(), "final_t": a[:, K.A_FINALT].copy(),
+        "sumsq": a[:, K.A_SUMSQ].copy(),
+        "max_err": a[:, K.A_MAXERR].copy(),
+        "final_err": a[:, K.A_FINALERR].copy(),
+        "final_yaw": a[:, K.A_FINALYAW].copy(),
+        "fmax": a[:, K.A_FMAX].copy(),
+        "fmin": a[:, K.A_FMIN].copy(),
+        "amax": a[:, K.A_AMAX].copy(),
+        "amin": a[:, K.A_AMIN].copy(),
+        "sat": a[:, K.A_SAT].astype(np.int64),
+        "mincos": a[:, K.A_MINCOS].copy(),
+        "final_t": a[:, K.A_FINALT].copy(),
     }
-    return {"status": status, "messages": messages, "rows": rows, "acc": acc_out, "envelope": envelope,
-            "env_t": t_grid[env_rows], "arrays": arrays}
+    return {
+        "status": status,
+        "messages": messages,
+        "rows": rows,
+        "acc": acc_out,
+        "envelope": envelope,
+        "env_t": t_grid[env_rows],
+        "arrays": arrays,
+    }
 
 
 FL_NAME = "feedback-linearization"

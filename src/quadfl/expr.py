@@ -34,9 +34,20 @@ import sympy as sp
 from .errors import ReferenceError_
 
 __all__ = [
-    "T", "FUNCTIONS", "CONSTANTS", "parse", "derivatives", "tree_size",
-    "MAX_LENGTH", "MAX_NODES", "MAX_DEPTH", "MAX_LITERAL", "MAX_EXPONENT", "MAX_EXACT_BITS",
-    "MAX_DERIVATIVE_SIZE", "TIME_BUDGET",
+    "T",
+    "FUNCTIONS",
+    "CONSTANTS",
+    "parse",
+    "derivatives",
+    "tree_size",
+    "MAX_LENGTH",
+    "MAX_NODES",
+    "MAX_DEPTH",
+    "MAX_LITERAL",
+    "MAX_EXPONENT",
+    "MAX_EXACT_BITS",
+    "MAX_DERIVATIVE_SIZE",
+    "TIME_BUDGET",
 ]
 
 T = sp.Symbol("t", real=True)
@@ -64,8 +75,10 @@ MAX_DERIVATIVE_SIZE = 20_000
 TIME_BUDGET = 2.0
 """Seconds for differentiating one axis (checked between the derivative orders)."""
 
-FUNCTIONS = {name: getattr(sp, name) for name in
-             ("sin", "cos", "tan", "exp", "log", "sqrt", "sinh", "cosh", "tanh", "asin", "acos", "atan")}
+FUNCTIONS = {
+    name: getattr(sp, name)
+    for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "sinh", "cosh", "tanh", "asin", "acos", "atan")
+}
 """The callable functions, each of one argument."""
 _FLOAT_FUNCTIONS = {name: getattr(math, name) for name in FUNCTIONS}
 CONSTANTS = {"pi": sp.pi, "E": sp.E, "e": sp.E}
@@ -73,19 +86,54 @@ _CONSTANT_VALUES = {"pi": math.pi, "E": math.e, "e": math.e}
 
 # Names people may try that are well-known but not smooth: a clearer message than "unknown function".
 _NON_SMOOTH = {
-    "abs": "Abs", "Abs": "Abs", "sign": "sign", "Heaviside": "Heaviside", "Piecewise": "Piecewise",
-    "floor": "floor", "ceiling": "ceiling", "ceil": "ceiling", "frac": "frac", "Min": "Min", "Max": "Max",
-    "min": "Min", "max": "Max", "Mod": "Mod", "re": "re", "im": "im", "arg": "arg", "DiracDelta": "DiracDelta",
+    "abs": "Abs",
+    "Abs": "Abs",
+    "sign": "sign",
+    "Heaviside": "Heaviside",
+    "Piecewise": "Piecewise",
+    "floor": "floor",
+    "ceiling": "ceiling",
+    "ceil": "ceiling",
+    "frac": "frac",
+    "Min": "Min",
+    "Max": "Max",
+    "min": "Min",
+    "max": "Max",
+    "Mod": "Mod",
+    "re": "re",
+    "im": "im",
+    "arg": "arg",
+    "DiracDelta": "DiracDelta",
     "round": "round",
 }
 
 _ALLOWED = f"use numbers, t, pi, E, + - * / ** and {', '.join(FUNCTIONS)}"
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
-_OTHER_OPS = {ast.Mod: "%", ast.FloorDiv: "//", ast.MatMult: "@", ast.LShift: "<<", ast.RShift: ">>",
-              ast.BitOr: "|", ast.BitAnd: "&", ast.BitXor: "^", ast.Not: "not", ast.Invert: "~", ast.Eq: "==", ast.NotEq: "!=",
-              ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Is: "is", ast.IsNot: "is not",
-              ast.In: "in", ast.NotIn: "not in", ast.And: "and", ast.Or: "or"}
+_OTHER_OPS = {
+    ast.Mod: "%",
+    ast.FloorDiv: "//",
+    ast.MatMult: "@",
+    ast.LShift: "<<",
+    ast.RShift: ">>",
+    ast.BitOr: "|",
+    ast.BitAnd: "&",
+    ast.BitXor: "^",
+    ast.Not: "not",
+    ast.Invert: "~",
+    ast.Eq: "==",
+    ast.NotEq: "!=",
+    ast.Lt: "<",
+    ast.LtE: "<=",
+    ast.Gt: ">",
+    ast.GtE: ">=",
+    ast.Is: "is",
+    ast.IsNot: "is not",
+    ast.In: "in",
+    ast.NotIn: "not in",
+    ast.And: "and",
+    ast.Or: "or",
+}
 
 
 def _show(text: str, limit: int = 60) -> str:
@@ -142,10 +190,10 @@ class _Val:
 
     def __init__(self, expr, const, bits, cbits, mag, has_t, has_log):
         self.expr = expr
-        self.const = const      # float value if the node does not depend on t, else None
-        self.bits = bits        # bound on the bits of any exact number sympy forms in this node
-        self.cbits = cbits      # ... of its numeric coefficient, which a power raises ((3 t)**k = 3**k t**k)
-        self.mag = mag          # bound on |log2| of the numeric coefficients formed in this node
+        self.const = const  # float value if the node does not depend on t, else None
+        self.bits = bits  # bound on the bits of any exact number sympy forms in this node
+        self.cbits = cbits  # ... of its numeric coefficient, which a power raises ((3 t)**k = 3**k t**k)
+        self.mag = mag  # bound on |log2| of the numeric coefficients formed in this node
         self.has_t = has_t
         self.has_log = has_log
 
@@ -208,8 +256,10 @@ class _Parser:
             name = func.id
             if name not in FUNCTIONS:
                 if name in _NON_SMOOTH:
-                    raise _Reject(f"{name}() is not smooth ({_NON_SMOOTH[name]}) in {_show(self.text)}; "
-                                  "the controller needs continuous derivatives")
+                    raise _Reject(
+                        f"{name}() is not smooth ({_NON_SMOOTH[name]}) in {_show(self.text)}; "
+                        "the controller needs continuous derivatives"
+                    )
                 self.reject(f"unknown function {name!r} (the functions are {', '.join(FUNCTIONS)})")
             if node.keywords:
                 kw = node.keywords[0]
@@ -297,7 +347,7 @@ class _Parser:
             self._check_bits(node, bits)
             if a.const is not None:
                 try:
-                    const = a.const ** ev
+                    const = a.const**ev
                 except ZeroDivisionError:
                     self.reject(f"{self.tok(node)} divides by zero")
                 except OverflowError:
@@ -313,12 +363,12 @@ class _Parser:
                 mag = min(mag * 2.0 ** min(b.mag, 64.0), 1e6)
             cbits = 0
             self._check_bits(node, bits)
-        return _Val(a.expr ** b.expr, const, bits, cbits if const is None else bits, mag, has_t, has_log)
+        return _Val(a.expr**b.expr, const, bits, cbits if const is None else bits, mag, has_t, has_log)
 
     def _amplified(self, bits: int, mag: float) -> int:
         if mag > 64:
             return MAX_EXACT_BITS + 1 if bits > 0 else 0
-        return int(bits * max(1.0, 2.0 ** mag))
+        return int(bits * max(1.0, 2.0**mag))
 
     def _check_bits(self, node, bits: int) -> None:
         if bits > MAX_EXACT_BITS:
@@ -370,7 +420,9 @@ def parse(text: str, where: str) -> sp.Expr:
     except SyntaxError as exc:
         raise ReferenceError_(f"{where}: cannot parse {_show(text)}: {_one_line(exc.msg)}") from None
     except (ValueError, RecursionError, MemoryError, OverflowError) as exc:
-        raise ReferenceError_(f"{where}: cannot parse {_show(text)} ({type(exc).__name__}: {_one_line(exc)[:80]})") from None
+        raise ReferenceError_(
+            f"{where}: cannot parse {_show(text)} ({type(exc).__name__}: {_one_line(exc)[:80]})"
+        ) from None
     count, depth = _shape(tree)
     if count > MAX_NODES:
         raise ReferenceError_(f"{where}: expression too large (more than {MAX_NODES} terms and operations)")
@@ -452,16 +504,20 @@ def derivatives(expr: sp.Expr, order: int, where: str, budget: float = TIME_BUDG
             if predicted > MAX_DERIVATIVE_SIZE:
                 raise ReferenceError_(
                     f"{where}: too complex: its derivative of order {k} would have about {predicted} nodes "
-                    f"(limit {MAX_DERIVATIVE_SIZE})")
+                    f"(limit {MAX_DERIVATIVE_SIZE})"
+                )
             d = sp.diff(chain[-1], T)
             if tree_size(d, MAX_DERIVATIVE_SIZE) > MAX_DERIVATIVE_SIZE:
-                raise ReferenceError_(f"{where}: too complex: its derivative of order {k} has more than "
-                                      f"{MAX_DERIVATIVE_SIZE} nodes")
+                raise ReferenceError_(
+                    f"{where}: too complex: its derivative of order {k} has more than {MAX_DERIVATIVE_SIZE} nodes"
+                )
             chain.append(d)
             elapsed = time.perf_counter() - start
             if elapsed > budget:
-                raise ReferenceError_(f"{where}: too complex: differentiating took more than {budget:g} s "
-                                      f"(order {k} of {order} after {elapsed:.1f} s)")
+                raise ReferenceError_(
+                    f"{where}: too complex: differentiating took more than {budget:g} s "
+                    f"(order {k} of {order} after {elapsed:.1f} s)"
+                )
     except RecursionError:
         raise ReferenceError_(f"{where}: too complex to differentiate (nested too deeply)") from None
     except (ArithmeticError, ValueError, TypeError, MemoryError) as exc:

@@ -122,24 +122,39 @@ class FlatTrajectory:
     singular: np.ndarray
 
     UNITS = {
-        "t": "s", "position": "m, m/s, m/s^2, m/s^3, m/s^4", "yaw": "rad, rad/s, rad/s^2", "thrust": "N",
-        "thrust_rate": "N/s", "thrust_accel": "N/s^2", "attitude": "rad", "attitude_rate": "rad/s",
-        "attitude_accel": "rad/s^2", "body_rate": "rad/s", "torque": "N m", "rotor_forces": "N", "tilt": "rad",
+        "t": "s",
+        "position": "m, m/s, m/s^2, m/s^3, m/s^4",
+        "yaw": "rad, rad/s, rad/s^2",
+        "thrust": "N",
+        "thrust_rate": "N/s",
+        "thrust_accel": "N/s^2",
+        "attitude": "rad",
+        "attitude_rate": "rad/s",
+        "attitude_accel": "rad/s^2",
+        "body_rate": "rad/s",
+        "torque": "N m",
+        "rotor_forces": "N",
+        "tilt": "rad",
         "singular": "bool",
     }
 
     def state(self, k: int = 0) -> QuadState:
         """The rigid-body state at row k (alpha' in Euler rates)."""
-        return QuadState(self.position[k, 0].copy(), self.position[k, 1].copy(), self.attitude[k].copy(),
-                         self.attitude_rate[k].copy())
+        return QuadState(
+            self.position[k, 0].copy(),
+            self.position[k, 1].copy(),
+            self.attitude[k].copy(),
+            self.attitude_rate[k].copy(),
+        )
 
 
 def _safe(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
     return np.where(bad, 1.0, x)
 
 
-def flat_inputs(ref: ReferenceSample, params: QuadParams = PAPER_PARAMS, t: np.ndarray | None = None,
-                *, cos_sign: float = 1.0) -> FlatTrajectory:
+def flat_inputs(
+    ref: ReferenceSample, params: QuadParams = PAPER_PARAMS, t: np.ndarray | None = None, *, cos_sign: float = 1.0
+) -> FlatTrajectory:
     """Invert the model along (p, psi) = ``ref`` (position (n, 5, 3), yaw (n, 3)); vectorised over n.
 
     ``cos_sign`` picks the Euler branch: +1 (default) for cos(theta) > 0, -1 for the other branch
@@ -195,17 +210,31 @@ def flat_inputs(ref: ReferenceSample, params: QuadParams = PAPER_PARAMS, t: np.n
     ad = np.stack([dphi, dtheta, dpsi], axis=-1)
     add = np.stack([ddphi, ddtheta, ddpsi], axis=-1)
     J = np.stack([np.stack(np.broadcast_arrays(*row), axis=-1) for row in euler_jacobian_rows(c)], axis=-2)
-    Jd = np.stack([np.stack(np.broadcast_arrays(*row), axis=-1)
-                   for row in euler_jacobian_dot_rows(c, dtheta, dpsi)], axis=-2)
+    Jd = np.stack(
+        [np.stack(np.broadcast_arrays(*row), axis=-1) for row in euler_jacobian_dot_rows(c, dtheta, dpsi)], axis=-2
+    )
     omega = np.einsum("nij,nj->ni", J, ad)
     omega_dot = np.einsum("nij,nj->ni", J, add) + np.einsum("nij,nj->ni", Jd, ad)
     inertia = np.asarray(params.inertia, dtype=float)
     tau = omega_dot @ inertia.T + np.cross(omega, omega @ inertia.T)
     forces = params.rotor_forces(u, tau)
     tilt = np.arccos(np.clip(zb[:, 2], -1.0, 1.0))
-    return FlatTrajectory(t=t, position=P, yaw=Y, thrust=u, thrust_rate=du, thrust_accel=ddu, attitude=alpha,
-                          attitude_rate=ad, attitude_accel=add, body_rate=omega, torque=tau, rotor_forces=forces,
-                          tilt=tilt, singular=singular)
+    return FlatTrajectory(
+        t=t,
+        position=P,
+        yaw=Y,
+        thrust=u,
+        thrust_rate=du,
+        thrust_accel=ddu,
+        attitude=alpha,
+        attitude_rate=ad,
+        attitude_accel=add,
+        body_rate=omega,
+        torque=tau,
+        rotor_forces=forces,
+        tilt=tilt,
+        singular=singular,
+    )
 
 
 def _grid(scenario, max_samples: int = MAX_SAMPLES) -> np.ndarray:
@@ -259,7 +288,7 @@ def _propagate(M: np.ndarray, x0: np.ndarray, t: np.ndarray) -> np.ndarray:
     filled = 1
     while filled < n:
         m = min(filled, n - filled)
-        out[filled:filled + m] = out[:m] @ P.T
+        out[filled : filled + m] = out[:m] @ P.T
         P = P @ P
         filled += m
     off = np.nonzero(np.abs(t - h * np.arange(n)) > 1e-9 * max(h, 1.0))[0]
@@ -296,7 +325,9 @@ def predicted_closed_loop(scenario, params: QuadParams | None = None, t: np.ndar
     ref = scenario.reference.sample(t)
     e_pos, e_yaw = predicted_error(scenario.gains, e0, ey0, t)
     cos_sign = 1.0 if math.cos(float(scenario.initial.attitude[1])) >= 0 else -1.0
-    return flat_inputs(ReferenceSample(position=ref.position + e_pos, yaw=ref.yaw + e_yaw), params, t, cos_sign=cos_sign)
+    return flat_inputs(
+        ReferenceSample(position=ref.position + e_pos, yaw=ref.yaw + e_yaw), params, t, cos_sign=cos_sign
+    )
 
 
 def flat_start(reference, params: QuadParams = PAPER_PARAMS, t0: float = 0.0) -> tuple[QuadState, float, float]:
@@ -337,7 +368,11 @@ def rotor_limits(scenario, params: QuadParams | None = None) -> tuple[np.ndarray
     """
     lim = getattr(getattr(scenario, "realism", None), "rotor_limits", None)
     if lim is not None:
-        source = f"the {scenario.plant_vehicle.name} vehicle's own" if getattr(scenario, "vehicle_limits", False) else "realism.rotor_limits"
+        source = (
+            f"the {scenario.plant_vehicle.name} vehicle's own"
+            if getattr(scenario, "vehicle_limits", False)
+            else "realism.rotor_limits"
+        )
         return np.broadcast_to(np.asarray(lim, float), (4, 2)).copy(), source
     lim = getattr(params if params is not None else scenario_params(scenario), "rotor_limits", None)
     if lim is not None:
@@ -381,8 +416,10 @@ def hover_shortfall(params: QuadParams, limits: np.ndarray | None) -> str | None
         if bottom > mg + FORCE_TOLERANCE:
             a, b = _two(bottom, mg)
             what = "4 x f_min" if uniform else "the rotors' f_min sum to"
-            return (f"cannot hover: {what}{' =' if uniform else ''} {a} N > m g = {b} N "
-                    "(the rotors cannot push less than the weight)")
+            return (
+                f"cannot hover: {what}{' =' if uniform else ''} {a} N > m g = {b} N "
+                "(the rotors cannot push less than the weight)"
+            )
     above = f_h - hi
     below = lo - f_h
     i = int(np.argmax(np.maximum(above, below)))
@@ -412,7 +449,7 @@ class Extremes:
     singular_time: float | None  # first time the law is singular, else None
 
     @classmethod
-    def of(cls, f: FlatTrajectory, valid: np.ndarray | None = None) -> "Extremes":
+    def of(cls, f: FlatTrajectory, valid: np.ndarray | None = None) -> Extremes:
         valid = ~f.singular if valid is None else valid
         first = float(f.t[int(np.argmax(f.singular))]) if f.singular.any() else None
         if not valid.any():
@@ -426,9 +463,16 @@ class Extremes:
         k_t = int(np.argmax(f.tilt[idx]))
         k_w = int(np.argmax(rate))
         return cls(
-            float(F[i_hi]), float(f.t[idx[i_hi[0]]]), int(i_hi[1]) + 1,
-            float(F[i_lo]), float(f.t[idx[i_lo[0]]]), int(i_lo[1]) + 1,
-            float(f.tilt[idx[k_t]]), float(f.t[idx[k_t]]), float(rate[k_w]), float(f.t[idx[k_w]]),
+            float(F[i_hi]),
+            float(f.t[idx[i_hi[0]]]),
+            int(i_hi[1]) + 1,
+            float(F[i_lo]),
+            float(f.t[idx[i_lo[0]]]),
+            int(i_lo[1]) + 1,
+            float(f.tilt[idx[k_t]]),
+            float(f.t[idx[k_t]]),
+            float(rate[k_w]),
+            float(f.t[idx[k_w]]),
             first,
         )
 
@@ -463,7 +507,9 @@ def _summary(violations: list[Violation]) -> str:
     parts = []
     if forces:
         a, b = min(v.first for v in forces), max(v.last for v in forces)
-        parts.append(f"the law commands {' and '.join(v.text() for v in forces)}, beyond the limits for {_window(a, b)}")
+        parts.append(
+            f"the law commands {' and '.join(v.text() for v in forces)}, beyond the limits for {_window(a, b)}"
+        )
     parts += [v.text() for v in violations if v.kind == "singular"]
     return "; ".join(parts)
 
@@ -479,7 +525,11 @@ def _violations(f: FlatTrajectory, valid: np.ndarray, limits: np.ndarray | None)
     if f.singular.any():
         k = int(np.argmax(f.singular))
         pitch = abs(math.cos(float(f.attitude[k, 1]))) < SINGULAR_TOLERANCE
-        out.append(Violation("singular", 0 if pitch else -1, float("nan"), float("nan"), float(f.t[k]), float(f.t[k]), float(f.t[k])))
+        out.append(
+            Violation(
+                "singular", 0 if pitch else -1, float("nan"), float("nan"), float(f.t[k]), float(f.t[k]), float(f.t[k])
+            )
+        )
         bad_any |= f.singular
     if limits is None:
         return out, bad_any
@@ -491,8 +541,17 @@ def _violations(f: FlatTrajectory, valid: np.ndarray, limits: np.ndarray | None)
             if bad.any():
                 k, i = np.unravel_index(int(np.nanargmax(excess)), F.shape)
                 rows = np.nonzero(bad.any(axis=1))[0]
-                out.append(Violation(word, int(i) + 1, float(F[k, i]), float(limits[i, bound]), float(f.t[k]),
-                                     float(f.t[rows[0]]), float(f.t[rows[-1]])))
+                out.append(
+                    Violation(
+                        word,
+                        int(i) + 1,
+                        float(F[k, i]),
+                        float(limits[i, bound]),
+                        float(f.t[k]),
+                        float(f.t[rows[0]]),
+                        float(f.t[rows[-1]]),
+                    )
+                )
                 bad_any |= bad.any(axis=1)
     return out, bad_any
 
@@ -550,14 +609,20 @@ class Feasibility:
 
     def verdict(self) -> str:
         """One line: what fails, when, and why (the reference itself, the initial transient, or both)."""
-        lim = "no rotor limits" if self.limits is None else f"rotor limits {_limits_text(self.limits)} ({self.limits_source})"
+        lim = (
+            "no rotor limits"
+            if self.limits is None
+            else f"rotor limits {_limits_text(self.limits)} ({self.limits_source})"
+        )
         ref = _summary(self.reference_violations)
         if self.feasible:
             e = self.closed_loop_extremes or self.reference_extremes
             text = f"feasible with {lim}: rotor forces {e.min_force:.3g} .. {e.peak_force:.3g} N"
             if self.reference_violations:
-                text += (f"; started on the reference, {ref}; but from the initial state the vehicle is not on "
-                         "the reference then")
+                text += (
+                    f"; started on the reference, {ref}; but from the initial state the vehicle is not on "
+                    "the reference then"
+                )
             if self.hover:
                 text += f"; the vehicle {self.hover}, but this reference never asks it to"
             return text
@@ -566,14 +631,18 @@ class Feasibility:
             return f"infeasible with {lim}: along the reference itself, {ref}{hover}"
         parts = []
         if "initial transient" in self.causes:
-            parts.append(f"the transient from the initial error (beyond the limits where the reference alone is "
-                         f"not, {_window(*self.transient_times)})")
+            parts.append(
+                f"the transient from the initial error (beyond the limits where the reference alone is "
+                f"not, {_window(*self.transient_times)})"
+            )
         cl = _summary(self.closed_loop_violations)
         if "reference" in self.causes:
-            parts.append("the reference itself" + (" (the rotors cannot fly it even started on it)" if ref == cl
-                                                   else f" (started on it, {ref})"))
+            parts.append(
+                "the reference itself"
+                + (" (the rotors cannot fly it even started on it)" if ref == cl else f" (started on it, {ref})")
+            )
         if self.hover:  # it explains the reference's part: no reference asks less than hover for long
-            parts = [f"the vehicle {self.hover}"] + parts[:1 if "initial transient" in self.causes else 0]
+            parts = [f"the vehicle {self.hover}"] + parts[: 1 if "initial transient" in self.causes else 0]
         return f"infeasible with {lim}: {cl}; cause: {' and '.join(parts)}"
 
     def table(self) -> str:
@@ -604,8 +673,11 @@ class Feasibility:
         if self.hover:
             lines.append(f"{'hover':<23}{self.hover}")
         if self.initial_forces is not None:
-            lines.append(f"{'law at t = 0':<23}f = [" + ", ".join(f"{v:+.4g}" for v in self.initial_forces)
-                         + "] N (initial state, u = m g, u' = 0)")
+            lines.append(
+                f"{'law at t = 0':<23}f = ["
+                + ", ".join(f"{v:+.4g}" for v in self.initial_forces)
+                + "] N (initial state, u = m g, u' = 0)"
+            )
         lines.append(("FEASIBLE: " if self.feasible else "INFEASIBLE: ") + self.verdict())
         return "\n".join(lines)
 
@@ -616,9 +688,15 @@ def _limits_text(limits: np.ndarray) -> str:
     return "[" + ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in limits) + "] N"
 
 
-def check_feasibility(scenario, params: QuadParams | None = None, *, transient: bool = True,
-                      t: np.ndarray | None = None, limits: np.ndarray | None = None,
-                      max_samples: int = MAX_SAMPLES) -> Feasibility:
+def check_feasibility(
+    scenario,
+    params: QuadParams | None = None,
+    *,
+    transient: bool = True,
+    t: np.ndarray | None = None,
+    limits: np.ndarray | None = None,
+    max_samples: int = MAX_SAMPLES,
+) -> Feasibility:
     """Can the vehicle's rotors fly ``scenario``? Decided without simulating.
 
     Parameters
@@ -635,8 +713,13 @@ def check_feasibility(scenario, params: QuadParams | None = None, *, transient: 
     params = scenario_params(scenario) if params is None else params
     _require_finite_vehicle(scenario, params)
     with np.errstate(all="ignore"):
-        result = _check(scenario, params, transient, _grid(scenario, max_samples) if t is None else np.asarray(t, dtype=float),
-                        limits)
+        result = _check(
+            scenario,
+            params,
+            transient,
+            _grid(scenario, max_samples) if t is None else np.asarray(t, dtype=float),
+            limits,
+        )
     _require_finite(result)
     return result
 
@@ -647,23 +730,34 @@ def _require_finite_vehicle(scenario, params: QuadParams) -> None:
     name = getattr(scenario, "name", "?")
     mg = params.mass * params.g
     if not math.isfinite(mg):
-        raise ScenarioError(f"{name}: the vehicle's weight m g = {mg} N is not finite (mass {params.mass:.4g} kg, "
-                            f"g {params.g:.4g} m/s^2): no rotor force can be predicted")
+        raise ScenarioError(
+            f"{name}: the vehicle's weight m g = {mg} N is not finite (mass {params.mass:.4g} kg, "
+            f"g {params.g:.4g} m/s^2): no rotor force can be predicted"
+        )
     if not mg >= MIN_WEIGHT:  # the law divides by u = m g: an underflowed weight is a division by 0
-        raise ScenarioError(f"{name}: the vehicle's weight m g = {mg:.4g} N is below {MIN_WEIGHT:g} N (mass "
-                            f"{params.mass:.4g} kg, g {params.g:.4g} m/s^2): no rotor force can be predicted")
+        raise ScenarioError(
+            f"{name}: the vehicle's weight m g = {mg:.4g} N is below {MIN_WEIGHT:g} N (mass "
+            f"{params.mass:.4g} kg, g {params.g:.4g} m/s^2): no rotor force can be predicted"
+        )
     if not np.all(np.isfinite(params.hover_forces)):
-        raise ScenarioError(f"{name}: the vehicle's hover commands B^-1 (m g, 0, 0, 0) = "
-                            f"{np.asarray(params.hover_forces).tolist()} N are not finite")
+        raise ScenarioError(
+            f"{name}: the vehicle's hover commands B^-1 (m g, 0, 0, 0) = "
+            f"{np.asarray(params.hover_forces).tolist()} N are not finite"
+        )
     if not (np.all(np.isfinite(params.inertia)) and np.all(np.isfinite(params.mixer_inverse))):
         raise ScenarioError(f"{name}: the vehicle's inertia or allocation inverse B^-1 is not finite")
 
 
-_FINITE_SERIES = (("rotor_forces", "rotor forces", "N"), ("thrust", "thrust u", "N"), ("torque", "torque", "N m"),
-                  ("body_rate", "body rate", "rad/s"), ("tilt", "tilt", "rad"))
+_FINITE_SERIES = (
+    ("rotor_forces", "rotor forces", "N"),
+    ("thrust", "thrust u", "N"),
+    ("torque", "torque", "N m"),
+    ("body_rate", "body rate", "rad/s"),
+    ("tilt", "tilt", "rad"),
+)
 
 
-def _require_finite(result: "Feasibility") -> None:
+def _require_finite(result: Feasibility) -> None:
     """A prediction with a non-finite value where the law is not singular is no verdict: refuse it
     (:class:`~quadfl.errors.ScenarioError`) naming the quantity, the prediction and the first time."""
     for label, f in (("along the reference", result.reference), ("from the initial state", result.closed_loop)):
@@ -671,7 +765,7 @@ def _require_finite(result: "Feasibility") -> None:
             continue
         valid = ~f.singular
         if label.startswith("from") and f.singular.any():
-            valid[int(np.argmax(f.singular)):] = False
+            valid[int(np.argmax(f.singular)) :] = False
         for key, what, unit in _FINITE_SERIES:
             x = np.asarray(getattr(f, key), float)
             bad = ~np.isfinite(x.reshape(len(f.t), -1)).all(axis=1) & valid
@@ -679,9 +773,11 @@ def _require_finite(result: "Feasibility") -> None:
                 k = int(np.argmax(bad))
                 row = x[k]
                 value = row if np.ndim(row) == 0 else next(v for v in np.ravel(row) if not np.isfinite(v))
-                raise ScenarioError(f"{result.scenario}: non-finite predicted {what} {label}: {value} {unit} at "
-                                    f"t = {float(f.t[k]):.3f} s (the vehicle's or the reference's numbers overflow "
-                                    "double precision); no verdict")
+                raise ScenarioError(
+                    f"{result.scenario}: non-finite predicted {what} {label}: {value} {unit} at "
+                    f"t = {float(f.t[k]):.3f} s (the vehicle's or the reference's numbers overflow "
+                    "double precision); no verdict"
+                )
 
 
 def _check(scenario, params: QuadParams, transient: bool, t: np.ndarray, limits) -> Feasibility:
@@ -700,7 +796,7 @@ def _check(scenario, params: QuadParams, transient: bool, t: np.ndarray, limits)
         cl = predicted_closed_loop(scenario, params, t)
         cl_valid = ~cl.singular
         if cl.singular.any():  # the closed loop stops at its first singular sample
-            cl_valid[int(np.argmax(cl.singular)):] = False
+            cl_valid[int(np.argmax(cl.singular)) :] = False
         cl_x = Extremes.of(cl, cl_valid)
         cl_v, cl_bad = _violations(cl, cl_valid, lim)
         _, _, out0 = initial_error(scenario, params)
@@ -719,7 +815,18 @@ def _check(scenario, params: QuadParams, transient: bool, t: np.ndarray, limits)
                 causes.append("reference")
     elif ref_v:
         causes.append("reference")
-    return Feasibility(scenario=scenario.name, limits=lim, limits_source=source, reference=ref, closed_loop=cl,
-                       reference_extremes=Extremes.of(ref, ref_valid), closed_loop_extremes=cl_x,
-                       initial_forces=forces0, reference_violations=ref_v, closed_loop_violations=cl_v,
-                       causes=tuple(causes), transient_times=window, hover=hover_shortfall(params, lim))
+    return Feasibility(
+        scenario=scenario.name,
+        limits=lim,
+        limits_source=source,
+        reference=ref,
+        closed_loop=cl,
+        reference_extremes=Extremes.of(ref, ref_valid),
+        closed_loop_extremes=cl_x,
+        initial_forces=forces0,
+        reference_violations=ref_v,
+        closed_loop_violations=cl_v,
+        causes=tuple(causes),
+        transient_times=window,
+        hover=hover_shortfall(params, lim),
+    )

@@ -128,7 +128,9 @@ def _load() -> SimpleNamespace:
             except Exception as exc:  # no compiler, read-only folder: next place, else the JIT dispatchers
                 errors.append(f"{path.parent}: {type(exc).__name__}: {exc}")
         if funcs is None:
-            print(f"quadfl: ahead-of-time kernels unavailable ({'; '.join(errors)}); using numba's JIT", file=sys.stderr)
+            print(
+                f"quadfl: ahead-of-time kernels unavailable ({'; '.join(errors)}); using numba's JIT", file=sys.stderr
+            )
     if funcs is None:
         K.jit()
         funcs = {name: getattr(K, name) for name in K.ENTRY_POINTS}

@@ -62,9 +62,17 @@ def jit() -> None:
         g[name] = njit(**NJIT_OPTIONS)(g[name])
     g["_JITTED"] = True
 
+
 __all__ = [
-    "VEH_SIZE", "STATE_SIZE", "OUT_SIZE",
-    "readout_mujoco", "fl_law", "fl_advance", "state_derivative12", "wrench", "unwrap_near",
+    "VEH_SIZE",
+    "STATE_SIZE",
+    "OUT_SIZE",
+    "readout_mujoco",
+    "fl_law",
+    "fl_advance",
+    "state_derivative12",
+    "wrench",
+    "unwrap_near",
 ]
 
 # ---- layouts ------------------------------------------------------------------------------------
@@ -172,7 +180,14 @@ def complete_state(s):
     """
     phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
     dphi, dtheta, dpsi = s[S_AD], s[S_AD + 1], s[S_AD + 2]
-    sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
+    sf, cf, st, ct, sp, cp = (
+        math.sin(phi),
+        math.cos(phi),
+        math.sin(theta),
+        math.cos(theta),
+        math.sin(psi),
+        math.cos(psi),
+    )
     s[S_TRIG], s[S_TRIG + 1], s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5] = sf, cf, st, ct, sp, cp
     s[S_R], s[S_R + 1], s[S_R + 2] = cp * ct, -sp * ct, st
     s[S_R + 3], s[S_R + 4], s[S_R + 5] = sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf
@@ -292,7 +307,7 @@ def fl_law(s, u, u_dot, r, gn, veh, small_angle, out):
         tau2 = Izz * (jv2 + dj2) - (Ixx - Iyy) * wx * wy
     else:
         a0, a1, a2 = jv0 + dj0, jv1 + dj1, jv2 + dj2
-        I = veh[V_I:V_I + 9]
+        I = veh[V_I : V_I + 9]
         iw0 = I[0] * wx + I[1] * wy + I[2] * wz
         iw1 = I[3] * wx + I[4] * wy + I[5] * wz
         iw2 = I[6] * wx + I[7] * wy + I[8] * wz
@@ -383,8 +398,11 @@ def _sub(a, b):
 @kernel
 def _matvec3(m, x):
     """A 3 x 3 row-major matrix m (9,) times x."""
-    return (m[0] * x[0] + m[1] * x[1] + m[2] * x[2], m[3] * x[0] + m[4] * x[1] + m[5] * x[2],
-            m[6] * x[0] + m[7] * x[1] + m[8] * x[2])
+    return (
+        m[0] * x[0] + m[1] * x[1] + m[2] * x[2],
+        m[3] * x[0] + m[4] * x[1] + m[5] * x[2],
+        m[6] * x[0] + m[7] * x[1] + m[8] * x[2],
+    )
 
 
 @kernel
@@ -396,9 +414,11 @@ def _unit_with_derivatives(x, dx, ddx, n):
     q = _scale(inv, x)
     dq = _sub(_scale(inv, dx), _scale(xdx * inv3, x))
     c2 = (_dot(dx, dx) + _dot(x, ddx)) * inv3 - 3.0 * xdx * xdx * inv3 * inv * inv
-    ddq = (ddx[0] * inv - 2.0 * dx[0] * xdx * inv3 - x[0] * c2,
-           ddx[1] * inv - 2.0 * dx[1] * xdx * inv3 - x[1] * c2,
-           ddx[2] * inv - 2.0 * dx[2] * xdx * inv3 - x[2] * c2)
+    ddq = (
+        ddx[0] * inv - 2.0 * dx[0] * xdx * inv3 - x[0] * c2,
+        ddx[1] * inv - 2.0 * dx[1] * xdx * inv3 - x[1] * c2,
+        ddx[2] * inv - 2.0 * dx[2] * xdx * inv3 - x[2] * c2,
+    )
     return q, dq, ddq
 
 
@@ -420,7 +440,6 @@ def se3_law(s, r, lg, veh, out):
     omega_B = J alpha' (eq. 2) are rebuilt from the Euler angles, as the Python class does.
     """
     m, g = veh[V_M], veh[V_G]
-    phi, theta, psi = s[S_A], s[S_A + 1], s[S_A + 2]
     ad = (s[S_AD], s[S_AD + 1], s[S_AD + 2])
     sf, cf, st, ct, sp, cp = s[S_TRIG], s[S_TRIG + 1], s[S_TRIG + 2], s[S_TRIG + 3], s[S_TRIG + 4], s[S_TRIG + 5]
     # Rows of R_WB = Rx(phi) Ry(theta) Rz(psi) (kinematics.rotation_rows); b3 = R e3.
@@ -436,24 +455,30 @@ def se3_law(s, r, lg, veh, out):
     ex = (s[S_P] - r[0], s[S_P + 1] - r[1], s[S_P + 2] - r[2])
     ev = (s[S_V] - r[3], s[S_V + 1] - r[4], s[S_V + 2] - r[5])
     # Desired force F = -k_x e_x - k_v e_v + m g e3 + m p_r''; thrust u = F . R e3.
-    F = (-kx[0] * ex[0] - kv[0] * ev[0] + m * r[6] + 0.0,
-         -kx[1] * ex[1] - kv[1] * ev[1] + m * r[7] + 0.0,
-         -kx[2] * ex[2] - kv[2] * ev[2] + m * r[8] + m * g)
+    F = (
+        -kx[0] * ex[0] - kv[0] * ev[0] + m * r[6] + 0.0,
+        -kx[1] * ex[1] - kv[1] * ev[1] + m * r[7] + 0.0,
+        -kx[2] * ex[2] - kv[2] * ev[2] + m * r[8] + m * g,
+    )
     u = _dot(F, b3)
     # Model-based acceleration and jerk: p'' = u R e3 / m - g e3, m p''' = u' R e3 + u R hat(W) e3.
     w_hat_e3 = (W[1], -W[0], 0.0)
     b3_dot = (_dot(R0, w_hat_e3), _dot(R1, w_hat_e3), _dot(R2, w_hat_e3))
     acc = _sub(_scale(u / m, b3), (0.0, 0.0, g))
     ea = (acc[0] - r[6], acc[1] - r[7], acc[2] - r[8])
-    dF = (-kx[0] * ev[0] - kv[0] * ea[0] + m * r[9],
-          -kx[1] * ev[1] - kv[1] * ea[1] + m * r[10],
-          -kx[2] * ev[2] - kv[2] * ea[2] + m * r[11])
+    dF = (
+        -kx[0] * ev[0] - kv[0] * ea[0] + m * r[9],
+        -kx[1] * ev[1] - kv[1] * ea[1] + m * r[10],
+        -kx[2] * ev[2] - kv[2] * ea[2] + m * r[11],
+    )
     u_dot = _dot(dF, b3) + _dot(F, b3_dot)
     jerk = _scale(1.0 / m, _add2(_scale(u_dot, b3), _scale(u, b3_dot)))
     ej = (jerk[0] - r[9], jerk[1] - r[10], jerk[2] - r[11])
-    ddF = (-kx[0] * ea[0] - kv[0] * ej[0] + m * r[12],
-           -kx[1] * ea[1] - kv[1] * ej[1] + m * r[13],
-           -kx[2] * ea[2] - kv[2] * ej[2] + m * r[14])
+    ddF = (
+        -kx[0] * ea[0] - kv[0] * ej[0] + m * r[12],
+        -kx[1] * ea[1] - kv[1] * ej[1] + m * r[13],
+        -kx[2] * ea[2] - kv[2] * ej[2] + m * r[14],
+    )
 
     nF = math.sqrt(_dot(F, F))
     if nF < SE3_SINGULAR_TOLERANCE * m * g:
@@ -479,18 +504,27 @@ def se3_law(s, r, lg, veh, out):
 
     # W_c = vee(R_c^T R_c') and its derivative.
     Wc = (_dot(b3c, db2c), _dot(b1c, db3c), _dot(b2c, db1c))
-    dWc = (_dot(db3c, db2c) + _dot(b3c, ddb2c), _dot(db1c, db3c) + _dot(b1c, ddb3c),
-           _dot(db2c, db1c) + _dot(b2c, ddb1c))
+    dWc = (
+        _dot(db3c, db2c) + _dot(b3c, ddb2c),
+        _dot(db1c, db3c) + _dot(b1c, ddb3c),
+        _dot(db2c, db1c) + _dot(b2c, ddb1c),
+    )
     # A = R_c^T R, A_ij = b_ic . R_j (R_j the columns of R); e_R = vee(A - A^T) / 2.
     a00, a01, a02 = _dot(b1c, c0), _dot(b1c, c1), _dot(b1c, b3)
     a10, a11, a12 = _dot(b2c, c0), _dot(b2c, c1), _dot(b2c, b3)
     a20, a21, a22 = _dot(b3c, c0), _dot(b3c, c1), _dot(b3c, b3)
     eR = (0.5 * (a21 - a12), 0.5 * (a02 - a20), 0.5 * (a10 - a01))
     # R^T R_c x = A^T x.
-    WcB = (a00 * Wc[0] + a10 * Wc[1] + a20 * Wc[2], a01 * Wc[0] + a11 * Wc[1] + a21 * Wc[2],
-           a02 * Wc[0] + a12 * Wc[1] + a22 * Wc[2])
-    dWcB = (a00 * dWc[0] + a10 * dWc[1] + a20 * dWc[2], a01 * dWc[0] + a11 * dWc[1] + a21 * dWc[2],
-            a02 * dWc[0] + a12 * dWc[1] + a22 * dWc[2])
+    WcB = (
+        a00 * Wc[0] + a10 * Wc[1] + a20 * Wc[2],
+        a01 * Wc[0] + a11 * Wc[1] + a21 * Wc[2],
+        a02 * Wc[0] + a12 * Wc[1] + a22 * Wc[2],
+    )
+    dWcB = (
+        a00 * dWc[0] + a10 * dWc[1] + a20 * dWc[2],
+        a01 * dWc[0] + a11 * dWc[1] + a21 * dWc[2],
+        a02 * dWc[0] + a12 * dWc[1] + a22 * dWc[2],
+    )
     eW = _sub(W, WcB)
 
     # M = -k_R e_R - k_W e_W + W x I W - I (hat(W) R^T R_c W_c - R^T R_c W_c').
@@ -500,12 +534,14 @@ def se3_law(s, r, lg, veh, out):
         IW = (Ixx * W[0], Iyy * W[1], Izz * W[2])
         Iff = (Ixx * ff[0], Iyy * ff[1], Izz * ff[2])
     else:  # the full tensor about the COM, body frame
-        I = veh[V_I:V_I + 9]
+        I = veh[V_I : V_I + 9]
         IW, Iff = _matvec3(I, W), _matvec3(I, ff)
     gyro = _cross(W, IW)
-    tau = (-kR[0] * eR[0] - kW[0] * eW[0] + gyro[0] - Iff[0],
-           -kR[1] * eR[1] - kW[1] * eW[1] + gyro[1] - Iff[1],
-           -kR[2] * eR[2] - kW[2] * eW[2] + gyro[2] - Iff[2])
+    tau = (
+        -kR[0] * eR[0] - kW[0] * eW[0] + gyro[0] - Iff[0],
+        -kR[1] * eR[1] - kW[1] * eW[1] + gyro[1] - Iff[1],
+        -kR[2] * eR[2] - kW[2] * eW[2] + gyro[2] - Iff[2],
+    )
     _mix(veh, u, tau, out)
     return SE3_OK, u, u_dot, nF
 
@@ -537,15 +573,17 @@ def pid_law(s, r, lg, veh, integral, dt, out):
     phi_d = math.atan2(-F1, F2)
     err = (wrap_angle(phi - phi_d), wrap_angle(theta - theta_d), wrap_angle(psi - r[R_YAW]))
     # PD on the Euler angles -> alpha''_c, into body axes by J (eq. 2): omega' ~ J alpha''_c.
-    acc = (-lg[9] * err[0] - lg[12] * (s[S_AD] - 0.0),
-           -lg[10] * err[1] - lg[13] * (s[S_AD + 1] - 0.0),
-           -lg[11] * err[2] - lg[14] * (s[S_AD + 2] - r[R_YAW + 1]))
+    acc = (
+        -lg[9] * err[0] - lg[12] * (s[S_AD] - 0.0),
+        -lg[10] * err[1] - lg[13] * (s[S_AD + 1] - 0.0),
+        -lg[11] * err[2] - lg[14] * (s[S_AD + 2] - r[R_YAW + 1]),
+    )
     z = 0.0 * st
     w_dot = (_dot((cp * ct, sp, z), acc), _dot((-ct * sp, cp, z), acc), _dot((st, z, 1.0 + z), acc))
     if veh[V_DIAG] != 0.0:
         tau = (veh[V_I] * w_dot[0], veh[V_I + 4] * w_dot[1], veh[V_I + 8] * w_dot[2])
     else:  # the full tensor about the COM, body frame
-        tau = _matvec3(veh[V_I:V_I + 9], w_dot)
+        tau = _matvec3(veh[V_I : V_I + 9], w_dot)
 
     lim = lg[15]
     for i in range(3):
@@ -591,8 +629,8 @@ def state_derivative12(x, u, t0, t1, t2, veh, dx):
         dwy = ((Izz - Ixx) * wz * wx + t1) / Iyy
         dwz = ((Ixx - Iyy) * wx * wy + t2) / Izz
     else:
-        I = veh[V_I:V_I + 9]
-        J = veh[V_IINV:V_IINV + 9]
+        I = veh[V_I : V_I + 9]
+        J = veh[V_IINV : V_IINV + 9]
         iw0 = I[0] * wx + I[1] * wy + I[2] * wz
         iw1 = I[3] * wx + I[4] * wy + I[5] * wz
         iw2 = I[6] * wx + I[7] * wy + I[8] * wz
@@ -631,12 +669,34 @@ LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
 W_EXT, W_YAW, W_GUST, W_OUT, W_LU, W_LUD, W_MEAS = 0, 2, 3, 6, 14, 15, 16
 W_TRUE = W_MEAS + STATE_SIZE
 W_INT = W_TRUE + STATE_SIZE
-W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = (W_INT + 3, W_INT + 4, W_INT + 8, W_INT + 11, W_INT + 12,
-                                                       W_INT + 13, W_INT + 14, W_INT + 16)
+W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = (
+    W_INT + 3,
+    W_INT + 4,
+    W_INT + 8,
+    W_INT + 11,
+    W_INT + 12,
+    W_INT + 13,
+    W_INT + 14,
+    W_INT + 16,
+)
 WORK_SIZE = W_X + 16
 
 # Log row columns (NCOL): the schema of quadfl.log.LOG_ARRAYS, then applied forces and saturation.
-L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = 0, 1, 4, 7, 10, 13, 14, 15, 18, 22, 25, 26, 30
+L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = (
+    0,
+    1,
+    4,
+    7,
+    10,
+    13,
+    14,
+    15,
+    18,
+    22,
+    25,
+    26,
+    30,
+)
 NCOL = 31
 
 # Exit codes of a step.
@@ -671,7 +731,7 @@ def control(k, s, cfg, wk, ref, noise):
             for i in range(STATE_SIZE):  # the state the law saw (the failure message reads W_MEAS)
                 wk[W_MEAS + i] = s[i]
         return code
-    m = wk[W_MEAS:W_MEAS + STATE_SIZE]
+    m = wk[W_MEAS : W_MEAS + STATE_SIZE]
     for i in range(STATE_SIZE):
         m[i] = s[i]
     xi = noise[(k // every) % noise.shape[0]]
@@ -695,22 +755,22 @@ def _control_law(k, m, cfg, wk, ref):
         if not err <= lim:
             wk[W_ERR] = err
             return LOST_TRACK
-    out = wk[W_OUT:W_OUT + OUT_SIZE]
-    veh = cfg[C_VEH:C_VEH + VEH_SIZE]
+    out = wk[W_OUT : W_OUT + OUT_SIZE]
+    veh = cfg[C_VEH : C_VEH + VEH_SIZE]
     law = cfg[C_LAW]
     if law == LAW_SE3:
-        why, u, u_dot, nF = se3_law(m, r, cfg[C_LGAINS:C_LGAINS + LGAINS_SIZE], veh, out)
+        why, u, u_dot, nF = se3_law(m, r, cfg[C_LGAINS : C_LGAINS + LGAINS_SIZE], veh, out)
         if why != SE3_OK:
             wk[W_WHY], wk[W_ERR] = why, nF
             return SINGULAR
     elif law == LAW_PID:
-        singular, u = pid_law(m, r, cfg[C_LGAINS:C_LGAINS + LGAINS_SIZE], veh, wk[W_INT:W_INT + 3], cfg[C_CDT], out)
+        singular, u = pid_law(m, r, cfg[C_LGAINS : C_LGAINS + LGAINS_SIZE], veh, wk[W_INT : W_INT + 3], cfg[C_CDT], out)
         if singular:
             return SINGULAR
         u_dot = math.nan  # the PID has no thrust rate (Command's default)
     else:
-        ext = wk[W_EXT:W_EXT + 2]
-        if fl_law(m, ext[0], ext[1], r, cfg[C_GAINS:C_GAINS + GAINS_SIZE], veh, law == LAW_SMALL_ANGLE, out):
+        ext = wk[W_EXT : W_EXT + 2]
+        if fl_law(m, ext[0], ext[1], r, cfg[C_GAINS : C_GAINS + GAINS_SIZE], veh, law == LAW_SMALL_ANGLE, out):
             return SINGULAR
         u, u_dot = ext[0], ext[1]
     if cfg[C_CHECKCMD] != 0.0:
@@ -719,7 +779,7 @@ def _control_law(k, m, cfg, wk, ref):
                 return NONFINITE_CMD
     wk[W_LU], wk[W_LUD] = u, u_dot
     if law == LAW_PAPER or law == LAW_SMALL_ANGLE:
-        fl_advance(wk[W_EXT:W_EXT + 2], cfg[C_CDT], out[O_VU])
+        fl_advance(wk[W_EXT : W_EXT + 2], cfg[C_CDT], out[O_VU])
     return OK
 
 
@@ -810,8 +870,8 @@ def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, ref, nois
         code = mujoco_check(qpos, qvel, warn, cfg[C_WARN] != 0.0)
         if code != OK:
             return code
-    s = wk[W_TRUE:W_TRUE + STATE_SIZE]
-    wk[W_YAW] = readout_mujoco(qpos, qvel, cfg[C_PVEH:C_PVEH + VEH_SIZE], cfg[C_COM] != 0.0, wk[W_YAW], s)
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    wk[W_YAW] = readout_mujoco(qpos, qvel, cfg[C_PVEH : C_PVEH + VEH_SIZE], cfg[C_COM] != 0.0, wk[W_YAW], s)
     code = control(k, s, cfg, wk, ref, noise)
     if code != OK:
         return code
@@ -837,7 +897,7 @@ def mujoco_run_step(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, ref, noise, g
 def _plant_derivative(z, f_cmd, fext, cfg, w, dz):
     """AnalyticRealismPlant's right-hand side: eqs. (3)-(4) of z = (x, f) with the rotor lag
     f' = (f_cmd - f) / tau_m (when C_LAG), the external force fext / m on the COM."""
-    pveh = cfg[C_PVEH:C_PVEH + VEH_SIZE]
+    pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
     lag = cfg[C_LAG] != 0.0
     if lag:
         wrench(pveh, z[12:16], w)
@@ -881,8 +941,8 @@ def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
     """Steps k0 .. k1 - 1 of the sampled-and-held loop on the analytic plant (z = wk[W_X:], 16).
 
     Returns the exit code; wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
-    z = wk[W_X:W_X + 16]
-    s = wk[W_TRUE:W_TRUE + STATE_SIZE]
+    z = wk[W_X : W_X + 16]
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     fext = scratch[84:87]
     m_plant = cfg[C_PVEH + V_M]
     for k in range(k0, k1):
@@ -902,7 +962,7 @@ def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
             break
         for i in range(3):
             fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
-        analytic_plant_step(z, wk[W_FAPP:W_FAPP + 4], fext, cfg, scratch)
+        analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)
     wk[W_STOP] = k1
     return OK
 
@@ -914,14 +974,22 @@ def _continuous_derivative(z, r, cfg, s, out, w, dz):
     for i in range(12):
         s[i] = z[i]
     fill_trig(s)
-    if fl_law(s, z[12], z[13], r, cfg[C_GAINS:C_GAINS + GAINS_SIZE], cfg[C_VEH:C_VEH + VEH_SIZE],
-              cfg[C_LAW] == LAW_SMALL_ANGLE, out):
+    if fl_law(
+        s,
+        z[12],
+        z[13],
+        r,
+        cfg[C_GAINS : C_GAINS + GAINS_SIZE],
+        cfg[C_VEH : C_VEH + VEH_SIZE],
+        cfg[C_LAW] == LAW_SMALL_ANGLE,
+        out,
+    ):
         return SINGULAR
     if cfg[C_CHECKCMD] != 0.0:
         for i in range(4):
             if not math.isfinite(out[O_F + i]):
                 return NONFINITE_CMD
-    pveh = cfg[C_PVEH:C_PVEH + VEH_SIZE]
+    pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
     wrench(pveh, out[0:4], w)
     state_derivative12(z, w[0], w[1], w[2], w[3], pveh, dz)
     dz[12] = z[13]
@@ -938,9 +1006,9 @@ def analytic_continuous_run(k0, k1, n, cfg, wk, ref, ref_half, log, scratch):
     (W_MEAS) and u (W_LU); a failure in stage 2, 3 or 4 of step k keeps row k (k + 1 rows, as
     :func:`quadfl.simulate._run_continuous`). Returns the exit code;
     wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
-    z = wk[W_X:W_X + 14]
-    s = wk[W_MEAS:W_MEAS + STATE_SIZE]
-    out = wk[W_OUT:W_OUT + OUT_SIZE]
+    z = wk[W_X : W_X + 14]
+    s = wk[W_MEAS : W_MEAS + STATE_SIZE]
+    out = wk[W_OUT : W_OUT + OUT_SIZE]
     dt = cfg[C_DT]
     w = scratch[0:4]
     k1_, k2_, k3_, k4_, y = scratch[4:18], scratch[20:34], scratch[36:50], scratch[52:66], scratch[68:82]
@@ -1029,8 +1097,8 @@ def accumulate(k, steps, row, acc, env, env_every, trig):
     acc[A_FINALERR] = err
     acc[A_FINALYAW] = row[L_A + 2] - row[L_RYAW]
     acc[A_FINALT] = row[L_T]
-    f = row[L_F:L_F + 4]
-    a = row[L_APP:L_APP + 4]
+    f = row[L_F : L_F + 4]
+    a = row[L_APP : L_APP + 4]
     acc[A_FMAX] = _nanmax(acc[A_FMAX], _nanmax(_nanmax(f[0], f[1]), _nanmax(f[2], f[3])))
     acc[A_FMIN] = _nanmin(acc[A_FMIN], _nanmin(_nanmin(f[0], f[1]), _nanmin(f[2], f[3])))
     acc[A_AMAX] = _nanmax(acc[A_AMAX], _nanmax(_nanmax(a[0], a[1]), _nanmax(a[2], a[3])))
@@ -1043,8 +1111,30 @@ def accumulate(k, steps, row, acc, env, env_every, trig):
 
 
 @kernel
-def batch_step(k, steps, qpos, qvel, ctrl, act, xfrc, body, warn, cfg, wk, ref, noise, gust, log, full, acc, env,
-               env_every, alive, codes, rows):
+def batch_step(
+    k,
+    steps,
+    qpos,
+    qvel,
+    ctrl,
+    act,
+    xfrc,
+    body,
+    warn,
+    cfg,
+    wk,
+    ref,
+    noise,
+    gust,
+    log,
+    full,
+    acc,
+    env,
+    env_every,
+    alive,
+    codes,
+    rows,
+):
     """Step k of every live simulation of a batch (one :func:`mujoco_vehicle_step` each), then its
     metrics. A simulation that fails is marked (alive False, its code and rows = k) and its ctrl
     zeroed. ``noise`` (rows, N, 12) and ``gust`` (rows, N, 3) are step-major (quadfl.engine.NoiseBlocks):
@@ -1054,8 +1144,21 @@ def batch_step(k, steps, qpos, qvel, ctrl, act, xfrc, body, warn, cfg, wk, ref, 
         if not alive[i]:
             continue
         row = log[i, k] if full else log[i, 0]
-        code = mujoco_vehicle_step(k, qpos[i], qvel[i], ctrl[i], act[i], xfrc[i, body], warn[i], cfg[i], wk[i], ref,
-                                   noise[:, i], gust[:, i], row)
+        code = mujoco_vehicle_step(
+            k,
+            qpos[i],
+            qvel[i],
+            ctrl[i],
+            act[i],
+            xfrc[i, body],
+            warn[i],
+            cfg[i],
+            wk[i],
+            ref,
+            noise[:, i],
+            gust[:, i],
+            row,
+        )
         if code != OK:
             alive[i] = False
             codes[i] = code
@@ -1064,7 +1167,7 @@ def batch_step(k, steps, qpos, qvel, ctrl, act, xfrc, body, warn, cfg, wk, ref, 
                 ctrl[i, j] = 0.0
             failed += 1
             continue
-        accumulate(k, steps, row, acc[i], env[i], env_every, wk[i, W_TRUE + S_TRIG:W_TRUE + S_TRIG + 6])
+        accumulate(k, steps, row, acc[i], env[i], env_every, wk[i, W_TRUE + S_TRIG : W_TRUE + S_TRIG + 6])
     return failed
 
 
@@ -1084,11 +1187,11 @@ ENTRY_POINTS: dict[str, str] = {
     "readout_mujoco": "f8(f8[::1], f8[::1], f8[::1], b1, f8, f8[::1])",
     "batch_readout": "i8(f8[:, :], f8[:, :], f8[::1], b1, f8[::1], f8[:, ::1])",
     "mujoco_run_step": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], "
-                       "f8[:, ::1], f8[:, ::1], f8[:, ::1])",
+    "f8[:, ::1], f8[:, ::1], f8[:, ::1])",
     "analytic_held_run": "i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "analytic_continuous_run": "i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "batch_step": "i8(i8, i8, f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:, :, :], i8, i4[:, :], f8[:, ::1], f8[:, ::1], "
-                  "f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], b1, f8[:, ::1], f8[:, ::1], i8, b1[::1], "
-                  "i8[::1], i8[::1])",
+    "f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], b1, f8[:, ::1], f8[:, ::1], i8, b1[::1], "
+    "i8[::1], i8[::1])",
 }
 """numba type signatures of the functions :mod:`quadfl.engine` calls (the arrays' dtypes and layouts)."""

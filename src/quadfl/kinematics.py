@@ -18,7 +18,7 @@ The matrix functions (``rotation_matrix`` ...) stack those components into array
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -6,7 +6,7 @@ through :func:`_get` or checks for a mapping, and unknown shapes fall back to th
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -89,10 +89,17 @@ def run_labels(logs: Sequence[SimLog]) -> list[str]:
         ("controller", lambda md: md.get("controller"), lambda v, i: str(v[i])),
         ("gains", _gains_name, lambda v, i: str(v[i]) if v[i] else "no gains"),
         ("vehicle", vehicle, lambda v, i: vehicle_text(v, i, "vehicle") if v[i] else "paper"),
-        ("plant", lambda md: vehicle(md, "plant_vehicle"),
-         lambda v, i: f"plant {vehicle_text(v, i, 'plant_vehicle')}" if v[i] else "no plant mismatch"),
+        (
+            "plant",
+            lambda md: vehicle(md, "plant_vehicle"),
+            lambda v, i: f"plant {vehicle_text(v, i, 'plant_vehicle')}" if v[i] else "no plant mismatch",
+        ),
         ("engine", lambda md: md.get("engine"), lambda v, i: str(v[i])),
-        ("dt", lambda md: md.get("dt"), lambda v, i: f"dt {v[i]:g} s" if isinstance(v[i], (int, float)) else f"dt {v[i]}"),
+        (
+            "dt",
+            lambda md: md.get("dt"),
+            lambda v, i: f"dt {v[i]:g} s" if isinstance(v[i], (int, float)) else f"dt {v[i]}",
+        ),
         ("limits", lambda md: repr(_get(md, "realism", "rotor_limits")), lambda v, i: _limits_label(mds[i])),
         ("realism", _realism_items, lambda v, i: _realism_label(v, i)),
     ]

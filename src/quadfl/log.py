@@ -19,8 +19,18 @@ import numpy as np
 
 from .errors import LogError
 
-__all__ = ["ExitStatus", "SimLog", "LOG_ARRAYS", "OPTIONAL_ARRAYS", "ATTITUDE_ARRAYS", "LIMIT_ARRAYS", "load_log",
-           "attitude_arrays", "heading", "wrap_pi"]
+__all__ = [
+    "ExitStatus",
+    "SimLog",
+    "LOG_ARRAYS",
+    "OPTIONAL_ARRAYS",
+    "ATTITUDE_ARRAYS",
+    "LIMIT_ARRAYS",
+    "load_log",
+    "attitude_arrays",
+    "heading",
+    "wrap_pi",
+]
 
 # name -> (trailing shape, unit/description)
 LOG_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
@@ -57,9 +67,16 @@ OPTIONAL_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {**ATTITUDE_ARRAYS, **
 _BOOL_ARRAYS = frozenset({"saturated"})
 _CSV_BLOCK = 4096  # rows per block written by SimLog.save_csv
 
-_CSV_SUFFIXES = {"position": "xyz", "velocity": "xyz", "ref_position": "xyz", "torque": "xyz",
-                 "attitude": ("phi", "theta", "psi"), "attitude_rate": ("phi", "theta", "psi"),
-                 "quaternion": "wxyz", "body_rate": "xyz"}
+_CSV_SUFFIXES = {
+    "position": "xyz",
+    "velocity": "xyz",
+    "ref_position": "xyz",
+    "torque": "xyz",
+    "attitude": ("phi", "theta", "psi"),
+    "attitude_rate": ("phi", "theta", "psi"),
+    "quaternion": "wxyz",
+    "body_rate": "xyz",
+}
 
 
 def attitude_arrays(attitude: np.ndarray, attitude_rate: np.ndarray) -> dict[str, np.ndarray]:
@@ -177,7 +194,9 @@ class SimLog:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "wb") as fh:
-                np.savez(fh, metadata=np.array(json.dumps(self.metadata)), **{k: self.arrays[k] for k in self.saved_arrays()})
+                np.savez(
+                    fh, metadata=np.array(json.dumps(self.metadata)), **{k: self.arrays[k] for k in self.saved_arrays()}
+                )
         except OSError as exc:
             raise LogError(f"cannot write log {str(path)!r}: {exc.strerror or exc}") from None
         return path
@@ -207,7 +226,7 @@ class SimLog:
                 writer = csv.writer(fh)
                 writer.writerow(columns)
                 for start in range(0, self.n, _CSV_BLOCK):
-                    block = np.hstack([np.asarray(a[start:start + _CSV_BLOCK], dtype=float) for a in data])
+                    block = np.hstack([np.asarray(a[start : start + _CSV_BLOCK], dtype=float) for a in data])
                     writer.writerows(block.tolist())
         except OSError as exc:
             raise LogError(f"cannot write CSV {str(path)!r}: {exc.strerror or exc}") from None
@@ -221,8 +240,16 @@ MAX_LOG_BYTES = 4 * 2**30
 MAX_METADATA_CHARS = 1_000_000
 """Characters of a log's JSON metadata."""
 
-_MD_STRINGS = ("scenario", "description", "engine", "control", "controller", "message", "quadfl_version",
-               "mujoco_version")
+_MD_STRINGS = (
+    "scenario",
+    "description",
+    "engine",
+    "control",
+    "controller",
+    "message",
+    "quadfl_version",
+    "mujoco_version",
+)
 _MD_TABLES = ("gains", "reference", "initial", "params", "plant_params", "realism", "vehicle", "plant_vehicle")
 _MD_NUMBERS = ("dt", "duration", "control_dt")
 
@@ -246,8 +273,9 @@ def _check_metadata(path: Path, md) -> dict:
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
             raise _not_a_log(path, f"metadata {key!r} must be a number, got {type(v).__name__}")
     if "status" in md and md["status"] not in {s.value for s in ExitStatus}:
-        raise _not_a_log(path, f"metadata 'status' {str(md['status'])[:40]!r} is not one of "
-                               f"{', '.join(s.value for s in ExitStatus)}")
+        raise _not_a_log(
+            path, f"metadata 'status' {str(md['status'])[:40]!r} is not one of {', '.join(s.value for s in ExitStatus)}"
+        )
     gains = md.get("gains")
     if isinstance(gains, dict) and "name" in gains and not isinstance(gains["name"], str | type(None)):
         raise _not_a_log(path, "metadata 'gains.name' must be a string")
@@ -310,7 +338,9 @@ def load_log(path: str | Path) -> SimLog:
                 shape, dtype = _header(zf, info, path)
                 kind = "b" if name in _BOOL_ARRAYS else "f"
                 if dtype.kind != kind or dtype.hasobject:
-                    raise _not_a_log(path, f"array {name!r} has dtype {dtype}, not {'bool' if kind == 'b' else 'float'}")
+                    raise _not_a_log(
+                        path, f"array {name!r} has dtype {dtype}, not {'bool' if kind == 'b' else 'float'}"
+                    )
                 if len(shape) != 1 + len(trailing) or tuple(shape[1:]) != trailing:
                     raise _not_a_log(path, f"array {name!r} has shape {shape}")
                 if n is None:
@@ -321,12 +351,15 @@ def load_log(path: str | Path) -> SimLog:
                     raise _not_a_log(path, f"{n} rows exceed the limit of {MAX_LOG_ROWS}")
                 total += max(info.file_size, int(np.prod(shape)) * dtype.itemsize)
             if total > MAX_LOG_BYTES:
-                raise _not_a_log(path, f"its arrays would take {total / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:g} GiB)")
+                raise _not_a_log(
+                    path, f"its arrays would take {total / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:g} GiB)"
+                )
             arrays = {}
             for name in present:
                 with zf.open(infos[f"{name}.npy"]) as fh:
-                    arrays[name] = np.asarray(np.lib.format.read_array(fh, allow_pickle=False),
-                                              dtype=bool if name in _BOOL_ARRAYS else float)
+                    arrays[name] = np.asarray(
+                        np.lib.format.read_array(fh, allow_pickle=False), dtype=bool if name in _BOOL_ARRAYS else float
+                    )
             with zf.open(infos["metadata.npy"]) as fh:
                 text = str(np.lib.format.read_array(fh, allow_pickle=False))
         metadata = json.loads(text)

@@ -12,8 +12,19 @@ import numpy as np
 
 from .log import ExitStatus, SimLog
 
-__all__ = ["RunMetrics", "summarize", "format_summary", "settling_time", "position_settling_time",
-           "saturation", "tilt_angle", "SETTLE_FRACTION", "SETTLE_FLOOR", "LOST_TRACK_LIMIT", "significant"]
+__all__ = [
+    "RunMetrics",
+    "summarize",
+    "format_summary",
+    "settling_time",
+    "position_settling_time",
+    "saturation",
+    "tilt_angle",
+    "SETTLE_FRACTION",
+    "SETTLE_FLOOR",
+    "LOST_TRACK_LIMIT",
+    "significant",
+]
 
 SETTLE_FRACTION, SETTLE_FLOOR = 0.02, 0.02
 """Settling band of the position error: |e_p| <= max(2 % of |e_p(0)|, 2 cm) [-, m]. The floor makes
@@ -31,8 +42,9 @@ def tilt_angle(attitude: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(np.cos(a[..., 0]) * np.cos(a[..., 1]), -1.0, 1.0))
 
 
-def settling_time(t: np.ndarray, error_norm: np.ndarray, fraction: float = SETTLE_FRACTION,
-                  floor: float = SETTLE_FLOOR) -> float:
+def settling_time(
+    t: np.ndarray, error_norm: np.ndarray, fraction: float = SETTLE_FRACTION, floor: float = SETTLE_FLOOR
+) -> float:
     """First time after which ``error_norm`` stays within max(``fraction`` of its initial value,
     ``floor``) [s]: the time of the sample after the last one outside the band (t[0] if none is).
 
@@ -113,8 +125,9 @@ class RunMetrics:
 def summarize(log: SimLog) -> RunMetrics:
     if log.n == 0:
         nan = float("nan")
-        return RunMetrics(log.status.value, nan, nan, nan, nan, nan, nan, nan, nan, nan,
-                          has_limits="saturated" in log.arrays)
+        return RunMetrics(
+            log.status.value, nan, nan, nan, nan, nan, nan, nan, nan, nan, has_limits="saturated" in log.arrays
+        )
     err = np.linalg.norm(log.position_error, axis=1)
     applied = log.arrays.get("applied_forces", log.rotor_forces)
     steps, sat_time = saturation(log)
@@ -139,7 +152,7 @@ def summarize(log: SimLog) -> RunMetrics:
 
 
 def _gains_label(md: dict) -> str:
-    """", gains CG1" where the run's controller uses gains (its metadata names them), else ""."""
+    """ ", gains CG1" where the run's controller uses gains (its metadata names them), else ""."""
     gains = md.get("gains")
     name = gains.get("name") if isinstance(gains, dict) else None
     return f", gains {name}" if name else ""
@@ -150,12 +163,16 @@ def format_summary(log: SimLog) -> str:
     m = summarize(log)
     md = log.metadata
     s = significant
-    commanded = (f"{s(m.min_rotor_force)} .. {s(float(np.max(log.rotor_forces)) if log.n else m.peak_rotor_force)} N "
-                 f"(peak |f| {s(m.peak_rotor_force)} N)")
+    commanded = (
+        f"{s(m.min_rotor_force)} .. {s(float(np.max(log.rotor_forces)) if log.n else m.peak_rotor_force)} N "
+        f"(peak |f| {s(m.peak_rotor_force)} N)"
+    )
     if m.has_limits:
         applied_max = float(np.max(log.arrays["applied_forces"])) if log.n else float("nan")
-        applied = (f"{s(m.min_applied_force)} .. {s(applied_max)} N, "
-                   f"saturated {m.saturated_time:.4g} s ({m.saturated_steps} of {max(log.n - 1, 0)} steps)")
+        applied = (
+            f"{s(m.min_applied_force)} .. {s(applied_max)} N, "
+            f"saturated {m.saturated_time:.4g} s ({m.saturated_steps} of {max(log.n - 1, 0)} steps)"
+        )
     elif (md.get("realism") or {}).get("rotor_limits") is not None:
         applied = "not in this log (written before quadfl logged them)"
     else:

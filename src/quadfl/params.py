@@ -21,8 +21,20 @@ import numpy as np
 
 from .errors import VehicleError
 
-__all__ = ["QuadParams", "PAPER_PARAMS", "FRAMES", "PLUS_DIRECTIONS", "X_DIRECTIONS", "PAPER_SPIN",
-           "allocation_from_rotors", "MIN_VALUE", "MAX_MAGNITUDE", "MAX_CONDITION", "MAX_COM_OFFSET", "MAX_SPIN_UP"]
+__all__ = [
+    "QuadParams",
+    "PAPER_PARAMS",
+    "FRAMES",
+    "PLUS_DIRECTIONS",
+    "X_DIRECTIONS",
+    "PAPER_SPIN",
+    "allocation_from_rotors",
+    "MIN_VALUE",
+    "MAX_MAGNITUDE",
+    "MAX_CONDITION",
+    "MAX_COM_OFFSET",
+    "MAX_SPIN_UP",
+]
 
 FRAMES = ("plus", "x", "custom")
 """Rotor layouts: ``plus`` (eq. 1), ``x`` (the '+' layout turned by -45 deg about z), ``custom``
@@ -179,8 +191,11 @@ class QuadParams:
             if not value > 0:
                 raise bad(name, f"must be positive, got {_show(value)}")
             if value > MAX_MAGNITUDE:
-                raise bad(name, f"{_show(value)} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
-                                "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)")
+                raise bad(
+                    name,
+                    f"{_show(value)} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+                    "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)",
+                )
         for name in ("mass", "g"):
             if getattr(self, name) <= MIN_VALUE:
                 raise bad(name, f"{_show(getattr(self, name))} is at or below MuJoCo's mjMINVAL ({MIN_VALUE:g})")
@@ -189,17 +204,24 @@ class QuadParams:
             if not _finite_real(value):
                 raise bad(name, f"must be a finite number, got {_show(value)}")
             if abs(value) > MAX_MAGNITUDE:
-                raise bad(name, f"{_show(value)} kg m^2 is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
-                                "(1e-3 of MuJoCo's mjMAXVAL)")
+                raise bad(
+                    name,
+                    f"{_show(value)} kg m^2 is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+                    "(1e-3 of MuJoCo's mjMAXVAL)",
+                )
         if not isinstance(self.frame, str) or self.frame not in FRAMES:
             raise bad("frame", f"must be one of {', '.join(FRAMES)}, got {_show(self.frame)}")
-        inertia = np.array([[self.Ixx, self.Ixy, self.Ixz], [self.Ixy, self.Iyy, self.Iyz], [self.Ixz, self.Iyz, self.Izz]],
-                           dtype=float)
+        inertia = np.array(
+            [[self.Ixx, self.Ixy, self.Ixz], [self.Ixy, self.Iyy, self.Iyz], [self.Ixz, self.Iyz, self.Izz]],
+            dtype=float,
+        )
         eig = np.linalg.eigvalsh(inertia)
         if not eig[0] > 0:
             raise bad("inertia", f"the tensor is not positive definite (eigenvalues {eig.tolist()})")
         if eig[0] <= MIN_VALUE:
-            raise bad("inertia", f"principal moment {float(eig[0])!r} kg m^2 is at or below MuJoCo's mjMINVAL ({MIN_VALUE:g})")
+            raise bad(
+                "inertia", f"principal moment {float(eig[0])!r} kg m^2 is at or below MuJoCo's mjMINVAL ({MIN_VALUE:g})"
+            )
         if eig[0] + eig[1] < eig[2] * (1 - 1e-9):
             raise bad("inertia", f"principal moments {eig.tolist()} violate I1 + I2 >= I3 (not a rigid body)")
         inertia_inv = np.linalg.inv(inertia)
@@ -210,7 +232,11 @@ class QuadParams:
         spin = _array(self.rotor_spin, (4,))
         if spin is None or not np.all(np.abs(spin) == 1):
             raise bad("rotor_spin", f"must be four values of +-1, got {_show(self.rotor_spin)}")
-        for name, shape, unit in (("rotor_positions_B", (4, 3), "m"), ("com_B", (3,), "m"), ("allocation_B", (4, 4), "")):
+        for name, shape, unit in (
+            ("rotor_positions_B", (4, 3), "m"),
+            ("com_B", (3,), "m"),
+            ("allocation_B", (4, 4), ""),
+        ):
             value = getattr(self, name)
             if value is None and name != "com_B":
                 continue
@@ -218,13 +244,19 @@ class QuadParams:
             if arr is None or not np.all(np.isfinite(arr)):
                 raise bad(name, f"must be {' x '.join(map(str, shape))} finite numbers, got {_show(value)}")
             if np.abs(arr).max(initial=0.0) > MAX_MAGNITUDE:
-                raise bad(name, f"{_show(np.abs(arr).max())} {unit} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may "
-                                "reach (1e-3 of MuJoCo's mjMAXVAL)")
+                raise bad(
+                    name,
+                    f"{_show(np.abs(arr).max())} {unit} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may "
+                    "reach (1e-3 of MuJoCo's mjMAXVAL)",
+                )
         offset = self.mass * float(np.dot(self.com_B, self.com_B)) / eig[0]
         if offset > MAX_COM_OFFSET:
-            raise bad("com_B", f"the COM {_show(float(np.linalg.norm(self.com_B)))} m from the body origin gives "
-                               f"m |c|^2 / I_min = {offset:.3g} > {MAX_COM_OFFSET:g}: MuJoCo's mass matrix about the body "
-                               "origin would be singular to working precision")
+            raise bad(
+                "com_B",
+                f"the COM {_show(float(np.linalg.norm(self.com_B)))} m from the body origin gives "
+                f"m |c|^2 / I_min = {offset:.3g} > {MAX_COM_OFFSET:g}: MuJoCo's mass matrix about the body "
+                "origin would be singular to working precision",
+            )
         if self.frame == "custom" and self.rotor_positions_B is None and self.allocation_B is None:
             raise bad("frame", "'custom' needs rotor_positions_B (or allocation_B)")
         if self.rotor_limits is not None:
@@ -251,28 +283,41 @@ class QuadParams:
             raise bad("allocation", "B is singular")
         s = np.linalg.svd(mixer, compute_uv=False)
         if s[0] / s[-1] > MAX_CONDITION:
-            raise bad("allocation", f"B is singular to working precision (condition number {s[0] / s[-1]:.3g} "
-                                    f"> {MAX_CONDITION:g})")
+            raise bad(
+                "allocation",
+                f"B is singular to working precision (condition number {s[0] / s[-1]:.3g} > {MAX_CONDITION:g})",
+            )
         inv = np.linalg.inv(mixer)
         inv.setflags(write=False)
         object.__setattr__(self, "_mixer", mixer)
         object.__setattr__(self, "_mixer_inv", inv)
         hover = np.abs(self.hover_forces).max()
         if not hover <= MAX_MAGNITUDE:
-            raise bad("mass", f"hovering m g = {self.hover_thrust:.4g} N needs actuator commands up to {hover:.4g}, "
-                              f"beyond the {MAX_MAGNITUDE:g} a command may reach (1e-3 of MuJoCo's mjMAXVAL, at "
-                              "which MuJoCo zeroes the controls)")
+            raise bad(
+                "mass",
+                f"hovering m g = {self.hover_thrust:.4g} N needs actuator commands up to {hover:.4g}, "
+                f"beyond the {MAX_MAGNITUDE:g} a command may reach (1e-3 of MuJoCo's mjMAXVAL, at "
+                "which MuJoCo zeroes the controls)",
+            )
         spin_up = float(np.abs(inertia_inv @ (mixer[1:] * self.hover_forces)).max())
         if spin_up > MAX_SPIN_UP:
-            raise bad("inertia", f"one actuator's hover command alone would turn the body at {spin_up:.3g} rad/s^2 "
-                                 f"(I^-1 tau_i), beyond {MAX_SPIN_UP:g}: the inertia is too small for the vehicle's "
-                                 "mass and arms")
+            raise bad(
+                "inertia",
+                f"one actuator's hover command alone would turn the body at {spin_up:.3g} rad/s^2 "
+                f"(I^-1 tau_i), beyond {MAX_SPIN_UP:g}: the inertia is too small for the vehicle's "
+                "mass and arms",
+            )
 
     @property
     def is_paper_layout(self) -> bool:
         """The '+' layout of eq. (1) with its spins, COM at the body origin and no explicit B."""
-        return (self.allocation_B is None and self.frame == "plus" and self.rotor_positions_B is None
-                and tuple(self.rotor_spin) == PAPER_SPIN and not any(self.com_B))
+        return (
+            self.allocation_B is None
+            and self.frame == "plus"
+            and self.rotor_positions_B is None
+            and tuple(self.rotor_spin) == PAPER_SPIN
+            and not any(self.com_B)
+        )
 
     @property
     def inertia(self) -> np.ndarray:
@@ -368,7 +413,7 @@ class QuadParams:
         return out
 
     @classmethod
-    def from_dict(cls, d: dict) -> "QuadParams":
+    def from_dict(cls, d: dict) -> QuadParams:
         """Inverse of :meth:`as_dict` (lists become tuples)."""
         if not isinstance(d, dict):
             raise VehicleError(f"params: expected a table, got {type(d).__name__}", "params")

@@ -35,6 +35,8 @@ def check_output_file(path: str | Path | None, option: str) -> None:
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise QuadflError(f"{option}: cannot write {str(path)!r} (cannot create {str(parent)!r}: {exc.strerror})") from None
+        raise QuadflError(
+            f"{option}: cannot write {str(path)!r} (cannot create {str(parent)!r}: {exc.strerror})"
+        ) from None
     if not os.access(parent, os.W_OK):
         raise QuadflError(f"{option}: cannot write {str(path)!r} (no write permission in {str(parent)!r})")

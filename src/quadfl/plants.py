@@ -16,11 +16,21 @@ from .errors import ScenarioError
 from .kinematics import euler_jacobian, quat_from_euler, rotation_matrix
 from .model import load_model
 from .params import PLUS_DIRECTIONS, QuadParams
-from .vehicle import PAPER_VEHICLE, Vehicle, principal_inertia
 from .state import QuadState
+from .vehicle import PAPER_VEHICLE, Vehicle, principal_inertia
 
-__all__ = ["Plant", "MujocoPlant", "AnalyticPlant", "AnalyticRealismPlant", "rk4_step", "mujoco_state",
-           "build_mujoco_model", "apply_plant_params", "make_mujoco_plant", "held_command_gap"]
+__all__ = [
+    "Plant",
+    "MujocoPlant",
+    "AnalyticPlant",
+    "AnalyticRealismPlant",
+    "rk4_step",
+    "mujoco_state",
+    "build_mujoco_model",
+    "apply_plant_params",
+    "make_mujoco_plant",
+    "held_command_gap",
+]
 
 
 class Plant(Protocol):
@@ -67,8 +77,9 @@ ROTOR_DIRECTIONS = PLUS_DIRECTIONS
 """Unit vectors from the centre of mass to rotors 1..4 in the body frame (layout of eq. 1)."""
 
 
-def build_mujoco_model(dt: float, params: QuadParams | None = None, rotor_lag: float = 0.0,
-                       vehicle: Vehicle | None = None) -> mujoco.MjModel:
+def build_mujoco_model(
+    dt: float, params: QuadParams | None = None, rotor_lag: float = 0.0, vehicle: Vehicle | None = None
+) -> mujoco.MjModel:
     """The vehicle's MuJoCo model (``models/quadrotor.xml`` by default) with optional plant parameters
     and first-order rotor lag.
 
@@ -142,26 +153,27 @@ class MujocoPlant:
     def measure(self) -> QuadState:
         # The compiled engine's read-out (quadfl.kernels.readout_mujoco): the same code as the compiled
         # loops and every simulation of a batch, so a Python controller sees the very same state bits.
-        from .kernel_cache import load
         from . import kernels as K
+        from .kernel_cache import load
 
         if self._veh is None:
             self._veh = np.zeros(K.VEH_SIZE)
             if self.com_B is not None:
-                self._veh[K.V_COM:K.V_COM + 3] = self.com_B
+                self._veh[K.V_COM : K.V_COM + 3] = self.com_B
             self._s = np.zeros(K.STATE_SIZE)
         s = self._s
-        self._yaw = load().readout_mujoco(self.data.qpos, self.data.qvel, self._veh, self.com_B is not None,
-                                          float(self._yaw), s)
+        self._yaw = load().readout_mujoco(
+            self.data.qpos, self.data.qvel, self._veh, self.com_B is not None, float(self._yaw), s
+        )
         # The sensor-side fields straight from the free joint (exact where the Euler angles are singular).
         return QuadState.measured(
-            position=s[K.S_P:K.S_P + 3].copy(),
-            velocity=s[K.S_V:K.S_V + 3].copy(),
-            attitude=s[K.S_A:K.S_A + 3].copy(),
-            attitude_rate=s[K.S_AD:K.S_AD + 3].copy(),
-            rotation=s[K.S_R:K.S_R + 9].reshape(3, 3).copy(),
-            quaternion=s[K.S_Q:K.S_Q + 4].copy(),
-            body_rate=s[K.S_W:K.S_W + 3].copy(),
+            position=s[K.S_P : K.S_P + 3].copy(),
+            velocity=s[K.S_V : K.S_V + 3].copy(),
+            attitude=s[K.S_A : K.S_A + 3].copy(),
+            attitude_rate=s[K.S_AD : K.S_AD + 3].copy(),
+            rotation=s[K.S_R : K.S_R + 9].reshape(3, 3).copy(),
+            quaternion=s[K.S_Q : K.S_Q + 4].copy(),
+            body_rate=s[K.S_W : K.S_W + 3].copy(),
         )
 
     def step(self, rotor_forces: np.ndarray) -> None:
@@ -173,8 +185,9 @@ class MujocoPlant:
         return float(self.data.time)
 
 
-def make_mujoco_plant(dt: float, vehicle: Vehicle | None = None, params: QuadParams | None = None,
-                      rotor_lag: float = 0.0) -> MujocoPlant:
+def make_mujoco_plant(
+    dt: float, vehicle: Vehicle | None = None, params: QuadParams | None = None, rotor_lag: float = 0.0
+) -> MujocoPlant:
     """A :class:`MujocoPlant` of ``vehicle`` (default the paper's), optionally with plant parameters
     ``params`` that differ from the vehicle's and rotor lag; the COM offset is the plant's."""
     vehicle = PAPER_VEHICLE if vehicle is None else vehicle
@@ -250,8 +263,9 @@ class AnalyticRealismPlant:
         self.rotor = z[12:] if tau_m > 0 else f_cmd.copy()
 
 
-def held_command_gap(vehicle: Vehicle | None, dt: float, horizon: float = 1.0, seed: int = 3,
-                     start: QuadState | None = None) -> tuple[np.ndarray, int]:
+def held_command_gap(
+    vehicle: Vehicle | None, dt: float, horizon: float = 1.0, seed: int = 3, start: QuadState | None = None
+) -> tuple[np.ndarray, int]:
     """Cross-validate a vehicle: MuJoCo against eqs. (3)-(4) with its numbers, same held commands.
 
     Ten random segments of commands about hover are held in turn over ``horizon`` [s]: thrust
@@ -266,13 +280,16 @@ def held_command_gap(vehicle: Vehicle | None, dt: float, horizon: float = 1.0, s
     vehicle = PAPER_VEHICLE if vehicle is None else vehicle
     p = vehicle.params
     rng = np.random.default_rng(seed)
-    wrench = np.concatenate([p.hover_thrust * (1 + 0.15 * rng.normal(size=(10, 1))),
-                             rng.normal(size=(10, 3)) * 3.0 * np.diag(p.inertia)], axis=1)
+    wrench = np.concatenate(
+        [p.hover_thrust * (1 + 0.15 * rng.normal(size=(10, 1))), rng.normal(size=(10, 3)) * 3.0 * np.diag(p.inertia)],
+        axis=1,
+    )
     segments = wrench @ p.mixer_inverse.T
     if p.limits is not None:
         segments = np.clip(segments, p.limits[:, 0] + 1e-12, p.limits[:, 1] - 1e-12)
-    x0 = start or QuadState(np.array([0.3, -0.2, 1.0]), np.array([0.5, -0.4, 0.2]), np.array([0.2, -0.3, 0.5]),
-                            np.array([0.4, -0.3, 0.6]))
+    x0 = start or QuadState(
+        np.array([0.3, -0.2, 1.0]), np.array([0.5, -0.4, 0.2]), np.array([0.2, -0.3, 0.5]), np.array([0.4, -0.3, 0.6])
+    )
     mj, an = make_mujoco_plant(dt, vehicle), AnalyticPlant(dt, p)
     mj.reset(x0)
     an.reset(x0)

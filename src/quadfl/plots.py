@@ -23,14 +23,14 @@ from __future__ import annotations
 import functools
 import os
 import sys
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
 from .errors import QuadflError
-from .labels import PAPER_LAW, run_label, run_labels
+from .labels import run_label, run_labels
 from .log import SimLog
 
 __all__ = [
@@ -70,8 +70,12 @@ MAX_POINTS = 3000
 """Points a plotted series is thinned to (:func:`_decimate`): 1500 buckets, more than the pixel columns
 of the widest axes (a 7.5 in figure at 150 dpi is 1125 px wide)."""
 REF_STYLE = dict(color="tab:red", linestyle="--", linewidth=1.4, label="reference")
-RUN_STYLES = (dict(color="tab:blue", linestyle="-", linewidth=1.4), dict(color="black", linestyle="--", linewidth=1.4),
-              dict(color="tab:green", linestyle="-.", linewidth=1.2), dict(color="tab:purple", linestyle=":", linewidth=1.2))
+RUN_STYLES = (
+    dict(color="tab:blue", linestyle="-", linewidth=1.4),
+    dict(color="black", linestyle="--", linewidth=1.4),
+    dict(color="tab:green", linestyle="-.", linewidth=1.2),
+    dict(color="tab:purple", linestyle=":", linewidth=1.2),
+)
 
 
 class PlotError(QuadflError):
@@ -168,8 +172,6 @@ def _log_floor(ax, values: Sequence[np.ndarray], decades: float = 9.0) -> None:
 
 def _label(log: SimLog, default: str) -> str:
     return run_label(log.metadata) or default
-
-
 
 
 @dataclass(frozen=True)
@@ -355,8 +357,9 @@ def fig_compare_tracking(logs: Mapping[str, SimLog], title: str):
 def _common_horizon(logs) -> RunScale:
     """The span of every log's horizon (first time to the latest duration)."""
     scales = [run_scale(log) for log in logs]
-    return RunScale(t0=min(sc.t0 for sc in scales), t_end=max(sc.t_end for sc in scales), vehicle="",
-                    limits=None, hover=None)
+    return RunScale(
+        t0=min(sc.t0 for sc in scales), t_end=max(sc.t_end for sc in scales), vehicle="", limits=None, hover=None
+    )
 
 
 def fig_tracking(log: SimLog, title: str = "Fig. 4: position and yaw (solid blue) against the reference (dashed red)"):
@@ -393,8 +396,14 @@ def fig_path3d(logs: Mapping[str, SimLog] | SimLog, title: str = "Fig. 5: path (
     return fig
 
 
-def fig_thrusts(log: SimLog, title: str = "Fig. 6: rotor thrusts", peak_window: float = 1.0, peak_level: float = 100.0,
-                steady_from: float = 5.0, steady_level: float = 50.0):
+def fig_thrusts(
+    log: SimLog,
+    title: str = "Fig. 6: rotor thrusts",
+    peak_window: float = 1.0,
+    peak_level: float = 100.0,
+    steady_from: float = 5.0,
+    steady_level: float = 50.0,
+):
     """f_1..f_4 [N] vs t: full range (top, with +-``peak_level`` over t <= ``peak_window``) and zoomed
     to the steady state (bottom, +-``steady_level`` from ``steady_from``): the two claims of Fig. 6."""
     plt = _plt()
@@ -405,10 +414,23 @@ def fig_thrusts(log: SimLog, title: str = "Fig. 6: rotor thrusts", peak_window: 
             _plot_thinned(ax, log.t, log.rotor_forces[:, k], color=colours[k], linewidth=1.1, label=f"f_{k + 1}")
         ax.grid(True, alpha=0.3)
         ax.set_ylabel("rotor force [N]")
-    top.hlines([peak_level, -peak_level], 0, peak_window, colors="tab:red", linestyles=":", label=f"+-{peak_level:g} N, t <= {peak_window:g} s")
+    top.hlines(
+        [peak_level, -peak_level],
+        0,
+        peak_window,
+        colors="tab:red",
+        linestyles=":",
+        label=f"+-{peak_level:g} N, t <= {peak_window:g} s",
+    )
     t_end = float(log.t[-1]) if log.n else steady_from
-    bottom.hlines([steady_level, -steady_level], steady_from, t_end, colors="tab:red", linestyles=":",
-                  label=f"+-{steady_level:g} N, t >= {steady_from:g} s")
+    bottom.hlines(
+        [steady_level, -steady_level],
+        steady_from,
+        t_end,
+        colors="tab:red",
+        linestyles=":",
+        label=f"+-{steady_level:g} N, t >= {steady_from:g} s",
+    )
     late = np.abs(log.rotor_forces[log.t >= steady_from])
     lim = max(1.3 * steady_level, 1.2 * float(late.max()) if late.size else 0.0)
     bottom.set_ylim(-lim, lim)
@@ -421,8 +443,11 @@ def fig_thrusts(log: SimLog, title: str = "Fig. 6: rotor thrusts", peak_window: 
     return fig
 
 
-def fig_compare_thrusts(logs: Mapping[str, SimLog], title: str = "Fig. 8: rotor thrusts, CG1 (solid blue) and CG2 (dashed black)",
-                        normalize: bool | None = None):
+def fig_compare_thrusts(
+    logs: Mapping[str, SimLog],
+    title: str = "Fig. 8: rotor thrusts, CG1 (solid blue) and CG2 (dashed black)",
+    normalize: bool | None = None,
+):
     """f_1..f_4 [N] vs t, one panel per rotor, one line style per log, with each vehicle's rotor
     limits (dotted, in its line's colour) where the logs record them.
 
@@ -436,8 +461,11 @@ def fig_compare_thrusts(logs: Mapping[str, SimLog], title: str = "Fig. 8: rotor 
     hovers = [sc.hover for sc in scales.values()]
     if normalize is None:
         known = [h for h in hovers if h is not None]
-        normalize = len(known) == len(hovers) and len(known) > 1 and bool(
-            np.max([np.max(np.abs(h / known[0] - 1.0)) for h in known]) > 0.01)
+        normalize = (
+            len(known) == len(hovers)
+            and len(known) > 1
+            and bool(np.max([np.max(np.abs(h / known[0] - 1.0)) for h in known]) > 0.01)
+        )
     for k, ax in enumerate(axes.ravel()):
         for j, (label, log) in enumerate(logs.items()):
             style = RUN_STYLES[j % len(RUN_STYLES)]
@@ -453,7 +481,9 @@ def fig_compare_thrusts(logs: Mapping[str, SimLog], title: str = "Fig. 8: rotor 
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle(title + (" (each vehicle's force over its own hover force; dotted: its rotor limits)" if normalize else ""))
+    fig.suptitle(
+        title + (" (each vehicle's force over its own hover force; dotted: its rotor limits)" if normalize else "")
+    )
     return fig
 
 
@@ -508,8 +538,14 @@ def fig_rotor_forces(log: SimLog, title: str | None = None):
             spans = _mask_spans(t, saturated, (sc.t_end - sc.t0) / 1000.0)
             total = float(sum(b - a for a, b in spans))
             for i, (a, b) in enumerate(spans):
-                bottom.axvspan(a, b, color="tab:red", alpha=0.12, linewidth=0,
-                               label=f"saturated (~{total:.3g} s)" if i == 0 else None)
+                bottom.axvspan(
+                    a,
+                    b,
+                    color="tab:red",
+                    alpha=0.12,
+                    linewidth=0,
+                    label=f"saturated (~{total:.3g} s)" if i == 0 else None,
+                )
         span = _finite_range(applied, level_values)
         bottom.set_title("applied (what the rotors gave)", fontsize=9)
     else:
@@ -650,7 +686,7 @@ def _initial_response(A: np.ndarray, x0: np.ndarray, t: np.ndarray, block: int =
     cur = np.asarray(x0, dtype=float)
     for k in range(0, n, block):
         seg = min(block, n - k)
-        x[k:k + seg] = powers[:seg] @ cur
+        x[k : k + seg] = powers[:seg] @ cur
         cur = step @ cur
     return x
 
@@ -678,7 +714,9 @@ def linear_prediction(log: SimLog) -> LinearPrediction:
             ref = _trajectory(tuple(str(md["reference"][k]) for k in ("x", "y", "z", "yaw")))
         params = QuadParams.from_dict(md["params"])
     except (KeyError, TypeError, ValueError, QuadflError) as exc:
-        raise PlotError(f"log of {md.get('scenario', '?')!r} lacks the gains, reference or parameters for eq. (15) ({exc})") from None
+        raise PlotError(
+            f"log of {md.get('scenario', '?')!r} lacks the gains, reference or parameters for eq. (15) ({exc})"
+        ) from None
     if log.n == 0:
         raise PlotError("empty log: no initial error for eq. (15)")
     t = log.t - log.t[0]
@@ -692,8 +730,14 @@ def linear_prediction(log: SimLog) -> LinearPrediction:
     k1, k2 = gains.k_psi
     ey0 = [float(log.attitude[0, 2] - r0.yaw[0]), float(log.attitude_rate[0, 2] - r0.yaw[1])]
     yaw_pred = _initial_response(np.array([[0.0, 1.0], [-k1, -k2]]), np.array(ey0), t)[:, 0]
-    return LinearPrediction(t=log.t.copy(), e0=e0, position_predicted=pos_pred, position_measured=log.position_error.copy(),
-                            yaw_predicted=yaw_pred, yaw_measured=log.yaw_error.copy())
+    return LinearPrediction(
+        t=log.t.copy(),
+        e0=e0,
+        position_predicted=pos_pred,
+        position_measured=log.position_error.copy(),
+        yaw_predicted=yaw_pred,
+        yaw_measured=log.yaw_error.copy(),
+    )
 
 
 def fig_linear_prediction(log: SimLog, name: str | None = None, pred: LinearPrediction | None = None):
@@ -724,15 +768,20 @@ def fig_linear_prediction(log: SimLog, name: str | None = None, pred: LinearPred
         ax.grid(True, which="both", alpha=0.3)
         ax.set_xlabel("t [s]")
     _set_horizon(axes, run_scale(log))
-    fig.suptitle(f"{name or md.get('scenario', '')}: tracking error vs eq. (15) e(t) = expm((A - BK) t) e(0) "
-                 f"[{md.get('engine', '?')}, {md.get('control', '?')} control, dt {md.get('dt', '?')} s]", fontsize=10)
+    fig.suptitle(
+        f"{name or md.get('scenario', '')}: tracking error vs eq. (15) e(t) = expm((A - BK) t) e(0) "
+        f"[{md.get('engine', '?')}, {md.get('control', '?')} control, dt {md.get('dt', '?')} s]",
+        fontsize=10,
+    )
     return fig
 
 
 # ---- sets of figures ------------------------------------------------------------------------------
 
 
-def run_figures(log: SimLog, out_dir: str | Path, stem: str | None = None, label: str | None = None) -> dict[str, list[Path]]:
+def run_figures(
+    log: SimLog, out_dir: str | Path, stem: str | None = None, label: str | None = None
+) -> dict[str, list[Path]]:
     """Figures of one run (``quadfl run --plot DIR``): tracking, 3-D path, rotor forces at the
     vehicle's scale (:func:`fig_rotor_forces`), linear prediction; each over the run's horizon.
     ``label``: the run's legend label (default :func:`run_label`; :func:`run_labels` tells several
@@ -741,8 +790,11 @@ def run_figures(log: SimLog, out_dir: str | Path, stem: str | None = None, label
     label = label or run_label(log.metadata) or "run"
     named = f"{stem} ({label})" if label not in stem else stem
     out: dict[str, list[Path]] = {}
-    out["tracking"] = save_figure(fig_compare_tracking({label: log}, f"{named}: position and yaw, reference dashed red"),
-                                  out_dir, f"{stem}-tracking")
+    out["tracking"] = save_figure(
+        fig_compare_tracking({label: log}, f"{named}: position and yaw, reference dashed red"),
+        out_dir,
+        f"{stem}-tracking",
+    )
     out["path3d"] = save_figure(fig_path3d({label: log}, f"{named}: path, reference red"), out_dir, f"{stem}-path3d")
     out["thrusts"] = save_figure(fig_rotor_forces(log, f"{named}: rotor forces"), out_dir, f"{stem}-thrusts")
     try:
@@ -758,15 +810,25 @@ def several_run_figures(logs: Sequence[SimLog], out_dir: str | Path, stem: str =
     forces over each vehicle's hover force where the vehicles differ in size."""
     labelled = dict(zip(run_labels(logs), logs))
     out: dict[str, list[Path]] = {}
-    out["tracking"] = save_figure(fig_compare_tracking(labelled, f"{stem}: position and yaw against the reference (dashed red)"),
-                                  out_dir, f"{stem}-tracking")
-    out["path3d"] = save_figure(fig_path3d(labelled, f"{stem}: paths against the reference (red)"), out_dir, f"{stem}-path3d")
+    out["tracking"] = save_figure(
+        fig_compare_tracking(labelled, f"{stem}: position and yaw against the reference (dashed red)"),
+        out_dir,
+        f"{stem}-tracking",
+    )
+    out["path3d"] = save_figure(
+        fig_path3d(labelled, f"{stem}: paths against the reference (red)"), out_dir, f"{stem}-path3d"
+    )
     out["thrusts"] = save_figure(fig_compare_thrusts(labelled, f"{stem}: rotor forces"), out_dir, f"{stem}-thrusts")
     return out
 
 
-def paper_figures(logs: Mapping[str, SimLog], out_dir: str | Path, cross_logs: Mapping[str, SimLog] | None = None,
-                  predictions: Mapping[str, LinearPrediction] | None = None, workers: int | None = None) -> dict[str, list[Path]]:
+def paper_figures(
+    logs: Mapping[str, SimLog],
+    out_dir: str | Path,
+    cross_logs: Mapping[str, SimLog] | None = None,
+    predictions: Mapping[str, LinearPrediction] | None = None,
+    workers: int | None = None,
+) -> dict[str, list[Path]]:
     """Figs. 4-8 from the logs of ``sim1``, ``sim2-cg1``, ``sim2-cg2``, the engine gap (when
     ``cross_logs`` are given) and one linear-prediction figure per scenario. Keys: fig4..fig8,
     engine-gap, linear-<scenario>. Drawn by ``workers`` processes (:func:`figure_workers`)."""
@@ -785,8 +847,13 @@ class PaperFigures:
     simulate; :meth:`finish` waits for them. The linear predictions of eq. (15) are computed with
     their figures (:attr:`predictions`). A context manager: leaving it stops the renderer's workers."""
 
-    def __init__(self, out_dir: str | Path, renderer: "FigureRenderer | None" = None,
-                 predictions: Mapping[str, LinearPrediction] | None = None, scenarios: Sequence[str] | None = None):
+    def __init__(
+        self,
+        out_dir: str | Path,
+        renderer: FigureRenderer | None = None,
+        predictions: Mapping[str, LinearPrediction] | None = None,
+        scenarios: Sequence[str] | None = None,
+    ):
         self.out_dir = Path(out_dir)
         self.renderer = renderer if renderer is not None else FigureRenderer()
         self.logs: dict[str, SimLog] = {}
@@ -813,7 +880,15 @@ class PaperFigures:
     def _submit(self, key: str, stem: str, maker, *args, **kwargs) -> None:
         if key not in self._sent:
             self._sent.add(key)
-            self.renderer.submit(key, self.out_dir, stem, maker, args, kwargs, cost=self._COST.get("linear" if key.startswith("linear-") else key, 0.5))
+            self.renderer.submit(
+                key,
+                self.out_dir,
+                stem,
+                maker,
+                args,
+                kwargs,
+                cost=self._COST.get("linear" if key.startswith("linear-") else key, 0.5),
+            )
 
     def _send(self, final: bool = False, gap: bool = False) -> None:
         from .claims import SIM1_PEAK_WINDOW, SIM1_STEADY_FROM
@@ -822,22 +897,45 @@ class PaperFigures:
         logs = self.logs
         for name, log in logs.items():  # the heaviest first: six panels and eq. (15)
             pred = self.predictions.get(name)
-            self._submit(f"linear-{name}", f"linear-prediction-{name}", _linear_figure,
-                         log if pred is None else _slim(log), name, pred)
+            self._submit(
+                f"linear-{name}",
+                f"linear-prediction-{name}",
+                _linear_figure,
+                log if pred is None else _slim(log),
+                name,
+                pred,
+            )
         if final or "sim1" in logs:
             sim1 = logs["sim1"]
             self._submit("fig4", "fig4-sim1-tracking", fig_tracking, _slim(sim1, *_TRACKING_ARRAYS))
-            self._submit("fig6", "fig6-sim1-thrusts", fig_thrusts, _slim(sim1, "rotor_forces"), "Fig. 6: rotor thrusts (Sim 1)",
-                         peak_window=SIM1_PEAK_WINDOW, steady_from=SIM1_STEADY_FROM)
+            self._submit(
+                "fig6",
+                "fig6-sim1-thrusts",
+                fig_thrusts,
+                _slim(sim1, "rotor_forces"),
+                "Fig. 6: rotor thrusts (Sim 1)",
+                peak_window=SIM1_PEAK_WINDOW,
+                steady_from=SIM1_STEADY_FROM,
+            )
             self._submit("fig5", "fig5-sim1-path3d", fig_path3d, _slim(sim1, "position", "ref_position"))
         if final or ("sim2-cg1" in logs and "sim2-cg2" in logs):
             sim2 = {"CG1": logs["sim2-cg1"], "CG2": logs["sim2-cg2"]}
-            self._submit("fig8", "fig8-sim2-thrusts", fig_compare_thrusts, {k: _slim(v, "rotor_forces") for k, v in sim2.items()})
-            self._submit("fig7", "fig7-sim2-tracking", fig_compare_tracking, {k: _slim(v, *_TRACKING_ARRAYS) for k, v in sim2.items()},
-                         "Fig. 7: reference (dashed red), CG1 (solid blue), CG2 (dashed black)")
+            self._submit(
+                "fig8", "fig8-sim2-thrusts", fig_compare_thrusts, {k: _slim(v, "rotor_forces") for k, v in sim2.items()}
+            )
+            self._submit(
+                "fig7",
+                "fig7-sim2-tracking",
+                fig_compare_tracking,
+                {k: _slim(v, *_TRACKING_ARRAYS) for k, v in sim2.items()},
+                "Fig. 7: reference (dashed red), CG1 (solid blue), CG2 (dashed black)",
+            )
         if (final or gap) and self.cross_logs:
-            pairs = {name: (_slim(logs[name], "position", "attitude"), _slim(self.cross_logs[name], "position", "attitude"))
-                     for name in logs if name in self.cross_logs}
+            pairs = {
+                name: (_slim(logs[name], "position", "attitude"), _slim(self.cross_logs[name], "position", "attitude"))
+                for name in logs
+                if name in self.cross_logs
+            }
             if pairs:
                 self._submit("engine-gap", "engine-gap", fig_engine_gap, pairs)
 
@@ -853,14 +951,14 @@ class PaperFigures:
                 paths, extra = done[key]
                 out[key] = paths
                 if key.startswith("linear-") and extra is not None:
-                    self.predictions[key[len("linear-"):]] = extra
+                    self.predictions[key[len("linear-") :]] = extra
         self.predictions = {name: self.predictions[name] for name in self.logs if name in self.predictions}
         return out
 
     def close(self) -> None:
         self.renderer.close()
 
-    def __enter__(self) -> "PaperFigures":
+    def __enter__(self) -> PaperFigures:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -954,8 +1052,9 @@ class FigureRenderer:
 
             method = "fork" if sys.platform.startswith("linux") else "spawn"
             try:
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context(method),
-                                                 initializer=_start_worker)
+                self._pool = ProcessPoolExecutor(
+                    self.workers, mp_context=multiprocessing.get_context(method), initializer=_start_worker
+                )
                 for _ in range(self.workers):  # start them now, not at the first figure
                     self._pool.submit(int)
             except (OSError, RuntimeError, ValueError):
@@ -968,8 +1067,16 @@ class FigureRenderer:
         if pool is not None:
             pool.shutdown(wait=False, cancel_futures=True)
 
-    def submit(self, key: str, out_dir: str | Path, stem: str, maker, args: tuple = (), kwargs: dict | None = None,
-               cost: float = 1.0) -> None:
+    def submit(
+        self,
+        key: str,
+        out_dir: str | Path,
+        stem: str,
+        maker,
+        args: tuple = (),
+        kwargs: dict | None = None,
+        cost: float = 1.0,
+    ) -> None:
         """Draw ``maker(*args, **kwargs)`` into ``out_dir``/``stem``.png and .svg, as job ``key``;
         ``cost`` ranks the waiting jobs (about the seconds it takes)."""
         import heapq
@@ -1048,7 +1155,7 @@ class FigureRenderer:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
 
-    def __enter__(self) -> "FigureRenderer":
+    def __enter__(self) -> FigureRenderer:
         return self
 
     def __exit__(self, *exc) -> None:

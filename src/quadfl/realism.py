@@ -71,8 +71,13 @@ class Realism:
     @property
     def active(self) -> bool:
         """Whether any toggle is on (else runs take the paper's exact path)."""
-        return (self.rotor_limits is not None or self.rotor_lag > 0 or self.has_noise or self.control_dt is not None
-                or self.has_wind)
+        return (
+            self.rotor_limits is not None
+            or self.rotor_lag > 0
+            or self.has_noise
+            or self.control_dt is not None
+            or self.has_wind
+        )
 
     def limit_bounds(self) -> tuple:
         """(lo, hi) for ``np.clip``: floats, or arrays (4,) for per-actuator limits; None without limits."""

@@ -79,7 +79,10 @@ def _parse(axis: str, text: str) -> sp.Expr:
 
 def _check_smooth(axis: str, text: str, exprs: list[sp.Expr]) -> None:
     for order, e in enumerate(exprs):
-        bad = sorted({type(a).__name__ for a in e.atoms(*_NON_SMOOTH)} | {f.func.__name__ for f in e.atoms(sp.Function) if isinstance(f, _NON_SMOOTH)})
+        bad = sorted(
+            {type(a).__name__ for a in e.atoms(*_NON_SMOOTH)}
+            | {f.func.__name__ for f in e.atoms(sp.Function) if isinstance(f, _NON_SMOOTH)}
+        )
         if bad:
             where = "itself" if order == 0 else f"its derivative of order {order}"
             raise ReferenceError_(
@@ -124,7 +127,7 @@ class Trajectory:
     _checked: dict = field(repr=False, compare=False, default_factory=dict)  # check_horizon's samples
 
     @classmethod
-    def from_strings(cls, x: str, y: str, z: str, yaw: str) -> "Trajectory":
+    def from_strings(cls, x: str, y: str, z: str, yaw: str) -> Trajectory:
         texts = {"x": x, "y": y, "z": z, "yaw": yaw}
         derivs: dict[str, list[sp.Expr]] = {}
         for axis, text in texts.items():
@@ -219,7 +222,9 @@ def check_horizon(traj, dt: float, n: int) -> None:
         exprs = getattr(traj, "expressions", None)
         text = exprs.get(axis) if isinstance(exprs, dict) else None
         what = f"{_expr._show(text)} or a derivative" if isinstance(text, str) else "the reference or a derivative"
-        raise ReferenceError_(f"reference.{axis}: {what} is not finite at t = {t_bad:.6g} s "
-                              f"(checked at every step and RK4 half step of dt = {dt:g} s)")
+        raise ReferenceError_(
+            f"reference.{axis}: {what} is not finite at t = {t_bad:.6g} s "
+            f"(checked at every step and RK4 half step of dt = {dt:g} s)"
+        )
     if keep:
         traj._checked.update(kept)

@@ -47,9 +47,9 @@ import math
 import os
 import re
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -253,15 +253,21 @@ def check_size(width: int, height: int, option: str = "--size", gl: bool = False
     if width < MIN_SIDE or height < MIN_SIDE:
         raise RenderError(f"{option}: {width}x{height} is too small (at least {MIN_SIDE}x{MIN_SIDE})")
     if width > MAX_SIDE or height > MAX_SIDE:
-        raise RenderError(f"{option}: {width}x{height} exceeds the largest off-screen buffer quadfl renders, "
-                          f"{MAX_SIDE}x{MAX_SIDE}; choose a smaller size such as 1920x1080")
+        raise RenderError(
+            f"{option}: {width}x{height} exceeds the largest off-screen buffer quadfl renders, "
+            f"{MAX_SIDE}x{MAX_SIDE}; choose a smaller size such as 1920x1080"
+        )
     if width % 2 or height % 2:
-        raise RenderError(f"{option}: {width}x{height} has an odd side; H.264 yuv420p (browser-playable) needs even width and height")
+        raise RenderError(
+            f"{option}: {width}x{height} has an odd side; H.264 yuv420p (browser-playable) needs even width and height"
+        )
     if gl:
         limit = _offscreen_limit()
         if width > limit[0] or height > limit[1]:
-            raise RenderError(f"{option}: {width}x{height} exceeds the largest off-screen buffer this OpenGL allows, "
-                              f"{limit[0]}x{limit[1]} (GL_MAX_RENDERBUFFER_SIZE); choose a smaller size")
+            raise RenderError(
+                f"{option}: {width}x{height} exceeds the largest off-screen buffer this OpenGL allows, "
+                f"{limit[0]}x{limit[1]} (GL_MAX_RENDERBUFFER_SIZE); choose a smaller size"
+            )
     return width, height
 
 
@@ -357,7 +363,8 @@ def check_gl(size: tuple[int, int] | None = None) -> None:
     width, height = size or (MIN_SIDE, MIN_SIDE)
     check_size(width, height, gl=True)
     model = mujoco.MjModel.from_xml_string(
-        f'<mujoco><visual><global offwidth="{width}" offheight="{height}"/></visual><worldbody/></mujoco>')
+        f'<mujoco><visual><global offwidth="{width}" offheight="{height}"/></visual><worldbody/></mujoco>'
+    )
     r = _open_renderer(model, width, height, 100)
     r.close()
 
@@ -393,17 +400,25 @@ def _log_vehicle(log: SimLog):
     try:
         return vehicle_from_metadata(md.get("plant_vehicle") or md.get("vehicle"))
     except QuadflError as exc:
-        raise RenderError(f"log of {_md_text(md.get('scenario'), 60) or '?'!r}: its vehicle cannot be drawn ({_one_line(exc)})") from None
+        raise RenderError(
+            f"log of {_md_text(md.get('scenario'), 60) or '?'!r}: its vehicle cannot be drawn ({_one_line(exc)})"
+        ) from None
     except Exception as exc:  # noqa: BLE001 - hostile metadata: KeyError, TypeError, ValueError, OverflowError...
-        raise RenderError(f"log of {_md_text(md.get('scenario'), 60) or '?'!r}: its vehicle metadata is not usable "
-                          f"({type(exc).__name__}: {_one_line(exc)[:200]})") from None
+        raise RenderError(
+            f"log of {_md_text(md.get('scenario'), 60) or '?'!r}: its vehicle metadata is not usable "
+            f"({type(exc).__name__}: {_one_line(exc)[:200]})"
+        ) from None
 
 
 def _vehicle_size(vehicle) -> float:
     """Largest horizontal rotor distance from the body origin [m] (the arm length), > 0."""
     p = vehicle.params
     try:
-        size = float(np.max(np.linalg.norm(p.rotor_positions[:, :2], axis=1))) if p.allocation_B is None else float(p.arm_length)
+        size = (
+            float(np.max(np.linalg.norm(p.rotor_positions[:, :2], axis=1)))
+            if p.allocation_B is None
+            else float(p.arm_length)
+        )
     except Exception:  # noqa: BLE001
         size = PAPER_ARM
     return size if math.isfinite(size) and size > 0 else PAPER_ARM
@@ -470,9 +485,18 @@ def _video_model(vehicles: Sequence, width: int, height: int) -> tuple[mujoco.Mj
             body = child.body(vehicle.body)
             size = _vehicle_size(vehicle)
             if vehicle.kind == "mjcf":  # a heading marker along body +x, as generated vehicles have
-                body.add_geom(name=HEADING_GEOM, type=mujoco.mjtGeom.mjGEOM_CAPSULE, contype=0, conaffinity=0,
-                              group=1, mass=0.0, density=0.0, rgba=list(HEADING_RGBA),
-                              fromto=[0.3 * size, 0.0, 0.15 * size, 1.2 * size, 0.0, 0.15 * size], size=[0.06 * size, 0.0, 0.0])
+                body.add_geom(
+                    name=HEADING_GEOM,
+                    type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                    contype=0,
+                    conaffinity=0,
+                    group=1,
+                    mass=0.0,
+                    density=0.0,
+                    rgba=list(HEADING_RGBA),
+                    fromto=[0.3 * size, 0.0, 0.15 * size, 1.2 * size, 0.0, 0.15 * size],
+                    size=[0.06 * size, 0.0, 0.0],
+                )
             prefix = f"v{i + 1}/"
             spec.worldbody.add_frame().attach_body(body, prefix, "")
             prefixes.append((prefix, vehicle, size))
@@ -488,16 +512,24 @@ def _video_model(vehicles: Sequence, width: int, height: int) -> tuple[mujoco.Mj
     for i, (prefix, vehicle, size) in enumerate(prefixes):
         b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, prefix + vehicle.body)
         j = int(model.body_jntadr[b])
-        sites = np.asarray(model.actuator_trnid[4 * i: 4 * i + 4, 0], dtype=int)
+        sites = np.asarray(model.actuator_trnid[4 * i : 4 * i + 4, 0], dtype=int)
         p = vehicle.params
-        drawn.append(_Drawn(
-            body=b, qpos=int(model.jnt_qposadr[j]), sites=sites,
-            geoms=np.nonzero(model.geom_bodyid == b)[0],
-            nose=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, prefix + (HEADING_GEOM if vehicle.kind == "mjcf" else "nose")),
-            com_B=np.asarray(p.com, float) if np.any(p.com) else None,
-            scale=float(np.clip(size / PAPER_ARM, 0.2, 5.0)),
-            force_scale=0.0, force_clip=0.0, limits=None,
-        ))
+        drawn.append(
+            _Drawn(
+                body=b,
+                qpos=int(model.jnt_qposadr[j]),
+                sites=sites,
+                geoms=np.nonzero(model.geom_bodyid == b)[0],
+                nose=mujoco.mj_name2id(
+                    model, mujoco.mjtObj.mjOBJ_GEOM, prefix + (HEADING_GEOM if vehicle.kind == "mjcf" else "nose")
+                ),
+                com_B=np.asarray(p.com, float) if np.any(p.com) else None,
+                scale=float(np.clip(size / PAPER_ARM, 0.2, 5.0)),
+                force_scale=0.0,
+                force_clip=0.0,
+                limits=None,
+            )
+        )
     return model, drawn
 
 
@@ -591,8 +623,10 @@ def _check_log(log: SimLog) -> None:
         raise RenderError(f"log of {name!r}: time goes backwards at row {i + 1} ({t[i]:.6g} s -> {t[i + 1]:.6g} s)")
     good = _drawable(log.position) & np.all(np.isfinite(log.attitude), axis=1)
     if not good.any():
-        raise RenderError(f"log of {name!r} has no sample with a finite position within {MAX_COORDINATE:g} m "
-                          "and a finite attitude to draw")
+        raise RenderError(
+            f"log of {name!r} has no sample with a finite position within {MAX_COORDINATE:g} m "
+            "and a finite attitude to draw"
+        )
 
 
 def _time_span(logs: Sequence[SimLog]) -> tuple[float, float]:
@@ -634,8 +668,17 @@ class LogReplay:
     """
 
     @_quiet
-    def __init__(self, logs: Sequence[SimLog], width: int, height: int, camera: str = "chase", *,
-                 labels: Sequence[str] | None = None, shadows: bool = False, overlay: bool = True):
+    def __init__(
+        self,
+        logs: Sequence[SimLog],
+        width: int,
+        height: int,
+        camera: str = "chase",
+        *,
+        labels: Sequence[str] | None = None,
+        shadows: bool = False,
+        overlay: bool = True,
+    ):
         if not logs:
             raise RenderError("nothing to render: no logs")
         if camera not in CAMERAS:
@@ -703,12 +746,15 @@ class LogReplay:
             ok = _drawable(pts)
             keep = _simplify(pts[ok], tol)
             self._trails.append((grid[ok][keep], pts[ok][keep]))
-        n_extra = (len(self._dashes) + len(self._waypoints) + sum(len(p) for _, p in self._trails)
-                   + 12 * len(self.logs) + 16)
+        n_extra = (
+            len(self._dashes) + len(self._waypoints) + sum(len(p) for _, p in self._trails) + 12 * len(self.logs) + 16
+        )
         max_geom = int(self.model.ngeom + n_extra)
         self.renderer = _open_renderer(self.model, width, height, max_geom)
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
-        self._overlay = _Overlay(width, height, self.labels, [a is not None for a in self._applied]) if overlay else None
+        self._overlay = (
+            _Overlay(width, height, self.labels, [a is not None for a in self._applied]) if overlay else None
+        )
 
     # -- set-up ----------------------------------------------------------------------------------
     @staticmethod
@@ -819,7 +865,9 @@ class LogReplay:
 
     def chase_lookat(self, times: np.ndarray) -> np.ndarray:
         """Low-pass filtered mean vehicle position at ``times`` (n, 3) [m]; exact first-order filter."""
-        pos = np.mean([log.position[g[_nearest_index(log.t, times)]] for log, g in zip(self.logs, self._good_row)], axis=0)
+        pos = np.mean(
+            [log.position[g[_nearest_index(log.t, times)]] for log, g in zip(self.logs, self._good_row)], axis=0
+        )
         out = np.empty_like(pos)
         out[0] = pos[0]
         for k in range(1, len(times)):
@@ -837,8 +885,8 @@ class LogReplay:
             k = int(good[int(_nearest_index(log.t, np.array([t]))[0])])
             p, a = log.position[k], log.attitude[k]
             # the log holds the COM; the free joint is at the body origin, p - R c
-            d.qpos[v.qpos: v.qpos + 3] = p if v.com_B is None else p - rotation_matrix(a) @ v.com_B
-            d.qpos[v.qpos + 3: v.qpos + 7] = quat_from_euler(a)
+            d.qpos[v.qpos : v.qpos + 3] = p if v.com_B is None else p - rotation_matrix(a) @ v.com_B
+            d.qpos[v.qpos + 3 : v.qpos + 7] = quat_from_euler(a)
             rows.append(k)
         mujoco.mj_kinematics(self.model, d)
         if self._floor >= 0:
@@ -859,7 +907,9 @@ class LogReplay:
             points += [log.ref_position[k] for log, k in zip(self.logs, rows) if _drawable(log.ref_position[k])]
             radius = max(float(np.linalg.norm(np.asarray(p) - lookat)) for p in points)
             half = math.radians(float(self.model.vis.global_.fovy)) / 2
-            self.cam.distance = max(CHASE_DISTANCE * self.vehicle_scale, (1.6 * radius + 0.6 * self.vehicle_scale) / math.tan(half))
+            self.cam.distance = max(
+                CHASE_DISTANCE * self.vehicle_scale, (1.6 * radius + 0.6 * self.vehicle_scale) / math.tan(half)
+            )
             self._set_zfar(self.cam.distance, radius)
         r = self.renderer
         r.update_scene(self.data, camera=self.cam, scene_option=self.option)
@@ -895,8 +945,14 @@ class LogReplay:
         if float(np.sum((b - a) ** 2)) < 1e-14:
             return
         g = scn.geoms[scn.ngeom]
-        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                            np.asarray(rgba, dtype=np.float32))
+        mujoco.mjv_initGeom(
+            g,
+            mujoco.mjtGeom.mjGEOM_SPHERE,
+            np.zeros(3),
+            np.zeros(3),
+            np.eye(3).ravel(),
+            np.asarray(rgba, dtype=np.float32),
+        )
         mujoco.mjv_connector(g, gtype, width, a, b)
         g.objtype, g.objid, g.segid = mujoco.mjtObj.mjOBJ_UNKNOWN, -1, -1
         g.emission = 0.6
@@ -908,8 +964,14 @@ class LogReplay:
         if scn.ngeom >= scn.maxgeom or not _drawable(centre):
             return
         g = scn.geoms[scn.ngeom]
-        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, radius), np.asarray(centre, float),
-                            np.eye(3).ravel(), np.asarray(rgba, dtype=np.float32))
+        mujoco.mjv_initGeom(
+            g,
+            mujoco.mjtGeom.mjGEOM_SPHERE,
+            np.full(3, radius),
+            np.asarray(centre, float),
+            np.eye(3).ravel(),
+            np.asarray(rgba, dtype=np.float32),
+        )
         g.objtype, g.objid, g.segid = mujoco.mjtObj.mjOBJ_UNKNOWN, -1, -1
         g.emission = 0.6
         g.category = mujoco.mjtCatBit.mjCAT_DECOR
@@ -924,7 +986,9 @@ class LogReplay:
         line = mujoco.mjtGeom.mjGEOM_LINE
         s = self.scale
         # markers keep their size on screen when the chase camera backs off (a far reference point)
-        zoom = max(1.0, self.cam.distance / (CHASE_DISTANCE * self.vehicle_scale)) if self.camera_name == "chase" else 1.0
+        zoom = (
+            max(1.0, self.cam.distance / (CHASE_DISTANCE * self.vehicle_scale)) if self.camera_name == "chase" else 1.0
+        )
         for a, b in self._dashes:
             self._geom(line, 3.0, a, b, REFERENCE_RGBA, checked=True)
         for p in self._waypoints:
@@ -932,7 +996,9 @@ class LogReplay:
         d = self.data
         for i, (log, v, k) in enumerate(zip(self.logs, self.drawn, rows)):
             colour = TRAIL_RGBA[i % len(TRAIL_RGBA)]
-            self._sphere(log.ref_position[k], 0.06 * min(s, v.scale) * zoom, REFERENCE_RGBA)  # not hiding a small vehicle
+            self._sphere(
+                log.ref_position[k], 0.06 * min(s, v.scale) * zoom, REFERENCE_RGBA
+            )  # not hiding a small vehicle
             times, pts = self._trails[i]
             pts = np.vstack([pts[times < log.t[k]], log.position[k][None]])
             for j in range(len(pts) - 1):  # drawable rows only (k is a drawable row too)
@@ -946,7 +1012,9 @@ class LogReplay:
                 if sat[r]:
                     if math.isfinite(f):
                         length = float(np.clip(f * v.force_scale, -v.force_clip, v.force_clip))
-                        self._geom(mujoco.mjtGeom.mjGEOM_ARROW, 0.025 * v.scale, base, base + length * z_axis, SATURATED_RGBA)
+                        self._geom(
+                            mujoco.mjtGeom.mjGEOM_ARROW, 0.025 * v.scale, base, base + length * z_axis, SATURATED_RGBA
+                        )
                     if math.isfinite(cmd[r]):  # out to the commanded force it was clipped from
                         reach = float(np.clip(cmd[r] * v.force_scale, -v.force_clip, v.force_clip))
                         self._geom(line, 2.0, base, base + reach * z_axis, SATURATED_RGBA)
@@ -968,7 +1036,9 @@ class LogReplay:
             entries = []
             for i, (log, k) in enumerate(zip(self.logs, rows)):
                 cmd, applied, sat = self.forces_at(i, k)
-                entries.append(_Entry(float(np.linalg.norm(log.position_error[k])), float(log.yaw_error[k]), cmd, applied, sat))
+                entries.append(
+                    _Entry(float(np.linalg.norm(log.position_error[k])), float(log.yaw_error[k]), cmd, applied, sat)
+                )
             self._overlay.draw(frame, header, entries)
         return frame
 
@@ -982,7 +1052,7 @@ class LogReplay:
     def close(self) -> None:
         self.renderer.close()
 
-    def __enter__(self) -> "LogReplay":
+    def __enter__(self) -> LogReplay:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -1059,8 +1129,12 @@ class _Overlay:
         for i, e in enumerate(entries):
             colour = tuple(int(255 * c) for c in TRAIL_RGBA[i % len(TRAIL_RGBA)][:3])
             y += self.line
-            draw.text((x, y), f"{self.labels[i]:<{self.width_label}} |e_p| {e.position_error:9.3g} m  e_psi {e.yaw_error:+9.3g} rad",
-                      font=self.font, fill=colour)
+            draw.text(
+                (x, y),
+                f"{self.labels[i]:<{self.width_label}} |e_p| {e.position_error:9.3g} m  e_psi {e.yaw_error:+9.3g} rad",
+                font=self.font,
+                fill=colour,
+            )
             y += self.line
             if self.has_applied[i] and e.applied is not None:
                 self._forces(draw, x, y, "cmd", e.commanded, no_sat)
@@ -1127,8 +1201,15 @@ def render_video(
 
             bar = tqdm(total=len(times), desc=path.name, unit="frame", leave=False)
         try:
-            writer = mediapy.VideoWriter(tmp, shape=(height, width), fps=fps, codec="h264", crf=23,
-                                         encoded_format="yuv420p", ffmpeg_args=["-preset", "superfast", "-movflags", "+faststart"])
+            writer = mediapy.VideoWriter(
+                tmp,
+                shape=(height, width),
+                fps=fps,
+                codec="h264",
+                crf=23,
+                encoded_format="yuv420p",
+                ffmpeg_args=["-preset", "superfast", "-movflags", "+faststart"],
+            )
             with writer:
                 for frame in replay.frames(fps):
                     writer.add_image(frame)
@@ -1137,11 +1218,15 @@ def render_video(
             os.replace(tmp, path)
         except (OSError, RuntimeError) as exc:
             tmp.unlink(missing_ok=True)
-            raise RenderError(f"cannot write video {str(path)!r}: {getattr(exc, 'strerror', None) or _one_line(exc)}") from None
+            raise RenderError(
+                f"cannot write video {str(path)!r}: {getattr(exc, 'strerror', None) or _one_line(exc)}"
+            ) from None
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
         finally:
             if bar is not None:
                 bar.close()
-    return VideoResult(path=path, frames=len(times), size=(width, height), fps=fps, seconds=time.perf_counter() - t_start)
+    return VideoResult(
+        path=path, frames=len(times), size=(width, height), fps=fps, seconds=time.perf_counter() - t_start
+    )

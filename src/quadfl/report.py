@@ -22,14 +22,23 @@ import platform
 import re
 import sys
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
 
 from .errors import QuadflError
 from .paths import check_output_dir
 
-__all__ = ["ReportError", "Artifacts", "VideoSpec", "paper_videos", "start_figures", "write_reproduction", "write_report", "versions"]
+__all__ = [
+    "ReportError",
+    "Artifacts",
+    "VideoSpec",
+    "paper_videos",
+    "start_figures",
+    "write_reproduction",
+    "write_report",
+    "versions",
+]
 
 
 class ReportError(QuadflError):
@@ -51,10 +60,17 @@ class VideoSpec:
 def paper_videos() -> list[VideoSpec]:
     return [
         VideoSpec("sim1-chase.mp4", ("sim1",), "chase", "Sim 1 (time-varying reference, CG1), chase camera", figure=4),
-        VideoSpec("sim1-wide.mp4", ("sim1",), "wide", "Sim 1, fixed wide camera: the whole reference and flown path", figure=4),
-        VideoSpec("sim2-cg1-vs-cg2.mp4", ("sim2-cg1", "sim2-cg2"), "wide",
-                  "Sim 2 (constant reference 5, 10, 15 m, yaw 1 rad): CG1 (blue trail) and CG2 (yellow trail) in one scene",
-                  ("CG1", "CG2"), figure=7),
+        VideoSpec(
+            "sim1-wide.mp4", ("sim1",), "wide", "Sim 1, fixed wide camera: the whole reference and flown path", figure=4
+        ),
+        VideoSpec(
+            "sim2-cg1-vs-cg2.mp4",
+            ("sim2-cg1", "sim2-cg2"),
+            "wide",
+            "Sim 2 (constant reference 5, 10, 15 m, yaw 1 rad): CG1 (blue trail) and CG2 (yellow trail) in one scene",
+            ("CG1", "CG2"),
+            figure=7,
+        ),
     ]
 
 
@@ -94,16 +110,23 @@ def start_figures(out_dir: str | Path, workers: int | None = None):
     return PaperFigures(Path(out_dir) / "figures", FigureRenderer(workers), scenarios=PAPER_SCENARIOS)
 
 
-def write_reproduction(rep, out_dir: str | Path = "videos", *, video: bool = True, fps: float | None = None,
-                       size: tuple[int, int] | None = None, progress: bool = False,
-                       videos: Sequence[VideoSpec] | None = None, figures=None) -> Artifacts:
+def write_reproduction(
+    rep,
+    out_dir: str | Path = "videos",
+    *,
+    video: bool = True,
+    fps: float | None = None,
+    size: tuple[int, int] | None = None,
+    progress: bool = False,
+    videos: Sequence[VideoSpec] | None = None,
+    figures=None,
+) -> Artifacts:
     """Figures, videos (unless ``video`` is False) and ``report.html`` of a :class:`~quadfl.reproduce.Reproduction`.
 
     ``figures``: the :func:`start_figures` of this ``out_dir`` that was fed the runs of ``rep`` as they
     finished (its figures are being drawn); without it the figures start here. They are drawn in
     worker processes while the videos render.
     """
-    from . import plots
 
     out = check_output_dir(out_dir)
     art = Artifacts(out_dir=out, report=out / "report.html")
@@ -124,8 +147,15 @@ def write_reproduction(rep, out_dir: str | Path = "videos", *, video: bool = Tru
             t1 = time.perf_counter()
             for spec in videos or paper_videos():
                 logs = [rep.logs[s] for s in spec.scenarios]
-                result = render_video(logs, out / spec.name, camera=spec.camera, fps=fps or DEFAULT_FPS,
-                                      size=size or DEFAULT_SIZE, labels=spec.labels, progress=progress)
+                result = render_video(
+                    logs,
+                    out / spec.name,
+                    camera=spec.camera,
+                    fps=fps or DEFAULT_FPS,
+                    size=size or DEFAULT_SIZE,
+                    labels=spec.labels,
+                    progress=progress,
+                )
                 art.videos.append((spec, result))
             art.seconds["videos"] = time.perf_counter() - t1
         art.figures = figures.finish()
@@ -184,22 +214,28 @@ def _img(paths: Sequence[Path], base: Path, caption: str) -> str:
         return ""
     data = base64.b64encode(png.read_bytes()).decode("ascii")
     link = f' &middot; <a href="{html.escape(_rel(svg, base))}">SVG</a>' if svg else ""
-    return (f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
-            f"<figcaption>{html.escape(caption)} &middot; <a href=\"{html.escape(_rel(png, base))}\">PNG</a>{link}</figcaption></figure>")
+    return (
+        f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+        f'<figcaption>{html.escape(caption)} &middot; <a href="{html.escape(_rel(png, base))}">PNG</a>{link}</figcaption></figure>'
+    )
 
 
 def _video(spec: VideoSpec, result, base: Path) -> str:
     rel = html.escape(_rel(result.path, base))
-    return (f'<figure><video controls preload="metadata" width="{result.size[0]}" src="{rel}"></video>'
-            f"<figcaption>{html.escape(spec.caption)} &middot; {result.frames} frames at {result.fps:g} fps, "
-            f"{result.size[0]}x{result.size[1]}, H.264 &middot; <a href=\"{rel}\">{html.escape(spec.name)}</a></figcaption></figure>")
+    return (
+        f'<figure><video controls preload="metadata" width="{result.size[0]}" src="{rel}"></video>'
+        f"<figcaption>{html.escape(spec.caption)} &middot; {result.frames} frames at {result.fps:g} fps, "
+        f'{result.size[0]}x{result.size[1]}, H.264 &middot; <a href="{rel}">{html.escape(spec.name)}</a></figcaption></figure>'
+    )
 
 
 def _claim_rows(claims) -> str:
     rows = ["<table><tr><th></th><th>the paper says</th><th>measured here</th></tr>"]
     for c in claims:
         cls, word = ("pass", "PASS") if c.holds else ("fail", "FAIL")
-        rows.append(f'<tr><td class="{cls}">{word}</td><td>{html.escape(c.paper)}</td><td>{html.escape(c.measured)}</td></tr>')
+        rows.append(
+            f'<tr><td class="{cls}">{word}</td><td>{html.escape(c.paper)}</td><td>{html.escape(c.measured)}</td></tr>'
+        )
     rows.append("</table>")
     return "\n".join(rows)
 
@@ -215,28 +251,45 @@ def write_report(rep, art: Artifacts, *, predictions: Mapping | None = None, vid
     held = sum(c.holds for c in rep.claims)
     cross_engine = next(iter(rep.cross_logs.values())).metadata.get("engine") if rep.cross_logs else None
     parts: list[str] = []
-    parts.append(f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>quadfl reproduction report</title>"
-                 f"<style>{_CSS}</style></head><body>")
-    parts.append("<h1>Reproduction: &ldquo;Trajectory Tracking Control of a Quadrotor Using Feedback Linearization&rdquo;</h1>")
+    parts.append(
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>quadfl reproduction report</title>'
+        f"<style>{_CSS}</style></head><body>"
+    )
+    parts.append(
+        "<h1>Reproduction: &ldquo;Trajectory Tracking Control of a Quadrotor Using Feedback Linearization&rdquo;</h1>"
+    )
     verdict = "pass" if held == len(rep.claims) else "fail"
-    parts.append(f'<p class="summary"><span class="{verdict}">{held} of {len(rep.claims)} paper claims hold</span> '
-                 f"&middot; engine <b>{html.escape(rep.engine)}</b> ({html.escape(str(md.get('control', '?')))} control)"
-                 + (f", cross-checked on <b>{html.escape(str(cross_engine))}</b>" if cross_engine else "")
-                 + f" &middot; generated {html.escape(_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC'))}</p>")
+    parts.append(
+        f'<p class="summary"><span class="{verdict}">{held} of {len(rep.claims)} paper claims hold</span> '
+        f"&middot; engine <b>{html.escape(rep.engine)}</b> ({html.escape(str(md.get('control', '?')))} control)"
+        + (f", cross-checked on <b>{html.escape(str(cross_engine))}</b>" if cross_engine else "")
+        + f" &middot; generated {html.escape(_dt.datetime.now(_dt.UTC).strftime('%Y-%m-%d %H:%M UTC'))}</p>"
+    )
 
     # run set-up
-    parts.append("<h2>Set-up</h2><table><tr><th>scenario</th><th>engine</th><th>control</th><th>dt [s]</th><th>duration [s]</th>"
-                 "<th>gains</th><th>status</th><th>wall time [s]</th></tr>")
+    parts.append(
+        "<h2>Set-up</h2><table><tr><th>scenario</th><th>engine</th><th>control</th><th>dt [s]</th><th>duration [s]</th>"
+        "<th>gains</th><th>status</th><th>wall time [s]</th></tr>"
+    )
     for name, log in list(rep.logs.items()) + [(f"{n} (cross-check)", l) for n, l in rep.cross_logs.items()]:
         m = log.metadata
-        secs = rep.seconds.get(name.replace(" (cross-check)", f" ({m.get('engine')})"), rep.seconds.get(name, float("nan")))
-        parts.append(f"<tr><td>{html.escape(name)}</td><td>{html.escape(str(m.get('engine')))}</td><td>{html.escape(str(m.get('control')))}</td>"
-                     f"<td>{m.get('dt')}</td><td>{m.get('duration')}</td><td>{html.escape(str((m.get('gains') or {}).get('name')))}</td>"
-                     f"<td>{html.escape(str(m.get('status')))}</td><td>{secs:.1f}</td></tr>")
+        secs = rep.seconds.get(
+            name.replace(" (cross-check)", f" ({m.get('engine')})"), rep.seconds.get(name, float("nan"))
+        )
+        parts.append(
+            f"<tr><td>{html.escape(name)}</td><td>{html.escape(str(m.get('engine')))}</td><td>{html.escape(str(m.get('control')))}</td>"
+            f"<td>{m.get('dt')}</td><td>{m.get('duration')}</td><td>{html.escape(str((m.get('gains') or {}).get('name')))}</td>"
+            f"<td>{html.escape(str(m.get('status')))}</td><td>{secs:.1f}</td></tr>"
+        )
     parts.append("</table>")
     vers = versions()
-    parts.append("<table><tr>" + "".join(f"<th>{html.escape(k)}</th>" for k in vers) + "</tr><tr>"
-                 + "".join(f"<td>{html.escape(v)}</td>" for v in vers.values()) + "</tr></table>")
+    parts.append(
+        "<table><tr>"
+        + "".join(f"<th>{html.escape(k)}</th>" for k in vers)
+        + "</tr><tr>"
+        + "".join(f"<td>{html.escape(v)}</td>" for v in vers.values())
+        + "</tr></table>"
+    )
 
     # claims, grouped by source, each group beside its figures
     groups: dict[str, list] = {}
@@ -255,42 +308,56 @@ def write_report(rep, art: Artifacts, *, predictions: Mapping | None = None, vid
             if i not in shown and spec.figure in numbers:
                 shown.add(i)
                 figs.append(_video(spec, result, base))
-        figs_html = f"<div class=\"figs\">{''.join(figs)}</div>" if figs else ""
-        parts.append(f"<h3>{html.escape(source)}</h3><div class=\"pair\"><div class=\"claims\">{_claim_rows(claims)}</div>"
-                     f"{figs_html}</div>")
+        figs_html = f'<div class="figs">{"".join(figs)}</div>' if figs else ""
+        parts.append(
+            f'<h3>{html.escape(source)}</h3><div class="pair"><div class="claims">{_claim_rows(claims)}</div>'
+            f"{figs_html}</div>"
+        )
     rest = [_video(spec, result, base) for i, (spec, result) in enumerate(art.videos) if i not in shown]
     if rest:
         parts.append("<h3>Videos</h3>" + "".join(rest))
     if not video_requested:
         parts.append("<p>Videos were not rendered (<code>--no-video</code>).</p>")
     elif art.videos:
-        parts.append("<p>In the videos: dashed red line = reference path, red sphere = current reference point, "
-                     "blue (and yellow) line = flown trail; arrows at the rotors = the rotor forces applied (the "
-                     "commands, without rotor limits), length proportional to the force on the vehicle's own scale "
-                     "(clipped), green = positive, magenta = negative (pointing down: a thrust no propeller can give), "
-                     "white = saturated (clipped to its limit; a thin white line reaches out to the command); orange bar = "
-                     "heading (body +x). Overlay: time, |e_p|, e_psi, commanded and applied rotor forces (saturated in red, "
-                     "marked !).</p>")
+        parts.append(
+            "<p>In the videos: dashed red line = reference path, red sphere = current reference point, "
+            "blue (and yellow) line = flown trail; arrows at the rotors = the rotor forces applied (the "
+            "commands, without rotor limits), length proportional to the force on the vehicle's own scale "
+            "(clipped), green = positive, magenta = negative (pointing down: a thrust no propeller can give), "
+            "white = saturated (clipped to its limit; a thin white line reaches out to the command); orange bar = "
+            "heading (body +x). Overlay: time, |e_p|, e_psi, commanded and applied rotor forces (saturated in red, "
+            "marked !).</p>"
+        )
 
     # beyond the paper
     parts.append("<h2>Beyond the paper</h2>")
     if rep.cross_logs and "engine-gap" in art.figures:
-        rows = "".join(f"<tr><td>{html.escape(n)}</td><td>{rep.engine_gap(n):.2e}</td><td>{rep.logs[n].metadata.get('dt')}</td></tr>"
-                       for n in rep.logs)
-        parts.append(f"<h3>{html.escape(rep.engine)} vs {html.escape(str(cross_engine))}</h3><div class=\"pair\"><div class=\"claims\">"
-                     f"<p>The same scenario on both engines; the difference is the hold of the control over each step "
-                     f"and the integrators, so it shrinks with dt.</p><table><tr><th>scenario</th><th>max |p difference| [m]</th>"
-                     f"<th>dt [s]</th></tr>{rows}</table></div><div class=\"figs\">"
-                     f"{_img(art.figures['engine-gap'], base, 'trajectory difference between the engines')}</div></div>")
+        rows = "".join(
+            f"<tr><td>{html.escape(n)}</td><td>{rep.engine_gap(n):.2e}</td><td>{rep.logs[n].metadata.get('dt')}</td></tr>"
+            for n in rep.logs
+        )
+        parts.append(
+            f'<h3>{html.escape(rep.engine)} vs {html.escape(str(cross_engine))}</h3><div class="pair"><div class="claims">'
+            f"<p>The same scenario on both engines; the difference is the hold of the control over each step "
+            f"and the integrators, so it shrinks with dt.</p><table><tr><th>scenario</th><th>max |p difference| [m]</th>"
+            f'<th>dt [s]</th></tr>{rows}</table></div><div class="figs">'
+            f"{_img(art.figures['engine-gap'], base, 'trajectory difference between the engines')}</div></div>"
+        )
     parts.append("<h3>Tracking error against the linear error dynamics of eq. (15)</h3>")
-    parts.append("<p>Feedback linearization makes the tracking error obey e'''' + K4 e''' + K3 e'' + K2 e' + K1 e = 0 "
-                 "exactly in continuous time; the prediction e(t) = expm((A &minus; BK) t) e(0) starts from the "
-                 "log's own initial error (e_p'', e_p''' from the model at u = m g, u' = 0). Deviations measure the "
-                 "sampled-and-held control and the integrator.</p>")
+    parts.append(
+        "<p>Feedback linearization makes the tracking error obey e'''' + K4 e''' + K3 e'' + K2 e' + K1 e = 0 "
+        "exactly in continuous time; the prediction e(t) = expm((A &minus; BK) t) e(0) starts from the "
+        "log's own initial error (e_p'', e_p''' from the model at u = m g, u' = 0). Deviations measure the "
+        "sampled-and-held control and the integrator.</p>"
+    )
     if predictions:
-        rows = "".join(f"<tr><td>{html.escape(n)}</td><td>{p.max_position_deviation:.2e}</td><td>{p.max_yaw_deviation:.2e}</td></tr>"
-                       for n, p in predictions.items())
-        parts.append(f"<table><tr><th>scenario</th><th>max |e_p &minus; e_p,lin| [m]</th><th>max |e_psi &minus; e_psi,lin| [rad]</th></tr>{rows}</table>")
+        rows = "".join(
+            f"<tr><td>{html.escape(n)}</td><td>{p.max_position_deviation:.2e}</td><td>{p.max_yaw_deviation:.2e}</td></tr>"
+            for n, p in predictions.items()
+        )
+        parts.append(
+            f"<table><tr><th>scenario</th><th>max |e_p &minus; e_p,lin| [m]</th><th>max |e_psi &minus; e_psi,lin| [rad]</th></tr>{rows}</table>"
+        )
     for name in rep.logs:
         key = f"linear-{name}"
         if key in art.figures:
@@ -299,15 +366,22 @@ def write_report(rep, art: Artifacts, *, predictions: Mapping | None = None, vid
     parts.append("<h3>Comparison with other controllers</h3>")
     compare_md = base / "compare" / "comparison.md"
     if compare_md.is_file():
-        parts.append(f'<p>The paper\'s law against its small-angle version, SE(3) and cascaded PID on the trajectory suite '
-                     f'(<code>quadfl compare</code>): <a href="{_rel(compare_md, base)}">comparison.md</a>, '
-                     f'<a href="{_rel(compare_md.with_suffix(".csv"), base)}">comparison.csv</a>; error plots: '
-                     + ", ".join(f'<a href="{_rel(p, base)}">{html.escape(p.stem)}</a>' for p in sorted((base / "compare" / "plots").glob("*.png")))
-                     + f'.</p><pre>{html.escape(compare_md.read_text(encoding="utf-8"))}</pre>')
+        parts.append(
+            f"<p>The paper's law against its small-angle version, SE(3) and cascaded PID on the trajectory suite "
+            f'(<code>quadfl compare</code>): <a href="{_rel(compare_md, base)}">comparison.md</a>, '
+            f'<a href="{_rel(compare_md.with_suffix(".csv"), base)}">comparison.csv</a>; error plots: '
+            + ", ".join(
+                f'<a href="{_rel(p, base)}">{html.escape(p.stem)}</a>'
+                for p in sorted((base / "compare" / "plots").glob("*.png"))
+            )
+            + f".</p><pre>{html.escape(compare_md.read_text(encoding='utf-8'))}</pre>"
+        )
     else:
-        parts.append(f"<p>Not run. <code>quadfl reproduce --compare</code> (or <code>quadfl compare --out "
-                     f"{html.escape(str(base / 'compare'))}</code>) adds the paper's law against its small-angle version, "
-                     "SE(3) and cascaded PID on the trajectory suite here.</p>")
+        parts.append(
+            f"<p>Not run. <code>quadfl reproduce --compare</code> (or <code>quadfl compare --out "
+            f"{html.escape(str(base / 'compare'))}</code>) adds the paper's law against its small-angle version, "
+            "SE(3) and cascaded PID on the trajectory suite here.</p>"
+        )
 
     parts.append("<h2>Claims table (as printed by <code>quadfl reproduce</code>)</h2>")
     parts.append(f"<pre>{html.escape(format_claims(rep))}</pre>")
@@ -339,10 +413,18 @@ def add_video_options(parser, *, video_required: bool = False, plot: bool = True
     CAMERAS, DEFAULT_FPS, DEFAULT_SIZE = render.CAMERAS, render.DEFAULT_FPS, render.DEFAULT_SIZE
 
     parser.add_argument("--video", metavar="OUT.mp4", required=video_required, help="render an H.264 MP4 of the run")
-    parser.add_argument("--camera", choices=CAMERAS, default="chase", help="chase (follows the vehicle, default) or wide (fixed, whole path)")
+    parser.add_argument(
+        "--camera",
+        choices=CAMERAS,
+        default="chase",
+        help="chase (follows the vehicle, default) or wide (fixed, whole path)",
+    )
     parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"video frame rate (default {DEFAULT_FPS:g})")
-    parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}",
-                        help=f"video WIDTHxHEIGHT, even (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})")
+    parser.add_argument(
+        "--size",
+        default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}",
+        help=f"video WIDTHxHEIGHT, even (default {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})",
+    )
     if plot:
         parser.add_argument("--plot", metavar="DIR", help="write the run's figures (PNG and SVG) into DIR")
 
@@ -388,8 +470,15 @@ def write_outputs(logs, args, labels: Sequence[str] | None = None) -> list[Path]
             for paths in several_run_figures(logs, args.plot).values():
                 written.extend(paths)
     if getattr(args, "video", None):
-        result = render_video(list(logs), args.video, camera=args.camera, fps=args.fps, size=args.video_size,
-                              labels=labels, progress=sys.stderr.isatty())
+        result = render_video(
+            list(logs),
+            args.video,
+            camera=args.camera,
+            fps=args.fps,
+            size=args.video_size,
+            labels=labels,
+            progress=sys.stderr.isatty(),
+        )
         written.append(result.path)
     return written
 
@@ -409,10 +498,15 @@ def add_reproduce_options(parser) -> None:
     render = _render_module()
     DEFAULT_FPS, DEFAULT_SIZE = render.DEFAULT_FPS, render.DEFAULT_SIZE
 
-    parser.add_argument("--out", metavar="DIR", default="videos", help="folder for the MP4s, figures/ and report.html (default videos/)")
+    parser.add_argument(
+        "--out", metavar="DIR", default="videos", help="folder for the MP4s, figures/ and report.html (default videos/)"
+    )
     parser.add_argument("--no-video", action="store_true", help="skip rendering (figures and report only)")
-    parser.add_argument("--compare", action="store_true",
-                        help="also run quadfl compare (every controller on the suite, no videos) into OUT/compare and link it")
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="also run quadfl compare (every controller on the suite, no videos) into OUT/compare and link it",
+    )
     parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"video frame rate (default {DEFAULT_FPS:g})")
     parser.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", help="video WIDTHxHEIGHT, even")
 
@@ -431,9 +525,18 @@ def prepare_reproduce(args) -> None:
 def write_reproduce(rep, args, figures=None) -> Artifacts:
     """Write the artefacts of ``quadfl reproduce`` (``figures``: its :func:`start_figures`) and print where they are."""
     t0 = time.perf_counter()
-    art = write_reproduction(rep, args.out, video=not args.no_video, fps=args.fps, size=args.video_size,
-                             progress=sys.stderr.isatty(), figures=figures)
+    art = write_reproduction(
+        rep,
+        args.out,
+        video=not args.no_video,
+        fps=args.fps,
+        size=args.video_size,
+        progress=sys.stderr.isatty(),
+        figures=figures,
+    )
     n_fig = len(art.figures)
-    print(f"report {art.report} ({n_fig} figures in {art.out_dir / 'figures'}, "
-          f"{len(art.videos)} videos in {art.out_dir}) written in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"report {art.report} ({n_fig} figures in {art.out_dir / 'figures'}, "
+        f"{len(art.videos)} videos in {art.out_dir}) written in {time.perf_counter() - t0:.1f} s"
+    )
     return art

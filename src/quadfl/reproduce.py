@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -41,8 +41,13 @@ class Reproduction:
         return float(np.abs(a.position[:n] - b.position[:n]).max()) if n else float("nan")
 
 
-def reproduce(engine: str = "mujoco", cross_check: str | None = "analytic", progress: bool = False,
-              duration_scale: float = 1.0, on_log: Callable[[str, SimLog, bool], None] | None = None) -> Reproduction:
+def reproduce(
+    engine: str = "mujoco",
+    cross_check: str | None = "analytic",
+    progress: bool = False,
+    duration_scale: float = 1.0,
+    on_log: Callable[[str, SimLog, bool], None] | None = None,
+) -> Reproduction:
     """Run the paper's scenarios and evaluate every claim.
 
     ``cross_check`` names a second engine whose trajectories are compared with the first (None: skip).
@@ -66,7 +71,9 @@ def reproduce(engine: str = "mujoco", cross_check: str | None = "analytic", prog
         rep.seconds[f"{name} ({cross_check})" if cross else name] = time.perf_counter() - t0
         if on_log is not None:
             on_log(name, log, cross)
-    rep.claims = table2_claims() + sim1_claims(rep.logs["sim1"]) + sim2_claims(rep.logs["sim2-cg1"], rep.logs["sim2-cg2"])
+    rep.claims = (
+        table2_claims() + sim1_claims(rep.logs["sim1"]) + sim2_claims(rep.logs["sim2-cg1"], rep.logs["sim2-cg2"])
+    )
     return rep
 
 
@@ -82,11 +89,15 @@ def format_claims(rep: Reproduction) -> str:
     lines.insert(1, "-" * min(200, sum(widths) + 6 + max(len(r[3]) for r in rows)))
     if rep.cross_logs:
         lines.append("")
-        lines.append(f"engine cross-check ({rep.engine} vs {next(iter(rep.cross_logs.values())).metadata['engine']}, "
-                     f"{next(iter(rep.logs.values())).metadata['control']} vs "
-                     f"{next(iter(rep.cross_logs.values())).metadata['control']} control):")
+        lines.append(
+            f"engine cross-check ({rep.engine} vs {next(iter(rep.cross_logs.values())).metadata['engine']}, "
+            f"{next(iter(rep.logs.values())).metadata['control']} vs "
+            f"{next(iter(rep.cross_logs.values())).metadata['control']} control):"
+        )
         for name in rep.logs:
-            lines.append(f"  {name:<9} max |p_{rep.engine} - p_cross| = {rep.engine_gap(name):.2e} m  (dt = {rep.logs[name].metadata['dt']} s)")
+            lines.append(
+                f"  {name:<9} max |p_{rep.engine} - p_cross| = {rep.engine_gap(name):.2e} m  (dt = {rep.logs[name].metadata['dt']} s)"
+            )
     held = sum(c.holds for c in rep.claims)
     lines.append("")
     lines.append(f"{held} of {len(rep.claims)} paper claims hold")

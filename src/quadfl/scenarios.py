@@ -24,12 +24,35 @@ from .state import QuadState
 from .vehicle import PAPER_VEHICLE, Vehicle, parse_vehicle
 from .waypoints import check_duration
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "parse_realism", "builtin_names", "ENGINES", "read_toml",
-           "loads_toml", "check_duration", "MAX_TOML_BYTES", "MAX_TOML_DEPTH"]
+__all__ = [
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "parse_realism",
+    "builtin_names",
+    "ENGINES",
+    "read_toml",
+    "loads_toml",
+    "check_duration",
+    "MAX_TOML_BYTES",
+    "MAX_TOML_DEPTH",
+]
 
 ENGINES = ("mujoco", "analytic")
-_TOP_KEYS = {"name", "duration", "dt", "gains", "engine", "initial", "reference", "description", "realism", "vehicle", "plant",
-             "controller"}
+_TOP_KEYS = {
+    "name",
+    "duration",
+    "dt",
+    "gains",
+    "engine",
+    "initial",
+    "reference",
+    "description",
+    "realism",
+    "vehicle",
+    "plant",
+    "controller",
+}
 _INITIAL_KEYS = ("position", "velocity", "attitude", "attitude_rate")
 _INITIAL_INPUT_KEYS = ("position", "velocity", "attitude", "attitude_deg", "quaternion", "attitude_rate", "body_rate")
 _CONTROLLER_KEYS = ("name", "options")
@@ -95,7 +118,7 @@ class Scenario:
     controller: str | None = None
     controller_options: dict[str, Any] = field(default_factory=dict)
 
-    def with_vehicle(self, vehicle: Vehicle, plant: Vehicle | None = None) -> "Scenario":
+    def with_vehicle(self, vehicle: Vehicle, plant: Vehicle | None = None) -> Scenario:
         """A copy flying ``vehicle`` (and simulating ``plant`` if given); the actuator limits follow the
         new plant vehicle unless ``[realism]`` set its own."""
         realism, own = self.realism, self.vehicle_limits
@@ -118,8 +141,14 @@ class Scenario:
     def n_steps(self) -> int:
         return int(round(self.duration / self.dt))
 
-    def with_overrides(self, *, engine: str | None = None, dt: float | None = None, duration: float | None = None,
-                       duration_key: str = "--duration") -> "Scenario":
+    def with_overrides(
+        self,
+        *,
+        engine: str | None = None,
+        dt: float | None = None,
+        duration: float | None = None,
+        duration_key: str = "--duration",
+    ) -> Scenario:
         """A copy with CLI overrides, validated like file values (the reference included: finite at
         every sample time of the new horizon; a waypoint course not at rest at its end not run past
         it, :func:`check_duration`). ``duration_key`` names the duration's source in that message
@@ -212,7 +241,9 @@ def _vector(value: Any, key: str, length: int = 3) -> np.ndarray:
 def _gains(value: Any) -> Gains:
     if isinstance(value, str):
         if value not in NAMED_GAINS:
-            raise ScenarioError(f"gains: unknown gains {_show(value)}; use one of {', '.join(NAMED_GAINS)} or a [gains] table")
+            raise ScenarioError(
+                f"gains: unknown gains {_show(value)}; use one of {', '.join(NAMED_GAINS)} or a [gains] table"
+            )
         return NAMED_GAINS[value]
     if not isinstance(value, dict):
         raise ScenarioError(f"gains: expected a name or a table, got {_show(value)}")
@@ -222,8 +253,10 @@ def _gains(value: Any) -> Gains:
     unknown = keys - explicit - weights - {"name"}
     if unknown:
         bad = sorted(map(str, unknown))[0]
-        raise ScenarioError(f"gains.{bad}: unknown key; {did_you_mean(bad, explicit | weights | {'name'}, 'keys')} "
-                            "(k_psi and K, or q, r, omega_n, zeta)")
+        raise ScenarioError(
+            f"gains.{bad}: unknown key; {did_you_mean(bad, explicit | weights | {'name'}, 'keys')} "
+            "(k_psi and K, or q, r, omega_n, zeta)"
+        )
     name = str(value.get("name", "custom"))
     if keys & explicit and keys & weights:
         raise ScenarioError("gains: give either k_psi and K, or q, r, omega_n (and zeta), not both")
@@ -271,7 +304,7 @@ def key_text(key: object, limit: int = 40) -> str:
     """A TOML key as written in a message: bare when it is a bare key, else quoted (a quoted TOML key
     may hold newlines or be long), on one line."""
     text = str(key)
-    if re.fullmatch(r"[A-Za-z0-9_-]{1,%d}" % limit, text):
+    if re.fullmatch(rf"[A-Za-z0-9_-]{{1,{limit}}}", text):
         return text
     return _show(text, limit)
 
@@ -288,7 +321,9 @@ def _initial_state(initial: Any) -> QuadState:
         raise ScenarioError("initial.position: missing key")
     given = [k for k in ("attitude", "attitude_deg", "quaternion") if k in initial]
     if len(given) > 1:
-        raise ScenarioError(f"initial.{given[1]}: give one of attitude (rad), attitude_deg or quaternion, not {' and '.join(given)}")
+        raise ScenarioError(
+            f"initial.{given[1]}: give one of attitude (rad), attitude_deg or quaternion, not {' and '.join(given)}"
+        )
     if "attitude_rate" in initial and "body_rate" in initial:
         raise ScenarioError("initial.body_rate: give attitude_rate (Euler rates) or body_rate (omega_B), not both")
     vectors = {k: _vector(initial.get(k, [0.0, 0.0, 0.0]), f"initial.{k}") for k in ("position", "velocity")}
@@ -297,8 +332,10 @@ def _initial_state(initial: Any) -> QuadState:
         q = _vector(initial["quaternion"], "initial.quaternion", 4)
         norm = float(np.sqrt(q @ q)) if np.abs(q).max() < 1e150 else math.inf
         if not abs(norm - 1.0) <= QUATERNION_TOLERANCE:
-            raise ScenarioError(f"initial.quaternion: expected a unit quaternion (w, x, y, z), got norm {norm:.6g} "
-                                f"(| |q| - 1 | must be <= {QUATERNION_TOLERANCE:g})")
+            raise ScenarioError(
+                f"initial.quaternion: expected a unit quaternion (w, x, y, z), got norm {norm:.6g} "
+                f"(| |q| - 1 | must be <= {QUATERNION_TOLERANCE:g})"
+            )
         alpha = kinematics.euler_from_quat(q / norm)
     else:
         alpha = _vector(initial.get(akey, [0.0, 0.0, 0.0]), f"initial.{akey}")
@@ -307,10 +344,14 @@ def _initial_state(initial: Any) -> QuadState:
         for i, axis in ((0, "roll phi"), (1, "pitch theta")):
             if abs(alpha[i]) > math.pi / 2:
                 shown = f"{math.degrees(alpha[i]):g} deg" if akey == "attitude_deg" else f"{alpha[i]:g} rad"
-                hint = ("attitude is in radians: for degrees write attitude_deg = [...]" if akey == "attitude"
-                        else "a tilt beyond 90 deg is a quaternion's to give")
-                raise ScenarioError(f"initial.{akey}: {axis} = {shown} is beyond +-pi/2 (90 deg); {hint}, "
-                                    "or give initial.quaternion")
+                hint = (
+                    "attitude is in radians: for degrees write attitude_deg = [...]"
+                    if akey == "attitude"
+                    else "a tilt beyond 90 deg is a quaternion's to give"
+                )
+                raise ScenarioError(
+                    f"initial.{akey}: {axis} = {shown} is beyond +-pi/2 (90 deg); {hint}, or give initial.quaternion"
+                )
     alpha = np.asarray(alpha, dtype=float)
     theta = alpha[1]
     if abs(math.cos(theta)) < SINGULAR_TOLERANCE:
@@ -328,8 +369,10 @@ def _initial_state(initial: Any) -> QuadState:
         name = rkey if k == "attitude_rate" else (akey if k == "attitude" else k)
         peak = float(np.abs(v).max())
         if not peak <= INITIAL_LIMIT:
-            raise ScenarioError(f"initial.{name}: {peak:.3g} exceeds {INITIAL_LIMIT:g} (MuJoCo would reset "
-                                "the simulation instead of diverging)")
+            raise ScenarioError(
+                f"initial.{name}: {peak:.3g} exceeds {INITIAL_LIMIT:g} (MuJoCo would reset "
+                "the simulation instead of diverging)"
+            )
     return QuadState(**vectors)
 
 
@@ -342,14 +385,16 @@ def _controller_table(value: Any, base_dir: Path | None) -> tuple[str | None, di
     name = value.get("name")
     if name is not None:
         if not isinstance(name, str) or not name:
-            raise ScenarioError(f"controller.name: expected a controller name or \"FILE.py:CLASS\", got {_show(name)}")
+            raise ScenarioError(f'controller.name: expected a controller name or "FILE.py:CLASS", got {_show(name)}')
         from .controllers import REGISTRY
 
         path, sep, cls = name.rpartition(":")
         if not sep:
             if name not in REGISTRY:
-                raise ScenarioError(f"controller.name: unknown controller {_show(name)}; {did_you_mean(name, REGISTRY, 'names')} "
-                                    "(or \"FILE.py:CLASS\")")
+                raise ScenarioError(
+                    f"controller.name: unknown controller {_show(name)}; {did_you_mean(name, REGISTRY, 'names')} "
+                    '(or "FILE.py:CLASS")'
+                )
         else:
             if not path or not cls:
                 raise ScenarioError(f"controller.name: expected FILE.py:CLASS, got {_show(name)}")
@@ -389,8 +434,10 @@ def _plant_table(plant: Any, vehicle: Any) -> Any:
         if {"mass", "inertia"} <= set(plant):
             return plant  # a full parameter table of its own
         bad = sorted(own)[0]
-        raise ScenarioError(f"plant.{bad}: the [vehicle] is an MJCF model, whose {bad} is the file's; give [plant] "
-                            "its own mjcf, preset, or a full parameter table (mass, inertia, ...)")
+        raise ScenarioError(
+            f"plant.{bad}: the [vehicle] is an MJCF model, whose {bad} is the file's; give [plant] "
+            "its own mjcf, preset, or a full parameter table (mass, inertia, ...)"
+        )
     merged = {k: v for k, v in base.items() if k != "name"}
     if "rotor_positions" in plant:
         merged.pop("arm_length", None)
@@ -422,8 +469,10 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
         gains = _gains(data["gains"])
     elif controller is None or ":" not in controller:
         who = "the paper's law (the default controller)" if controller is None else f"controller {controller!r}"
-        raise ScenarioError(f"gains: missing key in {source}; {who} uses it: give gains = \"CG1\", \"CG2\" or a "
-                            "[gains] table (only a [controller] FILE.py:CLASS that takes no gains may leave it out)")
+        raise ScenarioError(
+            f'gains: missing key in {source}; {who} uses it: give gains = "CG1", "CG2" or a '
+            "[gains] table (only a [controller] FILE.py:CLASS that takes no gains may leave it out)"
+        )
     else:
         gains = CG1  # a placeholder (gains_given = False): the controller takes none
     engine = _engine(data.get("engine", "mujoco"), "engine")
@@ -445,7 +494,9 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
                 raise ScenarioError(f"reference.{axis}: missing key")
         for k in WAYPOINT_KEYS:
             if k in ref:
-                raise ScenarioError(f"reference.{k}: belongs to a waypoint course (reference.waypoints), not to x, y, z, yaw expressions")
+                raise ScenarioError(
+                    f"reference.{k}: belongs to a waypoint course (reference.waypoints), not to x, y, z, yaw expressions"
+                )
         try:
             traj = Trajectory.from_strings(*(ref[a] for a in _REFERENCE_KEYS))
         except ReferenceError_ as exc:
@@ -453,16 +504,31 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
     _check_reference_horizon(traj, dt, int(round(duration / dt)))
     description = str(data.get("description", ""))
     vehicle = parse_vehicle(data["vehicle"], base_dir, "vehicle") if "vehicle" in data else PAPER_VEHICLE
-    plant = parse_vehicle(_plant_table(data["plant"], data.get("vehicle")), base_dir, "plant") if "plant" in data else None
+    plant = (
+        parse_vehicle(_plant_table(data["plant"], data.get("vehicle")), base_dir, "plant") if "plant" in data else None
+    )
     realism = parse_realism(data.get("realism", {}), dt)
     actuator_limits = (plant or vehicle).params.rotor_limits
     vehicle_limits = realism.rotor_limits is None and actuator_limits is not None
     if vehicle_limits:
         realism = replace(realism, rotor_limits=actuator_limits)
-    return Scenario(name=name, duration=duration, dt=dt, gains=gains, engine=engine, initial=state,
-                    reference=traj, description=description, realism=realism, vehicle=vehicle, plant=plant,
-                    vehicle_limits=vehicle_limits, gains_given=gains_given, controller=controller,
-                    controller_options=options)
+    return Scenario(
+        name=name,
+        duration=duration,
+        dt=dt,
+        gains=gains,
+        engine=engine,
+        initial=state,
+        reference=traj,
+        description=description,
+        realism=realism,
+        vehicle=vehicle,
+        plant=plant,
+        vehicle_limits=vehicle_limits,
+        gains_given=gains_given,
+        controller=controller,
+        controller_options=options,
+    )
 
 
 def _show(value: Any, limit: int = 60) -> str:
@@ -522,13 +588,24 @@ def parse_realism(value: Any, dt: float, key: str = "realism") -> Realism:
     seed = value.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{key}.seed: expected a non-negative integer, got {seed!r}")
-    return Realism(rotor_limits=limits, rotor_lag=lag, noise_std=noise_std, control_dt=control_dt,
-                   wind_velocity=wind_velocity, gust_std=gust_std, gust_time=gust_time, drag=drag, seed=seed)
+    return Realism(
+        rotor_limits=limits,
+        rotor_lag=lag,
+        noise_std=noise_std,
+        control_dt=control_dt,
+        wind_velocity=wind_velocity,
+        gust_std=gust_std,
+        gust_time=gust_time,
+        drag=drag,
+        seed=seed,
+    )
 
 
 def builtin_names() -> list[str]:
     """Names of the scenarios shipped with the package (``quadfl/builtin_scenarios/*.toml``)."""
-    return sorted(p.name[:-5] for p in resources.files("quadfl.builtin_scenarios").iterdir() if p.name.endswith(".toml"))
+    return sorted(
+        p.name[:-5] for p in resources.files("quadfl.builtin_scenarios").iterdir() if p.name.endswith(".toml")
+    )
 
 
 _TOML_SKIP = re.compile(r'"""[\s\S]*?"""|\'\'\'[\s\S]*?\'\'\'|"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'|#[^\n]*')
@@ -556,7 +633,9 @@ def loads_toml(text: str, source: str, what: str = "scenario") -> dict[str, Any]
         raise ScenarioError(f"{what}: {source} has {len(text)} characters, more than the limit of {MAX_TOML_BYTES}")
     depth = _toml_depth(text)
     if depth > MAX_TOML_DEPTH:
-        raise ScenarioError(f"{what}: {source} nests arrays or tables {depth} deep, more than the limit of {MAX_TOML_DEPTH}")
+        raise ScenarioError(
+            f"{what}: {source} nests arrays or tables {depth} deep, more than the limit of {MAX_TOML_DEPTH}"
+        )
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

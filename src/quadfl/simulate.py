@@ -23,9 +23,9 @@ from . import __version__
 from .control_api import Controller
 from .controller import ControlOutput, FeedbackLinearizationController, describe_singularity, feedback_linearization_law
 from .engine import compiled_law
-from .errors import ScenarioError, DivergenceError, SingularityError
-from .log import LOG_ARRAYS, ExitStatus, SimLog
+from .errors import DivergenceError, ScenarioError, SingularityError
 from .gains import Gains
+from .log import LOG_ARRAYS, ExitStatus, SimLog
 from .params import QuadParams
 from .plants import AnalyticPlant, AnalyticRealismPlant, MujocoPlant, make_mujoco_plant
 from .realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
@@ -33,8 +33,19 @@ from .reference import ReferenceSample
 from .scenarios import ENGINES, Scenario
 from .state import QuadState
 
-__all__ = ["simulate", "run_metadata", "DIVERGENCE_LIMIT", "estimate_run_bytes", "log_bytes", "check_run_memory",
-           "RUN_BYTES_PER_ROW", "MAX_RUN_BYTES_FRACTION", "hover_shortfall", "first_nonfinite_row", "controller_gains"]
+__all__ = [
+    "simulate",
+    "run_metadata",
+    "DIVERGENCE_LIMIT",
+    "estimate_run_bytes",
+    "log_bytes",
+    "check_run_memory",
+    "RUN_BYTES_PER_ROW",
+    "MAX_RUN_BYTES_FRACTION",
+    "hover_shortfall",
+    "first_nonfinite_row",
+    "controller_gains",
+]
 
 DIVERGENCE_LIMIT = 1e6
 """A state component beyond this magnitude (m, m/s, rad, rad/s) counts as divergence."""
@@ -56,7 +67,9 @@ class _Recorder:
         self.arrays = {name: np.full((n, *shape), np.nan) for name, (shape, _) in LOG_ARRAYS.items()}
         self.rows = 0
 
-    def record(self, k: int, t: float, state: QuadState, out: ControlOutput, ref_pos: np.ndarray, ref_yaw: float) -> None:
+    def record(
+        self, k: int, t: float, state: QuadState, out: ControlOutput, ref_pos: np.ndarray, ref_yaw: float
+    ) -> None:
         a = self.arrays
         a["t"][k] = t
         a["position"][k] = state.position
@@ -104,7 +117,9 @@ def check_plant(plant, t: float) -> None:
         if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad acceleration", t=t)
         if plant.data.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number:  # it zeroed the controls
-            raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad control (NaN, inf or huge ctrl)", t=t)
+            raise DivergenceError(
+                f"diverged at t = {t:.4f} s: MuJoCo reported a bad control (NaN, inf or huge ctrl)", t=t
+            )
         w = plant.data.warning
         if w[mujoco.mjtWarning.mjWARN_BADQPOS].number or w[mujoco.mjtWarning.mjWARN_BADQVEL].number:
             # MuJoCo reset the simulation (it would go on from rest)
@@ -167,17 +182,21 @@ def check_steps_memory(n: int, duration: float, dt: float) -> None:
     what = f"duration: {duration:g} s at dt = {dt:g} s is {n} steps"
     fix = "shorten the duration or lengthen dt"
     if log_bytes(n) > MAX_LOG_BYTES:
-        raise ScenarioError(f"{what}, whose log would take {log_bytes(n) / 2**30:.3g} GiB, more than the "
-                            f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}")
+        raise ScenarioError(
+            f"{what}, whose log would take {log_bytes(n) / 2**30:.3g} GiB, more than the "
+            f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}"
+        )
     need = estimate_run_bytes(n)
     avail = _available_bytes()
     if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
-        raise ScenarioError(f"{what}, which needs about {need / 2**30:.3g} GiB of memory ({RUN_BYTES_PER_ROW} B per "
-                            f"step), more than {MAX_RUN_BYTES_FRACTION:.0%} of the {avail / 2**30:.3g} GiB available; {fix}")
+        raise ScenarioError(
+            f"{what}, which needs about {need / 2**30:.3g} GiB of memory ({RUN_BYTES_PER_ROW} B per "
+            f"step), more than {MAX_RUN_BYTES_FRACTION:.0%} of the {avail / 2**30:.3g} GiB available; {fix}"
+        )
 
 
 def hover_shortfall(scenario: Scenario, plant_params: QuadParams | None = None) -> str:
-    """"" if the plant's rotors can hold it up, else the reason in words: the most thrust their limits
+    """ "" if the plant's rotors can hold it up, else the reason in words: the most thrust their limits
     give, sum_i max(B_0i lo_i, B_0i hi_i) [N], is below m g."""
     from .flatness import rotor_limits
 
@@ -193,12 +212,25 @@ def hover_shortfall(scenario: Scenario, plant_params: QuadParams | None = None) 
     weight = float(params.mass * params.g)
     if not most < weight:
         return ""
-    return (f"the vehicle cannot hover: its rotor limits give at most {most:.4g} N of thrust, "
-            f"less than its weight m g = {weight:.4g} N")
+    return (
+        f"the vehicle cannot hover: its rotor limits give at most {most:.4g} N of thrust, "
+        f"less than its weight m g = {weight:.4g} N"
+    )
 
 
-_FINITE_CHECKED = ("position", "velocity", "attitude", "attitude_rate", "thrust", "thrust_rate", "torque",
-                   "rotor_forces", "applied_forces", "ref_position", "ref_yaw")
+_FINITE_CHECKED = (
+    "position",
+    "velocity",
+    "attitude",
+    "attitude_rate",
+    "thrust",
+    "thrust_rate",
+    "torque",
+    "rotor_forces",
+    "applied_forces",
+    "ref_position",
+    "ref_yaw",
+)
 
 
 def first_nonfinite_row(arrays: dict[str, np.ndarray]) -> tuple[int, str] | None:
@@ -275,7 +307,11 @@ def simulate(
     realism = getattr(scenario, "realism", None)
     extended = (realism is not None and realism.active) or plant_params is not None
     plant_params = params if plant_params is None else plant_params
-    mode = "held" if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active) else analytic_control
+    mode = (
+        "held"
+        if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active)
+        else analytic_control
+    )
     compiled = compiled_law(controller) is not None
     lost_track = None if max_position_error is None else float(max_position_error)
     if lost_track is not None and not compiled and mode == "held":
@@ -285,8 +321,11 @@ def simulate(
 
         if isinstance(controller, CheckedController):
             lim = controller.max_position_error
-            controller = CheckedController(controller.inner, label=controller.label,
-                                           max_position_error=lost_track if lim is None else min(lim, lost_track))
+            controller = CheckedController(
+                controller.inner,
+                label=controller.label,
+                max_position_error=lost_track if lim is None else min(lim, lost_track),
+            )
         else:
             controller = CheckedController(controller, max_position_error=lost_track)
     status, message = ExitStatus.COMPLETED, ""
@@ -302,8 +341,9 @@ def simulate(
                 # The paper's law (exact or small-angle): the compiled engine (quadfl.engine).
                 from .engine import run_single
 
-                recorder.arrays, err = run_single(engine, mode, controller, scenario, t_grid, ref, plant_params,
-                                                  extended, pbar, lost_track=lost_track)
+                recorder.arrays, err = run_single(
+                    engine, mode, controller, scenario, t_grid, ref, plant_params, extended, pbar, lost_track=lost_track
+                )
                 recorder.rows = len(recorder.arrays["t"])
                 if err is not None:
                     raise err
@@ -326,9 +366,15 @@ def simulate(
     if bad is not None:
         row, name = bad
         t_bad = float(arrays["t"][row])
-        who = "the state" if name in ("position", "velocity", "attitude", "attitude_rate") else (
-            "the reference" if name.startswith("ref_") else
-            f"controller {getattr(controller, 'label', None) or getattr(controller, 'name', type(controller).__name__)}")
+        who = (
+            "the state"
+            if name in ("position", "velocity", "attitude", "attitude_rate")
+            else (
+                "the reference"
+                if name.startswith("ref_")
+                else f"controller {getattr(controller, 'label', None) or getattr(controller, 'name', type(controller).__name__)}"
+            )
+        )
         status = ExitStatus.DIVERGED
         message = f"non-finite {name} at t = {t_bad:.4f} s ({who} gave NaN or inf); the log ends before it"
         arrays = {k: v[:row] for k, v in arrays.items()}
@@ -349,8 +395,17 @@ def controller_gains(controller) -> Gains | None:
     return gains if isinstance(gains, Gains) else None
 
 
-def run_metadata(scenario: Scenario, engine: str, mode: str, controller, params: QuadParams, plant_params: QuadParams,
-                 extended: bool, status: ExitStatus, message: str) -> dict:
+def run_metadata(
+    scenario: Scenario,
+    engine: str,
+    mode: str,
+    controller,
+    params: QuadParams,
+    plant_params: QuadParams,
+    extended: bool,
+    status: ExitStatus,
+    message: str,
+) -> dict:
     """A run's log metadata (what :func:`simulate` records; the batch runner builds the same for the
     runs it returns as logs). ``plant_params`` is the plant's (``params`` where there is no mismatch)."""
     realism = getattr(scenario, "realism", None)
@@ -365,15 +420,24 @@ def run_metadata(scenario: Scenario, engine: str, mode: str, controller, params:
         "controller": getattr(controller, "name", type(controller).__name__),
         **({"gains": gains.as_dict()} if gains is not None else {}),
         "reference": dict(scenario.reference.expressions),
-        "initial": {k: np.asarray(getattr(scenario.initial, k)).tolist() for k in ("position", "velocity", "attitude", "attitude_rate")},
+        "initial": {
+            k: np.asarray(getattr(scenario.initial, k)).tolist()
+            for k in ("position", "velocity", "attitude", "attitude_rate")
+        },
         "params": params.as_dict(),
         "vehicle": scenario.vehicle.metadata(),
         **({"plant_vehicle": scenario.plant.metadata()} if scenario.plant is not None else {}),
         "cross_validated": scenario.plant_vehicle.cross_validated,
         "status": status.value,
         "message": message,
-        **({"plant_params": {k: v for k, v in plant_params.as_dict().items() if k != "g"},
-            "realism": realism.as_dict()} if extended else {}),
+        **(
+            {
+                "plant_params": {k: v for k, v in plant_params.as_dict().items() if k != "g"},
+                "realism": realism.as_dict(),
+            }
+            if extended
+            else {}
+        ),
         "quadfl_version": __version__,
         "mujoco_version": mujoco.__version__,
     }
@@ -383,8 +447,18 @@ def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
     return ReferenceSample(position=ref.position[k], yaw=ref.yaw[k])
 
 
-def _run_held(engine: str, controller, scenario, t_grid, ref, recorder, params: QuadParams, plant_params: QuadParams,
-              extended: bool, pbar) -> None:
+def _run_held(
+    engine: str,
+    controller,
+    scenario,
+    t_grid,
+    ref,
+    recorder,
+    params: QuadParams,
+    plant_params: QuadParams,
+    extended: bool,
+    pbar,
+) -> None:
     """The held closed loop for controllers the compiled engine does not run (a user's, in Python).
 
     Per physics step k: read the true state; at control steps, add noise and evaluate the controller
@@ -468,7 +542,9 @@ def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar, l
 
     def law(t: float, z: np.ndarray, r: ReferenceSample, check: bool = True) -> ControlOutput:
         state = QuadState.from_vector(z[:12])
-        out = feedback_linearization_law(state, z[12], z[13], r, gains, ctrl_params, thrust_model=controller.thrust_model)
+        out = feedback_linearization_law(
+            state, z[12], z[13], r, gains, ctrl_params, thrust_model=controller.thrust_model
+        )
         if check and out.singular:
             raise SingularityError(describe_singularity(t, state, z[12]), t=t)
         if check:  # as the held loops and the compiled continuous loop: a non-finite force ends the run

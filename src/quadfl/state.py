@@ -57,8 +57,9 @@ class QuadState:
         return self.__dict__[name]
 
     @classmethod
-    def measured(cls, position, velocity, attitude, attitude_rate, *, rotation=None, quaternion=None,
-                 body_rate=None) -> "QuadState":
+    def measured(
+        cls, position, velocity, attitude, attitude_rate, *, rotation=None, quaternion=None, body_rate=None
+    ) -> QuadState:
         """A state with the sensor-side fields given (the others are derived on first use)."""
         state = cls(position, velocity, attitude, attitude_rate)
         for key, value in (("rotation", rotation), ("quaternion", quaternion), ("body_rate", body_rate)):
@@ -71,7 +72,7 @@ class QuadState:
         return np.concatenate([self.position, self.velocity, self.attitude, self.attitude_rate], axis=-1)
 
     @classmethod
-    def from_vector(cls, x: np.ndarray) -> "QuadState":
+    def from_vector(cls, x: np.ndarray) -> QuadState:
         x = np.asarray(x, dtype=float)
         return cls(x[..., 0:3], x[..., 3:6], x[..., 6:9], x[..., 9:12])
 
@@ -79,27 +80,56 @@ class QuadState:
 def _attitude_scalar(phi, theta, psi, dphi, dtheta, dpsi):
     """R_WB = Rx(phi) Ry(theta) Rz(psi), its quaternion (w >= 0) and omega_B = J(alpha) alpha' of one
     vehicle, on floats (kinematics.rotation_matrix, quat_from_euler and eq. (2), written out)."""
-    sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
-    R = np.array([[cp * ct, -sp * ct, st],
-                  [sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf],
-                  [sp * sf - cp * st * cf, sf * cp + sp * st * cf, ct * cf]])
+    sf, cf, st, ct, sp, cp = (
+        math.sin(phi),
+        math.cos(phi),
+        math.sin(theta),
+        math.cos(theta),
+        math.sin(psi),
+        math.cos(psi),
+    )
+    R = np.array(
+        [
+            [cp * ct, -sp * ct, st],
+            [sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf],
+            [sp * sf - cp * st * cf, sf * cp + sp * st * cf, ct * cf],
+        ]
+    )
     w = np.array([cp * ct * dphi + sp * dtheta, -ct * sp * dphi + cp * dtheta, st * dphi + dpsi])
     hcf, hsf, hct, hst = math.cos(0.5 * phi), math.sin(0.5 * phi), math.cos(0.5 * theta), math.sin(0.5 * theta)
     hcp, hsp = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    q = np.array([hcf * hct * hcp - hsf * hst * hsp, hsf * hct * hcp + hcf * hst * hsp,
-                  hcf * hst * hcp - hsf * hct * hsp, hcf * hct * hsp + hsf * hst * hcp])
+    q = np.array(
+        [
+            hcf * hct * hcp - hsf * hst * hsp,
+            hsf * hct * hcp + hcf * hst * hsp,
+            hcf * hst * hcp - hsf * hct * hsp,
+            hcf * hct * hsp + hsf * hst * hcp,
+        ]
+    )
     return R, (-q if q[0] < 0 else q), w
 
 
 def _attitude_arrays(phi, theta, psi, dphi, dtheta, dpsi):
     """:func:`_attitude_scalar` on arrays of shape (...): R (..., 3, 3), q (..., 4), omega_B (..., 3)."""
     sf, cf, st, ct, sp, cp = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta), np.sin(psi), np.cos(psi)
-    R = np.stack([np.stack([cp * ct, -sp * ct, st], -1),
-                  np.stack([sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf], -1),
-                  np.stack([sp * sf - cp * st * cf, sf * cp + sp * st * cf, ct * cf], -1)], -2)
+    R = np.stack(
+        [
+            np.stack([cp * ct, -sp * ct, st], -1),
+            np.stack([sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf], -1),
+            np.stack([sp * sf - cp * st * cf, sf * cp + sp * st * cf, ct * cf], -1),
+        ],
+        -2,
+    )
     w = np.stack([cp * ct * dphi + sp * dtheta, -ct * sp * dphi + cp * dtheta, st * dphi + dpsi], -1)
     hcf, hsf, hct, hst = np.cos(0.5 * phi), np.sin(0.5 * phi), np.cos(0.5 * theta), np.sin(0.5 * theta)
     hcp, hsp = np.cos(0.5 * psi), np.sin(0.5 * psi)
-    q = np.stack([hcf * hct * hcp - hsf * hst * hsp, hsf * hct * hcp + hcf * hst * hsp,
-                  hcf * hst * hcp - hsf * hct * hsp, hcf * hct * hsp + hsf * hst * hcp], -1)
+    q = np.stack(
+        [
+            hcf * hct * hcp - hsf * hst * hsp,
+            hsf * hct * hcp + hcf * hst * hsp,
+            hcf * hst * hcp - hsf * hct * hsp,
+            hcf * hct * hsp + hsf * hst * hcp,
+        ],
+        -1,
+    )
     return R, np.where(q[..., :1] < 0, -q, q), w

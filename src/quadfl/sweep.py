@@ -40,9 +40,10 @@ import csv
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -50,22 +51,62 @@ from .batch import PARAMETERS, case, check_plant_variation, simulate_batch
 from .errors import QuadflError, ScenarioError, did_you_mean
 from .scenarios import MAX_STEPS, Scenario, check_duration, load_scenario, parse_realism
 
-__all__ = ["SweepSpec", "load_spec", "parse_spec", "sample", "check_samples", "run_case", "run_sweep", "SweepResult", "write_outputs", "format_summary"]
+__all__ = [
+    "SweepSpec",
+    "load_spec",
+    "parse_spec",
+    "sample",
+    "check_samples",
+    "run_case",
+    "run_sweep",
+    "SweepResult",
+    "write_outputs",
+    "format_summary",
+]
 
-_SPEC_KEYS = {"scenario", "n", "seed", "chunk", "band", "duration", "dt", "realism", "vary", "name", "envelope_points",
-              "controller"}
+_SPEC_KEYS = {
+    "scenario",
+    "n",
+    "seed",
+    "chunk",
+    "band",
+    "duration",
+    "dt",
+    "realism",
+    "vary",
+    "name",
+    "envelope_points",
+    "controller",
+}
 _DISTRIBUTIONS = ("uniform", "normal", "list")
 MAX_RUNS = 10_000_000
 
 # Parameters whose sampled values must be positive (> 0) or non-negative (>= 0). The plant's own
 # numbers (mass, inertia entries, arm length, c) are checked by QuadParams, per sample (check_samples).
 _POSITIVE = {"plant.inertia_scale", "realism.wind.gust_time"}
-_NONNEGATIVE = {"realism.noise.position", "realism.noise.velocity", "realism.noise.attitude",
-                "realism.noise.attitude_rate", "realism.wind.gust_std", "realism.wind.drag"}
+_NONNEGATIVE = {
+    "realism.noise.position",
+    "realism.noise.velocity",
+    "realism.noise.attitude",
+    "realism.noise.attitude_rate",
+    "realism.wind.gust_std",
+    "realism.wind.drag",
+}
 
-METRIC_COLUMNS = ("converged", "final_position_error", "rms_position_error", "max_position_error", "final_yaw_error",
-                  "peak_rotor_force", "min_rotor_force", "peak_applied_force", "min_applied_force",
-                  "time_in_saturation", "max_tilt", "final_time")
+METRIC_COLUMNS = (
+    "converged",
+    "final_position_error",
+    "rms_position_error",
+    "max_position_error",
+    "final_yaw_error",
+    "peak_rotor_force",
+    "min_rotor_force",
+    "peak_applied_force",
+    "min_applied_force",
+    "time_in_saturation",
+    "max_tilt",
+    "final_time",
+)
 
 
 @dataclass(frozen=True)
@@ -114,15 +155,18 @@ def _name(name: Any) -> str:
 def _distribution(name: str, value: Any) -> tuple[str, tuple]:
     key = f"vary.{_name(name)}"
     if name not in PARAMETERS:
-        raise ScenarioError(f"{key}: unknown parameter; {did_you_mean(name, PARAMETERS, 'parameters')} "
-                            "(see quadfl.batch.PARAMETERS)")
+        raise ScenarioError(
+            f"{key}: unknown parameter; {did_you_mean(name, PARAMETERS, 'parameters')} (see quadfl.batch.PARAMETERS)"
+        )
     expected = "expected one of { uniform = [lo, hi] }, { normal = [mean, std] }, { list = [...] }"
     if not isinstance(value, dict) or len(value) != 1:
         raise ScenarioError(f"{key}: {expected}, got {_short(value)}")
     if next(iter(value)) not in _DISTRIBUTIONS:
         kind = next(iter(value))
-        raise ScenarioError(f"{key}: {expected}; unknown distribution {_short(kind)}, "
-                            f"{did_you_mean(kind, _DISTRIBUTIONS, 'distributions')}")
+        raise ScenarioError(
+            f"{key}: {expected}; unknown distribution {_short(kind)}, "
+            f"{did_you_mean(kind, _DISTRIBUTIONS, 'distributions')}"
+        )
     kind, args = next(iter(value.items()))
     if not isinstance(args, list):
         raise ScenarioError(f"{key}.{kind}: expected a list, got {_short(args)}")
@@ -150,7 +194,7 @@ def _distribution(name: str, value: Any) -> tuple[str, tuple]:
 def _short(value: Any, limit: int = 60) -> str:
     """``repr(value)`` cut to ``limit`` characters (a hostile value must not make a long line)."""
     text = repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def parse_spec(data: dict, base_dir: str | Path = ".", source: str = "<spec>", check: bool = True) -> SweepSpec:
@@ -187,7 +231,9 @@ def parse_spec(data: dict, base_dir: str | Path = ".", source: str = "<spec>", c
     if lag is not None:
         low = min(lag[1]) if lag[0] == "list" else (lag[1][0] if lag[0] == "uniform" else -1.0)
         if not low > 0:
-            raise ScenarioError("vary.realism.rotor_lag: values must be > 0 (use a uniform range or a list of positive values)")
+            raise ScenarioError(
+                "vary.realism.rotor_lag: values must be > 0 (use a uniform range or a list of positive values)"
+            )
     name = data.get("name")
     if name is not None and not isinstance(name, str):
         raise ScenarioError(f"name: expected a string, got {_short(name)}")
@@ -226,9 +272,20 @@ def parse_spec(data: dict, base_dir: str | Path = ".", source: str = "<spec>", c
     controller = data.get("controller", scenario.controller or "paper")
     ref = _controller_ref(controller, base_dir)
     make_sweep_controller(ref, scenario)  # a missing file or class, a failing constructor: one line now
-    spec = SweepSpec(name=name, scenario=scenario, n=n, seed=seed, chunk=chunk, band=band,
-                     envelope_points=envelope_points, vary=vary, data=data, base_dir=str(base_dir),
-                     controller=controller, controller_ref=ref)
+    spec = SweepSpec(
+        name=name,
+        scenario=scenario,
+        n=n,
+        seed=seed,
+        chunk=chunk,
+        band=band,
+        envelope_points=envelope_points,
+        vary=vary,
+        data=data,
+        base_dir=str(base_dir),
+        controller=controller,
+        controller_ref=ref,
+    )
     if check:
         check_samples(spec, sample(spec))
     return spec
@@ -253,7 +310,9 @@ copy of the envelope times: measured with tracemalloc, 335 B a chunk plus the en
 chunks of 1 run against one of 400)."""
 
 
-def sweep_memory(n: int, n_varied: int, steps: int, envelope_points: int, lanes: int = 1, chunk: int | None = None) -> int:
+def sweep_memory(
+    n: int, n_varied: int, steps: int, envelope_points: int, lanes: int = 1, chunk: int | None = None
+) -> int:
     """Estimated bytes a sweep needs in the process that runs and assembles it.
 
     The table (:data:`METRIC_COLUMNS`, the varied values and about eight more columns, 8 bytes a
@@ -267,8 +326,12 @@ def sweep_memory(n: int, n_varied: int, steps: int, envelope_points: int, lanes:
     every = max(1, steps // max(1, envelope_points - 1))
     m = steps // every + 1
     chunks = -(-n // (chunk or n))
-    return (8 * n * (len(METRIC_COLUMNS) + n_varied + 8) + 3 * 8 * n * m + lanes * REFERENCE_BYTES_PER_STEP * (steps + 1)
-            + chunks * (CHUNK_BYTES + 8 * m))
+    return (
+        8 * n * (len(METRIC_COLUMNS) + n_varied + 8)
+        + 3 * 8 * n * m
+        + lanes * REFERENCE_BYTES_PER_STEP * (steps + 1)
+        + chunks * (CHUNK_BYTES + 8 * m)
+    )
 
 
 def _lanes(n: int, chunk: int, threads: int | None) -> int:
@@ -277,8 +340,9 @@ def _lanes(n: int, chunk: int, threads: int | None) -> int:
     return max(1, min(-(-n // chunk), threads * CHUNKS_PER_THREAD))
 
 
-def _check_memory(n: int, n_varied: int, steps: int, envelope_points: int, chunk: int, threads: int | None,
-                  key: str = "n") -> None:
+def _check_memory(
+    n: int, n_varied: int, steps: int, envelope_points: int, chunk: int, threads: int | None, key: str = "n"
+) -> None:
     from .simulate import MAX_RUN_BYTES_FRACTION, _available_bytes
 
     lanes = _lanes(n, chunk, threads)
@@ -287,10 +351,12 @@ def _check_memory(n: int, n_varied: int, steps: int, envelope_points: int, chunk
     limit = MAX_SWEEP_BYTES if avail is None else min(MAX_SWEEP_BYTES, int(MAX_RUN_BYTES_FRACTION * avail))
     if need > limit:
         of = "" if limit == MAX_SWEEP_BYTES else f" ({MAX_RUN_BYTES_FRACTION:.0%} of the memory available)"
-        raise ScenarioError(f"{key}: {n} runs of {steps} steps with envelope_points = {envelope_points}, {lanes} chunk(s) "
-                            f"at once, need about {need / 2**30:.3g} GiB (table, error envelope, each chunk's reference), "
-                            f"above the limit of {limit / 2**30:.3g} GiB{of}; lower n, envelope_points, the horizon "
-                            "or --threads, or raise chunk")
+        raise ScenarioError(
+            f"{key}: {n} runs of {steps} steps with envelope_points = {envelope_points}, {lanes} chunk(s) "
+            f"at once, need about {need / 2**30:.3g} GiB (table, error envelope, each chunk's reference), "
+            f"above the limit of {limit / 2**30:.3g} GiB{of}; lower n, envelope_points, the horizon "
+            "or --threads, or raise chunk"
+        )
 
 
 def _with_overrides(scenario: Scenario, duration: float | None, dt: float | None) -> Scenario:
@@ -301,7 +367,7 @@ def _with_overrides(scenario: Scenario, duration: float | None, dt: float | None
         text = str(exc)
         for option in ("--duration", "--dt"):
             if text.startswith(option + ":"):
-                raise ScenarioError(option[2:] + text[len(option):]) from None
+                raise ScenarioError(option[2:] + text[len(option) :]) from None
         raise
 
 
@@ -310,12 +376,16 @@ def _controller_ref(value: Any, base_dir: Path) -> str:
     from .controllers import REGISTRY
 
     if not isinstance(value, str) or not value:
-        raise ScenarioError(f"controller: expected a built-in name ({', '.join(REGISTRY)}) or \"FILE.py:CLASS\", got {value!r}")
+        raise ScenarioError(
+            f'controller: expected a built-in name ({", ".join(REGISTRY)}) or "FILE.py:CLASS", got {value!r}'
+        )
     if value in REGISTRY:
         return value
     path, sep, cls = value.rpartition(":")
     if not sep or not path or not cls:
-        raise ScenarioError(f"controller: unknown controller {value!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS")
+        raise ScenarioError(
+            f"controller: unknown controller {value!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS"
+        )
     file = Path(path)
     return f"{file if file.is_absolute() else base_dir / file}:{cls}"
 
@@ -326,8 +396,14 @@ def make_sweep_controller(ref: str, scenario: Scenario):
     from .controllers import resolve_controller
 
     own = scenario.controller is not None and ref == scenario.controller  # its [controller] options apply
-    return resolve_controller(ref, scenario.vehicle.params, scenario.gains, option="controller",
-                              options=scenario.controller_options if own else None, gains_given=scenario.gains_given)
+    return resolve_controller(
+        ref,
+        scenario.vehicle.params,
+        scenario.gains,
+        option="controller",
+        options=scenario.controller_options if own else None,
+        gains_given=scenario.gains_given,
+    )
 
 
 def controller_mode(spec: SweepSpec) -> str:
@@ -361,12 +437,15 @@ def sample(spec: SweepSpec) -> dict[str, np.ndarray]:
             v = np.asarray(args, float)[rng.integers(0, len(args), spec.n)]
         if not np.isfinite(v).all():  # e.g. uniform over [-1e308, 1e308]: hi - lo overflows
             i = int(np.argmax(~np.isfinite(v)))
-            raise ScenarioError(f"vary.{name}: sample {i} is {v[i]!r}, not finite ({kind} over {list(args)[:4]} "
-                                "overflows float64)")
+            raise ScenarioError(
+                f"vary.{name}: sample {i} is {v[i]!r}, not finite ({kind} over {list(args)[:4]} overflows float64)"
+            )
         bad = (v <= 0) if name in _POSITIVE else (v < 0) if name in _NONNEGATIVE else None
         if bad is not None and bad.any():
             need = "> 0" if name in _POSITIVE else ">= 0"
-            raise ScenarioError(f"vary.{name}: sampled value {v[bad][0]:.4g} is not {need} (a normal draw can be; narrow it or use uniform)")
+            raise ScenarioError(
+                f"vary.{name}: sampled value {v[bad][0]:.4g} is not {need} (a normal draw can be; narrow it or use uniform)"
+            )
         out[name] = v
     if "realism.seed" not in out:
         out["realism.seed"] = np.random.default_rng([spec.seed, 1]).integers(0, 2**31 - 1, spec.n).astype(float)
@@ -400,8 +479,10 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
 
     _check_overrides(values, spec.n, key="vary.")
     r = spec.scenario.realism
-    wind = {**{f"realism.wind.velocity.{a}": r.wind_velocity[j] for j, a in enumerate("xyz")},
-            "realism.wind.gust_std": r.gust_std}
+    wind = {
+        **{f"realism.wind.velocity.{a}": r.wind_velocity[j] for j, a in enumerate("xyz")},
+        "realism.wind.gust_std": r.gust_std,
+    }
     if any(k in spec.vary for k in (*wind, "realism.wind.drag")):
         drag = values.get("realism.wind.drag", np.full(spec.n, r.drag))
         for name, base in wind.items():  # as [realism.wind] refuses wind without drag
@@ -409,8 +490,10 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
             if bad.any():
                 i = int(np.argmax(bad))
                 which = "realism.wind.drag" if "realism.wind.drag" in spec.vary else name
-                raise ScenarioError(f"vary.{which}: sample {i} has {name} = {values.get(name, np.full(spec.n, base))[i]:.6g} "
-                                    "with drag 0; wind acts through drag: give realism.wind.drag > 0 [N s^2/m^2]")
+                raise ScenarioError(
+                    f"vary.{which}: sample {i} has {name} = {values.get(name, np.full(spec.n, base))[i]:.6g} "
+                    "with drag 0; wind acts through drag: give realism.wind.drag > 0 [N s^2/m^2]"
+                )
     _check_plants(spec, values)
 
 
@@ -444,12 +527,14 @@ def _check_plants(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
         return
     distinct = distinct_plants(spec)
     if distinct > MAX_PLANT_SAMPLES:
-        raise ScenarioError(f"n: {spec.n} runs draw up to {distinct} distinct plants ({', '.join(f'vary.{k}' for k in names)}), "
-                            f"more than the {MAX_PLANT_SAMPLES} checked before a sweep (each as a [plant] table is, about "
-                            "0.1 ms a plant); lower n, split the sweep (different seeds) or draw the plant from lists")
+        raise ScenarioError(
+            f"n: {spec.n} runs draw up to {distinct} distinct plants ({', '.join(f'vary.{k}' for k in names)}), "
+            f"more than the {MAX_PLANT_SAMPLES} checked before a sweep (each as a [plant] table is, about "
+            "0.1 ms a plant); lower n, split the sweep (different seeds) or draw the plant from lists"
+        )
     nominal = spec.scenario.plant_vehicle.params
     for start in range(0, spec.n, PLANT_CHECK_BLOCK):
-        block = np.stack([values[k][start:start + PLANT_CHECK_BLOCK] for k in names], axis=1)
+        block = np.stack([values[k][start : start + PLANT_CHECK_BLOCK] for k in names], axis=1)
         _, first = np.unique(block, axis=0, return_index=True)  # list draws repeat: each plant once a block
         for j in np.sort(first):
             row = block[j]
@@ -465,7 +550,7 @@ _INERTIA_NAMES = ("plant.Ixx", "plant.Iyy", "plant.Izz", "plant.Ixy", "plant.Ixz
 def _sample_error(spec: SweepSpec, names: list[str], row: np.ndarray, i: int, exc: Exception) -> str:
     """``vary.plant.X: sample i (plant.X = v, ...) is refused, as a [plant] table would be: REASON``."""
     key = getattr(exc, "key", "")
-    if key in ("inertia",) or key in {n[len("plant."):] for n in _INERTIA_NAMES}:
+    if key in ("inertia",) or key in {n[len("plant.") :] for n in _INERTIA_NAMES}:
         culprits = [n for n in names if n in _INERTIA_NAMES]
     elif key == "allocation":
         culprits = [n for n in names if n in ("plant.c", "plant.arm_length")]
@@ -473,7 +558,11 @@ def _sample_error(spec: SweepSpec, names: list[str], row: np.ndarray, i: int, ex
         culprits = [n for n in names if n == f"plant.{key}"]
     culprits = culprits or names
     given = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, row) if n in culprits)
-    hint = " (a normal draw can be; narrow it or use uniform)" if any(spec.vary[n][0] == "normal" for n in culprits) else ""
+    hint = (
+        " (a normal draw can be; narrow it or use uniform)"
+        if any(spec.vary[n][0] == "normal" for n in culprits)
+        else ""
+    )
     reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     return f"vary.{culprits[0]}: sample {i} ({given}) is refused, as a [plant] table would be: {reason}{hint}"
 
@@ -501,14 +590,29 @@ def _spec_from(data: dict, base_dir: str) -> SweepSpec:
     return spec
 
 
-def run_chunk(data: dict, base_dir: str, start: int, overrides: dict[str, np.ndarray], nthread: int,
-              progress: Callable[[int], None] | None = None) -> dict:
+def run_chunk(
+    data: dict,
+    base_dir: str,
+    start: int,
+    overrides: dict[str, np.ndarray],
+    nthread: int,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
     """One task: simulations start .. start + len of the spec as one Batch; returns columns."""
     spec = _spec_from(data, base_dir)
     n = len(next(iter(overrides.values())))
     controller = make_sweep_controller(spec.controller_ref, spec.scenario)
-    res = simulate_batch(spec.scenario, n, overrides, controller=controller, nthread=nthread, record="metrics",
-                         band=spec.band, envelope_points=spec.envelope_points, progress=progress)
+    res = simulate_batch(
+        spec.scenario,
+        n,
+        overrides,
+        controller=controller,
+        nthread=nthread,
+        record="metrics",
+        band=spec.band,
+        envelope_points=spec.envelope_points,
+        progress=progress,
+    )
     # A failed run's failure time: singular at row k (t_k, k rows recorded) or diverged on the step
     # into row k (k rows recorded through t_(k-1)): rows * dt either way.
     fail_time = np.where(res.status == "completed", np.nan, res.rows * spec.scenario.dt)
@@ -544,15 +648,23 @@ def _chunks(spec: SweepSpec, values: dict[str, np.ndarray]):
         yield start, {k: v[start:stop] for k, v in values.items()}
 
 
-def run_sweep(spec: SweepSpec, *, threads: int | None = None, scheduler: str | None = None, client=None,
-              progress: bool = False) -> SweepResult:
+def run_sweep(
+    spec: SweepSpec, *, threads: int | None = None, scheduler: str | None = None, client=None, progress: bool = False
+) -> SweepResult:
     """Run every simulation of ``spec``: in-process, or as Dask tasks (``scheduler`` address or a ``client``)."""
     import time
 
     t0 = time.perf_counter()
     if scheduler is None and client is None:  # parse_spec assumed all CPUs; --threads may differ
-        _check_memory(spec.n, len(spec.vary), spec.scenario.n_steps, spec.envelope_points, spec.chunk, threads,
-                      key="--threads" if threads else "n")
+        _check_memory(
+            spec.n,
+            len(spec.vary),
+            spec.scenario.n_steps,
+            spec.envelope_points,
+            spec.chunk,
+            threads,
+            key="--threads" if threads else "n",
+        )
     values = sample(spec)
     chunks = list(_chunks(spec, values))
     steps = spec.scenario.n_steps
@@ -647,7 +759,9 @@ def connect(scheduler: str, timeout: float = SCHEDULER_TIMEOUT_S):
     try:
         from dask.distributed import Client
     except ImportError:
-        raise ScenarioError("--scheduler: dask.distributed is not installed (pip install 'dask[distributed]')") from None
+        raise ScenarioError(
+            "--scheduler: dask.distributed is not installed (pip install 'dask[distributed]')"
+        ) from None
     import warnings
 
     try:
@@ -660,25 +774,31 @@ def connect(scheduler: str, timeout: float = SCHEDULER_TIMEOUT_S):
     except MemoryError:  # a peer's reply read as a Dask frame header of absurd length
         raise ScenarioError(f"--scheduler: {scheduler!r} answered, but not as a Dask scheduler") from None
     except Exception as exc:  # ValueError or TypeError for a malformed address, ...
-        raise ScenarioError(f"--scheduler: cannot connect to {scheduler!r} ({type(exc).__name__}: {_one_line(exc)})") from None
+        raise ScenarioError(
+            f"--scheduler: cannot connect to {scheduler!r} ({type(exc).__name__}: {_one_line(exc)})"
+        ) from None
 
 
 def _one_line(exc: BaseException, limit: int = 200) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _run_dask(spec, chunks, nthread, scheduler, client, bar):
     try:
         from dask.distributed import as_completed
     except ImportError:
-        raise ScenarioError("--scheduler: dask.distributed is not installed (pip install 'dask[distributed]')") from None
+        raise ScenarioError(
+            "--scheduler: dask.distributed is not installed (pip install 'dask[distributed]')"
+        ) from None
     own = client is None
     if own:
         client = connect(scheduler)
     try:
-        futures = [client.submit(run_chunk, spec.data, spec.base_dir, start, ov, nthread, None, pure=False)
-                   for start, ov in chunks]
+        futures = [
+            client.submit(run_chunk, spec.data, spec.base_dir, start, ov, nthread, None, pure=False)
+            for start, ov in chunks
+        ]
         parts = []
         for fut in as_completed(futures):
             part = fut.result()
@@ -732,6 +852,7 @@ def format_summary(res: SweepResult) -> str:
         f"  converged (final |e_p| < {res.spec.band:g} m): {c['converged'].sum()} / {n} ({100 * c['converged'].mean():.1f} %)",
     ]
     if ok.any():
+
         def q(name, scale=1.0):
             v = c[name][ok] * scale
             return f"median {np.median(v):.3g}, 95 % {np.percentile(v, 95):.3g}, max {v.max():.3g}"
@@ -843,8 +964,10 @@ def _plots(res: SweepResult, out: Path, pct: np.ndarray) -> list[Path]:
     ax.set_title(f"{res.spec.name}: position error envelope ({len(c['run'])} runs)")
     ax.legend()
     files.append(_save(fig, out / "envelope.png"))
-    for name, label, fname in (("final_position_error", "final |p - p_r| [m]", "hist_final_error.png"),
-                               ("peak_rotor_force", "peak commanded rotor force [N]", "hist_peak_force.png")):
+    for name, label, fname in (
+        ("final_position_error", "final |p - p_r| [m]", "hist_final_error.png"),
+        ("peak_rotor_force", "peak commanded rotor force [N]", "hist_peak_force.png"),
+    ):
         fig, ax = plt.subplots(figsize=(6, 4))
         v = c[name][ok]
         if len(v):
@@ -873,7 +996,7 @@ def _plots(res: SweepResult, out: Path, pct: np.ndarray) -> list[Path]:
             ax.set_xlabel(p)
             ax.set_ylabel("rate")
             ax.set_ylim(-0.05, 1.05)
-        for ax in list(axes.flat)[len(params):]:
+        for ax in list(axes.flat)[len(params) :]:
             ax.axis("off")
         axes.flat[0].legend(fontsize=8)
         fig.suptitle("failure rate against each swept parameter")

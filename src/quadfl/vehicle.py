@@ -25,10 +25,29 @@ import numpy as np
 
 from .errors import LogError, ScenarioError, VehicleError, did_you_mean
 from .model import model_path
-from .params import FRAMES, MAX_MAGNITUDE, PAPER_PARAMS, PLUS_DIRECTIONS, X_DIRECTIONS, QuadParams, allocation_from_rotors
+from .params import (
+    FRAMES,
+    MAX_MAGNITUDE,
+    PAPER_PARAMS,
+    PLUS_DIRECTIONS,
+    X_DIRECTIONS,
+    QuadParams,
+    allocation_from_rotors,
+)
 
-__all__ = ["Vehicle", "PRESETS", "PAPER_VEHICLE", "parse_vehicle", "import_mjcf", "generate_spec", "check_mjcf_size",
-           "set_body_inertia", "principal_inertia", "vehicle_from_metadata", "vehicle_from_option"]
+__all__ = [
+    "Vehicle",
+    "PRESETS",
+    "PAPER_VEHICLE",
+    "parse_vehicle",
+    "import_mjcf",
+    "generate_spec",
+    "check_mjcf_size",
+    "set_body_inertia",
+    "principal_inertia",
+    "vehicle_from_metadata",
+    "vehicle_from_option",
+]
 
 # ---- presets ----------------------------------------------------------------------------------------
 
@@ -40,14 +59,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     # firmware (controller_lee.c) and Landry (MIT, 2015): the full inertia tensor has products.
     "crazyflie": {
         "name": "crazyflie",
-        "mass": 0.028,                                   # kg
-        "inertia": [[16.571710e-6, 0.830806e-6, 0.718277e-6],   # kg m^2, body frame, about the COM
-                    [0.830806e-6, 16.655602e-6, 1.800197e-6],
-                    [0.718277e-6, 1.800197e-6, 29.261652e-6]],
-        "arm_length": 0.046,                             # m, centre to rotor (0.092 m motor to motor)
+        "mass": 0.028,  # kg
+        "inertia": [
+            [16.571710e-6, 0.830806e-6, 0.718277e-6],  # kg m^2, body frame, about the COM
+            [0.830806e-6, 16.655602e-6, 1.800197e-6],
+            [0.718277e-6, 1.800197e-6, 29.261652e-6],
+        ],
+        "arm_length": 0.046,  # m, centre to rotor (0.092 m motor to motor)
         "frame": "x",
-        "c": 0.005964552,                                # m, torque-to-thrust ratio k_M / k_F
-        "rotor_limits": [0.0, 1.28192e-8 * 2618.0**2],   # k_F (1.28192e-8 N s^2) * (2618 rad/s max)^2 = 0.0879 N
+        "c": 0.005964552,  # m, torque-to-thrust ratio k_M / k_F
+        "rotor_limits": [0.0, 1.28192e-8 * 2618.0**2],  # k_F (1.28192e-8 N s^2) * (2618 rad/s max)^2 = 0.0879 N
     },
     # 3DR Iris class X frame (1.5 kg), from PX4's Gazebo model iris.sdf: base_link mass and inertia,
     # rotor_0..3 poses (front arms 0.22 m, rear arms 0.20 m off the x axis: unequal arms),
@@ -56,18 +77,29 @@ PRESETS: dict[str, dict[str, Any]] = {
     # back-right cw) renumbered to quadfl's: 1 front-right, 2 back-right, 3 back-left, 4 front-left.
     "iris": {
         "name": "iris",
-        "mass": 1.5,                                # kg
+        "mass": 1.5,  # kg
         "inertia": [0.029125, 0.029125, 0.055225],  # kg m^2
         "rotor_positions": [[0.13, -0.22, 0.023], [-0.13, -0.20, 0.023], [-0.13, 0.20, 0.023], [0.13, 0.22, 0.023]],
-        "rotor_spin": [-1, 1, -1, 1],               # ccw rotors (reaction -c f): front-right and back-left
-        "c": 0.06,                                  # momentConstant [m]
+        "rotor_spin": [-1, 1, -1, 1],  # ccw rotors (reaction -c f): front-right and back-left
+        "c": 0.06,  # momentConstant [m]
         "rotor_limits": [0.0, 5.84e-6 * 1100.0**2],  # 7.07 N per rotor
     },
 }
 """Built-in vehicles, each a ``[vehicle]`` table with the source of every number."""
 
-_PARAM_KEYS = {"preset", "name", "mass", "inertia", "arm_length", "c", "frame", "rotor_positions", "rotor_spin",
-               "rotor_limits", "com"}
+_PARAM_KEYS = {
+    "preset",
+    "name",
+    "mass",
+    "inertia",
+    "arm_length",
+    "c",
+    "frame",
+    "rotor_positions",
+    "rotor_spin",
+    "rotor_limits",
+    "com",
+}
 _MJCF_KEYS = {"mjcf", "body", "keep_fluid", "rotor_limits", "name"}
 _G = PAPER_PARAMS.g
 
@@ -120,8 +152,10 @@ class Vehicle:
         if self.kind == "mjcf":
             spec = _load_spec(self.mjcf_path)
             if self.mjcf_sha256 is not None and _sha256(self.mjcf_path) != self.mjcf_sha256:
-                raise ScenarioError(f"vehicle.mjcf: {self.mjcf_path.name} changed since it was imported "
-                                    "(its numbers were read from the earlier contents); import it again")
+                raise ScenarioError(
+                    f"vehicle.mjcf: {self.mjcf_path.name} changed since it was imported "
+                    "(its numbers were read from the earlier contents); import it again"
+                )
             if not self.keep_fluid:
                 spec.option.density = 0.0
                 spec.option.viscosity = 0.0
@@ -163,14 +197,20 @@ class Vehicle:
                 err = None
         if err is not None:
             more = f" ({cap.summary()})" if cap.messages else ""
-            raise ScenarioError(f"vehicle: the MuJoCo model of {self.name} does not compile: {_one_line(err)}{more}") from None
+            raise ScenarioError(
+                f"vehicle: the MuJoCo model of {self.name} does not compile: {_one_line(err)}{more}"
+            ) from None
         model.opt.timestep = dt
         return model
 
     def metadata(self) -> dict:
         """JSON-ready description for log metadata (numbers, and the MJCF path and hash)."""
-        out: dict[str, Any] = {"kind": self.kind, "name": self.name, "params": self.params.as_dict(),
-                               "cross_validated": self.cross_validated}
+        out: dict[str, Any] = {
+            "kind": self.kind,
+            "name": self.name,
+            "params": self.params.as_dict(),
+            "cross_validated": self.cross_validated,
+        }
         if self.kind == "mjcf":
             out.update(mjcf=str(self.mjcf_path), sha256=self.mjcf_sha256, body=self.body, keep_fluid=self.keep_fluid)
         return out
@@ -209,8 +249,10 @@ def _number(value: Any, key: str, positive: bool = True) -> float:
 def _bounded(value: float, key: str) -> None:
     """Refuse a magnitude beyond :data:`~quadfl.params.MAX_MAGNITUDE` (before any arithmetic on it)."""
     if abs(value) > MAX_MAGNITUDE:
-        raise ScenarioError(f"{key}: {float(value)!r} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
-                            "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)")
+        raise ScenarioError(
+            f"{key}: {float(value)!r} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+            "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)"
+        )
 
 
 def _matrix(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -234,7 +276,11 @@ def _matrix(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _limits(value: Any, key: str) -> tuple:
-    lim = _matrix(value, key, (2,)) if isinstance(value, list) and (not value or not isinstance(value[0], list)) else _matrix(value, key, (4, 2))
+    lim = (
+        _matrix(value, key, (2,))
+        if isinstance(value, list) and (not value or not isinstance(value[0], list))
+        else _matrix(value, key, (4, 2))
+    )
     lim = np.broadcast_to(lim, (4, 2))
     if not np.all(lim[:, 0] < lim[:, 1]):
         raise ScenarioError(f"{key}: need f_min < f_max, got {np.asarray(value).tolist()}")
@@ -254,7 +300,14 @@ def _inertia(value: Any, key: str) -> dict[str, float]:
         raise ScenarioError(f"{key}: the inertia tensor must be positive definite (eigenvalues {eig.tolist()})")
     if eig[0] + eig[1] < eig[2] * (1 - 1e-9):
         raise ScenarioError(f"{key}: principal moments {eig.tolist()} violate I1 + I2 >= I3 (not a rigid body)")
-    return {"Ixx": full[0, 0], "Iyy": full[1, 1], "Izz": full[2, 2], "Ixy": full[0, 1], "Ixz": full[0, 2], "Iyz": full[1, 2]}
+    return {
+        "Ixx": full[0, 0],
+        "Iyy": full[1, 1],
+        "Izz": full[2, 2],
+        "Ixy": full[0, 1],
+        "Ixz": full[0, 2],
+        "Iyz": full[1, 2],
+    }
 
 
 MAX_NAME = 80
@@ -264,7 +317,9 @@ MAX_NAME = 80
 def _vehicle_name(value: Any, key: str) -> str:
     """A vehicle name: a non-empty one-line string of at most :data:`MAX_NAME` characters."""
     if not isinstance(value, str) or not value.strip() or len(value) > MAX_NAME or not value.isprintable():
-        raise ScenarioError(f"{key}: expected a name (printable text of 1 to {MAX_NAME} characters), got {_short(value)}")
+        raise ScenarioError(
+            f"{key}: expected a name (printable text of 1 to {MAX_NAME} characters), got {_short(value)}"
+        )
     return value
 
 
@@ -278,8 +333,11 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         unknown = set(value) - _MJCF_KEYS
         if unknown:
             bad = sorted(unknown)[0]
-            hint = did_you_mean(bad, _MJCF_KEYS, "keys with mjcf") if bad not in _PARAM_KEYS else \
-                f"parameters come from the MJCF itself; valid keys with mjcf: {', '.join(sorted(_MJCF_KEYS))}"
+            hint = (
+                did_you_mean(bad, _MJCF_KEYS, "keys with mjcf")
+                if bad not in _PARAM_KEYS
+                else f"parameters come from the MJCF itself; valid keys with mjcf: {', '.join(sorted(_MJCF_KEYS))}"
+            )
             raise ScenarioError(f"{key}.{_key_text(bad)}: not allowed with {_mjcf_key(key)}; {hint}")
         path = value["mjcf"]
         if not isinstance(path, str) or not path:
@@ -298,7 +356,9 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         if "name" in value:
             changes["name"] = str(value["name"])
         if changes:
-            vehicle = replace(vehicle, params=replace(vehicle.params, **changes), name=changes.get("name", vehicle.name))
+            vehicle = replace(
+                vehicle, params=replace(vehicle.params, **changes), name=changes.get("name", vehicle.name)
+            )
         return vehicle
     unknown = set(value) - _PARAM_KEYS
     if unknown:
@@ -319,8 +379,11 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         kind = "preset" if not value.keys() - {"preset"} else "parameters"
     elif "mass" not in table:
         raise ScenarioError(f"{key}.mass: missing key (or give {key}.preset or {_mjcf_key(key)})")
-    return Vehicle(params=_params_from_table(table, key, PAPER_PARAMS if "preset" in value else None), kind=kind,
-                   name=str(table.get("name", "custom")))
+    return Vehicle(
+        params=_params_from_table(table, key, PAPER_PARAMS if "preset" in value else None),
+        kind=kind,
+        name=str(table.get("name", "custom")),
+    )
 
 
 def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> QuadParams:
@@ -334,7 +397,7 @@ def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> Qu
     kw["c"] = _number(table.get("c", base.c), f"{key}.c")
     frame = table.get("frame", "custom" if "rotor_positions" in table else "plus")
     if frame not in FRAMES[:2] and not (frame == "custom" and "rotor_positions" in table):
-        raise ScenarioError(f"{key}.frame: expected \"plus\" or \"x\" (or give rotor_positions), got {_short(frame)}")
+        raise ScenarioError(f'{key}.frame: expected "plus" or "x" (or give rotor_positions), got {_short(frame)}')
     kw["frame"] = frame
     if "rotor_positions" in table:
         pos = _matrix(table["rotor_positions"], f"{key}.rotor_positions", (4, 3))
@@ -348,7 +411,9 @@ def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> Qu
     if "rotor_spin" in table:
         spin = _matrix(table["rotor_spin"], f"{key}.rotor_spin", (4,))
         if not np.all(np.abs(spin) == 1):
-            raise ScenarioError(f"{key}.rotor_spin: expected four values of +1 or -1, got {_short(table['rotor_spin'])}")
+            raise ScenarioError(
+                f"{key}.rotor_spin: expected four values of +1 or -1, got {_short(table['rotor_spin'])}"
+            )
         kw["rotor_spin"] = tuple(spin.tolist())
     if "com" in table:
         kw["com_B"] = tuple(_matrix(table["com"], f"{key}.com", (3,)).tolist())
@@ -361,13 +426,22 @@ def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> Qu
         if exc.key == "allocation":
             raise ScenarioError(f"{key}: {_singular_message(kw)}") from None
         field_key = _TABLE_KEYS.get(exc.key, exc.key)
-        raise ScenarioError(f"{key}.{field_key}{str(exc)[len(exc.key):]}") from None
+        raise ScenarioError(f"{key}.{field_key}{str(exc)[len(exc.key) :]}") from None
     _check_generated_size(params, key)
     return params
 
 
-_TABLE_KEYS = {"Ixx": "inertia", "Iyy": "inertia", "Izz": "inertia", "Ixy": "inertia", "Ixz": "inertia", "Iyz": "inertia",
-               "rotor_positions_B": "rotor_positions", "com_B": "com", "g": "g (gravity)"}
+_TABLE_KEYS = {
+    "Ixx": "inertia",
+    "Iyy": "inertia",
+    "Izz": "inertia",
+    "Ixy": "inertia",
+    "Ixz": "inertia",
+    "Iyz": "inertia",
+    "rotor_positions_B": "rotor_positions",
+    "com_B": "com",
+    "g": "g (gravity)",
+}
 """QuadParams fields -> the [vehicle] table's keys (for error lines)."""
 
 MIN_GENERATED_SIZE = 1e-4
@@ -380,8 +454,10 @@ def _check_generated_size(params: QuadParams, key: str) -> None:
     size = float(np.max(np.linalg.norm(params.rotor_positions[:, :2], axis=1)))
     if size < MIN_GENERATED_SIZE:
         which = "rotor_positions" if params.rotor_positions_B is not None else "arm_length"
-        raise ScenarioError(f"{key}.{which}: the rotors are at most {size:.3g} m from the body origin; a generated "
-                            f"model needs at least {MIN_GENERATED_SIZE:g} m")
+        raise ScenarioError(
+            f"{key}.{which}: the rotors are at most {size:.3g} m from the body origin; a generated "
+            f"model needs at least {MIN_GENERATED_SIZE:g} m"
+        )
 
 
 def _singular_message(kw: dict) -> str:
@@ -409,8 +485,10 @@ def describe_rank_deficiency(B: np.ndarray) -> str:
         terms = [f"{v:+.3g} {name}" for v, name in zip(n, ("u", "tau_x", "tau_y", "tau_z")) if abs(v) > 1e-9]
         parts.append(" ".join(terms) + " = 0")
     tied = [name for name, v in zip(("u", "tau_x", "tau_y", "tau_z"), np.abs(U[:, rank:]).max(axis=1)) if v > 1e-9]
-    return (f"the allocation B has rank {rank} < 4: {', '.join(tied)} cannot be commanded independently "
-            f"({'; '.join(parts)} for every command)")
+    return (
+        f"the allocation B has rank {rank} < 4: {', '.join(tied)} cannot be commanded independently "
+        f"({'; '.join(parts)} for every command)"
+    )
 
 
 # ---- generated models -------------------------------------------------------------------------------
@@ -445,8 +523,10 @@ def generate_spec(params: QuadParams, spec: mujoco.MjSpec | None = None) -> mujo
     vehicle's size. A vehicle with an explicit allocation B has no rotor geometry and is refused.
     """
     if params.allocation_B is not None:
-        raise ScenarioError("vehicle: a vehicle with an explicit allocation B comes from its own MJCF; it cannot be "
-                            "generated (give vehicle.mjcf)")
+        raise ScenarioError(
+            "vehicle: a vehicle with an explicit allocation B comes from its own MJCF; it cannot be "
+            "generated (give vehicle.mjcf)"
+        )
     spec = mujoco.MjSpec.from_file(str(model_path())) if spec is None else spec
     body = spec.body("quad")
     body.mass = params.mass
@@ -465,8 +545,14 @@ def generate_spec(params: QuadParams, spec: mujoco.MjSpec | None = None) -> mujo
         disc.pos = r + np.array([0.0, 0.0, 0.1 * size])
         disc.size = [0.4 * size, 0.02 * size, 0.0]
         if np.linalg.norm(r) > 0.01 * size:  # an arm to each rotor not at the centre (MuJoCo refuses a null fromto)
-            body.add_geom(default=spec.find_default("visual"), name=f"arm{i + 1}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                          fromto=[0.0, 0.0, 0.0, *r.tolist()], size=[0.06 * size, 0.0, 0.0], material="arm")
+            body.add_geom(
+                default=spec.find_default("visual"),
+                name=f"arm{i + 1}",
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=[0.0, 0.0, 0.0, *r.tolist()],
+                size=[0.06 * size, 0.0, 0.0],
+                material="arm",
+            )
     hub = spec.geom("hub")
     hub.size = [0.3 * size, 0.3 * size, 0.125 * size]
     nose = spec.geom("nose")
@@ -580,18 +666,23 @@ def check_mjcf_size(path: Path, key: str = "vehicle") -> None:
                         continue
                     depth += 1
                     if depth > MAX_MJCF_DEPTH:
-                        raise refuse(file, f"<{tag}> is nested {depth} deep; at most {MAX_MJCF_DEPTH} levels (quadfl's bound)")
+                        raise refuse(
+                            file, f"<{tag}> is nested {depth} deep; at most {MAX_MJCF_DEPTH} levels (quadfl's bound)"
+                        )
                     mult, where = stack[-1], chain[-1]
                     if tag in ("replicate", "composite", "flexcomp"):
                         mult *= _count(elem.get("count"))
-                        where = (where + " in " if where else "") + f"<{tag} count=\"{elem.get('count')}\">"
+                        where = (where + " in " if where else "") + f'<{tag} count="{elem.get("count")}">'
                     total[0] += stack[-1]
                     stack.append(mult)
                     chain.append(where)
                     if total[0] > MAX_MJCF_ELEMENTS:
                         what = where or f"<{tag}>"
-                        raise refuse(file, f"{what} expands the model beyond {MAX_MJCF_ELEMENTS} elements "
-                                           f"({int(min(stack[-2], 1e18))} copies of <{tag}>); quadfl's bound on a model's size")
+                        raise refuse(
+                            file,
+                            f"{what} expands the model beyond {MAX_MJCF_ELEMENTS} elements "
+                            f"({int(min(stack[-2], 1e18))} copies of <{tag}>); quadfl's bound on a model's size",
+                        )
                     if tag == "compiler":
                         compiler.update(elem.attrib)
                     elif tag == "size":
@@ -601,24 +692,35 @@ def check_mjcf_size(path: Path, key: str = "vehicle") -> None:
                                 unit = digits[-1:] if digits[-1:] in _MEMORY_UNITS else ""
                                 amount = _number_attr(digits[: len(digits) - len(unit)]) * _MEMORY_UNITS[unit]
                                 if amount > MAX_MEMORY_BYTES:
-                                    raise refuse(file, f"<size memory=\"{text}\"> asks for more than {MAX_MEMORY_BYTES} bytes")
+                                    raise refuse(
+                                        file, f'<size memory="{text}"> asks for more than {MAX_MEMORY_BYTES} bytes'
+                                    )
                             elif _number_attr(text) > MAX_SIZE_COUNT:
-                                raise refuse(file, f"<size {attr}=\"{text}\"> is beyond {MAX_SIZE_COUNT}")
+                                raise refuse(file, f'<size {attr}="{text}"> is beyond {MAX_SIZE_COUNT}')
                     elif tag == "numeric" and _number_attr(elem.get("size")) > MAX_SIZE_COUNT:
-                        raise refuse(file, f"<numeric size=\"{elem.get('size')}\"> is beyond {MAX_SIZE_COUNT}")
-                    elif tag == "texture" and _number_attr(elem.get("width")) * _number_attr(elem.get("height")) > MAX_GRID:
-                        raise refuse(file, f"<texture width=\"{elem.get('width')}\" height=\"{elem.get('height')}\"> is "
-                                           f"beyond {MAX_GRID} texels")
+                        raise refuse(file, f'<numeric size="{elem.get("size")}"> is beyond {MAX_SIZE_COUNT}')
+                    elif (
+                        tag == "texture"
+                        and _number_attr(elem.get("width")) * _number_attr(elem.get("height")) > MAX_GRID
+                    ):
+                        raise refuse(
+                            file,
+                            f'<texture width="{elem.get("width")}" height="{elem.get("height")}"> is '
+                            f"beyond {MAX_GRID} texels",
+                        )
                     elif tag == "hfield" and _number_attr(elem.get("nrow")) * _number_attr(elem.get("ncol")) > MAX_GRID:
-                        raise refuse(file, f"<hfield nrow=\"{elem.get('nrow')}\" ncol=\"{elem.get('ncol')}\"> is beyond "
-                                           f"{MAX_GRID} samples")
+                        raise refuse(
+                            file,
+                            f'<hfield nrow="{elem.get("nrow")}" ncol="{elem.get("ncol")}"> is beyond '
+                            f"{MAX_GRID} samples",
+                        )
                     name = elem.get("file")
                     if tag == "include" and name:
                         inc = resolve(name, file)
                         if inc is None:
                             continue  # MuJoCo reports the missing file
                         if inc.resolve() in {f.resolve() for f in (*ancestors, file)}:
-                            raise refuse(file, f"<include file=\"{name}\"> includes itself")
+                            raise refuse(file, f'<include file="{name}"> includes itself')
                         scan(inc, mult, depth, (*ancestors, file))
                     elif tag == "model" and name:
                         models[elem.get("name") or Path(name).stem] = resolve(name, file) or file
@@ -628,16 +730,24 @@ def check_mjcf_size(path: Path, key: str = "vehicle") -> None:
                         for attr, ref_name in elem.attrib.items():
                             if not attr.startswith("file") or not ref_name:
                                 continue
-                            ref = resolve(ref_name, file, compiler.get("assetdir", ""), compiler.get("meshdir", ""),
-                                          compiler.get("texturedir", ""))
+                            ref = resolve(
+                                ref_name,
+                                file,
+                                compiler.get("assetdir", ""),
+                                compiler.get("meshdir", ""),
+                                compiler.get("texturedir", ""),
+                            )
                             if ref is not None:
                                 try:
                                     asset_bytes[0] += ref.stat().st_size
                                 except OSError:
                                     continue  # MuJoCo reports an unreadable file
                                 if asset_bytes[0] > MAX_ASSET_BYTES:
-                                    raise refuse(file, f"the files it references (<{tag} {attr}=\"{ref_name}\">...) "
-                                                       f"exceed {MAX_ASSET_BYTES} bytes in all")
+                                    raise refuse(
+                                        file,
+                                        f'the files it references (<{tag} {attr}="{ref_name}">...) '
+                                        f"exceed {MAX_ASSET_BYTES} bytes in all",
+                                    )
         except ET.ParseError as exc:
             raise refuse(file, f"not well-formed XML ({exc})") from None
         except RecursionError:
@@ -726,13 +836,16 @@ def _name(model: mujoco.MjModel, obj, i: int, kind: str) -> str:
 def _check_finite(model: mujoco.MjModel, subtree: list[int], path: Path, key: str) -> None:
     """Refuse a NaN, inf or beyond-bound number in the vehicle's bodies, sites and actuators, naming
     the element (such numbers otherwise reach the inertia sum and B's SVD as NaN)."""
+
     def check(values, what: str, bound: float = MAX_MAGNITUDE) -> None:
         v = np.asarray(values, float)
         if not np.all(np.isfinite(v)):
             raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {what} is not finite ({v.tolist()})")
         if np.abs(v).max(initial=0.0) > bound:
-            raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {what} has magnitude {np.abs(v).max():.4g}, beyond the "
-                                f"{bound:g} a vehicle's numbers may reach (1e-3 of MuJoCo's mjMAXVAL)")
+            raise ScenarioError(
+                f"{_mjcf_key(key)}: {path.name}: {what} has magnitude {np.abs(v).max():.4g}, beyond the "
+                f"{bound:g} a vehicle's numbers may reach (1e-3 of MuJoCo's mjMAXVAL)"
+            )
 
     B, S, A = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_ACTUATOR
     for b in subtree:
@@ -741,7 +854,7 @@ def _check_finite(model: mujoco.MjModel, subtree: list[int], path: Path, key: st
         check(model.body_quat[b], f"{name} quat")
         check(model.body_ipos[b], f"{name} inertial pos")
         check(model.body_iquat[b], f"{name} inertial quat")
-        check(model.body_mass[b:b + 1], f"{name} mass")
+        check(model.body_mass[b : b + 1], f"{name} mass")
         check(model.body_inertia[b], f"{name} inertia")
     for i in range(model.nsite):
         if int(model.site_bodyid[i]) in subtree:
@@ -765,19 +878,27 @@ def _refuse_unmodelled_physics(model: mujoco.MjModel, root: int, subtree: list[i
     not cross-validated) with ``keep_fluid``."""
     where = f"{_mjcf_key(key)}: {path.name}"
     fix = "the analytic plant (and the paper's law) has no such physics; remove it"
-    for count, what in ((model.neq, "equality constraint(s) (<equality>)"), (model.ntendon, "tendon(s)"),
-                        (model.nflex, "flex object(s)"), (model.nplugin, "engine plugin(s)")):
+    for count, what in (
+        (model.neq, "equality constraint(s) (<equality>)"),
+        (model.ntendon, "tendon(s)"),
+        (model.nflex, "flex object(s)"),
+        (model.nplugin, "engine plugin(s)"),
+    ):
         if count:
             raise ScenarioError(f"{where} has {count} {what}; {fix}")
     for i in range(model.nu):
         if model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_SITE and model.actuator_trnid[i, 1] >= 0:
             name = _name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i, "actuator")
-            raise ScenarioError(f"{where}: {name} has a refsite (a Cartesian transmission); quadfl reads rotors and "
-                                "body moments from plain site actuators, force and moment in the site frame")
+            raise ScenarioError(
+                f"{where}: {name} has a refsite (a Cartesian transmission); quadfl reads rotors and "
+                "body moments from plain site actuators, force and moment in the site frame"
+            )
     for b in subtree:
         if model.body_gravcomp[b] != 0:
-            raise ScenarioError(f"{where}: {_name(model, mujoco.mjtObj.mjOBJ_BODY, b, 'body')} has gravcomp = "
-                                f"{model.body_gravcomp[b]:g}; {fix}")
+            raise ScenarioError(
+                f"{where}: {_name(model, mujoco.mjtObj.mjOBJ_BODY, b, 'body')} has gravcomp = "
+                f"{model.body_gravcomp[b]:g}; {fix}"
+            )
     jnt = int(np.flatnonzero(model.jnt_bodyid == root)[0])
     dofs = slice(int(model.jnt_dofadr[jnt]), int(model.jnt_dofadr[jnt]) + 6)
     for field_name in ("damping", "armature", "frictionloss"):
@@ -787,14 +908,20 @@ def _refuse_unmodelled_physics(model: mujoco.MjModel, root: int, subtree: list[i
     if model.jnt_stiffness[jnt] != 0:
         raise ScenarioError(f"{where}: the free joint has stiffness {model.jnt_stiffness[jnt]:g}; {fix}")
     off = model.opt.disableflags
-    for flag, what in ((mujoco.mjtDisableBit.mjDSBL_GRAVITY, "gravity"), (mujoco.mjtDisableBit.mjDSBL_ACTUATION, "actuation")):
+    for flag, what in (
+        (mujoco.mjtDisableBit.mjDSBL_GRAVITY, "gravity"),
+        (mujoco.mjtDisableBit.mjDSBL_ACTUATION, "actuation"),
+    ):
         if off & flag:
-            raise ScenarioError(f"{where}: <option><flag {what}=\"disable\"/> switches {what} off; the analytic "
-                                f"plant has {what}")
+            raise ScenarioError(
+                f'{where}: <option><flag {what}="disable"/> switches {what} off; the analytic plant has {what}'
+            )
     sleep = getattr(mujoco.mjtEnableBit, "mjENBL_SLEEP", 0)
     if model.opt.enableflags & sleep:
-        raise ScenarioError(f"{where}: <option><flag sleep=\"enable\"/> lets MuJoCo freeze a body at rest; the "
-                            "analytic plant integrates the vehicle at every step")
+        raise ScenarioError(
+            f'{where}: <option><flag sleep="enable"/> lets MuJoCo freeze a body at rest; the '
+            "analytic plant integrates the vehicle at every step"
+        )
 
 
 def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = False, key: str = "vehicle") -> Vehicle:
@@ -824,20 +951,28 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
     notes.extend(f"{path.name}: {m}" for m in compile_notes)
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
     if len(free) != 1:
-        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} has {len(free)} free bodies; quadfl needs exactly one (the vehicle)")
+        raise ScenarioError(
+            f"{_mjcf_key(key)}: {path.name} has {len(free)} free bodies; quadfl needs exactly one (the vehicle)"
+        )
     root = int(model.jnt_bodyid[free[0]])
     root_name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root)
     if not root_name:
-        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: the free body has no name; name it (<body name=\"...\">) "
-                            "so that quadfl can find it")
+        raise ScenarioError(
+            f'{_mjcf_key(key)}: {path.name}: the free body has no name; name it (<body name="...">) '
+            "so that quadfl can find it"
+        )
     if body is not None and body != root_name:
         raise ScenarioError(f"{key}.body: {body!r} is not the model's free body (that is {root_name!r})")
     if model.njnt != 1:
-        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} has {model.njnt - 1} joint(s) besides the free joint; "
-                            "the vehicle must be one rigid body (weld child bodies)")
+        raise ScenarioError(
+            f"{_mjcf_key(key)}: {path.name} has {model.njnt - 1} joint(s) besides the free joint; "
+            "the vehicle must be one rigid body (weld child bodies)"
+        )
     if model.nu != 4:
-        raise ScenarioError(f"{_mjcf_key(key)}: {path.name} has {model.nu} actuators; the allocation B must be 4 x 4 "
-                            "(four rotors, or a body thrust and three body moments)")
+        raise ScenarioError(
+            f"{_mjcf_key(key)}: {path.name} has {model.nu} actuators; the allocation B must be 4 x 4 "
+            "(four rotors, or a body thrust and three body moments)"
+        )
     if not np.all(np.isfinite(model.opt.gravity)):
         raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: gravity {model.opt.gravity.tolist()} is not finite")
     g = -float(model.opt.gravity[2])
@@ -862,42 +997,59 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
         raise ScenarioError(f"{_mjcf_key(key)}: the vehicle's mass is {mass:g} kg; it must be positive")
     eig = np.linalg.eigvalsh(inertia)
     if not eig[0] > 0:
-        raise ScenarioError(f"{_mjcf_key(key)}: the vehicle's inertia is not positive definite (eigenvalues {eig.tolist()})")
+        raise ScenarioError(
+            f"{_mjcf_key(key)}: the vehicle's inertia is not positive definite (eigenvalues {eig.tolist()})"
+        )
     B = np.zeros((4, 4))
     limits = []
     for i in range(4):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) or f"#{i}"
         if model.actuator_trntype[i] != mujoco.mjtTrn.mjTRN_SITE:
-            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} is not a site transmission; quadfl reads rotors "
-                                "and body moments from site actuators")
+            raise ScenarioError(
+                f"{_mjcf_key(key)}: actuator {name!r} is not a site transmission; quadfl reads rotors "
+                "and body moments from site actuators"
+            )
         site = int(model.actuator_trnid[i, 0])
         if int(model.site_bodyid[site]) not in subtree:
             raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} acts on a site outside the vehicle {root_name!r}")
-        if (model.actuator_gaintype[i] != mujoco.mjtGain.mjGAIN_FIXED or model.actuator_biastype[i] != mujoco.mjtBias.mjBIAS_NONE
-                or model.actuator_dyntype[i] != mujoco.mjtDyn.mjDYN_NONE):
-            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} is not a plain force/moment actuator "
-                                "(fixed gain, no bias, no dynamics)")
+        if (
+            model.actuator_gaintype[i] != mujoco.mjtGain.mjGAIN_FIXED
+            or model.actuator_biastype[i] != mujoco.mjtBias.mjBIAS_NONE
+            or model.actuator_dyntype[i] != mujoco.mjtDyn.mjDYN_NONE
+        ):
+            raise ScenarioError(
+                f"{_mjcf_key(key)}: actuator {name!r} is not a plain force/moment actuator "
+                "(fixed gain, no bias, no dynamics)"
+            )
         gain = float(model.actuator_gainprm[i, 0])
         R = data.site_xmat[site].reshape(3, 3)
         gear = model.actuator_gear[i]
         force = gain * (R @ gear[:3])
         moment = gain * (R @ gear[3:6])
         if np.hypot(force[0], force[1]) > 1e-9 * max(np.linalg.norm(force), 1e-300):
-            raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r} produces force {np.round(force, 6).tolist()} off the body "
-                                "z axis; the paper's law needs thrust along body z")
+            raise ScenarioError(
+                f"{_mjcf_key(key)}: actuator {name!r} produces force {np.round(force, 6).tolist()} off the body "
+                "z axis; the paper's law needs thrust along body z"
+            )
         r = data.site_xpos[site] - com
         B[:, i] = [force[2], *(np.cross(r, force) + moment)]
-        lo, hi = (float(x) for x in model.actuator_ctrlrange[i]) if model.actuator_ctrllimited[i] else (-math.inf, math.inf)
+        lo, hi = (
+            (float(x) for x in model.actuator_ctrlrange[i]) if model.actuator_ctrllimited[i] else (-math.inf, math.inf)
+        )
         if model.actuator_forcelimited[i] and gain != 0:
             # MuJoCo clamps the force gain * ctrl to forcerange: as a command range, forcerange / gain
             f_lo, f_hi = sorted(float(x) / gain for x in model.actuator_forcerange[i])
             lo, hi = max(lo, f_lo), min(hi, f_hi)
             if not lo < hi:
-                raise ScenarioError(f"{_mjcf_key(key)}: actuator {name!r}: ctrlrange and forcerange leave no command range")
+                raise ScenarioError(
+                    f"{_mjcf_key(key)}: actuator {name!r}: ctrlrange and forcerange leave no command range"
+                )
         limits.append((lo, hi))
     s = np.linalg.svd(B, compute_uv=False)
     if s[-1] <= 1e-9 * s[0] or s[0] / s[-1] > 1e8:
-        raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: {describe_rank_deficiency(B)}; the paper's law cannot fly this model")
+        raise ScenarioError(
+            f"{_mjcf_key(key)}: {path.name}: {describe_rank_deficiency(B)}; the paper's law cannot fly this model"
+        )
     notices = list(notes)
     if not keep_fluid:
         off = []
@@ -906,27 +1058,52 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
         if not model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT and model.ngeom > 0:
             off.append("contacts")
         if off:
-            notices.append(f"{path.name}: {' and '.join(off)} turned off for the cross-validated plant "
-                           f"(the analytic model has neither; {key}.keep_fluid = true keeps them)")
+            notices.append(
+                f"{path.name}: {' and '.join(off)} turned off for the cross-validated plant "
+                f"(the analytic model has neither; {key}.keep_fluid = true keeps them)"
+            )
     lim = None
     if any(math.isfinite(lo) or math.isfinite(hi) for lo, hi in limits):
         lim = tuple((lo, hi) for lo, hi in limits)
     arm = float(np.max(np.hypot(*(data.site_xpos[model.actuator_trnid[:, 0]] - com)[:, :2].T))) or 1.0
     try:
         params = QuadParams(
-            mass=mass, Ixx=inertia[0, 0], Iyy=inertia[1, 1], Izz=inertia[2, 2], Ixy=inertia[0, 1], Ixz=inertia[0, 2],
-            Iyz=inertia[1, 2], g=g, c=max(abs(B[3]).max(), 1e-12), arm_length=arm, frame="custom",
-            com_B=tuple(com.tolist()), allocation_B=tuple(tuple(row) for row in B.tolist()), rotor_limits=lim,
+            mass=mass,
+            Ixx=inertia[0, 0],
+            Iyy=inertia[1, 1],
+            Izz=inertia[2, 2],
+            Ixy=inertia[0, 1],
+            Ixz=inertia[0, 2],
+            Iyz=inertia[1, 2],
+            g=g,
+            c=max(abs(B[3]).max(), 1e-12),
+            arm_length=arm,
+            frame="custom",
+            com_B=tuple(com.tolist()),
+            allocation_B=tuple(tuple(row) for row in B.tolist()),
+            rotor_limits=lim,
             name=path.stem,
         )
     except VehicleError as exc:
-        name = {"g": "gravity", "allocation_B": "the actuators' allocation B", "com_B": "the COM",
-                "arm_length": "the rotor sites' distance", "c": "the yaw gears"}.get(exc.key)
-        detail = str(exc) if name is None else name + str(exc)[len(exc.key):]
+        name = {
+            "g": "gravity",
+            "allocation_B": "the actuators' allocation B",
+            "com_B": "the COM",
+            "arm_length": "the rotor sites' distance",
+            "c": "the yaw gears",
+        }.get(exc.key)
+        detail = str(exc) if name is None else name + str(exc)[len(exc.key) :]
         raise ScenarioError(f"{_mjcf_key(key)}: {path.name}: the vehicle's {detail}") from None
-    return Vehicle(params=params, kind="mjcf", name=path.stem, mjcf_path=path.resolve(),
-                   mjcf_sha256=hashlib.sha256(raw).hexdigest(), body=root_name, keep_fluid=keep_fluid,
-                   notices=tuple(notices))
+    return Vehicle(
+        params=params,
+        kind="mjcf",
+        name=path.stem,
+        mjcf_path=path.resolve(),
+        mjcf_sha256=hashlib.sha256(raw).hexdigest(),
+        body=root_name,
+        keep_fluid=keep_fluid,
+        notices=tuple(notices),
+    )
 
 
 def vehicle_from_option(text: str, option: str = "--vehicle") -> Vehicle:
@@ -947,12 +1124,16 @@ def vehicle_from_metadata(md: dict | None) -> Vehicle:
     if md.get("kind") == "mjcf":
         path, body = md.get("mjcf"), md.get("body")
         if not isinstance(path, str) or not path or not (body is None or isinstance(body, str)):
-            raise LogError(f"log metadata: vehicle.mjcf: expected a path (and a body name), got {_one_line(repr(path))}")
+            raise LogError(
+                f"log metadata: vehicle.mjcf: expected a path (and a body name), got {_one_line(repr(path))}"
+            )
         return import_mjcf(path, body=body, keep_fluid=bool(md.get("keep_fluid", False)))
     try:
         params = QuadParams.from_dict(md["params"])
     except (KeyError, TypeError, ValueError) as exc:  # VehicleError is a ValueError too
         raise LogError(f"log metadata: vehicle.params: {_one_line(exc)}") from None
-    return PAPER_VEHICLE if params == PAPER_PARAMS else Vehicle(params=params, kind=str(md.get("kind", "parameters")),
-                                                                name=str(md.get("name", "custom")))
-
+    return (
+        PAPER_VEHICLE
+        if params == PAPER_PARAMS
+        else Vehicle(params=params, kind=str(md.get("kind", "parameters")), name=str(md.get("name", "custom")))
+    )

@@ -38,8 +38,9 @@ from __future__ import annotations
 import functools
 import json
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -266,8 +267,14 @@ class WaypointTrajectory:
     _matrix: np.ndarray = field(repr=False)
 
     @classmethod
-    def from_waypoints(cls, waypoints: Sequence[Sequence[float]], *, start: Sequence[Sequence[float]] | None = None,
-                       end: Sequence[Sequence[float]] | None = None, method: str = "min-snap") -> "WaypointTrajectory":
+    def from_waypoints(
+        cls,
+        waypoints: Sequence[Sequence[float]],
+        *,
+        start: Sequence[Sequence[float]] | None = None,
+        end: Sequence[Sequence[float]] | None = None,
+        method: str = "min-snap",
+    ) -> WaypointTrajectory:
         """Solve the course. ``waypoints`` (n, 5) rows [t, x, y, z, yaw]; ``start``/``end`` up to 3 rows
         (velocity, acceleration, jerk) of (x, y, z, yaw), missing rows zero. Raises :class:`ScenarioError`."""
         table = {"waypoints": waypoints, "method": method}
@@ -278,7 +285,9 @@ class WaypointTrajectory:
         return parse_waypoint_reference(table)
 
     @classmethod
-    def _solve(cls, times: np.ndarray, values: np.ndarray, start: np.ndarray, end: np.ndarray, method: str) -> "WaypointTrajectory":
+    def _solve(
+        cls, times: np.ndarray, values: np.ndarray, start: np.ndarray, end: np.ndarray, method: str
+    ) -> WaypointTrajectory:
         knots = min_derivative_knots(times, values, start, end)
         coefficients = hermite_coefficients(times, knots)
         # Per segment, (8, orders+1 * 4): tau powers -> d^k/dtau^k of the four outputs.
@@ -370,14 +379,18 @@ def _derivative_rows(value: Any, key: str) -> np.ndarray:
     if value is None:
         return rows
     if not isinstance(value, list | tuple | np.ndarray) or not 1 <= len(value) <= SNAP - 1:
-        raise ScenarioError(f"{key}: expected 1 to {SNAP - 1} rows [x, y, z, yaw] of derivatives "
-                            f"(velocity, acceleration, jerk), got {_show(value)}")
+        raise ScenarioError(
+            f"{key}: expected 1 to {SNAP - 1} rows [x, y, z, yaw] of derivatives "
+            f"(velocity, acceleration, jerk), got {_show(value)}"
+        )
     for k, row in enumerate(value):
         rows[k] = _number_row(row, f"{key}[{k}]", 4)
     return rows
 
 
-def parse_waypoint_reference(table: Mapping[str, Any], duration: float | None = None, key: str = "reference") -> WaypointTrajectory:
+def parse_waypoint_reference(
+    table: Mapping[str, Any], duration: float | None = None, key: str = "reference"
+) -> WaypointTrajectory:
     """Validate a waypoint ``[reference]`` table and solve the course; one-line :class:`ScenarioError`.
 
     ``duration`` [s], the scenario's horizon: a course not at rest at its end must not be run past its
@@ -394,7 +407,9 @@ def parse_waypoint_reference(table: Mapping[str, Any], duration: float | None = 
     if unknown:
         bad = sorted(map(str, unknown))[0]
         shown = bad if bad.isidentifier() and len(bad) <= 40 else _show(bad, 40)
-        raise ScenarioError(f"{key}.{shown}: unknown key in a waypoint reference; {did_you_mean(bad, WAYPOINT_KEYS, 'keys')}")
+        raise ScenarioError(
+            f"{key}.{shown}: unknown key in a waypoint reference; {did_you_mean(bad, WAYPOINT_KEYS, 'keys')}"
+        )
     rows = table.get("waypoints")
     if not isinstance(rows, list | tuple | np.ndarray):
         raise ScenarioError(f"{key}.waypoints: expected a list of rows [t, x, y, z, yaw], got {_show(rows)}")
@@ -412,31 +427,40 @@ def parse_waypoint_reference(table: Mapping[str, Any], duration: float | None = 
     steps = np.diff(times)
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0)) + 1
-        raise ScenarioError(f"{key}.waypoints[{i}]: times must be strictly increasing, got t = {times[i]:g} s "
-                            f"after {times[i - 1]:g} s")
+        raise ScenarioError(
+            f"{key}.waypoints[{i}]: times must be strictly increasing, got t = {times[i]:g} s after {times[i - 1]:g} s"
+        )
     if steps.min() < 1e-6 * steps.max():
-        raise ScenarioError(f"{key}.waypoints: segment lengths from {steps.min():g} to {steps.max():g} s differ by "
-                            "more than 10^6 (the course would be ill-conditioned)")
+        raise ScenarioError(
+            f"{key}.waypoints: segment lengths from {steps.min():g} to {steps.max():g} s differ by "
+            "more than 10^6 (the course would be ill-conditioned)"
+        )
     if steps.min() < MIN_SEGMENT:
         i = int(np.argmin(steps)) + 1
-        raise ScenarioError(f"{key}.waypoints[{i}]: a segment of {steps.min():g} s is shorter than {MIN_SEGMENT:g} s "
-                            "(its derivatives would overflow)")
+        raise ScenarioError(
+            f"{key}.waypoints[{i}]: a segment of {steps.min():g} s is shorter than {MIN_SEGMENT:g} s "
+            "(its derivatives would overflow)"
+        )
     method = table.get("method", "min-snap")
     if method not in METHODS:
         raise ScenarioError(f"{key}.method: unknown method {_show(method)}; choose one of {', '.join(METHODS)}")
     start = _derivative_rows(table.get("start"), f"{key}.start")
     end = _derivative_rows(table.get("end"), f"{key}.end")
     if np.any(start != 0) and times[0] > 0 and duration is not None:
-        raise ScenarioError(f"{key}.start: the course is not at rest at its first waypoint (t = {times[0]:g} s) "
-                            "but the run starts before it, at t = 0; start the waypoints at t = 0")
+        raise ScenarioError(
+            f"{key}.start: the course is not at rest at its first waypoint (t = {times[0]:g} s) "
+            "but the run starts before it, at t = 0; start the waypoints at t = 0"
+        )
     try:
         with np.errstate(all="ignore"):
             traj = WaypointTrajectory._solve(times.copy(), data[:, 1:].copy(), start, end, str(method))
     except ValueError as exc:
         raise ScenarioError(f"{key}.waypoints: the minimum-snap course cannot be solved ({exc})") from None
     if not (np.isfinite(traj.knots).all() and np.isfinite(traj._matrix).all()):
-        raise ScenarioError(f"{key}.waypoints: the course's derivatives overflow (values up to "
-                            f"{np.abs(data[:, 1:]).max():g} over segments as short as {steps.min():g} s)")
+        raise ScenarioError(
+            f"{key}.waypoints: the course's derivatives overflow (values up to "
+            f"{np.abs(data[:, 1:]).max():g} over segments as short as {steps.min():g} s)"
+        )
     if duration is not None:
         check_duration(traj, duration, "duration")
     return traj
@@ -460,8 +484,10 @@ def check_duration(reference: Any, duration: float, key: str = "duration") -> No
         return
     t_end = float(reference.times[-1])
     if np.any(reference.end != 0) and duration > t_end:
-        raise ScenarioError(f"{key}: {duration:g} s runs the waypoint course past its last waypoint (t = {t_end:g} s), "
-                            f"where it is not at rest (reference.end); use a duration <= {t_end:g} s or end the course at rest")
+        raise ScenarioError(
+            f"{key}: {duration:g} s runs the waypoint course past its last waypoint (t = {t_end:g} s), "
+            f"where it is not at rest (reference.end); use a duration <= {t_end:g} s or end the course at rest"
+        )
 
 
 def _show(value: Any, limit: int = 60) -> str:

@@ -14,7 +14,8 @@ or the command line's ``--controller`` and ``--controller-option``).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from ..control_api import Controller
 from ..controller import FeedbackLinearizationController
@@ -66,8 +67,14 @@ _BUILTIN_CLASSES: dict[str, type] = {
 _NOT_OPTIONS = ("batch_shape",)  # constructor arguments that are the runner's, not a user's
 
 
-def make_controller(name: str, params: QuadParams, gains: Gains, options: Mapping[str, Any] | None = None,
-                    *, sources: Mapping[str, str] | None = None) -> Controller:
+def make_controller(
+    name: str,
+    params: QuadParams,
+    gains: Gains,
+    options: Mapping[str, Any] | None = None,
+    *,
+    sources: Mapping[str, str] | None = None,
+) -> Controller:
     """A built-in controller by registry name; ``options`` are keyword arguments of its class's
     constructor (e.g. ``pid``'s ``integral_limit``, ``paper``'s ``thrust_model``)."""
     if name not in REGISTRY:
@@ -86,9 +93,16 @@ def controller_label(spec: str) -> str:
     return spec if spec in REGISTRY else spec.rpartition(":")[2] or spec
 
 
-def resolve_controller(spec: str, params: QuadParams, gains: Gains, option: str = "--controller",
-                       options: Mapping[str, Any] | None = None, *, gains_given: bool = True,
-                       sources: Mapping[str, str] | None = None) -> Controller:
+def resolve_controller(
+    spec: str,
+    params: QuadParams,
+    gains: Gains,
+    option: str = "--controller",
+    options: Mapping[str, Any] | None = None,
+    *,
+    gains_given: bool = True,
+    sources: Mapping[str, str] | None = None,
+) -> Controller:
     """A registry name (``paper``, ``small-angle``, ``se3``, ``pid``) or ``FILE.py:CLASS``, built with
     keyword arguments ``options`` (``sources`` names, per option, the key or flag that gave it).
 
@@ -96,14 +110,20 @@ def resolve_controller(spec: str, params: QuadParams, gains: Gains, option: str 
     ``gains``, is refused with one line; a class that takes none (or has a default) is built without."""
     if spec in REGISTRY:
         if not gains_given:
-            raise ControllerError(f"gains: missing key in the scenario; controller {spec!r} uses it: give gains = "
-                                  "\"CG1\", \"CG2\" or a [gains] table")
+            raise ControllerError(
+                f"gains: missing key in the scenario; controller {spec!r} uses it: give gains = "
+                '"CG1", "CG2" or a [gains] table'
+            )
         return make_controller(spec, params, gains, options, sources=sources)
     if ":" not in spec:
-        raise ControllerError(f"{option}: unknown controller {spec!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS")
+        raise ControllerError(
+            f"{option}: unknown controller {spec!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS"
+        )
     cls = load_controller_class(spec, option)
-    return CheckedController(instantiate(cls, params, gains, f"{option} {spec}", options, gains_given=gains_given,
-                                         sources=sources), label=cls.__name__)
+    return CheckedController(
+        instantiate(cls, params, gains, f"{option} {spec}", options, gains_given=gains_given, sources=sources),
+        label=cls.__name__,
+    )
 
 
 def parse_controller_options(items: Sequence[str] | None, option: str = "--controller-option") -> dict[str, Any]:
@@ -129,13 +149,15 @@ def parse_controller_options(items: Sequence[str] | None, option: str = "--contr
         try:
             out[key] = loads_toml(f"v = {text}", f"{option} {key}", option)["v"]
         except QuadflError:
-            raise ControllerError(f"{option} {key}: {text!r} is not a value (a number, [list], true/false, "
-                                  "\"string\" or bare word)") from None
+            raise ControllerError(
+                f'{option} {key}: {text!r} is not a value (a number, [list], true/false, "string" or bare word)'
+            ) from None
     return out
 
 
-def scenario_controller(scenario, spec: str | None = None, cli_options: Mapping[str, Any] | None = None,
-                        option: str = "--controller") -> Controller | None:
+def scenario_controller(
+    scenario, spec: str | None = None, cli_options: Mapping[str, Any] | None = None, option: str = "--controller"
+) -> Controller | None:
     """The controller that flies ``scenario``, or None for the paper's law with the scenario's gains (the
     runners build it themselves).
 
@@ -157,9 +179,17 @@ def scenario_controller(scenario, spec: str | None = None, cli_options: Mapping[
     if name is None:
         if not options:
             if not scenario.gains_given:  # parse_scenario refuses this; a Scenario built in code may not
-                raise ControllerError("gains: missing key in the scenario; the paper's law (the default controller) uses it")
+                raise ControllerError(
+                    "gains: missing key in the scenario; the paper's law (the default controller) uses it"
+                )
             return None
         name = "paper"
-    return resolve_controller(name, scenario.vehicle.params, scenario.gains,
-                              option=option if spec else "controller.name", options=options,
-                              gains_given=scenario.gains_given, sources=sources)
+    return resolve_controller(
+        name,
+        scenario.vehicle.params,
+        scenario.gains,
+        option=option if spec else "controller.name",
+        options=options,
+        gains_given=scenario.gains_given,
+        sources=sources,
+    )

@@ -18,8 +18,9 @@ import importlib.util
 import inspect
 import math
 import sys
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -29,8 +30,17 @@ from ..gains import Gains
 from ..params import QuadParams
 from ..state import QuadState
 
-__all__ = ["ControllerError", "load_controller_class", "instantiate", "constructor_arguments", "CheckedController", "check_controller",
-           "SingleFromBatched", "is_batched", "batched_core"]
+__all__ = [
+    "ControllerError",
+    "load_controller_class",
+    "instantiate",
+    "constructor_arguments",
+    "CheckedController",
+    "check_controller",
+    "SingleFromBatched",
+    "is_batched",
+    "batched_core",
+]
 
 
 class ControllerError(QuadflError):
@@ -62,7 +72,9 @@ def load_controller_class(spec: str, option: str = "--controller") -> type:
             mspec.loader.exec_module(module)
         except Exception as exc:
             sys.modules.pop(mod_name, None)
-            raise ControllerError(f"{option}: importing {path_text!r} failed: {type(exc).__name__}: {_one_line(exc)}") from None
+            raise ControllerError(
+                f"{option}: importing {path_text!r} failed: {type(exc).__name__}: {_one_line(exc)}"
+            ) from None
     cls = getattr(module, cls_name, None)
     if cls is None:
         found = sorted(n for n, v in vars(module).items() if inspect.isclass(v) and v.__module__ == mod_name)
@@ -102,8 +114,16 @@ def _signature(cls: type) -> inspect.Signature | None:
         return None
 
 
-def constructor_arguments(cls: type, params: QuadParams, gains: Gains, label: str, options: Mapping[str, Any] | None = None,
-                          *, gains_given: bool = True, sources: Mapping[str, str] | None = None) -> dict[str, Any]:
+def constructor_arguments(
+    cls: type,
+    params: QuadParams,
+    gains: Gains,
+    label: str,
+    options: Mapping[str, Any] | None = None,
+    *,
+    gains_given: bool = True,
+    sources: Mapping[str, str] | None = None,
+) -> dict[str, Any]:
     """The keyword arguments ``cls`` is built with: ``params`` and ``gains`` where its constructor takes
     them, and ``options``, each checked against the constructor's signature.
 
@@ -128,8 +148,11 @@ def constructor_arguments(cls: type, params: QuadParams, gains: Gains, label: st
     sig = _signature(cls)
     if sig is None:
         return {"params": params, "gains": gains, **options}
-    accepted = {n: p for n, p in sig.parameters.items()
-                if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}
+    accepted = {
+        n: p
+        for n, p in sig.parameters.items()
+        if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    }
     var_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values())
     kwargs: dict[str, Any] = {}
     if "params" in accepted or var_kw:
@@ -138,15 +161,19 @@ def constructor_arguments(cls: type, params: QuadParams, gains: Gains, label: st
         if gains_given:
             kwargs["gains"] = gains
         elif accepted["gains"].default is inspect.Parameter.empty:
-            raise ControllerError(f"gains: missing key in the scenario; {label}: {cls.__name__}() requires gains "
-                                  "(give gains = \"CG1\", \"CG2\" or a [gains] table)")
+            raise ControllerError(
+                f"gains: missing key in the scenario; {label}: {cls.__name__}() requires gains "
+                '(give gains = "CG1", "CG2" or a [gains] table)'
+            )
     elif var_kw and gains_given:
         kwargs["gains"] = gains
     choices = sorted(n for n in accepted if n not in ("params", "gains", "self"))
     for key, value in options.items():
         where = sources.get(key, f"option {key}")
         if key in ("params", "gains"):
-            raise ControllerError(f"{where}: {key} is passed by quadfl itself (the vehicle's params, the scenario's gains)")
+            raise ControllerError(
+                f"{where}: {key} is passed by quadfl itself (the vehicle's params, the scenario's gains)"
+            )
         if key not in accepted and not var_kw:
             hint = did_you_mean(key, choices, "options") if choices else "it takes no options"
             raise ControllerError(f"{where}: {cls.__name__}() takes no option {key!r}; {hint}")
@@ -154,8 +181,16 @@ def constructor_arguments(cls: type, params: QuadParams, gains: Gains, label: st
     return kwargs
 
 
-def instantiate(cls: type, params: QuadParams, gains: Gains, label: str, options: Mapping[str, Any] | None = None,
-                *, gains_given: bool = True, sources: Mapping[str, str] | None = None) -> Controller:
+def instantiate(
+    cls: type,
+    params: QuadParams,
+    gains: Gains,
+    label: str,
+    options: Mapping[str, Any] | None = None,
+    *,
+    gains_given: bool = True,
+    sources: Mapping[str, str] | None = None,
+) -> Controller:
     """``cls(params=params, gains=gains, **options)`` (see :func:`constructor_arguments`), checked
     against the protocol."""
     kwargs = constructor_arguments(cls, params, gains, label, options, gains_given=gains_given, sources=sources)
@@ -165,7 +200,9 @@ def instantiate(cls: type, params: QuadParams, gains: Gains, label: str, options
     except QuadflError:
         raise
     except Exception as exc:
-        raise ControllerError(f"{label}: {cls.__name__}({shown}) failed: {type(exc).__name__}: {_one_line(exc)}") from None
+        raise ControllerError(
+            f"{label}: {cls.__name__}({shown}) failed: {type(exc).__name__}: {_one_line(exc)}"
+        ) from None
     check_controller(obj, label)
     return obj
 
@@ -175,8 +212,10 @@ def _field(out, name: str, shape: tuple[int, ...], label: str, t: float, allow_n
     try:
         a = np.asarray(getattr(out, name), dtype=float)
     except (TypeError, ValueError, OverflowError):
-        raise ControllerError(f"controller {label}: {name} must be numbers, got {_one_line(repr(getattr(out, name)))[:60]} "
-                              f"at t = {t:.4f} s") from None
+        raise ControllerError(
+            f"controller {label}: {name} must be numbers, got {_one_line(repr(getattr(out, name)))[:60]} "
+            f"at t = {t:.4f} s"
+        ) from None
     if a.shape != shape and not (shape == () and a.shape == (1,)):
         raise ControllerError(f"controller {label}: {name} must have shape {shape}, got {a.shape} at t = {t:.4f} s")
     return a
@@ -207,7 +246,9 @@ class CheckedController:
         except QuadflError:
             raise
         except Exception as exc:
-            raise ControllerError(f"controller {self.label}: reset() raised {type(exc).__name__}: {_one_line(exc)}") from None
+            raise ControllerError(
+                f"controller {self.label}: reset() raised {type(exc).__name__}: {_one_line(exc)}"
+            ) from None
 
     def step(self, t, state, ref, dt):
         lim = self.max_position_error
@@ -221,7 +262,9 @@ class CheckedController:
         except (SingularityError, DivergenceError):
             raise
         except Exception as exc:
-            raise ControllerError(f"controller {self.label} raised {type(exc).__name__} at t = {t:.4f} s: {_one_line(exc)}") from None
+            raise ControllerError(
+                f"controller {self.label} raised {type(exc).__name__} at t = {t:.4f} s: {_one_line(exc)}"
+            ) from None
         forces = getattr(out, "rotor_forces", None)
         if forces is None or not hasattr(out, "thrust") or not hasattr(out, "torque"):
             raise ControllerError(
@@ -234,21 +277,32 @@ class CheckedController:
         # Every field is logged: a finite rotor_forces with thrust = nan or torque = inf would fill the
         # log with NaN while the run "completes". thrust_rate may be NaN ("not available"), not inf.
         thrust, torque, rate = out.thrust, out.torque, getattr(out, "thrust_rate", 0.0)
-        if (isinstance(thrust, float) and isinstance(torque, np.ndarray) and torque.shape == (3,) and isinstance(rate, float)
-                and math.isfinite(thrust) and math.isfinite(torque[0]) and math.isfinite(torque[1])
-                and math.isfinite(torque[2]) and not math.isinf(rate)):
+        if (
+            isinstance(thrust, float)
+            and isinstance(torque, np.ndarray)
+            and torque.shape == (3,)
+            and isinstance(rate, float)
+            and math.isfinite(thrust)
+            and math.isfinite(torque[0])
+            and math.isfinite(torque[1])
+            and math.isfinite(torque[2])
+            and not math.isinf(rate)
+        ):
             return out  # the common case, checked with scalar arithmetic (a few hundred ns)
         label = self.label
         for name, shape in (("thrust", ()), ("torque", (3,))):
             a = _field(out, name, shape, label, t)
             if not np.all(np.isfinite(a)):
-                raise DivergenceError(f"controller {label} returned non-finite {name} ({_one_line(a.tolist())}) "
-                                      f"at t = {t:.4f} s", t=t)
+                raise DivergenceError(
+                    f"controller {label} returned non-finite {name} ({_one_line(a.tolist())}) at t = {t:.4f} s", t=t
+                )
         if hasattr(out, "thrust_rate"):
             a = _field(out, "thrust_rate", (), label, t)
             if np.any(np.isinf(a)):
-                raise DivergenceError(f"controller {label} returned an infinite thrust_rate at t = {t:.4f} s "
-                                      "(NaN means 'not available')", t=t)
+                raise DivergenceError(
+                    f"controller {label} returned an infinite thrust_rate at t = {t:.4f} s (NaN means 'not available')",
+                    t=t,
+                )
         return out
 
 
@@ -297,20 +351,28 @@ class SingleFromBatched:
         from ..control_api import Command
         from ..reference import ReferenceSample
 
-        out = self.inner.step(t, _rows(state), ReferenceSample(np.asarray(ref.position)[None], np.asarray(ref.yaw)[None]), dt)
+        out = self.inner.step(
+            t, _rows(state), ReferenceSample(np.asarray(ref.position)[None], np.asarray(ref.yaw)[None]), dt
+        )
         forces = getattr(out, "rotor_forces", None)
         if forces is None or not hasattr(out, "thrust") or not hasattr(out, "torque"):
             return out  # CheckedController names the problem
         if np.shape(forces) != (1, 4):
-            raise ControllerError(f"controller {self.name}: a batched step() must return rotor_forces of shape (N, 4), "
-                                  f"here (1, 4); got {np.shape(forces)} at t = {t:.4f} s")
+            raise ControllerError(
+                f"controller {self.name}: a batched step() must return rotor_forces of shape (N, 4), "
+                f"here (1, 4); got {np.shape(forces)} at t = {t:.4f} s"
+            )
 
         def row(x, shape):
             a = np.asarray(x, float)
             return np.broadcast_to(a, (1, *shape))[0].copy() if a.ndim else a
 
-        return Command(rotor_forces=np.asarray(forces, float)[0].copy(), thrust=row(out.thrust, ()),
-                       torque=row(out.torque, (3,)), thrust_rate=row(getattr(out, "thrust_rate", np.nan), ()))
+        return Command(
+            rotor_forces=np.asarray(forces, float)[0].copy(),
+            thrust=row(out.thrust, ()),
+            torque=row(out.torque, (3,)),
+            thrust_rate=row(getattr(out, "thrust_rate", np.nan), ()),
+        )
 
 
 def batched_core(controller):

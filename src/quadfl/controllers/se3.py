@@ -109,7 +109,9 @@ class GeometricController:
 
         nF = norm(F)
         if nF < SE3_SINGULAR_TOLERANCE * m * g:
-            raise SingularityError(f"singular SE(3) command at t = {t:.4f} s: desired force |F| = {nF:.3g} N (free fall)", t=t)
+            raise SingularityError(
+                f"singular SE(3) command at t = {t:.4f} s: desired force |F| = {nF:.3g} N (free fall)", t=t
+            )
         b3c, db3c, ddb3c = unit_with_derivatives(F, dF, ddF, nF)
 
         cy, sy = math.cos(psi_r), math.sin(psi_r)
@@ -121,7 +123,9 @@ class GeometricController:
         ddC = add(cross(ddb3c, b1d), scale(2.0, cross(db3c, db1d)), cross(b3c, ddb1d))
         nC = norm(C)
         if nC < SE3_SINGULAR_TOLERANCE:
-            raise SingularityError(f"singular SE(3) command at t = {t:.4f} s: thrust axis parallel to the heading b1d", t=t)
+            raise SingularityError(
+                f"singular SE(3) command at t = {t:.4f} s: thrust axis parallel to the heading b1d", t=t
+            )
         b2c, db2c, ddb2c = unit_with_derivatives(C, dC, ddC, nC)
         b1c = cross(b2c, b3c)
         db1c = add(cross(db2c, b3c), cross(b2c, db3c))
