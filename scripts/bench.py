@@ -41,11 +41,11 @@ def bench_core(repeat: int = 3, steps: int = 5000) -> None:
     (interleaved, best of ``repeat``), and the start-up of ``quadfl run``."""
     import subprocess
 
-    from quadfl.model import load_model
-    from quadfl.params import PAPER_PARAMS
-    from quadfl.reproduce import reproduce
-    from quadfl.scenarios import load_scenario
-    from quadfl.simulate import simulate
+    from quadfl.model.params import PAPER_PARAMS
+    from quadfl.model.template import load_model
+    from quadfl.sim.scenarios import load_scenario
+    from quadfl.sim.simulate import simulate
+    from quadfl.studies.reproduce import reproduce
 
     model = load_model(0.001)
     data = mujoco.MjData(model)
@@ -58,7 +58,7 @@ def bench_core(repeat: int = 3, steps: int = 5000) -> None:
 
     sc = load_scenario("sim1").with_overrides(duration=steps * 0.001)
     simulate(sc, "mujoco"), simulate(sc, "analytic")  # load (or build) the compiled kernels first
-    from quadfl.controllers import CascadedPID, GeometricController
+    from quadfl.control import CascadedPID, GeometricController
 
     runs = {
         "bare": bare,

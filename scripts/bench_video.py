@@ -46,9 +46,9 @@ def _bench_frames(
 ) -> None:
     import mujoco
 
-    from quadfl.render import LogReplay, render_video
-    from quadfl.scenarios import load_scenario
-    from quadfl.simulate import simulate
+    from quadfl.sim.scenarios import load_scenario
+    from quadfl.sim.simulate import simulate
+    from quadfl.viz.render import LogReplay, render_video
 
     duration = round(n_frames / fps + 0.001, 3)
     log = simulate(load_scenario(scenario).with_overrides(duration=duration), "mujoco")
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     os.environ.setdefault("MUJOCO_GL", "egl")
     import quadfl  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-    from quadfl.render import parse_size
+    from quadfl.viz.render import parse_size
 
     _bench_frames(parse_size(args.size), args.frames, args.fps, args.camera, args.repeat, args.scenario)
     if not args.no_reproduce:

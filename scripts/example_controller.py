@@ -1,13 +1,13 @@
 """An example user controller for ``quadfl run/compare --controller scripts/example_controller.py:ExamplePD``.
 
-It shows the whole contract of :class:`quadfl.control_api.Controller`:
+It shows the whole contract of :class:`quadfl.control.api.Controller`:
 
 * the constructor is called as ``ExamplePD(params=..., gains=...)`` with the vehicle's parameters
-  (:class:`quadfl.params.QuadParams`: mass, inertia, g, mixer) and the scenario's gains
-  (:class:`quadfl.gains.Gains`; this controller ignores them and uses its own);
+  (:class:`quadfl.model.params.QuadParams`: mass, inertia, g, mixer) and the scenario's gains
+  (:class:`quadfl.control.gains.Gains`; this controller ignores them and uses its own);
 * ``name`` labels the logs and the comparison table;
 * ``reset()`` restores the internal state (here an altitude-error integral) before each run;
-* ``step(t, state, ref, dt)`` returns a :class:`quadfl.control_api.Command` for [t, t + dt).
+* ``step(t, state, ref, dt)`` returns a :class:`quadfl.control.api.Command` for [t, t + dt).
 
 The law is a plain cascaded PD: a desired thrust vector F = m (p_r'' + g k - k_p e - k_d e'), the
 thrust u = F . R k, Euler-angle setpoints from F, and body torques from an attitude PD. It tracks
@@ -24,12 +24,12 @@ import math
 
 import numpy as np
 
-from quadfl.control_api import Command, command_from_wrench
-from quadfl.gains import Gains
-from quadfl.kinematics import euler_jacobian
-from quadfl.params import QuadParams
-from quadfl.reference import ReferenceSample
-from quadfl.state import QuadState
+from quadfl.control.api import Command, command_from_wrench
+from quadfl.control.gains import Gains
+from quadfl.model.kinematics import euler_jacobian
+from quadfl.model.params import QuadParams
+from quadfl.model.state import QuadState
+from quadfl.trajectory.reference import ReferenceSample
 
 
 class ExamplePD:

@@ -567,7 +567,7 @@ def main() -> int:
     import numpy  # noqa: F401
 
     import quadfl.cli  # noqa: F401
-    import quadfl.scenarios  # noqa: F401
+    import quadfl.sim.scenarios  # noqa: F401
 
     families = args.family or sorted(FAMILIES)
     rng = random.Random(args.seed)

@@ -13,11 +13,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from quadfl.claims import sim2_claims
 from quadfl.errors import QuadflError
-from quadfl.metrics import format_summary
-from quadfl.scenarios import load_scenario
-from quadfl.simulate import simulate
+from quadfl.sim.metrics import format_summary
+from quadfl.sim.scenarios import load_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.studies.claims import sim2_claims
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,8 +23,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from quadfl.compare import run_comparison
 from quadfl.errors import QuadflError
+from quadfl.studies.compare import run_comparison
 
 
 def main(argv: list[str] | None = None) -> int:

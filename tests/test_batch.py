@@ -1,4 +1,4 @@
-"""Batched closed loop (quadfl.batch) and the realism toggles (quadfl.realism).
+"""Batched closed loop (quadfl.sim.batch) and the realism toggles (quadfl.sim.realism).
 
 Each simulation of a batch must equal its single run bit for bit (same code, same order of floating
 point operations, libm transcendental functions in the state read-out); the physics checks derive
@@ -13,16 +13,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadfl.batch import case, simulate_batch
+from quadfl.control.gains import CG1
 from quadfl.errors import ScenarioError
-from quadfl.gains import CG1
-from quadfl.log import LOG_ARRAYS
-from quadfl.metrics import summarize
-from quadfl.params import PAPER_PARAMS
-from quadfl.plants import AnalyticRealismPlant, build_mujoco_model
-from quadfl.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.simulate import simulate
-from quadfl.state import QuadState
+from quadfl.model.params import PAPER_PARAMS
+from quadfl.model.state import QuadState
+from quadfl.sim.batch import case, simulate_batch
+from quadfl.sim.log import LOG_ARRAYS
+from quadfl.sim.metrics import summarize
+from quadfl.sim.plants import AnalyticRealismPlant, build_mujoco_model
+from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
+from quadfl.sim.simulate import simulate
 
 SIM1 = load_scenario("sim1")
 
@@ -51,7 +51,7 @@ def test_batch_equals_single_runs_paper_model():
     assert list(res.status) == ["completed"] * 3
     for i in range(3):
         single = _assert_same_as_single(res, sc, ov, i)
-        # Online metrics agree with quadfl.metrics.summarize of the full log (summation order differs:
+        # Online metrics agree with quadfl.sim.metrics.summarize of the full log (summation order differs:
         # running sum vs numpy's pairwise mean, so a few ulp; 1e-12 relative is far above that).
         m = summarize(single)
         for key in (

@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from quadfl.batch import batch_mode, case, simulate_batch, simulate_logs
-from quadfl.control_api import Command
-from quadfl.controller import FeedbackLinearizationController
-from quadfl.controllers import CheckedController, ControllerError, make_controller, resolve_controller
+from quadfl.control import CheckedController, ControllerError, make_controller, resolve_controller
+from quadfl.control.api import Command
+from quadfl.control.paper import FeedbackLinearizationController
 from quadfl.errors import SingularityError
-from quadfl.log import LOG_ARRAYS
-from quadfl.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.simulate import simulate
+from quadfl.sim.batch import batch_mode, case, simulate_batch, simulate_logs
+from quadfl.sim.log import LOG_ARRAYS
+from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
+from quadfl.sim.simulate import simulate
 
 BATCHED = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePDBatched"
 SIM1 = load_scenario("sim1")

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from conftest import ROOT
-from quadfl.reproduce import reproduce
+from quadfl.studies.reproduce import reproduce
 
 
 def test_every_paper_claim_holds():

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from quadfl.controller import feedback_linearization_law
-from quadfl.gains import error_system
-from quadfl.log import ExitStatus
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.scenarios import load_scenario, parse_scenario
-from quadfl.simulate import simulate
+from quadfl.control.gains import error_system
+from quadfl.control.paper import feedback_linearization_law
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.sim.log import ExitStatus
+from quadfl.sim.scenarios import load_scenario, parse_scenario
+from quadfl.sim.simulate import simulate
 
 HORIZON = 4.0  # s of Sim 1: covers the large initial transient (|f| > 500 N)
 

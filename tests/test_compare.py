@@ -10,10 +10,10 @@ import pytest
 
 from conftest import ROOT, run_cli
 from quadfl.cli import main
-from quadfl.compare import DEFAULT_SUITE, LOST_TRACK_LIMIT, run_comparison, summarize_run, write_report
-from quadfl.log import LOG_ARRAYS, SimLog
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.scenarios import builtin_names, load_scenario
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.sim.log import LOG_ARRAYS, SimLog
+from quadfl.sim.scenarios import builtin_names, load_scenario
+from quadfl.studies.compare import DEFAULT_SUITE, LOST_TRACK_LIMIT, run_comparison, summarize_run, write_report
 
 EXAMPLE = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePD"
 G = 9.81
@@ -136,7 +136,7 @@ def test_compare_bad_input_is_one_line(tmp_path, capsys, args, needle):
 
 def test_lost_track_is_a_failure_not_a_hang():
     """A controller that commands nothing falls; it is stopped once |e_p| > LOST_TRACK_LIMIT."""
-    from quadfl.control_api import Command
+    from quadfl.control.api import Command
 
     class Off:
         name = "off"
@@ -150,7 +150,7 @@ def test_lost_track_is_a_failure_not_a_hang():
         def step(self, t, state, ref, dt):
             return Command(rotor_forces=np.zeros(4), thrust=0.0, torque=np.zeros(3))
 
-    import quadfl.controllers as registry
+    import quadfl.control as registry
 
     registry.REGISTRY["test-off"] = Off
     try:
@@ -186,7 +186,7 @@ def test_batched_comparison_equals_the_sequential_one(tmp_path):
     """compare as batches (one Batch per trajectory for the built-ins, a Batch of its own for a batched
     user controller, trajectories on 2 threads): every log and row equals the sequential run's, the CSV
     and Markdown byte for byte; a controller without a batch is named in one notice."""
-    from quadfl.compare import format_markdown, write_csv
+    from quadfl.studies.compare import format_markdown, write_csv
 
     batched = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePDBatched"
     kw = dict(
@@ -214,7 +214,7 @@ def test_batched_comparison_equals_the_sequential_one(tmp_path):
 def test_comparison_plots_thinned_and_drawn_in_workers_equal_in_process(tmp_path):
     """The plot series keep each line's extremes and its last (failure) sample; the plots drawn by
     the worker processes are byte-identical to those drawn in this process."""
-    from quadfl.compare import plot_series, run_comparison, start_plot_workers, write_report
+    from quadfl.studies.compare import plot_series, run_comparison, start_plot_workers, write_report
 
     comp = run_comparison(["paper", "pid"], ["suite-loop"], duration=3.0)
     for label, _, t, err, _tilt, failed in plot_series(comp, "suite-loop"):

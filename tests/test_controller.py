@@ -9,10 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadfl.controller import FeedbackLinearizationController, feedback_linearization_law
+from quadfl.control.gains import CG1
+from quadfl.control.paper import FeedbackLinearizationController, feedback_linearization_law
 from quadfl.errors import SingularityError
-from quadfl.gains import CG1
-from quadfl.kinematics import (
+from quadfl.model.kinematics import (
     euler_jacobian,
     euler_jacobian_dot,
     euler_rates_from_body_rates,
@@ -20,10 +20,10 @@ from quadfl.kinematics import (
     thrust_direction_jacobian,
     thrust_direction_jacobian_dot,
 )
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.plants import MujocoPlant
-from quadfl.reference import ReferenceSample, Trajectory
-from quadfl.state import QuadState
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.model.state import QuadState
+from quadfl.sim.plants import MujocoPlant
+from quadfl.trajectory.reference import ReferenceSample, Trajectory
 
 RNG = np.random.default_rng(5)
 

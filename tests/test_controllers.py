@@ -8,20 +8,20 @@ import pytest
 
 from conftest import ROOT, run_cli
 from quadfl.cli import main
-from quadfl.control_api import Controller
-from quadfl.controller import FeedbackLinearizationController, feedback_linearization_law
-from quadfl.controllers import REGISTRY, ControllerError, GeometricController, make_controller, resolve_controller
-from quadfl.controllers.loader import CheckedController
-from quadfl.controllers.tuning import cascade_from_gains, position_poles
-from quadfl.dynamics import state_derivative
-from quadfl.gains import CG1, CG2
-from quadfl.log import ExitStatus
-from quadfl.metrics import summarize
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.reference import ReferenceSample
-from quadfl.scenarios import load_scenario, parse_scenario
-from quadfl.simulate import simulate
-from quadfl.state import QuadState
+from quadfl.control import REGISTRY, ControllerError, GeometricController, make_controller, resolve_controller
+from quadfl.control.api import Controller
+from quadfl.control.gains import CG1, CG2
+from quadfl.control.loader import CheckedController
+from quadfl.control.paper import FeedbackLinearizationController, feedback_linearization_law
+from quadfl.control.tuning import cascade_from_gains, position_poles
+from quadfl.model.dynamics import state_derivative
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.model.state import QuadState
+from quadfl.sim.log import ExitStatus
+from quadfl.sim.metrics import summarize
+from quadfl.sim.scenarios import load_scenario, parse_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.trajectory.reference import ReferenceSample
 
 EXAMPLE = str(ROOT / "scripts" / "example_controller.py")
 ALL = [*REGISTRY, f"{EXAMPLE}:ExamplePD"]
@@ -135,7 +135,7 @@ def test_law_solves_its_own_eq_11(model):
     """gamma = (v_phi, v_theta, v_u) solves eq. (11)-(12), N gamma = m V - H' alpha' u - 2 H alpha' u',
     with N = [u H1, u H2, R k] built from the matrix forms in kinematics (exact) or from
     R k = (theta, -phi, 1), H = H(0), H' = 0 (small angle): an independent check of each solve."""
-    from quadfl.kinematics import thrust_direction, thrust_direction_jacobian, thrust_direction_jacobian_dot
+    from quadfl.model.kinematics import thrust_direction, thrust_direction_jacobian, thrust_direction_jacobian_dot
 
     rng = np.random.default_rng(3)
     for _ in range(5):
@@ -244,7 +244,7 @@ def test_example_controller_runs_through_the_cli(tmp_path):
     proc = run_cli("run", "suite-helix", "--duration", "1", "--controller", f"{EXAMPLE}:ExamplePD", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "completed at t = 1.000 s" in proc.stdout
-    from quadfl.log import load_log
+    from quadfl.sim.log import load_log
 
     log = load_log(out)
     assert log.metadata["controller"] == "example-pd" and log.n == 1001
@@ -262,7 +262,7 @@ def _tiny_scenario(tmp_path) -> str:
 
 BAD = """
 import numpy as np
-from quadfl.control_api import command_from_wrench
+from quadfl.control.api import command_from_wrench
 
 class NoStep:
     name = "no-step"

@@ -1,9 +1,9 @@
-"""The compiled engine (quadfl.kernels, quadfl.engine) against the Python semantics it compiles.
+"""The compiled engine (quadfl.sim.engine.kernels, quadfl.sim.engine) against the Python semantics it compiles.
 
 * Each kernel against its Python original (the law, eqs. (3)-(4), the MuJoCo read-out), on a
   diagonal and on a full inertia tensor: to the last bit where the formulas are the same, else to
   rounding.
-* Whole runs: compiled vs the Python loop of quadfl.simulate (a wrapper hides the paper's law from
+* Whole runs: compiled vs the Python loop of quadfl.sim.simulate (a wrapper hides the paper's law from
   the engine), and compiled vs the same kernels run as plain Python (``NUMBA_DISABLE_JIT=1`` in a
   subprocess), so the kernels cannot drift from their Python semantics.
 """
@@ -19,20 +19,20 @@ import numpy as np
 import pytest
 
 from conftest import run_without_jit
-from quadfl import engine as E
-from quadfl import kernels as K
-from quadfl.controller import SINGULAR_TOLERANCE, FeedbackLinearizationController, feedback_linearization_law
-from quadfl.dynamics import state_derivative
-from quadfl.gains import CG1
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.params import QuadParams
-from quadfl.plants import MujocoPlant, mujoco_state
-from quadfl.reference import ReferenceSample
-from quadfl.scenarios import load_scenario, parse_realism
-from quadfl.simulate import DIVERGENCE_LIMIT, simulate
-from quadfl.state import QuadState
+from quadfl.control.gains import CG1
+from quadfl.control.paper import SINGULAR_TOLERANCE, FeedbackLinearizationController, feedback_linearization_law
+from quadfl.model.dynamics import state_derivative
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.model.params import QuadParams
+from quadfl.model.state import QuadState
+from quadfl.sim import engine as E
+from quadfl.sim.engine import kernels as K
+from quadfl.sim.plants import MujocoPlant, mujoco_state
+from quadfl.sim.scenarios import load_scenario, parse_realism
+from quadfl.sim.simulate import DIVERGENCE_LIMIT, simulate
+from quadfl.trajectory.reference import ReferenceSample
 
-K.jit()  # the kernels called one by one below, compiled (the runs use quadfl.kernel_cache's entry points)
+K.jit()  # the kernels called one by one below, compiled (the runs use quadfl.sim.engine.cache's entry points)
 FULL = QuadParams(Ixx=1.3, Iyy=1.1, Izz=2.3, Ixy=0.05, Ixz=-0.03, Iyz=0.02)
 
 REALISM = {
@@ -93,9 +93,15 @@ def test_compiled_dynamics_equal_eqs_3_4(params):
 
 
 def _python_measure(plant, yaw_prev):
-    """The read-out in Python floats (quadfl.kinematics), as MujocoPlant.measure computed it before it
+    """The read-out in Python floats (quadfl.model.kinematics), as MujocoPlant.measure computed it before it
     called the compiled kernel: the semantics the kernel must keep."""
-    from quadfl.kinematics import Trig, euler_components_from_quat, euler_rates_components, rotation_rows, unwrap_near
+    from quadfl.model.kinematics import (
+        Trig,
+        euler_components_from_quat,
+        euler_rates_components,
+        rotation_rows,
+        unwrap_near,
+    )
 
     qpos, qvel = plant.data.qpos.tolist(), plant.data.qvel.tolist()
     w, x, y, z = qpos[3:7]
@@ -222,8 +228,8 @@ DISABLED = r"""
 import json, sys
 from dataclasses import replace
 import numpy as np
-from quadfl.scenarios import load_scenario, parse_realism
-from quadfl.simulate import simulate
+from quadfl.sim.scenarios import load_scenario, parse_realism
+from quadfl.sim.simulate import simulate
 sc = load_scenario("sim1").with_overrides(duration=0.15)
 rs = replace(sc, realism=parse_realism(json.loads(sys.argv[2]), sc.dt))
 logs = {"mujoco": simulate(sc, "mujoco"), "continuous": simulate(sc, "analytic"),
@@ -254,7 +260,7 @@ def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
 def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     """Past 1e10 MuJoCo resets the simulation (it would fly on from rest): the kernels stop the run with
     simulate.check_plant's message, single and batch (the warning counters set by hand after a step)."""
-    from quadfl.simulate import check_plant
+    from quadfl.sim.simulate import check_plant
 
     w = int(getattr(mujoco.mjtWarning, warning))
     plant = MujocoPlant(0.001)
@@ -326,8 +332,8 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     """Compiled and Python continuous loops: a NaN force (here from a NaN snap in the reference at
     t = 5 ms, met first by the last RK4 stage of step 4) ends the run as diverged after row 4, with
     the held loops' message."""
-    from quadfl import simulate as S
     from quadfl.errors import DivergenceError
+    from quadfl.sim import simulate as S
 
     sc = _sim1(0.01)
     t_grid = np.arange(sc.n_steps + 1) * sc.dt

@@ -1,4 +1,4 @@
-"""The compiled baselines (quadfl.kernels.se3_law, pid_law) against the Python classes they compile.
+"""The compiled baselines (quadfl.sim.engine.kernels.se3_law, pid_law) against the Python classes they compile.
 
 * Each law step by step against GeometricController / CascadedPID (the PID's integral and its
   anti-windup clamp included), on a diagonal and on a full inertia tensor with a general allocation
@@ -21,20 +21,20 @@ import numpy as np
 import pytest
 
 from conftest import run_without_jit
-from quadfl import engine as E
-from quadfl import kernels as K
-from quadfl.batch import case, simulate_batch
-from quadfl.controllers import CascadedPID, CheckedController, GeometricController, make_controller
-from quadfl.controllers.se3 import SE3_SINGULAR_TOLERANCE
+from quadfl.control import CascadedPID, CheckedController, GeometricController, make_controller
+from quadfl.control.gains import CG1
+from quadfl.control.se3 import SE3_SINGULAR_TOLERANCE
 from quadfl.errors import SingularityError
-from quadfl.gains import CG1
-from quadfl.log import LOG_ARRAYS
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.params import QuadParams
-from quadfl.reference import ReferenceSample
-from quadfl.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.simulate import simulate
-from quadfl.state import QuadState
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.model.params import QuadParams
+from quadfl.model.state import QuadState
+from quadfl.sim import engine as E
+from quadfl.sim.batch import case, simulate_batch
+from quadfl.sim.engine import kernels as K
+from quadfl.sim.log import LOG_ARRAYS
+from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.trajectory.reference import ReferenceSample
 
 K.jit()  # the law kernels called one by one below, compiled
 # Products of inertia and the X layout (B is not eq. (1)'s).
@@ -285,9 +285,9 @@ DISABLED = r"""
 import json, sys
 from dataclasses import replace
 import numpy as np
-from quadfl.controllers import make_controller
-from quadfl.scenarios import load_scenario, parse_realism
-from quadfl.simulate import simulate
+from quadfl.control import make_controller
+from quadfl.sim.scenarios import load_scenario, parse_realism
+from quadfl.sim.simulate import simulate
 sc = load_scenario("sim1").with_overrides(duration=0.15)
 rs = replace(sc, realism=parse_realism(json.loads(sys.argv[2]), sc.dt))
 cf = load_scenario("crazyflie-circle").with_overrides(duration=0.15, dt=0.002)

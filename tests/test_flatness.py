@@ -13,9 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from quadfl.controller import feedback_linearization_law
-from quadfl.dynamics import angular_acceleration, translational_acceleration
-from quadfl.flatness import (
+from quadfl.control.flatness import (
     FlatStartController,
     check_feasibility,
     flat_inputs,
@@ -24,14 +22,16 @@ from quadfl.flatness import (
     predicted_closed_loop,
     reference_inputs,
 )
-from quadfl.gains import CG1
-from quadfl.params import PAPER_PARAMS, QuadParams
-from quadfl.realism import Realism
-from quadfl.reference import ReferenceSample
-from quadfl.scenarios import load_scenario, parse_scenario
-from quadfl.simulate import simulate
-from quadfl.state import QuadState
-from quadfl.waypoints import WaypointTrajectory
+from quadfl.control.gains import CG1
+from quadfl.control.paper import feedback_linearization_law
+from quadfl.model.dynamics import angular_acceleration, translational_acceleration
+from quadfl.model.params import PAPER_PARAMS, QuadParams
+from quadfl.model.state import QuadState
+from quadfl.sim.realism import Realism
+from quadfl.sim.scenarios import load_scenario, parse_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.trajectory.reference import ReferenceSample
+from quadfl.trajectory.waypoints import WaypointTrajectory
 
 # A course that starts in motion (start rows), so the flat start has u != m g, u' != 0, tilt and rates.
 COURSE = {
@@ -73,7 +73,7 @@ def test_inversion_equals_the_law_at_zero_tracking_error(source, params):
 
 def test_inversion_reproduces_the_model_it_inverts():
     """Feeding the flat (u, alpha) to eq. (4) gives p_r''; the flat (alpha, alpha', tau) to eq. (3)
-    gives the flat alpha''; body rate is J alpha'. An independent check through quadfl.dynamics."""
+    gives the flat alpha''; body rate is J alpha'. An independent check through quadfl.model.dynamics."""
     t = np.linspace(0.0, 3.0, 121)
     ref = _course().sample(t)
     for params in (PAPER_PARAMS, FULL_INERTIA):
@@ -235,8 +235,8 @@ def test_run_warning_is_one_line_and_only_with_rotor_limits(capsys):
     """warn_if_infeasible (what run and sweep call): nothing without rotor limits or when feasible; one
     stderr line otherwise. The transient is the paper's law's: for another controller only the
     reference decides (suite-helix's reference is within [0, 20] N, its transient from rest is not)."""
-    from quadfl.check import warn_if_infeasible
-    from quadfl.controllers import make_controller
+    from quadfl.control import make_controller
+    from quadfl.studies.check import warn_if_infeasible
 
     assert warn_if_infeasible(load_scenario("sim1")) is None  # no limits: no check, no output
     assert warn_if_infeasible(_limited("suite-waypoints")) is None
@@ -251,9 +251,9 @@ def test_run_warning_is_one_line_and_only_with_rotor_limits(capsys):
 def test_continuous_analytic_loop_starts_the_extension_where_the_controller_was_reset():
     """A controller started at (u0, u0') (not hover) keeps that start on the continuous analytic
     engine too, as on MuJoCo and the held loops."""
-    from quadfl.flatness import FlatStartController
-    from quadfl.scenarios import load_scenario
-    from quadfl.simulate import simulate
+    from quadfl.control.flatness import FlatStartController
+    from quadfl.sim.scenarios import load_scenario
+    from quadfl.sim.simulate import simulate
 
     sc = load_scenario("suite-waypoints").with_overrides(duration=0.05)
     log = simulate(sc, "analytic", controller=FlatStartController(sc.gains, sc.vehicle.params, 20.5, 0.3))

@@ -6,8 +6,8 @@ import control
 import numpy as np
 import pytest
 
-from quadfl.claims import TABLE2, table2_claims
-from quadfl.gains import CG1, CG2, error_system, lqr_position_gains, yaw_gains
+from quadfl.control.gains import CG1, CG2, error_system, lqr_position_gains, yaw_gains
+from quadfl.studies.claims import TABLE2, table2_claims
 
 
 def test_table2_to_printed_digits():
@@ -52,7 +52,7 @@ def test_bad_weights():
 
 def test_stored_gains_equal_a_fresh_design():
     """The paper's gains are stored (no python-control import at start-up); they equal the design."""
-    from quadfl.gains import CG1_WEIGHTS, CG2_WEIGHTS, position_gain_diagonals
+    from quadfl.control.gains import CG1_WEIGHTS, CG2_WEIGHTS, position_gain_diagonals
 
     for w, g in ((CG1_WEIGHTS, CG1), (CG2_WEIGHTS, CG2)):
         fresh = position_gain_diagonals(w.q, w.r, cached=False)

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from quadfl import kinematics as kin
+from quadfl.model import kinematics as kin
 
 RNG = np.random.default_rng(42)
 ALPHAS = np.column_stack(

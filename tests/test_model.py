@@ -1,4 +1,4 @@
-"""models/quadrotor.xml against the one home of the parameters (quadfl.params, Table 1, eq. 1)."""
+"""models/quadrotor.xml against the one home of the parameters (quadfl.model.params, Table 1, eq. 1)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadfl.model import load_model
-from quadfl.params import PAPER_PARAMS, QuadParams
+from quadfl.model.params import PAPER_PARAMS, QuadParams
+from quadfl.model.template import load_model
 
 P = PAPER_PARAMS
 

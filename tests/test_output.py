@@ -15,13 +15,13 @@ import pytest
 
 from conftest import run_cli
 from quadfl.cli import main
-from quadfl.compare import summarize_run
 from quadfl.errors import ScenarioError
-from quadfl.kinematics import euler_jacobian, rotation_matrix
-from quadfl.log import ATTITUDE_ARRAYS, LOG_ARRAYS, ExitStatus, SimLog, load_log
-from quadfl.metrics import LOST_TRACK_LIMIT, SETTLE_FLOOR, format_summary, position_settling_time, summarize
-from quadfl.scenarios import load_scenario
-from quadfl.simulate import RUN_BYTES_PER_ROW, check_run_memory, estimate_run_bytes, simulate
+from quadfl.model.kinematics import euler_jacobian, rotation_matrix
+from quadfl.sim.log import ATTITUDE_ARRAYS, LOG_ARRAYS, ExitStatus, SimLog, load_log
+from quadfl.sim.metrics import LOST_TRACK_LIMIT, SETTLE_FLOOR, format_summary, position_settling_time, summarize
+from quadfl.sim.scenarios import load_scenario
+from quadfl.sim.simulate import RUN_BYTES_PER_ROW, check_run_memory, estimate_run_bytes, simulate
+from quadfl.studies.compare import summarize_run
 
 EPS = np.finfo(float).eps
 
@@ -49,7 +49,7 @@ yaw = "0"
 CONTROLLER = '''
 import warnings
 import numpy as np
-from quadfl.control_api import Command
+from quadfl.control.api import Command
 
 
 class Hover:
@@ -242,7 +242,7 @@ def test_vehicle_that_cannot_hover_loses_track_exit_1_with_partial_log(tmp_path)
 
 def test_lost_track_in_the_python_loop_matches_the_compiled_criterion(ctrl_file, tmp_path):
     """A user controller (the Python held loop) on the same weak vehicle stops by the same criterion."""
-    from quadfl.controllers import resolve_controller
+    from quadfl.control import resolve_controller
 
     path = tmp_path / "weak.toml"
     path.write_text(WEAK_IRIS)
@@ -292,7 +292,7 @@ def test_mujoco_log_quaternion_and_body_rate_match_mujoco_itself():
     """Replay the logged rotor forces on a fresh MuJoCo plant (deterministic: the same positions bit for
     bit) and read its free joint: qpos[3:7] and qvel[3:6] must equal the log's quaternion (up to
     sign: q and -q are one rotation) and body rate."""
-    from quadfl.plants import make_mujoco_plant
+    from quadfl.sim.plants import make_mujoco_plant
 
     sc = load_scenario("sim1").with_overrides(duration=0.5)
     log = simulate(sc, "mujoco")
@@ -415,8 +415,8 @@ def test_diverging_mujoco_run_writes_no_mujoco_log_and_folds_its_warning(ctrl_fi
 def test_non_finite_commands_in_the_log_end_the_run(ctrl_file, capsys, cls, name):
     """Finite rotor forces with a NaN thrust or an inf torque: the run must not complete. simulate()
     checks its log itself (the controller here is the bare class, not wrapped by the CLI's loader)."""
-    from quadfl.controllers.loader import load_controller_class
-    from quadfl.params import PAPER_PARAMS
+    from quadfl.control.loader import load_controller_class
+    from quadfl.model.params import PAPER_PARAMS
 
     sc = load_scenario("sim1").with_overrides(duration=0.2)
     bare = load_controller_class(f"{ctrl_file}:{cls}", "--controller")(params=PAPER_PARAMS, gains=None)
@@ -434,7 +434,7 @@ def test_non_finite_commands_in_the_log_end_the_run(ctrl_file, capsys, cls, name
 def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatch):
     import dataclasses
 
-    import quadfl.simulate as S
+    import quadfl.sim.simulate as S
 
     # 1.5e7 steps: a 4.15 GiB log, beyond what load_log reads back (4 GiB). (Built with replace():
     # with_overrides would first check the reference at all 1.5e7 sample times, ~10 s.)
@@ -530,7 +530,7 @@ def test_a_sweep_flies_the_scenario_own_controller_with_its_options_and_names_no
     (tmp_path / "spec.toml").write_text(
         'scenario = "s.toml"\nn = 3\nduration = 0.05\n[vary]\n"plant.mass" = { uniform = [1.9, 2.1] }\n'
     )
-    from quadfl.sweep import load_spec, make_sweep_controller, run_sweep, sweep_metadata
+    from quadfl.studies.sweep import load_spec, make_sweep_controller, run_sweep, sweep_metadata
 
     spec = load_spec(tmp_path / "spec.toml")
     ctrl = make_sweep_controller(spec.controller_ref, spec.scenario)

@@ -12,12 +12,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadfl.dynamics import state_derivative
-from quadfl.kinematics import euler_jacobian, euler_jacobian_dot, wrap_angle
-from quadfl.metrics import tilt_angle
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.plants import AnalyticPlant, MujocoPlant
-from quadfl.state import QuadState
+from quadfl.model.dynamics import state_derivative
+from quadfl.model.kinematics import euler_jacobian, euler_jacobian_dot, wrap_angle
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.model.state import QuadState
+from quadfl.sim.metrics import tilt_angle
+from quadfl.sim.plants import AnalyticPlant, MujocoPlant
 
 START_STATES = {
     "at rest": QuadState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)),

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from conftest import assert_one_line_error, run_cli
-from quadfl.log import SimLog
-from quadfl.plots import PAPER_FIGURES, _decimate, linear_prediction
-from quadfl.report import Artifacts, write_report, write_reproduction
-from quadfl.reproduce import reproduce
-from quadfl.scenarios import load_scenario
-from quadfl.simulate import simulate
+from quadfl.sim.log import SimLog
+from quadfl.sim.scenarios import load_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.studies.report import Artifacts, write_report, write_reproduction
+from quadfl.studies.reproduce import reproduce
+from quadfl.viz.plots import PAPER_FIGURES, _decimate, linear_prediction
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,7 @@ def test_linear_prediction_matches_the_continuous_closed_loop_and_catches_wrong_
     assert np.abs(pred.position_measured).max() > 1.0
     # the same log described with CG2's gains does not match: the check has teeth
     md = dict(log.metadata)
-    from quadfl.gains import CG2
+    from quadfl.control.gains import CG2
 
     md["gains"] = CG2.as_dict()
     wrong = linear_prediction(SimLog(arrays=log.arrays, metadata=md))
@@ -138,7 +138,7 @@ def test_decimation_keeps_peaks():
 def test_thinned_series_keep_global_extremes_first_and_last_samples():
     """Each plotted line is thinned to its own min/max per bucket (narrower than a pixel column):
     the global min and max and the first and last samples are drawn exactly; a NaN gap stays."""
-    from quadfl.plots import MAX_POINTS, fig_thrusts
+    from quadfl.viz.plots import MAX_POINTS, fig_thrusts
 
     rng = np.random.default_rng(7)
     m = 20001
@@ -184,7 +184,7 @@ def test_thinned_series_keep_global_extremes_first_and_last_samples():
 def test_figure_workers_draw_the_same_files_and_raise_a_figures_error(rep, tmp_path):
     from scipy.linalg import expm
 
-    from quadfl.plots import FigureRenderer, PlotError, _expm, _linear_figure, fig_thrusts
+    from quadfl.viz.plots import FigureRenderer, PlotError, _expm, _linear_figure, fig_thrusts
 
     log = rep.logs["sim1"]
     no_gains = SimLog(arrays=log.arrays, metadata={"scenario": "x"})
@@ -247,8 +247,8 @@ def test_cli_reproduce_rejects_an_unwritable_out_before_simulating(tmp_path):
 
 def test_report_links_the_controller_comparison(rep, artifacts, tmp_path):
     """With a comparison in OUT/compare (quadfl reproduce --compare), the report links its files."""
-    from quadfl.compare import run_comparison
-    from quadfl.compare import write_report as write_comparison
+    from quadfl.studies.compare import run_comparison
+    from quadfl.studies.compare import write_report as write_comparison
 
     art = Artifacts(out_dir=tmp_path, report=tmp_path / "report.html", figures=artifacts.figures)
     assert "quadfl reproduce --compare" in write_report(rep, art, video_requested=False).read_text()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from quadfl.errors import ReferenceError_
-from quadfl.reference import Trajectory
+from quadfl.trajectory.reference import Trajectory
 
 SIM1 = ("cos(t)", "sin(t)", "sqrt(t + 0.1)", "sin(t + 0.1)/(t + 0.1)")
 

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from conftest import assert_one_line_error, run_cli
-from quadfl.render import (
+from quadfl.sim.scenarios import load_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.viz.render import (
     REFERENCE_RGBA,
     TRAIL_RGBA,
     LogReplay,
@@ -20,8 +22,6 @@ from quadfl.render import (
     parse_size,
     render_video,
 )
-from quadfl.scenarios import load_scenario
-from quadfl.simulate import simulate
 
 FPS = 10
 DURATION = 1.5

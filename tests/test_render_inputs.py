@@ -20,10 +20,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import assert_one_line_error, run_cli
-from quadfl import render
 from quadfl.errors import QuadflError
-from quadfl.log import LOG_ARRAYS, SimLog, load_log
-from quadfl.render import (
+from quadfl.sim.log import LOG_ARRAYS, SimLog, load_log
+from quadfl.sim.scenarios import load_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.viz import render
+from quadfl.viz.render import (
     LIMIT_ARROW_ARMS,
     MAX_DASHES,
     SATURATED_RGBA,
@@ -36,8 +38,6 @@ from quadfl.render import (
     default_labels,
     render_video,
 )
-from quadfl.scenarios import load_scenario
-from quadfl.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 XFRAME = ROOT / "examples" / "xframe-mjcf.toml"
@@ -191,7 +191,7 @@ def test_a_crazyflie_and_an_x_frame_in_one_scene_at_their_own_sizes():
 
 
 def test_two_logs_differing_in_controller_are_labelled_by_controller(tmp_path):
-    from quadfl.controllers import resolve_controller
+    from quadfl.control import resolve_controller
 
     sc = load_scenario("sim1").with_overrides(duration=0.05)
     paper = simulate(sc)

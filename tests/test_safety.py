@@ -31,14 +31,14 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from sympy.parsing.sympy_parser import convert_xor, parse_expr, standard_transformations
 
-from quadfl import expr as E
 from quadfl.cli import main
-from quadfl.control_api import Command
+from quadfl.control.api import Command
 from quadfl.errors import LogError, ReferenceError_, ScenarioError
-from quadfl.log import LOG_ARRAYS, load_log
-from quadfl.reference import Trajectory
-from quadfl.scenarios import MAX_STEPS, builtin_names, load_scenario, parse_scenario
-from quadfl.simulate import simulate
+from quadfl.sim.log import LOG_ARRAYS, load_log
+from quadfl.sim.scenarios import MAX_STEPS, builtin_names, load_scenario, parse_scenario
+from quadfl.sim.simulate import simulate
+from quadfl.trajectory import expr as E
+from quadfl.trajectory.reference import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 AXES = ("x", "y", "z", "yaw")
@@ -281,7 +281,7 @@ def test_payloads_through_compare_sweep_and_log_metadata(tmp_path):
     rc, _, err = _run("sweep", str(spec), "--out", str(tmp_path / "sw"), "--quiet")
     assert "reference.z: " in _one_error_line(rc, err)
     # a log whose metadata carries the payload: plots parse it with the same language
-    from quadfl.plots import PlotError, linear_prediction
+    from quadfl.viz.plots import PlotError, linear_prediction
 
     log = simulate(load_scenario("sim2-cg1").with_overrides(duration=0.005, engine="analytic"))
     log.metadata["reference"]["x"] = payload
@@ -417,7 +417,7 @@ def test_unallocatable_step_counts_are_one_line_before_any_allocation(tmp_path):
 
 NAN_CONTROLLER = """
 import numpy as np
-from quadfl.control_api import Command
+from quadfl.control.api import Command
 
 class NaNAfter:
     name = "nan-after"
@@ -497,7 +497,7 @@ def test_mujoco_badctrl_is_a_divergence_not_a_free_fall():
 
 
 def test_a_batch_marks_and_freezes_a_simulation_whose_commands_blow_up():
-    from quadfl.batch import case, simulate_batch
+    from quadfl.sim.batch import case, simulate_batch
 
     sc = load_scenario("sim2-cg1").with_overrides(duration=0.01)
     ov = {"initial.position.x": np.array([0.0, 1e9, 0.0])}  # 1e9 m off: commands beyond MuJoCo's 1e10
@@ -515,7 +515,7 @@ def test_initial_states_mujoco_would_reset_are_refused():
     data["initial"]["velocity"] = [1e12, 0.0, 0.0]
     with pytest.raises(ScenarioError, match=r"^initial\.velocity: 1e\+12 exceeds 1e\+10"):
         parse_scenario(data)
-    from quadfl.batch import simulate_batch
+    from quadfl.sim.batch import simulate_batch
 
     with pytest.raises(ScenarioError, match=r"^initial\.velocity\.x: 1e\+12 \(simulation 1\)"):
         simulate_batch(

@@ -25,8 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import ROOT, assert_one_line_error, run_cli
-from quadfl import kinematics
-from quadfl.controllers import (
+from quadfl.control import (
     CascadedPID,
     CheckedController,
     ControllerError,
@@ -34,13 +33,14 @@ from quadfl.controllers import (
     resolve_controller,
     scenario_controller,
 )
+from quadfl.control.gains import CG1
 from quadfl.errors import DivergenceError, QuadflError, ScenarioError
-from quadfl.gains import CG1
-from quadfl.reference import ReferenceSample
-from quadfl.scenarios import check_duration, load_scenario, parse_scenario, read_toml
-from quadfl.state import QuadState
-from quadfl.vehicle import PRESETS, parse_vehicle
-from quadfl.waypoints import MAX_WAYPOINTS, WaypointTrajectory, _hermite_matrices, min_derivative_knots
+from quadfl.model import kinematics
+from quadfl.model.state import QuadState
+from quadfl.model.vehicle import PRESETS, parse_vehicle
+from quadfl.sim.scenarios import check_duration, load_scenario, parse_scenario, read_toml
+from quadfl.trajectory.reference import ReferenceSample
+from quadfl.trajectory.waypoints import MAX_WAYPOINTS, WaypointTrajectory, _hermite_matrices, min_derivative_knots
 
 EPS = np.finfo(float).eps
 
@@ -56,7 +56,7 @@ BASE = {
 
 CONTROLLER_FILE = textwrap.dedent('''
     import numpy as np
-    from quadfl.control_api import Command, command_from_wrench
+    from quadfl.control.api import Command, command_from_wrench
 
 
     class Hover:
@@ -239,8 +239,8 @@ def test_gains_optional_only_for_a_controller_that_takes_none(ctrl_dir):
 def test_every_command_field_is_checked(ctrl_dir, bad, pattern):
     """Finite rotor forces with a non-finite thrust, torque or thrust_rate no longer "complete" with NaN
     in every row: the run ends as diverged at the first such step (its partial log kept)."""
-    from quadfl.log import ExitStatus
-    from quadfl.simulate import simulate
+    from quadfl.sim.log import ExitStatus
+    from quadfl.sim.simulate import simulate
 
     sc = parse_scenario(_with("controller", {"name": "ctrl.py:Hover", "options": {"bad": bad}}), "s.toml", ctrl_dir)
     ctrl = scenario_controller(sc)
@@ -264,7 +264,7 @@ def test_command_field_of_the_wrong_shape_is_one_line(ctrl_dir):
 
 
 def _rotation_of_quaternion(q) -> np.ndarray:
-    """R of a unit quaternion (w, x, y, z), the textbook formula (independent of quadfl.kinematics)."""
+    """R of a unit quaternion (w, x, y, z), the textbook formula (independent of quadfl.model.kinematics)."""
     w, x, y, z = q
     return np.array(
         [
@@ -547,7 +547,7 @@ def test_deeply_nested_toml_is_one_line(tmp_path):
 
 
 def test_large_toml_refused_before_reading(tmp_path, monkeypatch):
-    import quadfl.scenarios as scenarios
+    import quadfl.sim.scenarios as scenarios
 
     monkeypatch.setattr(scenarios, "MAX_TOML_BYTES", 1000)
     f = tmp_path / "big.toml"
@@ -753,7 +753,7 @@ options = {}
 )
 def test_mutated_scenario_text(edits):
     """Characters cut and inserted anywhere in a scenario file: valid TOML that parses, or one line."""
-    from quadfl.scenarios import loads_toml
+    from quadfl.sim.scenarios import loads_toml
 
     text = _SCENARIO_TEXT
     for pos, cut, ins in edits:
@@ -807,7 +807,7 @@ _FIELD = st.one_of(
 def test_mutated_commands(thrust, torque, rate, forces):
     """A user controller's command with any thrust, torque and thrust_rate: accepted only when every
     field is finite (thrust_rate may be NaN), else a DivergenceError or one ControllerError line."""
-    from quadfl.control_api import Command
+    from quadfl.control.api import Command
 
     class Bad:
         name = "bad"

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from quadfl.control.gains import CG1, CG2
 from quadfl.errors import ScenarioError
-from quadfl.gains import CG1, CG2
-from quadfl.scenarios import builtin_names, load_scenario, parse_scenario
+from quadfl.sim.scenarios import builtin_names, load_scenario, parse_scenario
 
 BASE = {
     "name": "t",

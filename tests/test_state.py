@@ -6,13 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from quadfl.control_api import Command
-from quadfl.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
-from quadfl.params import PAPER_PARAMS as P
-from quadfl.plants import MujocoPlant
-from quadfl.scenarios import parse_scenario
-from quadfl.simulate import simulate
-from quadfl.state import QuadState
+from quadfl.control.api import Command
+from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
+from quadfl.model.params import PAPER_PARAMS as P
+from quadfl.model.state import QuadState
+from quadfl.sim.plants import MujocoPlant
+from quadfl.sim.scenarios import parse_scenario
+from quadfl.sim.simulate import simulate
 
 
 def test_fields_follow_the_euler_angles_single_and_batch():

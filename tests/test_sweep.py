@@ -1,4 +1,4 @@
-"""Monte Carlo sweeps (quadfl.sweep, ``quadfl sweep``): sampling, tables, Dask, spec errors."""
+"""Monte Carlo sweeps (quadfl.studies.sweep, ``quadfl sweep``): sampling, tables, Dask, spec errors."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 
 from conftest import assert_one_line_error, run_cli
 from quadfl import cli
-from quadfl.metrics import summarize
-from quadfl.simulate import simulate
-from quadfl.sweep import load_spec, parse_spec, run_case, run_sweep, sample, write_outputs
+from quadfl.sim.metrics import summarize
+from quadfl.sim.simulate import simulate
+from quadfl.studies.sweep import load_spec, parse_spec, run_case, run_sweep, sample, write_outputs
 
 SPEC = """
 scenario = "sim1"
@@ -80,7 +80,7 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
     # Attitude noise (std 0.002 rad) can move the first measurement out of the 1e-3 band; the
     # next ones fall into it as the vehicle, at 90 deg pitch, cannot hold its attitude.
     assert np.all(c["failure_time"][singular] < 0.05)
-    # Every row is the single run of its sampled parameters (quadfl.batch.case).
+    # Every row is the single run of its sampled parameters (quadfl.sim.batch.case).
     for i in np.flatnonzero(~singular)[:2]:
         sc, plant = run_case(spec, i)
         assert plant.mass == c["plant.mass"][i] and sc.realism.seed == c["realism.seed"][i]
@@ -108,7 +108,7 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
 
 def test_a_failing_chunk_stops_the_sweep_and_its_error_is_raised(tmp_path, monkeypatch):
     """Chunks run side by side: one that raises stops the others and its error reaches the caller."""
-    import quadfl.sweep as S
+    import quadfl.studies.sweep as S
 
     real = S.run_chunk
     started = []
@@ -222,7 +222,7 @@ def test_a_sweep_runs_any_controller_and_records_it(tmp_path, capsys, controller
     import shutil
 
     from conftest import ROOT
-    from quadfl.sweep import controller_mode, make_sweep_controller
+    from quadfl.studies.sweep import controller_mode, make_sweep_controller
 
     (tmp_path / "ctl").mkdir()
     shutil.copy(ROOT / "scripts" / "example_controller.py", tmp_path / "ctl" / "example.py")

@@ -12,10 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from quadfl import cli
-from quadfl.batch import PARAMETERS
 from quadfl.errors import QuadflError, ScenarioError
-from quadfl.scenarios import parse_scenario
-from quadfl.sweep import (
+from quadfl.sim.batch import PARAMETERS
+from quadfl.sim.scenarios import parse_scenario
+from quadfl.studies.sweep import (
     MAX_RUNS,
     MAX_SWEEP_BYTES,
     SCHEDULER_TIMEOUT_S,
@@ -146,7 +146,7 @@ def test_plant_parameters_the_vehicle_cannot_vary_are_refused_where_the_spec_is_
 
 
 def test_the_cli_refuses_them_in_one_line_before_any_run(tmp_path, capsys, monkeypatch):
-    import quadfl.sweep as S
+    import quadfl.studies.sweep as S
 
     def no_run(*args, **kwargs):
         raise AssertionError("a run started")
@@ -182,9 +182,9 @@ def test_what_the_vehicle_can_vary_still_runs(tmp_path):
 
 
 def test_a_batch_with_such_overrides_is_a_scenario_error_naming_the_parameter(tmp_path):
-    """quadfl.batch.simulate_batch applies the same rule to its values (it raised a ValueError)."""
-    from quadfl.batch import simulate_batch
-    from quadfl.scenarios import load_scenario
+    """quadfl.sim.batch.simulate_batch applies the same rule to its values (it raised a ValueError)."""
+    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.scenarios import load_scenario
 
     sc = load_scenario(tmp_path / _base(tmp_path, "custom"))
     with pytest.raises(
@@ -411,9 +411,9 @@ def test_the_reference_term_is_what_a_chunk_holds_per_step():
     difference of peaks over the difference of steps is the per-step memory (the fixed part cancels)."""
     import tracemalloc
 
-    from quadfl.batch import simulate_batch
-    from quadfl.scenarios import load_scenario
-    from quadfl.sweep import REFERENCE_BYTES_PER_STEP
+    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.scenarios import load_scenario
+    from quadfl.studies.sweep import REFERENCE_BYTES_PER_STEP
 
     sc = load_scenario("sim1")
     simulate_batch(sc.with_overrides(duration=0.01), 2, record="metrics", envelope_points=2)  # one-off set-up
@@ -588,7 +588,7 @@ def _parse_or_one_line(data, base_dir):
 def test_fuzz_hostile_distributions_parse_or_are_one_quadfl_line(fuzz_dir, data):
     """Parse only: every accepted spec's sampled plants are ones QuadParams accepts (a [plant] table
     of those numbers would be accepted)."""
-    from quadfl.batch import plant_params
+    from quadfl.sim.batch import plant_params
 
     spec = _parse_or_one_line(data, fuzz_dir)
     if spec is None:

@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 
 from quadfl.errors import ScenarioError
-from quadfl.params import PAPER_PARAMS
-from quadfl.plants import held_command_gap
-from quadfl.scenarios import load_scenario, parse_scenario
-from quadfl.simulate import simulate
-from quadfl.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
+from quadfl.model.params import PAPER_PARAMS
+from quadfl.model.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
+from quadfl.sim.plants import held_command_gap
+from quadfl.sim.scenarios import load_scenario, parse_scenario
+from quadfl.sim.simulate import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "vehicles"
 # An X frame with unequal arms (front 0.20 m, rear 0.18 m off the x axis), its COM 5 cm above the
@@ -381,7 +381,7 @@ def test_batch_equals_single_runs_on_an_imported_vehicle(tmp_path):
     """mujoco.batch on the imported X frame (COM offset, products of inertia) with per-actuator
     limits from a ctrlrange and sweepable plant entries: each simulation equals its single run bit
     for bit (the same model, read-out and law per simulation)."""
-    from quadfl.batch import case, simulate_batch
+    from quadfl.sim.batch import case, simulate_batch
 
     text = XFRAME.replace('gear="0 0 1 0 0 0.02"/>', 'gear="0 0 1 0 0 0.02" ctrlrange="0 3.5"/>')
     _write(tmp_path, "xframe", text)
@@ -481,7 +481,7 @@ def test_keep_fluid_marks_the_run_not_cross_validated(tmp_path):
 def test_every_baseline_flies_a_vehicle_with_a_full_inertia_tensor(controller):
     """The baselines get the vehicle's parameters (the Crazyflie preset's tensor has products of
     inertia, its B is the X layout's) and fly its gentle circle within the rotor limits."""
-    from quadfl.controllers import resolve_controller
+    from quadfl.control import resolve_controller
 
     sc = load_scenario("crazyflie-circle").with_overrides(duration=4.0, dt=0.002)
     log = simulate(sc, controller=resolve_controller(controller, sc.vehicle.params, sc.gains))
@@ -517,7 +517,7 @@ def test_with_vehicle_and_the_vehicle_option(tmp_path, capsys):
     assert own.realism.rotor_limits == (-1.0, 9.0)  # a [realism] override stays
     out = tmp_path / "iris.npz"
     assert main(["run", "sim2-cg1", "--vehicle", "iris", "--duration", "0.2", "--quiet", "--out", str(out)]) == 0
-    from quadfl.log import load_log
+    from quadfl.sim.log import load_log
 
     assert load_log(out).metadata["vehicle"]["name"] == "iris"
     assert main(["run", "sim1", "--vehicle", "nope", "--quiet"]) == 2
@@ -616,8 +616,8 @@ def test_mutated_vehicle_tables_are_a_vehicle_or_one_line(base, changes, dropped
 def test_sweep_over_a_preset_vehicle_products_of_inertia_and_mass(tmp_path):
     """A sweep on the Iris preset varying its mass and a product of inertia (which rotates the
     plant's principal axes: MuJoCo's general inertial frame): every row is its single run."""
-    from quadfl.metrics import summarize
-    from quadfl.sweep import parse_spec, run_case, run_sweep
+    from quadfl.sim.metrics import summarize
+    from quadfl.studies.sweep import parse_spec, run_case, run_sweep
 
     spec = parse_spec(
         {

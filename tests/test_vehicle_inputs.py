@@ -21,10 +21,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from quadfl.errors import LogError, QuadflError, ScenarioError, VehicleError
-from quadfl.params import MAX_MAGNITUDE, MIN_VALUE, QuadParams
-from quadfl.plants import AnalyticPlant, held_command_gap, make_mujoco_plant
-from quadfl.state import QuadState
-from quadfl.vehicle import MAX_MJCF_ELEMENTS, Vehicle, import_mjcf, parse_vehicle, vehicle_from_metadata
+from quadfl.model.params import MAX_MAGNITUDE, MIN_VALUE, QuadParams
+from quadfl.model.state import QuadState
+from quadfl.model.vehicle import MAX_MJCF_ELEMENTS, Vehicle, import_mjcf, parse_vehicle, vehicle_from_metadata
+from quadfl.sim.plants import AnalyticPlant, held_command_gap, make_mujoco_plant
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "vehicles"
 XFRAME = (EXAMPLES / "xframe.xml").read_text()
@@ -256,7 +256,7 @@ def test_a_file_included_twice_is_not_called_a_cycle(tmp_path):
 def test_referenced_files_are_bounded(tmp_path, monkeypatch):
     """Meshes and textures are read and hulled while compiling: their total size is bounded (here
     with the bound lowered to 1 kB, so that the test writes no 32 MiB file)."""
-    import quadfl.vehicle as vehicle
+    import quadfl.model.vehicle as vehicle
 
     monkeypatch.setattr(vehicle, "MAX_ASSET_BYTES", 1000)
     (tmp_path / "big.stl").write_bytes(b"\0" * 2000)

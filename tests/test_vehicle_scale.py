@@ -16,11 +16,11 @@ import pytest
 
 from conftest import run_cli
 from quadfl.errors import ScenarioError
-from quadfl.log import SimLog
-from quadfl.params import QuadParams
-from quadfl.scenarios import load_scenario
-from quadfl.simulate import simulate
-from quadfl.vehicle import PRESETS, Vehicle, vehicle_from_option
+from quadfl.model.params import QuadParams
+from quadfl.model.vehicle import PRESETS, Vehicle, vehicle_from_option
+from quadfl.sim.log import SimLog
+from quadfl.sim.scenarios import load_scenario
+from quadfl.sim.simulate import simulate
 
 CF = PRESETS["crazyflie"]
 CF_MAX = CF["rotor_limits"][1]  # 0.0879 N
@@ -36,7 +36,7 @@ def crazyflie_run():
 
 def _figures_of_run_plot(log, monkeypatch, tmp_path):
     """The figures ``quadfl run --plot`` makes of ``log`` (plots.run_figures), kept open, not written."""
-    from quadfl import plots
+    from quadfl.viz import plots
 
     made = {}
 
@@ -116,7 +116,7 @@ def test_thrust_figure_spans_the_horizon_of_a_run_that_stopped_early_and_the_pap
     asked to fly; the paper's vehicle (no rotor limits) gets its hover level m g / 4 = 4.905 N only."""
     import matplotlib.pyplot as plt
 
-    from quadfl.plots import fig_rotor_forces
+    from quadfl.viz.plots import fig_rotor_forces
 
     log = crazyflie_run
     half = log.n // 2
@@ -133,7 +133,7 @@ def test_thrust_figure_spans_the_horizon_of_a_run_that_stopped_early_and_the_pap
 
 
 def test_compare_prints_a_crazyflies_forces_with_significant_digits(tmp_path):
-    from quadfl.compare import format_markdown, run_comparison, write_csv
+    from quadfl.studies.compare import format_markdown, run_comparison, write_csv
 
     comp = run_comparison(["paper"], ["crazyflie-step"], duration=0.6)
     row = comp.rows[0]
@@ -173,7 +173,7 @@ def test_check_names_a_vehicle_that_cannot_hover(tmp_path):
     assert "INFEASIBLE" in proc.stdout and "cannot hover: 4 x f_max = 0.2 N < m g = 0.275 N" in proc.stdout, proc.stdout
     assert "vehicle crazyflie (m g = 0.2747 N, hover 0.06" in proc.stdout.splitlines()[0]
     # run's one warning line says it too
-    from quadfl.check import warn_if_infeasible
+    from quadfl.studies.check import warn_if_infeasible
 
     line = warn_if_infeasible(load_scenario(str(path)))
     assert line is not None and "cannot hover: 4 x f_max = 0.2 N < m g = 0.275 N" in line
@@ -185,7 +185,7 @@ def test_check_names_a_vehicle_that_cannot_hover(tmp_path):
 
 
 def test_hover_shortfall_words_for_unequal_limits_and_a_floor_above_the_weight():
-    from quadfl.flatness import hover_shortfall
+    from quadfl.control.flatness import hover_shortfall
 
     p = QuadParams.from_dict(vehicle_from_option("crazyflie").params.as_dict())
     f_h = p.hover_forces
@@ -222,19 +222,19 @@ def test_check_never_calls_a_non_finite_vehicle_feasible(tmp_path, monkeypatch, 
     assert "FEASIBLE" not in proc.stdout and "nan" not in proc.stdout
     # past the input checks
     from quadfl.cli import main
-    from quadfl.flatness import check_feasibility
+    from quadfl.control.flatness import check_feasibility
 
     params = QuadParams()
     object.__setattr__(params, "mass", 1.7976931348623157e308)
     heavy = load_scenario("suite-step").with_vehicle(Vehicle(params=params, kind="parameters", name="heavy"))
     with pytest.raises(ScenarioError, match=r"m g = inf N is not finite \(mass 1.798e\+308 kg"):
         check_feasibility(heavy)
-    monkeypatch.setattr("quadfl.scenarios.load_scenario", lambda name: heavy)
+    monkeypatch.setattr("quadfl.sim.scenarios.load_scenario", lambda name: heavy)
     assert main(["check", "heavy"]) == 2
     out = capsys.readouterr()
     assert "FEASIBLE" not in out.out and out.err.count("\n") == 1 and "m g = inf N is not finite" in out.err
     # with rotor limits, run's warning says why it was not checked (and does not stop the run)
-    from quadfl.check import warn_if_infeasible
+    from quadfl.studies.check import warn_if_infeasible
 
     line = warn_if_infeasible(
         dataclasses.replace(heavy, realism=dataclasses.replace(heavy.realism, rotor_limits=(0.0, 20.0)))
@@ -245,8 +245,8 @@ def test_check_never_calls_a_non_finite_vehicle_feasible(tmp_path, monkeypatch, 
 def test_runs_differing_only_in_vehicle_or_controller_are_labelled_by_it(tmp_path):
     import matplotlib.pyplot as plt
 
-    from quadfl.controllers import resolve_controller
-    from quadfl.plots import fig_compare_thrusts, run_labels
+    from quadfl.control import resolve_controller
+    from quadfl.viz.plots import fig_compare_thrusts, run_labels
 
     sc = load_scenario("suite-step").with_overrides(duration=0.2)
     paper = simulate(sc)
@@ -266,7 +266,7 @@ def test_runs_differing_only_in_vehicle_or_controller_are_labelled_by_it(tmp_pat
         assert first == pytest.approx(4.0, rel=1e-9)
     plt.close(fig)
     # compare: two files of one stem on two vehicles, two classes of one name from two files
-    from quadfl.compare import _unique_labels, format_markdown, run_comparison
+    from quadfl.studies.compare import _unique_labels, format_markdown, run_comparison
 
     assert _unique_labels(["a/one.py:Ctl", "b/two.py:Ctl", "paper", "paper"]) == [
         "one:Ctl",

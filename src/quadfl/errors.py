@@ -13,7 +13,7 @@ class ScenarioError(QuadflError):
 
 
 class VehicleError(ScenarioError, ValueError):
-    """A vehicle's numbers are invalid (:class:`~quadfl.params.QuadParams` validation, an imported
+    """A vehicle's numbers are invalid (:class:`~quadfl.model.params.QuadParams` validation, an imported
     MJCF). ``key`` is the offending parameter (``"mass"``, ``"inertia"``, ...), which the message
     starts with; also a ValueError, which callers of QuadParams caught before."""
 

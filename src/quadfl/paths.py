@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .errors import QuadflError
+from quadfl.errors import QuadflError
 
 __all__ = ["check_output_dir", "check_output_file"]
 

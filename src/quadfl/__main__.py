@@ -1,0 +1,7 @@
+"""``python -m quadfl``: the ``quadfl`` command."""
+
+import sys
+
+from quadfl.cli import main
+
+sys.exit(main())

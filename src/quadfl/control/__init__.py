@@ -1,0 +1,195 @@
+"""Controllers to compare: the paper's law and three baselines, plus users' own classes.
+
+Each entry of :data:`REGISTRY` is a factory ``(params, gains) -> Controller``:
+
+* ``paper``: the paper's feedback linearization (:class:`quadfl.control.paper.FeedbackLinearizationController`);
+* ``small-angle``: the same design with R k ~ (theta, -phi, 1), H ~ H(0) (:mod:`.small_angle`);
+* ``se3``: Lee, Leok & McClamroch (2010) geometric control (:mod:`.se3`);
+* ``pid``: cascaded PID (:mod:`.pid`).
+
+:func:`resolve_controller` accepts a registry name or ``FILE.py:CLASS`` (see :mod:`.loader`) and keyword
+options for the constructor; :func:`scenario_controller` builds the one a scenario names (``[controller]``,
+or the command line's ``--controller`` and ``--controller-option``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from quadfl.control.api import Controller
+from quadfl.control.gains import Gains
+from quadfl.control.loader import CheckedController, ControllerError, instantiate, load_controller_class
+from quadfl.control.paper import FeedbackLinearizationController
+from quadfl.control.pid import CascadedPID
+from quadfl.control.se3 import GeometricController
+from quadfl.control.small_angle import SmallAngleFeedbackLinearization
+from quadfl.errors import QuadflError
+from quadfl.model.params import QuadParams
+
+__all__ = [
+    "REGISTRY",
+    "DEFAULT_CONTROLLERS",
+    "make_controller",
+    "resolve_controller",
+    "scenario_controller",
+    "parse_controller_options",
+    "controller_label",
+    "ControllerError",
+    "CheckedController",
+    "GeometricController",
+    "CascadedPID",
+    "SmallAngleFeedbackLinearization",
+]
+
+
+def _paper(params: QuadParams, gains: Gains) -> Controller:
+    ctrl = FeedbackLinearizationController(gains, params)
+    return ctrl
+
+
+REGISTRY: dict[str, Callable[[QuadParams, Gains], Controller]] = {
+    "paper": _paper,
+    "small-angle": lambda params, gains: SmallAngleFeedbackLinearization(params, gains),
+    "se3": lambda params, gains: GeometricController(params, gains),
+    "pid": lambda params, gains: CascadedPID(params, gains),
+}
+
+DEFAULT_CONTROLLERS = tuple(REGISTRY)
+
+
+_BUILTIN_CLASSES: dict[str, type] = {
+    "paper": FeedbackLinearizationController,
+    "small-angle": SmallAngleFeedbackLinearization,
+    "se3": GeometricController,
+    "pid": CascadedPID,
+}
+_NOT_OPTIONS = ("batch_shape",)  # constructor arguments that are the runner's, not a user's
+
+
+def make_controller(
+    name: str,
+    params: QuadParams,
+    gains: Gains,
+    options: Mapping[str, Any] | None = None,
+    *,
+    sources: Mapping[str, str] | None = None,
+) -> Controller:
+    """A built-in controller by registry name; ``options`` are keyword arguments of its class's
+    constructor (e.g. ``pid``'s ``integral_limit``, ``paper``'s ``thrust_model``)."""
+    if name not in REGISTRY:
+        raise ControllerError(f"unknown controller {name!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS")
+    if not options:
+        return REGISTRY[name](params, gains)
+    sources = dict(sources or {})
+    for key in options:
+        if key in _NOT_OPTIONS:
+            raise ControllerError(f"{sources.get(key, 'option ' + key)}: {key} is set by the runner, not an option")
+    return instantiate(_BUILTIN_CLASSES[name], params, gains, f"controller {name}", options, sources=sources)
+
+
+def controller_label(spec: str) -> str:
+    """Short label of a controller spec: the registry name, or the class name of FILE.py:CLASS."""
+    return spec if spec in REGISTRY else spec.rpartition(":")[2] or spec
+
+
+def resolve_controller(
+    spec: str,
+    params: QuadParams,
+    gains: Gains,
+    option: str = "--controller",
+    options: Mapping[str, Any] | None = None,
+    *,
+    gains_given: bool = True,
+    sources: Mapping[str, str] | None = None,
+) -> Controller:
+    """A registry name (``paper``, ``small-angle``, ``se3``, ``pid``) or ``FILE.py:CLASS``, built with
+    keyword arguments ``options`` (``sources`` names, per option, the key or flag that gave it).
+
+    ``gains_given=False`` (a scenario without ``gains``): a built-in, or a class whose constructor requires
+    ``gains``, is refused with one line; a class that takes none (or has a default) is built without."""
+    if spec in REGISTRY:
+        if not gains_given:
+            raise ControllerError(
+                f"gains: missing key in the scenario; controller {spec!r} uses it: give gains = "
+                '"CG1", "CG2" or a [gains] table'
+            )
+        return make_controller(spec, params, gains, options, sources=sources)
+    if ":" not in spec:
+        raise ControllerError(
+            f"{option}: unknown controller {spec!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS"
+        )
+    cls = load_controller_class(spec, option)
+    return CheckedController(
+        instantiate(cls, params, gains, f"{option} {spec}", options, gains_given=gains_given, sources=sources),
+        label=cls.__name__,
+    )
+
+
+def parse_controller_options(items: Sequence[str] | None, option: str = "--controller-option") -> dict[str, Any]:
+    """``KEY=VALUE`` strings (``--controller-option``, repeatable; a later KEY wins) as keyword arguments.
+
+    VALUE is a TOML value (``3``, ``1e-6``, ``[1, 2, 3]``, ``true``, ``"text"``, ``{a = 1}``); a bare
+    word (``exact``, ``se3``) is taken as that string. Anything else is one line naming KEY.
+    """
+    import re
+
+    from quadfl.sim.scenarios import check_option_name, loads_toml
+
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, text = str(item).partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise ControllerError(f"{option}: expected KEY=VALUE, got {item!r}")
+        check_option_name(key, f"{option} {key}")
+        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.+-]*", text) and text not in ("true", "false", "inf", "nan"):
+            out[key] = text  # a bare word
+            continue
+        try:
+            out[key] = loads_toml(f"v = {text}", f"{option} {key}", option)["v"]
+        except QuadflError:
+            raise ControllerError(
+                f'{option} {key}: {text!r} is not a value (a number, [list], true/false, "string" or bare word)'
+            ) from None
+    return out
+
+
+def scenario_controller(
+    scenario, spec: str | None = None, cli_options: Mapping[str, Any] | None = None, option: str = "--controller"
+) -> Controller | None:
+    """The controller that flies ``scenario``, or None for the paper's law with the scenario's gains (the
+    runners build it themselves).
+
+    ``spec`` (the command line's ``--controller``) replaces the scenario's ``[controller] name``; the
+    scenario's ``[controller] options`` apply only to the scenario's own controller, and
+    ``cli_options`` (``--controller-option``) update them. Controllers are built for the scenario's
+    ``[vehicle]``.
+    """
+    own = scenario.controller
+    name = spec or own
+    options: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    if name == own or spec is None:
+        options.update(scenario.controller_options)
+        sources.update({k: f"controller.options.{k}" for k in scenario.controller_options})
+    for k, v in (cli_options or {}).items():
+        options[k] = v
+        sources[k] = f"--controller-option {k}"
+    if name is None:
+        if not options:
+            if not scenario.gains_given:  # parse_scenario refuses this; a Scenario built in code may not
+                raise ControllerError(
+                    "gains: missing key in the scenario; the paper's law (the default controller) uses it"
+                )
+            return None
+        name = "paper"
+    return resolve_controller(
+        name,
+        scenario.vehicle.params,
+        scenario.gains,
+        option=option if spec else "controller.name",
+        options=options,
+        gains_given=scenario.gains_given,
+        sources=sources,
+    )

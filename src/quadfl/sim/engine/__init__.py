@@ -1,0 +1,660 @@
+"""The compiled engine: drivers of the kernels in :mod:`quadfl.sim.engine.kernels` for single runs and batches.
+
+* MuJoCo, one run: Python calls ``mj_step`` and one compiled function per step
+  (:func:`quadfl.sim.engine.kernels.mujoco_run_step`: the check of the step, the read-out, the law, limits,
+  noise from pre-drawn streams, wind, the write to ``ctrl`` and the log row).
+* Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle) or continuous
+  (the law inside every RK4 stage).
+* MuJoCo, a batch: Python calls ``Batch.step`` and one compiled function per step that runs the same
+  per-vehicle kernel for each live simulation, so every simulation equals its single run bit for bit.
+
+Controllers the engine compiles (:func:`compiled_law`): the paper's law
+(:class:`~quadfl.control.paper.FeedbackLinearizationController`, exact or small-angle thrust model, also
+as :class:`~quadfl.control.SmallAngleFeedbackLinearization`) and the baselines
+:class:`~quadfl.control.GeometricController` (SE(3)) and :class:`~quadfl.control.CascadedPID`
+(with its integral state), each also wrapped in a :class:`~quadfl.control.CheckedController`
+(its lost-track limit is checked in the kernel). The baselines run held (the analytic continuous mode
+is the paper's law only). Others run in :mod:`quadfl.sim.simulate`'s Python loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from quadfl.control.gains import Gains
+from quadfl.errors import DivergenceError, SingularityError
+from quadfl.model.params import QuadParams
+from quadfl.model.state import QuadState
+from quadfl.sim.engine import kernels as K
+from quadfl.sim.engine.cache import load as _kernels
+
+__all__ = [
+    "vehicle_vector",
+    "gains_vector",
+    "law_gains_vector",
+    "make_config",
+    "compiled_law",
+    "run_single",
+    "NoiseBlocks",
+    "noise_table",
+    "warm_up",
+]
+
+NOISE_BLOCK = 256  # as quadfl.sim.realism.NOISE_BLOCK: samples are drawn per simulation in blocks of this many steps
+MEASUREMENT_STREAM, GUST_STREAM = 0, 1  # as quadfl.sim.realism
+
+
+# ---- packing ------------------------------------------------------------------------------------
+
+
+def vehicle_vector(params: QuadParams, limits=None) -> np.ndarray:
+    """The kernels' vehicle layout (kernels.V_*) of ``params``: m, g, I, I^-1, diagonal flag, B, B^-1,
+    c_B, m g, rotor limits lo, hi (``limits``: None, (lo, hi) or (4, 2); default unlimited)."""
+    v = np.zeros(K.VEH_SIZE)
+    v[K.V_M], v[K.V_G] = params.mass, params.g
+    inertia = np.asarray(params.inertia, float)
+    v[K.V_I : K.V_I + 9] = inertia.ravel()
+    inv = getattr(params, "inertia_inverse", None)
+    v[K.V_IINV : K.V_IINV + 9] = (np.linalg.inv(inertia) if inv is None else np.asarray(inv, float)).ravel()
+    diagonal = getattr(params, "inertia_is_diagonal", None)
+    if diagonal is None:
+        diagonal = bool(np.all(inertia == np.diag(np.diag(inertia))))
+    v[K.V_DIAG] = 1.0 if diagonal else 0.0
+    v[K.V_B : K.V_B + 16] = np.asarray(params.mixer, float).ravel()
+    v[K.V_BINV : K.V_BINV + 16] = np.asarray(params.mixer_inverse, float).ravel()
+    v[K.V_COM : K.V_COM + 3] = np.asarray(getattr(params, "com_B", (0.0, 0.0, 0.0)), float)
+    v[K.V_HOVER] = params.hover_thrust
+    lim = (
+        np.array([[-math.inf, math.inf]] * 4) if limits is None else np.broadcast_to(np.asarray(limits, float), (4, 2))
+    )
+    v[K.V_LO : K.V_LO + 4] = lim[:, 0]
+    v[K.V_HI : K.V_HI + 4] = lim[:, 1]
+    return v
+
+
+def gains_vector(gains: Gains) -> np.ndarray:
+    """The kernels' gains layout: K_1..K_4 diagonals (row-major (4, 3)), k_psi1, k_psi2."""
+    return np.concatenate([np.asarray(gains.K, float).ravel(), np.asarray(gains.k_psi, float)])
+
+
+def law_gains_vector(law: int, controller) -> np.ndarray:
+    """The kernels' baseline-gains layout (kernels.LGAINS_SIZE) of a baseline instance's own gains
+    (zeros for the paper's law, whose gains are :func:`gains_vector`)."""
+    v = np.zeros(K.LGAINS_SIZE)
+    if law == K.LAW_SE3:
+        v[:12] = np.concatenate([controller.k_x, controller.k_v, controller.k_R, controller.k_W])
+    elif law == K.LAW_PID:
+        v[:15] = np.concatenate([controller.k_d, controller.k_p, controller.k_i, controller.k_R, controller.k_W])
+        v[15] = controller.integral_limit
+    return v
+
+
+def make_config(
+    *,
+    dt: float,
+    every: int,
+    law: int,
+    params: QuadParams,
+    gains: Gains,
+    plant_vehicle: np.ndarray,
+    limits: bool = False,
+    rotor_lag: float = 0.0,
+    noise_std=(0.0, 0.0, 0.0, 0.0),
+    wind_velocity=(0.0, 0.0, 0.0),
+    drag: float = 0.0,
+    gust_std: float = 0.0,
+    gust_time: float = 1.0,
+    lost_track: float | None = None,
+    check_warnings: bool = False,
+    check_command: bool = True,
+    has_com: bool | None = None,
+    law_gains: np.ndarray | None = None,
+) -> np.ndarray:
+    """One run's configuration vector (kernels.C_*); ``law_gains``: a baseline's (:func:`law_gains_vector`)."""
+    c = np.zeros(K.CFG_SIZE)
+    c[K.C_DT], c[K.C_EVERY] = dt, every
+    c[K.C_CDT] = every * dt
+    c[K.C_LAW] = law
+    c[K.C_LIM] = 1.0 if limits else 0.0
+    c[K.C_LAG], c[K.C_TAU] = (1.0 if rotor_lag > 0 else 0.0), rotor_lag
+    std = [float(x) for x in noise_std]
+    c[K.C_NOISE] = 1.0 if any(x > 0 for x in std) else 0.0
+    c[K.C_NSTD : K.C_NSTD + 4] = std
+    if drag > 0:
+        # Gust: first-order Gauss-Markov, g_(k+1) = a g_k + sigma sqrt(1 - a^2) xi (realism.GustStream).
+        a = math.exp(-dt / float(gust_time))
+        c[K.C_WIND], c[K.C_DRAG] = 1.0, drag
+        c[K.C_WVEL : K.C_WVEL + 3] = wind_velocity
+        c[K.C_GA], c[K.C_GB], c[K.C_GSIG] = a, float(gust_std) * math.sqrt(1.0 - a * a), gust_std
+    c[K.C_LOST] = 0.0 if lost_track is None else lost_track
+    c[K.C_WARN] = 1.0 if check_warnings else 0.0
+    c[K.C_CHECKCMD] = 1.0 if check_command else 0.0
+    c[K.C_GAINS : K.C_GAINS + K.GAINS_SIZE] = gains_vector(gains)
+    c[K.C_VEH : K.C_VEH + K.VEH_SIZE] = vehicle_vector(params)
+    c[K.C_PVEH : K.C_PVEH + K.VEH_SIZE] = plant_vehicle
+    if law_gains is not None:
+        c[K.C_LGAINS : K.C_LGAINS + K.LGAINS_SIZE] = law_gains
+    if has_com is None:
+        has_com = bool(np.any(plant_vehicle[K.V_COM : K.V_COM + 3] != 0.0))
+    c[K.C_COM] = 1.0 if has_com else 0.0
+    return c
+
+
+def reference_table(ref) -> np.ndarray:
+    """(n, 18) rows of p_r^(0..4) (5 x 3) and psi_r^(0..2) from a ReferenceSample of shape (n, ...)."""
+    pos = np.asarray(ref.position, float)
+    return np.ascontiguousarray(np.concatenate([pos.reshape(len(pos), 15), np.asarray(ref.yaw, float)], axis=1))
+
+
+def _generator(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), stream])
+
+
+def noise_table(seed: int, stream: int, dim: int, rows: int) -> np.ndarray:
+    """The first ``rows`` samples (rows, dim) of one simulation's stream, drawn block by block exactly
+    as :class:`quadfl.sim.realism.NoiseStream` draws them."""
+    rng = _generator(seed, stream)
+    blocks = [rng.standard_normal((NOISE_BLOCK, dim)) for _ in range(-(-rows // NOISE_BLOCK))]
+    return np.ascontiguousarray(np.concatenate(blocks)[:rows])
+
+
+class NoiseBlocks:
+    """N simulations' streams side by side, one block (NOISE_BLOCK, N, dim) at a time: block b of
+    simulation i, ``block[:, i]``, holds samples b * NOISE_BLOCK ... of its single stream
+    (:func:`noise_table`). Step-major, so that one step's samples of all simulations are adjacent
+    in memory: simulation-major blocks put each simulation's row of a step 24 kB from the next
+    one's, a cache and TLB miss per simulation and step (measured: +0.3 us per sim-step)."""
+
+    def __init__(self, seeds, stream: int, dim: int):
+        self._rngs = [_generator(s, stream) for s in np.asarray(seeds).tolist()]
+        self.block = np.empty((NOISE_BLOCK, len(self._rngs), dim))
+        self._draw = np.empty((NOISE_BLOCK, dim))
+        self.refill()
+
+    def refill(self) -> None:
+        for i, g in enumerate(self._rngs):
+            g.standard_normal(out=self._draw)  # the same numbers as g.standard_normal((NOISE_BLOCK, dim))
+            self.block[:, i] = self._draw
+
+
+# ---- which controllers compile -------------------------------------------------------------------
+
+
+def compiled_law(controller) -> tuple[int, object, float | None, str] | None:
+    """(law code, the controller that holds the law's parameters and state, lost-track limit, label)
+    if the engine can run ``controller`` compiled, else None.
+
+    The controller object is a FeedbackLinearizationController (kernels.LAW_PAPER, LAW_SMALL_ANGLE),
+    a GeometricController (LAW_SE3) or a CascadedPID (LAW_PID) -- exactly those classes, not
+    subclasses, which may change the law.
+    """
+    from quadfl.control.paper import FeedbackLinearizationController
+    from quadfl.control.pid import CascadedPID
+    from quadfl.control.se3 import GeometricController
+
+    lost, label = None, getattr(controller, "name", type(controller).__name__)
+    checked = type(controller).__name__ == "CheckedController" and hasattr(controller, "inner")
+    if checked:
+        lost, label = controller.max_position_error, controller.label
+        controller = controller.inner
+    inner = controller
+    if type(inner) is GeometricController:
+        return K.LAW_SE3, inner, lost, label
+    if type(inner) is CascadedPID:
+        return K.LAW_PID, inner, lost, label
+    if type(inner).__name__ == "SmallAngleFeedbackLinearization" and hasattr(inner, "_inner"):
+        inner = inner._inner
+    if type(inner) is not FeedbackLinearizationController:
+        return None
+    law = {"exact": K.LAW_PAPER, "small-angle": K.LAW_SMALL_ANGLE}.get(inner.thrust_model)
+    if law is None:
+        return None
+    return law, inner, lost, label
+
+
+def _init_work(law: int, ctrl, wk: np.ndarray) -> None:
+    """The law's state (after ``ctrl.reset()``) into the work vector: the paper's (u, u'), the PID's integral."""
+    if law == K.LAW_PID:
+        wk[..., K.W_INT : K.W_INT + 3] = np.asarray(ctrl.integral, float)
+    elif law in (K.LAW_PAPER, K.LAW_SMALL_ANGLE):
+        wk[..., K.W_EXT], wk[..., K.W_EXT + 1] = float(ctrl.thrust), float(ctrl.thrust_rate)
+
+
+# ---- messages -----------------------------------------------------------------------------------
+
+
+def _state_of(s: np.ndarray) -> QuadState:
+    return QuadState(s[0:3].copy(), s[3:6].copy(), s[6:9].copy(), s[9:12].copy())
+
+
+def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) -> Exception:
+    """The exception a Python loop would have raised for a kernel's exit code at time t [s]."""
+    from quadfl.control.paper import describe_singularity
+
+    if code == K.SINGULAR:
+        law = int(cfg[K.C_LAW])
+        # The messages of quadfl.control.se3 and .pid (tests check they agree).
+        if law == K.LAW_SE3 and wk[K.W_WHY] == K.SE3_FREE_FALL:
+            msg = f"singular SE(3) command at t = {t:.4f} s: desired force |F| = {wk[K.W_ERR]:.3g} N (free fall)"
+        elif law == K.LAW_SE3:
+            msg = f"singular SE(3) command at t = {t:.4f} s: thrust axis parallel to the heading b1d"
+        elif law == K.LAW_PID:
+            msg = f"singular PID command at t = {t:.4f} s: desired thrust vector ~ 0 (free fall)"
+        else:
+            msg = describe_singularity(t, _state_of(wk[K.W_MEAS : K.W_MEAS + 12]), wk[K.W_EXT])
+        return SingularityError(msg, t=t)
+    if code == K.BAD_QACC:
+        return DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad acceleration", t=t)
+    if code == K.BAD_CTRL:
+        return DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad control (NaN, inf or huge ctrl)", t=t)
+    if code == K.BAD_QPOS:  # MuJoCo reset the simulation (it would go on from rest): simulate.check_plant's message
+        return DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad position or velocity", t=t)
+    if code == K.NONFINITE_CMD:
+        return DivergenceError(f"controller {label} commanded non-finite rotor forces at t = {t:.4f} s", t=t)
+    if code == K.LOST_TRACK:
+        lim = cfg[K.C_LOST]
+        return DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {wk[K.W_ERR]:.3g} m > {lim:g} m", t=t)
+    return DivergenceError(
+        f"diverged at t = {t:.4f} s: state left the finite range (|x| > {K.DIVERGENCE_LIMIT:g} or non-finite)", t=t
+    )
+
+
+# ---- single runs ----------------------------------------------------------------------------------
+
+
+def log_arrays(log: np.ndarray, rows: int, extended: bool) -> dict[str, np.ndarray]:
+    """The log dict (quadfl.sim.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``;
+    :class:`quadfl.sim.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
+    L = log[:rows]
+    out = {
+        "t": L[:, K.L_T].copy(),
+        "position": L[:, K.L_P : K.L_P + 3].copy(),
+        "velocity": L[:, K.L_V : K.L_V + 3].copy(),
+        "attitude": L[:, K.L_A : K.L_A + 3].copy(),
+        "attitude_rate": L[:, K.L_AD : K.L_AD + 3].copy(),
+        "thrust": L[:, K.L_U].copy(),
+        "thrust_rate": L[:, K.L_UD].copy(),
+        "torque": L[:, K.L_TAU : K.L_TAU + 3].copy(),
+        "rotor_forces": L[:, K.L_F : K.L_F + 4].copy(),
+        "ref_position": L[:, K.L_RP : K.L_RP + 3].copy(),
+        "ref_yaw": L[:, K.L_RYAW].copy(),
+    }
+    if extended:
+        out["applied_forces"] = L[:, K.L_APP : K.L_APP + 4].copy()
+        out["saturated"] = L[:, K.L_SAT] == 1.0
+    return out
+
+
+def _limits(r):
+    """The realism's rotor limits as (lo, hi) or (4, 2), or None."""
+    if r.rotor_limits is None:
+        return None
+    lim = np.asarray(r.rotor_limits, float)
+    return lim if lim.shape == (4, 2) else lim.reshape(2)
+
+
+def run_single(
+    engine: str,
+    mode: str,
+    controller,
+    scenario,
+    t_grid: np.ndarray,
+    ref,
+    plant_params: QuadParams,
+    extended: bool,
+    pbar=None,
+    lost_track: float | None = None,
+) -> tuple[dict[str, np.ndarray], Exception | None]:
+    """One closed-loop run of a compiled controller (see :func:`compiled_law`); returns the log arrays
+    and the exception that ended it early (None if it completed).
+
+    ``mode`` is "held" or "continuous" (analytic only); ``extended`` says whether the scenario's
+    realism toggles (or a plant-parameter override) are in play, as in :func:`quadfl.sim.simulate.simulate`.
+    ``lost_track`` [m]: a lost-track limit (the tighter of it and a CheckedController's own).
+    """
+    law, fl, lost, label = compiled_law(controller)
+    if lost_track is not None:
+        lost = lost_track if lost is None else min(lost, lost_track)
+    if mode != "held" and law not in (K.LAW_PAPER, K.LAW_SMALL_ANGLE):
+        raise ValueError(f"controller {label}: the analytic continuous mode is the paper's law only; run it held")
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    r = scenario.realism
+    if not extended or r is None:
+        from quadfl.sim.realism import Realism
+
+        r = Realism()
+    every = r.control_every(dt)
+    fl.reset()
+    cfg = make_config(
+        dt=dt,
+        every=every,
+        law=law,
+        params=fl.params,
+        gains=fl.gains,
+        plant_vehicle=vehicle_vector(plant_params, _limits(r)),
+        limits=r.rotor_limits is not None,
+        rotor_lag=r.rotor_lag,
+        noise_std=r.noise_std,
+        wind_velocity=r.wind_velocity,
+        drag=r.drag,
+        gust_std=r.gust_std,
+        gust_time=r.gust_time,
+        lost_track=lost,
+        check_warnings=engine == "mujoco",
+        has_com=False if engine != "mujoco" else None,
+        law_gains=law_gains_vector(law, fl),
+    )
+    wk = np.zeros(K.WORK_SIZE)
+    _init_work(law, fl, wk)
+    wk[K.W_YAW] = float(np.asarray(scenario.initial.attitude, float)[2])
+    reft = reference_table(ref)
+    log = np.full((n + 1, K.NCOL), np.nan)
+    noise = noise_table(r.seed, MEASUREMENT_STREAM, 12, n // every + 1) if r.has_noise else np.zeros((1, 12))
+    gust = noise_table(r.seed, GUST_STREAM, 3, n + 2) if r.has_wind else np.zeros((1, 3))
+    rotor0 = getattr(fl.params, "hover_forces", None)
+    rotor0 = np.full(4, fl.params.hover_thrust / 4.0) if rotor0 is None else np.asarray(rotor0, float)
+    if engine == "mujoco":
+        code, k = _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
+        t = t_grid[min(k, n)]
+    elif mode == "held":
+        z = wk[K.W_X : K.W_X + 16]
+        z[:12] = scenario.initial.as_vector()
+        z[12:] = rotor0
+        scratch = np.zeros(96)
+        run = _kernels().analytic_held_run
+        code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, noise, gust, log, scratch), wk, n, pbar)
+        t = t_grid[min(k, n)]
+    else:
+        z = wk[K.W_X : K.W_X + 14]
+        z[:12] = scenario.initial.as_vector()
+        z[12], z[13] = wk[K.W_EXT], wk[K.W_EXT + 1]
+        ref_half = reference_table(scenario.reference.sample(t_grid[:-1] + 0.5 * dt)) if n else np.zeros((1, 18))
+        scratch = np.zeros(96)
+        run = _kernels().analytic_continuous_run
+        code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, ref_half, log, scratch), wk, n, pbar)
+        t = wk[K.W_T] if code in (K.SINGULAR, K.NONFINITE_CMD) else t_grid[min(k, n)]  # the stage's time
+        wk[K.W_EXT] = wk[K.W_LU]
+    if law == K.LAW_PID:
+        fl.integral = wk[K.W_INT : K.W_INT + 3].tolist()
+    elif mode == "held":
+        fl.thrust, fl.thrust_rate = np.asarray(wk[K.W_EXT]), np.asarray(wk[K.W_EXT + 1])
+    rows = n + 1 if code == K.OK else k
+    err = None if code == K.OK else failure(code, float(t), wk, cfg, label)
+    arrays = log_arrays(log, rows, extended)
+    if extended and mode != "held":
+        # The continuous loop runs only without realism toggles (a plant mismatch alone): the rotors
+        # produce exactly the commanded forces, which its kernel does not copy into L_APP.
+        arrays["applied_forces"] = arrays["rotor_forces"].copy()
+        arrays["saturated"] = np.zeros(rows, dtype=bool)
+    return arrays, err
+
+
+def _chunks(run, wk: np.ndarray, n: int, pbar, size: int = 1000) -> tuple[int, int]:
+    """Run a compiled loop over steps 0..n in chunks (progress, Ctrl-C between chunks)."""
+    k = 0
+    while k <= n:
+        stop = min(n + 1, k + size)
+        code = run(k, stop)
+        if code != K.OK:
+            return code, int(wk[K.W_STOP])
+        if pbar is not None:
+            pbar.update(min(stop, n) - min(k, n))
+        k = stop
+    return K.OK, n + 1
+
+
+def mujoco_plant(scenario, plant_params: QuadParams, extended: bool, rotor_lag: float):
+    """The run's MuJoCo plant, built as quadfl.sim.simulate / quadfl.sim.realism build it."""
+    from quadfl.sim import plants
+
+    dt = scenario.dt
+    vehicle = getattr(scenario, "plant_vehicle", None)
+    if not hasattr(plants, "make_mujoco_plant"):
+        return (
+            plants.MujocoPlant(dt, model=plants.build_mujoco_model(dt, plant_params, rotor_lag))
+            if extended
+            else plants.MujocoPlant(dt)
+        )
+    if extended:
+        return plants.make_mujoco_plant(dt, vehicle, plant_params, rotor_lag)
+    return plants.make_mujoco_plant(dt, vehicle)
+
+
+def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
+    import mujoco
+
+    plant = mujoco_plant(scenario, plant_params, extended, r.rotor_lag)
+    plant.reset(scenario.initial)
+    model, data = plant.model, plant.data
+    if r.rotor_lag > 0:
+        data.act[:] = rotor0
+    body = int(plant.body_id)
+    com = getattr(plant, "com_B", None)
+    if com is not None and np.any(np.asarray(com) != 0.0):
+        cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = np.asarray(com, float)
+        cfg[K.C_COM] = 1.0
+    else:
+        cfg[K.C_COM] = 0.0
+    qpos, qvel, ctrl, act, xfrc, warn = (
+        data.qpos,
+        data.qvel,
+        data.ctrl,
+        data.act,
+        data.xfrc_applied[body],
+        data.warning.number,
+    )
+    step, kern = mujoco.mj_step, _kernels().mujoco_run_step
+    code = K.OK
+    k = 0
+    for k in range(n + 1):
+        code = kern(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, reft, noise, gust, log)
+        if code or k == n:
+            break
+        step(model, data)
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)
+    return code, k
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel the engine calls, by running each once."""
+    from quadfl.control.gains import CG1
+    from quadfl.model.params import PAPER_PARAMS
+
+    cfg = make_config(
+        dt=0.001, every=1, law=K.LAW_PAPER, params=PAPER_PARAMS, gains=CG1, plant_vehicle=vehicle_vector(PAPER_PARAMS)
+    )
+    wk = np.zeros(K.WORK_SIZE)
+    wk[K.W_EXT] = PAPER_PARAMS.hover_thrust
+    ref = np.zeros((2, 18))
+    log = np.zeros((2, K.NCOL))
+    z = np.zeros(1)
+    qpos = np.array([0.0, 0, 0, 1, 0, 0, 0])
+    warn = np.zeros(16, np.int32)[1::2]  # strided, as MjData.warning.number
+    _kernels().mujoco_run_step(
+        0, qpos, np.zeros(6), np.zeros(4), z, np.zeros(6), warn, cfg, wk, ref, np.zeros((1, 12)), np.zeros((1, 3)), log
+    )
+
+
+# ---- batches ----------------------------------------------------------------------------------------
+
+
+def batch_group_loop(
+    scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int, b, progress, controller=None
+):
+    """Generator: the closed loop of ``n`` simulations on one ``mujoco.batch.Batch`` ``b``; yields the
+    ids to step (None: all) and returns the results dict of quadfl.sim.batch's groups.
+
+    ``controller``: one that :func:`compiled_law` accepts (its parameters, gains and reset state are
+    every simulation's), or a sequence of ``n`` such controllers, one per simulation (each row of the
+    configuration carries its own law, gains, model and lost-track limit); default the paper's law
+    with ``params`` and the scenario's gains. Every simulation runs the single run's kernel
+    (:func:`quadfl.sim.engine.kernels.mujoco_vehicle_step`) with its own configuration row and law state, so it
+    equals its single run bit for bit. ``inputs`` are quadfl.sim.batch's per-simulation inputs (initial
+    state, limits, lag, noise, wind, seeds).
+    """
+    from quadfl.control.paper import FeedbackLinearizationController
+    from quadfl.sim.log import ExitStatus
+
+    if controller is None:
+        controller = FeedbackLinearizationController(scenario.gains, params)
+    per_sim = list(controller) if isinstance(controller, (list, tuple)) else [controller] * n
+    if len(per_sim) != n:
+        raise ValueError(f"{len(per_sim)} controllers for {n} simulations")
+    specs = {}  # id(controller) -> (law, the law's holder, lost-track limit, label, law gains): each reset once
+    for c in per_sim:
+        if id(c) not in specs:
+            spec = compiled_law(c)
+            if spec is None:
+                raise ValueError(f"controller {getattr(c, 'name', type(c).__name__)} has no compiled kernel")
+            spec[1].reset()
+            specs[id(c)] = (*spec, law_gains_vector(spec[0], spec[1]))
+    sims = [specs[id(c)] for c in per_sim]
+    labels = [sp[3] for sp in sims]
+    dt = scenario.dt
+    steps = scenario.n_steps
+    every = scenario.realism.control_every(dt)
+    t_grid = np.arange(steps + 1) * dt
+    reft = reference_table(scenario.reference.sample(t_grid))
+    vehicle = getattr(scenario, "plant_vehicle", None)
+    com = (
+        np.asarray(vehicle.params.com, float) if vehicle is not None and hasattr(vehicle.params, "com") else np.zeros(3)
+    )
+    limits, lag, noise_std, wind = inputs["limits"], inputs["lag"], inputs["noise"], inputs["wind"]
+    seeds = inputs["seeds"]
+    cfg = np.empty((n, K.CFG_SIZE))
+    for i in range(n):
+        pveh = np.zeros(K.VEH_SIZE)
+        pveh[K.V_COM : K.V_COM + 3] = com
+        pveh[K.V_LO : K.V_LO + 4], pveh[K.V_HI : K.V_HI + 4] = -math.inf, math.inf
+        if limits is not None:
+            pveh[K.V_LO : K.V_LO + 4] = limits[0][i]
+            pveh[K.V_HI : K.V_HI + 4] = limits[1][i]
+        w = (
+            {}
+            if wind is None
+            else dict(
+                wind_velocity=wind["velocity"][i],
+                drag=float(wind["drag"][i]),
+                gust_std=float(wind["gust_std"][i]),
+                gust_time=float(wind["gust_time"][i]),
+            )
+        )
+        law, holder, lost, _, law_gains = sims[i]
+        cfg[i] = make_config(
+            dt=dt,
+            every=every,
+            law=law,
+            params=holder.params,
+            gains=holder.gains,
+            plant_vehicle=pveh,
+            limits=limits is not None,
+            rotor_lag=0.0 if lag is None else float(lag[i]),
+            noise_std=(0.0,) * 4 if noise_std is None else noise_std[i],
+            lost_track=lost,
+            check_warnings=True,
+            law_gains=law_gains,
+            **w,
+        )
+    wk = np.zeros((n, K.WORK_SIZE))
+    for i, (law, holder, *_rest) in enumerate(sims):
+        _init_work(law, holder, wk[i])
+    wk[:, K.W_YAW] = inputs["initial"]["attitude"][:, 2]
+    noise = NoiseBlocks(seeds, MEASUREMENT_STREAM, 12) if noise_std is not None else None
+    gust = NoiseBlocks(seeds, GUST_STREAM, 3) if wind is not None else None
+    noise_blk = noise.block if noise is not None else np.zeros((1, n, 12))
+    gust_blk = gust.block if gust is not None else np.zeros((1, n, 3))
+    full = record == "full"
+    log = np.full((n, steps + 1 if full else 1, K.NCOL), np.nan)
+    acc = np.zeros((n, K.ACC_SIZE))
+    acc[:, K.A_FINALERR] = acc[:, K.A_FINALYAW] = acc[:, K.A_FINALT] = np.nan
+    acc[:, K.A_FMAX] = acc[:, K.A_AMAX] = -np.inf
+    acc[:, K.A_FMIN] = acc[:, K.A_AMIN] = acc[:, K.A_MINCOS] = np.inf
+    env_every = max(1, steps // max(1, envelope_points - 1))
+    env_rows = np.arange(0, steps + 1, env_every)
+    envelope = np.full((n, len(env_rows)), np.nan)
+    alive = np.ones(n, dtype=np.bool_)
+    codes = np.zeros(n, dtype=np.int64)
+    rows = np.full(n, steps + 1, dtype=np.int64)
+    status = np.array([ExitStatus.COMPLETED.value] * n, dtype=object)
+    messages = [""] * n
+    qpos, qvel, ctrl, xfrc = b.qpos, b.qvel, b.ctrl, b.xfrc_applied
+    act = b.act if lag is not None else np.zeros((n, 0))
+    body = int(b.model.jnt_bodyid[0])
+    report = max(1, steps // 100)
+    kern = _kernels().batch_step
+    ids = None  # the simulations to step: None while all are alive (updated when some fail)
+    for k in range(steps + 1):
+        if noise is not None and k > 0 and k % every == 0 and (k // every) % NOISE_BLOCK == 0:
+            noise.refill()
+        if gust is not None and (k + 1) % NOISE_BLOCK == 0:
+            gust.refill()
+        warn = b.warning[:, :, 1]  # (N, mjNWARNING) warning counters after the last step
+        if kern(
+            k,
+            steps,
+            qpos,
+            qvel,
+            ctrl,
+            act,
+            xfrc,
+            body,
+            warn,
+            cfg,
+            wk,
+            reft,
+            noise_blk,
+            gust_blk,
+            log,
+            full,
+            acc,
+            envelope,
+            env_every,
+            alive,
+            codes,
+            rows,
+        ):
+            for i in np.flatnonzero((codes != K.OK) & (status == ExitStatus.COMPLETED.value)):
+                exc = failure(int(codes[i]), float(t_grid[rows[i]]), wk[i], cfg[i], labels[i])
+                status[i] = (ExitStatus.SINGULAR if codes[i] == K.SINGULAR else ExitStatus.DIVERGED).value
+                messages[i] = str(exc)
+            ids = np.flatnonzero(alive)
+        if k == steps or (ids is not None and not len(ids)):
+            break
+        yield ids
+        if progress is not None and (k + 1) % report == 0:
+            progress(k + 1)
+
+    arrays = {}
+    if full:
+        arrays = log_arrays(log.reshape(n * (steps + 1), K.NCOL), n * (steps + 1), True)
+        arrays = {k: v.reshape(n, steps + 1, *v.shape[1:]) for k, v in arrays.items()}
+    a = acc
+    acc_out = {
+        "sumsq": a[:, K.A_SUMSQ].copy(),
+        "max_err": a[:, K.A_MAXERR].copy(),
+        "final_err": a[:, K.A_FINALERR].copy(),
+        "final_yaw": a[:, K.A_FINALYAW].copy(),
+        "fmax": a[:, K.A_FMAX].copy(),
+        "fmin": a[:, K.A_FMIN].copy(),
+        "amax": a[:, K.A_AMAX].copy(),
+        "amin": a[:, K.A_AMIN].copy(),
+        "sat": a[:, K.A_SAT].astype(np.int64),
+        "mincos": a[:, K.A_MINCOS].copy(),
+        "final_t": a[:, K.A_FINALT].copy(),
+    }
+    return {
+        "status": status,
+        "messages": messages,
+        "rows": rows,
+        "acc": acc_out,
+        "envelope": envelope,
+        "env_t": t_grid[env_rows],
+        "arrays": arrays,
+    }
+
+
+FL_NAME = "feedback-linearization"

@@ -1,0 +1,305 @@
+"""Two plants behind one interface: the MuJoCo model and the analytic eqs. (3)-(4).
+
+Both take rotor forces f_1..f_4 [N], held constant over a step of length dt (zero-order hold), and
+report the state in the paper's coordinates (:class:`~quadfl.model.state.QuadState`).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from quadfl.errors import ScenarioError
+from quadfl.model.dynamics import state_derivative
+from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
+from quadfl.model.params import PLUS_DIRECTIONS, QuadParams
+from quadfl.model.state import QuadState
+from quadfl.model.template import load_model
+from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, principal_inertia
+
+__all__ = [
+    "Plant",
+    "MujocoPlant",
+    "AnalyticPlant",
+    "AnalyticRealismPlant",
+    "rk4_step",
+    "mujoco_state",
+    "build_mujoco_model",
+    "apply_plant_params",
+    "make_mujoco_plant",
+    "held_command_gap",
+]
+
+
+class Plant(Protocol):
+    """What the closed-loop runner needs of a plant."""
+
+    dt: float
+
+    def reset(self, state: QuadState) -> None: ...
+
+    def measure(self) -> QuadState: ...
+
+    def step(self, rotor_forces: np.ndarray) -> None: ...
+
+
+def rk4_step(f, t: float, y: np.ndarray, h: float) -> np.ndarray:
+    """One classical Runge-Kutta step of y' = f(t, y)."""
+    k1 = f(t, y)
+    k2 = f(t + 0.5 * h, y + 0.5 * h * k1)
+    k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
+    k4 = f(t + h, y + h * k3)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def mujoco_state(state: QuadState, com_B: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos (7,), qvel (6,)) of the free joint for one vehicle's state (paper coordinates).
+
+    The state is the COM's; with the COM at ``com_B`` (body frame) off the body origin, the free
+    joint's origin is p - R c and its velocity p' - R (omega_B x c).
+    """
+    alpha = np.asarray(state.attitude, float)
+    omega_B = euler_jacobian(alpha) @ np.asarray(state.attitude_rate, float)
+    position = np.asarray(state.position, float)
+    velocity = np.asarray(state.velocity, float)
+    if com_B is not None and np.any(com_B):
+        R = rotation_matrix(alpha)
+        position = position - R @ com_B
+        velocity = velocity - R @ np.cross(omega_B, com_B)
+    qpos = np.concatenate([position, quat_from_euler(alpha)])
+    qvel = np.concatenate([velocity, omega_B])
+    return qpos, qvel
+
+
+ROTOR_DIRECTIONS = PLUS_DIRECTIONS
+"""Unit vectors from the centre of mass to rotors 1..4 in the body frame (layout of eq. 1)."""
+
+
+def build_mujoco_model(
+    dt: float, params: QuadParams | None = None, rotor_lag: float = 0.0, vehicle: Vehicle | None = None
+) -> mujoco.MjModel:
+    """The vehicle's MuJoCo model (``models/quadrotor.xml`` by default) with optional plant parameters
+    and first-order rotor lag.
+
+    ``vehicle`` selects the model (generated from parameters, or a user's MJCF; the paper's by
+    default). ``params`` writes mass, inertia, rotor site positions and the yaw gear of a plant that
+    differs from the vehicle's nominal one (:func:`apply_plant_params`). ``rotor_lag`` = tau_m > 0 [s]
+    makes each actuator a first-order filter, act' = (ctrl - act) / tau_m, force = act (MuJoCo
+    ``dyntype="filter"``), integrated by RK4 with the body. With the defaults this is
+    :func:`~quadfl.model.template.load_model`.
+    """
+    vehicle = PAPER_VEHICLE if vehicle is None else vehicle
+    model = vehicle.build_model(dt, rotor_lag, general_inertia=params is not None and not params.inertia_is_diagonal)
+    model.opt.timestep = dt
+    if params is not None and params != vehicle.params:
+        apply_plant_params(model, params, vehicle)
+    return model
+
+
+def apply_plant_params(model: mujoco.MjModel, params: QuadParams, vehicle: Vehicle | None = None) -> None:
+    """Write mass, COM, inertia, rotor positions and yaw coefficients of ``params`` into the vehicle's
+    generated ``model`` (free body ``quad``, sites ``thrust1..4``), then mj_setConst.
+
+    An imported MJCF has its own geometry: only its mass and inertia can change, and only when
+    the vehicle is a single body."""
+    vehicle = PAPER_VEHICLE if vehicle is None else vehicle
+    body = model.body(vehicle.body)
+    if vehicle.kind == "mjcf":
+        if model.body_subtreemass[body.id] != model.body_mass[body.id]:
+            raise ScenarioError(f"plant: {vehicle.name} has child bodies; its mass and inertia cannot be overridden")
+        if params.allocation_B != vehicle.params.allocation_B or params.com_B != vehicle.params.com_B:
+            raise ScenarioError(f"plant: {vehicle.name} is an imported MJCF; its rotor geometry cannot be overridden")
+    body.mass[:] = params.mass
+    inertia, iquat = principal_inertia(params.inertia)
+    body.inertia[:] = inertia
+    body.iquat[:] = iquat
+    body.ipos[:] = params.com
+    if vehicle.kind != "mjcf":
+        signs = params.rotor_yaw_signs
+        pos = params.rotor_positions
+        for i in range(4):
+            model.site(f"thrust{i + 1}").pos[:] = pos[i]
+            model.actuator(f"rotor{i + 1}").gear[5] = signs[i] * params.c
+    mujoco.mj_setConst(model, mujoco.MjData(model))
+
+
+class MujocoPlant:
+    """A vehicle's MuJoCo model stepped by ``mj_step`` (RK4) with ``ctrl`` = actuator commands.
+
+    qpos = (body origin in the world, quaternion w, x, y, z body -> world); qvel = (the origin's
+    world velocity, omega_B). The state reported and accepted is the COM's: with the COM at c_B
+    (``com_B``, body frame) off the origin, p = qpos[:3] + R c_B and p' = v + R (omega_B x c_B).
+    The paper's model has its COM at the body origin (``<inertial pos="0 0 0">``), so qpos[:3] is p.
+    """
+
+    def __init__(self, dt: float, model: mujoco.MjModel | None = None, com_B: np.ndarray | None = None):
+        self.model = load_model(dt) if model is None else model
+        self.model.opt.timestep = dt
+        self.dt = dt
+        self.data = mujoco.MjData(self.model)
+        self._yaw = 0.0
+        self.body_id = int(self.model.jnt_bodyid[0])  # the one free body
+        self.com_B = None if com_B is None or not np.any(com_B) else np.asarray(com_B, float)
+        self._veh = self._s = None  # the read-out's vehicle layout (COM offset) and state buffer
+
+    def reset(self, state: QuadState) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:], self.data.qvel[:] = mujoco_state(state, self.com_B)
+        self._yaw = float(np.asarray(state.attitude, float)[2])
+        mujoco.mj_forward(self.model, self.data)
+
+    def measure(self) -> QuadState:
+        # The compiled engine's read-out (quadfl.sim.engine.kernels.readout_mujoco): the same code as the compiled
+        # loops and every simulation of a batch, so a Python controller sees the very same state bits.
+        from quadfl.sim.engine import kernels as K
+        from quadfl.sim.engine.cache import load
+
+        if self._veh is None:
+            self._veh = np.zeros(K.VEH_SIZE)
+            if self.com_B is not None:
+                self._veh[K.V_COM : K.V_COM + 3] = self.com_B
+            self._s = np.zeros(K.STATE_SIZE)
+        s = self._s
+        self._yaw = load().readout_mujoco(
+            self.data.qpos, self.data.qvel, self._veh, self.com_B is not None, float(self._yaw), s
+        )
+        # The sensor-side fields straight from the free joint (exact where the Euler angles are singular).
+        return QuadState.measured(
+            position=s[K.S_P : K.S_P + 3].copy(),
+            velocity=s[K.S_V : K.S_V + 3].copy(),
+            attitude=s[K.S_A : K.S_A + 3].copy(),
+            attitude_rate=s[K.S_AD : K.S_AD + 3].copy(),
+            rotation=s[K.S_R : K.S_R + 9].reshape(3, 3).copy(),
+            quaternion=s[K.S_Q : K.S_Q + 4].copy(),
+            body_rate=s[K.S_W : K.S_W + 3].copy(),
+        )
+
+    def step(self, rotor_forces: np.ndarray) -> None:
+        self.data.ctrl[:] = rotor_forces
+        mujoco.mj_step(self.model, self.data)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+
+def make_mujoco_plant(
+    dt: float, vehicle: Vehicle | None = None, params: QuadParams | None = None, rotor_lag: float = 0.0
+) -> MujocoPlant:
+    """A :class:`MujocoPlant` of ``vehicle`` (default the paper's), optionally with plant parameters
+    ``params`` that differ from the vehicle's and rotor lag; the COM offset is the plant's."""
+    vehicle = PAPER_VEHICLE if vehicle is None else vehicle
+    if vehicle.is_paper and params is None and rotor_lag <= 0:
+        return MujocoPlant(dt)
+    model = build_mujoco_model(dt, params, rotor_lag, vehicle)
+    return MujocoPlant(dt, model=model, com_B=(params or vehicle.params).com)
+
+
+class AnalyticPlant:
+    """Eqs. (3)-(4) integrated by fixed-step RK4 with the rotor forces held over each step."""
+
+    def __init__(self, dt: float, params: QuadParams):
+        self.dt = dt
+        self.params = params
+        self.x = np.zeros(12)
+
+    def reset(self, state: QuadState) -> None:
+        self.x = state.as_vector().astype(float)
+
+    def measure(self) -> QuadState:
+        return QuadState.from_vector(self.x.copy())
+
+    def step(self, rotor_forces: np.ndarray) -> None:
+        wrench = self.params.wrench(rotor_forces)
+        u, tau = wrench[0], wrench[1:]
+        self.x = rk4_step(lambda _t, x: state_derivative(x, u, tau, self.params), 0.0, self.x, self.dt)
+
+
+class AnalyticRealismPlant:
+    """Eqs. (3)-(4) by RK4 with the realism toggles that make sense for the analytic model.
+
+    * rotor lag: the state carries the rotor forces f (4,), f' = (f_cmd - f) / tau_m, integrated in the
+      same RK4 as the body (as MuJoCo's ``dyntype="filter"``); ``rotor_lag=0`` applies f_cmd directly;
+    * an external world-frame force on the centre of mass [N] (wind drag), held over the step, as
+      MuJoCo's ``xfrc_applied``.
+    """
+
+    def __init__(self, dt: float, params: QuadParams, rotor_lag: float = 0.0):
+        self.dt = dt
+        self.params = params
+        self.rotor_lag = rotor_lag
+        self.x = np.zeros(12)
+        self.rotor = np.zeros(4)
+        self.external_force = np.zeros(3)
+
+    def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
+        self.x = state.as_vector().astype(float)
+        self.rotor = self.params.hover_forces if rotor is None else np.asarray(rotor, float).copy()
+        self.external_force = np.zeros(3)
+
+    def measure(self) -> QuadState:
+        return QuadState.from_vector(self.x.copy())
+
+    def step(self, rotor_forces: np.ndarray) -> None:
+        params, fext = self.params, self.external_force / self.params.mass
+        f_cmd = np.asarray(rotor_forces, float)
+        tau_m = self.rotor_lag
+
+        def deriv(_t, z):
+            f = z[12:] if tau_m > 0 else f_cmd
+            w = params.wrench(f)
+            dz = np.empty_like(z)
+            dz[:12] = state_derivative(z[:12], w[0], w[1:], params)
+            dz[3:6] += fext
+            if tau_m > 0:
+                dz[12:] = (f_cmd - z[12:]) / tau_m
+            return dz
+
+        z = np.concatenate([self.x, self.rotor]) if tau_m > 0 else self.x
+        z = rk4_step(deriv, 0.0, z, self.dt)
+        self.x = z[:12]
+        self.rotor = z[12:] if tau_m > 0 else f_cmd.copy()
+
+
+def held_command_gap(
+    vehicle: Vehicle | None, dt: float, horizon: float = 1.0, seed: int = 3, start: QuadState | None = None
+) -> tuple[np.ndarray, int]:
+    """Cross-validate a vehicle: MuJoCo against eqs. (3)-(4) with its numbers, same held commands.
+
+    Ten random segments of commands about hover are held in turn over ``horizon`` [s]: thrust
+    +-15 % and body torques giving alpha'' of a few rad/s^2 on any vehicle (tilts of tens of degrees),
+    mapped through B^-1 and kept inside the actuator limits (MuJoCo would clamp). Returns the max
+    |MuJoCo - analytic| per state block (p [m], p' [m/s], alpha [rad, mod 2 pi], alpha' [rad/s]) and
+    the number of MuJoCo warnings. Both plants are 4th order, so the gap is RK4 truncation ~ C dt^4;
+    a wrong mass, COM, tensor or B leaves a gap that does not shrink with dt.
+    """
+    from quadfl.model.kinematics import wrap_angle
+
+    vehicle = PAPER_VEHICLE if vehicle is None else vehicle
+    p = vehicle.params
+    rng = np.random.default_rng(seed)
+    wrench = np.concatenate(
+        [p.hover_thrust * (1 + 0.15 * rng.normal(size=(10, 1))), rng.normal(size=(10, 3)) * 3.0 * np.diag(p.inertia)],
+        axis=1,
+    )
+    segments = wrench @ p.mixer_inverse.T
+    if p.limits is not None:
+        segments = np.clip(segments, p.limits[:, 0] + 1e-12, p.limits[:, 1] - 1e-12)
+    x0 = start or QuadState(
+        np.array([0.3, -0.2, 1.0]), np.array([0.5, -0.4, 0.2]), np.array([0.2, -0.3, 0.5]), np.array([0.4, -0.3, 0.6])
+    )
+    mj, an = make_mujoco_plant(dt, vehicle), AnalyticPlant(dt, p)
+    mj.reset(x0)
+    an.reset(x0)
+    n = int(round(horizon / dt))
+    gap = np.abs(mj.measure().as_vector() - x0.as_vector())  # the COM read-out round trip
+    for k in range(n):
+        f = segments[min(k * len(segments) // n, len(segments) - 1)]
+        mj.step(f)
+        an.step(f)
+        d = mj.measure().as_vector() - an.measure().as_vector()
+        d[6:9] = wrap_angle(d[6:9])
+        gap = np.maximum(gap, np.abs(d))
+    return gap.reshape(4, 3).max(axis=1), int(sum(w.number for w in mj.data.warning))

@@ -1,0 +1,591 @@
+"""The closed-loop runner: one loop, two plants (MuJoCo or analytic), one log format.
+
+* ``engine="mujoco"``: the controller reads the MuJoCo state, writes rotor forces to ``ctrl``, and
+  the forces are held over each ``mj_step`` (RK4).
+* ``engine="analytic"``: eqs. (3)-(4) by fixed-step RK4. By default (``analytic_control="continuous"``)
+  the law is evaluated inside every RK4 stage, with u and u' integrated as part of the state: the ideal
+  continuous-time closed loop. With ``analytic_control="held"`` it is sampled and held like MuJoCo.
+
+A run that goes singular or diverges stops there and returns its partial log with the reason in
+``metadata["status"]`` / ``metadata["message"]``.
+"""
+
+from __future__ import annotations
+
+import math
+from contextlib import nullcontext
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from quadfl import __version__
+from quadfl.control.api import Controller
+from quadfl.control.gains import Gains
+from quadfl.control.paper import (
+    ControlOutput,
+    FeedbackLinearizationController,
+    describe_singularity,
+    feedback_linearization_law,
+)
+from quadfl.errors import DivergenceError, ScenarioError, SingularityError
+from quadfl.model.params import QuadParams
+from quadfl.model.state import QuadState
+from quadfl.sim.engine import compiled_law
+from quadfl.sim.log import LOG_ARRAYS, ExitStatus, SimLog
+from quadfl.sim.plants import AnalyticPlant, AnalyticRealismPlant, MujocoPlant, make_mujoco_plant
+from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
+from quadfl.sim.scenarios import ENGINES, Scenario
+from quadfl.trajectory.reference import ReferenceSample
+
+__all__ = [
+    "simulate",
+    "run_metadata",
+    "DIVERGENCE_LIMIT",
+    "estimate_run_bytes",
+    "log_bytes",
+    "check_run_memory",
+    "RUN_BYTES_PER_ROW",
+    "MAX_RUN_BYTES_FRACTION",
+    "hover_shortfall",
+    "first_nonfinite_row",
+    "controller_gains",
+]
+
+DIVERGENCE_LIMIT = 1e6
+"""A state component beyond this magnitude (m, m/s, rad, rad/s) counts as divergence."""
+
+RUN_BYTES_PER_ROW = 1100
+"""[B] Peak memory of a run per log row (step): the reference samples (p_r^(0..4), psi_r^(0..2):
+144 B, again for the continuous mode's half steps), the engine's log buffer (31 floats) and its
+named arrays, the derived quaternion and body rate, and the temporaries of the summary and of saving
+the log (.npz and CSV). Measured (tracemalloc, 2e5 steps, run + summary + .npz + CSV; see
+:func:`estimate_run_bytes`): at most 896 B, and 893 B from the peak RSS of a 2e6-step analytic run
+(1.70 GiB above the interpreter's); the constant has ~20 % margin. ``tests/test_output.py`` checks it."""
+MAX_RUN_BYTES_FRACTION = 0.5
+"""A run may ask for at most this fraction of the memory available when it starts
+(:func:`_available_bytes`): refused with its estimate rather than killed for memory halfway."""
+
+
+class _Recorder:
+    def __init__(self, n: int):
+        self.arrays = {name: np.full((n, *shape), np.nan) for name, (shape, _) in LOG_ARRAYS.items()}
+        self.rows = 0
+
+    def record(
+        self, k: int, t: float, state: QuadState, out: ControlOutput, ref_pos: np.ndarray, ref_yaw: float
+    ) -> None:
+        a = self.arrays
+        a["t"][k] = t
+        a["position"][k] = state.position
+        a["velocity"][k] = state.velocity
+        a["attitude"][k] = state.attitude
+        a["attitude_rate"][k] = state.attitude_rate
+        a["thrust"][k] = out.thrust
+        a["thrust_rate"][k] = getattr(out, "thrust_rate", np.nan)
+        a["torque"][k] = out.torque
+        a["rotor_forces"][k] = out.rotor_forces
+        a["ref_position"][k] = ref_pos
+        a["ref_yaw"][k] = ref_yaw
+        self.rows = k + 1
+
+    def result(self) -> dict[str, np.ndarray]:
+        """The recorded rows (the buffers themselves when every row was recorded: no second copy)."""
+        return {k: v if len(v) == self.rows else v[: self.rows].copy() for k, v in self.arrays.items()}
+
+
+def _check_finite(t: float, x: np.ndarray) -> None:
+    # NaN fails the comparison, so one reduction catches NaN, inf and runaway values.
+    if not np.abs(x).max() <= DIVERGENCE_LIMIT:
+        raise DivergenceError(
+            f"diverged at t = {t:.4f} s: state left the finite range (|x| > {DIVERGENCE_LIMIT:g} or non-finite)", t=t
+        )
+
+
+def check_command(controller, t: float, forces) -> None:
+    """Raise :class:`DivergenceError` if a command is not finite: it ends the run (as in the compiled
+    engine) and never reaches the plant (MuJoCo would zero the controls and fly on)."""
+    try:  # one scalar test per step; NaN and inf propagate through the sum
+        if math.isfinite(forces[0] + forces[1] + forces[2] + forces[3]):
+            return
+    except (TypeError, IndexError, ValueError):
+        pass
+    if np.all(np.isfinite(np.asarray(forces, dtype=float))):
+        return  # finite, only large enough for the sum to overflow (MuJoCo's BADCTRL check catches it)
+    label = getattr(controller, "label", None) or getattr(controller, "name", type(controller).__name__)
+    raise DivergenceError(f"controller {label} commanded non-finite rotor forces at t = {t:.4f} s", t=t)
+
+
+def check_plant(plant, t: float) -> None:
+    """Raise :class:`DivergenceError` if the plant's state after a step (ending at t) is not sane."""
+    if isinstance(plant, MujocoPlant):
+        if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+            raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad acceleration", t=t)
+        if plant.data.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number:  # it zeroed the controls
+            raise DivergenceError(
+                f"diverged at t = {t:.4f} s: MuJoCo reported a bad control (NaN, inf or huge ctrl)", t=t
+            )
+        w = plant.data.warning
+        if w[mujoco.mjtWarning.mjWARN_BADQPOS].number or w[mujoco.mjtWarning.mjWARN_BADQVEL].number:
+            # MuJoCo reset the simulation (it would go on from rest)
+            raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad position or velocity", t=t)
+        _check_finite(t, plant.data.qvel)
+        _check_finite(t, plant.data.qpos)
+    else:
+        _check_finite(t, plant.x)
+
+
+def _available_bytes() -> int | None:
+    """Memory available to a new allocation now [B] (Linux MemAvailable; else free pages), or None."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def estimate_run_bytes(n_steps: int) -> int:
+    """Peak memory [B] of a run of ``n_steps`` steps (n_steps + 1 log rows): rows x
+    :data:`RUN_BYTES_PER_ROW`. Measured peak per row with tracemalloc on 2e5 steps (run, summary,
+    .npz and CSV): analytic continuous 896 B, analytic held with rotor limits 785 B, MuJoCo 752 B,
+    MuJoCo with rotor limits 785 B, a Python controller held 588 B."""
+    return (int(n_steps) + 1) * RUN_BYTES_PER_ROW
+
+
+def log_bytes(n_steps: int) -> int:
+    """Bytes [B] of the arrays of a log of ``n_steps`` steps with every array of the schema
+    (:data:`~quadfl.sim.log.LOG_ARRAYS` and :data:`~quadfl.sim.log.OPTIONAL_ARRAYS`): what ``load_log``
+    counts against :data:`~quadfl.sim.log.MAX_LOG_BYTES`."""
+    from quadfl.sim.log import OPTIONAL_ARRAYS
+
+    per_row = sum(8 * int(np.prod(shape)) for shape, _ in {**LOG_ARRAYS, **OPTIONAL_ARRAYS}.values()) - 7  # bool: 1 B
+    return (int(n_steps) + 1) * per_row
+
+
+def check_run_memory(scenario: Scenario) -> None:
+    """Refuse (one-line :class:`~quadfl.errors.ScenarioError`, before anything is allocated) a run
+    whose log would exceed :data:`quadfl.sim.log.MAX_LOG_BYTES` (``load_log`` could not read it back:
+    no render, no plot) or whose memory estimate (:func:`estimate_run_bytes`) exceeds
+    :data:`MAX_RUN_BYTES_FRACTION` of the memory available now."""
+    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt)
+
+
+def check_steps_memory(n: int, duration: float, dt: float) -> None:
+    """:func:`check_run_memory` for a run of ``n`` steps (``duration`` and ``dt`` [s] for the message):
+    also called by :mod:`quadfl.sim.scenarios` before it samples the reference over the horizon, which
+    for 1e7 steps takes longer than the refusal should."""
+    from quadfl.sim.log import MAX_LOG_BYTES
+
+    what = f"duration: {duration:g} s at dt = {dt:g} s is {n} steps"
+    fix = "shorten the duration or lengthen dt"
+    if log_bytes(n) > MAX_LOG_BYTES:
+        raise ScenarioError(
+            f"{what}, whose log would take {log_bytes(n) / 2**30:.3g} GiB, more than the "
+            f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}"
+        )
+    need = estimate_run_bytes(n)
+    avail = _available_bytes()
+    if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
+        raise ScenarioError(
+            f"{what}, which needs about {need / 2**30:.3g} GiB of memory ({RUN_BYTES_PER_ROW} B per "
+            f"step), more than {MAX_RUN_BYTES_FRACTION:.0%} of the {avail / 2**30:.3g} GiB available; {fix}"
+        )
+
+
+def hover_shortfall(scenario: Scenario, plant_params: QuadParams | None = None) -> str:
+    """ "" if the plant's rotors can hold it up, else the reason in words: the most thrust their limits
+    give, sum_i max(B_0i lo_i, B_0i hi_i) [N], is below m g."""
+    from quadfl.control.flatness import rotor_limits
+
+    params = plant_params if plant_params is not None else scenario.plant_vehicle.params
+    try:
+        lim, _ = rotor_limits(scenario, params)
+    except Exception:  # a reason is an extra: never let it hide the run's own outcome
+        return ""
+    if lim is None:
+        return ""
+    row = np.asarray(params.mixer, float)[0]
+    most = float(np.sum(np.maximum(row * lim[:, 0], row * lim[:, 1])))
+    weight = float(params.mass * params.g)
+    if not most < weight:
+        return ""
+    return (
+        f"the vehicle cannot hover: its rotor limits give at most {most:.4g} N of thrust, "
+        f"less than its weight m g = {weight:.4g} N"
+    )
+
+
+_FINITE_CHECKED = (
+    "position",
+    "velocity",
+    "attitude",
+    "attitude_rate",
+    "thrust",
+    "thrust_rate",
+    "torque",
+    "rotor_forces",
+    "applied_forces",
+    "ref_position",
+    "ref_yaw",
+)
+
+
+def first_nonfinite_row(arrays: dict[str, np.ndarray]) -> tuple[int, str] | None:
+    """(row, array name) of the first row holding a NaN or inf in any logged quantity, or None.
+
+    ``thrust_rate`` may be NaN throughout: a controller without a thrust rate (the Command default)."""
+    first = None
+    for name in _FINITE_CHECKED:
+        arr = arrays.get(name)
+        if arr is None or len(arr) == 0:
+            continue
+        ok = np.isfinite(arr)
+        if name == "thrust_rate" and not ok.any() and not np.isinf(arr).any():
+            continue  # NaN in every row: undefined for this controller
+        if ok.all():
+            continue
+        bad = ~ok.reshape(len(arr), -1).all(axis=1)
+        row = int(np.argmax(bad))
+        if first is None or row < first[0]:
+            first = (row, name)
+    return first
+
+
+def simulate(
+    scenario: Scenario,
+    engine: str | None = None,
+    *,
+    analytic_control: Literal["continuous", "held"] = "continuous",
+    params: QuadParams | None = None,
+    controller: Controller | None = None,
+    progress: bool = False,
+    plant_params: QuadParams | None = None,
+    max_position_error: float | None = None,
+) -> SimLog:
+    """Run ``scenario`` closed loop and return its log (partial, with a status, if it failed).
+
+    ``max_position_error`` [m]: stop the run as diverged ("lost track") once |p - p_r| exceeds it
+    (``quadfl run`` and ``quadfl compare`` use :data:`quadfl.sim.metrics.LOST_TRACK_LIMIT`). A failed
+    run's message says when the vehicle cannot hover (:func:`hover_shortfall`). A run whose log
+    holds a NaN or inf (a controller's thrust or torque, say) never completes: it ends as diverged
+    with the rows before the first such row. A run whose log would not fit in memory is refused
+    before it starts (:func:`check_run_memory`).
+
+    ``controller`` defaults to the paper's law with the scenario's gains and ``params`` (default: the
+    scenario's ``[vehicle]``); any object implementing :class:`~quadfl.control.api.Controller` can
+    take its place. The continuous analytic mode needs the paper's law (it integrates u, u' inside
+    RK4); other controllers run held. The plant is the scenario's ``[plant]`` vehicle if it has one,
+    else its ``[vehicle]``; ``plant_params`` overrides the plant's parameters (model mismatch).
+    """
+    engine = engine or scenario.engine
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}")
+    if analytic_control not in ("continuous", "held"):
+        raise ValueError(f"unknown analytic_control {analytic_control!r}")
+    check_run_memory(scenario)
+    n = scenario.n_steps
+    dt = scenario.dt
+    t_grid = np.arange(n + 1) * dt
+    ref = scenario.reference.sample(t_grid)
+    recorder = _Recorder(0)  # the Python loops size it (the compiled engine returns its own arrays)
+    params = scenario.vehicle.params if params is None else params
+    if plant_params is None and scenario.plant is not None:
+        plant_params = scenario.plant.params
+    if controller is None:
+        controller = FeedbackLinearizationController(scenario.gains, params)
+    if getattr(controller, "batched", False) is True:  # a batched controller (control_api): a batch of one
+        from quadfl.control.loader import SingleFromBatched
+
+        controller = SingleFromBatched(controller)
+    controller.reset()
+    is_paper_law = isinstance(controller, FeedbackLinearizationController)
+    # Realism toggles (scenario [realism]) or a plant that differs from the controller's model
+    # (``plant_params``): the extended held loop (applied forces and saturation logged).
+    realism = getattr(scenario, "realism", None)
+    extended = (realism is not None and realism.active) or plant_params is not None
+    plant_params = params if plant_params is None else plant_params
+    mode = (
+        "held"
+        if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active)
+        else analytic_control
+    )
+    compiled = compiled_law(controller) is not None
+    lost_track = None if max_position_error is None else float(max_position_error)
+    if lost_track is not None and not compiled and mode == "held":
+        # The Python held loop: the lost-track check of compare's CheckedController (the compiled
+        # engine checks the same in its kernel, the continuous loop in _run_continuous).
+        from quadfl.control.loader import CheckedController
+
+        if isinstance(controller, CheckedController):
+            lim = controller.max_position_error
+            controller = CheckedController(
+                controller.inner,
+                label=controller.label,
+                max_position_error=lost_track if lim is None else min(lim, lost_track),
+            )
+        else:
+            controller = CheckedController(controller, max_position_error=lost_track)
+    status, message = ExitStatus.COMPLETED, ""
+
+    bar = nullcontext()
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, desc=f"{scenario.name} [{engine}]", unit="step", unit_scale=True, leave=False)
+    try:
+        with bar as pbar:
+            if compiled:
+                # The paper's law (exact or small-angle): the compiled engine (quadfl.sim.engine).
+                from quadfl.sim.engine import run_single
+
+                recorder.arrays, err = run_single(
+                    engine, mode, controller, scenario, t_grid, ref, plant_params, extended, pbar, lost_track=lost_track
+                )
+                recorder.rows = len(recorder.arrays["t"])
+                if err is not None:
+                    raise err
+            elif mode == "held":
+                recorder = _Recorder(n + 1)
+                _run_held(engine, controller, scenario, t_grid, ref, recorder, params, plant_params, extended, pbar)
+            else:
+                recorder = _Recorder(n + 1)
+                _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar, lost_track)
+    except SingularityError as exc:
+        status, message = ExitStatus.SINGULAR, str(exc)
+    except DivergenceError as exc:
+        status, message = ExitStatus.DIVERGED, str(exc)
+    except KeyboardInterrupt:
+        status, message = ExitStatus.INTERRUPTED, "interrupted by the user"
+
+    arrays = recorder.result()
+    del recorder
+    bad = first_nonfinite_row(arrays) if status is ExitStatus.COMPLETED else None
+    if bad is not None:
+        row, name = bad
+        t_bad = float(arrays["t"][row])
+        who = (
+            "the state"
+            if name in ("position", "velocity", "attitude", "attitude_rate")
+            else (
+                "the reference"
+                if name.startswith("ref_")
+                else f"controller {getattr(controller, 'label', None) or getattr(controller, 'name', type(controller).__name__)}"
+            )
+        )
+        status = ExitStatus.DIVERGED
+        message = f"non-finite {name} at t = {t_bad:.4f} s ({who} gave NaN or inf); the log ends before it"
+        arrays = {k: v[:row] for k, v in arrays.items()}
+    if status is not ExitStatus.COMPLETED and status is not ExitStatus.INTERRUPTED:
+        why = hover_shortfall(scenario, plant_params)
+        if why:
+            message = f"{message}; {why}"
+    metadata = run_metadata(scenario, engine, mode, controller, params, plant_params, extended, status, message)
+    return SimLog(arrays=arrays, metadata=metadata)
+
+
+def controller_gains(controller) -> Gains | None:
+    """The paper-style gains the controller flies with (its ``gains`` attribute, a
+    :class:`~quadfl.control.gains.Gains`: the paper's law, small-angle, and the baselines se3 and pid, whose
+    gains are matched to them), else None: a controller that holds none (a user's own) does not use
+    them, and its log and summary name no gains."""
+    gains = getattr(controller, "gains", None)
+    return gains if isinstance(gains, Gains) else None
+
+
+def run_metadata(
+    scenario: Scenario,
+    engine: str,
+    mode: str,
+    controller,
+    params: QuadParams,
+    plant_params: QuadParams,
+    extended: bool,
+    status: ExitStatus,
+    message: str,
+) -> dict:
+    """A run's log metadata (what :func:`simulate` records; the batch runner builds the same for the
+    runs it returns as logs). ``plant_params`` is the plant's (``params`` where there is no mismatch)."""
+    realism = getattr(scenario, "realism", None)
+    gains = controller_gains(controller)
+    return {
+        "scenario": scenario.name,
+        "description": scenario.description,
+        "engine": engine,
+        "control": mode,
+        "dt": scenario.dt,
+        "duration": scenario.duration,
+        "controller": getattr(controller, "name", type(controller).__name__),
+        **({"gains": gains.as_dict()} if gains is not None else {}),
+        "reference": dict(scenario.reference.expressions),
+        "initial": {
+            k: np.asarray(getattr(scenario.initial, k)).tolist()
+            for k in ("position", "velocity", "attitude", "attitude_rate")
+        },
+        "params": params.as_dict(),
+        "vehicle": scenario.vehicle.metadata(),
+        **({"plant_vehicle": scenario.plant.metadata()} if scenario.plant is not None else {}),
+        "cross_validated": scenario.plant_vehicle.cross_validated,
+        "status": status.value,
+        "message": message,
+        **(
+            {
+                "plant_params": {k: v for k, v in plant_params.as_dict().items() if k != "g"},
+                "realism": realism.as_dict(),
+            }
+            if extended
+            else {}
+        ),
+        "quadfl_version": __version__,
+        "mujoco_version": mujoco.__version__,
+    }
+
+
+def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
+    return ReferenceSample(position=ref.position[k], yaw=ref.yaw[k])
+
+
+def _run_held(
+    engine: str,
+    controller,
+    scenario,
+    t_grid,
+    ref,
+    recorder,
+    params: QuadParams,
+    plant_params: QuadParams,
+    extended: bool,
+    pbar,
+) -> None:
+    """The held closed loop for controllers the compiled engine does not run (a user's, in Python).
+
+    Per physics step k: read the true state; at control steps, add noise and evaluate the controller
+    (held ``control_dt``); clip to the rotor limits; set the wind force; record; step the plant.
+    Without realism toggles or a plant mismatch (``extended`` false) the toggles' stages are skipped
+    and the plant is the vehicle's own, as in the paper's exact path.
+    """
+    r = scenario.realism
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    every = r.control_every(dt)
+    control_dt = every * dt
+    # Rotors start at the controller's hover split (the paper's law starts at u = m g); a lagged rotor
+    # holds that force at t = 0. Controllers without a model use the plant's.
+    rotor0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
+    body = 0
+    if engine == "mujoco":
+        plant = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params if extended else None, r.rotor_lag)
+        plant.reset(scenario.initial)
+        if r.rotor_lag > 0:
+            plant.data.act[:] = rotor0
+        body = plant.body_id
+    elif extended:
+        plant = AnalyticRealismPlant(dt, plant_params, r.rotor_lag)
+        plant.reset(scenario.initial, rotor0)
+    else:
+        plant = AnalyticPlant(dt, params)
+        plant.reset(scenario.initial)
+    noise = NoiseStream(r.seed, MEASUREMENT_STREAM, 12) if r.has_noise else None
+    gust = GustStream(NoiseStream(r.seed, GUST_STREAM, 3), r.gust_std, dt, r.gust_time) if r.has_wind else None
+    wind0 = np.asarray(r.wind_velocity, float)
+    if extended:
+        recorder.arrays["applied_forces"] = np.full((n + 1, 4), np.nan)
+        recorder.arrays["saturated"] = np.zeros(n + 1, dtype=bool)
+    lagged = r.rotor_lag > 0
+    bounds = r.limit_bounds()
+    out = None
+    for k in range(n + 1):
+        t = t_grid[k]
+        state = plant.measure()
+        if k % every == 0:
+            measured = add_noise(state, noise.next(), r.noise_std) if noise is not None else state
+            out = controller.step(t, measured, _ref_at(ref, k), control_dt)
+            check_command(controller, t, out.rotor_forces)
+        forces = out.rotor_forces
+        if bounds is not None:
+            clipped = np.clip(forces, bounds[0], bounds[1])
+            recorder.arrays["saturated"][k] = bool(np.any(clipped != forces))
+            forces = clipped
+        if gust is not None:
+            fw = drag_force(state.velocity, wind0 + gust.value, r.drag)
+            if engine == "mujoco":
+                plant.data.xfrc_applied[body, :3] = fw
+            else:
+                plant.external_force = fw
+            gust.advance()
+        recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
+        if extended:
+            if lagged:
+                recorder.arrays["applied_forces"][k] = plant.data.act if engine == "mujoco" else plant.rotor
+            else:
+                recorder.arrays["applied_forces"][k] = forces
+        if k == n:
+            break
+        plant.step(forces)
+        check_plant(plant, t_grid[k + 1])
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)
+
+
+def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar, lost_track: float | None = None) -> None:
+    """RK4 on z = (x, u, u') with the law evaluated at every stage (no hold); ``lost_track`` [m]
+    stops the run at the first row whose |p - p_r| exceeds it (before the row is recorded)."""
+    from quadfl.model.dynamics import state_derivative
+
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    ref_half = scenario.reference.sample(t_grid[:-1] + 0.5 * dt)
+    gains = controller.gains
+    ctrl_params = controller.params  # the controller's (nominal) model; ``params`` is the plant's
+
+    def law(t: float, z: np.ndarray, r: ReferenceSample, check: bool = True) -> ControlOutput:
+        state = QuadState.from_vector(z[:12])
+        out = feedback_linearization_law(
+            state, z[12], z[13], r, gains, ctrl_params, thrust_model=controller.thrust_model
+        )
+        if check and out.singular:
+            raise SingularityError(describe_singularity(t, state, z[12]), t=t)
+        if check:  # as the held loops and the compiled continuous loop: a non-finite force ends the run
+            check_command(controller, t, out.rotor_forces)
+        return out
+
+    def f(t: float, z: np.ndarray, r: ReferenceSample) -> np.ndarray:
+        out = law(t, z, r)
+        dz = np.empty(14)
+        wrench = params.wrench(out.rotor_forces)
+        dz[:12] = state_derivative(z[:12], wrench[0], wrench[1:], params)
+        dz[12] = z[13]
+        dz[13] = out.thrust_accel
+        return dz
+
+    # the dynamic extension starts where the controller's reset put it (hover for the paper's law)
+    z = np.concatenate([scenario.initial.as_vector(), [float(controller.thrust), float(controller.thrust_rate)]])
+    for k in range(n + 1):
+        t = t_grid[k]
+        r0 = _ref_at(ref, k)
+        if lost_track is not None:
+            e = z[:3] - ref.position[k, 0]
+            err = float(np.sqrt(e @ e))
+            if not err <= lost_track:
+                raise DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {err:.3g} m > {lost_track:g} m", t=t)
+        out = law(t, z, r0)
+        recorder.record(k, t, QuadState.from_vector(z[:12]), out, ref.position[k, 0], ref.yaw[k, 0])
+        if k == n:
+            break
+        rh = _ref_at(ref_half, k)
+        r1 = _ref_at(ref, k + 1)
+        k1 = f(t, z, r0)
+        k2 = f(t + 0.5 * dt, z + 0.5 * dt * k1, rh)
+        k3 = f(t + 0.5 * dt, z + 0.5 * dt * k2, rh)
+        k4 = f(t + dt, z + dt * k3, r1)
+        z = z + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        _check_finite(t_grid[k + 1], z)
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)
