@@ -29,7 +29,6 @@ from quadfl.control import (
     CascadedPID,
     CheckedController,
     ControllerError,
-    parse_controller_options,
     resolve_controller,
     scenario_controller,
 )
@@ -38,7 +37,7 @@ from quadfl.errors import DivergenceError, QuadflError, ScenarioError
 from quadfl.model import kinematics
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import PRESETS, parse_vehicle
-from quadfl.sim.scenarios import check_duration, load_scenario, parse_scenario, read_toml
+from quadfl.sim.scenarios import check_duration, load_scenario, parse_controller_options, parse_scenario, read_toml
 from quadfl.trajectory.reference import ReferenceSample
 from quadfl.trajectory.waypoints import MAX_WAYPOINTS, WaypointTrajectory, _hermite_matrices, min_derivative_knots
 

@@ -70,7 +70,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from quadfl.studies.report import prepare_outputs, write_outputs  # --video / --plot (issue 3)
 
     prepare_outputs(args, duration=scenario.duration)  # video size and length checked before simulating
-    from quadfl.control import parse_controller_options, scenario_controller  # [controller], --controller-option
+    from quadfl.control import scenario_controller  # [controller], --controller-option
+    from quadfl.sim.scenarios import parse_controller_options
 
     controller = scenario_controller(scenario, args.controller, parse_controller_options(args.controller_option))
     from quadfl.studies.check import warn_if_infeasible  # issue 11: one warning line when the rotors cannot fly it

@@ -14,7 +14,7 @@ or the command line's ``--controller`` and ``--controller-option``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from quadfl.control.api import Controller
@@ -24,7 +24,6 @@ from quadfl.control.paper import FeedbackLinearizationController
 from quadfl.control.pid import CascadedPID
 from quadfl.control.se3 import GeometricController
 from quadfl.control.small_angle import SmallAngleFeedbackLinearization
-from quadfl.errors import QuadflError
 from quadfl.model.params import QuadParams
 
 __all__ = [
@@ -33,7 +32,6 @@ __all__ = [
     "make_controller",
     "resolve_controller",
     "scenario_controller",
-    "parse_controller_options",
     "controller_label",
     "ControllerError",
     "CheckedController",
@@ -124,35 +122,6 @@ def resolve_controller(
         instantiate(cls, params, gains, f"{option} {spec}", options, gains_given=gains_given, sources=sources),
         label=cls.__name__,
     )
-
-
-def parse_controller_options(items: Sequence[str] | None, option: str = "--controller-option") -> dict[str, Any]:
-    """``KEY=VALUE`` strings (``--controller-option``, repeatable; a later KEY wins) as keyword arguments.
-
-    VALUE is a TOML value (``3``, ``1e-6``, ``[1, 2, 3]``, ``true``, ``"text"``, ``{a = 1}``); a bare
-    word (``exact``, ``se3``) is taken as that string. Anything else is one line naming KEY.
-    """
-    import re
-
-    from quadfl.sim.scenarios import check_option_name, loads_toml
-
-    out: dict[str, Any] = {}
-    for item in items or ():
-        key, sep, text = str(item).partition("=")
-        key, text = key.strip(), text.strip()
-        if not sep or not key:
-            raise ControllerError(f"{option}: expected KEY=VALUE, got {item!r}")
-        check_option_name(key, f"{option} {key}")
-        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.+-]*", text) and text not in ("true", "false", "inf", "nan"):
-            out[key] = text  # a bare word
-            continue
-        try:
-            out[key] = loads_toml(f"v = {text}", f"{option} {key}", option)["v"]
-        except QuadflError:
-            raise ControllerError(
-                f'{option} {key}: {text!r} is not a value (a number, [list], true/false, "string" or bare word)'
-            ) from None
-    return out
 
 
 def scenario_controller(

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -17,7 +18,7 @@ import numpy as np
 
 from quadfl.control.gains import CG1, NAMED_GAINS, Gains, LqrWeights, gains_from_weights
 from quadfl.control.paper import SINGULAR_TOLERANCE
-from quadfl.errors import ReferenceError_, ScenarioError, did_you_mean
+from quadfl.errors import QuadflError, ReferenceError_, ScenarioError, did_you_mean
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, parse_vehicle
 from quadfl.sim.realism import Realism
@@ -36,6 +37,7 @@ __all__ = [
     "check_duration",
     "MAX_TOML_BYTES",
     "MAX_TOML_DEPTH",
+    "parse_controller_options",
 ]
 
 ENGINES = ("mujoco", "analytic")
@@ -696,3 +698,32 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         hint = "" if key.endswith(".toml") else f" (built-ins: {', '.join(builtin_names())})"
         raise ScenarioError(f"scenario: no such file or built-in scenario {key!r}{hint}")
     return parse_scenario(read_toml(path, "scenario"), key, path.resolve().parent)
+
+
+def parse_controller_options(items: Sequence[str] | None, option: str = "--controller-option") -> dict[str, Any]:
+    """``KEY=VALUE`` strings (``--controller-option``, repeatable; a later KEY wins) as keyword arguments.
+
+    VALUE is a TOML value (``3``, ``1e-6``, ``[1, 2, 3]``, ``true``, ``"text"``, ``{a = 1}``); a bare
+    word (``exact``, ``se3``) is taken as that string. Anything else is one line naming KEY.
+    """
+    import re
+
+    from quadfl.control.loader import ControllerError
+
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, text = str(item).partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise ControllerError(f"{option}: expected KEY=VALUE, got {item!r}")
+        check_option_name(key, f"{option} {key}")
+        if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.+-]*", text) and text not in ("true", "false", "inf", "nan"):
+            out[key] = text  # a bare word
+            continue
+        try:
+            out[key] = loads_toml(f"v = {text}", f"{option} {key}", option)["v"]
+        except QuadflError:
+            raise ControllerError(
+                f'{option} {key}: {text!r} is not a value (a number, [list], true/false, "string" or bare word)'
+            ) from None
+    return out

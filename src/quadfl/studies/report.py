@@ -104,10 +104,16 @@ def start_figures(out_dir: str | Path, workers: int | None = None):
     """The figure workers of a reproduction into ``out_dir`` (its ``figures/``), started before the
     simulations: pass ``.add`` to :func:`~quadfl.studies.reproduce.reproduce` as ``on_log`` and the result to
     :func:`write_reproduction` as ``figures``; close it (a context manager) when done."""
+    from quadfl.studies.claims import SIM1_PEAK_WINDOW, SIM1_STEADY_FROM
     from quadfl.studies.reproduce import PAPER_SCENARIOS
     from quadfl.viz.plots import FigureRenderer, PaperFigures
 
-    return PaperFigures(Path(out_dir) / "figures", FigureRenderer(workers), scenarios=PAPER_SCENARIOS)
+    return PaperFigures(
+        Path(out_dir) / "figures",
+        FigureRenderer(workers),
+        scenarios=PAPER_SCENARIOS,
+        fig6_windows=(SIM1_PEAK_WINDOW, SIM1_STEADY_FROM),
+    )
 
 
 def write_reproduction(

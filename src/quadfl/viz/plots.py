@@ -828,11 +828,14 @@ def paper_figures(
     cross_logs: Mapping[str, SimLog] | None = None,
     predictions: Mapping[str, LinearPrediction] | None = None,
     workers: int | None = None,
+    *,
+    fig6_windows: tuple[float, float],
 ) -> dict[str, list[Path]]:
     """Figs. 4-8 from the logs of ``sim1``, ``sim2-cg1``, ``sim2-cg2``, the engine gap (when
     ``cross_logs`` are given) and one linear-prediction figure per scenario. Keys: fig4..fig8,
-    engine-gap, linear-<scenario>. Drawn by ``workers`` processes (:func:`figure_workers`)."""
-    with PaperFigures(out_dir, FigureRenderer(workers), predictions) as figs:
+    engine-gap, linear-<scenario>. Drawn by ``workers`` processes (:func:`figure_workers`).
+    ``fig6_windows``: (peak window, steady from) [s] of Fig. 6's claims (:mod:`quadfl.studies.claims`)."""
+    with PaperFigures(out_dir, FigureRenderer(workers), predictions, fig6_windows=fig6_windows) as figs:
         for name, log in logs.items():
             figs.add(name, log)
         for name, log in (cross_logs or {}).items():
@@ -853,8 +856,12 @@ class PaperFigures:
         renderer: FigureRenderer | None = None,
         predictions: Mapping[str, LinearPrediction] | None = None,
         scenarios: Sequence[str] | None = None,
+        *,
+        fig6_windows: tuple[float, float],
     ):
         self.out_dir = Path(out_dir)
+        # Fig. 6's two claims, (peak window, steady from) [s]: the caller passes quadfl.studies.claims'
+        self.fig6_windows = fig6_windows
         self.renderer = renderer if renderer is not None else FigureRenderer()
         self.logs: dict[str, SimLog] = {}
         self.cross_logs: dict[str, SimLog] = {}
@@ -891,8 +898,7 @@ class PaperFigures:
             )
 
     def _send(self, final: bool = False, gap: bool = False) -> None:
-        from quadfl.studies.claims import SIM1_PEAK_WINDOW, SIM1_STEADY_FROM
-
+        peak_window, steady_from = self.fig6_windows
         # each job gets only the arrays its figure reads (_slim): they go to the worker by pickle
         logs = self.logs
         for name, log in logs.items():  # the heaviest first: six panels and eq. (15)
@@ -914,8 +920,8 @@ class PaperFigures:
                 fig_thrusts,
                 _slim(sim1, "rotor_forces"),
                 "Fig. 6: rotor thrusts (Sim 1)",
-                peak_window=SIM1_PEAK_WINDOW,
-                steady_from=SIM1_STEADY_FROM,
+                peak_window=peak_window,
+                steady_from=steady_from,
             )
             self._submit("fig5", "fig5-sim1-path3d", fig_path3d, _slim(sim1, "position", "ref_position"))
         if final or ("sim2-cg1" in logs and "sim2-cg2" in logs):
