@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+import types
 from dataclasses import replace
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -52,6 +55,37 @@ def test_constants_agree_with_the_python_side():
     assert K.WARN_BADCTRL == int(mujoco.mjtWarning.mjWARN_BADCTRL)
     assert K.WARN_BADQPOS == int(mujoco.mjtWarning.mjWARN_BADQPOS)
     assert K.WARN_BADQVEL == int(mujoco.mjtWarning.mjWARN_BADQVEL)
+
+
+def test_every_kernel_module_is_hashed_compiled_and_exported(tmp_path):
+    """The kernels live in modules by role (quadfl.sim.engine.kernels gathers them). Each module that
+    defines a kernel is in KERNEL_MODULES, so that the ahead-of-time module's name (the cache tag)
+    and numba's cache folder change when any of them changes (a stale build would otherwise run old
+    code); after K.jit() no module holds a kernel as plain Python (a compiled kernel calling a
+    plain one would not compile); every entry point is on the facade."""
+    from quadfl.sim.engine import cache, compiling
+
+    defining = {fn.__module__ for fn in compiling._KERNELS}
+    assert defining <= set(K.KERNEL_MODULES), defining - set(K.KERNEL_MODULES)
+    assert set(compiling.kernels()) >= set(K.ENTRY_POINTS)
+    plain = {id(fn) for fn in compiling._KERNELS}
+    for module in K.kernel_modules():
+        held = [name for name, value in vars(module).items() if id(value) in plain]
+        assert not held, (module.__name__, held)
+    # The tag follows the source of every kernel module, not only the facade's.
+    tag = cache._tag()
+    laws = Path(sys.modules["quadfl.sim.engine.laws"].__file__)
+    edited = tmp_path / "laws.py"
+    edited.write_bytes(laws.read_bytes() + b"\n# edited\n")
+    modules = K.kernel_modules()
+    fake = [
+        types.SimpleNamespace(__name__=m.__name__, __file__=str(edited) if m.__name__.endswith(".laws") else m.__file__)
+        for m in modules
+    ]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(K, "kernel_modules", lambda: fake)
+        assert cache._tag() != tag
+    assert cache._tag() == tag
 
 
 def _random_cases(n=40, seed=0):

@@ -469,15 +469,15 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
     (its index and value).
 
     Initial states within :data:`quadfl.sim.scenarios.INITIAL_LIMIT` and finite values
-    (:func:`quadfl.sim.batch._check_overrides`, the batch's own check); every sampled plant (mass,
+    (:func:`quadfl.sim.batch.check_overrides`, the batch's own check); every sampled plant (mass,
     inertia tensor, c, arm length) a rigid body that MuJoCo can simulate, checked by
     :class:`quadfl.model.params.QuadParams` itself (the plant a run builds, :func:`quadfl.sim.batch.plant_params`):
     a positive definite tensor with I1 + I2 >= I3, numbers above mjMINVAL and within range, a
     non-singular allocation; wind only with drag, as ``[realism.wind]`` requires.
     """
-    from quadfl.sim.batch import _check_overrides
+    from quadfl.sim.batch import check_overrides
 
-    _check_overrides(values, spec.n, key="vary.")
+    check_overrides(values, spec.n, key="vary.")
     r = spec.scenario.realism
     wind = {
         **{f"realism.wind.velocity.{a}": r.wind_velocity[j] for j, a in enumerate("xyz")},

@@ -1,7 +1,7 @@
 """The compiled engine: drivers of the kernels in :mod:`quadfl.sim.engine.kernels` for single runs and batches.
 
 * MuJoCo, one run: Python calls ``mj_step`` and one compiled function per step
-  (:func:`quadfl.sim.engine.kernels.mujoco_run_step`: the check of the step, the read-out, the law, limits,
+  (:func:`quadfl.sim.engine.steps.mujoco_run_step`: the check of the step, the read-out, the law, limits,
   noise from pre-drawn streams, wind, the write to ``ctrl`` and the log row).
 * Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle) or continuous
   (the law inside every RK4 stage).
@@ -20,6 +20,7 @@ is the paper's law only). Others run in :mod:`quadfl.sim.simulate`'s Python loop
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -182,7 +183,7 @@ class NoiseBlocks:
 # ---- which controllers compile -------------------------------------------------------------------
 
 
-def compiled_law(controller) -> tuple[int, object, float | None, str] | None:
+def compiled_law(controller) -> tuple[int, Any, float | None, str] | None:
     """(law code, the controller that holds the law's parameters and state, lost-track limit, label)
     if the engine can run ``controller`` compiled, else None.
 
@@ -314,7 +315,10 @@ def run_single(
     realism toggles (or a plant-parameter override) are in play, as in :func:`quadfl.sim.simulate.simulate`.
     ``lost_track`` [m]: a lost-track limit (the tighter of it and a CheckedController's own).
     """
-    law, fl, lost, label = compiled_law(controller)
+    spec = compiled_law(controller)
+    if spec is None:
+        raise ValueError(f"controller {getattr(controller, 'name', type(controller).__name__)} has no compiled kernel")
+    law, fl, lost, label = spec
     if lost_track is not None:
         lost = lost_track if lost is None else min(lost, lost_track)
     if mode != "held" and law not in (K.LAW_PAPER, K.LAW_SMALL_ANGLE):
@@ -359,24 +363,8 @@ def run_single(
     if engine == "mujoco":
         code, k = _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
         t = t_grid[min(k, n)]
-    elif mode == "held":
-        z = wk[K.W_X : K.W_X + 16]
-        z[:12] = scenario.initial.as_vector()
-        z[12:] = rotor0
-        scratch = np.zeros(96)
-        run = _kernels().analytic_held_run
-        code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, noise, gust, log, scratch), wk, n, pbar)
-        t = t_grid[min(k, n)]
     else:
-        z = wk[K.W_X : K.W_X + 14]
-        z[:12] = scenario.initial.as_vector()
-        z[12], z[13] = wk[K.W_EXT], wk[K.W_EXT + 1]
-        ref_half = reference_table(scenario.reference.sample(t_grid[:-1] + 0.5 * dt)) if n else np.zeros((1, 18))
-        scratch = np.zeros(96)
-        run = _kernels().analytic_continuous_run
-        code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, ref_half, log, scratch), wk, n, pbar)
-        t = wk[K.W_T] if code in (K.SINGULAR, K.NONFINITE_CMD) else t_grid[min(k, n)]  # the stage's time
-        wk[K.W_EXT] = wk[K.W_LU]
+        code, k, t = _run_analytic(mode, scenario, t_grid, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
     if law == K.LAW_PID:
         fl.integral = wk[K.W_INT : K.W_INT + 3].tolist()
     elif mode == "held":
@@ -390,6 +378,31 @@ def run_single(
         arrays["applied_forces"] = arrays["rotor_forces"].copy()
         arrays["saturated"] = np.zeros(rows, dtype=bool)
     return arrays, err
+
+
+def _run_analytic(mode: str, scenario, t_grid, rotor0, cfg, wk, reft, noise, gust, log, n: int, pbar):
+    """(exit code, stop step, failure time) of a run on the analytic plant, its whole loop compiled:
+    held (z = (x, rotor forces), every realism toggle) or continuous (z = (x, u, u'), the law in every
+    RK4 stage; the failure time is the failing stage's)."""
+    if mode == "held":
+        z = wk[K.W_X : K.W_X + 16]
+        z[:12] = scenario.initial.as_vector()
+        z[12:] = rotor0
+        scratch = np.zeros(96)
+        run = _kernels().analytic_held_run
+        code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, noise, gust, log, scratch), wk, n, pbar)
+        return code, k, t_grid[min(k, n)]
+    dt = scenario.dt
+    z = wk[K.W_X : K.W_X + 14]
+    z[:12] = scenario.initial.as_vector()
+    z[12], z[13] = wk[K.W_EXT], wk[K.W_EXT + 1]
+    ref_half = reference_table(scenario.reference.sample(t_grid[:-1] + 0.5 * dt)) if n else np.zeros((1, 18))
+    scratch = np.zeros(96)
+    run = _kernels().analytic_continuous_run
+    code, k = _chunks(lambda a, b: run(a, b, n, cfg, wk, reft, ref_half, log, scratch), wk, n, pbar)
+    t = wk[K.W_T] if code in (K.SINGULAR, K.NONFINITE_CMD) else t_grid[min(k, n)]  # the stage's time
+    wk[K.W_EXT] = wk[K.W_LU]
+    return code, k, t
 
 
 def _chunks(run, wk: np.ndarray, n: int, pbar, size: int = 1000) -> tuple[int, int]:
@@ -486,79 +499,28 @@ def batch_group_loop(
     scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int, b, progress, controller=None
 ):
     """Generator: the closed loop of ``n`` simulations on one ``mujoco.batch.Batch`` ``b``; yields the
-    ids to step (None: all) and returns the results dict of quadfl.sim.batch's groups.
+    ids to step (None: all) and returns the results dict of a lane (:mod:`quadfl.sim.batch.lanes`).
 
     ``controller``: one that :func:`compiled_law` accepts (its parameters, gains and reset state are
     every simulation's), or a sequence of ``n`` such controllers, one per simulation (each row of the
     configuration carries its own law, gains, model and lost-track limit); default the paper's law
     with ``params`` and the scenario's gains. Every simulation runs the single run's kernel
-    (:func:`quadfl.sim.engine.kernels.mujoco_vehicle_step`) with its own configuration row and law state, so it
+    (:func:`quadfl.sim.engine.steps.mujoco_vehicle_step`) with its own configuration row and law state, so it
     equals its single run bit for bit. ``inputs`` are quadfl.sim.batch's per-simulation inputs (initial
     state, limits, lag, noise, wind, seeds).
     """
-    from quadfl.control.paper import FeedbackLinearizationController
     from quadfl.sim.log import ExitStatus
 
-    if controller is None:
-        controller = FeedbackLinearizationController(scenario.gains, params)
-    per_sim = list(controller) if isinstance(controller, (list, tuple)) else [controller] * n
-    if len(per_sim) != n:
-        raise ValueError(f"{len(per_sim)} controllers for {n} simulations")
-    specs = {}  # id(controller) -> (law, the law's holder, lost-track limit, label, law gains): each reset once
-    for c in per_sim:
-        if id(c) not in specs:
-            spec = compiled_law(c)
-            if spec is None:
-                raise ValueError(f"controller {getattr(c, 'name', type(c).__name__)} has no compiled kernel")
-            spec[1].reset()
-            specs[id(c)] = (*spec, law_gains_vector(spec[0], spec[1]))
-    sims = [specs[id(c)] for c in per_sim]
+    sims = _batch_laws(scenario, params, controller, n)
     labels = [sp[3] for sp in sims]
     dt = scenario.dt
     steps = scenario.n_steps
     every = scenario.realism.control_every(dt)
     t_grid = np.arange(steps + 1) * dt
     reft = reference_table(scenario.reference.sample(t_grid))
-    vehicle = getattr(scenario, "plant_vehicle", None)
-    com = (
-        np.asarray(vehicle.params.com, float) if vehicle is not None and hasattr(vehicle.params, "com") else np.zeros(3)
-    )
-    limits, lag, noise_std, wind = inputs["limits"], inputs["lag"], inputs["noise"], inputs["wind"]
+    lag, noise_std, wind = inputs["lag"], inputs["noise"], inputs["wind"]
     seeds = inputs["seeds"]
-    cfg = np.empty((n, K.CFG_SIZE))
-    for i in range(n):
-        pveh = np.zeros(K.VEH_SIZE)
-        pveh[K.V_COM : K.V_COM + 3] = com
-        pveh[K.V_LO : K.V_LO + 4], pveh[K.V_HI : K.V_HI + 4] = -math.inf, math.inf
-        if limits is not None:
-            pveh[K.V_LO : K.V_LO + 4] = limits[0][i]
-            pveh[K.V_HI : K.V_HI + 4] = limits[1][i]
-        w = (
-            {}
-            if wind is None
-            else dict(
-                wind_velocity=wind["velocity"][i],
-                drag=float(wind["drag"][i]),
-                gust_std=float(wind["gust_std"][i]),
-                gust_time=float(wind["gust_time"][i]),
-            )
-        )
-        law, holder, lost, _, law_gains = sims[i]
-        cfg[i] = make_config(
-            dt=dt,
-            every=every,
-            law=law,
-            params=holder.params,
-            gains=holder.gains,
-            plant_vehicle=pveh,
-            limits=limits is not None,
-            rotor_lag=0.0 if lag is None else float(lag[i]),
-            noise_std=(0.0,) * 4 if noise_std is None else noise_std[i],
-            lost_track=lost,
-            check_warnings=True,
-            law_gains=law_gains,
-            **w,
-        )
+    cfg = _batch_configs(scenario, inputs, sims, n, every)
     wk = np.zeros((n, K.WORK_SIZE))
     for i, (law, holder, *_rest) in enumerate(sims):
         _init_work(law, holder, wk[i])
@@ -569,13 +531,7 @@ def batch_group_loop(
     gust_blk = gust.block if gust is not None else np.zeros((1, n, 3))
     full = record == "full"
     log = np.full((n, steps + 1 if full else 1, K.NCOL), np.nan)
-    acc = np.zeros((n, K.ACC_SIZE))
-    acc[:, K.A_FINALERR] = acc[:, K.A_FINALYAW] = acc[:, K.A_FINALT] = np.nan
-    acc[:, K.A_FMAX] = acc[:, K.A_AMAX] = -np.inf
-    acc[:, K.A_FMIN] = acc[:, K.A_AMIN] = acc[:, K.A_MINCOS] = np.inf
-    env_every = max(1, steps // max(1, envelope_points - 1))
-    env_rows = np.arange(0, steps + 1, env_every)
-    envelope = np.full((n, len(env_rows)), np.nan)
+    acc, env_every, env_rows, envelope = _batch_metric_buffers(n, steps, envelope_points)
     alive = np.ones(n, dtype=np.bool_)
     codes = np.zeros(n, dtype=np.int64)
     rows = np.full(n, steps + 1, dtype=np.int64)
@@ -617,7 +573,7 @@ def batch_group_loop(
             codes,
             rows,
         ):
-            for i in np.flatnonzero((codes != K.OK) & (status == ExitStatus.COMPLETED.value)):
+            for i in np.flatnonzero((codes != K.OK) & (status == ExitStatus.COMPLETED.value)).tolist():
                 exc = failure(int(codes[i]), float(t_grid[rows[i]]), wk[i], cfg[i], labels[i])
                 status[i] = (ExitStatus.SINGULAR if codes[i] == K.SINGULAR else ExitStatus.DIVERGED).value
                 messages[i] = str(exc)
@@ -627,7 +583,91 @@ def batch_group_loop(
         yield ids
         if progress is not None and (k + 1) % report == 0:
             progress(k + 1)
+    return _batch_results(status, messages, rows, log, acc, envelope, t_grid[env_rows], full, n, steps)
 
+
+def _batch_laws(scenario, params: QuadParams, controller, n: int) -> list[tuple]:
+    """Per simulation: (law, the law's holder, lost-track limit, label, law gains) of its controller
+    (:func:`batch_group_loop`'s ``controller``); each distinct controller reset once."""
+    from quadfl.control.paper import FeedbackLinearizationController
+
+    if controller is None:
+        controller = FeedbackLinearizationController(scenario.gains, params)
+    per_sim = list(controller) if isinstance(controller, (list, tuple)) else [controller] * n
+    if len(per_sim) != n:
+        raise ValueError(f"{len(per_sim)} controllers for {n} simulations")
+    specs = {}  # id(controller) -> (law, the law's holder, lost-track limit, label, law gains): each reset once
+    for c in per_sim:
+        if id(c) not in specs:
+            spec = compiled_law(c)
+            if spec is None:
+                raise ValueError(f"controller {getattr(c, 'name', type(c).__name__)} has no compiled kernel")
+            spec[1].reset()
+            specs[id(c)] = (*spec, law_gains_vector(spec[0], spec[1]))
+    return [specs[id(c)] for c in per_sim]
+
+
+def _batch_configs(scenario, inputs: dict, sims: list[tuple], n: int, every: int) -> np.ndarray:
+    """The (N, CFG_SIZE) configuration rows of a batch: each simulation's law (``sims``, from
+    :func:`_batch_laws`), plant read-out (COM offset, rotor limits) and realism (``inputs``)."""
+    dt = scenario.dt
+    vehicle = getattr(scenario, "plant_vehicle", None)
+    com = (
+        np.asarray(vehicle.params.com, float) if vehicle is not None and hasattr(vehicle.params, "com") else np.zeros(3)
+    )
+    limits, lag, noise_std, wind = inputs["limits"], inputs["lag"], inputs["noise"], inputs["wind"]
+    cfg = np.empty((n, K.CFG_SIZE))
+    for i in range(n):
+        pveh = np.zeros(K.VEH_SIZE)
+        pveh[K.V_COM : K.V_COM + 3] = com
+        pveh[K.V_LO : K.V_LO + 4], pveh[K.V_HI : K.V_HI + 4] = -math.inf, math.inf
+        if limits is not None:
+            pveh[K.V_LO : K.V_LO + 4] = limits[0][i]
+            pveh[K.V_HI : K.V_HI + 4] = limits[1][i]
+        w = (
+            {}
+            if wind is None
+            else dict(
+                wind_velocity=wind["velocity"][i],
+                drag=float(wind["drag"][i]),
+                gust_std=float(wind["gust_std"][i]),
+                gust_time=float(wind["gust_time"][i]),
+            )
+        )
+        law, holder, lost, _, law_gains = sims[i]
+        cfg[i] = make_config(
+            dt=dt,
+            every=every,
+            law=law,
+            params=holder.params,
+            gains=holder.gains,
+            plant_vehicle=pveh,
+            limits=limits is not None,
+            rotor_lag=0.0 if lag is None else float(lag[i]),
+            noise_std=(0.0,) * 4 if noise_std is None else noise_std[i],
+            lost_track=lost,
+            check_warnings=True,
+            law_gains=law_gains,
+            **w,
+        )
+    return cfg
+
+
+def _batch_metric_buffers(n: int, steps: int, envelope_points: int):
+    """(acc, env_every, env_rows, envelope): the kernels' metric accumulators (N, ACC_SIZE) before any
+    row (:func:`quadfl.sim.engine.record.accumulate`) and the error envelope's sampling and buffer."""
+    acc = np.zeros((n, K.ACC_SIZE))
+    acc[:, K.A_FINALERR] = acc[:, K.A_FINALYAW] = acc[:, K.A_FINALT] = np.nan
+    acc[:, K.A_FMAX] = acc[:, K.A_AMAX] = -np.inf
+    acc[:, K.A_FMIN] = acc[:, K.A_AMIN] = acc[:, K.A_MINCOS] = np.inf
+    env_every = max(1, steps // max(1, envelope_points - 1))
+    env_rows = np.arange(0, steps + 1, env_every)
+    envelope = np.full((n, len(env_rows)), np.nan)
+    return acc, env_every, env_rows, envelope
+
+
+def _batch_results(status, messages, rows, log, acc, envelope, env_t, full: bool, n: int, steps: int) -> dict:
+    """A lane's results dict (quadfl.sim.batch's parts) from the kernels' log and accumulators."""
     arrays = {}
     if full:
         arrays = log_arrays(log.reshape(n * (steps + 1), K.NCOL), n * (steps + 1), True)
@@ -652,7 +692,7 @@ def batch_group_loop(
         "rows": rows,
         "acc": acc_out,
         "envelope": envelope,
-        "env_t": t_grid[env_rows],
+        "env_t": env_t,
         "arrays": arrays,
     }
 

@@ -1,6 +1,7 @@
 """Where the engine's compiled kernels come from: built once, loaded in a millisecond.
 
-:func:`load` returns the entry points of :mod:`quadfl.sim.engine.kernels` (:data:`~quadfl.sim.engine.kernels.ENTRY_POINTS`):
+:func:`load` returns the entry points of :mod:`quadfl.sim.engine.kernels` (:data:`~quadfl.sim.engine.kernels.ENTRY_POINTS`),
+from the kernel modules by role that it gathers (:data:`~quadfl.sim.engine.kernels.KERNEL_MODULES`):
 
 1. an extension module compiled ahead of time from the kernels by ``numba.pycc`` (the same numba
    compiler, fastmath off), kept in the package's ``__pycache__`` under a name that hashes the
@@ -43,14 +44,15 @@ count, measured at 38 % of a batch step's kernel time)."""
 
 
 def _tag() -> str:
-    """Hash of what the built module depends on: the kernels' source, numba and Python."""
+    """Hash of what the built module depends on: the source of every kernel module
+    (:data:`quadfl.sim.engine.kernels.KERNEL_MODULES` and the facade), numba and Python."""
     try:
         from importlib.metadata import version
 
         numba_version = version("numba")
     except Exception:  # pragma: no cover - numba metadata missing
         numba_version = "?"
-    h = hashlib.sha256(Path(K.__file__).read_bytes())
+    h = hashlib.sha256(K.source_digest().encode())  # every module the kernels are built from
     h.update(f"{numba_version} {sys.version} {sys.platform} {BUILD_FLAGS}".encode())
     return h.hexdigest()[:16]
 
@@ -64,13 +66,16 @@ def module_path(folder: Path | None = None) -> Path:
 
 def _candidates() -> list[Path]:
     """Where the module may live: the package's __pycache__, else a per-user cache (read-only installs)."""
-    user = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "quadfl"
-    return [module_path(), module_path(user)]
+    from quadfl.paths import cache_folders
+
+    return [module_path(folder) for folder in cache_folders(Path(K.__file__).parent)]
 
 
 def _import(path: Path):
     name = path.name.split(".")[0]
     spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{path}: not an extension module")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

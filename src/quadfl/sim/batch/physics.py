@@ -1,0 +1,132 @@
+"""The MuJoCo side of a batch: one ``mujoco.batch.Batch`` of N simulations, built with each one's
+plant and initial state (:func:`build_batch`), stepped as a loop generator asks (:func:`drive`), and
+stepped bare, for the benchmark's baseline (:func:`bare_step_batch`).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from quadfl.model.params import X_DIRECTIONS
+from quadfl.model.state import QuadState
+from quadfl.model.vehicle import principal_inertia
+from quadfl.sim.batch.overrides import check_overrides, check_plant_variation, per_simulation_inputs
+from quadfl.sim.plants import ROTOR_DIRECTIONS, mujoco_state
+from quadfl.sim.scenarios import Scenario
+
+__all__ = ["build_batch", "drive", "Stopped", "bare_step_batch"]
+
+
+_BUILD_LOCK = threading.Lock()
+
+
+def build_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: np.ndarray) -> mjbatch.Batch:
+    """The Batch of ``n`` simulations with their initial states and plant parameters. Models are
+    compiled one at a time (batches may be built on several threads, e.g. by ``quadfl compare``)."""
+    with _BUILD_LOCK:
+        return _make_batch(scenario, inputs, n, nthread, rotor0)
+
+
+def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: np.ndarray) -> mjbatch.Batch:
+    dt = scenario.dt
+    lag = inputs["lag"]
+    vehicle = scenario.plant_vehicle
+    plant = inputs.get("plant")
+    # products of inertia in any simulation: MuJoCo's general inertial frame, as a single run with
+    # such plant parameters has (plants.build_mujoco_model)
+    general = plant is not None and bool(np.any(plant["inertia"] - plant["inertia"] * np.eye(3) != 0))
+    model = vehicle.build_model(dt, float(lag[0]) if lag is not None else 0.0, general_inertia=general)
+    b = mjbatch.Batch(model, nsim=n, nthread=nthread)
+    if lag is not None:
+        b.expand("actuator_dynprm")[:, :, 0] = lag[:, None]
+    if plant is not None:
+        nominal = vehicle.params
+        body = model.body(vehicle.body).id
+        varied = {"plant.mass"}  # mass and inertia are always set: the single-body question
+        varied |= {"plant.arm_length"} if np.any(plant["arm_length"] != nominal.arm_length) else set()
+        varied |= {"plant.c"} if np.any(plant["c"] != nominal.c) else set()
+        check_plant_variation(vehicle, varied, model=model)
+        b.expand("body_mass")[:, body] = plant["mass"]
+        principal = [principal_inertia(I) for I in plant["inertia"]]
+        b.expand("body_inertia")[:, body] = np.array([p[0] for p in principal])
+        b.expand("body_iquat")[:, body] = np.array([p[1] for p in principal])
+        if vehicle.kind != "mjcf":
+            site_pos = b.expand("site_pos")
+            gear = b.expand("actuator_gear")
+            signs = nominal.rotor_yaw_signs
+            directions = X_DIRECTIONS if nominal.frame == "x" else ROTOR_DIRECTIONS
+            for i in range(4):
+                site = model.site(f"thrust{i + 1}").id
+                if nominal.frame == "custom":
+                    site_pos[:, site] = nominal.rotor_positions[i]
+                else:
+                    site_pos[:, site] = plant["arm_length"][:, None] * directions[i]
+                gear[:, model.actuator(f"rotor{i + 1}").id, 5] = signs[i] * plant["c"]
+        b.set_const()
+    b.reset(stage=mujoco.mjtStage.mjSTAGE_NONE.value)
+    qpos, qvel = b.qpos, b.qvel
+    init = inputs["initial"]
+    com = vehicle.params.com
+    for i in range(n):
+        st = QuadState(*(init[f][i] for f in ("position", "velocity", "attitude", "attitude_rate")))
+        qpos[i], qvel[i] = mujoco_state(st, com)
+    if lag is not None:
+        b.act[:] = rotor0
+    return b
+
+
+def drive(loop, b: mjbatch.Batch, abort=None, ids=None, started: bool = False) -> dict:
+    """Step ``b`` as the loop generator says until it returns its results. ``started``: the loop has
+    already yielded ``ids`` (the first step's). ``abort`` (a threading.Event): stop at the next step."""
+    try:
+        if not started:
+            ids = next(loop)
+        while True:
+            if abort is not None and abort.is_set():
+                loop.close()
+                raise Stopped
+            b.step(ids=ids)
+            ids = loop.send(None)
+    except StopIteration as stop:
+        return stop.value
+
+
+class Stopped(Exception):
+    """A task of :func:`quadfl.sim.batch.lanes.side_by_side` stopped because another failed or the run was interrupted."""
+
+
+def bare_step_batch(
+    scenario: Scenario,
+    n: int,
+    nthread: int,
+    steps: int,
+    overrides: dict | None = None,
+    commands: np.ndarray | None = None,
+) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``steps`` bare ``Batch.step`` calls of the same model and N: the
+    benchmark's baseline. CPU time sums all threads of the process.
+
+    ``commands`` None: hover forces held (a vehicle at rest). ``commands`` (steps, N, 4): replay
+    these applied forces, one row per step (a copy into ``ctrl`` per step, under 0.1 % of a step at
+    N >= 64): MuJoCo alone flying the motion a closed loop flew, with its ``overrides``' plants.
+    """
+    import time
+
+    params = scenario.plant_vehicle.params
+    inputs = per_simulation_inputs(scenario, check_overrides(overrides or {}, n), n, params)
+    b = build_batch(scenario, inputs, n, nthread, params.hover_forces)
+    b.ctrl[:] = params.hover_forces
+    ctrl = b.ctrl
+    t0, c0 = time.perf_counter(), time.process_time()
+    if commands is None:
+        for _ in range(steps):
+            b.step()
+    else:
+        for k in range(steps):
+            ctrl[:] = commands[k]
+            b.step()
+    return time.perf_counter() - t0, time.process_time() - c0

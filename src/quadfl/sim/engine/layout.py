@@ -1,0 +1,110 @@
+"""The kernels' array layouts: offsets into the plain float64 arrays every kernel works on.
+
+Shared by every kernel module (:mod:`quadfl.sim.engine.kernels` lists them) and by the Python that packs
+and unpacks the arrays (:mod:`quadfl.sim.engine`, :mod:`quadfl.sim.batch`). Constants only.
+
+* vehicle ``veh`` (:data:`VEH_SIZE`): m [kg], g [m/s^2], I (3 x 3, row-major) [kg m^2], I^-1,
+  ``inertia_diagonal`` (1.0 or 0.0), B (4 x 4, eq. 1: rotor forces -> (u, tau)), B^-1, the COM offset
+  c_B (3,) [m] from the MJCF body origin (body frame), m g [N], and rotor limits lo (4,), hi (4,) [N];
+  see :func:`quadfl.sim.engine.vehicle_vector`.
+* state ``s`` (:data:`STATE_SIZE`): p (3) [m], p' (3) [m/s], alpha (3) [rad], alpha' (3) [rad/s],
+  R_WB (9, row-major), quaternion (w, x, y, z), omega_B (3) [rad/s], then the trigonometry of alpha:
+  sin phi, cos phi, sin theta, cos theta, sin psi, cos psi (:func:`quadfl.sim.engine.readout.fill_trig`;
+  the laws and the batch metrics take it from here, so that each is computed once per state: the same
+  values, bit for bit, as ``math.sin``/``math.cos`` of the angles where they are used).
+* reference row ``r`` (:data:`REF_SIZE`): p_r and its derivatives 1..4 (5 x 3), then psi_r, psi_r', psi_r''.
+* gains ``gn`` (:data:`GAINS_SIZE`): K_1..K_4 diagonals (4 x 3, row k = K_(k+1)), then k_psi1, k_psi2.
+* law output ``out`` (:data:`OUT_SIZE`): rotor forces f_1..f_4 [N], tau_B (3) [N m], v_u [N/s^2].
+* baseline gains ``lg`` (:data:`LGAINS_SIZE`): SE(3) k_x, k_v, k_R, k_W (4 x 3); PID k_d, k_p, k_i,
+  k_R, k_W (5 x 3) and the integral limit; see :func:`quadfl.sim.engine.law_gains_vector`.
+* run configuration ``cfg`` (:data:`CFG_SIZE`, ``C_*``), per-run work ``wk`` (:data:`WORK_SIZE`, ``W_*``),
+  log row (:data:`NCOL`, ``L_*``), a step's exit codes, MuJoCo's warning numbers, and the batch
+  metrics' accumulator (:data:`ACC_SIZE`, ``A_*``).
+"""
+
+from __future__ import annotations
+
+import math
+
+# ---- layouts ------------------------------------------------------------------------------------
+
+V_M, V_G, V_I, V_IINV, V_DIAG, V_B, V_BINV, V_COM, V_HOVER, V_LO, V_HI = 0, 1, 2, 11, 20, 21, 37, 53, 56, 57, 61
+VEH_SIZE = 65
+
+S_P, S_V, S_A, S_AD, S_R, S_Q, S_W, S_TRIG = 0, 3, 6, 9, 12, 21, 25, 28
+STATE_SIZE = 34
+
+R_YAW = 15
+REF_SIZE = 18
+
+G_KPSI = 12
+GAINS_SIZE = 14
+
+O_F, O_TAU, O_VU = 0, 4, 7
+OUT_SIZE = 8
+
+
+LGAINS_SIZE = 16
+
+
+# ---- the closed loop, one vehicle per call ------------------------------------------------------
+#
+# Run configuration ``cfg`` (float64, CFG_SIZE): scalars, then the gains, the controller's vehicle
+# (its nominal model), the plant's vehicle (COM offset of the read-out, rotor limits, and the
+# analytic plant's model) and a baseline's gains (C_LAW selects the law). Mutable per-run work
+# ``wk`` (float64, WORK_SIZE); W_INT holds the PID's integral, W_WHY which singular case ended a run.
+
+C_DT, C_CDT, C_EVERY, C_LAW, C_LIM, C_NOISE, C_WIND, C_LAG, C_COM, C_WARN = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+C_NSTD, C_WVEL, C_DRAG, C_GA, C_GB, C_GSIG, C_LOST, C_CHECKCMD, C_TAU = 10, 14, 17, 18, 19, 20, 21, 22, 23
+C_GAINS = 24
+C_VEH = C_GAINS + GAINS_SIZE
+C_PVEH = C_VEH + VEH_SIZE
+C_LGAINS = C_PVEH + VEH_SIZE
+CFG_SIZE = C_LGAINS + LGAINS_SIZE
+
+LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
+
+W_EXT, W_YAW, W_GUST, W_OUT, W_LU, W_LUD, W_MEAS = 0, 2, 3, 6, 14, 15, 16
+W_TRUE = W_MEAS + STATE_SIZE
+W_INT = W_TRUE + STATE_SIZE
+W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = (
+    W_INT + 3,
+    W_INT + 4,
+    W_INT + 8,
+    W_INT + 11,
+    W_INT + 12,
+    W_INT + 13,
+    W_INT + 14,
+    W_INT + 16,
+)
+WORK_SIZE = W_X + 16
+
+# Log row columns (NCOL): the schema of quadfl.sim.log.LOG_ARRAYS, then applied forces and saturation.
+L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = (
+    0,
+    1,
+    4,
+    7,
+    10,
+    13,
+    14,
+    15,
+    18,
+    22,
+    25,
+    26,
+    30,
+)
+NCOL = 31
+
+# Exit codes of a step.
+OK, SINGULAR, BAD_QACC, NONFINITE_STATE, BAD_CTRL, NONFINITE_CMD, LOST_TRACK, BAD_QPOS = 0, 1, 2, 3, 4, 5, 6, 7
+
+
+WARN_BADQPOS, WARN_BADQVEL, WARN_BADQACC, WARN_BADCTRL = 3, 4, 5, 6  # mujoco.mjtWarning values (tests check them)
+
+
+A_SUMSQ, A_MAXERR, A_FINALERR, A_FINALYAW, A_FMAX, A_FMIN, A_AMAX, A_AMIN, A_SAT, A_MINCOS, A_FINALT = range(11)
+ACC_SIZE = 11
+
+TWO_PI = 2.0 * math.pi

@@ -1,0 +1,297 @@
+"""Plant kernels: the analytic model (eqs. 1, 3, 4) and its RK4 loops, compiled whole.
+
+:func:`analytic_held_run` is the sampled-and-held loop with every realism toggle;
+:func:`analytic_continuous_run` the continuous one (the paper's law inside every RK4 stage). The
+formulas are :mod:`quadfl.model.dynamics`' and :mod:`quadfl.sim.plants`', in the same order.
+"""
+
+from __future__ import annotations
+
+import math
+
+from quadfl.sim.engine.compiling import kernel
+from quadfl.sim.engine.laws import fl_law
+from quadfl.sim.engine.layout import (
+    C_CHECKCMD,
+    C_DT,
+    C_GAINS,
+    C_LAG,
+    C_LAW,
+    C_PVEH,
+    C_TAU,
+    C_VEH,
+    C_WIND,
+    GAINS_SIZE,
+    L_A,
+    L_AD,
+    L_F,
+    L_P,
+    L_RP,
+    L_RYAW,
+    L_T,
+    L_TAU,
+    L_U,
+    L_UD,
+    L_V,
+    LAW_SMALL_ANGLE,
+    NONFINITE_CMD,
+    NONFINITE_STATE,
+    O_F,
+    O_TAU,
+    O_VU,
+    OK,
+    OUT_SIZE,
+    R_YAW,
+    SINGULAR,
+    STATE_SIZE,
+    V_B,
+    V_DIAG,
+    V_G,
+    V_I,
+    V_IINV,
+    V_M,
+    VEH_SIZE,
+    W_FAPP,
+    W_FW,
+    W_LU,
+    W_MEAS,
+    W_OUT,
+    W_STOP,
+    W_T,
+    W_TRUE,
+    W_X,
+)
+from quadfl.sim.engine.readout import complete_state, fill_trig
+from quadfl.sim.engine.record import finite_within, record
+from quadfl.sim.engine.stages import actuate, control
+
+# ---- the analytic model: eqs. (1), (3), (4) ------------------------------------------------------
+
+
+@kernel
+def wrench(veh, f, w):
+    """Eq. (1): w = B f, (u, tau_x, tau_y, tau_z) from rotor forces f (4,)."""
+    for i in range(4):
+        o = V_B + 4 * i
+        w[i] = veh[o] * f[0] + veh[o + 1] * f[1] + veh[o + 2] * f[2] + veh[o + 3] * f[3]
+
+
+@kernel
+def state_derivative12(x, u, t0, t1, t2, veh, dx):
+    """dynamics.state_derivative: x' of x = (p, p', alpha, alpha') for thrust u and torque tau_B.
+
+    Eq. (4) z up: p'' = R k u / m - g k. Eq. (3): omega' = I^-1 (tau - omega x I omega),
+    alpha'' = J^-1 (omega' - J' alpha').
+    """
+    m, g = veh[V_M], veh[V_G]
+    phi, theta, psi = x[6], x[7], x[8]
+    dphi, dtheta, dpsi = x[9], x[10], x[11]
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    for i in range(3):
+        dx[i] = x[3 + i]
+    dx[3], dx[4], dx[5] = st * u / m, -ct * sf * u / m, ct * cf * u / m - g
+    z = 0.0 * st
+    wx = cp * ct * dphi + sp * dtheta + z * dpsi
+    wy = -ct * sp * dphi + cp * dtheta + z * dpsi
+    wz = st * dphi + z * dtheta + (1.0 + z) * dpsi
+    if veh[V_DIAG] != 0.0:
+        Ixx, Iyy, Izz = veh[V_I], veh[V_I + 4], veh[V_I + 8]
+        dwx = ((Iyy - Izz) * wy * wz + t0) / Ixx
+        dwy = ((Izz - Ixx) * wz * wx + t1) / Iyy
+        dwz = ((Ixx - Iyy) * wx * wy + t2) / Izz
+    else:
+        I = veh[V_I : V_I + 9]
+        J = veh[V_IINV : V_IINV + 9]
+        iw0 = I[0] * wx + I[1] * wy + I[2] * wz
+        iw1 = I[3] * wx + I[4] * wy + I[5] * wz
+        iw2 = I[6] * wx + I[7] * wy + I[8] * wz
+        c0, c1, c2 = t0 - (wy * iw2 - wz * iw1), t1 - (wz * iw0 - wx * iw2), t2 - (wx * iw1 - wy * iw0)
+        dwx = J[0] * c0 + J[1] * c1 + J[2] * c2
+        dwy = J[3] * c0 + J[4] * c1 + J[5] * c2
+        dwz = J[6] * c0 + J[7] * c1 + J[8] * c2
+    zd = 0.0 * st * dtheta
+    dj0 = (-sp * dpsi * ct - cp * st * dtheta) * dphi + (cp * dpsi) * dtheta + zd * dpsi
+    dj1 = (st * dtheta * sp - ct * cp * dpsi) * dphi + (-sp * dpsi) * dtheta + zd * dpsi
+    dj2 = (ct * dtheta) * dphi + zd * dtheta + zd * dpsi
+    ox, oy, oz = dwx - dj0, dwy - dj1, dwz - dj2
+    for i in range(3):
+        dx[6 + i] = x[9 + i]
+    ddphi = (cp * ox - sp * oy) / ct
+    dx[9], dx[10], dx[11] = ddphi, sp * ox + cp * oy, oz - st * ddphi
+
+
+# ---- the analytic plant's loops (compiled whole) --------------------------------------------------
+
+
+@kernel
+def _plant_derivative(z, f_cmd, fext, cfg, w, dz):
+    """AnalyticRealismPlant's right-hand side: eqs. (3)-(4) of z = (x, f) with the rotor lag
+    f' = (f_cmd - f) / tau_m (when C_LAG), the external force fext / m on the COM."""
+    pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
+    lag = cfg[C_LAG] != 0.0
+    if lag:
+        wrench(pveh, z[12:16], w)
+    else:
+        wrench(pveh, f_cmd, w)
+    state_derivative12(z, w[0], w[1], w[2], w[3], pveh, dz)
+    for i in range(3):
+        dz[3 + i] += fext[i]
+    if lag:
+        tau_m = cfg[C_TAU]
+        for i in range(4):
+            dz[12 + i] = (f_cmd[i] - z[12 + i]) / tau_m
+
+
+@kernel
+def analytic_plant_step(z, f_cmd, fext, cfg, scratch):
+    """One classical RK4 step (plants.rk4_step) of the analytic plant, f_cmd and fext held."""
+    nz = 16 if cfg[C_LAG] != 0.0 else 12
+    h = cfg[C_DT]
+    w = scratch[0:4]
+    k1, k2, k3, k4, y = scratch[4:20], scratch[20:36], scratch[36:52], scratch[52:68], scratch[68:84]
+    _plant_derivative(z, f_cmd, fext, cfg, w, k1)
+    for i in range(nz):
+        y[i] = z[i] + 0.5 * h * k1[i]
+    _plant_derivative(y, f_cmd, fext, cfg, w, k2)
+    for i in range(nz):
+        y[i] = z[i] + 0.5 * h * k2[i]
+    _plant_derivative(y, f_cmd, fext, cfg, w, k3)
+    for i in range(nz):
+        y[i] = z[i] + h * k3[i]
+    _plant_derivative(y, f_cmd, fext, cfg, w, k4)
+    for i in range(nz):
+        z[i] = z[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    if nz == 12:
+        for i in range(4):
+            z[12 + i] = f_cmd[i]
+
+
+@kernel
+def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
+    """Steps k0 .. k1 - 1 of the sampled-and-held loop on the analytic plant (z = wk[W_X:], 16).
+
+    Returns the exit code; wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
+    z = wk[W_X : W_X + 16]
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    fext = scratch[84:87]
+    m_plant = cfg[C_PVEH + V_M]
+    for k in range(k0, k1):
+        if k > 0 and not finite_within(z, 12):
+            wk[W_STOP] = k
+            return NONFINITE_STATE
+        for i in range(12):
+            s[i] = z[i]
+        complete_state(s)
+        code = control(k, s, cfg, wk, ref, noise)
+        if code != OK:
+            wk[W_STOP] = k
+            return code
+        actuate(k, s, cfg, wk, gust, z[12:16])
+        record(k, s, cfg, wk, ref, z[12:16], log[k])
+        if k == n:
+            break
+        for i in range(3):
+            fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
+        analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)
+    wk[W_STOP] = k1
+    return OK
+
+
+@kernel
+def _continuous_derivative(z, r, cfg, s, out, w, dz):
+    """The continuous closed loop's z' for z = (x, u, u'): the law inside the stage. Returns an exit
+    code: OK, SINGULAR, or NONFINITE_CMD (non-finite rotor forces, as the held loops' check)."""
+    for i in range(12):
+        s[i] = z[i]
+    fill_trig(s)
+    if fl_law(
+        s,
+        z[12],
+        z[13],
+        r,
+        cfg[C_GAINS : C_GAINS + GAINS_SIZE],
+        cfg[C_VEH : C_VEH + VEH_SIZE],
+        cfg[C_LAW] == LAW_SMALL_ANGLE,
+        out,
+    ):
+        return SINGULAR
+    if cfg[C_CHECKCMD] != 0.0:
+        for i in range(4):
+            if not math.isfinite(out[O_F + i]):
+                return NONFINITE_CMD
+    pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
+    wrench(pveh, out[0:4], w)
+    state_derivative12(z, w[0], w[1], w[2], w[3], pveh, dz)
+    dz[12] = z[13]
+    dz[13] = out[O_VU]
+    return OK
+
+
+@kernel
+def analytic_continuous_run(k0, k1, n, cfg, wk, ref, ref_half, log, scratch):
+    """Steps k0 .. k1 - 1 of the continuous closed loop: RK4 on z = (x, u, u') = wk[W_X:W_X + 14] with
+    the law evaluated at every stage (simulate's ``analytic_control="continuous"``).
+
+    On a singular stage (or one whose rotor forces are not finite) wk holds its time (W_T), state
+    (W_MEAS) and u (W_LU); a failure in stage 2, 3 or 4 of step k keeps row k (k + 1 rows, as
+    :func:`quadfl.sim.simulate._run_continuous`). Returns the exit code;
+    wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
+    z = wk[W_X : W_X + 14]
+    s = wk[W_MEAS : W_MEAS + STATE_SIZE]
+    out = wk[W_OUT : W_OUT + OUT_SIZE]
+    dt = cfg[C_DT]
+    w = scratch[0:4]
+    k1_, k2_, k3_, k4_, y = scratch[4:18], scratch[20:34], scratch[36:50], scratch[52:66], scratch[68:82]
+    for k in range(k0, k1):
+        if k > 0 and not finite_within(z, 14):
+            wk[W_STOP] = k
+            return NONFINITE_STATE
+        t = k * dt
+        wk[W_T], wk[W_LU] = t, z[12]
+        code = _continuous_derivative(z, ref[k], cfg, s, out, w, k1_)
+        if code != OK:
+            wk[W_STOP] = k
+            return code
+        row = log[k]
+        row[L_T] = t
+        for i in range(3):
+            row[L_P + i] = z[i]
+            row[L_V + i] = z[3 + i]
+            row[L_A + i] = z[6 + i]
+            row[L_AD + i] = z[9 + i]
+            row[L_TAU + i] = out[O_TAU + i]
+            row[L_RP + i] = ref[k, i]
+        row[L_U], row[L_UD] = z[12], z[13]
+        for i in range(4):
+            row[L_F + i] = out[O_F + i]
+        row[L_RYAW] = ref[k, R_YAW]
+        if k == n:
+            break
+        rh = ref_half[k]
+        for i in range(14):
+            y[i] = z[i] + 0.5 * dt * k1_[i]
+        wk[W_T], wk[W_LU] = t + 0.5 * dt, y[12]
+        code = _continuous_derivative(y, rh, cfg, s, out, w, k2_)
+        if code != OK:
+            wk[W_STOP] = k + 1  # row k is recorded (as the Python loop keeps it)
+            return code
+        for i in range(14):
+            y[i] = z[i] + 0.5 * dt * k2_[i]
+        wk[W_LU] = y[12]
+        code = _continuous_derivative(y, rh, cfg, s, out, w, k3_)
+        if code != OK:
+            wk[W_STOP] = k + 1  # row k is recorded (as the Python loop keeps it)
+            return code
+        for i in range(14):
+            y[i] = z[i] + dt * k3_[i]
+        wk[W_T], wk[W_LU] = t + dt, y[12]
+        code = _continuous_derivative(y, ref[k + 1], cfg, s, out, w, k4_)
+        if code != OK:
+            wk[W_STOP] = k + 1  # row k is recorded (as the Python loop keeps it)
+            return code
+        for i in range(14):
+            z[i] = z[i] + (dt / 6.0) * (k1_[i] + 2.0 * k2_[i] + 2.0 * k3_[i] + k4_[i])
+    wk[W_STOP] = k1
+    return OK

@@ -1,0 +1,170 @@
+"""Realism-stage kernels of one closed-loop step: the controller stage (measurement noise, the
+lost-track check, the law, the command check) and the actuation stage (rotor limits, wind and gusts,
+rotor lag), as :mod:`quadfl.sim.realism` and :mod:`quadfl.sim.simulate`'s held loop run them.
+"""
+
+from __future__ import annotations
+
+import math
+
+from quadfl.sim.engine.compiling import kernel
+from quadfl.sim.engine.laws import SE3_OK, fl_advance, fl_law, pid_law, se3_law
+from quadfl.sim.engine.layout import (
+    C_CDT,
+    C_CHECKCMD,
+    C_DRAG,
+    C_EVERY,
+    C_GA,
+    C_GAINS,
+    C_GB,
+    C_GSIG,
+    C_LAW,
+    C_LGAINS,
+    C_LIM,
+    C_LOST,
+    C_NOISE,
+    C_NSTD,
+    C_PVEH,
+    C_VEH,
+    C_WIND,
+    C_WVEL,
+    GAINS_SIZE,
+    LAW_PAPER,
+    LAW_PID,
+    LAW_SE3,
+    LAW_SMALL_ANGLE,
+    LGAINS_SIZE,
+    LOST_TRACK,
+    NONFINITE_CMD,
+    O_F,
+    O_VU,
+    OK,
+    OUT_SIZE,
+    S_P,
+    S_V,
+    SINGULAR,
+    STATE_SIZE,
+    V_HI,
+    V_LO,
+    VEH_SIZE,
+    W_ERR,
+    W_EXT,
+    W_FAPP,
+    W_FW,
+    W_GUST,
+    W_INT,
+    W_LU,
+    W_LUD,
+    W_MEAS,
+    W_OUT,
+    W_SAT,
+    W_WHY,
+)
+from quadfl.sim.engine.readout import fill_trig
+
+
+@kernel
+def control(k, s, cfg, wk, ref, noise):
+    """The controller at step k if it is a control step (every C_EVERY steps): measured state
+    (true state ``s`` plus std * xi from the pre-drawn ``noise`` row k // every), the lost-track check,
+    the law (C_LAW: the paper's, exact or small-angle, SE(3) or PID), the non-finite command check,
+    and the law's state over control_dt (the paper's extension, the PID's integral). The logged
+    thrust and thrust rate go to wk[W_LU], wk[W_LUD]. Returns an exit code."""
+    every = int(cfg[C_EVERY])
+    if k % every != 0:
+        return OK
+    if cfg[C_NOISE] == 0.0:
+        code = _control_law(k, s, cfg, wk, ref)
+        if code == SINGULAR:
+            for i in range(STATE_SIZE):  # the state the law saw (the failure message reads W_MEAS)
+                wk[W_MEAS + i] = s[i]
+        return code
+    m = wk[W_MEAS : W_MEAS + STATE_SIZE]
+    for i in range(STATE_SIZE):
+        m[i] = s[i]
+    xi = noise[(k // every) % noise.shape[0]]
+    for f in range(4):
+        sd = cfg[C_NSTD + f]
+        for i in range(3):
+            m[3 * f + i] = s[3 * f + i] + sd * xi[3 * f + i]
+    fill_trig(m)
+    return _control_law(k, m, cfg, wk, ref)
+
+
+@kernel
+def _control_law(k, m, cfg, wk, ref):
+    """:func:`control`'s work on the measured state ``m``: the lost-track check, the law, the
+    non-finite command check and the law's state over control_dt. Returns an exit code."""
+    r = ref[k]
+    lim = cfg[C_LOST]
+    if lim > 0.0:
+        e0, e1, e2 = m[S_P] - r[0], m[S_P + 1] - r[1], m[S_P + 2] - r[2]
+        err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if not err <= lim:
+            wk[W_ERR] = err
+            return LOST_TRACK
+    out = wk[W_OUT : W_OUT + OUT_SIZE]
+    veh = cfg[C_VEH : C_VEH + VEH_SIZE]
+    law = cfg[C_LAW]
+    if law == LAW_SE3:
+        why, u, u_dot, nF = se3_law(m, r, cfg[C_LGAINS : C_LGAINS + LGAINS_SIZE], veh, out)
+        if why != SE3_OK:
+            wk[W_WHY], wk[W_ERR] = why, nF
+            return SINGULAR
+    elif law == LAW_PID:
+        singular, u = pid_law(m, r, cfg[C_LGAINS : C_LGAINS + LGAINS_SIZE], veh, wk[W_INT : W_INT + 3], cfg[C_CDT], out)
+        if singular:
+            return SINGULAR
+        u_dot = math.nan  # the PID has no thrust rate (Command's default)
+    else:
+        ext = wk[W_EXT : W_EXT + 2]
+        if fl_law(m, ext[0], ext[1], r, cfg[C_GAINS : C_GAINS + GAINS_SIZE], veh, law == LAW_SMALL_ANGLE, out):
+            return SINGULAR
+        u, u_dot = ext[0], ext[1]
+    if cfg[C_CHECKCMD] != 0.0:
+        for i in range(4):
+            if not math.isfinite(out[O_F + i]):
+                return NONFINITE_CMD
+    wk[W_LU], wk[W_LUD] = u, u_dot
+    if law == LAW_PAPER or law == LAW_SMALL_ANGLE:
+        fl_advance(wk[W_EXT : W_EXT + 2], cfg[C_CDT], out[O_VU])
+    return OK
+
+
+@kernel
+def actuate(k, s, cfg, wk, gust, act):
+    """Rotor limits (clip, saturation flag), wind force (drag against wind plus gust, the gust
+    advanced from the pre-drawn ``gust`` stream), the applied forces (the rotor state ``act`` with
+    lag, else the clipped command). Results in wk[W_FAPP], wk[W_FW], wk[W_SAT]."""
+    pv = C_PVEH
+    sat = False
+    for i in range(4):
+        f = wk[W_OUT + O_F + i]
+        if cfg[C_LIM] != 0.0:
+            lo, hi = cfg[pv + V_LO + i], cfg[pv + V_HI + i]
+            c = f
+            if c < lo:
+                c = lo
+            if c > hi:
+                c = hi
+            if c != f:
+                sat = True
+            f = c
+        wk[W_FAPP + i] = f
+    wk[W_SAT] = 1.0 if sat else 0.0
+    if cfg[C_WIND] != 0.0:
+        nb = gust.shape[0]
+        sig = cfg[C_GSIG]
+        if k == 0:
+            for i in range(3):
+                wk[W_GUST + i] = sig * gust[0, i]
+        # Quadratic drag F = -drag |v - w| (v - w) (realism.drag_force).
+        x = s[S_V] - (cfg[C_WVEL] + wk[W_GUST])
+        y = s[S_V + 1] - (cfg[C_WVEL + 1] + wk[W_GUST + 1])
+        z = s[S_V + 2] - (cfg[C_WVEL + 2] + wk[W_GUST + 2])
+        kd = -cfg[C_DRAG] * math.sqrt(x * x + y * y + z * z)
+        wk[W_FW], wk[W_FW + 1], wk[W_FW + 2] = kd * x, kd * y, kd * z
+        xi = gust[(k + 1) % nb]
+        a, b = cfg[C_GA], cfg[C_GB]
+        for i in range(3):
+            wk[W_GUST + i] = a * wk[W_GUST + i] + b * xi[i]
