@@ -1,13 +1,13 @@
 """An example user controller for ``quadfl run/compare --controller scripts/example_controller.py:ExamplePD``.
 
-It shows the whole contract of :class:`quadfl.control.api.Controller`:
+It shows the whole contract of :class:`quadfl.Controller` (every name it uses is imported from ``quadfl``):
 
 * the constructor is called as ``ExamplePD(params=..., gains=...)`` with the vehicle's parameters
-  (:class:`quadfl.model.params.QuadParams`: mass, inertia, g, mixer) and the scenario's gains
-  (:class:`quadfl.control.gains.Gains`; this controller ignores them and uses its own);
+  (:class:`quadfl.QuadParams`: mass, inertia, g, mixer) and the scenario's gains
+  (:class:`quadfl.Gains`; this controller ignores them and uses its own);
 * ``name`` labels the logs and the comparison table;
 * ``reset()`` restores the internal state (here an altitude-error integral) before each run;
-* ``step(t, state, ref, dt)`` returns a :class:`quadfl.control.api.Command` for [t, t + dt).
+* ``step(t, state, ref, dt)`` returns a :class:`quadfl.Command` for [t, t + dt).
 
 The law is a plain cascaded PD: a desired thrust vector F = m (p_r'' + g k - k_p e - k_d e'), the
 thrust u = F . R k, Euler-angle setpoints from F, and body torques from an attitude PD. It tracks
@@ -24,12 +24,7 @@ import math
 
 import numpy as np
 
-from quadfl.control.api import Command, command_from_wrench
-from quadfl.control.gains import Gains
-from quadfl.model.kinematics import euler_jacobian
-from quadfl.model.params import QuadParams
-from quadfl.model.state import QuadState
-from quadfl.trajectory.reference import ReferenceSample
+from quadfl import Command, Gains, QuadParams, QuadState, ReferenceSample, command_from_wrench, euler_jacobian
 
 
 class ExamplePD:

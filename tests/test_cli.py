@@ -126,3 +126,34 @@ def test_load_log_rejects_non_logs(tmp_path):
     text.write_text("hello")
     with pytest.raises(LogError, match="not a quadfl log"):
         load_log(text)
+
+
+def test_every_subcommand_is_registered_with_its_options(capsys):
+    """Each subcommand's module registers it on the one parser (quadfl.cli.build_parser)."""
+    import pytest
+
+    from quadfl import cli
+
+    for name, option in (
+        ("run", "--controller-option"),
+        ("render", "--camera"),
+        ("reproduce", "--no-cross-check"),
+        ("compare", "--suite"),
+        ("scenarios", "--help"),
+        ("sweep", "--scheduler"),
+        ("check", "--rotor-limits"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            cli.build_parser().parse_args([name, "--help"])
+        out = capsys.readouterr().out
+        assert exc.value.code == 0 and out.startswith(f"usage: quadfl {name}") and option in out, (name, out)
+
+
+def test_python_m_quadfl_is_the_command():
+    import subprocess
+    import sys
+
+    from quadfl import __version__
+
+    proc = subprocess.run([sys.executable, "-m", "quadfl", "--version"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"quadfl {__version__}", proc.stderr

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from quadfl.errors import QuadflError
 
-__all__ = ["check_output_dir", "check_output_file"]
+__all__ = ["check_output_dir", "check_output_file", "cache_folders", "user_cache_folder"]
 
 
 def check_output_dir(out_dir: str | Path, option: str = "--out") -> Path:
@@ -40,3 +40,15 @@ def check_output_file(path: str | Path | None, option: str) -> None:
         ) from None
     if not os.access(parent, os.W_OK):
         raise QuadflError(f"{option}: cannot write {str(path)!r} (no write permission in {str(parent)!r})")
+
+
+def user_cache_folder() -> Path:
+    """quadfl's per-user cache: ``$XDG_CACHE_HOME/quadfl``, by default ``~/.cache/quadfl``."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "quadfl"
+
+
+def cache_folders(package_folder: Path) -> list[Path]:
+    """Where a derived artefact of the code in ``package_folder`` (compiled kernels, derived references)
+    is kept, in order: that folder's ``__pycache__`` (beside Python's own), else the per-user cache
+    (:func:`user_cache_folder`, for read-only installs). The one home of the cache locations."""
+    return [Path(package_folder) / "__pycache__", user_cache_folder()]

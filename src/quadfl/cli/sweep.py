@@ -1,13 +1,13 @@
-"""``quadfl sweep SPEC.toml --out DIR [--threads K] [--scheduler tcp://HOST:PORT]`` (issue 4).
-
-Kept apart from :mod:`quadfl.cli` so that the parser stays light (nothing heavy is imported until the
-command runs) and the command's code lives next to :mod:`quadfl.studies.sweep`.
+"""``quadfl sweep SPEC.toml --out DIR [--threads K] [--scheduler tcp://HOST:PORT]``: a Monte Carlo
+sweep of batched runs (:mod:`quadfl.studies.sweep`). Nothing heavy is imported until the command runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+from quadfl.cli.common import EXIT_OK
 
 __all__ = ["add_sweep_command", "cmd_sweep"]
 
@@ -42,7 +42,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     spec = load_spec(args.spec)
     from quadfl.sim.batch import batch_mode
-    from quadfl.studies.check import warn_if_infeasible  # issue 11: the nominal scenario's feasibility, one line
+    from quadfl.studies.check import warn_if_infeasible  # the nominal scenario's feasibility, one line
     from quadfl.studies.sweep import make_sweep_controller
 
     controller = make_sweep_controller(spec.controller_ref, spec.scenario)
@@ -63,4 +63,4 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(format_summary(res))
     for path in paths:
         print(f"  wrote {path}")
-    return 0
+    return EXIT_OK

@@ -1,80 +1,19 @@
-"""``quadfl check SCENARIO``: can the rotors fly it? A verdict without simulating (issue 11).
-
-Prints a short table (:meth:`quadfl.control.flatness.Feasibility.table`): peak and minimum rotor force,
-maximum tilt and body rate, and where each occurs, along the reference (a vehicle started exactly on
-it) and for the paper's closed loop from the scenario's initial state (eq. 15), against the rotor
-limits; then the verdict. Exit 0 feasible, 1 infeasible, 2 bad input (also a vehicle or reference
-whose numbers give a non-finite weight, hover command or prediction: one line naming the quantity,
-never a verdict on NaN). A vehicle whose rotors cannot hold its weight is named as the cause in
-words ("cannot hover: 4 x f_max = 1.2 N < m g = 11.8 N", :func:`quadfl.control.flatness.hover_shortfall`).
-
-:func:`warn_if_infeasible` is the one-line form that ``quadfl run`` and ``quadfl sweep`` print before
+"""Feasibility in words: the vehicle line of ``quadfl check`` (:mod:`quadfl.cli.check`) and
+:func:`warn_if_infeasible`, the one-line form that ``quadfl run`` and ``quadfl sweep`` print before
 simulating, when the vehicle has rotor limits and the scenario is infeasible.
+
+The verdict itself is :func:`quadfl.control.flatness.check_feasibility`, computed only when the vehicle
+has rotor limits (a vehicle without them is never warned about, and costs no linear algebra).
 """
 
 from __future__ import annotations
 
-import argparse
-import math
 import sys
 
-__all__ = ["add_check_command", "cmd_check", "warn_if_infeasible", "vehicle_line", "WARNING_SAMPLES"]
+__all__ = ["warn_if_infeasible", "vehicle_line", "WARNING_SAMPLES"]
 
 WARNING_SAMPLES = 4001
 """The warning of ``run``/``sweep`` thins the sample grid to this many samples (about 30 ms)."""
-
-
-def _limits(text: str) -> tuple[float, float]:
-    parts = text.replace(" ", "").split(",")
-    try:
-        lo, hi = (float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LO,HI in newtons such as 0,20, got {text!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise argparse.ArgumentTypeError(f"need finite LO < HI, got {text!r}")
-    return lo, hi
-
-
-def add_check_command(sub) -> None:
-    """Register ``check`` on the CLI's subparsers."""
-    from quadfl.cli import _positive_float
-
-    p = sub.add_parser(
-        "check",
-        help="feasibility verdict without simulating: rotor forces, tilt and body rate "
-        "along the reference and over the transient from the initial error",
-    )
-    p.add_argument("scenario", help="built-in scenario name (see 'quadfl scenarios') or a TOML file")
-    p.add_argument("--dt", type=_positive_float, help="override the step [s] (the sample grid)")
-    p.add_argument("--duration", type=_positive_float, help="override the horizon [s]")
-    p.add_argument(
-        "--rotor-limits",
-        type=_limits,
-        metavar="LO,HI",
-        help="rotor force limits [N] for every rotor, overriding the scenario's and the vehicle's",
-    )
-    p.set_defaults(func=cmd_check)
-
-
-def cmd_check(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
-    from quadfl.control.flatness import check_feasibility
-    from quadfl.sim.scenarios import load_scenario
-
-    scenario = load_scenario(args.scenario).with_overrides(dt=args.dt, duration=args.duration)
-    if args.rotor_limits is not None:  # the option's limits, no longer the vehicle's own
-        scenario = replace(
-            scenario, realism=replace(scenario.realism, rotor_limits=args.rotor_limits), vehicle_limits=False
-        )
-    result = check_feasibility(scenario)  # a non-finite vehicle or prediction: ScenarioError, exit 2
-    gains = f"gains {scenario.gains.name}" if scenario.gains_given else f"controller {scenario.controller} (no gains)"
-    print(
-        f"quadfl check {scenario.name}: {vehicle_line(scenario)}, {gains}, "
-        f"0 .. {scenario.duration:g} s, {len(result.reference.t)} samples"
-    )
-    print(result.table())
-    return 0 if result.feasible else 1
 
 
 def vehicle_line(scenario) -> str:

@@ -28,6 +28,7 @@ import math
 import operator
 import time
 import warnings
+from typing import NoReturn, cast
 
 import sympy as sp
 
@@ -210,7 +211,7 @@ class _Parser:
     def tok(self, node: ast.AST) -> str:
         return _show(self.seg(node), 40)
 
-    def reject(self, message: str, hint: bool = False):
+    def reject(self, message: str, hint: bool = False) -> NoReturn:
         raise _Reject(f"{message} in {_show(self.text)}" + (f"; {_ALLOWED}" if hint else ""))
 
     # ---- pass 1: the whitelist, on the syntax tree alone -------------------------------------
@@ -278,8 +279,9 @@ class _Parser:
         if isinstance(node, ast.Constant):
             v = node.value
             if isinstance(v, int):
-                b = v.bit_length() + 1
-                return _Val(sp.Integer(v), float(v), b, b, _log2(v), False, False)
+                nbits = v.bit_length() + 1
+                return _Val(sp.Integer(v), float(v), nbits, nbits, _log2(v), False, False)
+            v = cast(float, v)  # pass 1 let only int and float literals through
             # sympy.parse_expr turned a decimal literal into Float('<its text>'): the same here
             return _Val(sp.Float(self.seg(node)), v, 0, 0, _log2(v), False, False)
         if isinstance(node, ast.Name):
@@ -315,8 +317,9 @@ class _Parser:
                 self._check_const(node, const)
             return _Val(apply(a.expr, b.expr), const, bits, cbits, mag, has_t, has_log)
         # a call of one of FUNCTIONS (pass 1 let nothing else through)
-        name = node.func.id
-        a = self.build(node.args[0])
+        call = cast(ast.Call, node)
+        name = cast(ast.Name, call.func).id
+        a = self.build(call.args[0])
         bits = a.bits
         if name == "exp" and a.has_t and a.has_log:
             bits = self._amplified(a.bits, a.mag)  # exp(c*log(x)) becomes x**c

@@ -1,0 +1,26 @@
+"""What several subcommands share: exit codes and option types (argparse only: nothing heavy)."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["EXIT_OK", "EXIT_FAILED_RUN", "EXIT_USAGE", "positive_float", "add_scenario_argument"]
+
+EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
+"""Exit statuses: success; a run that failed midway (or an infeasible check, a claim that fails); bad input."""
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text!r}")
+    return value
+
+
+def add_scenario_argument(parser: argparse.ArgumentParser) -> None:
+    """The positional SCENARIO of ``run`` and ``check``."""
+    parser.add_argument("scenario", help="built-in scenario name (see 'quadfl scenarios') or a TOML file")

@@ -1,0 +1,121 @@
+"""``quadfl run SCENARIO``: one scenario closed loop, a summary, and the log, video and figures asked for.
+
+The renderer, the figures and the feasibility check's linear algebra are imported only when the
+options or the scenario need them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from quadfl.cli.common import EXIT_FAILED_RUN, EXIT_OK, add_scenario_argument, positive_float
+from quadfl.cli.outputs import add_video_options
+
+__all__ = ["add_run_command", "cmd_run", "print_vehicle_notices"]
+
+
+def add_run_command(sub) -> None:
+    """Register ``run`` on the CLI's subparsers."""
+    run = sub.add_parser("run", help="run one scenario closed loop and print a summary")
+    add_scenario_argument(run)
+    run.add_argument("--engine", choices=("mujoco", "analytic"), help="override the scenario's engine")
+    run.add_argument("--out", metavar="FILE.npz", help="save the log as .npz")
+    run.add_argument("--csv", metavar="FILE.csv", help="also save the log as CSV")
+    run.add_argument("--dt", type=positive_float, help="override the step [s]")
+    run.add_argument("--duration", type=positive_float, help="override the horizon [s]")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--vehicle",
+        metavar="PRESET|FILE.xml",
+        help="fly this vehicle instead of the scenario's [vehicle] (paper, crazyflie, iris, or an MJCF)",
+    )
+    run.add_argument(
+        "--controller",
+        metavar="NAME|FILE.py:CLASS",
+        help="controller: paper (default), small-angle, se3, pid, or a user class built as CLASS(params=, gains=)",
+    )
+    run.add_argument(
+        "--controller-option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="keyword argument of the controller's constructor (repeatable; VALUE is a TOML value: "
+        '3, 1e-6, [1, 2, 3], true, "text"); updates the scenario\'s [controller] options',
+    )
+    add_video_options(run)
+    run.set_defaults(func=cmd_run)
+
+
+def print_vehicle_notices(scenario) -> None:
+    """One line per notice of an imported vehicle (fluid forces or contacts turned off)."""
+    for vehicle in {id(v): v for v in (scenario.vehicle, scenario.plant) if v is not None}.values():
+        for notice in vehicle.notices:
+            print(f"quadfl: notice: {notice}", file=sys.stderr)
+        if not vehicle.cross_validated:
+            print(
+                f"quadfl: notice: {vehicle.name} keeps its fluid forces/contacts: this run is not cross-validated "
+                "against the analytic model",
+                file=sys.stderr,
+            )
+
+
+def _prepare(args: argparse.Namespace):
+    """The scenario with the options applied and its controller, every output checked: before simulating."""
+    from quadfl.cli.outputs import prepare_outputs
+    from quadfl.control import scenario_controller
+    from quadfl.paths import check_output_file
+    from quadfl.sim.scenarios import load_scenario, parse_controller_options
+    from quadfl.studies.check import warn_if_infeasible
+
+    scenario = load_scenario(args.scenario).with_overrides(engine=args.engine, dt=args.dt, duration=args.duration)
+    if args.vehicle:
+        from quadfl.model.vehicle import vehicle_from_option
+
+        scenario = scenario.with_vehicle(vehicle_from_option(args.vehicle))
+    print_vehicle_notices(scenario)
+    check_output_file(args.out, "--out")
+    check_output_file(args.csv, "--csv")
+    prepare_outputs(args, duration=scenario.duration)  # video size and length checked before simulating
+    controller = scenario_controller(scenario, args.controller, parse_controller_options(args.controller_option))
+    warn_if_infeasible(scenario, controller)  # one warning line when the rotors cannot fly it
+    return scenario, controller
+
+
+def _fold_mujoco_warnings(log, cap) -> None:
+    """MuJoCo's warnings of a failed run (a bad acceleration, say) belong to its reason, not to later lines."""
+    mj = [m for m in cap.messages if m.startswith("MuJoCo:")]
+    if mj:
+        cap.messages[:] = [m for m in cap.messages if m not in mj]
+        log.metadata["message"] = f"{log.message} ({'; '.join(mj[:2])}{'; ...' if len(mj) > 2 else ''})"
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from quadfl.cli.outputs import write_outputs
+    from quadfl.sim.log import ExitStatus
+    from quadfl.sim.metrics import LOST_TRACK_LIMIT, format_summary
+    from quadfl.sim.simulate import simulate
+
+    scenario, controller = _prepare(args)
+    log = simulate(
+        scenario,
+        controller=controller,
+        progress=not args.quiet and sys.stderr.isatty(),
+        max_position_error=LOST_TRACK_LIMIT,
+    )
+    cap = getattr(args, "captured", None)
+    if log.status is not ExitStatus.COMPLETED and cap is not None:
+        _fold_mujoco_warnings(log, cap)
+    saved = []
+    if args.out:
+        saved.append(log.save(args.out))
+    if args.csv:
+        saved.append(log.save_csv(args.csv))
+    print(format_summary(log))
+    if log.n:
+        saved.extend(write_outputs(log, args))
+    for path in saved:
+        print(f"  wrote {path}")
+    if log.status is not ExitStatus.COMPLETED:
+        print(f"quadfl: run failed: {log.message}", file=sys.stderr)
+        return EXIT_FAILED_RUN
+    return EXIT_OK
