@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from quadfl import Command
 from quadfl.control import CheckedController, ControllerError, make_controller, resolve_controller
-from quadfl.control.api import Command
 from quadfl.control.paper import FeedbackLinearizationController
 from quadfl.errors import SingularityError
 from quadfl.sim.batch import batch_mode, case, simulate_batch, simulate_logs

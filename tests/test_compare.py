@@ -136,7 +136,7 @@ def test_compare_bad_input_is_one_line(tmp_path, capsys, args, needle):
 
 def test_lost_track_is_a_failure_not_a_hang():
     """A controller that commands nothing falls; it is stopped once |e_p| > LOST_TRACK_LIMIT."""
-    from quadfl.control.api import Command
+    from quadfl import Command
 
     class Off:
         name = "off"

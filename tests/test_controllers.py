@@ -262,7 +262,7 @@ def _tiny_scenario(tmp_path) -> str:
 
 BAD = """
 import numpy as np
-from quadfl.control.api import command_from_wrench
+from quadfl import command_from_wrench
 
 class NoStep:
     name = "no-step"

@@ -55,7 +55,7 @@ BASE = {
 
 CONTROLLER_FILE = textwrap.dedent('''
     import numpy as np
-    from quadfl.control.api import Command, command_from_wrench
+    from quadfl import Command, command_from_wrench
 
 
     class Hover:

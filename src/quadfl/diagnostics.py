@@ -12,6 +12,7 @@ import contextlib
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from types import ModuleType
 
 __all__ = ["Captured", "captured", "one_line"]
 
@@ -52,10 +53,12 @@ def captured(mujoco_too: bool = True) -> Iterator[Captured]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         old_cb = old_cfg = None
-        mj = None
+        mj: ModuleType | None = None
         if mujoco_too:
             try:
-                import mujoco as mj
+                import mujoco
+
+                mj = mujoco
             except ImportError:  # pragma: no cover - mujoco is a dependency
                 mj = None
         if mj is not None:

@@ -3,6 +3,8 @@ the CLI prints its message as one line and exits non-zero, without a traceback."
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 
 class QuadflError(Exception):
     """Base class of all errors quadfl reports to a user."""
@@ -49,7 +51,7 @@ class LogError(QuadflError):
     """A file is not a quadfl log, or a log cannot be written."""
 
 
-def did_you_mean(name: str, choices, what: str = "") -> str:
+def did_you_mean(name: str, choices: Iterable[str], what: str = "") -> str:
     """A short hint for an unknown ``name``: the nearest valid names (difflib), else all of them.
 
     Returns e.g. ``"did you mean 'plant.mass'?"`` or ``"valid: a, b, c"``; ``what`` prefixes the

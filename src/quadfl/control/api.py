@@ -45,12 +45,13 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
 from quadfl.trajectory.reference import ReferenceSample
 
-__all__ = ["Command", "Controller", "command_from_wrench"]
+__all__ = ["Command", "CommandLike", "Controller", "command_from_wrench"]
 
 
 @dataclass(frozen=True)
@@ -69,11 +70,31 @@ class Command:
     thrust_rate: float | np.ndarray = float("nan")
 
 
-def command_from_wrench(thrust, torque_body, params: QuadParams) -> Command:
+def command_from_wrench(thrust: float | np.ndarray, torque_body: npt.ArrayLike, params: QuadParams) -> Command:
     """A command from total thrust u [N] and body torque [N m], mapped through the inverse of eq. (1)."""
     return Command(
         rotor_forces=params.rotor_forces(thrust, torque_body), thrust=thrust, torque=np.asarray(torque_body, float)
     )
+
+
+class CommandLike(Protocol):
+    """What the runner reads from ``step``'s result: the four fields of :class:`Command`, read-only.
+
+    A :class:`Command` has them; so has the paper's richer
+    :class:`~quadfl.control.paper.ControlOutput`, which its controller returns.
+    """
+
+    @property
+    def rotor_forces(self) -> np.ndarray: ...
+
+    @property
+    def thrust(self) -> float | np.ndarray: ...
+
+    @property
+    def torque(self) -> np.ndarray: ...
+
+    @property
+    def thrust_rate(self) -> float | np.ndarray: ...
 
 
 @runtime_checkable
@@ -85,4 +106,4 @@ class Controller(Protocol):
 
     def reset(self) -> None: ...
 
-    def step(self, t: float, state: QuadState, ref: ReferenceSample, dt: float) -> Command: ...
+    def step(self, t: float, state: QuadState, ref: ReferenceSample, dt: float) -> CommandLike: ...

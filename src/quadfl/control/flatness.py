@@ -41,7 +41,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from quadfl.control.gains import Gains, error_system
 from quadfl.control.paper import SINGULAR_TOLERANCE, FeedbackLinearizationController, feedback_linearization_law
@@ -148,7 +147,7 @@ class FlatTrajectory:
         )
 
 
-def _safe(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
+def _safe(x: float | np.ndarray, bad: np.ndarray) -> np.ndarray:
     return np.where(bad, 1.0, x)
 
 
@@ -283,6 +282,8 @@ def _propagate(M: np.ndarray, x0: np.ndarray, t: np.ndarray) -> np.ndarray:
     out[0] = x0
     if n == 1:
         return out
+    import scipy.linalg  # here, not at import: only a transient prediction needs it (not every run)
+
     h = float(t[1] - t[0])
     P = scipy.linalg.expm(M * h)
     filled = 1
@@ -539,7 +540,7 @@ def _violations(f: FlatTrajectory, valid: np.ndarray, limits: np.ndarray | None)
             excess = sign * (F - limits[:, bound])
             bad = excess > FORCE_TOLERANCE
             if bad.any():
-                k, i = np.unravel_index(int(np.nanargmax(excess)), F.shape)
+                k, i = (int(v) for v in np.unravel_index(int(np.nanargmax(excess)), F.shape))
                 rows = np.nonzero(bad.any(axis=1))[0]
                 out.append(
                     Violation(
@@ -631,6 +632,7 @@ class Feasibility:
             return f"infeasible with {lim}: along the reference itself, {ref}{hover}"
         parts = []
         if "initial transient" in self.causes:
+            assert self.transient_times is not None  # set with this cause (_check)
             parts.append(
                 f"the transient from the initial error (beyond the limits where the reference alone is "
                 f"not, {_window(*self.transient_times)})"
@@ -781,6 +783,7 @@ def _require_finite(result: Feasibility) -> None:
 
 
 def _check(scenario, params: QuadParams, transient: bool, t: np.ndarray, limits) -> Feasibility:
+    lim: np.ndarray | None
     if limits is not None:
         lim, source = np.broadcast_to(np.asarray(limits, float), (4, 2)).copy(), "given"
     else:

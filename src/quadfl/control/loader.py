@@ -47,7 +47,7 @@ class ControllerError(QuadflError):
     """A controller cannot be loaded or built, breaks the protocol, or raised while running."""
 
 
-def _one_line(text: str) -> str:
+def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
@@ -67,6 +67,8 @@ def load_controller_class(spec: str, option: str = "--controller") -> type:
     if module is None:
         try:
             mspec = importlib.util.spec_from_file_location(mod_name, resolved)
+            if mspec is None or mspec.loader is None:  # not for a .py path; typed Optional
+                raise ImportError(f"no module loader for {str(resolved)!r}")
             module = importlib.util.module_from_spec(mspec)
             sys.modules[mod_name] = module
             mspec.loader.exec_module(module)

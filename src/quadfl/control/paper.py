@@ -109,6 +109,8 @@ def feedback_linearization_law(
         raise ValueError(f"unknown thrust_model {thrust_model!r}; choose one of {', '.join(THRUST_MODELS)}")
     small_angle = thrust_model == "small-angle"
     batch = np.ndim(state.position) > 1
+    u: float | np.ndarray  # (N,) for a batch, else a float; so is every component below
+    u_dot: float | np.ndarray
     if batch:
 
         def comp(a):
@@ -134,13 +136,15 @@ def feedback_linearization_law(
 
     c = Trig(phi, theta, psi)
     tol_u = SINGULAR_TOLERANCE * params.hover_thrust
+    u_safe: float | np.ndarray
+    cos2_safe: float | np.ndarray
     if batch:
         singular = (np.abs(c.ct) < SINGULAR_TOLERANCE) | (np.abs(u) < tol_u)
         # Safe denominators keep every output finite where the law is singular (flagged above).
         u_safe = np.where(singular, 1.0, u)
         cos2_safe = np.where(singular, 1.0, c.ct * c.ct)
     else:
-        singular = abs(c.ct) < SINGULAR_TOLERANCE or abs(u) < tol_u
+        singular = abs(c.ct) < SINGULAR_TOLERANCE or abs(float(u)) < tol_u  # u is a float here
         u_safe = 1.0 if singular else u
         cos2_safe = 1.0 if singular else c.ct * c.ct
 

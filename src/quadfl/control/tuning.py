@@ -13,6 +13,7 @@ gains (k_psi1, k_psi2) for every controller.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +43,7 @@ def position_poles(gains: Gains) -> np.ndarray:
     return np.array([np.roots([1.0, K[3, i], K[2, i], K[1, i], K[0, i]]) for i in range(3)])
 
 
-def _pairs(roots: np.ndarray) -> list[tuple[float, float]]:
+def _pairs(roots: Iterable[complex]) -> list[tuple[float, float]]:
     """Group four roots of a real quartic into two real quadratics s^2 + c1 s + c0, slow first."""
     roots = list(roots)
     cplx = sorted([r for r in roots if r.imag > 1e-9 * max(1.0, abs(r))], key=abs)

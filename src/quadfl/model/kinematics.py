@@ -18,7 +18,8 @@ The matrix functions (``rotation_matrix`` ...) stack those components into array
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -48,6 +49,8 @@ class Trig:
     __slots__ = ("sf", "cf", "st", "ct", "sp", "cp")
 
     def __init__(self, phi, theta, psi):
+        sin: Callable[[Any], Any]
+        cos: Callable[[Any], Any]
         if isinstance(phi, float) and isinstance(theta, float) and isinstance(psi, float):
             sin, cos = math.sin, math.cos
         else:

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from quadfl.errors import VehicleError
 
@@ -83,7 +85,7 @@ beyond, the body's attitude is lost in float64 rounding of the nearly cancelling
 (rounding eps x this rate), and no rigid rotorcraft has such a small inertia for its mass and arms."""
 
 
-def _finite_real(value) -> bool:
+def _finite_real(value: Any) -> bool:
     """A finite real scalar (Python or numpy number, 0-d array); not a bool or a string."""
     if isinstance(value, (bool, np.bool_, str, bytes)):
         return False
@@ -93,7 +95,7 @@ def _finite_real(value) -> bool:
         return False
 
 
-def _show(value) -> str:
+def _show(value: Any) -> str:
     """A value for an error line: numpy scalars as plain floats (1e+308, not np.float64(1e+308)), long
     values cut to 80 characters."""
     try:
@@ -104,7 +106,7 @@ def _show(value) -> str:
     return text if len(text) <= 80 else text[:79] + "\u2026"
 
 
-def _array(value, shape: tuple[int, ...]) -> np.ndarray | None:
+def _array(value: Any, shape: tuple[int, ...]) -> np.ndarray | None:
     """``value`` as a float array of ``shape``, or None when it is not one (ragged, strings, wrong shape)."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -390,7 +392,7 @@ class QuadParams:
         """Eq. (1): rotor forces (..., 4) [N] -> (u, tau_x, tau_y, tau_z) (..., 4), body frame."""
         return np.asarray(rotor_forces) @ self._mixer.T
 
-    def rotor_forces(self, thrust: np.ndarray, torque_body: np.ndarray) -> np.ndarray:
+    def rotor_forces(self, thrust: npt.ArrayLike, torque_body: npt.ArrayLike) -> np.ndarray:
         """Inverse of eq. (1): thrust u (...) [N] and body torque (..., 3) [N m] -> forces (..., 4) [N]."""
         wrench = np.concatenate([np.asarray(thrust)[..., None], np.asarray(torque_body)], axis=-1)
         return wrench @ self._mixer_inv.T

@@ -37,7 +37,7 @@ class QuadState:
     quaternion: np.ndarray = field(init=False, repr=False, compare=False)
     body_rate: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __getattr__(self, name: str):
+    def __getattr__(self, name: str) -> np.ndarray:
         # rotation, quaternion, body_rate: computed from the Euler angles on first use, unless given
         # by :meth:`measured`. (Only called when normal lookup fails.)
         if name not in ("rotation", "quaternion", "body_rate"):
@@ -58,7 +58,15 @@ class QuadState:
 
     @classmethod
     def measured(
-        cls, position, velocity, attitude, attitude_rate, *, rotation=None, quaternion=None, body_rate=None
+        cls,
+        position: np.ndarray,
+        velocity: np.ndarray,
+        attitude: np.ndarray,
+        attitude_rate: np.ndarray,
+        *,
+        rotation: np.ndarray | None = None,
+        quaternion: np.ndarray | None = None,
+        body_rate: np.ndarray | None = None,
     ) -> QuadState:
         """A state with the sensor-side fields given (the others are derived on first use)."""
         state = cls(position, velocity, attitude, attitude_rate)
@@ -77,7 +85,9 @@ class QuadState:
         return cls(x[..., 0:3], x[..., 3:6], x[..., 6:9], x[..., 9:12])
 
 
-def _attitude_scalar(phi, theta, psi, dphi, dtheta, dpsi):
+def _attitude_scalar(
+    phi: float, theta: float, psi: float, dphi: float, dtheta: float, dpsi: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """R_WB = Rx(phi) Ry(theta) Rz(psi), its quaternion (w >= 0) and omega_B = J(alpha) alpha' of one
     vehicle, on floats (kinematics.rotation_matrix, quat_from_euler and eq. (2), written out)."""
     sf, cf, st, ct, sp, cp = (
@@ -109,7 +119,9 @@ def _attitude_scalar(phi, theta, psi, dphi, dtheta, dpsi):
     return R, (-q if q[0] < 0 else q), w
 
 
-def _attitude_arrays(phi, theta, psi, dphi, dtheta, dpsi):
+def _attitude_arrays(
+    phi: np.ndarray, theta: np.ndarray, psi: np.ndarray, dphi: np.ndarray, dtheta: np.ndarray, dpsi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_attitude_scalar` on arrays of shape (...): R (..., 3, 3), q (..., 4), omega_B (..., 3)."""
     sf, cf, st, ct, sp, cp = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta), np.sin(psi), np.cos(psi)
     R = np.stack(

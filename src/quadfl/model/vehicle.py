@@ -150,6 +150,7 @@ class Vehicle:
     def spec(self) -> mujoco.MjSpec:
         """The MjSpec of the simulated model (template, generated or imported)."""
         if self.kind == "mjcf":
+            assert self.mjcf_path is not None  # set with kind "mjcf" (import_mjcf)
             spec = _load_spec(self.mjcf_path)
             if self.mjcf_sha256 is not None and _sha256(self.mjcf_path) != self.mjcf_sha256:
                 raise ScenarioError(
@@ -188,6 +189,7 @@ class Vehicle:
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
         from quadfl.diagnostics import captured
 
+        err: Exception | None
         with captured() as cap:
             try:
                 model = spec.compile()
@@ -767,6 +769,7 @@ def _load_spec(path: Path, key: str = "vehicle", notes: list[str] | None = None)
     from quadfl.diagnostics import captured
 
     check_mjcf_size(path, key)
+    err: Exception | None
     with captured() as cap:
         try:
             spec = mujoco.MjSpec.from_file(str(path))
@@ -791,6 +794,7 @@ def _compile(spec: mujoco.MjSpec, path: Path, key: str) -> tuple[mujoco.MjModel,
     """Compile a user's spec; MuJoCo's errors and warnings as one line, warnings kept as notices."""
     from quadfl.diagnostics import captured
 
+    err: Exception | None
     with captured() as cap:
         try:
             model = spec.compile()
@@ -813,7 +817,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _one_line(exc: BaseException) -> str:
+def _one_line(exc: object) -> str:
     return " ".join(str(exc).split())[:300]
 
 
@@ -1026,7 +1030,7 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
         gear = model.actuator_gear[i]
         force = gain * (R @ gear[:3])
         moment = gain * (R @ gear[3:6])
-        if np.hypot(force[0], force[1]) > 1e-9 * max(np.linalg.norm(force), 1e-300):
+        if np.hypot(force[0], force[1]) > 1e-9 * max(float(np.linalg.norm(force)), 1e-300):
             raise ScenarioError(
                 f"{_mjcf_key(key)}: actuator {name!r} produces force {np.round(force, 6).tolist()} off the body "
                 "z axis; the paper's law needs thrust along body z"

@@ -14,6 +14,7 @@ import enum
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -194,9 +195,8 @@ class SimLog:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "wb") as fh:
-                np.savez(
-                    fh, metadata=np.array(json.dumps(self.metadata)), **{k: self.arrays[k] for k in self.saved_arrays()}
-                )
+                arrays: dict[str, Any] = {k: self.arrays[k] for k in self.saved_arrays()}
+                np.savez(fh, metadata=np.array(json.dumps(self.metadata)), **arrays)
         except OSError as exc:
             raise LogError(f"cannot write log {str(path)!r}: {exc.strerror or exc}") from None
         return path

@@ -142,7 +142,8 @@ class MujocoPlant:
         self._yaw = 0.0
         self.body_id = int(self.model.jnt_bodyid[0])  # the one free body
         self.com_B = None if com_B is None or not np.any(com_B) else np.asarray(com_B, float)
-        self._veh = self._s = None  # the read-out's vehicle layout (COM offset) and state buffer
+        self._veh: np.ndarray | None = None  # the read-out's vehicle layout (COM offset)
+        self._s: np.ndarray | None = None  # and state buffer
 
     def reset(self, state: QuadState) -> None:
         mujoco.mj_resetData(self.model, self.data)
@@ -156,7 +157,7 @@ class MujocoPlant:
         from quadfl.sim.engine import kernels as K
         from quadfl.sim.engine.cache import load
 
-        if self._veh is None:
+        if self._veh is None or self._s is None:  # set together
             self._veh = np.zeros(K.VEH_SIZE)
             if self.com_B is not None:
                 self._veh[K.V_COM : K.V_COM + 3] = self.com_B

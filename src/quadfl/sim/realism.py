@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from quadfl.model.state import QuadState
 
@@ -79,7 +80,7 @@ class Realism:
             or self.has_wind
         )
 
-    def limit_bounds(self) -> tuple:
+    def limit_bounds(self) -> tuple | None:
         """(lo, hi) for ``np.clip``: floats, or arrays (4,) for per-actuator limits; None without limits."""
         if self.rotor_limits is None:
             return None
@@ -147,7 +148,7 @@ class BatchNoiseStream:
 MEASUREMENT_STREAM, GUST_STREAM = 0, 1
 
 
-def add_noise(state: QuadState, xi: np.ndarray, std) -> QuadState:
+def add_noise(state: QuadState, xi: np.ndarray, std: npt.ArrayLike) -> QuadState:
     """Measured state: each field plus std_field * xi, xi (..., 12) standard normal; std (4,) or (..., 4)."""
     std = np.asarray(std, float)
     s = [std[..., j, None] for j in range(4)]
@@ -165,7 +166,9 @@ class GustStream:
     Starts stationary (g_0 = sigma xi_0); a = exp(-dt / gust_time).
     """
 
-    def __init__(self, noise, sigma, dt: float, gust_time):
+    def __init__(
+        self, noise: NoiseStream | BatchNoiseStream, sigma: npt.ArrayLike, dt: float, gust_time: npt.ArrayLike
+    ) -> None:
         self._noise = noise
         self._a = np.exp(-dt / np.asarray(gust_time, float))
         self._sigma = np.asarray(sigma, float)
@@ -179,7 +182,7 @@ class GustStream:
         self.value = self._a * self.value + self._b * self._noise.next()
 
 
-def drag_force(velocity: np.ndarray, wind: np.ndarray, drag) -> np.ndarray:
+def drag_force(velocity: np.ndarray, wind: np.ndarray, drag: npt.ArrayLike) -> np.ndarray:
     """Quadratic drag F = -drag |v - w| (v - w) [N], world frame; velocity, wind (..., 3), drag () or (...)."""
     rel = np.asarray(velocity) - np.asarray(wind)
     x, y, z = rel[..., 0], rel[..., 1], rel[..., 2]

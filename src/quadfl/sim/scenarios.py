@@ -23,7 +23,7 @@ from quadfl.model.state import QuadState
 from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, parse_vehicle
 from quadfl.sim.realism import Realism
 from quadfl.trajectory.reference import Trajectory, check_horizon
-from quadfl.trajectory.waypoints import check_duration
+from quadfl.trajectory.waypoints import WaypointTrajectory, check_duration
 
 __all__ = [
     "Scenario",
@@ -109,7 +109,7 @@ class Scenario:
     gains: Gains
     engine: str
     initial: QuadState
-    reference: Trajectory
+    reference: Trajectory | WaypointTrajectory
     description: str = ""
     realism: Realism = Realism()
     vehicle: Vehicle = PAPER_VEHICLE
@@ -483,6 +483,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
     ref = data["reference"]
     if not isinstance(ref, dict):
         raise ScenarioError("reference: expected a table with x, y, z, yaw (or waypoints)")
+    traj: Trajectory | WaypointTrajectory
     if "waypoints" in ref:  # issue 11: a minimum-snap course through timed waypoints
         from quadfl.trajectory.waypoints import parse_waypoint_reference
 
@@ -575,7 +576,8 @@ def parse_realism(value: Any, dt: float, key: str = "realism") -> Realism:
         limits = (float(lim[0]), float(lim[1]))
     lag = _nonnegative(value.get("rotor_lag", 0.0), f"{key}.rotor_lag")
     noise = _table(value.get("noise", {}), f"{key}.noise", _NOISE_KEYS)
-    noise_std = tuple(_nonnegative(noise.get(k, 0.0), f"{key}.noise.{k}") for k in _NOISE_KEYS)
+    sp, sv, sa, sw = (_nonnegative(noise.get(k, 0.0), f"{key}.noise.{k}") for k in _NOISE_KEYS)
+    noise_std = (sp, sv, sa, sw)
     control_dt = None
     if "control_dt" in value:
         control_dt = _positive(value["control_dt"], f"{key}.control_dt")

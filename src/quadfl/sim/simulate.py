@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from quadfl import __version__
-from quadfl.control.api import Controller
+from quadfl.control.api import CommandLike, Controller
 from quadfl.control.gains import Gains
 from quadfl.control.paper import (
     ControlOutput,
@@ -413,7 +413,6 @@ def run_metadata(
 ) -> dict:
     """A run's log metadata (what :func:`simulate` records; the batch runner builds the same for the
     runs it returns as logs). ``plant_params`` is the plant's (``params`` where there is no mismatch)."""
-    realism = getattr(scenario, "realism", None)
     gains = controller_gains(controller)
     return {
         "scenario": scenario.name,
@@ -438,7 +437,7 @@ def run_metadata(
         **(
             {
                 "plant_params": {k: v for k, v in plant_params.as_dict().items() if k != "g"},
-                "realism": realism.as_dict(),
+                "realism": scenario.realism.as_dict(),
             }
             if extended
             else {}
@@ -480,15 +479,18 @@ def _run_held(
     # holds that force at t = 0. Controllers without a model use the plant's.
     rotor0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
     body = 0
+    plant: MujocoPlant | AnalyticRealismPlant | AnalyticPlant
+    mj: MujocoPlant | None = None  # the plant, where it is MuJoCo's
+    analytic: AnalyticRealismPlant | None = None  # the plant, where it is the extended analytic one
     if engine == "mujoco":
-        plant = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params if extended else None, r.rotor_lag)
-        plant.reset(scenario.initial)
+        plant = mj = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params if extended else None, r.rotor_lag)
+        mj.reset(scenario.initial)
         if r.rotor_lag > 0:
-            plant.data.act[:] = rotor0
-        body = plant.body_id
+            mj.data.act[:] = rotor0
+        body = mj.body_id
     elif extended:
-        plant = AnalyticRealismPlant(dt, plant_params, r.rotor_lag)
-        plant.reset(scenario.initial, rotor0)
+        plant = analytic = AnalyticRealismPlant(dt, plant_params, r.rotor_lag)
+        analytic.reset(scenario.initial, rotor0)
     else:
         plant = AnalyticPlant(dt, params)
         plant.reset(scenario.initial)
@@ -500,7 +502,7 @@ def _run_held(
         recorder.arrays["saturated"] = np.zeros(n + 1, dtype=bool)
     lagged = r.rotor_lag > 0
     bounds = r.limit_bounds()
-    out = None
+    out: CommandLike | None = None
     for k in range(n + 1):
         t = t_grid[k]
         state = plant.measure()
@@ -508,6 +510,7 @@ def _run_held(
             measured = add_noise(state, noise.next(), r.noise_std) if noise is not None else state
             out = controller.step(t, measured, _ref_at(ref, k), control_dt)
             check_command(controller, t, out.rotor_forces)
+        assert out is not None  # k = 0 is a control step
         forces = out.rotor_forces
         if bounds is not None:
             clipped = np.clip(forces, bounds[0], bounds[1])
@@ -515,15 +518,17 @@ def _run_held(
             forces = clipped
         if gust is not None:
             fw = drag_force(state.velocity, wind0 + gust.value, r.drag)
-            if engine == "mujoco":
-                plant.data.xfrc_applied[body, :3] = fw
-            else:
-                plant.external_force = fw
+            if mj is not None:
+                mj.data.xfrc_applied[body, :3] = fw
+            elif analytic is not None:  # wind is a realism toggle: the plant is the extended one
+                analytic.external_force = fw
             gust.advance()
         recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
         if extended:
-            if lagged:
-                recorder.arrays["applied_forces"][k] = plant.data.act if engine == "mujoco" else plant.rotor
+            if lagged and mj is not None:
+                recorder.arrays["applied_forces"][k] = mj.data.act
+            elif lagged and analytic is not None:
+                recorder.arrays["applied_forces"][k] = analytic.rotor
             else:
                 recorder.arrays["applied_forces"][k] = forces
         if k == n:

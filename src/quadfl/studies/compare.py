@@ -225,7 +225,8 @@ def _unique_labels(specs: Sequence[str]) -> list[str]:
         if short.count(label) > 1 and ":" in spec and spec.rpartition(":")[0]:
             label = f"{Path(spec.rpartition(':')[0]).stem}:{label}"
         labels.append(label)
-    out, seen = [], {}
+    out: list[str] = []
+    seen: dict[str, int] = {}
     for label in labels:
         seen[label] = seen.get(label, 0) + 1
         out.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
@@ -249,7 +250,8 @@ def _trajectory_labels(names: Sequence[str], scenarios: Sequence) -> list[str]:
         elif len(folders) == len(same) and Path(names[i]).parent.name:
             labels[i] = f"{Path(names[i]).parent.name}-{label}"
     labels = [re.sub(r"[^A-Za-z0-9_.-]+", "_", label) for label in labels]
-    out, seen = [], {}
+    out: list[str] = []
+    seen: dict[str, int] = {}
     for label in labels:
         seen[label] = seen.get(label, 0) + 1
         out.append(label if seen[label] == 1 else f"{label}-{seen[label]}")
@@ -351,7 +353,8 @@ def run_comparison(
         # Rows in suite order, each trajectory as soon as its batches are done (progress).
         for i, ((name, _), (sc, ctrls, _modes, vehicle_params)) in enumerate(zip(scenarios, jobs)):
             done = futures.get(i)
-            results = dict((done.result() if pool is not None else done) or {})  # index -> (log, failure, wall)
+            # index -> (log, failure, wall); every index has its future where there is a pool
+            results = dict((done.result() if pool is not None and done is not None else done) or {})
             if len(results) < len(ctrls) and pool is not None:
                 pool.shutdown(wait=True)  # no model is compiled while batches are built on other threads
             for j, ctrl in enumerate(ctrls):

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg
+import numpy.typing as npt
 
 from quadfl.errors import ScenarioError, did_you_mean
 from quadfl.trajectory.reference import POSITION_ORDER, YAW_ORDER, ReferenceSample
@@ -122,7 +122,7 @@ def _segment_endpoint_vectors(times: np.ndarray, knots: np.ndarray) -> np.ndarra
     return np.concatenate([left, right], axis=1)
 
 
-def hermite_coefficients(times: Sequence[float], knots: np.ndarray) -> np.ndarray:
+def hermite_coefficients(times: npt.ArrayLike, knots: np.ndarray) -> np.ndarray:
     """Polynomial coefficients (S, 8, m) in normalised time of the septic Hermite spline.
 
     Parameters
@@ -139,7 +139,7 @@ def hermite_coefficients(times: Sequence[float], knots: np.ndarray) -> np.ndarra
     return np.einsum("jk,skm->sjm", Ainv, b)
 
 
-def derivative_cost(times: Sequence[float], coefficients: np.ndarray, r: int = SNAP) -> np.ndarray:
+def derivative_cost(times: npt.ArrayLike, coefficients: np.ndarray, r: int = SNAP) -> np.ndarray:
     """int (d^r p / dt^r)^2 dt over the whole course, per output (m,), from coefficients (S, 2r, m)."""
     times = np.asarray(times, dtype=float)
     c = np.asarray(coefficients, dtype=float)
@@ -149,7 +149,7 @@ def derivative_cost(times: Sequence[float], coefficients: np.ndarray, r: int = S
     return np.einsum("s,sjm,jk,skm->m", h ** (1 - 2 * r), b, Q, b)
 
 
-def min_derivative_knots(times: Sequence[float], values: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+def min_derivative_knots(times: npt.ArrayLike, values: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """Knot derivatives (n, 4, m) of the minimum-snap spline through ``values`` at ``times``.
 
     Parameters
@@ -221,6 +221,8 @@ def min_derivative_knots(times: Sequence[float], values: np.ndarray, start: np.n
                 np.add.at(ab, (bw + ia[sel] - ib[sel], ib[sel]), M[sel, a, b])
     if not (np.isfinite(ab).all() and np.isfinite(rhs).all()):
         raise ValueError("the snap system overflows")
+    import scipy.linalg  # here, not at import: a scenario without waypoints never needs it
+
     try:
         sol = scipy.linalg.solveh_banded(ab, rhs, check_finite=False)
     except np.linalg.LinAlgError as exc:

@@ -26,6 +26,7 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -69,8 +70,8 @@ PAPER_FIGURES = {
 MAX_POINTS = 3000
 """Points a plotted series is thinned to (:func:`_decimate`): 1500 buckets, more than the pixel columns
 of the widest axes (a 7.5 in figure at 150 dpi is 1125 px wide)."""
-REF_STYLE = dict(color="tab:red", linestyle="--", linewidth=1.4, label="reference")
-RUN_STYLES = (
+REF_STYLE: dict[str, Any] = dict(color="tab:red", linestyle="--", linewidth=1.4, label="reference")
+RUN_STYLES: tuple[dict[str, Any], ...] = (
     dict(color="tab:blue", linestyle="-", linewidth=1.4),
     dict(color="black", linestyle="--", linewidth=1.4),
     dict(color="tab:green", linestyle="-.", linewidth=1.2),
@@ -470,7 +471,9 @@ def fig_compare_thrusts(
         for j, (label, log) in enumerate(logs.items()):
             style = RUN_STYLES[j % len(RUN_STYLES)]
             sc = scales[label]
-            unit = sc.hover[k] if normalize else 1.0
+            if normalize and sc.hover is None:
+                raise ValueError(f"normalize: the log {label!r} lacks its vehicle's hover forces")
+            unit = sc.hover[k] if normalize and sc.hover is not None else 1.0
             _plot_thinned(ax, log.t, log.rotor_forces[:, k] / unit, label=label, **style)
             if sc.limits is not None:
                 ax.hlines(sc.limits[k] / unit, sc.t0, sc.t_end, colors=style["color"], linestyles=":", linewidth=0.9)
@@ -956,7 +959,7 @@ class PaperFigures:
             if key in self._sent:
                 paths, extra = done[key]
                 out[key] = paths
-                if key.startswith("linear-") and extra is not None:
+                if key.startswith("linear-") and isinstance(extra, LinearPrediction):
                     self.predictions[key[len("linear-") :]] = extra
         self.predictions = {name: self.predictions[name] for name in self.logs if name in self.predictions}
         return out
@@ -977,8 +980,8 @@ _TRACKING_ARRAYS = ("position", "attitude", "ref_position", "ref_yaw")
 def _slim(log: SimLog, *keep: str) -> SimLog:
     """The log with only ``t`` and the ``keep`` arrays (the others emptied, zero rows), for a
     figure job that reads only those: a quarter of the bytes to pickle to a worker."""
-    keep = {"t", *keep}
-    return SimLog(arrays={k: v if k in keep else v[:0] for k, v in log.arrays.items()}, metadata=log.metadata)
+    kept = {"t", *keep}
+    return SimLog(arrays={k: v if k in kept else v[:0] for k, v in log.arrays.items()}, metadata=log.metadata)
 
 
 def _linear_figure(log: SimLog, name: str, pred: LinearPrediction | None = None):

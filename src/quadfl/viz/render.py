@@ -50,6 +50,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -79,7 +80,10 @@ def _import_mujoco():
     return mujoco
 
 
-mujoco = _import_mujoco()
+if TYPE_CHECKING:
+    import mujoco
+else:
+    mujoco = _import_mujoco()
 
 from quadfl.model.kinematics import quat_from_euler, rotation_matrix  # noqa: E402
 from quadfl.model.params import PAPER_PARAMS  # noqa: E402
@@ -113,10 +117,8 @@ __all__ = [
     "SATURATED_TEXT_RGB",
 ]
 
-CAMERAS = ("chase", "wide")
-DEFAULT_SIZE = (960, 540)
-"""Default frame size (width, height) [px]: about 25 frames/s with llvmpipe on 2 CPU cores, shadows off."""
-DEFAULT_FPS = 30.0
+from quadfl.viz.defaults import CAMERAS, DEFAULT_FPS, DEFAULT_SIZE  # noqa: E402  (one home, light)
+
 MIN_SIDE = 64
 MAX_SIDE = 4096
 """Largest frame side [px] (4K); the OpenGL's own off-screen limit, when smaller, also applies."""
@@ -428,7 +430,8 @@ def _rotor_limits(log: SimLog, vehicle) -> np.ndarray | None:
     """(4, 2) [lo, hi] rotor force limits [N] the run clipped to (metadata ``realism.rotor_limits``,
     else the vehicle's), or None; malformed values are ignored."""
     md = log.metadata if isinstance(log.metadata, dict) else {}
-    realism = md.get("realism") if isinstance(md.get("realism"), dict) else {}
+    given = md.get("realism")
+    realism = given if isinstance(given, dict) else {}
     for value in (realism.get("rotor_limits"), getattr(vehicle.params, "rotor_limits", None)):
         if value is None:
             continue
@@ -929,9 +932,9 @@ class LogReplay:
                     owner[int(g)] = i
         for j in index:
             g = scn.geoms[j]
-            i = owner.get(int(g.objid)) if g.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
-            if i is not None:
-                colour = np.array(TRAIL_RGBA[i % len(TRAIL_RGBA)][:3])
+            which = owner.get(int(g.objid)) if g.objtype == mujoco.mjtObj.mjOBJ_GEOM else None
+            if which is not None:
+                colour = np.array(TRAIL_RGBA[which % len(TRAIL_RGBA)][:3])
                 g.rgba[:3] = 0.45 * np.asarray(g.rgba[:3]) + 0.55 * colour
 
     def _geom(self, gtype: int, width: float, a: np.ndarray, b: np.ndarray, rgba, checked: bool = False) -> None:
@@ -1087,6 +1090,7 @@ class _Overlay:
         from PIL import ImageFont
 
         self.size = max(9, round(height / 36))
+        self.font: ImageFont.FreeTypeFont | ImageFont.ImageFont
         try:
             import matplotlib
 
