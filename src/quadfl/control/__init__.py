@@ -10,6 +10,10 @@ Each entry of :data:`REGISTRY` is a factory ``(params, gains) -> Controller``:
 :func:`resolve_controller` accepts a registry name or ``FILE.py:CLASS`` (see :mod:`.loader`) and keyword
 options for the constructor; :func:`scenario_controller` builds the one a scenario names (``[controller]``,
 or the command line's ``--controller`` and ``--controller-option``).
+
+The package also holds the controller interface (:mod:`.api`), the gains of Table 2 (:mod:`.gains`) and
+the flatness of the paper's model behind ``quadfl check`` (:mod:`.flatness`). It imports
+:mod:`quadfl.trajectory`, :mod:`quadfl.model` and the base modules only.
 """
 
 from __future__ import annotations

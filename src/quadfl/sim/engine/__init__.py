@@ -15,6 +15,8 @@ as :class:`~quadfl.control.SmallAngleFeedbackLinearization`) and the baselines
 (with its integral state), each also wrapped in a :class:`~quadfl.control.CheckedController`
 (its lost-track limit is checked in the kernel). The baselines run held (the analytic continuous mode
 is the paper's law only). Others run in :mod:`quadfl.sim.simulate`'s Python loop.
+
+Part of :mod:`quadfl.sim`: imports :mod:`quadfl.control`, :mod:`quadfl.model` and the base modules.
 """
 
 from __future__ import annotations
