@@ -47,6 +47,7 @@ __all__ = [
     "principal_inertia",
     "vehicle_from_metadata",
     "vehicle_from_option",
+    "apply_plant_params",
 ]
 
 # ---- presets ----------------------------------------------------------------------------------------
@@ -122,6 +123,11 @@ class Vehicle:
     body : name of the free body in the MuJoCo model.
     keep_fluid : an imported model keeps its fluid forces and contacts (then not cross-validated).
     notices : one-line notices produced while importing (fluid or contacts turned off).
+    model_base : for a ``[plant]`` that changes only parameters of its scenario's ``[vehicle]``: that
+        vehicle, whose MuJoCo model this one's is, with these parameters written in
+        (:func:`apply_plant_params`), exactly as a batch or sweep override writes them, so that a
+        plant table and the same override simulate bit for bit alike. None: the model is this
+        vehicle's own (the paper's file, generated from the parameters, or the imported MJCF).
     """
 
     params: QuadParams
@@ -132,6 +138,7 @@ class Vehicle:
     body: str = "quad"
     keep_fluid: bool = False
     notices: tuple[str, ...] = field(default=(), compare=False)
+    model_base: Vehicle | None = None
 
     @property
     def is_paper(self) -> bool:
@@ -173,8 +180,15 @@ class Vehicle:
 
         Every vehicle but the paper's is compiled with a general inertial frame (MuJoCo body
         ``simple = 0``), so that plant overrides may rotate its principal axes (products of inertia);
-        the paper's keeps MuJoCo's simple-body path unless ``general_inertia``.
+        the paper's keeps MuJoCo's simple-body path unless ``general_inertia``. A vehicle with a
+        :attr:`model_base` is that vehicle's model with this one's parameters written in.
         """
+        if self.model_base is not None:
+            general = general_inertia or not self.params.inertia_is_diagonal
+            model = self.model_base.build_model(dt, rotor_lag, general_inertia=general)
+            if self.params != self.model_base.params:
+                apply_plant_params(model, self.params, self.model_base)
+            return model
         if self.is_paper and rotor_lag <= 0 and not general_inertia:
             from quadfl.model.template import load_model
 
@@ -1141,3 +1155,30 @@ def vehicle_from_metadata(md: dict | None) -> Vehicle:
         if params == PAPER_PARAMS
         else Vehicle(params=params, kind=str(md.get("kind", "parameters")), name=str(md.get("name", "custom")))
     )
+
+
+def apply_plant_params(model: mujoco.MjModel, params: QuadParams, vehicle: Vehicle | None = None) -> None:
+    """Write mass, COM, inertia, rotor positions and yaw coefficients of ``params`` into the vehicle's
+    generated ``model`` (free body ``quad``, sites ``thrust1..4``), then mj_setConst.
+
+    An imported MJCF has its own geometry: only its mass and inertia can change, and only when
+    the vehicle is a single body."""
+    vehicle = PAPER_VEHICLE if vehicle is None else vehicle
+    body = model.body(vehicle.body)
+    if vehicle.kind == "mjcf":
+        if model.body_subtreemass[body.id] != model.body_mass[body.id]:
+            raise ScenarioError(f"plant: {vehicle.name} has child bodies; its mass and inertia cannot be overridden")
+        if params.allocation_B != vehicle.params.allocation_B or params.com_B != vehicle.params.com_B:
+            raise ScenarioError(f"plant: {vehicle.name} is an imported MJCF; its rotor geometry cannot be overridden")
+    body.mass[:] = params.mass
+    inertia, iquat = principal_inertia(params.inertia)
+    body.inertia[:] = inertia
+    body.iquat[:] = iquat
+    body.ipos[:] = params.com
+    if vehicle.kind != "mjcf":
+        signs = params.rotor_yaw_signs
+        pos = params.rotor_positions
+        for i in range(4):
+            model.site(f"thrust{i + 1}").pos[:] = pos[i]
+            model.actuator(f"rotor{i + 1}").gear[5] = signs[i] * params.c
+    mujoco.mj_setConst(model, mujoco.MjData(model))

@@ -11,13 +11,12 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
-from quadfl.errors import ScenarioError
 from quadfl.model.dynamics import state_derivative
 from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
 from quadfl.model.params import PLUS_DIRECTIONS, QuadParams
 from quadfl.model.state import QuadState
 from quadfl.model.template import load_model
-from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, principal_inertia
+from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, apply_plant_params
 
 __all__ = [
     "Plant",
@@ -96,33 +95,6 @@ def build_mujoco_model(
     if params is not None and params != vehicle.params:
         apply_plant_params(model, params, vehicle)
     return model
-
-
-def apply_plant_params(model: mujoco.MjModel, params: QuadParams, vehicle: Vehicle | None = None) -> None:
-    """Write mass, COM, inertia, rotor positions and yaw coefficients of ``params`` into the vehicle's
-    generated ``model`` (free body ``quad``, sites ``thrust1..4``), then mj_setConst.
-
-    An imported MJCF has its own geometry: only its mass and inertia can change, and only when
-    the vehicle is a single body."""
-    vehicle = PAPER_VEHICLE if vehicle is None else vehicle
-    body = model.body(vehicle.body)
-    if vehicle.kind == "mjcf":
-        if model.body_subtreemass[body.id] != model.body_mass[body.id]:
-            raise ScenarioError(f"plant: {vehicle.name} has child bodies; its mass and inertia cannot be overridden")
-        if params.allocation_B != vehicle.params.allocation_B or params.com_B != vehicle.params.com_B:
-            raise ScenarioError(f"plant: {vehicle.name} is an imported MJCF; its rotor geometry cannot be overridden")
-    body.mass[:] = params.mass
-    inertia, iquat = principal_inertia(params.inertia)
-    body.inertia[:] = inertia
-    body.iquat[:] = iquat
-    body.ipos[:] = params.com
-    if vehicle.kind != "mjcf":
-        signs = params.rotor_yaw_signs
-        pos = params.rotor_positions
-        for i in range(4):
-            model.site(f"thrust{i + 1}").pos[:] = pos[i]
-            model.actuator(f"rotor{i + 1}").gear[5] = signs[i] * params.c
-    mujoco.mj_setConst(model, mujoco.MjData(model))
 
 
 class MujocoPlant:
