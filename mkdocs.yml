@@ -73,6 +73,7 @@ nav:
       - Checking feasibility (quadfl check): check.md
       - Comparing controllers (quadfl compare): compare.md
       - Many runs, sweeps and Dask: sweeps.md
+      - Requirements and falsification (quadfl verify): verify.md
       - Videos, figures and the report: videos.md
       - The engine and speed: engine.md
       - The log schema: logs.md

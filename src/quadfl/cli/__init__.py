@@ -1,8 +1,8 @@
 """The ``quadfl`` command: one module per subcommand, this package's :func:`main` and :func:`build_parser`.
 
 :mod:`~quadfl.cli.run`, :mod:`~quadfl.cli.render`, :mod:`~quadfl.cli.reproduce`,
-:mod:`~quadfl.cli.compare`, :mod:`~quadfl.cli.scenarios`, :mod:`~quadfl.cli.sweep` and
-:mod:`~quadfl.cli.check` each register their options (argparse only) and hold the command, which
+:mod:`~quadfl.cli.compare`, :mod:`~quadfl.cli.scenarios`, :mod:`~quadfl.cli.sweep`,
+:mod:`~quadfl.cli.check` and :mod:`~quadfl.cli.verify` each register their options (argparse only) and hold the command, which
 imports what it uses when it runs: building the parser imports nothing heavy. The command line is the
 top layer: it may import every other role (studies, viz, sim, control, trajectory, model), and nothing
 imports it.
@@ -31,6 +31,7 @@ from quadfl.cli.reproduce import add_reproduce_command
 from quadfl.cli.run import add_run_command
 from quadfl.cli.scenarios import add_scenarios_command
 from quadfl.cli.sweep import add_sweep_command
+from quadfl.cli.verify import add_verify_command
 from quadfl.errors import QuadflError
 
 __all__ = ["main", "build_parser"]
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_scenarios_command,
         add_sweep_command,
         add_check_command,
+        add_verify_command,
     ):
         add(sub)
     return parser

@@ -96,6 +96,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from quadfl.sim.simulate import simulate
 
     scenario, controller = _prepare(args)
+    requirements = []
+    if scenario.requirements:  # [[requirement]]: parsed (one-line errors) before simulating
+        from quadfl.verify.stl import parse_requirement
+
+        requirements = [parse_requirement(name, formula) for name, formula in scenario.requirements]
     log = simulate(
         scenario,
         controller=controller,
@@ -111,6 +116,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.csv:
         saved.append(log.save_csv(args.csv))
     print(format_summary(log))
+    if requirements and log.n:  # each requirement's robustness on this run, exactly (repr)
+        from quadfl.verify.verdict import evaluate_log, requirement_line
+
+        for req, rho, witness in evaluate_log(requirements, log):
+            print(requirement_line(req, rho, witness))
     if log.n:
         saved.extend(write_outputs(log, args))
     for path in saved:

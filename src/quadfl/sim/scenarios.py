@@ -54,6 +54,7 @@ _TOP_KEYS = {
     "vehicle",
     "plant",
     "controller",
+    "requirement",
 }
 _INITIAL_KEYS = ("position", "velocity", "attitude", "attitude_rate")
 _INITIAL_INPUT_KEYS = ("position", "velocity", "attitude", "attitude_deg", "quaternion", "attitude_rate", "body_rate")
@@ -101,6 +102,8 @@ class Scenario:
         ``--controller`` replaces it.
     controller_options : ``[controller] options``: keyword arguments of the controller's constructor
         (TOML values), used when the scenario's own controller flies it.
+    requirements : ``[[requirement]]`` tables as ``(name, formula)`` text pairs, kept raw (checked for
+        shape only: :mod:`quadfl.verify` parses them; ``quadfl run`` prints each one's robustness).
     """
 
     name: str
@@ -119,6 +122,7 @@ class Scenario:
     gains_given: bool = True
     controller: str | None = None
     controller_options: dict[str, Any] = field(default_factory=dict)
+    requirements: tuple[tuple[str, str], ...] = ()
 
     def with_vehicle(self, vehicle: Vehicle, plant: Vehicle | None = None) -> Scenario:
         """A copy flying ``vehicle`` (and simulating ``plant`` if given); the actuator limits follow the
@@ -450,6 +454,21 @@ def _plant_table(plant: Any, vehicle: Any) -> Any:
     return merged
 
 
+def _plant_vehicle(data: dict[str, Any], vehicle: Vehicle, base_dir: Path | None) -> Vehicle | None:
+    """The ``[plant]`` vehicle, or None. A plant that starts from the ``[vehicle]`` (no preset or mjcf
+    of its own) and changes its parameters is simulated on the ``[vehicle]``'s model with them written
+    in (:attr:`~quadfl.model.vehicle.Vehicle.model_base`): what a sweep's ``plant.*`` override does,
+    so that a counterexample file written from a sweep or a verify campaign runs bit for bit alike."""
+    if "plant" not in data:
+        return None
+    table = data["plant"]
+    plant = parse_vehicle(_plant_table(table, data.get("vehicle")), base_dir, "plant")
+    derived = isinstance(table, dict) and "preset" not in table and "mjcf" not in table
+    if derived and vehicle.kind != "mjcf" and plant.kind != "mjcf" and plant.params != vehicle.params:
+        plant = replace(plant, model_base=vehicle)
+    return plant
+
+
 def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: Path | None = None) -> Scenario:
     """Validate a parsed TOML document and build a :class:`Scenario`; ``base_dir`` resolves a
     relative ``vehicle.mjcf`` path and ``[controller] name = "FILE.py:CLASS"`` (the scenario file's folder)."""
@@ -507,14 +526,13 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
     _check_reference_horizon(traj, dt, int(round(duration / dt)))
     description = str(data.get("description", ""))
     vehicle = parse_vehicle(data["vehicle"], base_dir, "vehicle") if "vehicle" in data else PAPER_VEHICLE
-    plant = (
-        parse_vehicle(_plant_table(data["plant"], data.get("vehicle")), base_dir, "plant") if "plant" in data else None
-    )
+    plant = _plant_vehicle(data, vehicle, base_dir)
     realism = parse_realism(data.get("realism", {}), dt)
     actuator_limits = (plant or vehicle).params.rotor_limits
     vehicle_limits = realism.rotor_limits is None and actuator_limits is not None
     if vehicle_limits:
         realism = replace(realism, rotor_limits=actuator_limits)
+    requirements = _requirement_tables(data.get("requirement", []))
     return Scenario(
         name=name,
         duration=duration,
@@ -531,7 +549,29 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
         gains_given=gains_given,
         controller=controller,
         controller_options=options,
+        requirements=requirements,
     )
+
+
+def _requirement_tables(value: Any) -> tuple[tuple[str, str], ...]:
+    """``[[requirement]]``: an array of tables, each with a string ``name`` and ``formula`` (kept raw)."""
+    if not isinstance(value, list):
+        raise ScenarioError(f"requirement: expected [[requirement]] tables with name and formula, got {_show(value)}")
+    out = []
+    for i, table in enumerate(value):
+        if not isinstance(table, dict):
+            raise ScenarioError(f"requirement[{i}]: expected a table with name and formula, got {_show(table)}")
+        _unknown(table, ("name", "formula"), f"requirement[{i}]")
+        for key in ("name", "formula"):
+            if not isinstance(table.get(key), str) or not table[key].strip():
+                got = "nothing" if key not in table else _show(table[key])
+                raise ScenarioError(f"requirement[{i}].{key}: expected a non-empty string, got {got}")
+        out.append((table["name"], table["formula"]))
+    names = [n for n, _ in out]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise ScenarioError(f"requirement[{i}].name: {n!r} is given twice")
+    return tuple(out)
 
 
 def _show(value: Any, limit: int = 60) -> str:

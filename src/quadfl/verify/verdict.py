@@ -1,0 +1,876 @@
+"""The verdict of a campaign: ``verdict.json``, ``verdict.md``, ``verdict.html``, JUnit XML and the
+counterexamples, from a :class:`quadfl.verify.search.CampaignResult`.
+
+One *finding* per requirement x scenario x controller: PASS unless the worst robustness found is < 0
+(the search's rule, :mod:`quadfl.verify.search`: 0 is a pass, a failed or NaN simulation is −inf). The robustness is in the
+units of the predicate that decides it (:func:`predicate_unit`): the one unit of the signals it reads
+(:data:`quadfl.verify.signals.SIGNALS`), when its terms only add, subtract and scale signals of that
+unit by constants; otherwise no unit is claimed (``null`` in the JSON).
+
+A failed finding's worst case is written as a standalone scenario file,
+``counterexample-<requirement>-<scenario>.toml`` (``-<controller>`` added when the campaign flies
+several): the scenario's own TOML data with the worst parameters folded in (``initial.*`` into
+``[initial]``, ``realism.*`` into ``[realism]``, ``plant.*`` into ``[plant]``), the campaign's
+``duration``/``dt``, its controller and its ``[[requirement]]`` tables. Floats are written with
+``repr``, so they read back as the same doubles, and the file is parsed back before it is kept to
+check that it makes exactly the batch's simulation; ``quadfl run`` on it prints the same robustness
+bit for bit.
+
+Functions
+---------
+write_verdict(result, out_dir) -> list[Path]
+write_junit(result, path) -> Path
+verdict_data(result) -> dict (the content of verdict.json)
+evaluate_log(requirements, log) -> list[(Requirement, robustness, Witness)]
+predicate_unit(predicate) -> str | None
+dumps_toml(data) -> str
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import math
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadfl.errors import ScenarioError
+from quadfl.verify.monitor import Witness, explain, robustness, robustness_trace
+from quadfl.verify.signals import SIGNALS, log_signals
+from quadfl.verify.stl import Abs, BinOp, Compare, Const, Neg, Requirement, Signal, Term, parse_requirement, signals_of
+
+__all__ = [
+    "write_verdict",
+    "write_junit",
+    "verdict_data",
+    "evaluate_log",
+    "predicate_unit",
+    "format_robustness",
+    "counterexample_data",
+    "dumps_toml",
+    "all_passed",
+]
+
+
+# --- units and one run's requirements -----------------------------------------------------------
+def _term_units(x: Term) -> set[str] | None:
+    """The units of the signals term ``x`` reads, or None when they do not combine to one unit
+    (a product or quotient of signals)."""
+    if isinstance(x, Const):
+        return set()
+    if isinstance(x, Signal):
+        return {SIGNALS[x.name].unit}
+    if isinstance(x, Neg | Abs):
+        return _term_units(x.arg)
+    assert isinstance(x, BinOp)
+    left, right = _term_units(x.left), _term_units(x.right)
+    if left is None or right is None:
+        return None
+    if x.op in ("*", "/") and left and right:
+        return None  # signal times signal: a unit of its own
+    if x.op == "/" and right:
+        return None  # constant / signal
+    return left | right
+
+
+def predicate_unit(predicate: Compare | None) -> str | None:
+    """The unit of a predicate's robustness (right − left or left − right): the one unit of the
+    signals it reads when its terms add, subtract, negate, abs and scale them by constants; None when
+    it reads none, several units, or multiplies signals together (no unit claimed)."""
+    if predicate is None:
+        return None
+    left, right = _term_units(predicate.left), _term_units(predicate.right)
+    if left is None or right is None:
+        return None
+    units = left | right
+    return next(iter(units)) if len(units) == 1 else None
+
+
+def format_robustness(value: float, unit: str | None) -> str:
+    """``+0.0123 m`` / ``-1.085 m``: the sign always shown, 4 significant digits, the unit if known."""
+    if not math.isfinite(value):
+        text = "nan" if math.isnan(value) else ("+inf" if value > 0 else "-inf")
+    else:
+        text = f"{value:+.4g}"
+    return text if not unit or unit == "-" else f"{text} {unit}"
+
+
+def _log_dt(log) -> float:
+    t = log.arrays["t"]
+    return float(log.metadata.get("dt", t[1] - t[0] if len(t) > 1 else 1.0))
+
+
+def evaluate_log(
+    requirements: Iterable[Requirement | tuple[str, str]], log
+) -> list[tuple[Requirement, float, Witness]]:
+    """Each requirement's robustness ρ(φ, 0) and :class:`Witness` on one run's log (``quadfl run``).
+
+    ``requirements``: parsed :class:`Requirement` objects or raw ``(name, formula)`` pairs (a
+    scenario's ``[[requirement]]`` tables), parsed here (one-line error for a bad one).
+    """
+    out = []
+    dt = _log_dt(log)
+    for req in requirements:
+        r = req if isinstance(req, Requirement) else parse_requirement(*req)
+        sig = log_signals(log, signals_of(r.tree))
+        rho = float(robustness(r.tree, sig, dt)[0])
+        out.append((r, rho, explain(r.tree, sig, dt)))
+    return out
+
+
+def requirement_line(req: Requirement, rho: float, witness: Witness) -> str:
+    """One line of ``quadfl run``: the requirement, PASS/FAIL, its robustness exactly (``repr``) and unit,
+    and where it is decided."""
+    unit = predicate_unit(witness.predicate)
+    verdict = "PASS" if rho >= 0 else "FAIL"  # as the search judges: 0 passes, NaN fails
+    where = f" at t = {witness.time:.6g} s on {witness.text}" if witness.predicate is not None else ""
+    return f"  requirement {req.name}: {verdict} robustness {rho!r}{' ' + unit if unit else ''}{where}"
+
+
+# --- the verdict data ---------------------------------------------------------------------------
+def _json_float(x: float | None) -> float | str | None:
+    """A float for JSON: finite as is (``repr``-exact), ``"inf"``/``"-inf"``/``"nan"`` otherwise."""
+    if x is None:
+        return None
+    x = float(x)
+    if math.isfinite(x):
+        return x
+    return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+
+
+def _requirement(result, name: str) -> Requirement | None:
+    for r in result.campaign.requirements:
+        if r.name == name:
+            return r
+    return None
+
+
+def all_passed(result) -> bool:
+    """Whether every finding passed (and at least one was made)."""
+    return bool(result.findings) and all(f.passed for f in result.findings)
+
+
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(text)).strip("._") or "x"
+
+
+def _scenario_stem(label: str) -> str:
+    name = Path(label).name
+    return _safe(name[:-5] if name.endswith(".toml") else name)
+
+
+def counterexample_name(result, finding) -> str:
+    """``counterexample-<requirement>-<scenario>.toml`` (``-<controller>`` too when the campaign flies
+    several controllers)."""
+    stem = f"counterexample-{_safe(finding.requirement)}-{_scenario_stem(finding.scenario)}"
+    if len(result.campaign.controllers) > 1:
+        stem += f"-{_safe(Path(finding.controller).name)}"
+    return stem + ".toml"
+
+
+def _finding_data(result, f, counterexample: str | None, note: str | None) -> dict[str, Any]:
+    w = f.witness
+    unit = predicate_unit(w.predicate if w is not None else None)
+    req = _requirement(result, f.requirement)
+    violated = not f.passed
+    data: dict[str, Any] = {
+        "requirement": f.requirement,
+        "formula": req.formula if req is not None else None,
+        "scenario": f.scenario,
+        "controller": f.controller,
+        "verdict": "PASS" if f.passed else "FAIL",
+        "robustness": _json_float(f.robustness),
+        "robustness_text": format_robustness(float(f.robustness), unit),
+        "unit": unit,
+        "unit_source": (
+            f"the signals {', '.join(w.signals)} of the deciding predicate (quadfl.verify.signals)"
+            if unit is not None and w is not None
+            else "none claimed: the deciding predicate reads no signal, several units, or a product of signals"
+        ),
+        "witness": None
+        if w is None or w.predicate is None
+        else {
+            "violated": violated,
+            "time": _json_float(w.time),
+            "index": int(w.index),
+            "predicate": w.text,
+            "predicate_robustness": _json_float(w.predicate_value),
+            "signals": list(w.signals),
+        },
+        "simulations": int(f.simulations),
+        "first_violation": None if f.first_violation is None else int(f.first_violation),
+        "method": f.method,
+        "seed": int(f.seed),
+        "probability": None
+        if f.probability is None
+        else {
+            "violation_rate": _json_float(f.probability[0]),
+            "ci95": [_json_float(f.probability[1]), _json_float(f.probability[2])],
+            "interval": "Clopper-Pearson",
+        },
+        "worst_parameters": {k: _json_float(v) for k, v in (f.worst_parameters or {}).items()},
+        "counterexample": counterexample,
+        "worst_status": getattr(f, "worst_status", "completed"),
+        "worst_message": getattr(f, "worst_message", ""),
+    }
+    if note:
+        data["counterexample_note"] = note
+    return data
+
+
+def verdict_data(result, counterexamples: dict[int, tuple[str | None, str | None]] | None = None) -> dict[str, Any]:
+    """The content of ``verdict.json``: the campaign, the quadfl version, the wall time, whether it was
+    interrupted, and one entry per finding (see the module docstring)."""
+    from quadfl import __version__
+
+    c = result.campaign
+    counterexamples = counterexamples or {}
+    findings = [_finding_data(result, f, *counterexamples.get(i, (None, None))) for i, f in enumerate(result.findings)]
+    spec = c.search
+    return {
+        "campaign": c.name,
+        "source": c.source,
+        "quadfl_version": __version__,
+        "wall_time_s": float(result.wall_time),
+        "interrupted": bool(result.interrupted),
+        "search": {
+            "method": spec.method,
+            "budget": int(spec.budget),
+            "seed": int(spec.seed),
+            "worst_case": bool(spec.worst_case),
+        },
+        "requirements": [{"name": r.name, "formula": r.formula} for r in c.requirements],
+        "passed": all_passed(result),
+        "counts": {
+            "findings": len(findings),
+            "pass": sum(1 for f in result.findings if f.passed),
+            "fail": sum(1 for f in result.findings if not f.passed),
+            "simulations": int(sum(int(f.simulations) for f in _per_case(result.findings))),
+        },
+        "findings": findings,
+    }
+
+
+def _per_case(findings) -> list:
+    """One finding per scenario x controller (the simulations are shared by its requirements)."""
+    seen: dict[tuple[str, str], Any] = {}
+    for f in findings:
+        seen.setdefault((f.scenario, f.controller), f)
+    return list(seen.values())
+
+
+# --- JUnit --------------------------------------------------------------------------------------
+def write_junit(result, path: str | Path) -> Path:
+    """JUnit XML: one ``<testcase>`` per requirement x scenario x controller (classname
+    ``quadfl.<campaign>.<scenario>.<controller>``, name the requirement), a ``<failure>`` with the
+    robustness and the witness for each FAIL; an interrupted campaign says so in ``<system-err>``."""
+    import xml.etree.ElementTree as ET
+
+    c = result.campaign
+    fails = sum(1 for f in result.findings if not f.passed)
+    suite = ET.Element(
+        "testsuite",
+        name=f"quadfl verify {c.name}",
+        tests=str(len(result.findings)),
+        failures=str(fails),
+        errors="0",
+        skipped="0",
+        time=f"{float(result.wall_time):.3f}",
+    )
+    per = float(result.wall_time) / max(1, len(result.findings))
+    for f in result.findings:
+        unit = predicate_unit(f.witness.predicate if f.witness is not None else None)
+        case = ET.SubElement(
+            suite,
+            "testcase",
+            classname=f"quadfl.{_safe(c.name)}.{_scenario_stem(f.scenario)}.{_safe(Path(f.controller).name)}",
+            name=f.requirement,
+            time=f"{per:.3f}",
+        )
+        text = (
+            f"robustness {format_robustness(float(f.robustness), unit)} ({f.method}, {f.simulations} simulations, "
+            f"seed {f.seed})"
+        )
+        if not f.passed:
+            w = f.witness
+            where = f" at t = {w.time:.6g} s on {w.text}" if w is not None and w.predicate is not None else ""
+            failure = ET.SubElement(case, "failure", message=f"{f.requirement} violated: {text}{where}", type="FAIL")
+            failure.text = json.dumps({k: _json_float(v) for k, v in (f.worst_parameters or {}).items()})
+        else:
+            ET.SubElement(case, "system-out").text = text
+    if result.interrupted:
+        ET.SubElement(suite, "system-err").text = "interrupted: the search stopped early (Ctrl-C)"
+    root = ET.Element("testsuites", name="quadfl verify", tests=str(len(result.findings)), failures=str(fails))
+    root.append(suite)
+    ET.indent(root)
+    path = Path(path)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    return path
+
+
+# --- TOML writing -------------------------------------------------------------------------------
+_BARE = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _key(k: str) -> str:
+    return k if _BARE.fullmatch(k) else json.dumps(k, ensure_ascii=False)
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    if isinstance(v, float | np.floating):
+        x = float(v)
+        if math.isnan(x):
+            return "nan"
+        if math.isinf(x):
+            return "inf" if x > 0 else "-inf"
+        return repr(x)  # the shortest text that reads back as the same double
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a TOML basic string (\\uXXXX escapes are TOML's too)
+    if isinstance(v, list | tuple | np.ndarray):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def _table(lines: list[str], data: dict, prefix: str) -> None:
+    plain = {k: v for k, v in data.items() if not isinstance(v, dict) and not _is_table_array(v)}
+    for k, v in plain.items():
+        lines.append(f"{_key(k)} = {_value(v)}")
+    for k, v in data.items():
+        name = f"{prefix}{_key(k)}"
+        if isinstance(v, dict):
+            lines.extend(["", f"[{name}]"])
+            _table(lines, v, f"{name}.")
+        elif _is_table_array(v):
+            for item in v:
+                lines.extend(["", f"[[{name}]]"])
+                _table(lines, item, f"{name}.")
+
+
+def dumps_toml(data: dict, header: str = "") -> str:
+    """``data`` (str, bool, int, float, lists, tables) as TOML text: floats written with ``repr``, so
+    that :mod:`tomllib` reads back the same doubles; ``header`` lines become ``#`` comments."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    _table(lines, data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+# --- counterexamples ----------------------------------------------------------------------------
+def _scenario_source(campaign, label: str) -> tuple[dict, Path | None]:
+    """The TOML data of a campaign's scenario ``label`` and the folder its paths are relative to: the
+    file of ``scenarios`` whose stem is ``label`` (the campaign's labels, :mod:`quadfl.verify.campaign`),
+    else the built-in scenario ``label``."""
+    from importlib import resources
+
+    from quadfl.sim.scenarios import builtin_names, loads_toml, read_toml
+
+    base = Path(getattr(campaign, "base_dir", ".") or ".")
+    refs = (getattr(campaign, "data", None) or {}).get("scenarios", [])
+    for ref in [refs] if isinstance(refs, str) else refs if isinstance(refs, list) else []:
+        if isinstance(ref, str) and ref.endswith(".toml"):
+            path = base / ref
+            if path.is_file() and (Path(ref).stem == label or ref == label):
+                return read_toml(path), path.resolve().parent
+    path = Path(label) if Path(label).is_absolute() else base / label
+    if label.endswith(".toml") and path.is_file():
+        return read_toml(path), path.resolve().parent
+    if label in builtin_names():
+        text = (resources.files("quadfl.builtin_scenarios") / f"{label}.toml").read_text()
+        return loads_toml(text, f"built-in scenario {label!r}"), None
+    raise ScenarioError(f"scenario {label!r}: neither a file of the campaign nor a built-in scenario")
+
+
+def _absolute_paths(data: dict, base: Path | None) -> None:
+    """Make the vehicle's and plant's relative ``mjcf`` paths absolute (the file moves to the verdict folder)."""
+    if base is None:
+        return
+    for key in ("vehicle", "plant"):
+        table = data.get(key)
+        if isinstance(table, dict) and isinstance(table.get("mjcf"), str) and not Path(table["mjcf"]).is_absolute():
+            table["mjcf"] = (base / table["mjcf"]).as_posix()
+
+
+def _limits_array(limits) -> np.ndarray:
+    """Rotor limits as (4, 2), an unbounded side (±inf, a batch's "no limit") as ±the largest double: a
+    scenario file takes finite limits only, and clipping a finite force to ±1.8e308 is clipping it to
+    ±inf (no force is beyond), so the simulation is the same bit for bit."""
+    big = np.finfo(float).max
+    return np.clip(np.broadcast_to(np.asarray(limits, dtype=float), (4, 2)), -big, big)
+
+
+def _inertia_table(p) -> list:
+    if p.Ixy == 0.0 and p.Ixz == 0.0 and p.Iyz == 0.0:
+        return [p.Ixx, p.Iyy, p.Izz]
+    return [[p.Ixx, p.Ixy, p.Ixz], [p.Ixy, p.Iyy, p.Iyz], [p.Ixz, p.Iyz, p.Izz]]
+
+
+def counterexample_data(result, finding, scenario) -> tuple[dict, Path | None]:
+    """The standalone scenario data of ``finding``'s worst case and the folder its paths are relative to.
+
+    The scenario's own TOML data, with the campaign's horizon and step, the worst parameters folded in
+    (exactly the values :func:`quadfl.sim.batch.overrides.case` gives that simulation), the controller
+    and the campaign's requirements.
+    """
+    from quadfl.sim.batch.overrides import case
+
+    campaign = result.campaign
+    data, base = _scenario_source(campaign, finding.scenario)
+    _absolute_paths(data, base)
+    overrides = {k: np.array([float(v)]) for k, v in (finding.worst_parameters or {}).items()}
+    sc, pp = case(scenario, overrides, 0)
+    data["duration"] = float(scenario.duration)
+    data["dt"] = float(scenario.dt)
+    data["engine"] = "mujoco"  # a batch runs MuJoCo whatever the scenario's engine
+    names = set(overrides)
+    if any(n.startswith("initial.") for n in names):
+        init = {
+            k: v for k, v in data.get("initial", {}).items() if k not in ("attitude_deg", "quaternion", "body_rate")
+        }
+        for f in ("position", "velocity", "attitude", "attitude_rate"):
+            init[f] = [float(x) for x in getattr(sc.initial, f)]
+        data["initial"] = init
+    if any(n.startswith("realism.") for n in names):
+        r = dict(data.get("realism", {}))
+        rs = sc.realism
+        if {"realism.rotor_limits.min", "realism.rotor_limits.max"} & names:
+            lim = _limits_array(rs.rotor_limits)
+            if not (lim == lim[0]).all():
+                raise ScenarioError("per-rotor limits that differ cannot be written in [realism] rotor_limits")
+            r["rotor_limits"] = [float(lim[0, 0]), float(lim[0, 1])]
+        if "realism.rotor_lag" in names:
+            r["rotor_lag"] = float(rs.rotor_lag)
+        if any(n.startswith("realism.noise.") for n in names):
+            noise = dict(r.get("noise", {}))
+            for j, k in enumerate(("position", "velocity", "attitude", "attitude_rate")):
+                noise[k] = float(rs.noise_std[j])
+            r["noise"] = noise
+        if any(n.startswith("realism.wind.") for n in names):
+            wind = dict(r.get("wind", {}))
+            wind.update(
+                velocity=[float(x) for x in rs.wind_velocity],
+                gust_std=float(rs.gust_std),
+                gust_time=float(rs.gust_time),
+                drag=float(rs.drag),
+            )
+            r["wind"] = wind
+        if "realism.seed" in names:
+            r["seed"] = int(rs.seed)
+        data["realism"] = r
+    if pp is not None:
+        plant = dict(data.get("plant", {}))
+        plant["mass"] = float(pp.mass)
+        plant["inertia"] = _inertia_table(pp)
+        if "plant.c" in names:
+            plant["c"] = float(pp.c)
+        if "plant.arm_length" in names:
+            plant["arm_length"] = float(pp.arm_length)
+        data["plant"] = plant
+    controller = finding.controller
+    options = dict(getattr(campaign, "controller_options", {}).get(controller, {}))
+    if controller != "paper" or options or "controller" in data:
+        data["controller"] = {"name": controller, **({"options": options} if options else {})}
+    data.pop("requirement", None)
+    data["requirement"] = [{"name": r.name, "formula": r.formula} for r in campaign.requirements]
+    data["name"] = f"counterexample-{finding.requirement}-{scenario.name}"[:80]
+    data["description"] = (
+        f"Worst case of requirement {finding.requirement!r} found by quadfl verify ({finding.method}, seed "
+        f"{finding.seed}, campaign {campaign.name!r}): robustness {finding.robustness!r}"
+    )
+    return data, base
+
+
+def _check_counterexample(data: dict, base: Path | None, scenario, finding) -> str | None:
+    """Parse the counterexample back; a note when it does not make the batch's simulation exactly."""
+    from dataclasses import replace
+
+    from quadfl.sim.batch.overrides import case
+    from quadfl.sim.scenarios import loads_toml, parse_scenario
+
+    text = dumps_toml(data)
+    back = parse_scenario(loads_toml(text, "counterexample"), "counterexample", base)
+    overrides = {k: np.array([float(v)]) for k, v in (finding.worst_parameters or {}).items()}
+    sc, pp = case(scenario, overrides, 0)
+    problems = []
+    for f in ("position", "velocity", "attitude", "attitude_rate"):
+        if not np.array_equal(getattr(back.initial, f), getattr(sc.initial, f)):
+            problems.append(f"initial.{f}")
+    a, b = back.realism, sc.realism
+    if replace(a, rotor_limits=None) != replace(b, rotor_limits=None) or (a.rotor_limits is None) != (
+        b.rotor_limits is None
+    ):
+        problems.append("realism")
+    elif a.rotor_limits is not None and not np.array_equal(
+        _limits_array(a.rotor_limits), _limits_array(b.rotor_limits)
+    ):
+        problems.append("realism.rotor_limits")
+    if (back.duration, back.dt, back.engine) != (sc.duration, sc.dt, "mujoco"):
+        problems.append("duration/dt/engine")
+    want = pp if pp is not None else sc.plant_vehicle.params
+    if replace(back.plant_vehicle.params, name="") != replace(want, name=""):
+        problems.append("plant")
+    if not problems:
+        return None
+    return (
+        f"the written file differs from the batch's simulation in {', '.join(problems)}: it may not reproduce exactly"
+    )
+
+
+def reproduce(path: str | Path, requirement: Requirement) -> tuple[float, str]:
+    """Run a counterexample file as ``quadfl run`` does (its own controller, the lost-track limit) and
+    return ``requirement``'s robustness on it and the run's status."""
+    from quadfl.control import scenario_controller
+    from quadfl.sim.metrics import LOST_TRACK_LIMIT
+    from quadfl.sim.scenarios import load_scenario
+    from quadfl.sim.simulate import simulate
+
+    sc = load_scenario(path)
+    log = simulate(sc, controller=scenario_controller(sc, None, {}), max_position_error=LOST_TRACK_LIMIT)
+    rho = evaluate_log([requirement], log)[0][1] if log.n else math.nan
+    return rho, str(log.status.value if hasattr(log.status, "value") else log.status)
+
+
+def _reproduced(value: float, status: str, finding) -> bool:
+    """Whether a rerun matches the batch: the same robustness bit for bit, or a failed run for a failed one."""
+    if getattr(finding, "worst_status", "completed") != "completed":
+        return status != "completed"
+    return np.float64(value).tobytes() == np.float64(finding.robustness).tobytes()
+
+
+def _write_counterexamples(
+    result, out: Path, check: bool = True
+) -> tuple[dict[int, tuple[str | None, str | None]], list[Path]]:
+    scenarios = dict(result.campaign.scenarios)
+    info: dict[int, tuple[str | None, str | None]] = {}
+    paths = []
+    for i, f in enumerate(result.findings):
+        if f.passed:
+            continue
+        scenario = scenarios.get(f.scenario)
+        if scenario is None:
+            info[i] = (None, f"no scenario {f.scenario!r} in the campaign")
+            continue
+        try:
+            data, base = counterexample_data(result, f, scenario)
+            note = _check_counterexample(data, base, scenario, f)
+        except (ScenarioError, OSError, ValueError) as exc:
+            info[i] = (None, f"not written: {' '.join(str(exc).split())}")
+            continue
+        name = counterexample_name(result, f)
+        header = (
+            f"quadfl verify counterexample: requirement {f.requirement!r}, scenario {f.scenario!r}, controller "
+            f"{f.controller!r}\nworst robustness {f.robustness!r} ({f.method}, seed {f.seed}, after {f.simulations} "
+            f"simulations)\nworst parameters: {json.dumps({k: _json_float(v) for k, v in f.worst_parameters.items()})}"
+            f"\nreproduce: quadfl run {name}"
+        )
+        path = out / name
+        path.write_text(dumps_toml(data, header), encoding="utf-8")
+        paths.append(path)
+        req = _requirement(result, f.requirement)
+        if check and req is not None:  # rerun it as `quadfl run` would: one simulation per counterexample
+            value, status = reproduce(path, req)
+            if not _reproduced(value, status, f):
+                note = (
+                    f"{note + '; ' if note else ''}quadfl run on it gives robustness {value!r} ({status}), not the "
+                    f"batch's {f.robustness!r}"
+                )
+        info[i] = (name, note)
+    return info, paths
+
+
+# --- markdown -----------------------------------------------------------------------------------
+def _md_cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def verdict_markdown(data: dict) -> str:
+    """``verdict.md``: a header and one table row per finding."""
+    lines = [
+        f"# quadfl verify: {data['campaign']}",
+        "",
+        f"{'**PASS**' if data['passed'] else '**FAIL**'}: {data['counts']['pass']} passed, {data['counts']['fail']} "
+        f"failed; {data['search']['method']} search, seed {data['search']['seed']}, "
+        f"{data['counts']['simulations']} simulations in {data['wall_time_s']:.3g} s (quadfl {data['quadfl_version']})"
+        + (" — **interrupted**: the search stopped early" if data["interrupted"] else ""),
+        "",
+        "| requirement | scenario | controller | verdict | worst robustness | violated at | simulations | "
+        "probability (95 % CI) | counterexample |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for f in data["findings"]:
+        w = f["witness"]
+        at = f"t = {w['time']:.4g} s: `{w['predicate']}`" if w and w["violated"] else ""
+        p = f["probability"]
+        prob = f"{p['violation_rate']:.3g} [{p['ci95'][0]:.3g}, {p['ci95'][1]:.3g}]" if p else ""
+        row = [
+            f["requirement"],
+            f["scenario"],
+            f["controller"],
+            f"**{f['verdict']}**",
+            f["robustness_text"],
+            at,
+            str(f["simulations"]),
+            prob,
+            f["counterexample"] or "",
+        ]
+        lines.append("| " + " | ".join(_md_cell(x) for x in row) + " |")
+    lines += ["", "Requirements:", ""]
+    lines += [f"- `{r['name']}`: `{r['formula']}`" for r in data["requirements"]]
+    return "\n".join(lines) + "\n"
+
+
+# --- HTML and its figures -----------------------------------------------------------------------
+def _eval_term(x: Term, sig: dict[str, np.ndarray], n: int) -> np.ndarray:
+    if isinstance(x, Const):
+        return np.full(n, float(x.value))
+    if isinstance(x, Signal):
+        return sig[x.name][0]
+    if isinstance(x, Neg):
+        return -_eval_term(x.arg, sig, n)
+    if isinstance(x, Abs):
+        return np.abs(_eval_term(x.arg, sig, n))
+    assert isinstance(x, BinOp)
+    a, b = _eval_term(x.left, sig, n), _eval_term(x.right, sig, n)
+    with np.errstate(all="ignore"):
+        return {"+": a + b, "-": a - b, "*": a * b, "/": a / b}[x.op]
+
+
+def _png(fig) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _has_temporal(f, kinds) -> bool:
+    if isinstance(f, kinds):
+        return True
+    return any(
+        _has_temporal(getattr(f, a), kinds)
+        for a in ("arg", "left", "right")
+        if hasattr(f, a) and not isinstance(f, Compare)
+    )
+
+
+def _window_of(req: Requirement | None, t: np.ndarray) -> np.ndarray:
+    """The samples a requirement of the form ``always[a, b] φ`` / ``eventually[a, b] φ``, φ without
+    temporal operators, looks at; all samples otherwise (a nested window has no one span to show)."""
+    from quadfl.verify.stl import Always, Eventually, Until
+
+    tree = req.tree if req is not None else None
+    if isinstance(tree, Always | Eventually) and not _has_temporal(tree.arg, (Always, Eventually, Until)):
+        eps = 1e-9 * max(1.0, float(t[-1]) if len(t) else 1.0)
+        return (t >= tree.interval.lo - eps) & (t <= tree.interval.hi + eps)
+    return np.ones(len(t), dtype=bool)
+
+
+def _signal_figure(result, f) -> str | None:
+    """The deciding predicate's two sides over time on the worst case, its violation shaded."""
+    w = f.witness
+    if f.worst_log is None or w is None or w.predicate is None:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from quadfl.verify.stl import to_text
+
+    pred = w.predicate
+    log = f.worst_log
+    t = np.asarray(log.arrays["t"], dtype=float)
+    names = signals_of(pred)
+    sig = log_signals(log, names)
+    dt = _log_dt(log)
+    left, right = _eval_term(pred.left, sig, len(t)), _eval_term(pred.right, sig, len(t))
+    rho = robustness_trace(pred, sig, dt)[0] if names else np.full(len(t), w.predicate_value)
+    unit = predicate_unit(pred)
+    fig, ax = plt.subplots(figsize=(7.5, 3.2))
+    ax.plot(t, left, lw=1.2, label=to_text(pred.left))
+    ax.plot(t, right, lw=1.2, ls="--", color="k", label=to_text(pred.right))
+    window = _window_of(_requirement(result, f.requirement), t)
+    bad = (rho < 0) & window
+    if not window.all():
+        ax.fill_between(
+            t,
+            0,
+            1,
+            where=window,
+            transform=ax.get_xaxis_transform(),
+            color="0.9",
+            step="mid",
+            label="requirement's window",
+        )
+    if bad.any():
+        ax.fill_between(
+            t,
+            0,
+            1,
+            where=bad,
+            transform=ax.get_xaxis_transform(),
+            color="tab:red",
+            alpha=0.2,
+            step="mid",
+            label="predicate violated",
+        )
+    if math.isfinite(w.time):
+        ax.axvline(w.time, color="tab:red", lw=0.9)
+        late = w.time > 0.6 * float(t[-1])
+        ax.annotate(
+            f"worst: {format_robustness(w.predicate_value, unit)} at t = {w.time:.4g} s",
+            (w.time, float(left[w.index]) if 0 <= w.index < len(left) else 0.0),
+            fontsize=8,
+            xytext=(-5 if late else 5, 5),
+            textcoords="offset points",
+            ha="right" if late else "left",
+        )
+    if not window.all() and window.any():  # the values the requirement looks at, not the transient before
+        seen = np.concatenate([left[window], right[window]])
+        seen = seen[np.isfinite(seen)]
+        if seen.size:
+            lo, hi = float(seen.min()), float(seen.max())
+            pad = 0.15 * (hi - lo) or 0.1 * max(abs(hi), 1e-12)
+            ax.set_ylim(lo - pad, hi + pad)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"[{unit}]" if unit else "value")
+    ax.set_title(
+        f"{f.requirement}: {_scenario_stem(f.scenario)}, {Path(f.controller).name} ({'PASS' if f.passed else 'FAIL'})",
+        fontsize=9,
+    )
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _convergence_figure(group: Sequence) -> str | None:
+    """Best-so-far worst robustness against simulations spent, one line per method."""
+    curves = [f for f in group if f.history is not None and len(f.history) > 1]
+    if not curves:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.0))
+    for f in curves:
+        h = np.asarray(f.history, dtype=float)
+        ax.step(np.arange(1, len(h) + 1), h, where="post", label=f"{f.method} (seed {f.seed})")
+        if f.first_violation is not None:
+            ax.axvline(f.first_violation, ls=":", lw=0.8, color=ax.lines[-1].get_color())
+    ax.axhline(0.0, color="k", lw=0.8)
+    unit = predicate_unit(curves[0].witness.predicate if curves[0].witness is not None else None)
+    ax.set_xlabel("simulations spent")
+    ax.set_ylabel(f"worst robustness so far [{unit}]" if unit else "worst robustness so far")
+    ax.set_title(
+        f"{curves[0].requirement}: {_scenario_stem(curves[0].scenario)}, {Path(curves[0].controller).name}", fontsize=9
+    )
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _esc(text: Any) -> str:
+    import html
+
+    return html.escape(str(text))
+
+
+def verdict_html(result, data: dict) -> str:
+    """``verdict.html``: self-contained (figures embedded as base64 PNGs): the table, then per requirement
+    the deciding signal against its threshold for each case's worst simulation and, for a search, the
+    convergence of robustness against simulations spent (beside random search where the result has it)."""
+    baseline = list(getattr(result, "baseline", None) or [])
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
+        f"<title>quadfl verify {_esc(data['campaign'])}</title>",
+        "<style>body{font-family:sans-serif;max-width:70em;margin:1em auto}table{border-collapse:collapse}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%}.PASS{color:#070}.FAIL{color:#b00}"
+        "img{max-width:100%}</style></head><body>",
+        f"<h1>quadfl verify: {_esc(data['campaign'])}</h1>",
+        f"<p class='{'PASS' if data['passed'] else 'FAIL'}'><b>{'PASS' if data['passed'] else 'FAIL'}</b>: "
+        f"{data['counts']['pass']} passed, {data['counts']['fail']} failed; {_esc(data['search']['method'])} search, "
+        f"seed {data['search']['seed']}, {data['counts']['simulations']} simulations in {data['wall_time_s']:.3g} s "
+        f"(quadfl {_esc(data['quadfl_version'])}){' <b>interrupted</b>' if data['interrupted'] else ''}</p>",
+        "<table><tr><th>requirement</th><th>scenario</th><th>controller</th><th>verdict</th><th>worst robustness</th>"
+        "<th>violated at</th><th>simulations</th><th>probability (95 % CI)</th><th>counterexample</th></tr>",
+    ]
+    for f in data["findings"]:
+        w = f["witness"]
+        at = f"t = {w['time']:.4g} s: <code>{_esc(w['predicate'])}</code>" if w and w["violated"] else ""
+        p = f["probability"]
+        prob = f"{p['violation_rate']:.3g} [{p['ci95'][0]:.3g}, {p['ci95'][1]:.3g}]" if p else ""
+        parts.append(
+            f"<tr><td>{_esc(f['requirement'])}</td><td>{_esc(f['scenario'])}</td><td>{_esc(f['controller'])}</td>"
+            f"<td class='{f['verdict']}'>{f['verdict']}</td><td>{_esc(f['robustness_text'])}</td><td>{at}</td>"
+            f"<td>{f['simulations']}</td><td>{prob}</td><td>{_esc(f['counterexample'] or '')}</td></tr>"
+        )
+    parts.append("</table>")
+    for req in result.campaign.requirements:
+        parts.append(f"<h2>{_esc(req.name)}</h2><p><code>{_esc(req.formula)}</code></p>")
+        for f in result.findings:
+            if f.requirement != req.name:
+                continue
+            png = _signal_figure(result, f)
+            if png:
+                parts.append(
+                    f"<figure><img alt='{_esc(req.name)} on {_esc(f.scenario)}' src='data:image/png;base64,{png}'>"
+                    f"<figcaption>worst case of {_esc(f.scenario)} / {_esc(f.controller)}: the deciding predicate's "
+                    "two sides over time, its violation shaded</figcaption></figure>"
+                )
+            if f.method in ("falsify", "random", "monte-carlo"):
+                group = [f] + [
+                    b
+                    for b in baseline + list(result.findings)
+                    if b is not f
+                    and (b.requirement, b.scenario, b.controller) == (f.requirement, f.scenario, f.controller)
+                ]
+                png = _convergence_figure(group)
+                if png:
+                    parts.append(
+                        f"<figure><img alt='convergence' src='data:image/png;base64,{png}'><figcaption>worst "
+                        "robustness found against simulations spent</figcaption></figure>"
+                    )
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+# --- all of it ----------------------------------------------------------------------------------
+def write_verdict(result, out_dir: str | Path, check_counterexamples: bool = True) -> list[Path]:
+    """Write ``verdict.json``, ``verdict.md``, ``verdict.html`` and a counterexample per failed finding
+    into ``out_dir`` (created); returns the paths written.
+
+    ``check_counterexamples``: rerun each counterexample file as ``quadfl run`` would (one simulation
+    each) and note in ``verdict.json`` (``counterexample_note``) any that does not give the batch's
+    robustness bit for bit.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    info, cex = _write_counterexamples(result, out, check_counterexamples)
+    data = verdict_data(result, info)
+    paths = []
+    p = out / "verdict.json"
+    p.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    paths.append(p)
+    p = out / "verdict.md"
+    p.write_text(verdict_markdown(data), encoding="utf-8")
+    paths.append(p)
+    p = out / "verdict.html"
+    p.write_text(verdict_html(result, data), encoding="utf-8")
+    paths.append(p)
+    return paths + cex
