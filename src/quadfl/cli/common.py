@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["EXIT_OK", "EXIT_FAILED_RUN", "EXIT_USAGE", "positive_float", "add_scenario_argument"]
+__all__ = ["EXIT_OK", "EXIT_FAILED_RUN", "EXIT_USAGE", "positive_float", "thread_count", "add_scenario_argument"]
 
 EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
 """Exit statuses: success; a run that failed midway (or an infeasible check, a claim that fails); bad input."""
@@ -18,6 +18,17 @@ def positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be positive and finite, got {text!r}")
+    return value
+
+
+def thread_count(text: str) -> int:
+    """argparse type of ``--threads``: an integer >= 0 (0: all CPUs)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (0: all CPUs), got {text!r}")
     return value
 
 

@@ -7,19 +7,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from quadfl.cli.common import EXIT_OK
+from quadfl.cli.common import EXIT_OK, thread_count
 
 __all__ = ["add_sweep_command", "cmd_sweep"]
-
-
-def _threads(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (0: all CPUs), got {text!r}")
-    return value
 
 
 def add_sweep_command(sub) -> None:
@@ -28,7 +18,7 @@ def add_sweep_command(sub) -> None:
     p.add_argument("spec", metavar="SPEC.toml", help="sweep spec (see quadfl.studies.sweep)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder: runs.csv, summary.txt, plots")
     p.add_argument(
-        "--threads", type=_threads, help="mujoco.batch threads per task (default: all CPUs in-process, 1 on Dask)"
+        "--threads", type=thread_count, help="mujoco.batch threads per task (default: all CPUs in-process, 1 on Dask)"
     )
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the chunks as tasks on this Dask scheduler")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

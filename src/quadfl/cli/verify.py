@@ -1,5 +1,8 @@
-"""``quadfl verify CAMPAIGN.toml [--out DIR] [--junit FILE] [--threads K] [--quiet]``: a verdict per
-requirement x scenario x controller (:mod:`quadfl.verify`).
+"""``quadfl verify CAMPAIGN.toml [--out DIR] [--junit FILE] [--threads K] [--scheduler tcp://HOST:PORT]
+[--quiet]``: a verdict per requirement x scenario x controller (:mod:`quadfl.verify`).
+
+With ``--scheduler`` each batch (a chunk, a generation) runs as tasks on that Dask scheduler's workers,
+with the same verdict as in-process; an address that does not answer is one line (exit 2).
 
 Exit status 0 when every requirement passes, 1 when any fails, 2 for bad input (one line), 130 when
 the search was interrupted before any requirement failed (the verdict is incomplete, not a pass). Ctrl-C stops the search cleanly: what was found so
@@ -16,7 +19,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from quadfl.cli.common import EXIT_FAILED_RUN, EXIT_OK
+from quadfl.cli.common import EXIT_FAILED_RUN, EXIT_OK, thread_count
 
 __all__ = ["add_verify_command", "cmd_verify"]
 
@@ -24,16 +27,6 @@ EXIT_FAIL = EXIT_FAILED_RUN
 """Exit status when a requirement fails (1)."""
 EXIT_INTERRUPTED = 130
 """Exit status of a Ctrl-C'd search that found no failure (as :func:`quadfl.cli.main` for an interrupt)."""
-
-
-def _threads(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 (0: all CPUs), got {text!r}")
-    return value
 
 
 def add_verify_command(sub) -> None:
@@ -46,7 +39,14 @@ def add_verify_command(sub) -> None:
         "--out", default="verdict", metavar="DIR", help="output folder: verdict.json/.md/.html, counterexamples"
     )
     p.add_argument("--junit", metavar="FILE.xml", help="also write JUnit XML (one testcase per requirement)")
-    p.add_argument("--threads", type=_threads, help="mujoco.batch threads (default, or 0: all CPUs)")
+    p.add_argument(
+        "--threads",
+        type=thread_count,
+        help="mujoco.batch threads per batch (default, or 0: all CPUs in-process, 1 on Dask)",
+    )
+    p.add_argument(
+        "--scheduler", metavar="tcp://HOST:PORT", help="run each batch's simulations as tasks on this Dask scheduler"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_verify)
 
@@ -112,7 +112,9 @@ def cmd_verify(args: argparse.Namespace) -> int:
     progress = _Progress(not args.quiet and sys.stderr.isatty())
     with _first_ctrl_c_stops() as stop:
         try:
-            result = run_campaign(campaign, threads=args.threads or None, progress=progress, stop=stop)
+            result = run_campaign(
+                campaign, threads=args.threads or None, progress=progress, stop=stop, scheduler=args.scheduler
+            )
         finally:
             progress.close()
     paths = write_verdict(result, out)

@@ -36,7 +36,16 @@ a finite stand-in for −inf (below every finite value seen), so that its rankin
 
 Every draw derives from ``[search] seed`` (``numpy.random.SeedSequence`` of the seed, the method, the
 scenario's and controller's positions and the requirement's), so a campaign is reproduced by its
-file and seed. Ctrl-C (or ``stop.set()``) ends the run at the batch it interrupts and returns what
+file and seed, whatever the threads, chunks or tasks: each simulation depends only on its own inputs.
+
+On Dask (``run_campaign(..., scheduler="tcp://HOST:PORT")`` or ``client=``; ``quadfl verify
+--scheduler``), each batch's simulations run as tasks of at most ``chunk`` simulations
+(:func:`run_verify_chunk`: the campaign's parsed file and folder, the scenario's and controller's
+positions and the slice's override arrays in; robustness (R, n), statuses and messages out). The
+search itself (CMA-ES, the tracks) stays here, so it sees the same numbers in the same order as
+in-process, and its findings are the same field for field. Logs are not shipped: each requirement's
+worst simulation is rerun here once at the end (a batch of one, bit for bit the same run; a
+different robustness, as from a worker of another MuJoCo build, is refused with one line). Ctrl-C (or ``stop.set()``) ends the run at the batch it interrupts and returns what
 the finished batches found, ``interrupted=True``.
 """
 
@@ -51,6 +60,7 @@ from typing import Any
 
 import numpy as np
 
+from quadfl.errors import QuadflError
 from quadfl.sim.log import SimLog
 from quadfl.sim.scenarios import Scenario
 from quadfl.verify.campaign import Campaign, envelope_spec
@@ -66,6 +76,8 @@ __all__ = [
     "run_campaign",
     "counterexample_overrides",
     "box_map",
+    "run_verify_chunk",
+    "signal_names",
 ]
 
 MAX_CHUNK_ROWS = 4_000_000
@@ -162,6 +174,8 @@ class _Track:
     status: str = "completed"
     message: str = ""
     first: int | None = None
+    index: int | None = None
+    """The worst simulation's number (0-based, in the order spent); None before the first."""
 
     @property
     def violated(self) -> bool:
@@ -169,16 +183,30 @@ class _Track:
 
 
 class _Pair:
-    """Simulations of one scenario x controller, each judged against every requirement."""
+    """Simulations of one scenario x controller, each judged against every requirement.
 
-    def __init__(self, scenario: Scenario, controller, requirements: tuple[Requirement, ...], nthread: int, tick):
+    With ``remote`` (a :class:`_Remote`), each batch runs as Dask tasks (:func:`run_verify_chunk`) that
+    return robustness and statuses only; the worst simulations' logs and witnesses are rebuilt here at
+    the end (:meth:`_rebuild`: that one simulation again, as a batch of one, which is bit for bit the
+    same run)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        controller,
+        requirements: tuple[Requirement, ...],
+        nthread: int,
+        tick,
+        remote: _Remote | None = None,
+    ):
         self.scenario = scenario
         self.controller = controller
         self.requirements = requirements
-        self.names = sorted({"t", *(s for r in requirements for s in signals_of(r.tree))})
+        self.names = signal_names(requirements)
         self.tracks = [_Track() for _ in requirements]
         self.nthread = nthread
         self.tick = tick
+        self.remote = remote
         self.spent = 0
 
     def chunk(self) -> int:
@@ -194,38 +222,67 @@ class _Pair:
         return np.concatenate(out, axis=1)
 
     def _batch(self, overrides: dict[str, np.ndarray], n: int) -> np.ndarray:
-        from quadfl.sim.batch import simulate_batch
-
-        res = simulate_batch(
-            self.scenario, n, overrides or None, controller=self.controller, nthread=self.nthread, record="full"
-        )
         dt = self.scenario.dt
-        sig = compute_signals(res.arrays, dt, self.names)
-        failed = res.status != "completed"
-        rob = np.empty((len(self.requirements), n))
-        for r, req in enumerate(self.requirements):
-            v = robustness(req.tree, sig, dt, res.rows)
-            rob[r] = np.where(failed | np.isnan(v), -math.inf, v)
+        if self.remote is not None:
+            rob, status, messages = self.remote.run(overrides, n)
+            self._record(rob, status, messages, overrides, n, None)
+        else:
+            res, sig, rob = _simulate_and_judge(
+                self.scenario, self.controller, self.requirements, self.names, overrides, n, self.nthread
+            )
+
+            def worst(r: int, j: int) -> tuple[SimLog, Witness]:
+                return res.log(j), _witness(self.requirements[r], sig, dt, j, res.rows)
+
+            self._record(rob, res.status, res.messages, overrides, n, worst)
+        self.spent += n
+        self.tick(n)
+        return rob
+
+    def _record(self, rob, status, messages, overrides, n: int, worst) -> None:
+        """Each requirement's running worst, first violation and values after one batch; ``worst(r, j)``
+        gives simulation j's log and requirement r's witness (None: rebuilt at the end)."""
+        for r in range(len(self.requirements)):
             track = self.tracks[r]
             new = None
             for j in range(n):
                 track.values.append(float(rob[r, j]))
                 if track.first is None and rob[r, j] < 0:
                     track.first = self.spent + j + 1
-                if rob[r, j] < track.best or (new is None and track.log is None):  # +inf: the first
+                if rob[r, j] < track.best or (new is None and track.index is None):  # +inf: the first
                     track.best, new = float(rob[r, j]), j
             if new is not None:
+                track.index = self.spent + new
                 track.params = {k: float(v[new]) for k, v in overrides.items()}
-                track.log = res.log(new)
-                track.status, track.message = str(res.status[new]), res.messages[new]
-                track.witness = _witness(req, sig, dt, new, res.rows)
-        self.spent += n
-        self.tick(n)
-        return rob
+                track.status, track.message = str(status[new]), messages[new]
+                track.log, track.witness = worst(r, new) if worst is not None else (None, None)
+
+    def _rebuild(self) -> None:
+        """The worst logs and witnesses a remote run did not ship: each worst simulation once more, here."""
+        dt = self.scenario.dt
+        done: dict[int, tuple] = {}
+        for r, track in enumerate(self.tracks):
+            if track.index is None or track.log is not None:
+                continue
+            if track.index not in done:
+                ov = {k: np.array([v]) for k, v in track.params.items()}
+                done[track.index] = _simulate_and_judge(
+                    self.scenario, self.controller, self.requirements, self.names, ov, 1, self.nthread
+                )
+            res, sig, rob = done[track.index]
+            if not rob[r, 0] == track.best:  # a worker of another build (MuJoCo, numpy) gave another run
+                raise QuadflError(
+                    f"requirement {self.requirements[r].name!r}: simulation {track.index + 1} gave robustness "
+                    f"{track.best!r} on its Dask worker and {float(rob[r, 0])!r} rerun here; run the workers "
+                    "on the same versions as this machine"
+                )
+            track.log = res.log(0)
+            track.witness = _witness(self.requirements[r], sig, dt, 0, res.rows)
 
     def findings(self, campaign: Campaign, scenario: str, controller: str) -> list:
         from scipy.stats import binomtest
 
+        self._rebuild()
         out = []
         search = campaign.search
         for req, track in zip(self.requirements, self.tracks):
@@ -256,6 +313,112 @@ class _Pair:
                 )
             )
         return out
+
+
+def signal_names(requirements: tuple[Requirement, ...]) -> list[str]:
+    """The signals the requirements read, and ``t``, in sorted order."""
+    return sorted({"t", *(s for r in requirements for s in signals_of(r.tree))})
+
+
+def _simulate_and_judge(
+    scenario: Scenario,
+    controller,
+    requirements: tuple[Requirement, ...],
+    names: list[str],
+    overrides: dict[str, np.ndarray],
+    n: int,
+    nthread: int,
+):
+    """One batch: (its :class:`~quadfl.sim.batch.BatchResult`, its signals, robustness (R, n)), a failed
+    or NaN simulation at −inf. The one place a batch is judged, in-process or in a Dask task."""
+    from quadfl.sim.batch import simulate_batch
+
+    res = simulate_batch(scenario, n, overrides or None, controller=controller, nthread=nthread, record="full")
+    dt = scenario.dt
+    sig = compute_signals(res.arrays, dt, names)
+    failed = res.status != "completed"
+    rob = np.empty((len(requirements), n))
+    for r, req in enumerate(requirements):
+        v = robustness(req.tree, sig, dt, res.rows)
+        rob[r] = np.where(failed | np.isnan(v), -math.inf, v)
+    return res, sig, rob
+
+
+_CAMPAIGN_CACHE: dict[str, Campaign] = {}
+
+
+def _campaign_from(data: dict, base_dir: str, source: str) -> Campaign:
+    """The campaign a task was given as plain data, parsed once per process."""
+    import json
+
+    from quadfl.verify.campaign import parse_campaign
+
+    key = json.dumps([data, base_dir, source], sort_keys=True, default=str)
+    campaign = _CAMPAIGN_CACHE.get(key)
+    if campaign is None:
+        campaign = _CAMPAIGN_CACHE[key] = parse_campaign(data, base_dir, source)
+    return campaign
+
+
+def run_verify_chunk(
+    data: dict, base_dir: str, source: str, si: int, ci: int, overrides: dict[str, np.ndarray], nthread: int
+) -> dict:
+    """One Dask task: simulations with ``overrides`` (name -> (n,) values) of scenario ``si`` flown by
+    controller ``ci`` of the campaign parsed from ``data`` (its folder ``base_dir``), judged against every
+    requirement. Returns plain data: ``robustness`` (R, n), ``status`` (n,) and ``messages``."""
+    campaign = _campaign_from(data, base_dir, source)
+    scenario = campaign.scenarios[si][1]
+    controller = make_controller(campaign, campaign.controllers[ci], scenario)
+    n = len(next(iter(overrides.values()))) if overrides else 1
+    reqs = campaign.requirements
+    res, _, rob = _simulate_and_judge(scenario, controller, reqs, signal_names(reqs), overrides, n, nthread)
+    return {"robustness": rob, "status": res.status, "messages": list(res.messages)}
+
+
+@dataclass
+class _Remote:
+    """Where a scenario x controller's batches run: Dask tasks of at most ``task`` simulations each."""
+
+    client: Any
+    campaign: Campaign
+    si: int
+    ci: int
+    nthread: int
+    task: int | None
+
+    def run(self, overrides: dict[str, np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        c = self.campaign
+        size = self.task or max(1, -(-n // _worker_threads(self.client)))
+        futures = [
+            self.client.submit(
+                run_verify_chunk,
+                c.data,
+                os.path.abspath(c.base_dir),  # a worker's working folder need not be this one's
+                c.source,
+                self.si,
+                self.ci,
+                {k: v[start : start + size] for k, v in overrides.items()},
+                self.nthread,
+                pure=False,
+            )
+            for start in range(0, n, size)
+        ]
+        try:
+            parts = self.client.gather(futures)  # in submission order
+        finally:
+            self.client.cancel([f for f in futures if not f.done()])
+        return (
+            np.concatenate([p["robustness"] for p in parts], axis=1),
+            np.concatenate([p["status"] for p in parts]),
+            [m for p in parts for m in p["messages"]],
+        )
+
+
+def _worker_threads(client) -> int:
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # a scheduler that does not say
+        return 1
 
 
 def _witness(req: Requirement, sig: dict, dt: float, j: int, rows: np.ndarray) -> Witness:
@@ -375,16 +538,36 @@ def run_campaign(
     threads: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     stop=None,
+    scheduler: str | None = None,
+    client=None,
+    chunk: int | None = None,
 ) -> CampaignResult:
     """Run every scenario x controller of ``campaign`` with its search; see the module docstring.
 
     Parameters
     ----------
-    threads : threads of each batch (default: all CPUs).
+    threads : threads of each batch (default: all CPUs; on Dask, of each task: default 1).
     progress : called ``(done, total)`` simulations after each batch (a generation or a chunk).
     stop : an object with ``is_set()`` (a ``threading.Event``): once set, the run ends before its
         next batch, as on Ctrl-C.
+    scheduler, client : run each batch as Dask tasks (:func:`run_verify_chunk`) on the scheduler at
+        this address (``tcp://HOST:PORT``, connected by :func:`quadfl.studies.sweep.connect`: one line
+        when it does not answer) or on this ``dask.distributed.Client``. The findings are the same as
+        in-process, field for field.
+    chunk : on Dask, most simulations per task (default: a batch shared out over the workers' threads).
     """
+    if client is not None or scheduler is None:
+        return _run_campaign(campaign, threads, progress, stop, client, chunk)
+    from quadfl.studies.sweep import connect
+
+    own = connect(scheduler)  # one line, within SCHEDULER_TIMEOUT_S, before any simulation
+    try:
+        return _run_campaign(campaign, threads, progress, stop, own, chunk)
+    finally:
+        own.close()
+
+
+def _run_campaign(campaign: Campaign, threads, progress, stop, client, chunk) -> CampaignResult:
     from quadfl.sim.batch import Stopped
 
     t0 = time.perf_counter()
@@ -392,6 +575,7 @@ def run_campaign(
     per_pair = 1 if search.method == "nominal" else search.budget
     total = per_pair * len(campaign.scenarios) * len(campaign.controllers)
     nthread = threads if threads else (os.cpu_count() or 1)
+    task_threads = threads or 1  # each Dask task's (its worker's CPUs are not this machine's)
     done = [0]
 
     def tick(n: int) -> None:
@@ -407,7 +591,9 @@ def run_campaign(
     interrupted = False
     for si, (label, scenario) in enumerate(campaign.scenarios):
         for ci, ref in enumerate(campaign.controllers):
-            pair = _Pair(scenario, make_controller(campaign, ref, scenario), campaign.requirements, nthread, tick)
+            remote = None if client is None else _Remote(client, campaign, si, ci, task_threads, chunk)
+            controller = make_controller(campaign, ref, scenario)
+            pair = _Pair(scenario, controller, campaign.requirements, nthread, tick, remote)
             try:
                 if search.method == "nominal":
                     check()
