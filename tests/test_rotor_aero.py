@@ -199,6 +199,8 @@ def test_batched_equals_one_at_a_time():
         (RotorModel, dict(k_eta=1e-6, k_m=1e-7, tau_m=0.01, rotor_speed_min=20, rotor_speed_max=10), "rotor_speed_max"),
         (AeroModel, dict(k_d=float("nan")), "k_d"),
         (AeroModel, dict(c_Dz=-1.0), "c_Dz"),
+        (AeroModel, dict(k_h=10**400), "k_h"),  # a TOML integer beyond float: once an OverflowError traceback
+        (AeroModel, dict(k_flap="1e-6"), "k_flap"),
     ],
 )
 def test_bad_constants_name_their_key(model, kw, key):

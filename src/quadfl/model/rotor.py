@@ -21,15 +21,13 @@ with numpy's rules. Nothing here is wired into the plants yet.
 
 from __future__ import annotations
 
-import math
-import numbers
 from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
 
 from quadfl.errors import VehicleError
-from quadfl.model.params import QuadParams
+from quadfl.model.params import QuadParams, _finite_real, _show
 
 __all__ = [
     "RotorModel",
@@ -58,12 +56,12 @@ def _check_numbers(obj: object, nonnegative: tuple[str, ...], positive: tuple[st
     """Raise a one-line :class:`VehicleError` naming the first key that is not a finite number of its sign."""
     for name in nonnegative + positive:
         value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-            raise VehicleError(f"{name}: must be a finite number, got {value!r}", name)
+        if not _finite_real(value):  # QuadParams' own test (a 10**400 int, a string, a bool: refused)
+            raise VehicleError(f"{name}: must be a finite number, got {_show(value)}", name)
         if name in positive and not float(value) > 0:
-            raise VehicleError(f"{name}: must be positive, got {value!r}", name)
+            raise VehicleError(f"{name}: must be positive, got {_show(value)}", name)
         if name in nonnegative and float(value) < 0:
-            raise VehicleError(f"{name}: must be >= 0, got {value!r}", name)
+            raise VehicleError(f"{name}: must be >= 0, got {_show(value)}", name)
 
 
 @dataclass(frozen=True)
