@@ -54,6 +54,7 @@ def vehicles(tmp_path_factory):
         "paper": PAPER_VEHICLE,
         "crazyflie": parse_vehicle({"preset": "crazyflie"}),
         "iris": parse_vehicle({"preset": "iris"}),
+        "hummingbird": parse_vehicle({"preset": "hummingbird"}),
         "xframe": import_mjcf(_write(tmp, "xframe", XFRAME)),
         "micro": import_mjcf(_write(tmp, "micro", MICRO)),
     }

@@ -63,4 +63,11 @@ def did_you_mean(name: str, choices: Iterable[str], what: str = "") -> str:
     close = difflib.get_close_matches(str(name), choices, n=3, cutoff=0.6)
     if close:
         return "did you mean " + " or ".join(repr(c) for c in close) + "?"
-    return f"valid{(' ' + what) if what else ''}: {', '.join(choices)}"
+    listed = ", ".join(choices)
+    if len(listed) > 400:  # a long list (batch parameters): by family, so the line stays short
+        families: dict[str, int] = {}
+        for c in choices:
+            head = c.split(".", 1)[0] + (".*" if "." in c else "")
+            families[head] = families.get(head, 0) + 1
+        listed = ", ".join(f"{h} ({n})" if n > 1 else h for h, n in families.items())
+    return f"valid{(' ' + what) if what else ''}: {listed}"

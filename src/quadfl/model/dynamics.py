@@ -17,9 +17,10 @@ from quadfl.model.kinematics import (
     matvec,
     thrust_direction_components,
 )
+from quadfl.model.kinematics import rotation_rows as rotation_matrix_rows
 from quadfl.model.params import QuadParams
 
-__all__ = ["translational_acceleration", "angular_acceleration", "state_derivative"]
+__all__ = ["translational_acceleration", "angular_acceleration", "state_derivative", "rigid_body_derivative"]
 
 
 def _components(a: np.ndarray) -> tuple:
@@ -94,3 +95,28 @@ def state_derivative(x: np.ndarray, thrust, torque_body, params: QuadParams) -> 
     alpha_ddot = _angular(c, alpha_dot, tau, params)
     parts = (*xs[3:6], *acc, *alpha_dot, *alpha_ddot)
     return np.array(parts) if x.ndim == 1 else _stack(parts)
+
+
+def rigid_body_derivative(x: np.ndarray, force_B, moment_B, params: QuadParams, force_W=None) -> np.ndarray:
+    """x' (12,) for x = (p, p', alpha, alpha') under any body wrench: eqs. (3)-(4) generalised.
+
+    ``force_B`` (3,) [N] is the total non-gravity force in the body frame (the rotors' thrust along
+    body z plus, with aerodynamics, the H-forces, drag and lift) and ``moment_B`` (3,) [N m] the
+    moment about the COM in the body frame; ``force_W`` (3,) [N] an extra world-frame force on the
+    COM (the wind drag of ``[realism.wind]``). p'' = -g e3 + (R F_B + F_W) / m, and alpha'' from
+    Euler's equation as in :func:`state_derivative`, which this equals for F_B = (0, 0, u).
+    """
+    xs = _components(x)
+    c = Trig(xs[6], xs[7], xs[8])
+    R = rotation_matrix_rows(c)
+    f = [float(v) for v in force_B]
+    fw = (0.0, 0.0, 0.0) if force_W is None else tuple(float(v) for v in force_W)
+    m = params.mass
+    acc = (
+        (R[0][0] * f[0] + R[0][1] * f[1] + R[0][2] * f[2] + fw[0]) / m,
+        (R[1][0] * f[0] + R[1][1] * f[1] + R[1][2] * f[2] + fw[1]) / m,
+        (R[2][0] * f[0] + R[2][1] * f[1] + R[2][2] * f[2] + fw[2]) / m - params.g,
+    )
+    tau = tuple(float(v) for v in moment_B)
+    alpha_ddot = _angular(c, xs[9:12], tau, params)
+    return np.array((*xs[3:6], *acc, *xs[9:12], *alpha_ddot))

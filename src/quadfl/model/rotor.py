@@ -16,7 +16,8 @@ omega_i >= 0 [rad/s] (their sign of rotation is in ``yaw_signs``).
 
 Every function is vectorised over leading batch axes: vectors are ``(..., 3)``, per-rotor scalars
 ``(..., n)`` and per-rotor vectors ``(..., n, 3)`` with n rotors (4 for a quadrotor), broadcast
-with numpy's rules. Nothing here is wired into the plants yet.
+with numpy's rules. :class:`GroundEffect` adds the Cheeseman-Bennett thrust gain near a floor, which
+RotorPy does not model.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ __all__ = [
     "flapping_moments_B",
     "translational_lift",
     "body_wrench_B",
+    "GroundEffect",
+    "ground_effect_gain",
     "HUMMINGBIRD_ROTOR",
     "HUMMINGBIRD_AERO",
     "HUMMINGBIRD_PARAMS",
@@ -373,6 +376,7 @@ def body_wrench_B(
     v_air_B: npt.ArrayLike,
     omega_B: npt.ArrayLike,
     rotor_speeds: npt.ArrayLike,
+    thrust_gain: npt.ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Total rotor and aerodynamic force and moment about the COM, in the body frame (gravity excluded).
 
@@ -399,6 +403,9 @@ def body_wrench_B(
         Body angular velocity in B [rad/s].
     rotor_speeds : array_like, (..., n)
         omega_i [rad/s].
+    thrust_gain : array_like, (..., n), optional
+        A factor on each rotor's thrust f_i + L_i: the ground effect (:func:`ground_effect_gain`);
+        None is 1 (RotorPy has no ground effect).
 
     Returns
     -------
@@ -424,11 +431,76 @@ def body_wrench_B(
         hub_force = np.zeros((*batch, n, 3))
         flap = np.zeros((*batch, n, 3))
         drag = np.zeros((*batch, 3))
+    if thrust_gain is not None:
+        thrust = thrust * np.asarray(thrust_gain, dtype=float)
     hub_force = hub_force + thrust[..., None] * E3
     pure = flap + yaw[..., None] * E3
     force_B = hub_force.sum(axis=-2) + drag
     moment_B = np.cross(r, hub_force).sum(axis=-2) + pure.sum(axis=-2)
     return force_B, moment_B
+
+
+@dataclass(frozen=True)
+class GroundEffect:
+    """Thrust gain of a rotor near the floor (I. C. Cheeseman and W. E. Bennett, "The effect of the
+    ground on a helicopter rotor in forward flight", ARC R&M 3021, 1955), hover form:
+
+        T_IGE / T_OGE = 1 / (1 - (R / (4 z))^2),
+
+    with R the rotor radius and z the hub's height above the floor. The formula is derived for
+    z / R >= 0.5 (it diverges at z = R / 4); below that the gain is held at its value at
+    z = ``min_height_ratio`` R (4/3 at the default 0.5), the validity cap.
+
+    Attributes
+    ----------
+    rotor_radius : float
+        R [m].
+    floor_height : float
+        The floor's world z [m] (the scenario's ``[realism.ground_effect] floor_height``).
+    min_height_ratio : float
+        z / R below which the gain is held (> 0.25, where the formula diverges).
+    """
+
+    rotor_radius: float
+    floor_height: float = 0.0
+    min_height_ratio: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_numbers(self, (), ("rotor_radius", "min_height_ratio"))
+        if not _finite_real(self.floor_height):
+            raise VehicleError(f"floor_height: must be a finite number, got {_show(self.floor_height)}", "floor_height")
+        if not self.min_height_ratio > 0.25:
+            raise VehicleError(
+                f"min_height_ratio: must exceed 0.25 (the gain diverges at z = R/4), got {_show(self.min_height_ratio)}",
+                "min_height_ratio",
+            )
+
+    @property
+    def max_gain(self) -> float:
+        """The capped gain, 1 / (1 - (1 / (4 min_height_ratio))^2) [-]."""
+        q = 1.0 / (4.0 * self.min_height_ratio)
+        return 1.0 / (1.0 - q * q)
+
+
+def ground_effect_gain(ground: GroundEffect, hub_heights_W: npt.ArrayLike) -> FloatArray:
+    """T_IGE / T_OGE of each rotor, 1 / (1 - (R / (4 z))^2) with z = max(h - floor, min_height_ratio R).
+
+    Parameters
+    ----------
+    ground : GroundEffect
+        Rotor radius, floor height and cap.
+    hub_heights_W : array_like, (..., n)
+        Each hub's world z [m].
+
+    Returns
+    -------
+    ndarray, (..., n)
+        The thrust gain [-], in [1, max_gain].
+    """
+    z = np.asarray(hub_heights_W, dtype=float) - ground.floor_height
+    z = np.maximum(z, ground.min_height_ratio * ground.rotor_radius)
+    q = ground.rotor_radius / (4.0 * z)
+    return 1.0 / (1.0 - q * q)
 
 
 # The AscTec Hummingbird as RotorPy parameterises it: rotorpy/vehicles/hummingbird_params.py

@@ -33,11 +33,21 @@ from quadfl.model.params import (
     QuadParams,
     allocation_from_rotors,
 )
+from quadfl.model.rotor import (
+    HUMMINGBIRD_AERO,
+    HUMMINGBIRD_PARAMS,
+    HUMMINGBIRD_ROTOR,
+    AeroModel,
+    RotorModel,
+)
 from quadfl.model.template import model_path
 
 __all__ = [
     "Vehicle",
     "PRESETS",
+    "PRESET_ROTORS",
+    "PRESET_AERO",
+    "PRESET_ROTOR_RADIUS",
     "PAPER_VEHICLE",
     "parse_vehicle",
     "import_mjcf",
@@ -85,12 +95,61 @@ PRESETS: dict[str, dict[str, Any]] = {
         "c": 0.06,  # momentConstant [m]
         "rotor_limits": [0.0, 5.84e-6 * 1100.0**2],  # 7.07 N per rotor
     },
+    # The AscTec Hummingbird as RotorPy parameterises it (rotorpy/vehicles/hummingbird_params.py,
+    # rotorpy 3.0.0; quadfl.model.rotor.HUMMINGBIRD_PARAMS holds the numbers and their sources).
+    "hummingbird": {
+        "name": "hummingbird",
+        "mass": HUMMINGBIRD_PARAMS.mass,
+        "inertia": [HUMMINGBIRD_PARAMS.Ixx, HUMMINGBIRD_PARAMS.Iyy, HUMMINGBIRD_PARAMS.Izz],
+        "rotor_positions": HUMMINGBIRD_PARAMS.rotor_positions.tolist(),
+        "rotor_spin": list(HUMMINGBIRD_PARAMS.rotor_spin),
+        "c": HUMMINGBIRD_ROTOR.yaw_factor,  # k_m / k_eta [m]
+        "rotor_limits": list(HUMMINGBIRD_ROTOR.thrust_limits),  # k_eta (0, 1500 rad/s)^2: 0 .. 12.5 N
+    },
 }
 """Built-in vehicles, each a ``[vehicle]`` table with the source of every number."""
+
+PRESET_ROTORS: dict[str, RotorModel] = {
+    # Foerster (2015), as the crazyflie preset: k_F = 1.28192e-8 N s^2, k_M = c k_F with c = 0.005964552 m,
+    # 2618 rad/s the top speed of the preset's rotor limit; tau_m = 0.072 s from RotorPy's
+    # crazyflie_params.py (after Eschmann et al., "Data-driven system identification of quadrotors
+    # subject to motor delays", 2024, arXiv:2404.07837).
+    "crazyflie": RotorModel(
+        k_eta=1.28192e-8, k_m=0.005964552 * 1.28192e-8, tau_m=0.072, rotor_speed_min=0.0, rotor_speed_max=2618.0
+    ),
+    # PX4's Gazebo iris.sdf (motor plugin): motorConstant 5.84e-6 N s^2, momentConstant 0.06 m,
+    # timeConstantUp 0.0125 s (the spin-up constant; spin-down is 0.025 s, one tau_m here), maxRotVelocity 1100 rad/s.
+    "iris": RotorModel(k_eta=5.84e-6, k_m=0.06 * 5.84e-6, tau_m=0.0125, rotor_speed_min=0.0, rotor_speed_max=1100.0),
+    "hummingbird": HUMMINGBIRD_ROTOR,
+}
+"""Rotor constants (``[vehicle.rotor]``, RotorPy's keys) of the presets that have them, with sources;
+an empty ``[vehicle.rotor]`` table takes these. The paper gives none (Table 1 has no rotor model)."""
+
+PRESET_AERO: dict[str, AeroModel] = {
+    # RotorPy crazyflie_params.py: frame drag 0, rotor drag k_d = 10.2506e-7, induced inflow k_z = 7.553e-7 kg/rad.
+    "crazyflie": AeroModel(k_d=10.2506e-07, k_z=7.553e-07),
+    # iris.sdf rotorDragCoefficient 8.06428e-5 kg/rad (Gazebo's H-force -|omega| k v_perp, RotorPy's k_d);
+    # its rollingMomentCoefficient acts along v_perp, not RotorPy's flapping axis, so k_flap = 0; no frame drag given.
+    "iris": AeroModel(k_d=8.06428e-05),
+    "hummingbird": HUMMINGBIRD_AERO,
+}
+"""Aerodynamic coefficients (``[vehicle.aero]``, RotorPy's keys) of the presets that have them, with sources."""
+
+PRESET_ROTOR_RADIUS: dict[str, float] = {
+    "crazyflie": 0.0225,  # 45 mm propellers (Bitcraze Crazyflie 2.x) [m]
+    "iris": 0.127,  # 10 x 4.7 in propellers (3DR Iris) [m]
+    "hummingbird": 0.1016,  # 8 in propellers (AscTec Hummingbird) [m]
+}
+"""Rotor radii [m] of the presets (``[realism.ground_effect] rotor_radius`` by default)."""
+
+ROTOR_KEYS = ("k_eta", "k_m", "tau_m", "rotor_speed_min", "rotor_speed_max")
+AERO_KEYS = ("c_Dx", "c_Dy", "c_Dz", "k_d", "k_z", "k_flap", "k_h")
 
 _PARAM_KEYS = {
     "preset",
     "name",
+    "rotor",
+    "aero",
     "mass",
     "inertia",
     "arm_length",
@@ -101,7 +160,7 @@ _PARAM_KEYS = {
     "rotor_limits",
     "com",
 }
-_MJCF_KEYS = {"mjcf", "body", "keep_fluid", "rotor_limits", "name"}
+_MJCF_KEYS = {"mjcf", "body", "keep_fluid", "rotor_limits", "name", "rotor", "aero"}
 _G = PAPER_PARAMS.g
 
 # The generated model's visuals scale with the vehicle's size L (largest rotor distance from the
@@ -123,6 +182,11 @@ class Vehicle:
     body : name of the free body in the MuJoCo model.
     keep_fluid : an imported model keeps its fluid forces and contacts (then not cross-validated).
     notices : one-line notices produced while importing (fluid or contacts turned off).
+    rotor : the rotor-speed model (``[vehicle.rotor]``): thrust k_eta omega^2, motors omega' =
+        (omega_cmd - omega) / tau_m, speed limits; None: the rotors produce the commanded forces
+        (eq. 1, the paper's model).
+    aero : RotorPy's aerodynamics (``[vehicle.aero]``; needs ``rotor``); None: off.
+    preset : the preset the vehicle started from ("" for none): its rotor radius and constants.
     model_base : for a ``[plant]`` that changes only parameters of its scenario's ``[vehicle]``: that
         vehicle, whose MuJoCo model this one's is, with these parameters written in
         (:func:`apply_plant_params`), exactly as a batch or sweep override writes them, so that a
@@ -139,11 +203,19 @@ class Vehicle:
     keep_fluid: bool = False
     notices: tuple[str, ...] = field(default=(), compare=False)
     model_base: Vehicle | None = None
+    rotor: RotorModel | None = None
+    aero: AeroModel | None = None
+    preset: str = ""
 
     @property
     def is_paper(self) -> bool:
         """The paper's vehicle on ``models/quadrotor.xml`` (the exact, bit-identical path)."""
-        return self.kind != "mjcf" and self.params == PAPER_PARAMS
+        return self.kind != "mjcf" and self.params == PAPER_PARAMS and self.rotor is None
+
+    @property
+    def has_effects(self) -> bool:
+        """Whether the plant has rotor speeds (and maybe aerodynamics): the effects plant runs it."""
+        return self.rotor is not None
 
     @property
     def cross_validated(self) -> bool:
@@ -174,7 +246,9 @@ class Vehicle:
             generate_spec(self.params, spec)
         return spec
 
-    def build_model(self, dt: float, rotor_lag: float = 0.0, general_inertia: bool = False) -> mujoco.MjModel:
+    def build_model(
+        self, dt: float, rotor_lag: float = 0.0, general_inertia: bool = False, edit_spec=None
+    ) -> mujoco.MjModel:
         """Compiled model at step ``dt`` [s], RK4; ``rotor_lag`` > 0 makes each actuator a first-order
         filter act' = (ctrl - act) / tau_m (MuJoCo ``dyntype="filter"``).
 
@@ -182,14 +256,16 @@ class Vehicle:
         ``simple = 0``), so that plant overrides may rotate its principal axes (products of inertia);
         the paper's keeps MuJoCo's simple-body path unless ``general_inertia``. A vehicle with a
         :attr:`model_base` is that vehicle's model with this one's parameters written in.
+        ``edit_spec(spec)`` is called on the MjSpec before it is compiled (quadfl.sim's rotor-speed
+        and aerodynamic plant adds its actuator dynamics and coefficients there).
         """
         if self.model_base is not None:
             general = general_inertia or not self.params.inertia_is_diagonal
-            model = self.model_base.build_model(dt, rotor_lag, general_inertia=general)
+            model = self.model_base.build_model(dt, rotor_lag, general_inertia=general, edit_spec=edit_spec)
             if self.params != self.model_base.params:
                 apply_plant_params(model, self.params, self.model_base)
             return model
-        if self.is_paper and rotor_lag <= 0 and not general_inertia:
+        if self.is_paper and rotor_lag <= 0 and not general_inertia and edit_spec is None:
             from quadfl.model.template import load_model
 
             return load_model(dt)
@@ -201,6 +277,8 @@ class Vehicle:
                 act.dyntype = mujoco.mjtDyn.mjDYN_FILTER
                 act.dynprm[0] = rotor_lag
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        if edit_spec is not None:
+            edit_spec(spec)
         from quadfl.diagnostics import captured
 
         err: Exception | None
@@ -229,6 +307,12 @@ class Vehicle:
         }
         if self.kind == "mjcf":
             out.update(mjcf=str(self.mjcf_path), sha256=self.mjcf_sha256, body=self.body, keep_fluid=self.keep_fluid)
+        if self.rotor is not None:
+            out["rotor"] = {k: getattr(self.rotor, k) for k in ROTOR_KEYS}
+        if self.aero is not None:
+            out["aero"] = {k: getattr(self.aero, k) for k in AERO_KEYS}
+        if self.preset:
+            out["preset"] = self.preset
         return out
 
 
@@ -340,9 +424,18 @@ def _vehicle_name(value: Any, key: str) -> str:
 
 
 def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle") -> Vehicle:
-    """Validate a ``[vehicle]`` (or ``[plant]``) table; one-line :class:`ScenarioError` naming the key."""
+    """Validate a ``[vehicle]`` (or ``[plant]``) table; one-line :class:`ScenarioError` naming the key.
+
+    Its optional sub-tables ``[vehicle.rotor]`` and ``[vehicle.aero]`` switch on the rotor-speed
+    model and RotorPy's aerodynamics (:func:`parse_effects`)."""
     if not isinstance(value, dict):
         raise ScenarioError(f"{key}: expected a table, got {_short(value)}")
+    if "rotor" in value or "aero" in value:
+        inner = {k: v for k, v in value.items() if k not in ("rotor", "aero")}
+        plain = parse_vehicle(inner, base_dir, key)
+        preset = inner.get("preset", "") if isinstance(inner.get("preset"), str) else ""
+        rotor, aero = parse_effects(value.get("rotor"), value.get("aero"), preset, key)
+        return with_effects(plain, rotor, aero, key, explicit_c="c" in inner)
     if "name" in value:
         _vehicle_name(value["name"], f"{key}.name")
     if "mjcf" in value:
@@ -382,6 +475,7 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         raise ScenarioError(f"{key}.{_key_text(bad)}: unknown key; {did_you_mean(bad, _PARAM_KEYS | {'mjcf'}, 'keys')}")
     table = dict(value)
     kind = "parameters"
+    preset = ""
     if "preset" in table:
         name = table.pop("preset")
         if not isinstance(name, str) or name not in PRESETS:
@@ -393,13 +487,96 @@ def parse_vehicle(value: Any, base_dir: Path | None = None, key: str = "vehicle"
         base.update(table)
         table = base
         kind = "preset" if not value.keys() - {"preset"} else "parameters"
+        preset = name
     elif "mass" not in table:
         raise ScenarioError(f"{key}.mass: missing key (or give {key}.preset or {_mjcf_key(key)})")
     return Vehicle(
         params=_params_from_table(table, key, PAPER_PARAMS if "preset" in value else None),
         kind=kind,
         name=str(table.get("name", "custom")),
+        preset=preset,
     )
+
+
+def _effect_numbers(table: Any, keys: tuple[str, ...], key: str) -> dict[str, float]:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{key}: expected a table, got {_short(table)}")
+    unknown = sorted(set(table) - set(keys))
+    if unknown:
+        raise ScenarioError(f"{key}.{_key_text(unknown[0])}: unknown key; {did_you_mean(unknown[0], keys, 'keys')}")
+    out = {}
+    for k, v in table.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+            raise ScenarioError(f"{key}.{k}: expected a finite number, got {_short(v)}")
+        _bounded(float(v), f"{key}.{k}")
+        out[k] = float(v)
+    return out
+
+
+def parse_effects(
+    rotor_table: Any, aero_table: Any, preset: str, key: str = "vehicle"
+) -> tuple[RotorModel | None, AeroModel | None]:
+    """The ``[vehicle.rotor]`` and ``[vehicle.aero]`` tables (either may be None: absent).
+
+    A present table switches its effect on; the keys it leaves out take the preset's constants
+    (:data:`PRESET_ROTORS`, :data:`PRESET_AERO`), so an empty table is the preset's model. Without a
+    preset (or for the paper's, which has no rotor model) the rotor table must give every key, and
+    an aero key left out is 0 (its term off). Aerodynamics need rotor speeds: an ``[aero]`` table
+    without ``[rotor]`` takes the preset's rotor constants."""
+    rotor = aero = None
+    if aero_table is not None and rotor_table is None:
+        rotor_table = {}
+        if preset not in PRESET_ROTORS:
+            raise ScenarioError(
+                f"{key}.aero: the aerodynamics need rotor speeds; add [{key}.rotor] with "
+                f"{', '.join(ROTOR_KEYS)} (no preset constants for {preset or 'a vehicle without a preset'!r})"
+            )
+    if rotor_table is not None:
+        given = _effect_numbers(rotor_table, ROTOR_KEYS, f"{key}.rotor")
+        base = PRESET_ROTORS.get(preset)
+        if base is None:
+            missing = [k for k in ROTOR_KEYS if k not in given]
+            if missing:
+                why = "the paper gives no rotor model" if preset == "paper" else "no preset to take it from"
+                raise ScenarioError(f"{key}.rotor.{missing[0]}: missing key ({why}; give {', '.join(ROTOR_KEYS)})")
+            kw = given
+        else:
+            kw = {k: given.get(k, getattr(base, k)) for k in ROTOR_KEYS}
+        try:
+            rotor = RotorModel(**kw)
+        except VehicleError as exc:
+            raise ScenarioError(f"{key}.rotor.{exc}") from None
+    if aero_table is not None:
+        given = _effect_numbers(aero_table, AERO_KEYS, f"{key}.aero")
+        base_aero = PRESET_AERO.get(preset, AeroModel())
+        try:
+            aero = AeroModel(**{k: given.get(k, getattr(base_aero, k)) for k in AERO_KEYS})
+        except VehicleError as exc:
+            raise ScenarioError(f"{key}.aero.{exc}") from None
+    return rotor, aero
+
+
+def with_effects(
+    vehicle: Vehicle, rotor: RotorModel | None, aero: AeroModel | None, key: str = "vehicle", explicit_c: bool = False
+) -> Vehicle:
+    """``vehicle`` with a rotor model and aerodynamics; c = k_m / k_eta has one home, the rotor's:
+    the vehicle's yaw coefficient becomes it (an explicit ``c`` that disagrees is refused)."""
+    if rotor is None:
+        return replace(vehicle, aero=aero)
+    params = vehicle.params
+    c = rotor.yaw_factor
+    if abs(params.c - c) > 1e-9 * max(abs(c), abs(params.c)):
+        if explicit_c or vehicle.kind == "mjcf":
+            where = "the MJCF's yaw gears give" if vehicle.kind == "mjcf" else f"{key}.c ="
+            raise ScenarioError(
+                f"{key}.rotor.k_m: k_m / k_eta = {c:.6g} m, but {where} {params.c:.6g} m; the reaction "
+                "torque per unit thrust has one value (leave c out, or make them agree)"
+            )
+        try:
+            params = replace(params, c=c)
+        except VehicleError as exc:
+            raise ScenarioError(f"{key}.rotor.k_m: k_m / k_eta = {c:.6g} m gives {exc}") from None
+    return replace(vehicle, params=params, rotor=rotor, aero=aero)
 
 
 def _params_from_table(table: dict, key: str, defaults: QuadParams | None) -> QuadParams:
@@ -1150,11 +1327,20 @@ def vehicle_from_metadata(md: dict | None) -> Vehicle:
         params = QuadParams.from_dict(md["params"])
     except (KeyError, TypeError, ValueError) as exc:  # VehicleError is a ValueError too
         raise LogError(f"log metadata: vehicle.params: {_one_line(exc)}") from None
-    return (
+    vehicle = (
         PAPER_VEHICLE
         if params == PAPER_PARAMS
         else Vehicle(params=params, kind=str(md.get("kind", "parameters")), name=str(md.get("name", "custom")))
     )
+    if "rotor" in md or "aero" in md:
+        try:
+            rotor = RotorModel(**md["rotor"]) if isinstance(md.get("rotor"), dict) else None
+            aero = AeroModel(**md["aero"]) if isinstance(md.get("aero"), dict) else None
+        except (TypeError, ValueError) as exc:
+            raise LogError(f"log metadata: vehicle.rotor / aero: {_one_line(exc)}") from None
+        preset = md.get("preset", "")
+        vehicle = replace(vehicle, rotor=rotor, aero=aero, preset=preset if isinstance(preset, str) else "")
+    return vehicle
 
 
 def apply_plant_params(model: mujoco.MjModel, params: QuadParams, vehicle: Vehicle | None = None) -> None:
