@@ -69,4 +69,11 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"0 .. {scenario.duration:g} s, {len(result.reference.t)} samples"
     )
     print(result.table())
+    from quadfl.sim.effects import uses_effects
+
+    if uses_effects(scenario):
+        print(
+            "note: the check is the rigid-body model's (eqs. 3-4, flatness); the plant's effects (rotor speeds, "
+            "aerodynamics, ground effect, latency, estimator) are not in it: quadfl run flies them"
+        )
     return EXIT_OK if result.feasible else EXIT_FAILED_RUN

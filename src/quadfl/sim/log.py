@@ -27,6 +27,7 @@ __all__ = [
     "OPTIONAL_ARRAYS",
     "ATTITUDE_ARRAYS",
     "LIMIT_ARRAYS",
+    "EFFECT_ARRAYS",
     "load_log",
     "attitude_arrays",
     "heading",
@@ -62,7 +63,17 @@ LIMIT_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
 }
 """Runs with realism toggles or a plant mismatch (rotor limits, lag, ...): what the rotors really did."""
 
-OPTIONAL_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {**ATTITUDE_ARRAYS, **LIMIT_ARRAYS}
+EFFECT_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
+    "rotor_speeds": ((4,), "omega_1..omega_4, the rotors' spin rates (a [vehicle.rotor] plant) [rad/s]"),
+    "estimate_position": ((3,), "the estimator's p_W (a [realism.estimator] run) [m]"),
+    "estimate_velocity": ((3,), "the estimator's p_W' [m/s]"),
+    "estimate_attitude": ((3,), "the estimator's phi, theta, psi [rad]"),
+    "estimate_attitude_rate": ((3,), "the estimator's alpha' [rad/s]"),
+}
+"""Runs with issue 18's plant effects: the rotor speeds and the estimate beside the true state
+(``position`` ... ``attitude_rate`` stay the truth)."""
+
+OPTIONAL_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {**ATTITUDE_ARRAYS, **LIMIT_ARRAYS, **EFFECT_ARRAYS}
 """Arrays a log may hold besides :data:`LOG_ARRAYS`; :func:`load_log` reads logs with or without them."""
 
 _BOOL_ARRAYS = frozenset({"saturated"})
@@ -77,6 +88,10 @@ _CSV_SUFFIXES = {
     "attitude_rate": ("phi", "theta", "psi"),
     "quaternion": "wxyz",
     "body_rate": "xyz",
+    "estimate_position": "xyz",
+    "estimate_velocity": "xyz",
+    "estimate_attitude": ("phi", "theta", "psi"),
+    "estimate_attitude_rate": ("phi", "theta", "psi"),
 }
 
 

@@ -186,4 +186,33 @@ def format_summary(log: SimLog) -> str:
         f"  rotor forces applied:   {applied}",
         f"  max tilt {np.degrees(m.max_tilt):.1f} deg, settling time (2 %, 2 cm floor) {m.settling_time:.2f} s",
     ]
+    effects = plant_effects_text(md)
+    if effects:
+        lines.append(f"  plant effects: {effects}")
+        if log.n and "estimate_position" in log.arrays:
+            e = log.arrays["estimate_position"] - log.arrays["position"]
+            rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+            lines.append(
+                f"  estimate: position error RMS {rms:.3g} m (the truth is logged as position, the estimate beside it)"
+            )
     return "\n".join(lines)
+
+
+def plant_effects_text(md: dict) -> str:
+    """The plant's effects beyond eqs. (3)-(4) (issue 18) in words, from a log's metadata; "" for none."""
+    vehicle = md.get("plant_vehicle") or md.get("vehicle") or {}
+    realism = md.get("realism") or {}
+    parts = []
+    rotor = vehicle.get("rotor") if isinstance(vehicle, dict) else None
+    if isinstance(rotor, dict):
+        parts.append(f"rotor speeds (tau_m = {significant(float(rotor.get('tau_m', float('nan'))))} s)")
+    if isinstance(vehicle, dict) and isinstance(vehicle.get("aero"), dict):
+        parts.append("RotorPy's aerodynamics")
+    if isinstance(realism.get("ground_effect"), dict):
+        parts.append(f"ground effect (floor at {realism['ground_effect'].get('floor_height')} m)")
+    if realism.get("latency"):
+        parts.append(f"latency {significant(float(realism['latency']) * 1e3)} ms")
+    est = realism.get("estimator")
+    if isinstance(est, dict):
+        parts.append(f"estimator {est.get('kind', '?')} on IMU and fix")
+    return ", ".join(parts)

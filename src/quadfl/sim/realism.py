@@ -5,7 +5,12 @@
 * Gaussian, seeded state-measurement noise on p, p', alpha, alpha' (drawn at each control step);
 * ``control_dt``: the controller runs every ``control_dt / dt`` physics steps, its command held;
 * wind: a constant wind plus gusts (first-order Gauss-Markov per axis, std ``gust_std``, correlation
-  time ``gust_time``), acting through quadratic drag F = -drag |v - w| (v - w) on the centre of mass.
+  time ``gust_time``), acting through quadratic drag F = -drag |v - w| (v - w) on the centre of mass,
+  and, on a vehicle with ``[vehicle.aero]``, through RotorPy's aerodynamics (the air velocity);
+* ``latency``: a pure transport delay [s]: the controller sees the state measured that long ago;
+* ``ground_effect``: the Cheeseman-Bennett thrust gain near the floor (needs ``[vehicle.rotor]``);
+* ``imu``, ``fix``, ``estimator``: sensors and the state estimator the controller reads
+  (:mod:`quadfl.sim.estimation`).
 
 Wind is an applied force (MuJoCo ``xfrc_applied``), not MuJoCo's fluid model: the fluid model derives
 the body's drag from its equivalent inertia box, and the paper's inertia (1.24 kg m^2 for 2 kg) makes
@@ -22,6 +27,7 @@ nothing of the runner or the scenarios (no import circle).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -49,6 +55,9 @@ class Realism:
     gust_std : std of each gust component [m/s]; gust_time : its correlation time [s].
     drag : lumped quadratic drag coefficient 1/2 rho C_d A [N s^2/m^2]; 0 = no wind force.
     seed : seed of the noise and gust generators.
+    latency : transport delay [s], a multiple of dt; 0 = none.
+    ground_effect : :class:`~quadfl.model.rotor.GroundEffect` or None (off).
+    imu, fix, estimator : :mod:`quadfl.sim.estimation` specs, or None (the controller reads the truth).
     """
 
     rotor_limits: tuple | None = None
@@ -60,6 +69,11 @@ class Realism:
     gust_time: float = 1.0
     drag: float = 0.0
     seed: int = 0
+    latency: float = 0.0
+    ground_effect: Any = None
+    imu: Any = None
+    fix: Any = None
+    estimator: Any = None
 
     @property
     def has_noise(self) -> bool:
@@ -78,7 +92,17 @@ class Realism:
             or self.has_noise
             or self.control_dt is not None
             or self.has_wind
+            or self.has_effects
         )
+
+    @property
+    def has_effects(self) -> bool:
+        """Whether a toggle of issue 18 is on (latency, ground effect, an estimator): the effects loop."""
+        return self.latency > 0 or self.ground_effect is not None or self.estimator is not None
+
+    def latency_steps(self, dt: float) -> int:
+        """The transport delay in physics steps."""
+        return int(round(self.latency / dt))
 
     def limit_bounds(self) -> tuple | None:
         """(lo, hi) for ``np.clip``: floats, or arrays (4,) for per-actuator limits; None without limits."""
@@ -102,6 +126,9 @@ class Realism:
             "gust_time": self.gust_time,
             "drag": self.drag,
             "seed": self.seed,
+            **({"latency": self.latency} if self.latency > 0 else {}),
+            **({"ground_effect": vars(self.ground_effect).copy()} if self.ground_effect is not None else {}),
+            **{k: vars(getattr(self, k)).copy() for k in ("imu", "fix", "estimator") if getattr(self, k) is not None},
         }
 
 

@@ -20,7 +20,7 @@ from quadfl.control.gains import CG1, NAMED_GAINS, Gains, LqrWeights, gains_from
 from quadfl.control.paper import SINGULAR_TOLERANCE
 from quadfl.errors import QuadflError, ReferenceError_, ScenarioError, did_you_mean
 from quadfl.model.state import QuadState
-from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, parse_vehicle
+from quadfl.model.vehicle import PAPER_VEHICLE, PRESET_ROTOR_RADIUS, Vehicle, parse_vehicle
 from quadfl.sim.realism import Realism
 from quadfl.trajectory.reference import Trajectory, check_horizon
 from quadfl.trajectory.waypoints import WaypointTrajectory, check_duration
@@ -527,7 +527,20 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
     description = str(data.get("description", ""))
     vehicle = parse_vehicle(data["vehicle"], base_dir, "vehicle") if "vehicle" in data else PAPER_VEHICLE
     plant = _plant_vehicle(data, vehicle, base_dir)
-    realism = parse_realism(data.get("realism", {}), dt)
+    flown = plant or vehicle
+    realism = parse_realism(
+        data.get("realism", {}), dt, rotor_radius=PRESET_ROTOR_RADIUS.get(flown.preset), aero=flown.aero is not None
+    )
+    if realism.rotor_lag > 0 and flown.rotor is not None:
+        raise ScenarioError(
+            "realism.rotor_lag: the vehicle has a rotor model, whose motors lag by [vehicle.rotor] tau_m; "
+            "leave rotor_lag out (or set tau_m)"
+        )
+    if realism.ground_effect is not None and flown.rotor is None:
+        raise ScenarioError(
+            "realism.ground_effect: the ground effect scales the rotors' thrust k_eta omega^2; add [vehicle.rotor] "
+            "(an empty table takes a preset's constants)"
+        )
     actuator_limits = (plant or vehicle).params.rotor_limits
     vehicle_limits = realism.rotor_limits is None and actuator_limits is not None
     if vehicle_limits:
@@ -579,7 +592,21 @@ def _show(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-_REALISM_KEYS = {"rotor_limits", "rotor_lag", "noise", "control_dt", "wind", "seed"}
+_REALISM_KEYS = {
+    "rotor_limits",
+    "rotor_lag",
+    "noise",
+    "control_dt",
+    "wind",
+    "seed",
+    "latency",
+    "latency_periods",
+    "ground_effect",
+    "imu",
+    "fix",
+    "estimator",
+}
+_GROUND_KEYS = ("floor_height", "rotor_radius", "min_height_ratio")
 _NOISE_KEYS = ("position", "velocity", "attitude", "attitude_rate")
 _WIND_KEYS = {"velocity", "gust_std", "gust_time", "drag"}
 
@@ -605,8 +632,58 @@ def _table(value: Any, key: str, allowed) -> dict:
     return value
 
 
-def parse_realism(value: Any, dt: float, key: str = "realism") -> Realism:
-    """Validate a ``[realism]`` table (see :class:`~quadfl.sim.realism.Realism`); every toggle is optional."""
+def _latency(value: dict, dt: float, control_dt: float | None, key: str) -> float:
+    """``latency`` [s] (a multiple of dt) or ``latency_periods`` (control periods), as seconds."""
+    if "latency" in value and "latency_periods" in value:
+        raise ScenarioError(f"{key}.latency_periods: give latency [s] or latency_periods, not both")
+    if "latency_periods" in value:
+        k = value["latency_periods"]
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0 or k > 10**6:
+            raise ScenarioError(
+                f"{key}.latency_periods: expected a whole number of control periods >= 0, got {_show(k)}"
+            )
+        return k * (dt if control_dt is None else control_dt)
+    latency = _nonnegative(value.get("latency", 0.0), f"{key}.latency")
+    if latency > 0:
+        ratio = latency / dt
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+            raise ScenarioError(f"{key}.latency: {latency!r} s is not a whole number of steps dt = {dt!r} s")
+        if ratio > 10**6:
+            raise ScenarioError(f"{key}.latency: {latency!r} s is more than 1e6 steps of dt = {dt!r} s")
+    return latency
+
+
+def _ground_effect(value: Any, rotor_radius: float | None, key: str):
+    from quadfl.errors import VehicleError
+    from quadfl.model.rotor import GroundEffect
+
+    table = _table(value, key, _GROUND_KEYS)
+    kw = {}
+    for k in _GROUND_KEYS:
+        if k in table:
+            v = table[k]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not _is_finite(v) or abs(v) > 1e7:
+                raise ScenarioError(f"{key}.{k}: expected a finite number, got {_show(v)}")
+            kw[k] = float(v)
+    if "rotor_radius" not in kw:
+        if rotor_radius is None:
+            raise ScenarioError(
+                f"{key}.rotor_radius: missing key (the vehicle is no preset with a known rotor radius) [m]"
+            )
+        kw["rotor_radius"] = rotor_radius
+    try:
+        return GroundEffect(**kw)
+    except VehicleError as exc:
+        raise ScenarioError(f"{key}.{exc}") from None
+
+
+def parse_realism(
+    value: Any, dt: float, key: str = "realism", rotor_radius: float | None = None, aero: bool = False
+) -> Realism:
+    """Validate a ``[realism]`` table (see :class:`~quadfl.sim.realism.Realism`); every toggle is optional.
+
+    ``rotor_radius`` [m]: the plant vehicle's (its preset's), the ground effect's default; ``aero``:
+    whether the plant has aerodynamics (then wind needs no lumped ``drag``)."""
     value = _table(value, key, _REALISM_KEYS)
     limits = None
     if "rotor_limits" in value:
@@ -627,11 +704,24 @@ def parse_realism(value: Any, dt: float, key: str = "realism") -> Realism:
     gust_std = _nonnegative(wind.get("gust_std", 0.0), f"{key}.wind.gust_std")
     gust_time = _positive(wind.get("gust_time", 1.0), f"{key}.wind.gust_time")
     drag = _nonnegative(wind.get("drag", 0.0), f"{key}.wind.drag")
-    if drag == 0 and (any(wind_velocity) or gust_std > 0):
-        raise ScenarioError(f"{key}.wind.drag: wind acts through drag; give drag > 0 [N s^2/m^2] (e.g. 0.05)")
+    if drag == 0 and (any(wind_velocity) or gust_std > 0) and not aero:
+        raise ScenarioError(
+            f"{key}.wind.drag: wind acts through drag (or a vehicle's [vehicle.aero]); give drag > 0 [N s^2/m^2] (e.g. 0.05)"
+        )
     seed = value.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{key}.seed: expected a non-negative integer, got {seed!r}")
+    latency = _latency(value, dt, control_dt, key)
+    ground = (
+        _ground_effect(value["ground_effect"], rotor_radius, f"{key}.ground_effect")
+        if "ground_effect" in value
+        else None
+    )
+    imu = fix = estimator = None
+    if any(k in value for k in ("imu", "fix", "estimator")):
+        from quadfl.sim.estimation import parse_sensors
+
+        imu, fix, estimator = parse_sensors(value, dt, key)
     return Realism(
         rotor_limits=limits,
         rotor_lag=lag,
@@ -642,6 +732,11 @@ def parse_realism(value: Any, dt: float, key: str = "realism") -> Realism:
         gust_time=gust_time,
         drag=drag,
         seed=seed,
+        latency=latency,
+        ground_effect=ground,
+        imu=imu,
+        fix=fix,
+        estimator=estimator,
     )
 
 

@@ -62,6 +62,9 @@ named arrays, the derived quaternion and body rate, and the temporaries of the s
 the log (.npz and CSV). Measured (tracemalloc, 2e5 steps, run + summary + .npz + CSV; see
 :func:`estimate_run_bytes`): at most 896 B, and 893 B from the peak RSS of a 2e6-step analytic run
 (1.70 GiB above the interpreter's); the constant has ~20 % margin. ``tests/test_output.py`` checks it."""
+EFFECT_ROW_BYTES = 2 * 8 * 16
+"""[B] More memory per step of a run with issue 18's effects: the 16 floats of
+:data:`~quadfl.sim.log.EFFECT_ARRAYS` (rotor speeds, the estimate), in the log and saved."""
 MAX_RUN_BYTES_FRACTION = 0.5
 """A run may ask for at most this fraction of the memory available when it starts
 (:func:`_available_bytes`): refused with its estimate rather than killed for memory halfway."""
@@ -160,13 +163,15 @@ def estimate_run_bytes(n_steps: int) -> int:
     return (int(n_steps) + 1) * RUN_BYTES_PER_ROW
 
 
-def log_bytes(n_steps: int) -> int:
+def log_bytes(n_steps: int, effects: bool = False) -> int:
     """Bytes [B] of the arrays of a log of ``n_steps`` steps with every array of the schema
-    (:data:`~quadfl.sim.log.LOG_ARRAYS` and :data:`~quadfl.sim.log.OPTIONAL_ARRAYS`): what ``load_log``
-    counts against :data:`~quadfl.sim.log.MAX_LOG_BYTES`."""
-    from quadfl.sim.log import OPTIONAL_ARRAYS
+    (:data:`~quadfl.sim.log.LOG_ARRAYS` and :data:`~quadfl.sim.log.OPTIONAL_ARRAYS`; the
+    :data:`~quadfl.sim.log.EFFECT_ARRAYS` only for a run with ``effects``): what ``load_log`` counts
+    against :data:`~quadfl.sim.log.MAX_LOG_BYTES`."""
+    from quadfl.sim.log import EFFECT_ARRAYS, OPTIONAL_ARRAYS
 
-    per_row = sum(8 * int(np.prod(shape)) for shape, _ in {**LOG_ARRAYS, **OPTIONAL_ARRAYS}.values()) - 7  # bool: 1 B
+    schema = {k: v for k, v in {**LOG_ARRAYS, **OPTIONAL_ARRAYS}.items() if effects or k not in EFFECT_ARRAYS}
+    per_row = sum(8 * int(np.prod(shape)) for shape, _ in schema.values()) - 7  # bool: 1 B
     return (int(n_steps) + 1) * per_row
 
 
@@ -175,10 +180,12 @@ def check_run_memory(scenario: Scenario) -> None:
     whose log would exceed :data:`quadfl.sim.log.MAX_LOG_BYTES` (``load_log`` could not read it back:
     no render, no plot) or whose memory estimate (:func:`estimate_run_bytes`) exceeds
     :data:`MAX_RUN_BYTES_FRACTION` of the memory available now."""
-    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt)
+    from quadfl.sim.effects import uses_effects
+
+    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt, uses_effects(scenario))
 
 
-def check_steps_memory(n: int, duration: float, dt: float) -> None:
+def check_steps_memory(n: int, duration: float, dt: float, effects: bool = False) -> None:
     """:func:`check_run_memory` for a run of ``n`` steps (``duration`` and ``dt`` [s] for the message):
     also called by :mod:`quadfl.sim.scenarios` before it samples the reference over the horizon, which
     for 1e7 steps takes longer than the refusal should."""
@@ -186,12 +193,12 @@ def check_steps_memory(n: int, duration: float, dt: float) -> None:
 
     what = f"duration: {duration:g} s at dt = {dt:g} s is {n} steps"
     fix = "shorten the duration or lengthen dt"
-    if log_bytes(n) > MAX_LOG_BYTES:
+    if log_bytes(n, effects) > MAX_LOG_BYTES:
         raise ScenarioError(
-            f"{what}, whose log would take {log_bytes(n) / 2**30:.3g} GiB, more than the "
+            f"{what}, whose log would take {log_bytes(n, effects) / 2**30:.3g} GiB, more than the "
             f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}"
         )
-    need = estimate_run_bytes(n)
+    need = estimate_run_bytes(n) + (n + 1) * (EFFECT_ROW_BYTES if effects else 0)
     avail = _available_bytes()
     if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
         raise ScenarioError(
@@ -317,7 +324,14 @@ def simulate(
         if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active)
         else analytic_control
     )
-    compiled = compiled_law(controller) is not None
+    from quadfl.sim.effects import uses_effects
+
+    effects = uses_effects(scenario)
+    if effects:  # issue 18's plant (rotor speeds, aerodynamics, latency, an estimator): run_effects
+        extended, mode = True, "held"
+    from quadfl.sim.effects import compiled_effects
+
+    compiled = compiled_law(controller) is not None and (not effects or compiled_effects(scenario, engine))
     lost_track = None if max_position_error is None else float(max_position_error)
     if lost_track is not None and not compiled and mode == "held":
         # The Python held loop: the lost-track check of compare's CheckedController (the compiled
@@ -352,6 +366,11 @@ def simulate(
                 recorder.rows = len(recorder.arrays["t"])
                 if err is not None:
                     raise err
+            elif effects:
+                from quadfl.sim.effects import run_effects
+
+                recorder = _Recorder(n + 1)
+                run_effects(engine, controller, scenario, t_grid, ref, recorder, plant_params, pbar)
             elif mode == "held":
                 recorder = _Recorder(n + 1)
                 _run_held(engine, controller, scenario, t_grid, ref, recorder, params, plant_params, extended, pbar)

@@ -401,7 +401,11 @@ def _vehicle_text(sc) -> str:
             if np.all(arr == arr[0])
             else "rotor limits [" + ", ".join("[" + ", ".join(_sig(x) for x in row) + "]" for row in arr) + "] N"
         )
-    return f"{v.name} (m = {_sig(p.mass)} kg, {per}, {lim_text})"
+    from quadfl.sim.metrics import plant_effects_text
+
+    md = {"plant_vehicle": v.metadata(), "realism": sc.realism.as_dict()}
+    effects = plant_effects_text(md)
+    return f"{v.name} (m = {_sig(p.mass)} kg, {per}, {lim_text})" + (f"; plant effects: {effects}" if effects else "")
 
 
 def _batch_job(sc, ctrls, modes, vehicle_params) -> dict[int, tuple]:

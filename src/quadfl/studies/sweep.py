@@ -483,7 +483,8 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
         **{f"realism.wind.velocity.{a}": r.wind_velocity[j] for j, a in enumerate("xyz")},
         "realism.wind.gust_std": r.gust_std,
     }
-    if any(k in spec.vary for k in (*wind, "realism.wind.drag")):
+    aero = spec.scenario.plant_vehicle.aero is not None  # wind reaches it through the air velocity
+    if not aero and any(k in spec.vary for k in (*wind, "realism.wind.drag")):
         drag = values.get("realism.wind.drag", np.full(spec.n, r.drag))
         for name, base in wind.items():  # as [realism.wind] refuses wind without drag
             bad = (values[name] != 0 if name in values else np.full(spec.n, base != 0)) & (drag == 0)
@@ -522,7 +523,8 @@ def _check_plants(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
     """Each distinct sampled plant through QuadParams (see :func:`check_samples`)."""
     from quadfl.sim.batch import plant_params
 
-    names = sorted(k for k in values if k.startswith("plant."))
+    _check_effect_samples(spec, values)
+    names = sorted(k for k in values if k.startswith("plant.") and not k.startswith(("plant.rotor.", "plant.aero.")))
     if not names:
         return
     distinct = distinct_plants(spec)
@@ -542,6 +544,24 @@ def _check_plants(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
                 plant_params(nominal, dict(zip(names, row.tolist())))
             except (ValueError, QuadflError) as exc:  # VehicleError (a ValueError) naming its key
                 raise ScenarioError(_sample_error(spec, names, row, start + int(j), exc)) from None
+
+
+def _check_effect_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
+    """Each distinct sample of the ``plant.rotor.*`` / ``plant.aero.*`` values through the rotor and
+    aerodynamic models' own checks, refused with the sample's index before any run."""
+    from quadfl.sim.batch.overrides import _effects_plant
+
+    names = sorted(k for k in values if k.startswith(("plant.rotor.", "plant.aero.")))
+    if not names:
+        return
+    block = np.stack([values[k] for k in names], axis=1)
+    _, first = np.unique(block, axis=0, return_index=True)
+    for j in np.sort(first)[:MAX_PLANT_SAMPLES]:
+        try:
+            _effects_plant(spec.scenario, dict(zip(names, block[j].tolist())))
+        except ScenarioError as exc:
+            given = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, block[j]))
+            raise ScenarioError(f"vary.{names[0]}: sample {int(j)} ({given}) is refused: {exc}") from None
 
 
 _INERTIA_NAMES = ("plant.Ixx", "plant.Iyy", "plant.Izz", "plant.Ixy", "plant.Ixz", "plant.Iyz", "plant.inertia_scale")

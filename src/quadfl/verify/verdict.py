@@ -469,7 +469,24 @@ def counterexample_data(result, finding, scenario) -> tuple[dict, Path | None]:
             r["wind"] = wind
         if "realism.seed" in names:
             r["seed"] = int(rs.seed)
+        if "realism.latency" in names:
+            r.pop("latency_periods", None)
+            r["latency"] = float(rs.latency)
+        if "realism.ground_effect.floor_height" in names:
+            r["ground_effect"] = {
+                **dict(r.get("ground_effect", {})),
+                "floor_height": float(rs.ground_effect.floor_height),
+            }
         data["realism"] = r
+    if any(n.startswith(("plant.rotor.", "plant.aero.")) for n in names):
+        from quadfl.model.vehicle import AERO_KEYS, ROTOR_KEYS
+
+        plant = dict(data.get("plant", {}))
+        pv = sc.plant_vehicle
+        plant["rotor"] = {k: float(getattr(pv.rotor, k)) for k in ROTOR_KEYS}
+        if pv.aero is not None:
+            plant["aero"] = {k: float(getattr(pv.aero, k)) for k in AERO_KEYS}
+        data["plant"] = plant
     if pp is not None:
         plant = dict(data.get("plant", {}))
         plant["mass"] = float(pp.mass)
@@ -522,6 +539,8 @@ def _check_counterexample(data: dict, base: Path | None, scenario, finding) -> s
     want = pp if pp is not None else sc.plant_vehicle.params
     if replace(back.plant_vehicle.params, name="") != replace(want, name=""):
         problems.append("plant")
+    if (back.plant_vehicle.rotor, back.plant_vehicle.aero) != (sc.plant_vehicle.rotor, sc.plant_vehicle.aero):
+        problems.append("plant.rotor / plant.aero")
     if not problems:
         return None
     return (

@@ -30,6 +30,7 @@ One front door, :func:`simulate_batch`, and a module per part:
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from typing import Literal
 
 import mujoco
@@ -101,6 +102,21 @@ def _metadata_gains(controller):
     gains = [controller_gains(c) for c in controller]
     first = gains[0] if gains else None
     return first if first is not None and all(g is not None and g.as_dict() == first.as_dict() for g in gains) else None
+
+
+def needs_effects_loop(scenario: Scenario, overrides, mode: str = "compiled") -> bool:
+    """Whether a batch of ``scenario`` with these override names runs one
+    :func:`quadfl.sim.simulate.simulate` per simulation (:mod:`quadfl.sim.effects`' Python loop):
+    latency or an estimator (the compiled batch has neither), or a rotor model, aerodynamics or
+    ground effect with a controller that is not compiled. The compiled batch runs rotor speeds,
+    aerodynamics and ground effect itself (the passive callback on the Batch's threads)."""
+    r = scenario.realism
+    if r.latency > 0 or r.estimator is not None or "realism.latency" in overrides:
+        return True
+    from quadfl.sim.effects import uses_effects
+
+    effects = uses_effects(scenario) or any(str(k).startswith(("plant.rotor.", "plant.aero.")) for k in overrides)
+    return effects and mode != "compiled"
 
 
 def batch_mode(controller) -> str:
@@ -193,8 +209,20 @@ def simulate_batch(
     n = n if n is not None else (len(next(iter(ov.values()))) if ov else 1)
     params = scenario.vehicle.params if params is None else params
     controller, params, mode = batch_controller(controller, params, scenario)
+    if needs_effects_loop(scenario, ov, mode):
+        # Issue 18's plant with latency or an estimator (or effects under a Python controller) runs in
+        # quadfl.sim.effects' loop: one simulate() per simulation, exactly the single runs.
+        mode = "per-simulation"
     inputs = per_simulation_inputs(scenario, ov, n, scenario.plant_vehicle.params)
-    parts = _run(scenario, ov, inputs, n, controller, params, mode, nthread, record, envelope_points, progress, group)
+    callback: AbstractContextManager[None] = nullcontext()
+    if inputs.get("effects") is not None and mode == "compiled":
+        from quadfl.sim.mujoco_effects import effects_callback
+
+        callback = effects_callback()  # the rotors' and the air's wrench, on every thread of the Batch
+    with callback:
+        parts = _run(
+            scenario, ov, inputs, n, controller, params, mode, nthread, record, envelope_points, progress, group
+        )
     status, messages, rows, acc, arrays, env_t, envelope = merge_parts(parts, record)
     return BatchResult(
         scenario=scenario,

@@ -18,6 +18,7 @@ import numpy as np
 from quadfl.errors import ScenarioError
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
+from quadfl.model.vehicle import AERO_KEYS
 from quadfl.sim.realism import Realism
 from quadfl.sim.scenarios import INITIAL_LIMIT, Scenario
 
@@ -61,8 +62,23 @@ PARAMETERS: dict[str, str] = {
     "realism.wind.gust_time": "gust correlation time [s]",
     "realism.wind.drag": "quadratic drag coefficient [N s^2/m^2]",
     "realism.seed": "noise and gust seed (integer)",
+    "realism.latency": "transport delay of the control [s] (rounded to whole steps dt)",
+    "realism.ground_effect.floor_height": "floor height of the ground effect [m] (needs [realism.ground_effect])",
+    "plant.rotor.k_eta": "rotor thrust coefficient k_eta [N s^2/rad^2] (needs [vehicle.rotor])",
+    "plant.rotor.k_m": "rotor reaction-torque coefficient k_m [N m s^2/rad^2] (the plant's c = k_m / k_eta)",
+    "plant.rotor.tau_m": "motor time constant tau_m [s]",
+    "plant.rotor.rotor_speed_max": "rotor speed limit omega_max [rad/s]",
+    **{f"plant.aero.{k}": f"aerodynamic coefficient {k} (RotorPy's; needs [vehicle.rotor])" for k in AERO_KEYS},
 }
 """Names of per-simulation values a batch (and a sweep) can set."""
+
+EFFECT_PREFIXES = ("plant.rotor.", "plant.aero.")
+"""``plant.*`` names of the rotor model and the aerodynamics (not QuadParams fields)."""
+
+
+def is_params_override(name: str) -> bool:
+    """Whether ``name`` sets a QuadParams field of the plant (mass, inertia, arm length, c)."""
+    return name.startswith("plant.") and not name.startswith(EFFECT_PREFIXES)
 
 
 def check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.ndarray]:
@@ -109,7 +125,17 @@ def check_plant_variation(vehicle, names, key: str = "", model: mujoco.MjModel |
     explicit rotor positions has no arm length to vary. ``key`` prefixes the parameter in the
     one-line :class:`ScenarioError` (e.g. ``"vary."``); ``model``: the compiled plant model, when at hand.
     """
-    plant = sorted(n for n in names if n.startswith("plant."))
+    effect = sorted(n for n in names if n.startswith(EFFECT_PREFIXES))
+    if effect and vehicle.rotor is None:
+        raise ScenarioError(
+            f"{key}{effect[0]}: the plant vehicle {vehicle.name!r} has no rotor model; add [vehicle.rotor] "
+            "(and [vehicle.aero] for the aerodynamic coefficients)"
+        )
+    if any(n.startswith("plant.aero.") for n in effect) and vehicle.aero is None:
+        raise ScenarioError(
+            f"{key}{effect[0]}: the plant vehicle {vehicle.name!r} has no aerodynamics; add [vehicle.aero]"
+        )
+    plant = sorted(n for n in names if is_params_override(n))
     if not plant:
         return
     what = f"the plant vehicle {vehicle.name!r}"
@@ -179,8 +205,41 @@ def case(
         drag=v.get("realism.wind.drag", r.drag),
         seed=int(v.get("realism.seed", r.seed)),
     )
+    if "realism.latency" in v:
+        realism = replace(realism, latency=round(v["realism.latency"] / scenario.dt) * scenario.dt)
+    if "realism.ground_effect.floor_height" in v:
+        if realism.ground_effect is None:
+            raise ScenarioError("realism.ground_effect.floor_height: the scenario has no [realism.ground_effect]")
+        realism = replace(
+            realism, ground_effect=replace(realism.ground_effect, floor_height=v["realism.ground_effect.floor_height"])
+        )
     sc = replace(scenario, initial=QuadState(**fields), realism=realism)
+    if any(k.startswith(EFFECT_PREFIXES) for k in v):
+        sc = replace(sc, plant=_effects_plant(sc, v))
     return sc, plant_params(params, v)
+
+
+def _effects_plant(scenario: Scenario, v: dict[str, float]):
+    """The plant vehicle with the ``plant.rotor.*`` / ``plant.aero.*`` values of one simulation."""
+    from quadfl.errors import VehicleError
+    from quadfl.model.vehicle import with_effects
+
+    vehicle = scenario.plant_vehicle
+    if vehicle.rotor is None:
+        raise ScenarioError(f"{sorted(v)[0]}: the plant vehicle has no rotor model; add [vehicle.rotor]")
+    try:
+        rotor = replace(vehicle.rotor, **{k[12:]: x for k, x in v.items() if k.startswith("plant.rotor.")})
+        aero = vehicle.aero
+        if any(k.startswith("plant.aero.") for k in v):
+            if aero is None:
+                raise ScenarioError(f"{sorted(v)[0]}: the plant vehicle has no aerodynamics; add [vehicle.aero]")
+            aero = replace(aero, **{k[11:]: x for k, x in v.items() if k.startswith("plant.aero.")})
+    except VehicleError as exc:
+        raise ScenarioError(f"plant.{exc}") from None
+    out = with_effects(vehicle, rotor, aero, "plant")
+    if out.params != vehicle.params and out.model_base is None and vehicle.kind != "mjcf":
+        out = replace(out, model_base=replace(vehicle, rotor=None, aero=None, model_base=None))
+    return out
 
 
 def plant_params(params: QuadParams, values: dict[str, float]) -> QuadParams | None:
@@ -188,7 +247,7 @@ def plant_params(params: QuadParams, values: dict[str, float]) -> QuadParams | N
     inertia entries set, then every entry scaled by ``plant.inertia_scale``), validated by
     :class:`QuadParams`; None when no ``plant.*`` value is given."""
     v = values
-    if not any(k.startswith("plant.") for k in v):
+    if not any(is_params_override(k) for k in v):
         return None
     s = v.get("plant.inertia_scale", 1.0)
     return replace(
@@ -217,7 +276,7 @@ def per_simulation_inputs(scenario: Scenario, ov: dict[str, np.ndarray], n: int,
         base = np.asarray(getattr(scenario.initial, f), dtype=float)
         initial[f] = np.stack([get(f"initial.{f}.{a}", base[j]) for j, a in enumerate(ax)], axis=-1)
     out: dict[str, Any] = {"initial": initial}
-    if any(k.startswith("plant.") for k in ov):
+    if any(is_params_override(k) for k in ov):
         s = get("plant.inertia_scale", 1.0)
         out["plant"] = {
             "mass": get("plant.mass", params.mass),
@@ -252,8 +311,13 @@ def per_simulation_inputs(scenario: Scenario, ov: dict[str, np.ndarray], n: int,
     out["lag"] = lag if np.all(lag > 0) else None
     noise = np.stack([get(f"realism.noise.{k}", r.noise_std[j]) for j, k in enumerate(_NOISE)], axis=-1)
     out["noise"] = noise if np.any(noise > 0) else None
+    out["effects"] = _effects_inputs(scenario, ov, n, params)
+    air = out["effects"] is not None and any(a is not None for a in out["effects"]["aero"])
     drag = get("realism.wind.drag", r.drag)
-    if np.any(drag > 0):
+    windy = np.any(get("realism.wind.gust_std", r.gust_std) > 0) or any(
+        np.any(get(f"realism.wind.velocity.{a}", r.wind_velocity[j]) != 0) for j, a in enumerate("xyz")
+    )
+    if np.any(drag > 0) or (air and windy):
         out["wind"] = {
             "velocity": np.stack(
                 [get(f"realism.wind.velocity.{a}", r.wind_velocity[j]) for j, a in enumerate("xyz")], axis=-1
@@ -266,6 +330,32 @@ def per_simulation_inputs(scenario: Scenario, ov: dict[str, np.ndarray], n: int,
         out["wind"] = None
     out["seeds"] = get("realism.seed", r.seed).astype(np.int64)
     return out
+
+
+def _effects_inputs(scenario: Scenario, ov: dict[str, np.ndarray], n: int, params: QuadParams) -> dict | None:
+    """Per simulation (lists of N): the plant's rotor model, aerodynamics, ground effect and
+    parameters (its geometry for the callback's coefficients), or None when the plant vehicle has
+    no rotor model. Simulations without an override share the nominal objects."""
+    from quadfl.sim.effects import plant_effects
+
+    nominal = plant_effects(scenario)
+    if nominal is None:
+        return None
+    names = [k for k in ov if k.startswith(EFFECT_PREFIXES) or k == "realism.ground_effect.floor_height"]
+    varied_params = any(is_params_override(k) for k in ov)
+    rotor, aero, ground, plants = [nominal.rotor] * n, [nominal.aero] * n, [nominal.ground] * n, [params] * n
+    if names or varied_params:
+        for i in range(n):
+            v = {k: float(ov[k][i]) for k in ov}
+            if names:
+                sc_i, _ = case(scenario, {k: ov[k][i : i + 1] for k in names}, 0)
+                fx = plant_effects(sc_i)
+                assert fx is not None  # the plant keeps its rotor model
+                rotor[i], aero[i], ground[i] = fx.rotor, fx.aero, fx.ground
+                plants[i] = sc_i.plant_vehicle.params
+            if varied_params:
+                plants[i] = plant_params(plants[i], v) or plants[i]
+    return {"rotor": rotor, "aero": aero, "ground": ground, "params": plants}
 
 
 def _tensors(Ixx, Iyy, Izz, Ixy, Ixz, Iyz) -> np.ndarray:

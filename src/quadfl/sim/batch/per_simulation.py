@@ -19,7 +19,8 @@ def run_per_simulation(
     scenario: Scenario, ov: dict, n: int, controller, params: QuadParams, record: str, envelope_points: int, progress
 ) -> dict:
     """The results dict of :func:`quadfl.sim.batch.lanes.run_group` from one :func:`quadfl.sim.simulate.simulate` per simulation
-    (``case(scenario, ov, i)``): for controllers neither compiled nor batched. The figures are the
+    (``case(scenario, ov, i)``): for controllers neither compiled nor batched, and for plants with
+    latency or an estimator (``controller`` may then be a list, one per simulation). The figures are the
     compiled batch's (:func:`quadfl.sim.engine.record.accumulate`), computed from each log in the same order."""
     from quadfl.sim.simulate import simulate
 
@@ -32,7 +33,9 @@ def run_per_simulation(
     arrays, acc, env_every, env_rows, envelope = result_buffers(n, steps, full, envelope_points)
     for i in range(n):
         sc, plant = case(scenario, ov, i)
-        log = simulate(sc, "mujoco", params=params, controller=controller, plant_params=plant)
+        ctrl = controller[i] if isinstance(controller, list) else controller  # one per simulation
+        own = getattr(ctrl, "params", None) if isinstance(controller, list) else None
+        log = simulate(sc, "mujoco", params=own or params, controller=ctrl, plant_params=plant)
         m = log.n
         status[i], messages[i], rows[i] = log.metadata["status"], log.metadata["message"], m
         if full:
@@ -41,6 +44,13 @@ def run_per_simulation(
             arrays["applied_forces"][i, :m] = log.arrays.get("applied_forces", log.arrays["rotor_forces"])
             if "saturated" in log.arrays:
                 arrays["saturated"][i, :m] = log.arrays["saturated"]
+            from quadfl.sim.log import EFFECT_ARRAYS
+
+            for name in EFFECT_ARRAYS:  # rotor speeds and the estimate (quadfl.sim.effects), where the runs have them
+                if name in log.arrays:
+                    if name not in arrays:
+                        arrays[name] = np.full((n, steps + 1, *EFFECT_ARRAYS[name][0]), np.nan)
+                    arrays[name][i, :m] = log.arrays[name]
         if m:
             e = log.arrays["position"] - log.arrays["ref_position"]
             err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2])

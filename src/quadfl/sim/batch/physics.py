@@ -39,7 +39,13 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
     # products of inertia in any simulation: MuJoCo's general inertial frame, as a single run with
     # such plant parameters has (plants.build_mujoco_model)
     general = plant is not None and bool(np.any(plant["inertia"] - plant["inertia"] * np.eye(3) != 0))
-    model = vehicle.build_model(dt, float(lag[0]) if lag is not None else 0.0, general_inertia=general)
+    effects = inputs.get("effects")
+    if effects is not None:
+        from quadfl.sim.effects import effects_model
+
+        model = effects_model(dt, vehicle, vehicle.params, _nominal_effects(scenario), general)
+    else:
+        model = vehicle.build_model(dt, float(lag[0]) if lag is not None else 0.0, general_inertia=general)
     b = mjbatch.Batch(model, nsim=n, nthread=nthread)
     if lag is not None:
         b.expand("actuator_dynprm")[:, :, 0] = lag[:, None]
@@ -76,7 +82,42 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
         qpos[i], qvel[i] = mujoco_state(st, com)
     if lag is not None:
         b.act[:] = rotor0
+    if effects is not None:
+        _set_effects(b, model, effects, n, rotor0)
     return b
+
+
+def _nominal_effects(scenario: Scenario):
+    from quadfl.sim.effects import plant_effects
+
+    fx = plant_effects(scenario)
+    assert fx is not None  # inputs["effects"] exists only for a plant with a rotor model
+    return fx
+
+
+def _set_effects(b: mjbatch.Batch, model: mujoco.MjModel, effects: dict, n: int, rotor0: np.ndarray) -> None:
+    """Each simulation's rotor, aerodynamic and ground-effect coefficients (its row of the callback's
+    numeric, :mod:`quadfl.sim.mujoco_effects`), motor time constant and initial rotor speeds."""
+    from quadfl.model.rotor import commanded_rotor_speeds
+    from quadfl.sim import mujoco_effects as E
+
+    vec = E._coefficients(model)
+    assert vec is not None  # effects_model put them there
+    ids = dict(body_id=int(vec[E.SLOT_BODY]), dof_adr=int(vec[E.SLOT_DOF]))
+    adr = dict(act_adr=int(vec[E.SLOT_ACT]), wind_adr=int(vec[E.SLOT_WIND]))
+    rows = np.empty((n, E.LAYOUT_SIZE))
+    cache: dict[tuple, np.ndarray] = {}
+    for i in range(n):
+        key = (id(effects["params"][i]), effects["rotor"][i], effects["aero"][i], effects["ground"][i])
+        if key not in cache:
+            cache[key] = E.effects_vector(
+                effects["params"][i], effects["rotor"][i], effects["aero"][i], effects["ground"][i], **ids, **adr
+            )
+        rows[i] = cache[key]
+    b.numeric(E.NUMERIC_NAME).data = rows
+    b.expand("actuator_dynprm")[:, :, 0] = np.array([r.tau_m for r in effects["rotor"]])[:, None]
+    f0 = np.broadcast_to(np.asarray(rotor0, float), (n, 4))
+    b.act[:] = np.array([commanded_rotor_speeds(effects["rotor"][i], f0[i]) for i in range(n)])
 
 
 def drive(loop, b: mjbatch.Batch, abort=None, ids=None, started: bool = False) -> dict:

@@ -8,6 +8,11 @@
 * MuJoCo, a batch: Python calls ``Batch.step`` and one compiled function per step that runs the same
   per-vehicle kernel for each live simulation, so every simulation equals its single run bit for bit.
 
+Plant effects (issue 18, :mod:`quadfl.sim.effects`): rotor speeds, aerodynamics and ground effect
+run here on both plants (configuration block ``C_SPEED`` ...; on MuJoCo the wrench comes from
+:mod:`quadfl.sim.mujoco_effects`' compiled passive callback, whose wind the step kernel writes);
+latency and an estimator run in :func:`quadfl.sim.effects.run_effects`.
+
 Controllers the engine compiles (:func:`compiled_law`): the paper's law
 (:class:`~quadfl.control.paper.FeedbackLinearizationController`, exact or small-angle thrust model, also
 as :class:`~quadfl.control.SmallAngleFeedbackLinearization`) and the baselines
@@ -114,8 +119,19 @@ def make_config(
     check_command: bool = True,
     has_com: bool | None = None,
     law_gains: np.ndarray | None = None,
+    rotor=None,
+    air: bool = False,
+    effects=None,
+    effects_params: QuadParams | None = None,
 ) -> np.ndarray:
-    """One run's configuration vector (kernels.C_*); ``law_gains``: a baseline's (:func:`law_gains_vector`)."""
+    """One run's configuration vector (kernels.C_*); ``law_gains``: a baseline's (:func:`law_gains_vector`).
+
+    ``rotor``: the plant's :class:`~quadfl.model.rotor.RotorModel` (MuJoCo with rotor speeds,
+    :mod:`quadfl.sim.mujoco_effects`): commands become speeds sqrt(f / k_eta) within its thrust range.
+    ``air``: the plant has aerodynamics, so the wind (and gusts) are tracked even without ``drag``.
+    ``effects``: the analytic plant's :class:`~quadfl.sim.effects.PlantEffects` (rotor speeds as states,
+    the wrench of :func:`quadfl.sim.effects.effects_wrench`), with ``effects_params`` the plant's
+    parameters (hub positions, COM, reaction-torque signs); it implies ``rotor`` = ``effects.rotor``."""
     c = np.zeros(K.CFG_SIZE)
     c[K.C_DT], c[K.C_EVERY] = dt, every
     c[K.C_CDT] = every * dt
@@ -125,7 +141,7 @@ def make_config(
     std = [float(x) for x in noise_std]
     c[K.C_NOISE] = 1.0 if any(x > 0 for x in std) else 0.0
     c[K.C_NSTD : K.C_NSTD + 4] = std
-    if drag > 0:
+    if drag > 0 or (air and (any(float(w) != 0.0 for w in wind_velocity) or gust_std > 0)):
         # Gust: first-order Gauss-Markov, g_(k+1) = a g_k + sigma sqrt(1 - a^2) xi (realism.GustStream).
         a = math.exp(-dt / float(gust_time))
         c[K.C_WIND], c[K.C_DRAG] = 1.0, drag
@@ -142,7 +158,34 @@ def make_config(
     if has_com is None:
         has_com = bool(np.any(plant_vehicle[K.V_COM : K.V_COM + 3] != 0.0))
     c[K.C_COM] = 1.0 if has_com else 0.0
+    if effects is not None:
+        rotor = effects.rotor
+    if rotor is not None:
+        c[K.C_SPEED], c[K.C_KETA] = 1.0, rotor.k_eta
+        c[K.C_FMIN], c[K.C_FMAX] = rotor.thrust_limits
+    if effects is not None:
+        if effects_params is None:
+            raise ValueError("make_config: effects need effects_params (the plant's QuadParams)")
+        _effects_config(c, effects, effects_params)
     return c
+
+
+def _effects_config(c: np.ndarray, effects, params: QuadParams) -> None:
+    """The analytic plant's effects block of ``c`` (kernels.C_KM ... C_TAUM), as
+    :class:`quadfl.sim.effects.AnalyticEffectsPlant` reads them from ``effects`` and ``params``."""
+    rotor = effects.rotor
+    c[K.C_KM], c[K.C_TAUM] = rotor.k_m, rotor.tau_m
+    c[K.C_YAWS : K.C_YAWS + 4] = np.asarray(params.rotor_yaw_signs, float)
+    hubs_B = np.asarray(params.rotor_positions, float) - np.asarray(params.com, float)  # from the COM [m]
+    c[K.C_HUBS : K.C_HUBS + 12] = hubs_B.ravel()
+    aero = effects.aero
+    if aero is not None:
+        c[K.C_AERO_ON] = 1.0
+        c[K.C_AERO : K.C_AERO + 7] = (aero.c_Dx, aero.c_Dy, aero.c_Dz, aero.k_d, aero.k_z, aero.k_flap, aero.k_h)
+    ground = effects.ground
+    if ground is not None:
+        c[K.C_GROUND_ON] = 1.0
+        c[K.C_GROUND : K.C_GROUND + 3] = (ground.rotor_radius, ground.floor_height, ground.min_height_ratio)
 
 
 def reference_table(ref) -> np.ndarray:
@@ -267,8 +310,9 @@ def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) ->
 # ---- single runs ----------------------------------------------------------------------------------
 
 
-def log_arrays(log: np.ndarray, rows: int, extended: bool) -> dict[str, np.ndarray]:
-    """The log dict (quadfl.sim.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``;
+def log_arrays(log: np.ndarray, rows: int, extended: bool, speeds: bool = False) -> dict[str, np.ndarray]:
+    """The log dict (quadfl.sim.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``,
+    and rotor_speeds when ``speeds`` (a plant with rotor speeds);
     :class:`quadfl.sim.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
     L = log[:rows]
     out = {
@@ -287,6 +331,8 @@ def log_arrays(log: np.ndarray, rows: int, extended: bool) -> dict[str, np.ndarr
     if extended:
         out["applied_forces"] = L[:, K.L_APP : K.L_APP + 4].copy()
         out["saturated"] = L[:, K.L_SAT] == 1.0
+    if speeds:
+        out["rotor_speeds"] = L[:, K.L_OMEGA : K.L_OMEGA + 4].copy()
     return out
 
 
@@ -334,6 +380,11 @@ def run_single(
         r = Realism()
     every = r.control_every(dt)
     fl.reset()
+    from quadfl.sim.effects import plant_effects
+
+    effects = plant_effects(scenario) if getattr(scenario, "plant_vehicle", None) is not None else None
+    if effects is not None and engine != "mujoco" and mode != "held":
+        raise ValueError("the analytic plant with rotor speeds runs held (analytic_control='held')")
     cfg = make_config(
         dt=dt,
         every=every,
@@ -352,6 +403,10 @@ def run_single(
         check_warnings=engine == "mujoco",
         has_com=False if engine != "mujoco" else None,
         law_gains=law_gains_vector(law, fl),
+        rotor=None if effects is None else effects.rotor,
+        air=effects is not None and effects.aero is not None,
+        effects=None if effects is None or engine == "mujoco" else effects,
+        effects_params=plant_params,
     )
     wk = np.zeros(K.WORK_SIZE)
     _init_work(law, fl, wk)
@@ -359,13 +414,20 @@ def run_single(
     reft = reference_table(ref)
     log = np.full((n + 1, K.NCOL), np.nan)
     noise = noise_table(r.seed, MEASUREMENT_STREAM, 12, n // every + 1) if r.has_noise else np.zeros((1, 12))
-    gust = noise_table(r.seed, GUST_STREAM, 3, n + 2) if r.has_wind else np.zeros((1, 3))
+    gust = noise_table(r.seed, GUST_STREAM, 3, n + 2) if cfg[K.C_WIND] != 0.0 else np.zeros((1, 3))
     rotor0 = getattr(fl.params, "hover_forces", None)
     rotor0 = np.full(4, fl.params.hover_thrust / 4.0) if rotor0 is None else np.asarray(rotor0, float)
-    if engine == "mujoco":
+    if engine == "mujoco" and effects is not None:
+        code, k = _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
+        t = t_grid[min(k, n)]
+    elif engine == "mujoco":
         code, k = _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
         t = t_grid[min(k, n)]
     else:
+        if effects is not None:  # z[12:16] holds the rotor speeds (quadfl.sim.effects.AnalyticEffectsPlant)
+            from quadfl.model.rotor import commanded_rotor_speeds
+
+            rotor0 = commanded_rotor_speeds(effects.rotor, rotor0)
         code, k, t = _run_analytic(mode, scenario, t_grid, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
     if law == K.LAW_PID:
         fl.integral = wk[K.W_INT : K.W_INT + 3].tolist()
@@ -373,7 +435,7 @@ def run_single(
         fl.thrust, fl.thrust_rate = np.asarray(wk[K.W_EXT]), np.asarray(wk[K.W_EXT + 1])
     rows = n + 1 if code == K.OK else k
     err = None if code == K.OK else failure(code, float(t), wk, cfg, label)
-    arrays = log_arrays(log, rows, extended)
+    arrays = log_arrays(log, rows, extended, effects is not None)
     if extended and mode != "held":
         # The continuous loop runs only without realism toggles (a plant mismatch alone): the rotors
         # produce exactly the commanded forces, which its kernel does not copy into L_APP.
@@ -464,13 +526,49 @@ def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, nois
     step, kern = mujoco.mj_step, _kernels().mujoco_run_step
     code = K.OK
     k = 0
+    air = np.zeros(0)
     for k in range(n + 1):
-        code = kern(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, reft, noise, gust, log)
+        code = kern(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, reft, noise, gust, log)
         if code or k == n:
             break
         step(model, data)
         if pbar is not None and k % 1000 == 999:
             pbar.update(1000)
+    return code, k
+
+
+def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
+    """:func:`_run_mujoco` on the rotor-speed plant of :mod:`quadfl.sim.effects` (act = omega, the
+    wrench from the compiled passive callback, the wind of step k written to its userdata)."""
+    import mujoco
+
+    from quadfl.model.rotor import commanded_rotor_speeds
+    from quadfl.sim import mujoco_effects as E
+    from quadfl.sim.effects import MujocoEffectsPlant
+
+    plant = MujocoEffectsPlant(scenario.dt, scenario.plant_vehicle, plant_params, effects)
+    plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
+    model, data = plant.model, plant.data
+    com = plant.params.com
+    if np.any(com != 0.0):
+        cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = com
+        cfg[K.C_COM] = 1.0
+    else:
+        cfg[K.C_COM] = 0.0
+    qpos, qvel, ctrl, act = data.qpos, data.qvel, data.ctrl, data.act
+    xfrc, warn = data.xfrc_applied[plant.body_id], data.warning.number
+    air = data.userdata[E.wind_slice(model)]  # the kernel writes each step's wind here
+    step, kern = mujoco.mj_step, _kernels().mujoco_run_step
+    code = K.OK
+    k = 0
+    with E.effects_callback():
+        for k in range(n + 1):
+            code = kern(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, reft, noise, gust, log)
+            if code or k == n:
+                break
+            step(model, data)
+            if pbar is not None and k % 1000 == 999:
+                pbar.update(1000)
     return code, k
 
 
@@ -490,7 +588,20 @@ def warm_up() -> None:
     qpos = np.array([0.0, 0, 0, 1, 0, 0, 0])
     warn = np.zeros(16, np.int32)[1::2]  # strided, as MjData.warning.number
     _kernels().mujoco_run_step(
-        0, qpos, np.zeros(6), np.zeros(4), z, np.zeros(6), warn, cfg, wk, ref, np.zeros((1, 12)), np.zeros((1, 3)), log
+        0,
+        qpos,
+        np.zeros(6),
+        np.zeros(4),
+        z,
+        np.zeros(6),
+        np.zeros(0),
+        warn,
+        cfg,
+        wk,
+        ref,
+        np.zeros((1, 12)),
+        np.zeros((1, 3)),
+        log,
     )
 
 
@@ -540,7 +651,13 @@ def batch_group_loop(
     status = np.array([ExitStatus.COMPLETED.value] * n, dtype=object)
     messages = [""] * n
     qpos, qvel, ctrl, xfrc = b.qpos, b.qvel, b.ctrl, b.xfrc_applied
-    act = b.act if lag is not None else np.zeros((n, 0))
+    effects = inputs.get("effects")
+    act = b.act if lag is not None or effects is not None else np.zeros((n, 0))
+    air = np.zeros((n, 0))  # each step's wind for the aerodynamics' callback (quadfl.sim.mujoco_effects)
+    if effects is not None and wind is not None:
+        from quadfl.sim.mujoco_effects import wind_slice
+
+        air = b.userdata[:, wind_slice(b.model)]
     body = int(b.model.jnt_bodyid[0])
     report = max(1, steps // 100)
     kern = _kernels().batch_step
@@ -560,6 +677,7 @@ def batch_group_loop(
             act,
             xfrc,
             body,
+            air,
             warn,
             cfg,
             wk,
@@ -585,7 +703,9 @@ def batch_group_loop(
         yield ids
         if progress is not None and (k + 1) % report == 0:
             progress(k + 1)
-    return _batch_results(status, messages, rows, log, acc, envelope, t_grid[env_rows], full, n, steps)
+    return _batch_results(
+        status, messages, rows, log, acc, envelope, t_grid[env_rows], full, n, steps, effects is not None
+    )
 
 
 def _batch_laws(scenario, params: QuadParams, controller, n: int) -> list[tuple]:
@@ -637,6 +757,8 @@ def _batch_configs(scenario, inputs: dict, sims: list[tuple], n: int, every: int
             )
         )
         law, holder, lost, _, law_gains = sims[i]
+        fx = inputs.get("effects")
+        speed = {} if fx is None else dict(rotor=fx["rotor"][i], air=fx["aero"][i] is not None)
         cfg[i] = make_config(
             dt=dt,
             every=every,
@@ -651,6 +773,7 @@ def _batch_configs(scenario, inputs: dict, sims: list[tuple], n: int, every: int
             check_warnings=True,
             law_gains=law_gains,
             **w,
+            **speed,
         )
     return cfg
 
@@ -668,11 +791,14 @@ def _batch_metric_buffers(n: int, steps: int, envelope_points: int):
     return acc, env_every, env_rows, envelope
 
 
-def _batch_results(status, messages, rows, log, acc, envelope, env_t, full: bool, n: int, steps: int) -> dict:
-    """A lane's results dict (quadfl.sim.batch's parts) from the kernels' log and accumulators."""
+def _batch_results(
+    status, messages, rows, log, acc, envelope, env_t, full: bool, n: int, steps: int, speeds: bool = False
+) -> dict:
+    """A lane's results dict (quadfl.sim.batch's parts) from the kernels' log and accumulators
+    (``speeds``: the plant has rotor speeds, logged as ``rotor_speeds``)."""
     arrays = {}
     if full:
-        arrays = log_arrays(log.reshape(n * (steps + 1), K.NCOL), n * (steps + 1), True)
+        arrays = log_arrays(log.reshape(n * (steps + 1), K.NCOL), n * (steps + 1), True, speeds)
         arrays = {k: v.reshape(n, steps + 1, *v.shape[1:]) for k, v in arrays.items()}
     a = acc
     acc_out = {

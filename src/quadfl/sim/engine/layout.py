@@ -60,7 +60,24 @@ C_GAINS = 24
 C_VEH = C_GAINS + GAINS_SIZE
 C_PVEH = C_VEH + VEH_SIZE
 C_LGAINS = C_PVEH + VEH_SIZE
-CFG_SIZE = C_LGAINS + LGAINS_SIZE
+# Rotor speeds (issue 18, MuJoCo plant of quadfl.sim.mujoco_effects): C_SPEED 1.0 maps the clipped
+# force to the commanded speed sqrt(f / k_eta) (C_KETA), after clipping it to the rotors' thrust range
+# [C_FMIN, C_FMAX]; the applied forces are then k_eta act^2 and the rotor speeds act go to L_OMEGA.
+C_SPEED = C_LGAINS + LGAINS_SIZE
+C_KETA, C_FMIN, C_FMAX = C_SPEED + 1, C_SPEED + 2, C_SPEED + 3
+# The analytic plant's effects (issue 18, quadfl.sim.effects.AnalyticEffectsPlant; read where C_SPEED):
+# k_m [N m s^2/rad^2], the reaction-torque signs s_1..4, the hubs r_1..4 from the COM (4 x 3, body
+# frame) [m], aerodynamics on (1.0) and c_Dx, c_Dy, c_Dz, k_d, k_z, k_flap, k_h (RotorPy's keys),
+# ground effect on (1.0) and rotor radius [m], floor height [m], min height ratio, and tau_m [s].
+C_KM = C_SPEED + 4
+C_YAWS = C_KM + 1
+C_HUBS = C_YAWS + 4
+C_AERO_ON = C_HUBS + 12
+C_AERO = C_AERO_ON + 1
+C_GROUND_ON = C_AERO + 7
+C_GROUND = C_GROUND_ON + 1
+C_TAUM = C_GROUND + 3
+CFG_SIZE = C_TAUM + 1
 
 LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
 
@@ -77,9 +94,11 @@ W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = (
     W_INT + 14,
     W_INT + 16,
 )
-WORK_SIZE = W_X + 16
+W_AIR = W_X + 16  # the wind velocity of step k (3,) [m/s], world frame: what the air-velocity callback reads
+WORK_SIZE = W_AIR + 3
 
-# Log row columns (NCOL): the schema of quadfl.sim.log.LOG_ARRAYS, then applied forces and saturation.
+# Log row columns (NCOL): the schema of quadfl.sim.log.LOG_ARRAYS, then applied forces and saturation,
+# then the rotor speeds.
 L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = (
     0,
     1,
@@ -95,7 +114,8 @@ L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = (
     26,
     30,
 )
-NCOL = 31
+L_OMEGA = 31  # rotor speeds omega_1..4 [rad/s] (a plant with rotor speeds, C_SPEED; NaN otherwise)
+NCOL = 35
 
 # Exit codes of a step.
 OK, SINGULAR, BAD_QACC, NONFINITE_STATE, BAD_CTRL, NONFINITE_CMD, LOST_TRACK, BAD_QPOS = 0, 1, 2, 3, 4, 5, 6, 7

@@ -3,6 +3,9 @@
 :func:`analytic_held_run` is the sampled-and-held loop with every realism toggle;
 :func:`analytic_continuous_run` the continuous one (the paper's law inside every RK4 stage). The
 formulas are :mod:`quadfl.model.dynamics`' and :mod:`quadfl.sim.plants`', in the same order.
+With rotor speeds (``C_SPEED``, issue 18) the held loop integrates
+:class:`quadfl.sim.effects.AnalyticEffectsPlant` instead (:func:`effects_plant_step`): z = (x, omega),
+the rotors' and the air's wrench of :func:`effects_derivative` in every RK4 stage.
 """
 
 from __future__ import annotations
@@ -12,15 +15,25 @@ import math
 from quadfl.sim.engine.compiling import kernel
 from quadfl.sim.engine.laws import fl_law
 from quadfl.sim.engine.layout import (
+    C_AERO,
+    C_AERO_ON,
     C_CHECKCMD,
     C_DT,
     C_GAINS,
+    C_GROUND,
+    C_GROUND_ON,
+    C_HUBS,
+    C_KETA,
+    C_KM,
     C_LAG,
     C_LAW,
     C_PVEH,
+    C_SPEED,
     C_TAU,
+    C_TAUM,
     C_VEH,
     C_WIND,
+    C_YAWS,
     GAINS_SIZE,
     L_A,
     L_AD,
@@ -51,6 +64,7 @@ from quadfl.sim.engine.layout import (
     V_IINV,
     V_M,
     VEH_SIZE,
+    W_AIR,
     W_FAPP,
     W_FW,
     W_LU,
@@ -96,6 +110,14 @@ def state_derivative12(x, u, t0, t1, t2, veh, dx):
     wx = cp * ct * dphi + sp * dtheta + z * dpsi
     wy = -ct * sp * dphi + cp * dtheta + z * dpsi
     wz = st * dphi + z * dtheta + (1.0 + z) * dpsi
+    _angular12(x, wx, wy, wz, t0, t1, t2, st, ct, sp, cp, veh, dx)
+
+
+@kernel
+def _angular12(x, wx, wy, wz, t0, t1, t2, st, ct, sp, cp, veh, dx):
+    """dynamics._angular: dx[6:12] = (alpha', alpha'') for the body rate omega_B = J alpha' = (wx, wy, wz)
+    [rad/s] and the moment tau_B = (t0, t1, t2) [N m] about the COM (sin, cos of theta and psi given)."""
+    dphi, dtheta, dpsi = x[9], x[10], x[11]
     if veh[V_DIAG] != 0.0:
         Ixx, Iyy, Izz = veh[V_I], veh[V_I + 4], veh[V_I + 8]
         dwx = ((Iyy - Izz) * wy * wz + t0) / Ixx
@@ -120,6 +142,124 @@ def state_derivative12(x, u, t0, t1, t2, veh, dx):
         dx[6 + i] = x[9 + i]
     ddphi = (cp * ox - sp * oy) / ct
     dx[9], dx[10], dx[11] = ddphi, sp * ox + cp * oy, oz - st * ddphi
+
+
+# ---- the analytic plant with rotor speeds, aerodynamics and ground effect (issue 18) --------------
+
+
+@kernel
+def effects_derivative(z, omega_cmd, air, fw, cfg, dz):
+    """AnalyticEffectsPlant.derivative: z' of z = (x (12), omega (4)) with omega_cmd [rad/s], the wind
+    ``air`` (3,) [m/s] (world frame) and the world force ``fw`` (3,) [N] on the COM held.
+
+    The wrench is :func:`quadfl.sim.effects.effects_wrench` (quadfl.model.rotor.body_wrench_B) in the
+    scalar form of the MuJoCo callback (quadfl.sim.mujoco_effects._build_compiled), in the same order:
+    v_a,B = R^T (p' - w), omega_B = J alpha', hub airspeeds v_a + omega x r_i, the ground-effect gain
+    of each hub's world height p_z + (R r_i)_z. Then dynamics.rigid_body_derivative: p'' =
+    (R F_B + F_W) / m - g e3, alpha'' from Euler's equation with the moment about the COM; and
+    omega' = (omega_cmd - omega) / tau_m.
+    """
+    pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
+    m, g = pveh[V_M], pveh[V_G]
+    phi, theta, psi = z[6], z[7], z[8]
+    dphi, dtheta, dpsi = z[9], z[10], z[11]
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    # R_WB rows (kinematics.rotation_rows)
+    r00, r01, r02 = cp * ct, -sp * ct, st
+    r10, r11, r12 = sp * cf + cp * st * sf, cp * cf - sp * st * sf, -ct * sf
+    r20, r21, r22 = sp * sf - cp * st * cf, sf * cp + sp * st * cf, ct * cf
+    zr = 0.0 * st
+    wx = cp * ct * dphi + sp * dtheta + zr * dpsi
+    wy = -ct * sp * dphi + cp * dtheta + zr * dpsi
+    wz = st * dphi + zr * dtheta + (1.0 + zr) * dpsi
+    # v_air_B = R^T (p' - wind_W)
+    ux, uy, uz = z[3] - air[0], z[4] - air[1], z[5] - air[2]
+    vx = r00 * ux + r10 * uy + r20 * uz
+    vy = r01 * ux + r11 * uy + r21 * uz
+    vz = r02 * ux + r12 * uy + r22 * uz
+    k_eta, k_m = cfg[C_KETA], cfg[C_KM]
+    aero = cfg[C_AERO_ON] != 0.0
+    ground = cfg[C_GROUND_ON] != 0.0
+    fx = fy = fz = mx = my = mz = px_ = py_ = pz_ = 0.0
+    for i in range(4):
+        rx, ry, rz = cfg[C_HUBS + 3 * i], cfg[C_HUBS + 3 * i + 1], cfg[C_HUBS + 3 * i + 2]
+        w = z[12 + i]
+        thrust = k_eta * (w * w)
+        yaw = cfg[C_YAWS + i] * (k_m * (w * w))
+        hx = hy = hz = flx = fly = 0.0
+        if aero:
+            # hub air velocity v_a + omega x r_i
+            hubx = vx + (wy * rz - wz * ry)
+            huby = vy + (wz * rx - wx * rz)
+            hubz = vz + (wx * ry - wy * rx)
+            thrust = thrust + cfg[C_AERO + 6] * (hubx * hubx + huby * huby)  # translational lift k_h
+            nw = -w
+            hx = nw * (cfg[C_AERO + 3] * hubx)  # H-force, K_d = diag(k_d, k_d, k_z)
+            hy = nw * (cfg[C_AERO + 3] * huby)
+            hz = nw * (cfg[C_AERO + 4] * hubz)
+            kf = -cfg[C_AERO + 5] * w  # flapping: -k_flap omega (v_a,i x e3) = -k_flap omega (v_y, -v_x, 0)
+            flx = kf * huby
+            fly = kf * (-hubx)
+        if ground:
+            h = z[2] + (rx * r20 + ry * r21 + rz * r22) - cfg[C_GROUND + 1]
+            hmin = cfg[C_GROUND + 2] * cfg[C_GROUND]
+            if h < hmin:  # np.maximum (a NaN stays NaN)
+                h = hmin
+            q = cfg[C_GROUND] / (4.0 * h)
+            thrust = thrust * (1.0 / (1.0 - q * q))
+        hz = hz + thrust
+        # sums over the rotors in numpy's order: ((x0 + x1) + x2) + x3
+        if i == 0:
+            fx, fy, fz = hx, hy, hz
+            mx, my, mz = ry * hz - rz * hy, rz * hx - rx * hz, rx * hy - ry * hx
+            px_, py_, pz_ = flx, fly, yaw
+        else:
+            fx, fy, fz = fx + hx, fy + hy, fz + hz
+            mx = mx + (ry * hz - rz * hy)
+            my = my + (rz * hx - rx * hz)
+            mz = mz + (rx * hy - ry * hx)
+            px_, py_, pz_ = px_ + flx, py_ + fly, pz_ + yaw
+    if aero:
+        nsp = -math.sqrt(vx * vx + vy * vy + vz * vz)
+        fx = fx + nsp * (cfg[C_AERO] * vx)
+        fy = fy + nsp * (cfg[C_AERO + 1] * vy)
+        fz = fz + nsp * (cfg[C_AERO + 2] * vz)
+    mx, my, mz = mx + px_, my + py_, mz + pz_
+    for i in range(3):
+        dz[i] = z[3 + i]
+    dz[3] = (r00 * fx + r01 * fy + r02 * fz + fw[0]) / m
+    dz[4] = (r10 * fx + r11 * fy + r12 * fz + fw[1]) / m
+    dz[5] = (r20 * fx + r21 * fy + r22 * fz + fw[2]) / m - g
+    _angular12(z, wx, wy, wz, mx, my, mz, st, ct, sp, cp, pveh, dz)
+    tau_m = cfg[C_TAUM]
+    for i in range(4):
+        dz[12 + i] = (omega_cmd[i] - z[12 + i]) / tau_m
+
+
+@kernel
+def effects_plant_step(z, f_app, air, fw, cfg, scratch):
+    """One RK4 step (AnalyticEffectsPlant.step) of z = (x, omega) (16,): the speed command
+    omega_cmd = sqrt(f / k_eta) of the applied forces ``f_app`` (already within the rotors' thrust
+    range, :func:`quadfl.sim.engine.stages.actuate`), the wind and the world force held."""
+    h = cfg[C_DT]
+    wc = scratch[0:4]
+    k1, k2, k3, k4, y = scratch[4:20], scratch[20:36], scratch[36:52], scratch[52:68], scratch[68:84]
+    for i in range(4):  # quadfl.model.rotor.commanded_rotor_speeds
+        wc[i] = math.sqrt(f_app[i] / cfg[C_KETA])
+    effects_derivative(z, wc, air, fw, cfg, k1)
+    for i in range(16):
+        y[i] = z[i] + 0.5 * h * k1[i]
+    effects_derivative(y, wc, air, fw, cfg, k2)
+    for i in range(16):
+        y[i] = z[i] + 0.5 * h * k2[i]
+    effects_derivative(y, wc, air, fw, cfg, k3)
+    for i in range(16):
+        y[i] = z[i] + h * k3[i]
+    effects_derivative(y, wc, air, fw, cfg, k4)
+    for i in range(16):
+        z[i] = z[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
 # ---- the analytic plant's loops (compiled whole) --------------------------------------------------
@@ -170,7 +310,8 @@ def analytic_plant_step(z, f_cmd, fext, cfg, scratch):
 
 @kernel
 def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
-    """Steps k0 .. k1 - 1 of the sampled-and-held loop on the analytic plant (z = wk[W_X:], 16).
+    """Steps k0 .. k1 - 1 of the sampled-and-held loop on the analytic plant (z = wk[W_X:], 16: the
+    state and the rotor forces, or with rotor speeds (C_SPEED) the rotor speeds omega [rad/s]).
 
     Returns the exit code; wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
     z = wk[W_X : W_X + 16]
@@ -192,6 +333,11 @@ def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
         record(k, s, cfg, wk, ref, z[12:16], log[k])
         if k == n:
             break
+        if cfg[C_SPEED] != 0.0:  # rotor speeds z[12:16] and the effects' wrench (quadfl.sim.effects)
+            for i in range(3):
+                fext[i] = wk[W_FW + i] if cfg[C_WIND] != 0.0 else 0.0
+            effects_plant_step(z, wk[W_FAPP : W_FAPP + 4], wk[W_AIR : W_AIR + 3], fext, cfg, scratch)
+            continue
         for i in range(3):
             fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
         analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)

@@ -23,11 +23,14 @@ from quadfl.sim.engine.layout import (
     BAD_QACC,
     BAD_QPOS,
     C_DT,
+    C_KETA,
     C_LAG,
+    C_SPEED,
     L_A,
     L_AD,
     L_APP,
     L_F,
+    L_OMEGA,
     L_P,
     L_RP,
     L_RYAW,
@@ -84,7 +87,11 @@ def record(k, s, cfg, wk, ref, act, row):
     row[L_UD] = wk[W_LUD]
     for i in range(4):
         row[L_F + i] = wk[W_OUT + O_F + i]
-        row[L_APP + i] = act[i] if cfg[C_LAG] != 0.0 else wk[W_FAPP + i]
+        if cfg[C_SPEED] != 0.0:  # rotor speeds act [rad/s]: thrust k_eta omega^2 (quadfl.sim.effects)
+            row[L_APP + i] = cfg[C_KETA] * (act[i] * act[i])
+            row[L_OMEGA + i] = act[i]
+        else:
+            row[L_APP + i] = act[i] if cfg[C_LAG] != 0.0 else wk[W_FAPP + i]
     row[L_RYAW] = ref[k, R_YAW]
     row[L_SAT] = wk[W_SAT]
 

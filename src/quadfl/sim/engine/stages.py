@@ -14,6 +14,8 @@ from quadfl.sim.engine.layout import (
     C_CHECKCMD,
     C_DRAG,
     C_EVERY,
+    C_FMAX,
+    C_FMIN,
     C_GA,
     C_GAINS,
     C_GB,
@@ -25,6 +27,7 @@ from quadfl.sim.engine.layout import (
     C_NOISE,
     C_NSTD,
     C_PVEH,
+    C_SPEED,
     C_VEH,
     C_WIND,
     C_WVEL,
@@ -47,6 +50,7 @@ from quadfl.sim.engine.layout import (
     V_HI,
     V_LO,
     VEH_SIZE,
+    W_AIR,
     W_ERR,
     W_EXT,
     W_FAPP,
@@ -133,9 +137,10 @@ def _control_law(k, m, cfg, wk, ref):
 
 @kernel
 def actuate(k, s, cfg, wk, gust, act):
-    """Rotor limits (clip, saturation flag), wind force (drag against wind plus gust, the gust
-    advanced from the pre-drawn ``gust`` stream), the applied forces (the rotor state ``act`` with
-    lag, else the clipped command). Results in wk[W_FAPP], wk[W_FW], wk[W_SAT]."""
+    """Rotor limits (clip, saturation flag; with rotor speeds also the rotors' thrust range), wind
+    force (drag against wind plus gust, the gust advanced from the pre-drawn ``gust`` stream; the
+    wind itself to wk[W_AIR]), the applied forces (the rotor state ``act`` with lag, else the clipped
+    command). Results in wk[W_FAPP], wk[W_FW], wk[W_SAT]."""
     pv = C_PVEH
     sat = False
     for i in range(4):
@@ -147,6 +152,15 @@ def actuate(k, s, cfg, wk, gust, act):
                 c = lo
             if c > hi:
                 c = hi
+            if c != f:
+                sat = True
+            f = c
+        if cfg[C_SPEED] != 0.0:  # the rotors' thrust range k_eta (omega_min, omega_max)^2
+            c = f
+            if c < cfg[C_FMIN]:
+                c = cfg[C_FMIN]
+            if c > cfg[C_FMAX]:
+                c = cfg[C_FMAX]
             if c != f:
                 sat = True
             f = c
@@ -162,6 +176,8 @@ def actuate(k, s, cfg, wk, gust, act):
         x = s[S_V] - (cfg[C_WVEL] + wk[W_GUST])
         y = s[S_V + 1] - (cfg[C_WVEL + 1] + wk[W_GUST + 1])
         z = s[S_V + 2] - (cfg[C_WVEL + 2] + wk[W_GUST + 2])
+        for i in range(3):  # the air's velocity at step k (quadfl.sim.effects: wind0 + gust)
+            wk[W_AIR + i] = cfg[C_WVEL + i] + wk[W_GUST + i]
         kd = -cfg[C_DRAG] * math.sqrt(x * x + y * y + z * z)
         wk[W_FW], wk[W_FW + 1], wk[W_FW + 2] = kd * x, kd * y, kd * z
         xi = gust[(k + 1) % nb]

@@ -6,16 +6,21 @@ for bit).
 
 from __future__ import annotations
 
+import math
+
 from quadfl.sim.engine.compiling import kernel
 from quadfl.sim.engine.layout import (
     C_COM,
+    C_KETA,
     C_PVEH,
+    C_SPEED,
     C_WARN,
     C_WIND,
     OK,
     S_TRIG,
     STATE_SIZE,
     VEH_SIZE,
+    W_AIR,
     W_FAPP,
     W_FW,
     W_TRUE,
@@ -27,10 +32,11 @@ from quadfl.sim.engine.stages import actuate, control
 
 
 @kernel
-def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, ref, noise, gust, row):
+def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, ref, noise, gust, row):
     """Everything between two mj_step calls for one vehicle: the check of the step into k, the
     read-out, the controller, limits and wind, the write to ``ctrl`` (and ``xfrc`` (6,), the body's
-    applied force) and the log row. Returns an exit code (OK = 0)."""
+    applied force; ``air`` (3,), the wind velocity the aerodynamics' callback reads from userdata, or
+    empty) and the log row. Returns an exit code (OK = 0)."""
     if k > 0:
         code = mujoco_check(qpos, qvel, warn, cfg[C_WARN] != 0.0)
         if code != OK:
@@ -42,17 +48,23 @@ def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, ref, nois
         return code
     actuate(k, s, cfg, wk, gust, act)
     record(k, s, cfg, wk, ref, act, row)
-    for i in range(4):
-        ctrl[i] = wk[W_FAPP + i]
+    if cfg[C_SPEED] != 0.0:  # the rotor speed command sqrt(f / k_eta) (quadfl.model.rotor.commanded_rotor_speeds)
+        for i in range(4):
+            ctrl[i] = math.sqrt(wk[W_FAPP + i] / cfg[C_KETA])
+    else:
+        for i in range(4):
+            ctrl[i] = wk[W_FAPP + i]
     if cfg[C_WIND] != 0.0:
         xfrc[0], xfrc[1], xfrc[2] = wk[W_FW], wk[W_FW + 1], wk[W_FW + 2]
+        if air.shape[0] >= 3:
+            air[0], air[1], air[2] = wk[W_AIR], wk[W_AIR + 1], wk[W_AIR + 2]
     return OK
 
 
 @kernel
-def mujoco_run_step(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, ref, noise, gust, log):
+def mujoco_run_step(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, ref, noise, gust, log):
     """A single run's step k (the Python loop calls this, then mj_step): row k of ``log``."""
-    return mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, warn, cfg, wk, ref, noise, gust, log[k])
+    return mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, ref, noise, gust, log[k])
 
 
 @kernel
@@ -65,6 +77,7 @@ def batch_step(
     act,
     xfrc,
     body,
+    air,
     warn,
     cfg,
     wk,
@@ -81,7 +94,8 @@ def batch_step(
     rows,
 ):
     """Step k of every live simulation of a batch (one :func:`mujoco_vehicle_step` each), then its
-    metrics. A simulation that fails is marked (alive False, its code and rows = k) and its ctrl
+    metrics (``air`` (N, 3): each simulation's wind for the aerodynamics' callback, or (N, 0)).
+    A simulation that fails is marked (alive False, its code and rows = k) and its ctrl
     zeroed. ``noise`` (rows, N, 12) and ``gust`` (rows, N, 3) are step-major (quadfl.sim.engine.NoiseBlocks):
     simulation i's stream is ``noise[:, i]``. Returns the number that failed at this step."""
     failed = 0
@@ -96,6 +110,7 @@ def batch_step(
             ctrl[i],
             act[i],
             xfrc[i, body],
+            air[i],
             warn[i],
             cfg[i],
             wk[i],

@@ -1,0 +1,482 @@
+"""The plant beyond the controller's model (issue 18): rotor speeds, aerodynamics, ground effect,
+latency and an estimator, on both plants, in one held loop.
+
+* :class:`PlantEffects` gathers what the plant has: the rotor-speed model and RotorPy's aerodynamics
+  of the plant vehicle (``[vehicle.rotor]``, ``[vehicle.aero]``) and the ground effect of
+  ``[realism.ground_effect]``.
+* :class:`AnalyticEffectsPlant` integrates z = (x (12), omega (4)) by RK4, the body wrench of
+  :func:`quadfl.model.rotor.body_wrench_B` (with the ground-effect gain) evaluated in every stage,
+  the rotor speeds as states, omega' = (omega_cmd - omega) / tau_m.
+* :class:`MujocoEffectsPlant` is the vehicle's MuJoCo model whose actuators are first-order filters
+  (act = omega, ctrl = omega_cmd), with the same wrench applied by a compiled passive-force callback
+  (:mod:`quadfl.sim.mujoco_effects`) in every RK4 stage of ``mj_step``.
+* :func:`run_effects` is :func:`quadfl.sim.simulate.simulate`'s held loop for such a plant in
+  Python, with the transport delay (``[realism] latency``) and the estimator (``[realism.estimator]``).
+  Without those two the compiled engine runs the effects instead (:func:`compiled_effects`;
+  :mod:`quadfl.sim.engine`), and equals this loop: bit for bit on MuJoCo, to a few ulp on the
+  analytic plant.
+
+Both plants hold the command omega_cmd = sqrt(clip(f, k_eta omega_min^2, k_eta omega_max^2) / k_eta)
+and the wind over a step (zero-order hold), and evaluate everything that depends on the state in
+every RK4 stage, so that they agree to RK4's truncation error, ~C dt^4 (``tests/test_effects.py``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadfl.model.dynamics import rigid_body_derivative
+from quadfl.model.kinematics import euler_jacobian, rotation_matrix
+from quadfl.model.params import QuadParams
+from quadfl.model.rotor import (
+    AeroModel,
+    GroundEffect,
+    RotorModel,
+    body_wrench_B,
+    commanded_rotor_speeds,
+    ground_effect_gain,
+)
+from quadfl.model.state import QuadState
+from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
+
+__all__ = [
+    "PlantEffects",
+    "plant_effects",
+    "uses_effects",
+    "compiled_effects",
+    "AnalyticEffectsPlant",
+    "MujocoEffectsPlant",
+    "effects_model",
+    "run_effects",
+]
+
+
+@dataclass(frozen=True)
+class PlantEffects:
+    """What the plant has beyond eqs. (3)-(4): the rotor model (always, here), aerodynamics, ground effect."""
+
+    rotor: RotorModel
+    aero: AeroModel | None = None
+    ground: GroundEffect | None = None
+
+
+def plant_effects(scenario) -> PlantEffects | None:
+    """The scenario's plant effects, or None when its plant vehicle has no rotor model."""
+    vehicle = scenario.plant_vehicle
+    if vehicle.rotor is None:
+        return None
+    return PlantEffects(rotor=vehicle.rotor, aero=vehicle.aero, ground=scenario.realism.ground_effect)
+
+
+def uses_effects(scenario) -> bool:
+    """Whether a run of ``scenario`` takes :func:`run_effects` (a rotor model, latency, ground effect or
+    an estimator); everything else keeps its earlier path, bit for bit."""
+    r = getattr(scenario, "realism", None)
+    return scenario.plant_vehicle.has_effects or (r is not None and r.has_effects)
+
+
+def compiled_effects(scenario, engine: str) -> bool:
+    """Whether the compiled engine runs ``scenario``'s effects: rotor speeds, aerodynamics and ground
+    effect with no latency and no estimator, on MuJoCo (the passive callback) or the analytic plant
+    (:func:`quadfl.sim.engine.plant.effects_derivative` in its compiled RK4 loop). Everything else
+    runs in :func:`run_effects` (Python)."""
+    r = scenario.realism
+    return (
+        engine in ("mujoco", "analytic")
+        and scenario.plant_vehicle.rotor is not None
+        and r.latency <= 0
+        and r.estimator is None
+    )
+
+
+def _rotor_offsets(params: QuadParams) -> np.ndarray:
+    """Hub positions from the COM in the body frame (4, 3) [m]."""
+    return np.asarray(params.rotor_positions, float) - np.asarray(params.com, float)
+
+
+def effects_wrench(
+    params: QuadParams,
+    effects: PlantEffects,
+    x: np.ndarray,
+    rotor_speeds: np.ndarray,
+    wind_W: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(F_B (3,) [N], M_B (3,) [N m] about the COM) of the rotors and the air at state x (12,).
+
+    The air velocity is v_a,B = R^T (p' - w_W) (RotorPy's ``body_airspeed_vector``), the body rate
+    omega_B = J(alpha) alpha'; the ground-effect gain multiplies each rotor's thrust by
+    :func:`~quadfl.model.rotor.ground_effect_gain` of its hub's world height p_z + (R r_i)_z.
+    """
+    R = rotation_matrix(x[6:9])
+    omega_B = euler_jacobian(x[6:9]) @ x[9:12]
+    v_air_B = R.T @ (x[3:6] - wind_W)
+    r = _rotor_offsets(params)
+    gain = None
+    if effects.ground is not None:
+        gain = ground_effect_gain(effects.ground, x[2] + r @ R[2])
+    return body_wrench_B(
+        effects.rotor, effects.aero, r, params.rotor_yaw_signs, v_air_B, omega_B, rotor_speeds, thrust_gain=gain
+    )
+
+
+def specific_force_B(
+    params: QuadParams, effects: PlantEffects, x: np.ndarray, rotor_speeds: np.ndarray, wind_W, force_W
+) -> np.ndarray:
+    """(F_B + R^T F_W) / m [m/s^2]: the non-gravity force per unit mass in the body frame, what an
+    ideal accelerometer at the COM reads (the estimator's IMU), at state x (12,) with the rotor
+    speeds, the wind and the lumped world-frame drag force ``force_W`` [N]."""
+    force_B, _ = effects_wrench(params, effects, x, rotor_speeds, np.asarray(wind_W, float))
+    R = rotation_matrix(x[6:9])
+    return (force_B + R.T @ np.asarray(force_W, float)) / params.mass
+
+
+class AnalyticEffectsPlant:
+    """Eqs. (3)-(4) under the rotors' and the air's wrench, by RK4 on z = (x, omega).
+
+    ``step(rotor_forces)`` maps the commanded forces to omega_cmd (:func:`commanded_rotor_speeds`)
+    and holds it and the wind over the step; the wrench (:func:`effects_wrench`) and the lumped wind
+    drag of ``[realism.wind] drag`` (``external_force`` [N], world frame, set per step as MuJoCo's
+    ``xfrc_applied``) enter every stage.
+    """
+
+    def __init__(self, dt: float, params: QuadParams, effects: PlantEffects):
+        self.dt = dt
+        self.params = params
+        self.effects = effects
+        self.x = np.zeros(12)
+        self.rotor_speeds = np.zeros(4)
+        self.wind_W = np.zeros(3)
+        self.external_force = np.zeros(3)
+
+    def reset(self, state: QuadState, rotor_speeds: np.ndarray) -> None:
+        self.x = state.as_vector().astype(float)
+        self.rotor_speeds = np.asarray(rotor_speeds, float).copy()
+        self.wind_W = np.zeros(3)
+        self.external_force = np.zeros(3)
+
+    def set_wind(self, wind_W: np.ndarray) -> None:
+        self.wind_W = np.asarray(wind_W, float).copy()
+
+    def measure(self) -> QuadState:
+        return QuadState.from_vector(self.x.copy())
+
+    def derivative(self, z: np.ndarray, omega_cmd: np.ndarray) -> np.ndarray:
+        """z' of z = (x, omega) with omega_cmd held."""
+        force_B, moment_B = effects_wrench(self.params, self.effects, z[:12], z[12:], self.wind_W)
+        dz = np.empty(16)
+        dz[:12] = rigid_body_derivative(z[:12], force_B, moment_B, self.params, self.external_force)
+        dz[12:] = (omega_cmd - z[12:]) / self.effects.rotor.tau_m
+        return dz
+
+    def step(self, rotor_forces: np.ndarray) -> None:
+        omega_cmd = commanded_rotor_speeds(self.effects.rotor, rotor_forces)
+        h = self.dt
+        z = np.concatenate([self.x, self.rotor_speeds])
+        k1 = self.derivative(z, omega_cmd)
+        k2 = self.derivative(z + 0.5 * h * k1, omega_cmd)
+        k3 = self.derivative(z + 0.5 * h * k2, omega_cmd)
+        k4 = self.derivative(z + h * k3, omega_cmd)
+        z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        self.x, self.rotor_speeds = z[:12], z[12:]
+
+    def specific_force_B(self) -> np.ndarray:
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`specific_force_B`)."""
+        return specific_force_B(self.params, self.effects, self.x, self.rotor_speeds, self.wind_W, self.external_force)
+
+    @property
+    def applied_forces(self) -> np.ndarray:
+        """k_eta omega_i^2 [N], the thrust each rotor's speed gives (before ground effect and lift)."""
+        return self.effects.rotor.k_eta * self.rotor_speeds**2
+
+    @property
+    def state_vector(self) -> np.ndarray:
+        return self.x
+
+
+def effects_model(dt: float, vehicle, params: QuadParams, effects: PlantEffects, general_inertia: bool = False):
+    """The plant vehicle's MuJoCo model at step dt with the rotor speeds as actuator filters and the
+    callback's coefficients (:mod:`quadfl.sim.mujoco_effects`) of ``params`` (a plant override's mass,
+    inertia, rotor sites and COM written in) and ``effects``, finished (ids filled)."""
+    from quadfl.sim import mujoco_effects as E
+
+    def edit(spec):
+        E.add_effects(spec, params, effects.rotor, effects.aero, effects.ground, vehicle.body)
+
+    model = vehicle.build_model(dt, 0.0, general_inertia=general_inertia, edit_spec=edit)
+    if params != vehicle.params:
+        from quadfl.model.vehicle import apply_plant_params
+
+        apply_plant_params(model, params, vehicle.model_base or vehicle)
+    # the coefficients of the final plant (a plant override moves rotor sites and the COM), then the ids
+    vec = E._coefficients(model)
+    assert vec is not None  # add_effects put them there
+    vec[:] = E.effects_vector(
+        params, effects.rotor, effects.aero, effects.ground, -1, -1, wind_adr=int(vec[E.SLOT_WIND])
+    )
+    E.finish_effects(model)
+    return model
+
+
+class MujocoEffectsPlant:
+    """The plant vehicle's MuJoCo model with the rotor speeds as actuator states and the wrench of
+    :func:`effects_wrench` applied by :mod:`quadfl.sim.mujoco_effects`' passive-force callback.
+
+    The callback is global to the process: :func:`run_effects` installs it for the run only
+    (``mujoco_effects.effects_callback``), and it leaves every model without quadfl's coefficients alone.
+    """
+
+    def __init__(self, dt: float, vehicle, params: QuadParams, effects: PlantEffects):
+        from quadfl.sim import mujoco_effects as E
+        from quadfl.sim.plants import MujocoPlant
+
+        self._E = E
+        self.params = params
+        self.effects = effects
+        model = effects_model(dt, vehicle, params, effects, not params.inertia_is_diagonal)
+        self._plant = MujocoPlant(dt, model=model, com_B=params.com)
+        self.model, self.data = self._plant.model, self._plant.data
+        self.dt = dt
+        self.body_id = self._plant.body_id
+
+    def reset(self, state: QuadState, rotor_speeds: np.ndarray) -> None:
+        self._plant.reset(state)
+        self.data.act[:] = rotor_speeds
+        self.set_wind(np.zeros(3))
+        import mujoco
+
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_wind(self, wind_W: np.ndarray) -> None:
+        self.wind_W = np.asarray(wind_W, float).copy()
+        self._E.set_wind(self.data, self.wind_W)
+
+    @property
+    def external_force(self) -> np.ndarray:
+        return self.data.xfrc_applied[self.body_id, :3]
+
+    @external_force.setter
+    def external_force(self, value: np.ndarray) -> None:
+        self.data.xfrc_applied[self.body_id, :3] = value
+
+    def measure(self) -> QuadState:
+        return self._plant.measure()
+
+    def step(self, rotor_forces: np.ndarray) -> None:
+        import mujoco
+
+        self.data.ctrl[:] = commanded_rotor_speeds(self.effects.rotor, rotor_forces)
+        mujoco.mj_step(self.model, self.data)
+
+    @property
+    def rotor_speeds(self) -> np.ndarray:
+        return np.asarray(self.data.act, float).copy()
+
+    @property
+    def applied_forces(self) -> np.ndarray:
+        return self.effects.rotor.k_eta * self.rotor_speeds**2
+
+    def specific_force_B(self) -> np.ndarray:
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`specific_force_B`)."""
+        x = self.measure().as_vector()
+        return specific_force_B(self.params, self.effects, x, self.rotor_speeds, self.wind_W, self.external_force)
+
+    @property
+    def state_vector(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos, self.data.qvel])
+
+
+class _IdealPlant:
+    """Eq. (1) rotors (no rotor model) with latency, ground effect or an estimator on: the analytic
+    or MuJoCo plant of :func:`quadfl.sim.simulate._run_held` (lag, limits), held forces."""
+
+    def __init__(self, engine: str, dt: float, scenario, params: QuadParams, rotor_lag: float):
+        from quadfl.sim.plants import AnalyticRealismPlant, make_mujoco_plant
+
+        self.params = params
+        self.rotor_lag = rotor_lag
+        self.mj = None
+        self.an = None
+        if engine == "mujoco":
+            self.mj = make_mujoco_plant(dt, scenario.plant_vehicle, params, rotor_lag)
+        else:
+            self.an = AnalyticRealismPlant(dt, params, rotor_lag)
+        self.wind_W = np.zeros(3)
+        self._last = np.zeros(4)
+
+    def reset(self, state: QuadState, forces0: np.ndarray) -> None:
+        if self.mj is not None:
+            self.mj.reset(state)
+            if self.rotor_lag > 0:
+                self.mj.data.act[:] = forces0
+        else:
+            assert self.an is not None
+            self.an.reset(state, forces0)
+        self._last = np.asarray(forces0, float).copy()
+
+    def set_wind(self, wind_W: np.ndarray) -> None:
+        self.wind_W = np.asarray(wind_W, float)
+
+    @property
+    def external_force(self) -> np.ndarray:
+        if self.mj is not None:
+            return self.mj.data.xfrc_applied[self.mj.body_id, :3]
+        assert self.an is not None
+        return self.an.external_force
+
+    @external_force.setter
+    def external_force(self, value: np.ndarray) -> None:
+        if self.mj is not None:
+            self.mj.data.xfrc_applied[self.mj.body_id, :3] = value
+        else:
+            assert self.an is not None
+            self.an.external_force = np.asarray(value, float).copy()
+
+    def measure(self) -> QuadState:
+        return self.mj.measure() if self.mj is not None else self.an.measure()  # type: ignore[union-attr]
+
+    def step(self, forces: np.ndarray) -> None:
+        self._last = np.asarray(forces, float).copy()
+        (self.mj or self.an).step(forces)  # type: ignore[union-attr]
+
+    @property
+    def applied_forces(self) -> np.ndarray:
+        if self.rotor_lag > 0:
+            return np.asarray(self.mj.data.act if self.mj is not None else self.an.rotor, float).copy()  # type: ignore[union-attr]
+        return self._last
+
+    def specific_force_B(self) -> np.ndarray:
+        s = self.measure()
+        x = s.as_vector()
+        R = rotation_matrix(x[6:9])
+        w = self.params.wrench(self.applied_forces)
+        return (np.array([0.0, 0.0, w[0]]) + R.T @ np.asarray(self.external_force, float)) / self.params.mass
+
+    @property
+    def state_vector(self) -> np.ndarray:
+        if self.mj is not None:
+            return np.concatenate([self.mj.data.qpos, self.mj.data.qvel])
+        assert self.an is not None
+        return self.an.x
+
+
+def _checked(plant):
+    """The object :func:`quadfl.sim.simulate.check_plant` checks: the MuJoCo plant, or one with ``x``."""
+    if isinstance(plant, MujocoEffectsPlant):
+        return plant._plant
+    if isinstance(plant, _IdealPlant):
+        return plant.mj if plant.mj is not None else plant.an
+    return plant
+
+
+def run_effects(engine: str, controller, scenario, t_grid, ref, recorder, plant_params: QuadParams, pbar) -> None:
+    """The held closed loop with issue 18's effects (see the module docstring); fills ``recorder``.
+
+    Per physics step k: read the true state; feed the estimator (if any) the sensors' view of it;
+    push what the controller would read into the delay line and take the entry ``latency`` old; at
+    control steps add the measurement noise and evaluate the controller; clip to the rotor limits;
+    set the wind (air velocity of the aerodynamics, and the lumped drag force); record; step.
+    The log keeps the true state in ``position`` ... ``attitude_rate`` and adds ``rotor_speeds``
+    and the ``estimate_*`` arrays (:data:`quadfl.sim.log.EFFECT_ARRAYS`).
+    """
+    r = scenario.realism
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    effects = plant_effects(scenario)
+    forces0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
+    forces0 = np.asarray(forces0, float)
+    plant: AnalyticEffectsPlant | MujocoEffectsPlant | _IdealPlant
+    if effects is None:
+        plant = _IdealPlant(engine, dt, scenario, plant_params, r.rotor_lag)
+        plant.reset(scenario.initial, forces0)
+    else:
+        if engine == "mujoco":
+            plant = MujocoEffectsPlant(dt, scenario.plant_vehicle, plant_params, effects)
+        else:
+            plant = AnalyticEffectsPlant(dt, plant_params, effects)
+        plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, forces0))  # the hover speeds
+    noise = NoiseStream(r.seed, MEASUREMENT_STREAM, 12) if r.has_noise else None
+    gusty = r.has_wind or r.gust_std > 0
+    gust = GustStream(NoiseStream(r.seed, GUST_STREAM, 3), r.gust_std, dt, r.gust_time) if gusty else None
+    estimator = None
+    if r.estimator is not None:
+        from quadfl.sim.estimation import StateEstimator
+
+        estimator = StateEstimator(r.imu, r.fix, r.estimator, dt, r.seed, scenario.initial, g=plant_params.g)
+    a = recorder.arrays
+    a["applied_forces"] = np.full((n + 1, 4), np.nan)
+    a["saturated"] = np.zeros(n + 1, dtype=bool)
+    if effects is not None:
+        a["rotor_speeds"] = np.full((n + 1, 4), np.nan)
+    if estimator is not None:
+        for name in ("position", "velocity", "attitude", "attitude_rate"):
+            a[f"estimate_{name}"] = np.full((n + 1, 3), np.nan)
+    from contextlib import AbstractContextManager, nullcontext
+
+    callback: AbstractContextManager[None] = nullcontext()
+    if isinstance(plant, MujocoEffectsPlant):
+        from quadfl.sim.mujoco_effects import effects_callback
+
+        callback = effects_callback()
+    with callback:
+        _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar)
+
+
+def _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar) -> None:
+    """:func:`run_effects`' steps (the MuJoCo callback installed around it)."""
+    from quadfl.sim.simulate import _ref_at, check_command, check_plant
+
+    r = scenario.realism
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    every = r.control_every(dt)
+    control_dt = every * dt
+    a = recorder.arrays
+    wind0 = np.asarray(r.wind_velocity, float)
+    delay = r.latency_steps(dt)
+    line: deque[QuadState] = deque(maxlen=delay + 1)
+    bounds = r.limit_bounds()
+    f_lo, f_hi = effects.rotor.thrust_limits if effects is not None else (-np.inf, np.inf)
+    out = None
+    wind = wind0.copy()
+    for k in range(n + 1):
+        t = t_grid[k]
+        state = plant.measure()
+        if gust is not None:
+            wind = wind0 + gust.value
+        plant.set_wind(wind)
+        if r.drag > 0:
+            plant.external_force = drag_force(state.velocity, wind, r.drag)
+        seen = state
+        if estimator is not None:
+            seen = estimator.update(k, state, plant.specific_force_B())
+            a["estimate_position"][k] = seen.position
+            a["estimate_velocity"][k] = seen.velocity
+            a["estimate_attitude"][k] = seen.attitude
+            a["estimate_attitude_rate"][k] = seen.attitude_rate
+        line.append(seen)
+        seen = line[0]  # the entry `delay` steps old (the initial one until then)
+        if k % every == 0:
+            measured = add_noise(seen, noise.next(), r.noise_std) if noise is not None else seen
+            out = controller.step(t, measured, _ref_at(ref, k), control_dt)
+            check_command(controller, t, out.rotor_forces)
+        assert out is not None  # k = 0 is a control step
+        forces = np.asarray(out.rotor_forces, float)
+        clipped = forces if bounds is None else np.clip(forces, bounds[0], bounds[1])
+        a["saturated"][k] = bool(np.any(clipped != forces) or np.any(clipped < f_lo) or np.any(clipped > f_hi))
+        if gust is not None:
+            gust.advance()
+        recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
+        a["applied_forces"][k] = (
+            clipped if isinstance(plant, _IdealPlant) and r.rotor_lag <= 0 else plant.applied_forces
+        )
+        if effects is not None:
+            a["rotor_speeds"][k] = plant.rotor_speeds
+        if k == n:
+            break
+        plant.step(clipped)
+        check_plant(_checked(plant), t_grid[k + 1])
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)
