@@ -74,6 +74,7 @@ nav:
       - Comparing controllers (quadfl compare): compare.md
       - Many runs, sweeps and Dask: sweeps.md
       - Requirements and falsification (quadfl verify): verify.md
+      - "Rotor speeds, aerodynamics, latency, estimators": effects.md
       - Videos, figures and the report: videos.md
       - The engine and speed: engine.md
       - The log schema: logs.md

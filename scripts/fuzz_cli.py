@@ -454,8 +454,59 @@ def case_toml(rng: random.Random, tmp: Path):
     return [rng.choice(["run", "check"]), str(path)]
 
 
+EFFECT_KEYS = {
+    "rotor": ["k_eta", "k_m", "tau_m", "rotor_speed_min", "rotor_speed_max", "k_et"],
+    "aero": ["c_Dx", "c_Dy", "c_Dz", "k_d", "k_z", "k_flap", "k_h", "kd"],
+    "ground_effect": ["floor_height", "rotor_radius", "min_height_ratio", "floor"],
+    "imu": ["rate", "gyro_noise", "gyro_bias_walk", "accel_noise", "accel_bias_walk", "gyro_bias_std"],
+    "fix": ["rate", "position_noise", "attitude_noise"],
+    "estimator": ["kind", "gain"],
+}
+
+
+def case_effects(rng: random.Random, tmp: Path):
+    """Issue 18's tables: [vehicle.rotor], [vehicle.aero], latency, ground effect, IMU, fix, estimator."""
+    data = base_scenario(rng.choice(["analytic", "mujoco", "mujoco"]))
+    data["vehicle"] = {"preset": rng.choice(["hummingbird", "crazyflie", "iris", "paper"])}
+    realism: dict = {}
+    if rng.random() < 0.7:
+        data["vehicle"]["rotor"] = {}
+    if rng.random() < 0.6:
+        data["vehicle"]["aero"] = {}
+    if rng.random() < 0.4:
+        realism["ground_effect"] = {}
+    if rng.random() < 0.4:
+        realism["latency"] = rng.choice([0.002, 0.01, 0.0015, -1.0, 1e9, float("nan"), "x"])
+    if rng.random() < 0.3:
+        realism.update(imu={}, fix={}, estimator={"kind": rng.choice(["ekf", "complementary", "kalman"])})
+    if rng.random() < 0.3:
+        realism["wind"] = {"velocity": [2.0, 0.0, 0.0], "gust_std": 0.5}
+    for _ in range(rng.choice([1, 1, 2, 3])):
+        table = rng.choice(sorted(EFFECT_KEYS))
+        key = rng.choice(EFFECT_KEYS[table])
+        holder = data["vehicle"] if table in ("rotor", "aero") else realism
+        holder.setdefault(table, {})[key] = _mutate_value(rng, 1.0) if rng.random() < 0.8 else 0.01
+    data["realism"] = realism
+    path = tmp / "scenario.toml"
+    path.write_text(to_toml_nested(data))
+    cmd = rng.choice(["run", "run", "check"])
+    return [cmd, str(path)] + (["--out", str(tmp / "log.npz"), "--quiet"] if cmd == "run" else [])
+
+
+def to_toml_nested(data: dict, prefix: str = "") -> str:
+    """TOML with nested tables as [a.b] headers."""
+    lines = [f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            name = f"{prefix}.{json.dumps(str(k))}" if prefix else json.dumps(str(k))
+            lines.append(f"\n[{name}]")
+            lines.append(to_toml_nested(v, name))
+    return "\n".join(lines) + "\n"
+
+
 FAMILIES = {
     "vehicle": case_vehicle,
+    "effects": case_effects,
     "mjcf": case_mjcf,
     "initial": case_initial,
     "waypoints": case_waypoints,
