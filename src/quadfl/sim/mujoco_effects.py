@@ -683,9 +683,23 @@ def _i32_typing(typingctx: Any, addr: Any) -> Any:
 _i32: Any = intrinsic(_i32_typing)
 
 
+def _jit_wrench() -> Any:
+    """The rotors' and the air's wrench, :func:`quadfl.sim.engine.plant.rotor_air_wrench` (the one
+    scalar home, shared with the analytic plant's kernel): its plain Python compiled by numba's JIT
+    (a module global, so that the callback that calls it is cached)."""
+    from quadfl.sim.engine import plant as engine_plant
+
+    fn = engine_plant.rotor_air_wrench
+    return numba.njit(cache=True)(getattr(fn, "py_func", fn))
+
+
+_rotor_air_wrench = _jit_wrench()
+
+
 def _build_compiled(offsets: tuple[int, ...]) -> Any:
     """The numba ``cfunc`` of the passive callback: the operations of :func:`python_passive` and
-    ``body_wrench_B`` in scalar form, in the same order.
+    ``body_wrench_B`` in scalar form, in the same order (the wrench itself in
+    :func:`quadfl.sim.engine.plant.rotor_air_wrench`, which the analytic kernel calls too).
 
     The struct offsets are closure values, which numba hashes into its cache key: a cached callback
     compiled for another MuJoCo layout is never loaded.
@@ -722,8 +736,6 @@ def _build_compiled(offsets: tuple[int, ...]) -> Any:
         om = numba.carray(_f64(_i64(d + o_act)[0] + 8 * int(c[SLOT_ACT])), 4)
         wind = numba.carray(_f64(_i64(d + o_user)[0] + 8 * int(c[SLOT_WIND])), 3)
         qf = numba.carray(_f64(_i64(d + o_qfrc)[0] + 8 * dof), 6)
-        k_eta = c[SLOT_K_ETA]
-        k_m = c[SLOT_K_M]
         cx = c[SLOT_COM]
         cy = c[SLOT_COM + 1]
         cz = c[SLOT_COM + 2]
@@ -740,83 +752,30 @@ def _build_compiled(offsets: tuple[int, ...]) -> Any:
         vx = R[0] * ux + R[3] * uy + R[6] * uz
         vy = R[1] * ux + R[4] * uy + R[7] * uz
         vz = R[2] * ux + R[5] * uy + R[8] * uz
-        aero = c[SLOT_AERO_ON] != 0.0
-        ground = c[SLOT_GROUND_ON] != 0.0
-        fx = 0.0
-        fy = 0.0
-        fz = 0.0
-        mx = 0.0
-        my = 0.0
-        mz = 0.0
-        px_ = 0.0
-        py_ = 0.0
-        pz_ = 0.0
-        for i in range(4):
-            pix = c[SLOT_ROTOR_POS + 3 * i]
-            piy = c[SLOT_ROTOR_POS + 3 * i + 1]
-            piz = c[SLOT_ROTOR_POS + 3 * i + 2]
-            rx = pix - cx
-            ry = piy - cy
-            rz = piz - cz
-            w = om[i]
-            thrust = k_eta * (w * w)
-            yaw = c[SLOT_YAW + i] * (k_m * (w * w))
-            hx = 0.0
-            hy = 0.0
-            hz = 0.0
-            flx = 0.0
-            fly = 0.0
-            if aero:
-                # hub air velocity v_a + omega x r_i
-                hubx = vx + (wy * rz - wz * ry)
-                huby = vy + (wz * rx - wx * rz)
-                hubz = vz + (wx * ry - wy * rx)
-                thrust = thrust + c[SLOT_AERO + 6] * (hubx * hubx + huby * huby)  # translational lift k_h
-                nw = -w
-                hx = nw * (c[SLOT_AERO + 3] * hubx)  # H-force, K_d = diag(k_d, k_d, k_z)
-                hy = nw * (c[SLOT_AERO + 3] * huby)
-                hz = nw * (c[SLOT_AERO + 4] * hubz)
-                kf = -c[SLOT_AERO + 5] * w  # flapping: -k_flap omega (v_a,i x e3) = -k_flap omega (v_y, -v_x, 0)
-                flx = kf * huby
-                fly = kf * (-hubx)
-            if ground:
-                z = xo[2] + (R[6] * pix + R[7] * piy + R[8] * piz) - c[SLOT_GROUND + 1]
-                zmin = c[SLOT_GROUND + 2] * c[SLOT_GROUND]
-                if z < zmin:  # np.maximum (a NaN stays NaN)
-                    z = zmin
-                q = c[SLOT_GROUND] / (4.0 * z)
-                thrust = thrust * (1.0 / (1.0 - q * q))
-            hz = hz + thrust
-            # sums over the rotors in numpy's order: ((x0 + x1) + x2) + x3
-            if i == 0:
-                fx = hx
-                fy = hy
-                fz = hz
-                mx = ry * hz - rz * hy
-                my = rz * hx - rx * hz
-                mz = rx * hy - ry * hx
-                px_ = flx
-                py_ = fly
-                pz_ = yaw
-            else:
-                fx = fx + hx
-                fy = fy + hy
-                fz = fz + hz
-                mx = mx + (ry * hz - rz * hy)
-                my = my + (rz * hx - rx * hz)
-                mz = mz + (rx * hy - ry * hx)
-                px_ = px_ + flx
-                py_ = py_ + fly
-                pz_ = pz_ + yaw
-        if aero:
-            speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-            nsp = -speed
-            fx = fx + nsp * (c[SLOT_AERO] * vx)
-            fy = fy + nsp * (c[SLOT_AERO + 1] * vy)
-            fz = fz + nsp * (c[SLOT_AERO + 2] * vz)
-        mx = mx + px_
-        my = my + py_
-        mz = mz + pz_
+        fx, fy, fz, mx, my, mz = _rotor_air_wrench(
+            om,
+            c[SLOT_ROTOR_POS : SLOT_ROTOR_POS + 12],
+            cx,
+            cy,
+            cz,
+            c[SLOT_YAW : SLOT_YAW + 4],
+            xo[2],
+            R[6],
+            R[7],
+            R[8],
+            vx,
+            vy,
+            vz,
+            wx,
+            wy,
+            wz,
+            c[SLOT_K_ETA],
+            c[SLOT_K_M],
+            c[SLOT_AERO : SLOT_AERO + 7],
+            c[SLOT_AERO_ON] != 0.0,
+            c[SLOT_GROUND : SLOT_GROUND + 3],
+            c[SLOT_GROUND_ON] != 0.0,
+        )
         qf[0] += R[0] * fx + R[1] * fy + R[2] * fz
         qf[1] += R[3] * fx + R[4] * fy + R[5] * fz
         qf[2] += R[6] * fx + R[7] * fy + R[8] * fz

@@ -148,12 +148,95 @@ def _angular12(x, wx, wy, wz, t0, t1, t2, st, ct, sp, cp, veh, dx):
 
 
 @kernel
+def rotor_air_wrench(
+    om,
+    pos,
+    cx,
+    cy,
+    cz,
+    yaws,
+    base_z,
+    r20,
+    r21,
+    r22,
+    vx,
+    vy,
+    vz,
+    wx,
+    wy,
+    wz,
+    k_eta,
+    k_m,
+    aero,
+    aero_on,
+    ground,
+    ground_on,
+):
+    """(F_B, M_B about the COM) of the rotors and the air, in scalar form: quadfl.model.rotor.body_wrench_B
+    in the same order of operations (both plants' home of it: the analytic kernel
+    :func:`effects_derivative` and MuJoCo's passive callback, :mod:`quadfl.sim.mujoco_effects`).
+
+    ``om`` (4,) rotor speeds [rad/s]; ``pos`` (12,) hub positions from a reference point in B [m] and
+    (cx, cy, cz) the COM from that point (0 where ``pos`` is from the COM), so r_i = p_i - c;
+    ``yaws`` (4,) reaction-torque signs; ``base_z`` [m] the reference point's world height and
+    (r20, r21, r22) R_WB's third row, so hub i is at base_z + R_2 . p_i; (vx, vy, vz) v_a,B [m/s],
+    (wx, wy, wz) omega_B [rad/s]; ``aero`` (7,) c_Dx, c_Dy, c_Dz, k_d, k_z, k_flap, k_h;
+    ``ground`` (3,) rotor radius, floor height, min height ratio."""
+    fx = fy = fz = mx = my = mz = px_ = py_ = pz_ = 0.0
+    for i in range(4):
+        pix, piy, piz = pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]
+        rx, ry, rz = pix - cx, piy - cy, piz - cz
+        w = om[i]
+        thrust = k_eta * (w * w)
+        yaw = yaws[i] * (k_m * (w * w))
+        hx = hy = hz = flx = fly = 0.0
+        if aero_on:
+            # hub air velocity v_a + omega x r_i
+            hubx = vx + (wy * rz - wz * ry)
+            huby = vy + (wz * rx - wx * rz)
+            hubz = vz + (wx * ry - wy * rx)
+            thrust = thrust + aero[6] * (hubx * hubx + huby * huby)  # translational lift k_h
+            nw = -w
+            hx = nw * (aero[3] * hubx)  # H-force, K_d = diag(k_d, k_d, k_z)
+            hy = nw * (aero[3] * huby)
+            hz = nw * (aero[4] * hubz)
+            kf = -aero[5] * w  # flapping: -k_flap omega (v_a,i x e3) = -k_flap omega (v_y, -v_x, 0)
+            flx = kf * huby
+            fly = kf * (-hubx)
+        if ground_on:
+            h = base_z + (r20 * pix + r21 * piy + r22 * piz) - ground[1]
+            hmin = ground[2] * ground[0]
+            if h < hmin:  # np.maximum (a NaN stays NaN)
+                h = hmin
+            q = ground[0] / (4.0 * h)
+            thrust = thrust * (1.0 / (1.0 - q * q))
+        hz = hz + thrust
+        # sums over the rotors in numpy's order: ((x0 + x1) + x2) + x3
+        if i == 0:
+            fx, fy, fz = hx, hy, hz
+            mx, my, mz = ry * hz - rz * hy, rz * hx - rx * hz, rx * hy - ry * hx
+            px_, py_, pz_ = flx, fly, yaw
+        else:
+            fx, fy, fz = fx + hx, fy + hy, fz + hz
+            mx = mx + (ry * hz - rz * hy)
+            my = my + (rz * hx - rx * hz)
+            mz = mz + (rx * hy - ry * hx)
+            px_, py_, pz_ = px_ + flx, py_ + fly, pz_ + yaw
+    if aero_on:
+        nsp = -math.sqrt(vx * vx + vy * vy + vz * vz)
+        fx = fx + nsp * (aero[0] * vx)
+        fy = fy + nsp * (aero[1] * vy)
+        fz = fz + nsp * (aero[2] * vz)
+    return fx, fy, fz, mx + px_, my + py_, mz + pz_
+
+
+@kernel
 def effects_derivative(z, omega_cmd, air, fw, cfg, dz):
     """AnalyticEffectsPlant.derivative: z' of z = (x (12), omega (4)) with omega_cmd [rad/s], the wind
     ``air`` (3,) [m/s] (world frame) and the world force ``fw`` (3,) [N] on the COM held.
 
-    The wrench is :func:`quadfl.sim.effects.effects_wrench` (quadfl.model.rotor.body_wrench_B) in the
-    scalar form of the MuJoCo callback (quadfl.sim.mujoco_effects._build_compiled), in the same order:
+    The wrench is :func:`quadfl.sim.effects.effects_wrench` (quadfl.model.rotor.body_wrench_B) in
+    scalar form (:func:`rotor_air_wrench`, which the MuJoCo callback calls too), in the same order:
     v_a,B = R^T (p' - w), omega_B = J alpha', hub airspeeds v_a + omega x r_i, the ground-effect gain
     of each hub's world height p_z + (R r_i)_z. Then dynamics.rigid_body_derivative: p'' =
     (R F_B + F_W) / m - g e3, alpha'' from Euler's equation with the moment about the COM; and
@@ -179,54 +262,30 @@ def effects_derivative(z, omega_cmd, air, fw, cfg, dz):
     vx = r00 * ux + r10 * uy + r20 * uz
     vy = r01 * ux + r11 * uy + r21 * uz
     vz = r02 * ux + r12 * uy + r22 * uz
-    k_eta, k_m = cfg[C_KETA], cfg[C_KM]
-    aero = cfg[C_AERO_ON] != 0.0
-    ground = cfg[C_GROUND_ON] != 0.0
-    fx = fy = fz = mx = my = mz = px_ = py_ = pz_ = 0.0
-    for i in range(4):
-        rx, ry, rz = cfg[C_HUBS + 3 * i], cfg[C_HUBS + 3 * i + 1], cfg[C_HUBS + 3 * i + 2]
-        w = z[12 + i]
-        thrust = k_eta * (w * w)
-        yaw = cfg[C_YAWS + i] * (k_m * (w * w))
-        hx = hy = hz = flx = fly = 0.0
-        if aero:
-            # hub air velocity v_a + omega x r_i
-            hubx = vx + (wy * rz - wz * ry)
-            huby = vy + (wz * rx - wx * rz)
-            hubz = vz + (wx * ry - wy * rx)
-            thrust = thrust + cfg[C_AERO + 6] * (hubx * hubx + huby * huby)  # translational lift k_h
-            nw = -w
-            hx = nw * (cfg[C_AERO + 3] * hubx)  # H-force, K_d = diag(k_d, k_d, k_z)
-            hy = nw * (cfg[C_AERO + 3] * huby)
-            hz = nw * (cfg[C_AERO + 4] * hubz)
-            kf = -cfg[C_AERO + 5] * w  # flapping: -k_flap omega (v_a,i x e3) = -k_flap omega (v_y, -v_x, 0)
-            flx = kf * huby
-            fly = kf * (-hubx)
-        if ground:
-            h = z[2] + (rx * r20 + ry * r21 + rz * r22) - cfg[C_GROUND + 1]
-            hmin = cfg[C_GROUND + 2] * cfg[C_GROUND]
-            if h < hmin:  # np.maximum (a NaN stays NaN)
-                h = hmin
-            q = cfg[C_GROUND] / (4.0 * h)
-            thrust = thrust * (1.0 / (1.0 - q * q))
-        hz = hz + thrust
-        # sums over the rotors in numpy's order: ((x0 + x1) + x2) + x3
-        if i == 0:
-            fx, fy, fz = hx, hy, hz
-            mx, my, mz = ry * hz - rz * hy, rz * hx - rx * hz, rx * hy - ry * hx
-            px_, py_, pz_ = flx, fly, yaw
-        else:
-            fx, fy, fz = fx + hx, fy + hy, fz + hz
-            mx = mx + (ry * hz - rz * hy)
-            my = my + (rz * hx - rx * hz)
-            mz = mz + (rx * hy - ry * hx)
-            px_, py_, pz_ = px_ + flx, py_ + fly, pz_ + yaw
-    if aero:
-        nsp = -math.sqrt(vx * vx + vy * vy + vz * vz)
-        fx = fx + nsp * (cfg[C_AERO] * vx)
-        fy = fy + nsp * (cfg[C_AERO + 1] * vy)
-        fz = fz + nsp * (cfg[C_AERO + 2] * vz)
-    mx, my, mz = mx + px_, my + py_, mz + pz_
+    fx, fy, fz, mx, my, mz = rotor_air_wrench(
+        z[12:16],
+        cfg[C_HUBS : C_HUBS + 12],
+        0.0,
+        0.0,
+        0.0,
+        cfg[C_YAWS : C_YAWS + 4],
+        z[2],
+        r20,
+        r21,
+        r22,
+        vx,
+        vy,
+        vz,
+        wx,
+        wy,
+        wz,
+        cfg[C_KETA],
+        cfg[C_KM],
+        cfg[C_AERO : C_AERO + 7],
+        cfg[C_AERO_ON] != 0.0,
+        cfg[C_GROUND : C_GROUND + 3],
+        cfg[C_GROUND_ON] != 0.0,
+    )
     for i in range(3):
         dz[i] = z[3 + i]
     dz[3] = (r00 * fx + r01 * fy + r02 * fz + fw[0]) / m
