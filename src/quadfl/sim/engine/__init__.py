@@ -501,32 +501,46 @@ def mujoco_plant(scenario, plant_params: QuadParams, extended: bool, rotor_lag: 
 
 
 def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
-    import mujoco
-
+    """(exit code, stop step) of a run on the plant vehicle's MuJoCo model (rotor lag: act = forces)."""
     plant = mujoco_plant(scenario, plant_params, extended, r.rotor_lag)
     plant.reset(scenario.initial)
-    model, data = plant.model, plant.data
     if r.rotor_lag > 0:
-        data.act[:] = rotor0
-    body = int(plant.body_id)
+        plant.data.act[:] = rotor0
     com = getattr(plant, "com_B", None)
+    return _mujoco_loop(plant, com, np.zeros(0), cfg, wk, reft, noise, gust, log, n, pbar)
+
+
+def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
+    """:func:`_run_mujoco` on the rotor-speed plant of :mod:`quadfl.sim.effects` (act = omega, the
+    wrench from the compiled passive callback, installed for the run; the kernel writes each step's
+    wind into the model's userdata)."""
+    from quadfl.model.rotor import commanded_rotor_speeds
+    from quadfl.sim import mujoco_effects as E
+    from quadfl.sim.effects import MujocoEffectsPlant
+
+    plant = MujocoEffectsPlant(scenario.dt, scenario.plant_vehicle, plant_params, effects)
+    plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
+    air = plant.data.userdata[E.wind_slice(plant.model)]
+    with E.effects_callback():
+        return _mujoco_loop(plant, plant.params.com, air, cfg, wk, reft, noise, gust, log, n, pbar)
+
+
+def _mujoco_loop(plant, com, air, cfg, wk, reft, noise, gust, log, n, pbar):
+    """The step loop of a single MuJoCo run: the compiled step kernel, then ``mj_step``; the read-out's
+    COM offset ``com`` (body frame, or None) goes into the configuration. Returns (code, stop step)."""
+    import mujoco
+
     if com is not None and np.any(np.asarray(com) != 0.0):
         cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = np.asarray(com, float)
         cfg[K.C_COM] = 1.0
     else:
         cfg[K.C_COM] = 0.0
-    qpos, qvel, ctrl, act, xfrc, warn = (
-        data.qpos,
-        data.qvel,
-        data.ctrl,
-        data.act,
-        data.xfrc_applied[body],
-        data.warning.number,
-    )
+    model, data = plant.model, plant.data
+    qpos, qvel, ctrl, act = data.qpos, data.qvel, data.ctrl, data.act
+    xfrc, warn = data.xfrc_applied[int(plant.body_id)], data.warning.number
     step, kern = mujoco.mj_step, _kernels().mujoco_run_step
     code = K.OK
     k = 0
-    air = np.zeros(0)
     for k in range(n + 1):
         code = kern(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, reft, noise, gust, log)
         if code or k == n:
@@ -534,41 +548,6 @@ def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, nois
         step(model, data)
         if pbar is not None and k % 1000 == 999:
             pbar.update(1000)
-    return code, k
-
-
-def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
-    """:func:`_run_mujoco` on the rotor-speed plant of :mod:`quadfl.sim.effects` (act = omega, the
-    wrench from the compiled passive callback, the wind of step k written to its userdata)."""
-    import mujoco
-
-    from quadfl.model.rotor import commanded_rotor_speeds
-    from quadfl.sim import mujoco_effects as E
-    from quadfl.sim.effects import MujocoEffectsPlant
-
-    plant = MujocoEffectsPlant(scenario.dt, scenario.plant_vehicle, plant_params, effects)
-    plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
-    model, data = plant.model, plant.data
-    com = plant.params.com
-    if np.any(com != 0.0):
-        cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = com
-        cfg[K.C_COM] = 1.0
-    else:
-        cfg[K.C_COM] = 0.0
-    qpos, qvel, ctrl, act = data.qpos, data.qvel, data.ctrl, data.act
-    xfrc, warn = data.xfrc_applied[plant.body_id], data.warning.number
-    air = data.userdata[E.wind_slice(model)]  # the kernel writes each step's wind here
-    step, kern = mujoco.mj_step, _kernels().mujoco_run_step
-    code = K.OK
-    k = 0
-    with E.effects_callback():
-        for k in range(n + 1):
-            code = kern(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, reft, noise, gust, log)
-            if code or k == n:
-                break
-            step(model, data)
-            if pbar is not None and k % 1000 == 999:
-                pbar.update(1000)
     return code, k
 
 
