@@ -186,6 +186,31 @@ def test_latency_is_a_transport_delay_of_the_state_the_controller_reads(engine):
         assert np.array_equal(row, x[max(k - d, 0)]), k
 
 
+@pytest.mark.parametrize("vehicle", [{"preset": "paper"}, {"preset": "hummingbird", "aero": {}}])
+def test_compiled_latency_equals_the_python_delay_line(vehicle, monkeypatch):
+    # The kernels' ring buffer (engine.stages.delay_slot) against run_effects' deque: MuJoCo bit for bit
+    # (the same physics and law code); the analytic plant to rounding (the Python loop's RK4 is
+    # numpy's, the kernel's scalar: a few ulp a stage, ~1e-13 over the run). Latency 5 steps with
+    # control every 2: the delayed state is not a control-step multiple, and noise is on.
+    import quadfl.sim.effects as EF
+
+    realism = {"latency": 0.01, "control_dt": 0.004, "noise": {"position": 0.001}}
+    if "aero" in vehicle:
+        realism["wind"] = {"velocity": [1.0, 0.5, 0.0], "gust_std": 0.3}
+    for engine in ("mujoco", "analytic"):
+        sc = _scenario(vehicle=vehicle, realism=realism, engine=engine)
+        compiled = simulate(sc)
+        with monkeypatch.context() as m:
+            m.setattr(EF, "compiled_effects", lambda s, e: False)
+            python = simulate(sc)
+        assert compiled.metadata["status"] == python.metadata["status"] == "completed"
+        for name, arr in compiled.arrays.items():
+            if engine == "mujoco":
+                assert np.array_equal(arr, python.arrays[name]), name
+            else:
+                np.testing.assert_allclose(arr, python.arrays[name], rtol=0, atol=1e-9 * max(1.0, np.abs(arr).max()))
+
+
 def test_delay_margin_of_the_linearised_loop_brackets_the_measured_one():
     # Predicted by python-control (scripts/delay_margin.py): CG1's translational loop of (15),
     # L(s) = (K4 s^3 + K3 s^2 + K2 s + K1) / s^4, has PM = 62.85 deg at 8.70 rad/s: 126 ms.

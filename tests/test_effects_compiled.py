@@ -107,13 +107,17 @@ def test_the_compiled_analytic_and_mujoco_plants_agree_to_rk4_order_with_every_e
     assert gaps[0.004] / gaps[0.002] > 10.0, gaps  # fourth order: 16; second order would give 4
 
 
-def test_latency_keeps_the_python_loop_and_no_effects_keep_the_config():
+def test_an_estimator_keeps_the_python_loop_and_no_effects_keep_the_config():
     from quadfl.control.gains import CG1
     from quadfl.model.params import PAPER_PARAMS
     from quadfl.sim import engine as E
 
-    assert not compiled_effects(_scenario(HUMMINGBIRD, latency=0.004), "analytic")
-    assert not compiled_effects(_scenario(HUMMINGBIRD, latency=0.004), "mujoco")
+    # latency runs compiled (the kernels' ring buffer); an estimator only in the Python loop
+    assert compiled_effects(_scenario(HUMMINGBIRD, latency=0.004), "analytic")
+    assert compiled_effects(_scenario(HUMMINGBIRD, latency=0.004), "mujoco")
+    sensors = {"imu": {}, "fix": {}, "estimator": {"kind": "ekf"}}
+    assert not compiled_effects(_scenario(HUMMINGBIRD, **sensors), "analytic")
+    assert not compiled_effects(_scenario(HUMMINGBIRD, **sensors), "mujoco")
     # a run without effects has a zero effects block (the kernels then never read it)
     cfg = E.make_config(
         dt=0.001,

@@ -12,7 +12,7 @@ latency and an estimator, on both plants, in one held loop.
   (:mod:`quadfl.sim.mujoco_effects`) in every RK4 stage of ``mj_step``.
 * :func:`run_effects` is :func:`quadfl.sim.simulate.simulate`'s held loop for such a plant in
   Python, with the transport delay (``[realism] latency``) and the estimator (``[realism.estimator]``).
-  Without those two the compiled engine runs the effects instead (:func:`compiled_effects`;
+  Without an estimator the compiled engine runs the effects instead (:func:`compiled_effects`;
   :mod:`quadfl.sim.engine`), and equals this loop: bit for bit on MuJoCo, to a few ulp on the
   analytic plant.
 
@@ -79,17 +79,12 @@ def uses_effects(scenario) -> bool:
 
 
 def compiled_effects(scenario, engine: str) -> bool:
-    """Whether the compiled engine runs ``scenario``'s effects: rotor speeds, aerodynamics and ground
-    effect with no latency and no estimator, on MuJoCo (the passive callback) or the analytic plant
-    (:func:`quadfl.sim.engine.plant.effects_derivative` in its compiled RK4 loop). Everything else
-    runs in :func:`run_effects` (Python)."""
-    r = scenario.realism
-    return (
-        engine in ("mujoco", "analytic")
-        and scenario.plant_vehicle.rotor is not None
-        and r.latency <= 0
-        and r.estimator is None
-    )
+    """Whether the compiled engine runs ``scenario``'s effects: rotor speeds, aerodynamics, ground
+    effect and latency, with no estimator, on MuJoCo (the passive callback) or the analytic plant
+    (:func:`quadfl.sim.engine.plant.effects_derivative` in its compiled RK4 loop; the latency's ring
+    buffer, :func:`quadfl.sim.engine.stages.delayed`, in both). An estimator runs in :func:`run_effects`
+    (Python)."""
+    return engine in ("mujoco", "analytic") and scenario.realism.estimator is None
 
 
 def _rotor_offsets(params: QuadParams) -> np.ndarray:

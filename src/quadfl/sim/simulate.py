@@ -182,12 +182,15 @@ def check_run_memory(scenario: Scenario) -> None:
     :data:`MAX_RUN_BYTES_FRACTION` of the memory available now."""
     from quadfl.sim.effects import uses_effects
 
-    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt, uses_effects(scenario))
+    r = scenario.realism
+    delay = r.latency_steps(scenario.dt) if r is not None else 0
+    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt, uses_effects(scenario), delay)
 
 
-def check_steps_memory(n: int, duration: float, dt: float, effects: bool = False) -> None:
+def check_steps_memory(n: int, duration: float, dt: float, effects: bool = False, delay: int = 0) -> None:
     """:func:`check_run_memory` for a run of ``n`` steps (``duration`` and ``dt`` [s] for the message):
-    also called by :mod:`quadfl.sim.scenarios` before it samples the reference over the horizon, which
+    ``effects``: a run of :mod:`quadfl.sim.effects` (more log arrays); ``delay``: its latency in steps.
+    Also called by :mod:`quadfl.sim.scenarios` before it samples the reference over the horizon, which
     for 1e7 steps takes longer than the refusal should."""
     from quadfl.sim.log import MAX_LOG_BYTES
 
@@ -199,6 +202,10 @@ def check_steps_memory(n: int, duration: float, dt: float, effects: bool = False
             f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}"
         )
     need = estimate_run_bytes(n) + (n + 1) * (EFFECT_ROW_BYTES if effects else 0)
+    if delay > 0:  # the latency's delay line: min(delay, n) + 1 states (engine.work_size)
+        from quadfl.sim.engine import work_size
+
+        need += 8 * work_size(delay, n)
     avail = _available_bytes()
     if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
         raise ScenarioError(

@@ -107,15 +107,15 @@ def _metadata_gains(controller):
 def needs_effects_loop(scenario: Scenario, overrides, mode: str = "compiled") -> bool:
     """Whether a batch of ``scenario`` with these override names runs one
     :func:`quadfl.sim.simulate.simulate` per simulation (:mod:`quadfl.sim.effects`' Python loop):
-    latency or an estimator (the compiled batch has neither), or a rotor model, aerodynamics or
-    ground effect with a controller that is not compiled. The compiled batch runs rotor speeds,
-    aerodynamics and ground effect itself (the passive callback on the Batch's threads)."""
-    r = scenario.realism
-    if r.latency > 0 or r.estimator is not None or "realism.latency" in overrides:
+    an estimator (the compiled batch has none), or rotor speeds, aerodynamics, ground effect or latency
+    under a controller that is not compiled. The compiled batch runs those four itself (the passive
+    callback on the Batch's threads, the latency's ring buffer in each simulation's work vector)."""
+    if scenario.realism.estimator is not None:
         return True
     from quadfl.sim.effects import uses_effects
 
-    effects = uses_effects(scenario) or any(str(k).startswith(("plant.rotor.", "plant.aero.")) for k in overrides)
+    prefixes = ("plant.rotor.", "plant.aero.", "realism.latency", "realism.ground_effect.")
+    effects = uses_effects(scenario) or any(str(k).startswith(prefixes) for k in overrides)
     return effects and mode != "compiled"
 
 

@@ -329,6 +329,8 @@ def per_simulation_inputs(scenario: Scenario, ov: dict[str, np.ndarray], n: int,
     else:
         out["wind"] = None
     out["seeds"] = get("realism.seed", r.seed).astype(np.int64)
+    # the latency in whole steps, as case() rounds it (the compiled kernels' ring buffer)
+    out["delay"] = np.round(get("realism.latency", r.latency) / scenario.dt).astype(np.int64)
     return out
 
 

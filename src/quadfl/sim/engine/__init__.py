@@ -8,10 +8,11 @@
 * MuJoCo, a batch: Python calls ``Batch.step`` and one compiled function per step that runs the same
   per-vehicle kernel for each live simulation, so every simulation equals its single run bit for bit.
 
-Plant effects (issue 18, :mod:`quadfl.sim.effects`): rotor speeds, aerodynamics and ground effect
-run here on both plants (configuration block ``C_SPEED`` ...; on MuJoCo the wrench comes from
-:mod:`quadfl.sim.mujoco_effects`' compiled passive callback, whose wind the step kernel writes);
-latency and an estimator run in :func:`quadfl.sim.effects.run_effects`.
+Plant effects (issue 18, :mod:`quadfl.sim.effects`): rotor speeds, aerodynamics, ground effect
+and latency run here on both plants (configuration block ``C_SPEED`` ... ``C_DELAY``; on MuJoCo the
+wrench comes from :mod:`quadfl.sim.mujoco_effects`' compiled passive callback, whose wind the step
+kernel writes; the latency's ring buffer extends the work vector, :func:`work_size`); an estimator
+runs in :func:`quadfl.sim.effects.run_effects`.
 
 Controllers the engine compiles (:func:`compiled_law`): the paper's law
 (:class:`~quadfl.control.paper.FeedbackLinearizationController`, exact or small-angle thrust model, also
@@ -123,12 +124,15 @@ def make_config(
     air: bool = False,
     effects=None,
     effects_params: QuadParams | None = None,
+    delay: int = 0,
 ) -> np.ndarray:
     """One run's configuration vector (kernels.C_*); ``law_gains``: a baseline's (:func:`law_gains_vector`).
 
     ``rotor``: the plant's :class:`~quadfl.model.rotor.RotorModel` (MuJoCo with rotor speeds,
     :mod:`quadfl.sim.mujoco_effects`): commands become speeds sqrt(f / k_eta) within its thrust range.
     ``air``: the plant has aerodynamics, so the wind (and gusts) are tracked even without ``drag``.
+    ``delay``: the latency in steps (the law reads the state of ``delay`` steps ago; the work vector
+    then needs :func:`delay_rows` more states).
     ``effects``: the analytic plant's :class:`~quadfl.sim.effects.PlantEffects` (rotor speeds as states,
     the wrench of :func:`quadfl.sim.effects.effects_wrench`), with ``effects_params`` the plant's
     parameters (hub positions, COM, reaction-torque signs); it implies ``rotor`` = ``effects.rotor``."""
@@ -158,6 +162,7 @@ def make_config(
     if has_com is None:
         has_com = bool(np.any(plant_vehicle[K.V_COM : K.V_COM + 3] != 0.0))
     c[K.C_COM] = 1.0 if has_com else 0.0
+    c[K.C_DELAY] = int(delay)
     if effects is not None:
         rotor = effects.rotor
     if rotor is not None:
@@ -186,6 +191,31 @@ def _effects_config(c: np.ndarray, effects, params: QuadParams) -> None:
     if ground is not None:
         c[K.C_GROUND_ON] = 1.0
         c[K.C_GROUND : K.C_GROUND + 3] = (ground.rotor_radius, ground.floor_height, ground.min_height_ratio)
+
+
+def work_size(delay: int, n: int) -> int:
+    """Length of a run's work vector: :data:`~quadfl.sim.engine.layout.WORK_SIZE`, and with a latency of
+    ``delay`` steps over ``n`` steps the ring buffer of min(delay, n) + 1 states
+    (:func:`quadfl.sim.engine.stages.delayed`)."""
+    return K.WORK_SIZE + (min(int(delay), int(n)) + 1) * K.STATE_SIZE if delay > 0 else K.WORK_SIZE
+
+
+def _check_delay_memory(delay: int, steps: int, n: int, dt: float) -> None:
+    """Refuse (one line) a batch whose latency's delay lines (n x :func:`work_size`) would take more
+    than half the memory available now: a long latency over a long run in many simulations."""
+    if delay <= 0:
+        return
+    from quadfl.errors import ScenarioError
+    from quadfl.sim.simulate import MAX_RUN_BYTES_FRACTION, _available_bytes
+
+    need = 8 * n * work_size(delay, steps)
+    avail = _available_bytes()
+    if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
+        raise ScenarioError(
+            f"realism.latency: {delay * dt:g} s ({delay} steps) over {steps} steps in {n} simulations needs "
+            f"{need / 2**30:.3g} GiB of delay lines, more than {MAX_RUN_BYTES_FRACTION:.0%} of the "
+            f"{avail / 2**30:.3g} GiB available; shorten the latency or the run, or run fewer at once"
+        )
 
 
 def reference_table(ref) -> np.ndarray:
@@ -407,8 +437,9 @@ def run_single(
         air=effects is not None and effects.aero is not None,
         effects=None if effects is None or engine == "mujoco" else effects,
         effects_params=plant_params,
+        delay=r.latency_steps(dt),
     )
-    wk = np.zeros(K.WORK_SIZE)
+    wk = np.zeros(work_size(r.latency_steps(dt), n))
     _init_work(law, fl, wk)
     wk[K.W_YAW] = float(np.asarray(scenario.initial.attitude, float)[2])
     reft = reference_table(ref)
@@ -613,7 +644,9 @@ def batch_group_loop(
     lag, noise_std, wind = inputs["lag"], inputs["noise"], inputs["wind"]
     seeds = inputs["seeds"]
     cfg = _batch_configs(scenario, inputs, sims, n, every)
-    wk = np.zeros((n, K.WORK_SIZE))
+    delay = int(cfg[:, K.C_DELAY].max()) if n else 0
+    _check_delay_memory(delay, steps, n, dt)
+    wk = np.zeros((n, work_size(delay, steps)))
     for i, (law, holder, *_rest) in enumerate(sims):
         _init_work(law, holder, wk[i])
     wk[:, K.W_YAW] = inputs["initial"]["attitude"][:, 2]
@@ -750,6 +783,7 @@ def _batch_configs(scenario, inputs: dict, sims: list[tuple], n: int, every: int
             noise_std=(0.0,) * 4 if noise_std is None else noise_std[i],
             lost_track=lost,
             check_warnings=True,
+            delay=int(inputs["delay"][i]) if "delay" in inputs else 0,
             law_gains=law_gains,
             **w,
             **speed,

@@ -77,7 +77,10 @@ C_AERO = C_AERO_ON + 1
 C_GROUND_ON = C_AERO + 7
 C_GROUND = C_GROUND_ON + 1
 C_TAUM = C_GROUND + 3
-CFG_SIZE = C_TAUM + 1
+# Latency (issue 18): the law reads the state of C_DELAY steps ago, from a ring buffer of
+# min(C_DELAY, n) + 1 states (STATE_SIZE each) in the work vector after WORK_SIZE (delay_rows).
+C_DELAY = C_TAUM + 1
+CFG_SIZE = C_DELAY + 1
 
 LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
 
@@ -96,6 +99,7 @@ W_SAT, W_FAPP, W_FW, W_T, W_ERR, W_STOP, W_WHY, W_X = (
 )
 W_AIR = W_X + 16  # the wind velocity of step k (3,) [m/s], world frame: what the air-velocity callback reads
 WORK_SIZE = W_AIR + 3
+W_RING = WORK_SIZE  # the latency's ring buffer of states, when C_DELAY > 0 (the work vector is longer)
 
 # Log row columns (NCOL): the schema of quadfl.sim.log.LOG_ARRAYS, then applied forces and saturation,
 # then the rotor speeds.

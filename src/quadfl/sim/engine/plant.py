@@ -77,7 +77,7 @@ from quadfl.sim.engine.layout import (
 )
 from quadfl.sim.engine.readout import complete_state, fill_trig
 from quadfl.sim.engine.record import finite_within, record
-from quadfl.sim.engine.stages import actuate, control
+from quadfl.sim.engine.stages import actuate, delayed_control
 
 # ---- the analytic model: eqs. (1), (3), (4) ------------------------------------------------------
 
@@ -384,7 +384,7 @@ def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
         for i in range(12):
             s[i] = z[i]
         complete_state(s)
-        code = control(k, s, cfg, wk, ref, noise)
+        code = delayed_control(k, s, cfg, wk, ref, noise)
         if code != OK:
             wk[W_STOP] = k
             return code

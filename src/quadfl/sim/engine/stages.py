@@ -12,6 +12,7 @@ from quadfl.sim.engine.laws import SE3_OK, fl_advance, fl_law, pid_law, se3_law
 from quadfl.sim.engine.layout import (
     C_CDT,
     C_CHECKCMD,
+    C_DELAY,
     C_DRAG,
     C_EVERY,
     C_FMAX,
@@ -61,10 +62,35 @@ from quadfl.sim.engine.layout import (
     W_LUD,
     W_MEAS,
     W_OUT,
+    W_RING,
     W_SAT,
     W_WHY,
 )
 from quadfl.sim.engine.readout import fill_trig
+
+
+@kernel
+def delay_slot(k, s, cfg, wk):
+    """Where the state the law reads at step k starts in ``wk``: -1 for ``s`` itself, or with latency
+    (C_DELAY = d steps) the slot of step max(k - d, 0) in a ring buffer at wk[W_RING:], which this
+    call also stores ``s`` in (quadfl.sim.effects.run_effects' delay line: slot k mod (d + 1);
+    min(d, n) + 1 slots suffice, as a run of n steps with d > n reads only step 0's)."""
+    d = int(cfg[C_DELAY])
+    if d <= 0:
+        return -1
+    start = W_RING + (k % (d + 1)) * STATE_SIZE
+    for i in range(STATE_SIZE):
+        wk[start + i] = s[i]
+    return W_RING + ((k - d) % (d + 1) if k >= d else 0) * STATE_SIZE
+
+
+@kernel
+def delayed_control(k, s, cfg, wk, ref, noise):
+    """:func:`control` on the state the law reads at step k (:func:`delay_slot`)."""
+    o = delay_slot(k, s, cfg, wk)
+    if o < 0:
+        return control(k, s, cfg, wk, ref, noise)
+    return control(k, wk[o : o + STATE_SIZE], cfg, wk, ref, noise)
 
 
 @kernel

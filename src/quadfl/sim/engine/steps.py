@@ -28,7 +28,7 @@ from quadfl.sim.engine.layout import (
 )
 from quadfl.sim.engine.readout import readout_mujoco
 from quadfl.sim.engine.record import accumulate, mujoco_check, record
-from quadfl.sim.engine.stages import actuate, control
+from quadfl.sim.engine.stages import actuate, delayed_control
 
 
 @kernel
@@ -43,7 +43,7 @@ def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, ref,
             return code
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     wk[W_YAW] = readout_mujoco(qpos, qvel, cfg[C_PVEH : C_PVEH + VEH_SIZE], cfg[C_COM] != 0.0, wk[W_YAW], s)
-    code = control(k, s, cfg, wk, ref, noise)
+    code = delayed_control(k, s, cfg, wk, ref, noise)
     if code != OK:
         return code
     actuate(k, s, cfg, wk, gust, act)
