@@ -343,6 +343,8 @@ def test_a_batch_varying_effects_equals_its_single_runs():
         assert np.array_equal(res.arrays["position"][i], log.arrays["position"])
     # the two differ: the override reached the plant
     assert not np.array_equal(res.arrays["position"][0], res.arrays["position"][1])
+    with pytest.raises(ScenarioError, match=r"realism\.latency: value -0\.01 \(simulation 1\) is negative"):
+        simulate_batch(sc, 2, {"realism.latency": np.array([0.0, -0.01])})
     with pytest.raises(ScenarioError, match=r"plant\.rotor\.tau_m: the plant vehicle 'paper' has no rotor model"):
         from quadfl.sim.batch import check_plant_variation
 

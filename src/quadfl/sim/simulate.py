@@ -331,13 +331,13 @@ def simulate(
         if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active)
         else analytic_control
     )
-    from quadfl.sim.effects import uses_effects
+    from quadfl.sim.effects import compiled_effects, uses_effects
 
+    # Issue 18's plant (rotor speeds, aerodynamics, ground effect, latency, an estimator): held, in the
+    # compiled engine where it has them (compiled_effects), else in quadfl.sim.effects.run_effects.
     effects = uses_effects(scenario)
-    if effects:  # issue 18's plant (rotor speeds, aerodynamics, latency, an estimator): run_effects
+    if effects:
         extended, mode = True, "held"
-    from quadfl.sim.effects import compiled_effects
-
     compiled = compiled_law(controller) is not None and (not effects or compiled_effects(scenario, engine))
     lost_track = None if max_position_error is None else float(max_position_error)
     if lost_track is not None and not compiled and mode == "held":

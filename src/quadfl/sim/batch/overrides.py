@@ -106,6 +106,11 @@ def check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.ndar
             if bad.any():
                 i = int(np.argmax(bad))
                 raise ScenarioError(f"{key}{name}: value {arr[i]!r} (simulation {i}) is not finite")
+        if name == "realism.latency" and np.any(arr < 0):
+            i = int(np.argmax(arr < 0))
+            raise ScenarioError(
+                f"{key}{name}: value {float(arr[i])!r} (simulation {i}) is negative; a delay is >= 0 [s]"
+            )
         out[name] = arr
     return out
 
