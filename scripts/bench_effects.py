@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         f"targets: single {single:.2f}x <= {SINGLE_TARGET} {'ok' if single <= SINGLE_TARGET else 'MISSED'}; "
         f"batch {multi:.2f}x <= {BATCH_TARGET} {'ok' if multi <= BATCH_TARGET else 'MISSED'}"
     )
-    loop_single, loop_batch = closed_loop(args.repeat, 5000, args.nsim, args.threads)
+    loop_single, loop_batch = closed_loop(args.repeat, 20_000, args.nsim, args.threads)
     ok = ok and loop_single <= SINGLE_TARGET and loop_batch <= BATCH_TARGET
     return 0 if ok else 1
 
