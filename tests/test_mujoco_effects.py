@@ -301,3 +301,39 @@ def test_batch_threads_equal_loop_with_per_simulation_coefficients():
             np.testing.assert_array_equal(b.act[k], dk.act)
     # the rows matter: the simulations differ from one another by their coefficients
     assert len({tuple(row) for row in np.round(b.qvel, 12)}) == nsim
+
+
+def test_overlapping_contexts_on_two_threads_keep_the_callback_until_the_last_exits():
+    # quadfl compare runs batches on a thread pool and a sweep its chunks side by side: a run that
+    # finishes first must not uninstall the callback under one still flying (it would lose its
+    # rotor forces and fall). Open A, open B, close A: still installed; close B: the previous is back.
+    import threading
+
+    import mujoco
+
+    from quadfl.sim.mujoco_effects import effects_callback
+
+    before = mujoco.get_mjcb_passive()
+    a_open, a_closed, b_done = threading.Event(), threading.Event(), threading.Event()
+    seen = {}
+
+    def a():
+        with effects_callback():
+            a_open.set()
+            b_done.wait(5)  # B has opened its own context meanwhile
+        a_closed.set()
+
+    def b():
+        a_open.wait(5)
+        with effects_callback():
+            b_done.set()
+            a_closed.wait(5)
+            seen["after A closed"] = mujoco.get_mjcb_passive()
+
+    threads = [threading.Thread(target=a), threading.Thread(target=b)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert seen["after A closed"] is not None and seen["after A closed"] != before
+    assert mujoco.get_mjcb_passive() == before

@@ -69,6 +69,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import math
+import threading
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -803,9 +804,15 @@ def _compiled_callback() -> Any | None:
     return _COMPILED[0].ctypes
 
 
+_INSTALL_LOCK = threading.Lock()
+_INSTALLED = [0]  # how many effects_callback contexts are open (on any thread)
+_PREVIOUS: list[Any] = [None]  # the callback the first of them replaced
+
+
 @contextlib.contextmanager
 def effects_callback(compiled: bool = True) -> Iterator[None]:
-    """Install the effects as ``mjcb_passive`` for the duration; restore the previous callback on exit.
+    """Install the effects as ``mjcb_passive`` for the duration; restore the previous callback on exit
+    (of the last of several contexts open at once, on any thread: they share one installation).
 
     Parameters
     ----------
@@ -830,9 +837,19 @@ def effects_callback(compiled: bool = True) -> Iterator[None]:
             )
         else:
             callback = native
-    previous = mujoco.get_mjcb_passive()
-    mujoco.set_mjcb_passive(callback)
+    # Reference-counted: runs on several threads at once (quadfl compare's pool, a sweep's chunks)
+    # share one installation; the first in installs, the last out restores the previous callback.
+    # (The callback leaves every model without quadfl's numeric alone, so it may stay while others run.)
+    with _INSTALL_LOCK:
+        if _INSTALLED[0] == 0:
+            _PREVIOUS[0] = mujoco.get_mjcb_passive()
+            mujoco.set_mjcb_passive(callback)
+        _INSTALLED[0] += 1
     try:
         yield
     finally:
-        mujoco.set_mjcb_passive(previous)
+        with _INSTALL_LOCK:
+            _INSTALLED[0] -= 1
+            if _INSTALLED[0] == 0:
+                mujoco.set_mjcb_passive(_PREVIOUS[0])
+                _PREVIOUS[0] = None
