@@ -438,3 +438,27 @@ def test_the_controller_reads_the_estimate_and_the_log_keeps_the_truth(tmp_path)
         assert np.array_equal(back.arrays[name], log.arrays[name])
     header = log.save_csv(tmp_path / "ekf.csv").read_text().splitlines()[1]
     assert "estimate_position_x" in header and "rotor_speeds_4" in header
+
+
+def test_a_batch_without_the_compiled_callback_is_one_line(monkeypatch):
+    # mujoco.batch accepts only C callbacks: where the struct offsets cannot be found (a MuJoCo whose
+    # layout changed), a batch with rotor speeds is refused in one line, before any Batch is built.
+    from quadfl.sim import mujoco_effects
+    from quadfl.sim.batch import simulate_batch
+
+    monkeypatch.setattr(mujoco_effects, "_compiled_callback", lambda: None)
+    monkeypatch.setattr(mujoco_effects, "OFFSETS_ERROR", "offsets not found")
+    sc = replace(_scenario(engine="mujoco"), duration=0.05)
+    with pytest.raises(ScenarioError, match=r"vehicle\.rotor: a batch with rotor speeds needs the compiled passive"):
+        simulate_batch(sc, 2)
+
+
+def test_a_batch_whose_delay_lines_would_not_fit_is_refused_before_it_starts():
+    # Each simulation keeps min(d, n) + 1 states of 34 floats for its latency: 4000 simulations of
+    # 2e5 steps with a 150 s delay need 152 GiB, refused in one line before any Batch is built.
+    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.scenarios import load_scenario
+
+    sc = replace(load_scenario("sim1"), duration=200.0)
+    with pytest.raises(ScenarioError, match=r"realism\.latency: 150 s \(150000 steps\) .* 152 GiB of delay lines"):
+        simulate_batch(sc, 4000, {"realism.latency": np.full(4000, 150.0)}, record="metrics")

@@ -36,6 +36,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from quadfl.errors import ScenarioError
 from quadfl.model.params import QuadParams
 from quadfl.sim.batch.batched_loop import batched_loop
 from quadfl.sim.batch.lanes import (
@@ -214,11 +215,20 @@ def simulate_batch(
         # quadfl.sim.effects' loop: one simulate() per simulation, exactly the single runs.
         mode = "per-simulation"
     inputs = per_simulation_inputs(scenario, ov, n, scenario.plant_vehicle.params)
+    if mode == "compiled" and n and int(inputs["delay"].max()) > 0:
+        from quadfl.sim.engine import check_delay_memory
+
+        check_delay_memory(int(inputs["delay"].max()), scenario.n_steps, n, scenario.dt)
     callback: AbstractContextManager[None] = nullcontext()
     if inputs.get("effects") is not None and mode == "compiled":
-        from quadfl.sim.mujoco_effects import effects_callback
+        from quadfl.sim import mujoco_effects
 
-        callback = effects_callback()  # the rotors' and the air's wrench, on every thread of the Batch
+        if mujoco_effects._compiled_callback() is None:  # a Batch takes only a C callback
+            raise ScenarioError(
+                "vehicle.rotor: a batch with rotor speeds needs the compiled passive callback, which is "
+                f"unavailable here ({mujoco_effects.OFFSETS_ERROR}); single runs still fly (slowly, in Python)"
+            )
+        callback = mujoco_effects.effects_callback()  # the rotors' and the air's wrench, on every thread
     with callback:
         parts = _run(
             scenario, ov, inputs, n, controller, params, mode, nthread, record, envelope_points, progress, group

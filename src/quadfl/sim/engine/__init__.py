@@ -200,9 +200,11 @@ def work_size(delay: int, n: int) -> int:
     return K.WORK_SIZE + (min(int(delay), int(n)) + 1) * K.STATE_SIZE if delay > 0 else K.WORK_SIZE
 
 
-def _check_delay_memory(delay: int, steps: int, n: int, dt: float) -> None:
-    """Refuse (one line) a batch whose latency's delay lines (n x :func:`work_size`) would take more
-    than half the memory available now: a long latency over a long run in many simulations."""
+def check_delay_memory(delay: int, steps: int, n: int, dt: float) -> None:
+    """Refuse (one line) a batch of ``n`` simulations whose latency's delay lines (n x :func:`work_size`,
+    ``delay`` the longest latency in steps) would take more than half the memory available now: a
+    long latency over a long run in many simulations. :func:`quadfl.sim.batch.simulate_batch` checks
+    the whole batch (all lanes) before it builds any."""
     if delay <= 0:
         return
     from quadfl.errors import ScenarioError
@@ -645,8 +647,7 @@ def batch_group_loop(
     seeds = inputs["seeds"]
     cfg = _batch_configs(scenario, inputs, sims, n, every)
     delay = int(cfg[:, K.C_DELAY].max()) if n else 0
-    _check_delay_memory(delay, steps, n, dt)
-    wk = np.zeros((n, work_size(delay, steps)))
+    wk = np.zeros((n, work_size(delay, steps)))  # checked against the memory by simulate_batch
     for i, (law, holder, *_rest) in enumerate(sims):
         _init_work(law, holder, wk[i])
     wk[:, K.W_YAW] = inputs["initial"]["attitude"][:, 2]
