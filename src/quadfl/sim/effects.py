@@ -186,10 +186,6 @@ class AnalyticEffectsPlant:
         """k_eta omega_i^2 [N], the thrust each rotor's speed gives (before ground effect and lift)."""
         return self.effects.rotor.k_eta * self.rotor_speeds**2
 
-    @property
-    def state_vector(self) -> np.ndarray:
-        return self.x
-
 
 def effects_model(dt: float, vehicle, params: QuadParams, effects: PlantEffects, general_inertia: bool = False):
     """The plant vehicle's MuJoCo model at step dt with the rotor speeds as actuator filters and the
@@ -278,10 +274,6 @@ class MujocoEffectsPlant:
         x = self.measure().as_vector()
         return specific_force_B(self.params, self.effects, x, self.rotor_speeds, self.wind_W, self.external_force)
 
-    @property
-    def state_vector(self) -> np.ndarray:
-        return np.concatenate([self.data.qpos, self.data.qvel])
-
 
 class _IdealPlant:
     """Eq. (1) rotors (no rotor model) with latency, ground effect or an estimator on: the analytic
@@ -348,13 +340,6 @@ class _IdealPlant:
         R = rotation_matrix(x[6:9])
         w = self.params.wrench(self.applied_forces)
         return (np.array([0.0, 0.0, w[0]]) + R.T @ np.asarray(self.external_force, float)) / self.params.mass
-
-    @property
-    def state_vector(self) -> np.ndarray:
-        if self.mj is not None:
-            return np.concatenate([self.mj.data.qpos, self.mj.data.qvel])
-        assert self.an is not None
-        return self.an.x
 
 
 def _checked(plant):
