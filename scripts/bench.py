@@ -2,9 +2,9 @@
 """Benchmarks (not tests): every figure is a ratio against a baseline measured in the same run.
 
     python scripts/bench.py            # core: closed-loop step vs bare mj_step; reproduce wall time
-    python scripts/bench.py video      # issue 3: video path vs bare Renderer.render (scripts/bench_video.py)
-    python scripts/bench.py batch      # issue 4: batched loop vs bare Batch.step (scripts/bench_batch.py)
-    python scripts/bench.py compare    # issue 10: quadfl compare as batches vs one run after another
+    python scripts/bench.py video      # video path vs bare Renderer.render (scripts/bench_video.py)
+    python scripts/bench.py batch      # batched loop vs bare Batch.step (scripts/bench_batch.py)
+    python scripts/bench.py compare    # quadfl compare as batches vs one run after another
     python scripts/bench.py all
 
 Machines are noisy: each timing is the best of ``--repeat`` repetitions.
@@ -37,7 +37,7 @@ def _best(fn, repeat: int) -> float:
 
 
 def bench_core(repeat: int = 3, steps: int = 5000) -> None:
-    """Issue 10's single-run figures, each a ratio to bare ``mj_step`` measured in the same run
+    """The single-run figures, each a ratio to bare ``mj_step`` measured in the same run
     (interleaved, best of ``repeat``), and the start-up of ``quadfl run``."""
     import subprocess
 

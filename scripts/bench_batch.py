@@ -4,7 +4,7 @@ For each N and thread count it measures, in the same run and interleaved (best o
 that load from other processes hurts every side alike):
 
 * bare: ``mujoco.batch.Batch(model, N, nthread).step()`` of the same model with hover forces held
-  (the vehicles at rest): the issue's baseline;
+  (the vehicles at rest): the baseline;
 * replay: the same bare loop flying the closed loop's own applied forces (recorded once beforehand,
   copied into ``ctrl`` each step): what MuJoCo alone costs for the same motion. A vehicle that turns
   costs MuJoCo about 5 % more per step than one at rest, so closed / replay is quadfl's own overhead;

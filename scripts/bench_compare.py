@@ -1,4 +1,4 @@
-"""Benchmark of ``quadfl compare`` (issue 10): its runs as batches against the same runs one after another.
+"""Benchmark of ``quadfl compare``: its runs as batches against the same runs one after another.
 
 Measured in the same run, interleaved, best of ``--repeat`` (load from other processes hurts both
 sides alike):

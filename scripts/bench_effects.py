@@ -1,4 +1,4 @@
-"""Benchmark of the rotor-speed and aerodynamic plant on MuJoCo (issue 18): the passive callback's cost.
+"""Benchmark of the rotor-speed and aerodynamic plant on MuJoCo: the passive callback's cost.
 
 Measured in the same run, interleaved, best of ``--repeat`` (so that load from other processes hurts
 every side alike), on RotorPy's hummingbird with every effect on (rotor speeds as actuator filters,
@@ -10,7 +10,7 @@ aerodynamics, ground effect, wind) near hover:
 * batch: ``mujoco.batch.Batch(model, N, nthread).step(nstep=...)`` with the compiled callback against
   bare ``Batch.step`` of the plain model.
 
-Targets (issue 18): compiled single <= 1.5x bare ``mj_step``, batch <= 1.3x bare ``Batch.step``, judged
+Targets: compiled single <= 1.5x bare ``mj_step``, batch <= 1.3x bare ``Batch.step``, judged
 on the best-of times; the median of the paired (same repetition) ratios is printed too, as a check on
 a loaded machine. Exits with 1 when a target is missed.
 

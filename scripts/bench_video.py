@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the video path (issue 3): frames/s of ``render_video`` against bare
+"""Benchmark of the video path: frames/s of ``render_video`` against bare
 ``Renderer.render`` of the same scene at the same size, in the same run; and the wall time of
 ``quadfl reproduce`` with and without video.
 

@@ -1,4 +1,4 @@
-"""What each plant effect of issue 18 costs the paper's law, per preset, at the suite's speeds.
+"""What each plant effect of the plant costs the paper's law, per preset, at the suite's speeds.
 
 For each preset (crazyflie, iris, hummingbird) the paper's law (CG1) and the SE(3) baseline fly a
 figure-8 scaled to the vehicle (the suite's 3 m x 1.5 m at 0.6 / 1.2 rad/s, or 1/4 of it for the

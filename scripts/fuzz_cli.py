@@ -465,7 +465,7 @@ EFFECT_KEYS = {
 
 
 def case_effects(rng: random.Random, tmp: Path):
-    """Issue 18's tables: [vehicle.rotor], [vehicle.aero], latency, ground effect, IMU, fix, estimator."""
+    """The plant-effect tables: [vehicle.rotor], [vehicle.aero], latency, ground effect, IMU, fix, estimator."""
     data = base_scenario(rng.choice(["analytic", "mujoco", "mujoco"]))
     data["vehicle"] = {"preset": rng.choice(["hummingbird", "crazyflie", "iris", "paper"])}
     realism: dict = {}

@@ -1,4 +1,4 @@
-"""Cross-validate every vehicle: MuJoCo against the analytic model, open and closed loop (issue 9).
+"""Cross-validate every vehicle: MuJoCo against the analytic model, open and closed loop.
 
 For each vehicle (the presets and the example MJCFs in examples/vehicles/, or those named):
 

@@ -1,4 +1,4 @@
-"""Controllers in batches (issue 10, item 4): batched user controllers (``batched = True``) on
+"""Controllers in batches: batched user controllers (``batched = True``) on
 mujoco.batch, controllers without it one simulation after another, and one compiled controller per
 simulation; each simulation equals its single run bit for bit."""
 

@@ -1,4 +1,4 @@
-"""The comparison benchmark (issue 5): the trajectory suite, the figures of a run, determinism, the
+"""The comparison benchmark: the trajectory suite, the figures of a run, determinism, the
 ``quadfl compare`` command with a user controller, and its one-line errors."""
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def test_suite_is_built_in_and_each_trajectory_does_its_job():
     assert abs(fast.max() - math.degrees(math.atan(1.5))) < 0.1
     assert _required_tilt_deg("suite-loop").max() > 90.0  # passes theta = 90 deg: inverted at the top
     assert _required_tilt_deg("suite-helix").max() < 5.0 and _required_tilt_deg("suite-figure8").max() < 20.0
-    assert _required_tilt_deg("suite-waypoints").max() < 10.0  # a gentle waypoint course (issue 11)
+    assert _required_tilt_deg("suite-waypoints").max() < 10.0  # a gentle waypoint course
     step = load_scenario("suite-step").reference.sample(np.array([0.0, 10.0])).position
     assert np.linalg.norm(step[1, 0] - step[0, 0]) > 5.0  # several metres
     assert np.abs(step[:, 1:3]).max() < 0.1  # nearly at rest at both ends (0.5 % of the peak speed)

@@ -1,4 +1,4 @@
-"""Baselines and user controllers (issue 5): hover equilibrium, convergence, the small-angle variant
+"""Baselines and user controllers: hover equilibrium, convergence, the small-angle variant
 against the paper's law, the SE(3) gain match, the FILE.py:CLASS loader and its one-line errors."""
 
 from __future__ import annotations

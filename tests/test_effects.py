@@ -1,4 +1,4 @@
-"""Issue 18: the plant beyond the controller's model -- tables, both plants, latency, sweeps.
+"""the plant beyond the controller's model -- tables, both plants, latency, sweeps.
 
 The MuJoCo plant with rotor speeds and aerodynamics (quadfl.sim.mujoco_effects' compiled passive
 callback) and the analytic one (quadfl.sim.effects.AnalyticEffectsPlant) are cross-validated here;

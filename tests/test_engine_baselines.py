@@ -275,7 +275,7 @@ def test_batch_takes_a_controller_instance_and_runs_others_one_by_one():
     res = simulate_batch(sc, controller=checked, n=2)
     single = simulate(sc, controller=checked)
     assert list(res.status) == ["singular"] * 2 and res.messages[0] == single.metadata["message"]
-    # Without a kernel (issue 10, item 4): one simulate() per simulation, the same outcome.
+    # Without a kernel: one simulate() per simulation, the same outcome.
     hidden = simulate_batch(sc, controller=_Hidden(GeometricController(P, sc.gains)), n=2)
     assert hidden.metadata["controller_mode"] == "per-simulation" and list(hidden.status) == ["singular"] * 2
     assert list(hidden.rows) == list(res.rows)

@@ -1,4 +1,4 @@
-"""quadfl.sim.estimation: the IMU, the fix, the error-state EKF and the complementary filter (issue 18, item 5).
+"""quadfl.sim.estimation: the IMU, the fix, the error-state EKF and the complementary filter.
 
 All on a synthetic trajectory with closed-form p, p', p'', attitude and rates (a banked circle with a
 climb), so the true specific force f_B = R^T (p'' + g e3) and body rates are exact: the only errors

@@ -1,4 +1,4 @@
-"""Differential flatness and the feasibility verdict (issue 11).
+"""Differential flatness and the feasibility verdict.
 
 The exact inversion agrees with the paper's law at zero tracking error and with the model it inverts;
 a vehicle started on a waypoint course is commanded the predicted forces to O(dt) on MuJoCo; the

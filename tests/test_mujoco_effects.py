@@ -1,4 +1,4 @@
-"""The MuJoCo side of the rotor-speed and aerodynamic plant (issue 18): quadfl.sim.mujoco_effects.
+"""The MuJoCo side of the rotor-speed and aerodynamic plant: quadfl.sim.mujoco_effects.
 
 The Python callback is checked against MuJoCo's own force mapping (``mj_applyFT``) with the wrench
 evaluated from MuJoCo's own kinematics (``mj_objectVelocity``, the rotor sites); the compiled callback
@@ -40,7 +40,7 @@ PARAMS_OFFSET = dataclasses.replace(HUMMINGBIRD_PARAMS, com_B=(0.012, -0.007, 0.
 
 
 def build(params=HUMMINGBIRD_PARAMS, aero=AERO, ground=GROUND, finish=True, effects=True) -> mujoco.MjModel:
-    """The hummingbird's model (RK4) with the effects added, as the issue's plants build it."""
+    """The hummingbird's model (RK4) with the effects added, as the effects plants build it."""
     spec = Vehicle(params=params, kind="parameters", name="hummingbird").spec()
     if effects:
         fx.add_effects(spec, params, HUMMINGBIRD_ROTOR, aero, ground, "quad")

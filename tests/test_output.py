@@ -1,4 +1,4 @@
-"""What the user sees is what flew (issue 15): saturation in the files and the summary, one settling
+"""What the user sees is what flew: saturation in the files and the summary, one settling
 time, lost track, quaternion and body rate in the log, heading error, warnings after (never before)
 the error line, no MUJOCO_LOG.TXT, non-finite logs never complete, and the memory bound."""
 

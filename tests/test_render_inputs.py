@@ -1,5 +1,5 @@
 """Videos of any vehicle at the default size, what the overlay and arrows say about saturation, labels
-of several logs, the chase camera's framing, and hostile logs given to ``quadfl render`` (issue 15).
+of several logs, the chase camera's framing, and hostile logs given to ``quadfl render``.
 
 Every video here is 960x540 (the default, beyond MuJoCo's 640x480 default off-screen buffer) but only
 a few frames long (short runs, low frame rates), so that each render takes about a second.

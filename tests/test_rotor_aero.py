@@ -1,4 +1,4 @@
-"""quadfl.model.rotor: the rotor-speed and aerodynamic formulas of RotorPy (issue 18, items 1-2).
+"""quadfl.model.rotor: the rotor-speed and aerodynamic formulas of RotorPy.
 
 Part (a) checks closed forms and symmetries that need nothing but numpy and scipy. Part (b) evaluates
 RotorPy's own ``Multirotor`` (rotorpy 3.0.0, in the ``test`` extra) on the same states and

@@ -1,4 +1,4 @@
-"""The external check of issue 18: quadfl's rotor and aerodynamics plant against RotorPy's ``Multirotor``.
+"""The external check: quadfl's rotor and aerodynamics plant against RotorPy's ``Multirotor``.
 
 RotorPy (J. Folk, C. Paulos and V. Kumar, 2023; rotorpy 3.0.0, the ``test`` extra) is the oracle. On its
 hummingbird parameters, from one non-trivial start (tilted, moving, spinning, rotor speeds off their
@@ -21,7 +21,7 @@ Delta_w starts a motor transient with time constant tau_m = 5 ms, which RK4 at h
 integrates with a truncation error of order (h / tau_m)^4: that error, fed through the thrust into the
 attitude and the position, is the whole gap, it shrinks ~16x (18x measured) per halving of h, and the
 tolerances below are bounds on it (:func:`lag_error_bounds`). It grows with Delta_w^2: with these
-steps of up to 3 % of hover, 1.0e-8 m (everything on) to 2.8e-8 m (flapping) at 1 ms, so issue 18's
+steps of up to 3 % of hover, 1.0e-8 m (everything on) to 2.8e-8 m (flapping) at 1 ms, so the
 "<= 1e-8 m" holds for steps of ~2 % and less.
 """
 

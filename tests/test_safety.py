@@ -1,4 +1,4 @@
-"""Scenario files are data, never code (issue 8).
+"""Scenario files are data, never code.
 
 * The expression language: built-in and suite references mean exactly what they meant under sympy's
   ``parse_expr`` (the same sympy objects, so the same logs); code-execution payloads run nothing and
@@ -45,7 +45,7 @@ AXES = ("x", "y", "z", "yaw")
 
 
 def _old_parse(text: str) -> sp.Expr:
-    """What quadfl did before issue 8 (trusted input only: it evaluates Python)."""
+    """What an eval-based reader does (trusted input only: it evaluates Python)."""
     return parse_expr(
         text, local_dict={"t": E.T, "pi": sp.pi, "e": sp.E}, transformations=standard_transformations + (convert_xor,)
     )
@@ -172,7 +172,7 @@ def test_the_language_keeps_the_meaning_of_every_builtin_reference():
 
 
 def test_builtin_references_sample_bit_identically_to_the_old_pipeline():
-    """parse_expr + diff + lambdify (the pipeline before issue 8) against Trajectory, to the last bit:
+    """parse_expr + diff + lambdify (a plain sympy pipeline) against Trajectory, to the last bit:
     the logs of the built-in scenarios stay bit-identical (the rest of the run did not change)."""
     t = np.arange(2001) * 0.001
     for name in ("sim1", "suite-fast-circle", "suite-step"):

@@ -1,4 +1,4 @@
-"""Scenario inputs of issue 15 (items 5, 6 and 7): controller options and the ``[controller]`` table,
+"""Scenario inputs of the plant (items 5, 6 and 7): controller options and the ``[controller]`` table,
 scenarios without gains, ``[initial]`` quaternion / body_rate / attitude_deg, likely mistakes refused
 (degrees as radians, a waypoint course run past its end, unknown keys), ``[plant]`` starting from
 ``[vehicle]``, the banded waypoint solve (long courses in linear memory), bounded TOML, LQR warnings
@@ -430,7 +430,7 @@ def test_plant_starts_from_the_vehicle():
 
 
 def _dense_knots(times, values, start, end):
-    """The dense reference solve (the solver before issue 15): the full (4 n)^2 Hessian, scipy.linalg.solve."""
+    """The dense reference solve (the solver quadfl used before the banded one): the full (4 n)^2 Hessian, scipy.linalg.solve."""
     n, m = values.shape
     r = 4
     h = np.diff(times)

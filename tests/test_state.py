@@ -76,7 +76,7 @@ class GeometricAttitude:
 
 
 def test_a_geometric_controller_on_rotation_and_body_rate_turns_past_two_radians():
-    """The issue's new-user case: yaw to 3 rad (where an Euler PD written as tau = I alpha''_c fails)."""
+    """A new user's case: yaw to 3 rad (where an Euler PD written as tau = I alpha''_c fails)."""
     sc = parse_scenario(
         {
             "name": "yaw3",

@@ -1,4 +1,4 @@
-"""Sweep specs a user can get wrong (issue 15): every one is refused where the spec is read, before
+"""Sweep specs a user can get wrong: every one is refused where the spec is read, before
 any run, with one line naming the key; and a property test over mutated specs (parse only)."""
 
 from __future__ import annotations
@@ -371,7 +371,7 @@ def test_a_real_closed_port_gives_the_line_naming_the_address():
 
 def test_the_spec_file_is_read_with_bounded_size_and_nesting(tmp_path):
     deep = tmp_path / "deep.toml"
-    deep.write_text("n = " + "[" * 200_000 + "]" * 200_000 + "\n")  # tomllib: RecursionError before issue 15
+    deep.write_text("n = " + "[" * 200_000 + "]" * 200_000 + "\n")  # tomllib: a RecursionError unless guarded
     with pytest.raises(ScenarioError) as exc:
         load_spec(deep)
     assert _one_line(exc.value).startswith("spec: ") and "nest" in str(exc.value)

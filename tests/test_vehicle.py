@@ -1,4 +1,4 @@
-"""Any vehicle (issue 9): presets, generated and imported MJCF, the generalised eqs. (1), (3), (7).
+"""Any vehicle: presets, generated and imported MJCF, the generalised eqs. (1), (3), (7).
 
 Three vehicles besides the paper's are exercised: the presets (a Crazyflie-class micro quad with a
 full inertia tensor, an Iris-class X frame with unequal arms), an imported X frame with unequal arms,

@@ -1,4 +1,4 @@
-"""Hostile vehicle inputs (issue 15, item 7): numbers, MJCF size and content, physics the analytic
+"""Hostile vehicle inputs: numbers, MJCF size and content, physics the analytic
 plant lacks. Every input is a Vehicle whose numbers are finite and valid (and whose MuJoCo model
 flies as the analytic plant does, when it claims so), or one ``quadfl: error:`` line naming the key,
 the element or the actuator -- never a traceback, a hang or MuJoCo's own stderr first.

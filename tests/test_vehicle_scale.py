@@ -1,4 +1,4 @@
-"""Output at the vehicle's own scale (issue 15, items 2-4 and 7): the rotor-force figure of
+"""Output at the vehicle's own scale: the rotor-force figure of
 ``quadfl run --plot``, the numbers of ``quadfl compare``, the words of ``quadfl check``, and the
 labels of runs that differ only in vehicle or controller.
 

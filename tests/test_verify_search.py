@@ -77,7 +77,7 @@ def test_falsify_finds_the_worst_mass_corner(tmp_path):
     assert not f.passed and f.first_violation == 1  # nearly the whole box violates 5 cm
     assert f.simulations == 40 and len(f.history) == 40
     assert np.all(np.diff(f.history) <= 0) and f.history[-1] == f.robustness
-    # Within 1 % of the prediction (the bar) needs |rho - bound| below 1 % |pred| / GAIN.
+    # Within 1 % of the prediction (the bar) needs |rho - bound| below 1 % |pred| / GAIN.
     mass = f.worst_parameters["plant.mass"]
     bound = min((0.8 * M, 1.2 * M), key=lambda b: abs(b - mass))
     assert abs(mass - bound) <= 0.01 * abs(predicted) / GAIN * M

@@ -1,4 +1,4 @@
-"""Waypoint references (issue 11): the minimum-snap course passes through its waypoints, is smooth
+"""Waypoint references: the minimum-snap course passes through its waypoints, is smooth
 across the knots, is exactly differentiated, is optimal, and works through scenarios, logs, plots
 and videos; bad input is one line naming the key."""
 
@@ -79,7 +79,7 @@ def test_builtin_course_passes_its_waypoints_and_rests():
 
 def test_continuous_across_knots(course):
     """Left and right limits of every derivative at every interior knot agree (relative 1e-6) up to the
-    6th order: the C^6 the optimality conditions promise (the issue asks through the 4th); the 7th
+    6th order: the C^6 the optimality conditions promise (the law needs through the 4th); the 7th
     jumps (it carries the waypoint constraint), so the check would see a real break."""
     n = len(course.times)
     jumps7 = []
@@ -141,7 +141,7 @@ def test_optimal_against_random_feasible_perturbations(course):
 
 def _kkt_min_snap(times: np.ndarray, values: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """An independent solve: degree-7 monomials per segment in normalised time, the cost and
-    constraints written directly, continuity imposed only through the 4th derivative (what the issue
+    constraints written directly, continuity imposed only through the 4th derivative (what the law
     asks), solved as one KKT system. Returns coefficients (S, 8)."""
     S = len(times) - 1
     h = np.diff(times)

@@ -1,4 +1,4 @@
-"""Rotor speeds and rotor aerodynamics as RotorPy models them: pure, batched formulas (issue 18, items 1-2).
+"""Rotor speeds and rotor aerodynamics as RotorPy models them: pure, batched formulas.
 
 The equations are those of RotorPy's ``Multirotor`` (J. Folk, C. Paulos and V. Kumar, "RotorPy: A
 Python-based Multirotor Simulator with Aerodynamics for Education and Research", 2023;

@@ -1,4 +1,4 @@
-"""The plant beyond the controller's model (issue 18): rotor speeds, aerodynamics, ground effect,
+"""The plant beyond the controller's model: rotor speeds, aerodynamics, ground effect,
 latency and an estimator, on both plants, in one held loop.
 
 * :class:`PlantEffects` gathers what the plant has: the rotor-speed model and RotorPy's aerodynamics
@@ -352,7 +352,7 @@ def _checked(plant):
 
 
 def run_effects(engine: str, controller, scenario, t_grid, ref, recorder, plant_params: QuadParams, pbar) -> None:
-    """The held closed loop with issue 18's effects (see the module docstring); fills ``recorder``.
+    """The held closed loop with the plant effects (see the module docstring); fills ``recorder``.
 
     Per physics step k: read the true state; feed the estimator (if any) the sensors' view of it;
     push what the controller would read into the delay line and take the entry ``latency`` old; at

@@ -70,7 +70,7 @@ EFFECT_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
     "estimate_attitude": ((3,), "the estimator's phi, theta, psi [rad]"),
     "estimate_attitude_rate": ((3,), "the estimator's alpha' [rad/s]"),
 }
-"""Runs with issue 18's plant effects: the rotor speeds and the estimate beside the true state
+"""Runs with the plant effects: the rotor speeds and the estimate beside the true state
 (``position`` ... ``attitude_rate`` stay the truth)."""
 
 OPTIONAL_ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {**ATTITUDE_ARRAYS, **LIMIT_ARRAYS, **EFFECT_ARRAYS}

@@ -199,7 +199,7 @@ def format_summary(log: SimLog) -> str:
 
 
 def plant_effects_text(md: dict) -> str:
-    """The plant's effects beyond eqs. (3)-(4) (issue 18) in words, from a log's metadata; "" for none."""
+    """The plant's effects beyond eqs. (3)-(4) in words, from a log's metadata; "" for none."""
     vehicle = md.get("plant_vehicle") or md.get("vehicle") or {}
     realism = md.get("realism") or {}
     parts = []

@@ -1,4 +1,4 @@
-"""Rotor speeds and rotor aerodynamics inside MuJoCo: actuator filters and a passive-force callback (issue 18).
+"""Rotor speeds and rotor aerodynamics inside MuJoCo: actuator filters and a passive-force callback.
 
 :func:`add_effects` turns every actuator of a vehicle's MjSpec into a first-order filter with the motor
 time constant (``dyntype="filter"``, ``dynprm[0] = tau_m``): the actuator state ``act_i`` is the rotor
@@ -21,7 +21,7 @@ Coefficient layout (float64, :func:`effects_vector`; ``SLOT_*`` constants name t
 =====  ==================  =====================================================================
 slot   name                meaning
 =====  ==================  =====================================================================
-0      ``MAGIC``           :data:`MAGIC`, layout tag and version (issue 18, layout 1)
+0      ``MAGIC``           :data:`MAGIC`, layout tag and version (layout 1)
 1      ``BODY``            body id of the free body; -1 until :func:`finish_effects`
 2      ``DOF``             dof address of its free joint (``jnt_dofadr``); -1 until finished
 3      ``ACT``             ``act`` address of rotor 1's speed (rotors 1..4 contiguous)
@@ -119,7 +119,7 @@ NUMERIC_NAME = "quadfl_effects"
 BODY_TEXT_NAME = "quadfl_effects_body"
 """Name of the custom text that holds the free body's name, for :func:`finish_effects`."""
 MAGIC = 18_000_001.0
-"""Slot 0 of the coefficients: layout tag and version (issue 18, layout 1)."""
+"""Slot 0 of the coefficients: layout tag and version (layout 1)."""
 
 SLOT_MAGIC = 0
 SLOT_BODY = 1

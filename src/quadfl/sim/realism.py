@@ -97,7 +97,7 @@ class Realism:
 
     @property
     def has_effects(self) -> bool:
-        """Whether a toggle of issue 18 is on (latency, ground effect, an estimator): the effects loop."""
+        """Whether a plant-effect toggle is on (latency, ground effect, an estimator): the effects loop."""
         return self.latency > 0 or self.ground_effect is not None or self.estimator is not None
 
     def latency_steps(self, dt: float) -> int:

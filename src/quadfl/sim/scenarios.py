@@ -503,7 +503,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
     if not isinstance(ref, dict):
         raise ScenarioError("reference: expected a table with x, y, z, yaw (or waypoints)")
     traj: Trajectory | WaypointTrajectory
-    if "waypoints" in ref:  # issue 11: a minimum-snap course through timed waypoints
+    if "waypoints" in ref:  # a minimum-snap course through timed waypoints
         from quadfl.trajectory.waypoints import parse_waypoint_reference
 
         traj = parse_waypoint_reference(ref, duration)

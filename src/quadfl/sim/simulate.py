@@ -63,7 +63,7 @@ the log (.npz and CSV). Measured (tracemalloc, 2e5 steps, run + summary + .npz +
 :func:`estimate_run_bytes`): at most 896 B, and 893 B from the peak RSS of a 2e6-step analytic run
 (1.70 GiB above the interpreter's); the constant has ~20 % margin. ``tests/test_output.py`` checks it."""
 EFFECT_ROW_BYTES = 2 * 8 * 16
-"""[B] More memory per step of a run with issue 18's effects: the 16 floats of
+"""[B] More memory per step of a run with the plant effects: the 16 floats of
 :data:`~quadfl.sim.log.EFFECT_ARRAYS` (rotor speeds, the estimate), in the log and saved."""
 MAX_RUN_BYTES_FRACTION = 0.5
 """A run may ask for at most this fraction of the memory available when it starts
@@ -333,7 +333,7 @@ def simulate(
     )
     from quadfl.sim.effects import compiled_effects, uses_effects
 
-    # Issue 18's plant (rotor speeds, aerodynamics, ground effect, latency, an estimator): held, in the
+    # The effects plant (rotor speeds, aerodynamics, ground effect, latency, an estimator): held, in the
     # compiled engine where it has them (compiled_effects), else in quadfl.sim.effects.run_effects.
     effects = uses_effects(scenario)
     if effects:

@@ -17,8 +17,9 @@ multiplier of the waypoint constraint). So snap, which the paper's law feeds for
 and is continuous everywhere on [t_0, t_n]. ``tests/test_waypoints.py`` checks this against an
 independent solve that only imposes continuity through the 4th derivative.
 
-Yaw uses the same minimum-snap polynomials (the law needs psi_r, psi_r', psi_r''; the issue asks for
-minimum-jerk "or higher"), so ``start``/``end`` rows carry (x, y, z, yaw) derivatives alike.
+Yaw uses the same minimum-snap polynomials (the law needs psi_r, psi_r', psi_r'';
+minimum snap is smoother than the minimum jerk that would suffice), so ``start``/``end`` rows carry
+(x, y, z, yaw) derivatives alike.
 
 Formulation (derivative space, Richter, Bry & Roy, ISRR 2013): each segment is the septic Hermite
 interpolant of the derivatives of orders 0..3 at its two knots, in normalised time tau = (t - t_i) / h_i

@@ -709,7 +709,7 @@ def linear_prediction(log: SimLog) -> LinearPrediction:
     try:
         g = md["gains"]
         gains = Gains(k_psi=tuple(g["k_psi"]), K=np.array(g["K"], dtype=float), name=str(g.get("name", "custom")))
-        if "waypoints" in md["reference"]:  # issue 11: a waypoint course
+        if "waypoints" in md["reference"]:  # a waypoint course
             from quadfl.trajectory.waypoints import reference_from_metadata
 
             ref = reference_from_metadata(md["reference"])

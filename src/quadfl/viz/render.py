@@ -809,7 +809,7 @@ class LogReplay:
         return dashes
 
     def _waypoint_points(self) -> np.ndarray:
-        """(k, 3) positions [m] of the distinct waypoints of every log's waypoint course (issue 11);
+        """(k, 3) positions [m] of the distinct waypoints of every log's waypoint course;
         malformed metadata rows are not drawn, and at most :data:`MAX_WAYPOINT_MARKERS` are."""
         pts = []
         for log in self.logs:

@@ -211,7 +211,7 @@ def simulate_batch(
     params = scenario.vehicle.params if params is None else params
     controller, params, mode = batch_controller(controller, params, scenario)
     if needs_effects_loop(scenario, ov, mode):
-        # Issue 18's plant with latency or an estimator (or effects under a Python controller) runs in
+        # The effects plant with latency or an estimator (or effects under a Python controller) runs in
         # quadfl.sim.effects' loop: one simulate() per simulation, exactly the single runs.
         mode = "per-simulation"
     inputs = per_simulation_inputs(scenario, ov, n, scenario.plant_vehicle.params)

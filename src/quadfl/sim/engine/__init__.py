@@ -8,7 +8,7 @@
 * MuJoCo, a batch: Python calls ``Batch.step`` and one compiled function per step that runs the same
   per-vehicle kernel for each live simulation, so every simulation equals its single run bit for bit.
 
-Plant effects (issue 18, :mod:`quadfl.sim.effects`): rotor speeds, aerodynamics, ground effect
+Plant effects (:mod:`quadfl.sim.effects`): rotor speeds, aerodynamics, ground effect
 and latency run here on both plants (configuration block ``C_SPEED`` ... ``C_DELAY``; on MuJoCo the
 wrench comes from :mod:`quadfl.sim.mujoco_effects`' compiled passive callback, whose wind the step
 kernel writes; the latency's ring buffer extends the work vector, :func:`work_size`); an estimator

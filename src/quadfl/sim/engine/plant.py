@@ -3,7 +3,7 @@
 :func:`analytic_held_run` is the sampled-and-held loop with every realism toggle;
 :func:`analytic_continuous_run` the continuous one (the paper's law inside every RK4 stage). The
 formulas are :mod:`quadfl.model.dynamics`' and :mod:`quadfl.sim.plants`', in the same order.
-With rotor speeds (``C_SPEED``, issue 18) the held loop integrates
+With rotor speeds (``C_SPEED``) the held loop integrates
 :class:`quadfl.sim.effects.AnalyticEffectsPlant` instead (:func:`effects_plant_step`): z = (x, omega),
 the rotors' and the air's wrench of :func:`effects_derivative` in every RK4 stage.
 """
@@ -144,7 +144,7 @@ def _angular12(x, wx, wy, wz, t0, t1, t2, st, ct, sp, cp, veh, dx):
     dx[9], dx[10], dx[11] = ddphi, sp * ox + cp * oy, oz - st * ddphi
 
 
-# ---- the analytic plant with rotor speeds, aerodynamics and ground effect (issue 18) --------------
+# ---- the analytic plant with rotor speeds, aerodynamics and ground effect --------------
 
 
 @kernel
