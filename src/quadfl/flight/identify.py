@@ -1,0 +1,819 @@
+"""Identify a vehicle from recorded flights: thrust map, hover command, RotorPy's aerodynamics, motor
+time constant and inertia, each with its standard error, and the models compared on held-out flights.
+
+Everything here works on plain arrays (:class:`FlightData`), in quadfl's frames: world z up, gravity
+(0, 0, -g), body frame x forward, z along the thrust; R_WB maps body to world. The translational model
+is RotorPy's force (``quadfl.model.rotor.body_wrench_B``, the force part) with the rotor thrust given by
+a map of the normalised motor command x_i in [0, 1]:
+
+    m (p'' + g e3) = R_WB F_B,
+    F_B = sum_i (f(x_i) + k_h (v_ai,x^2 + v_ai,y^2)) e3 - sum_i w_i K_d v_ai - |v_a| C_D v_a,
+
+with f(x) = a + b x + c x^2 (thrust model ``quadratic``, as sysid.tools fits it) or f(x) = c x^2
+(``square``: the rotor speed proportional to the command, f = k_eta w^2), the rotor speed
+w_i = sqrt(f(x_i) / k_eta), the air velocity v_a = R^T (p' - wind), the hub air velocity
+v_ai = v_a + omega_B x r_i, K_d = diag(k_d, k_d, k_z), C_D = diag(c_Dx, c_Dy, c_Dz). The residual force
+is f_a = m (p'' + g e3) - R_WB e3 sum_i f(x_i) [N], world frame: what the aerodynamics must explain.
+
+What the data cannot give comes from the base vehicle (:class:`BaseVehicle`): the mass (every force
+above scales with it: a mass 10 % high makes the thrust map and every drag coefficient 10 % high and
+leaves the wind estimates unchanged), the rotor geometry, and k_eta (a log of motor commands has no
+rotor speeds, so only the product k_d w is seen; k_d is given for the base's k_eta). k_flap acts only
+on the moments and is not fitted from forces.
+
+Fits use :func:`scipy.optimize.least_squares`; standard errors come from its Jacobian,
+cov = s^2 (J^T J)^-1 with s^2 the residual variance, multiplied by the residuals' integrated
+autocorrelation time (samples of a flight are not independent: the residual force fluctuates over
+tenths of a second). A coefficient the flights do not determine (the column-normalised Jacobian's
+condition number beyond :data:`COND_LIMIT`, or a coefficient smaller than its standard error) is
+dropped from the fit and reported, and keeps the base's value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from quadfl.errors import QuadflError
+
+__all__ = [
+    "IdentifyError",
+    "FlightData",
+    "BaseVehicle",
+    "ForceFit",
+    "MotorFit",
+    "HeldOut",
+    "ModelScore",
+    "THRUST_MODELS",
+    "AERO_MODELS",
+    "AERO_TERMS",
+    "COND_LIMIT",
+    "fit_force",
+    "predict_force_W",
+    "residual_force_W",
+    "thrust_per_rotor",
+    "hover_command",
+    "leave_one_flight_out",
+    "fit_motor_inertia",
+    "lag_commands",
+    "derivative",
+    "integrated_autocorrelation",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+THRUST_MODELS: dict[str, tuple[str, ...]] = {"quadratic": ("a", "b", "c"), "square": ("c",)}
+"""Thrust maps f(x) per rotor [N] of the normalised command x: a + b x + c x^2, or c x^2."""
+
+AERO_TERMS = ("c_Dx", "c_Dy", "c_Dz", "k_d", "k_z", "k_h")
+"""RotorPy's force coefficients (``[vehicle.aero]`` keys; k_flap is a moment and is not among them)."""
+
+AERO_MODELS: dict[str, tuple[str, ...]] = {
+    "none": (),
+    "rotor-drag": ("k_d", "k_z"),
+    "frame-drag": ("c_Dx", "c_Dy", "c_Dz"),
+    "rotorpy": AERO_TERMS,
+}
+"""The aerodynamic models compared: no aerodynamics, RotorPy's rotor drag (H-force and induced inflow,
+linear in the air speed), its frame drag (quadratic), and all of its force terms."""
+
+CONSTANT_MODEL = "constant"
+"""The yardstick beside :data:`AERO_MODELS`: a constant world-frame force per flight, fitted on each flight."""
+
+COND_LIMIT = 1e5
+"""Largest condition number of the column-normalised Jacobian a fit may have; beyond it the coefficient
+with the largest share of the weakest direction is dropped (the flights cannot tell it from the others)."""
+
+MIN_T_RATIO = 1.0
+"""A fitted aerodynamic coefficient smaller than this many standard errors is dropped as not determined."""
+
+MOTOR_COND_LIMIT = 1e3
+"""Largest condition number of the motor and inertia fit's column-normalised Jacobian."""
+
+MOTOR_MIN_R2 = 0.5
+"""Smallest R^2 of the angular acceleration the motor and inertia fit must reach to be believed."""
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+class IdentifyError(QuadflError):
+    """The flights cannot support a fit: one line saying why."""
+
+
+@dataclass(frozen=True)
+class FlightData:
+    """One recorded flight for the fits, on a time base t, in quadfl's frames.
+
+    Attributes
+    ----------
+    name : label (the file's name).
+    t : (n,) time [s], increasing.
+    velocity_W : (n, 3) p' [m/s], world frame.
+    acceleration_W : (n, 3) p'' [m/s^2], world frame (the derivative of the velocity, or an accelerometer's
+        specific force turned to the world frame with gravity added back).
+    R_WB : (n, 3, 3) body -> world rotation.
+    omega_B : (n, 3) body rate [rad/s], body frame.
+    commands : (n, 4) normalised motor commands in [0, 1], in the base vehicle's rotor order, or None.
+    wind_W : (n, 3) wind velocity [m/s], world frame, or None: unknown (a constant horizontal wind is
+        fitted per flight; the vertical wind is taken as 0).
+    angular_acceleration_B : (n, 3) omega_B' [rad/s^2], or None (the motor and inertia fit needs it).
+    source_residual_W : (n, 3) the residual force as the source computed it [N] (Neural-Fly's ``fa``), or None.
+    """
+
+    name: str
+    t: FloatArray
+    velocity_W: FloatArray
+    acceleration_W: FloatArray
+    R_WB: FloatArray
+    omega_B: FloatArray
+    commands: FloatArray | None = None
+    wind_W: FloatArray | None = None
+    angular_acceleration_B: FloatArray | None = None
+    source_residual_W: FloatArray | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def wind_known(self) -> bool:
+        return self.wind_W is not None
+
+
+@dataclass(frozen=True)
+class BaseVehicle:
+    """What the logs cannot give: mass, geometry, k_eta, the inertia and the base's aerodynamics.
+
+    Attributes
+    ----------
+    mass : m [kg].
+    g : gravity [m/s^2].
+    rotor_positions_B : (4, 3) hubs from the COM, body frame [m].
+    yaw_signs : (4,) the sign of each rotor's reaction torque about body z.
+    c : k_m / k_eta, reaction torque per unit thrust [m].
+    inertia : (3, 3) about the COM, body frame [kg m^2].
+    k_eta : f = k_eta w^2 [N s^2/rad^2]: turns the thrust into the rotor speed of the aerodynamics.
+    tau_m : motor time constant [s] (used where the flights do not determine it).
+    aero : {key: value} the base's ``[vehicle.aero]`` (0 for a key it lacks).
+    mass_source : where the mass came from (``--mass``, the base vehicle), for the report.
+    """
+
+    mass: float
+    g: float
+    rotor_positions_B: FloatArray
+    yaw_signs: FloatArray
+    c: float
+    inertia: FloatArray
+    k_eta: float
+    tau_m: float
+    aero: dict[str, float] = field(default_factory=dict)
+    mass_source: str = ""
+
+
+# ---- signals -----------------------------------------------------------------------------------------
+
+
+def derivative(t: FloatArray, y: FloatArray, window_s: float = 0.1) -> FloatArray:
+    """dy/dt along axis 0: a Savitzky-Golay derivative (cubic over ``window_s``) on a uniform time base,
+    else the second-order finite difference of :func:`numpy.gradient` on t."""
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
+    dt = np.diff(t)
+    h = float(np.median(dt))
+    if len(t) >= 7 and np.all(np.abs(dt - h) <= 0.05 * h):
+        from scipy.signal import savgol_filter
+
+        n = max(5, int(round(window_s / h)) | 1)
+        n = min(n, (len(t) - 1) | 1 if len(t) % 2 == 0 else len(t))
+        if n >= 5:
+            return savgol_filter(y, n, 3, deriv=1, delta=h, axis=0, mode="interp")
+    return np.gradient(y, t, axis=0)
+
+
+def lag_commands(t: FloatArray, commands: FloatArray, tau: float) -> FloatArray:
+    """Commands through first-order motors x_m' = (x - x_m) / tau, held between samples (exact for a
+    zero-order hold): x_m[k+1] = x_m[k] + (1 - exp(-(t[k+1] - t[k]) / tau)) (x[k] - x_m[k]), x_m[0] = x[0].
+    The rotor speed is proportional to the lagged command, as RotorPy's motors are."""
+    x = np.asarray(commands, float)
+    if tau <= 0:
+        return x.copy()
+    alpha = 1.0 - np.exp(-np.diff(t) / tau)
+    out = np.empty_like(x)
+    out[0] = x[0]
+    for k in range(len(alpha)):
+        out[k + 1] = out[k] + alpha[k] * (x[k] - out[k])
+    return out
+
+
+def integrated_autocorrelation(r: FloatArray, max_lag: int = 500) -> float:
+    """tau_int = 1 + 2 sum_k rho_k of a residual series (up to the first non-positive rho_k): how many
+    samples count as one independent one. 1 for white residuals."""
+    r = np.asarray(r, float) - np.mean(r)
+    var = float(r @ r)
+    if var <= 0 or len(r) < 4:
+        return 1.0
+    n = len(r)
+    m = 1 << int(math.ceil(math.log2(2 * n)))
+    f = np.fft.rfft(r, m)
+    acf = np.fft.irfft(f * np.conj(f), m)[: min(max_lag, n - 1) + 1] / var
+    total = 1.0
+    for k in range(1, len(acf)):
+        if acf[k] <= 0:
+            break
+        total += 2.0 * acf[k]
+    return max(total, 1.0)
+
+
+def thrust_per_rotor(thrust_model: str, coef: dict[str, float], x: FloatArray) -> FloatArray:
+    """f(x) [N] of each rotor: a + b x + c x^2 (``quadratic``) or c x^2 (``square``)."""
+    x = np.asarray(x, float)
+    return coef.get("a", 0.0) + coef.get("b", 0.0) * x + coef["c"] * x * x
+
+
+def hover_command(thrust_model: str, coef: dict[str, float], mass: float, g: float, n_rotors: int = 4) -> float:
+    """The command x_h in [0, 1] at which the rotors carry the weight, n f(x_h) = m g (NaN if none does)."""
+    target = mass * g / n_rotors
+    a, b, c = coef.get("a", 0.0) - target, coef.get("b", 0.0), coef["c"]
+    roots = np.roots([c, b, a]) if c != 0 else np.array([-a / b]) if b != 0 else np.array([])
+    real = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and -1e-9 <= r.real <= 1 + 1e-9]
+    return min(real, key=lambda r: abs(r - 0.5)) if real else float("nan")
+
+
+# ---- the force model ---------------------------------------------------------------------------------
+
+
+@dataclass
+class _Prepared:
+    """Per-flight arrays of the force model that do not depend on the parameters."""
+
+    flight: FlightData
+    measured_W: FloatArray  # m (p'' + g e3), (n, 3) [N]
+    x: FloatArray  # (n, 4) lagged commands
+    omega_cross_r: FloatArray  # (n, 4, 3) omega_B x r_i
+
+
+def _prepare(flights: Sequence[FlightData], base: BaseVehicle, tau: float) -> list[_Prepared]:
+    out = []
+    for f in flights:
+        if f.commands is None:
+            raise IdentifyError(f"{f.name}: no motor commands (pwm or actuator outputs): the thrust map needs them")
+        measured = base.mass * (f.acceleration_W + base.g * E3)
+        x = lag_commands(f.t, f.commands, tau)
+        wr = np.cross(f.omega_B[:, None, :], base.rotor_positions_B[None, :, :])
+        out.append(_Prepared(f, measured, x, wr))
+    return out
+
+
+def _force_B(
+    p: _Prepared, base: BaseVehicle, thrust_model: str, coef: dict[str, float], wind_W: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """(F_B (n, 3) [N] of the rotors and the air, sum of f(x_i) (n,) [N])."""
+    f = thrust_per_rotor(thrust_model, coef, p.x)  # (n, 4)
+    total = f.sum(axis=1)
+    F = np.zeros((p.flight.n, 3))
+    F[:, 2] = total
+    aero = [k for k in AERO_TERMS if coef.get(k, 0.0) != 0.0]
+    if aero:
+        R = p.flight.R_WB
+        v_a = np.einsum("nji,nj->ni", R, p.flight.velocity_W - wind_W)  # R^T (v - w)
+        hub = v_a[:, None, :] + p.omega_cross_r  # (n, 4, 3)
+        if any(k in coef for k in ("k_d", "k_z")):
+            w = np.sqrt(np.maximum(f, 0.0) / base.k_eta)  # rotor speeds (n, 4)
+            kd, kz = coef.get("k_d", 0.0), coef.get("k_z", 0.0)
+            F[:, 0] -= kd * np.einsum("ni,ni->n", w, hub[:, :, 0])
+            F[:, 1] -= kd * np.einsum("ni,ni->n", w, hub[:, :, 1])
+            F[:, 2] -= kz * np.einsum("ni,ni->n", w, hub[:, :, 2])
+        if coef.get("k_h", 0.0) != 0.0:
+            F[:, 2] += coef["k_h"] * (hub[:, :, 0] ** 2 + hub[:, :, 1] ** 2).sum(axis=1)
+        speed = np.linalg.norm(v_a, axis=1)
+        for i, k in enumerate(("c_Dx", "c_Dy", "c_Dz")):
+            if coef.get(k, 0.0) != 0.0:
+                F[:, i] -= coef[k] * speed * v_a[:, i]
+    return F, total
+
+
+def _wind(p: _Prepared, fitted: FloatArray | None) -> FloatArray:
+    if p.flight.wind_W is not None:
+        return p.flight.wind_W
+    w = np.zeros(3) if fitted is None else np.array([fitted[0], fitted[1], 0.0])
+    return np.broadcast_to(w, (p.flight.n, 3))
+
+
+# ---- fits --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ForceFit:
+    """A fitted force model.
+
+    Attributes
+    ----------
+    thrust_model : a key of :data:`THRUST_MODELS`.
+    aero_model : a key of :data:`AERO_MODELS`, or ``"constant"``.
+    coef : the thrust map's a, b, c [N] and the fitted aerodynamic coefficients (RotorPy's units).
+    stderr : standard error of each entry of ``coef`` (autocorrelation-corrected).
+    winds : {flight: (w_x, w_y, 0)} fitted per flight [m/s] where the wind was unknown; the constant
+        model's per-flight force [N] in ``constants``.
+    wind_stderr : {flight: (se_x, se_y)} [m/s].
+    constants : {flight: (3,)} the constant model's per-flight world-frame force [N].
+    dropped : {coefficient: why it is not determined}.
+    condition : condition number of the column-normalised Jacobian at the solution.
+    rms_W : (3,) RMS of the force residual over the fitted flights, world x, y, z [N].
+    tau_int : the residuals' integrated autocorrelation time (samples) that inflates the variances.
+    n_samples : residual rows (samples x 3).
+    tau_m : the motor time constant the commands were lagged by [s].
+    """
+
+    thrust_model: str
+    aero_model: str
+    coef: dict[str, float]
+    stderr: dict[str, float]
+    winds: dict[str, tuple[float, float, float]]
+    wind_stderr: dict[str, tuple[float, float]]
+    constants: dict[str, tuple[float, float, float]]
+    dropped: dict[str, str]
+    condition: float
+    rms_W: tuple[float, float, float]
+    tau_int: float
+    n_samples: int
+    tau_m: float
+
+    def aero_table(self, base: BaseVehicle) -> dict[str, float]:
+        """``[vehicle.aero]``: the fitted coefficients, the base's for those not fitted or not determined."""
+        out = {k: float(base.aero.get(k, 0.0)) for k in (*AERO_TERMS, "k_flap")}
+        out.update({k: v for k, v in self.coef.items() if k in AERO_TERMS})
+        return out
+
+
+def _unpack(
+    z: FloatArray, names: Sequence[str], scales: FloatArray, n_free: int, per: int
+) -> tuple[dict[str, float], FloatArray]:
+    theta = z[: len(names)] * scales
+    coef = dict(zip(names, theta.tolist()))
+    extra = z[len(names) :].reshape(n_free, per) if n_free else np.zeros((0, per))
+    return coef, extra
+
+
+def _scales(names: Sequence[str], base: BaseVehicle, flights: Sequence[_Prepared]) -> FloatArray:
+    """Typical magnitudes of the coefficients (the solver works on coefficient / scale ~ 1)."""
+    weight = base.mass * base.g / 4
+    v = np.sqrt(np.mean([np.mean(np.sum(p.flight.velocity_W**2, axis=1)) for p in flights]) + 1.0)
+    w_hover = math.sqrt(weight / base.k_eta)
+    table = {
+        "a": weight,
+        "b": weight,
+        "c": weight,
+        "c_Dx": 0.02 * base.mass * base.g / v**2,
+        "c_Dy": 0.02 * base.mass * base.g / v**2,
+        "c_Dz": 0.02 * base.mass * base.g / v**2,
+        "k_d": 0.02 * base.mass * base.g / (4 * w_hover * v),
+        "k_z": 0.02 * base.mass * base.g / (4 * w_hover * v),
+        "k_h": 0.02 * base.mass * base.g / (4 * v**2),
+    }
+    return np.array([table[k] for k in names])
+
+
+def _solve(
+    prepared: Sequence[_Prepared],
+    base: BaseVehicle,
+    thrust_model: str,
+    names: Sequence[str],
+    constant: bool,
+    fixed: dict[str, float] | None = None,
+    z0: FloatArray | None = None,
+):
+    """least_squares over ``names`` (scaled) plus the per-flight unknowns: the horizontal wind of each
+    flight without a known wind (aerodynamic models), or a constant force (``constant``)."""
+    from scipy.optimize import least_squares
+
+    fixed = dict(fixed or {})
+    scales = _scales(names, base, prepared) if names else np.zeros(0)
+    has_aero = any(k in AERO_TERMS for k in (*names, *fixed))
+    if constant:
+        free = list(range(len(prepared)))
+        per = 3
+    else:
+        free = [i for i, p in enumerate(prepared) if p.flight.wind_W is None] if has_aero else []
+        per = 2
+    slot = {i: j for j, i in enumerate(free)}
+    weight = base.mass * base.g
+
+    def residuals(z: FloatArray) -> FloatArray:
+        coef, extra = _unpack(z, names, scales, len(free), per)
+        coef = {**fixed, **coef}
+        out = []
+        for i, p in enumerate(prepared):
+            e = extra[slot[i]] if i in slot else None
+            if constant:
+                F_B, _ = _force_B(p, base, thrust_model, coef, _wind(p, None))
+                pred = np.einsum("nij,nj->ni", p.flight.R_WB, F_B) + (e * weight)[None, :]
+            else:
+                F_B, _ = _force_B(p, base, thrust_model, coef, _wind(p, e))
+                pred = np.einsum("nij,nj->ni", p.flight.R_WB, F_B)
+            out.append((p.measured_W - pred).ravel())
+        return np.concatenate(out) / weight
+
+    n_z = len(names) + len(free) * per
+    if z0 is None:
+        z0 = np.zeros(n_z)
+        for j, k in enumerate(names):
+            if k in ("a", "b"):
+                z0[j] = 0.0
+            elif k == "c":
+                # hover near x ~ 0.5 for a square map: c = 4 * (m g / 4) * ... ~ 4 weight/4
+                z0[j] = 4.0
+            elif k in AERO_TERMS:
+                z0[j] = 1.0
+    sol = least_squares(residuals, z0, method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    return sol, scales, free, per
+
+
+def _stderr(sol, n_flights_rows: Sequence[int]) -> tuple[FloatArray, float, float]:
+    """(standard errors of z, condition number of the column-normalised J, tau_int)."""
+    J = sol.jac
+    r = sol.fun
+    n, p = J.shape
+    dof = max(n - p, 1)
+    s2 = float(r @ r) / dof
+    # autocorrelation of each flight's residual rows (x, y, z interleaved: take each axis's series)
+    taus, start = [], 0
+    for rows in n_flights_rows:
+        block = r[start : start + 3 * rows].reshape(rows, 3)
+        taus.extend(integrated_autocorrelation(block[:, k]) for k in range(3))
+        start += 3 * rows
+    tau = float(np.mean(taus)) if taus else 1.0
+    norms = np.linalg.norm(J, axis=0)
+    norms[norms == 0] = 1.0
+    Jn = J / norms
+    sv = np.linalg.svd(Jn, compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2 * tau
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        se = np.full(p, np.inf)
+    return se, cond, tau
+
+
+def _weakest(sol, k: int) -> int:
+    """Index (among the first k columns) of the coefficient with the largest share of the weakest direction."""
+    J = sol.jac
+    norms = np.linalg.norm(J, axis=0)
+    norms[norms == 0] = 1.0
+    _, _, vt = np.linalg.svd(J / norms, full_matrices=False)
+    v = np.abs(vt[-1, :k])
+    return int(np.argmax(v))
+
+
+def fit_force(
+    flights: Sequence[FlightData],
+    base: BaseVehicle,
+    thrust_model: str = "quadratic",
+    aero_model: str = "rotorpy",
+    tau_m: float | None = None,
+    drop_undetermined: bool = True,
+) -> ForceFit:
+    """Fit the thrust map and the aerodynamic coefficients of ``aero_model`` (or a constant force per
+    flight, ``"constant"``) to ``flights``, with the wind fitted per flight where it is unknown.
+
+    Undetermined aerodynamic coefficients (condition number beyond :data:`COND_LIMIT`, or smaller than
+    :data:`MIN_T_RATIO` standard errors) are dropped one at a time and the fit repeated; each is
+    named in :attr:`ForceFit.dropped` with the reason."""
+    if thrust_model not in THRUST_MODELS:
+        raise IdentifyError(f"thrust model {thrust_model!r}: choose one of {', '.join(THRUST_MODELS)}")
+    constant = aero_model == CONSTANT_MODEL
+    if not constant and aero_model not in AERO_MODELS:
+        raise IdentifyError(f"aero model {aero_model!r}: choose one of {', '.join(AERO_MODELS)} or constant")
+    if not flights:
+        raise IdentifyError("no flights to fit")
+    tau = base.tau_m if tau_m is None else tau_m
+    prepared = _prepare(flights, base, tau)
+    aero = [] if constant else list(AERO_MODELS[aero_model])
+    dropped: dict[str, str] = {}
+    while True:
+        names = [*THRUST_MODELS[thrust_model], *aero]
+        sol, scales, free, per = _solve(prepared, base, thrust_model, names, constant)
+        se_z, cond, tau_int = _stderr(sol, [p.flight.n for p in prepared])
+        n_thrust = len(THRUST_MODELS[thrust_model])
+        if not drop_undetermined or not aero:
+            break
+        if cond > COND_LIMIT:
+            j = n_thrust + _weakest_aero(sol, n_thrust, len(aero))
+            dropped[names[j]] = (
+                f"not determined: the flights cannot tell it from the others (condition number {cond:.3g})"
+            )
+            aero.remove(names[j])
+            continue
+        t_ratio = np.abs(sol.x[n_thrust : len(names)]) / np.maximum(se_z[n_thrust : len(names)], 1e-300)
+        if t_ratio.size and float(t_ratio.min()) < MIN_T_RATIO:
+            j = int(np.argmin(t_ratio))
+            dropped[aero[j]] = (
+                f"not determined: {sol.x[n_thrust + j] * scales[n_thrust + j]:.3g} +- "
+                f"{se_z[n_thrust + j] * scales[n_thrust + j]:.3g} (smaller than its standard error)"
+            )
+            aero.pop(j)
+            continue
+        break
+    coef, extra = _unpack(sol.x, names, scales, len(free), per)
+    se = dict(zip(names, (se_z[: len(names)] * scales).tolist()))
+    weight = base.mass * base.g
+    winds: dict[str, tuple[float, float, float]] = {}
+    wind_se: dict[str, tuple[float, float]] = {}
+    constants: dict[str, tuple[float, float, float]] = {}
+    for j, i in enumerate(free):
+        name = prepared[i].flight.name
+        e = extra[j]
+        se_e = se_z[len(names) + j * per : len(names) + (j + 1) * per]
+        if constant:
+            constants[name] = tuple(float(v) for v in e * weight)  # type: ignore[assignment]
+        else:
+            winds[name] = (float(e[0]), float(e[1]), 0.0)
+            wind_se[name] = (float(se_e[0]), float(se_e[1]))
+    r = sol.fun.reshape(-1, 3) * weight
+    return ForceFit(
+        thrust_model=thrust_model,
+        aero_model=aero_model,
+        coef=coef,
+        stderr=se,
+        winds=winds,
+        wind_stderr=wind_se,
+        constants=constants,
+        dropped=dropped,
+        condition=cond,
+        rms_W=tuple(float(v) for v in np.sqrt(np.mean(r**2, axis=0))),  # type: ignore[arg-type]
+        tau_int=tau_int,
+        n_samples=int(sol.fun.size),
+        tau_m=tau,
+    )
+
+
+def _weakest_aero(sol, n_thrust: int, n_aero: int) -> int:
+    """Among the aerodynamic columns, the one with the largest share of the weakest direction."""
+    J = sol.jac
+    norms = np.linalg.norm(J, axis=0)
+    norms[norms == 0] = 1.0
+    _, _, vt = np.linalg.svd(J / norms, full_matrices=False)
+    v = np.abs(vt[-1, n_thrust : n_thrust + n_aero])
+    return int(np.argmax(v))
+
+
+def predict_force_W(
+    fit: ForceFit, flight: FlightData, base: BaseVehicle, wind: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """(the predicted m (p'' + g e3) (n, 3) [N], world frame, the predicted thrust sum f(x_i) (n,) [N]) on
+    ``flight``: its known wind, else ``wind`` (3,), else the fit's wind for it, else calm."""
+    p = _prepare([flight], base, fit.tau_m)[0]
+    if flight.wind_W is not None:
+        w = flight.wind_W
+    elif wind is not None:
+        w = np.broadcast_to(np.asarray(wind, float), (flight.n, 3))
+    elif flight.name in fit.winds:
+        w = np.broadcast_to(np.asarray(fit.winds[flight.name]), (flight.n, 3))
+    else:
+        w = np.zeros((flight.n, 3))
+    F_B, total = _force_B(p, base, fit.thrust_model, fit.coef, w)
+    pred = np.einsum("nij,nj->ni", flight.R_WB, F_B)
+    if flight.name in fit.constants:
+        pred = pred + np.asarray(fit.constants[flight.name])[None, :]
+    return pred, total
+
+
+def residual_force_W(fit: ForceFit, flight: FlightData, base: BaseVehicle) -> FloatArray:
+    """The measured residual force f_a = m (p'' + g e3) - R e3 sum f(x_i) [N] (n, 3), world frame, with
+    ``fit``'s thrust map."""
+    p = _prepare([flight], base, fit.tau_m)[0]
+    f = thrust_per_rotor(fit.thrust_model, fit.coef, p.x).sum(axis=1)
+    return p.measured_W - flight.R_WB[:, :, 2] * f[:, None]
+
+
+# ---- model choice on held-out flights -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """One held-out flight's score: RMSE (3,) [N] of the residual-force prediction, world x, y, z."""
+
+    flight: str
+    rmse_W: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ModelScore:
+    """A model's leave-one-flight-out score.
+
+    Attributes
+    ----------
+    thrust_model, aero_model : the model.
+    rmse_W : (3,) RMSE of the residual force over every held-out sample, world x, y, z [N].
+    r2_W : (3,) R^2 of the same: 1 - SSE / SS of the measured residual force (about its mean over all
+        held-out samples), the measured residual taken with the reference thrust map (the same for every
+        model, so the R^2 of different models compare).
+    per_flight : each held-out flight's RMSE.
+    free_per_flight : unknowns fitted on the held-out flight itself (its wind, or its constant force).
+    """
+
+    thrust_model: str
+    aero_model: str
+    rmse_W: tuple[float, float, float]
+    r2_W: tuple[float, float, float]
+    per_flight: tuple[HeldOut, ...]
+    free_per_flight: int
+
+    @property
+    def rmse(self) -> float:
+        """sqrt(sum of the three axes' MSE) [N]: the model's single figure."""
+        return float(np.sqrt(np.sum(np.square(self.rmse_W))))
+
+
+def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle) -> FloatArray:
+    """The force prediction on a flight the fit never saw: its own per-flight unknowns (the wind of an
+    aerodynamic model where it is unknown, the constant of the constant model) fitted on it, every
+    coefficient frozen."""
+    from scipy.optimize import least_squares
+
+    p = _prepare([flight], base, fit.tau_m)[0]
+    weight = base.mass * base.g
+    if fit.aero_model == CONSTANT_MODEL:
+        pred, _ = predict_force_W(_without_constants(fit), flight, base, np.zeros(3))
+        const = np.mean(p.measured_W - pred, axis=0)
+        return pred + const[None, :]
+    has_aero = any(k in AERO_TERMS for k in fit.coef)
+    if flight.wind_W is not None or not has_aero:
+        return predict_force_W(fit, flight, base, np.zeros(3))[0]
+
+    def res(z):
+        F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, z))
+        return ((p.measured_W - np.einsum("nij,nj->ni", flight.R_WB, F_B)) / weight).ravel()
+
+    sol = least_squares(res, np.zeros(2), method="trf", x_scale=1.0)
+    F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, sol.x))
+    return np.einsum("nij,nj->ni", flight.R_WB, F_B)
+
+
+def _without_constants(fit: ForceFit) -> ForceFit:
+    from dataclasses import replace
+
+    return replace(fit, constants={})
+
+
+def leave_one_flight_out(
+    flights: Sequence[FlightData],
+    base: BaseVehicle,
+    models: Sequence[tuple[str, str]],
+    reference: ForceFit,
+    tau_m: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[ModelScore]:
+    """Score each (thrust model, aero model) by leaving each flight out in turn: fit on the others,
+    predict the held-out flight's force (its own wind or constant fitted on it, see
+    :func:`_fit_held_out`), and pool the residual-force errors over all held-out flights.
+    ``reference``: the fit whose thrust map defines the measured residual force of the R^2."""
+    if len(flights) < 2:
+        raise IdentifyError("leaving one flight out needs at least two flights")
+    measured = [residual_force_W(reference, f, base) for f in flights]
+    pooled = np.concatenate(measured)
+    ss = np.sum((pooled - pooled.mean(axis=0)) ** 2, axis=0)
+    scores = []
+    for thrust_model, aero_model in models:
+        if progress is not None:
+            progress(f"{thrust_model} + {aero_model}")
+        errors = []
+        per = []
+        for j, held in enumerate(flights):
+            train = [f for i, f in enumerate(flights) if i != j]
+            fit = fit_force(train, base, thrust_model, aero_model, tau_m=tau_m)
+            pred = _fit_held_out(fit, held, base)
+            e = base.mass * (held.acceleration_W + base.g * E3) - pred
+            errors.append(e)
+            per.append(HeldOut(held.name, tuple(float(v) for v in np.sqrt(np.mean(e**2, axis=0)))))  # type: ignore[arg-type]
+        err = np.concatenate(errors)
+        sse = np.sum(err**2, axis=0)
+        if aero_model == CONSTANT_MODEL:
+            free = 3
+        elif AERO_MODELS[aero_model] and any(f.wind_W is None for f in flights):
+            free = 2
+        else:
+            free = 0
+        scores.append(
+            ModelScore(
+                thrust_model=thrust_model,
+                aero_model=aero_model,
+                rmse_W=tuple(float(v) for v in np.sqrt(sse / len(err))),  # type: ignore[arg-type]
+                r2_W=tuple(float(v) for v in 1.0 - sse / np.where(ss > 0, ss, np.nan)),  # type: ignore[arg-type]
+                per_flight=tuple(per),
+                free_per_flight=free,
+            )
+        )
+    return scores
+
+
+# ---- motors and inertia ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MotorFit:
+    """The motor time constant and the inertia from the angular acceleration, or why not.
+
+    Attributes
+    ----------
+    accepted : whether the flights support the fit (condition number and R^2 within bounds).
+    reason : why not (empty when accepted).
+    tau_m, tau_m_se : motor time constant and its standard error [s].
+    inertia_ratio, inertia_ratio_se : (3,) I_base / I for roll and pitch; for yaw (c / I_zz) over the
+        base's (the reaction torque coefficient c and I_zz are seen only as their ratio).
+    condition : condition number of the column-normalised Jacobian.
+    r2 : (3,) R^2 of the angular acceleration about body x, y, z.
+    """
+
+    accepted: bool
+    reason: str
+    tau_m: float
+    tau_m_se: float
+    inertia_ratio: tuple[float, float, float]
+    inertia_ratio_se: tuple[float, float, float]
+    condition: float
+    r2: tuple[float, float, float]
+
+
+def fit_motor_inertia(
+    flights: Sequence[FlightData], base: BaseVehicle, thrust_model: str, coef: dict[str, float]
+) -> MotorFit:
+    """Fit tau_m and the per-axis gains g = I_base / I (yaw: (c / I_zz) / (c / I_zz)_base) of
+
+        omega' = g * I_base^-1 (M(f(x_lag(tau))) - omega x I_base omega) + b_flight
+
+    to the angular acceleration, with M the rotors' moment about the COM (geometry and c of the base)
+    and b a constant moment per flight and axis (trim, COM offset). Refused (``accepted`` False, with
+    the reason) without motor commands or angular accelerations, when the column-normalised
+    Jacobian's condition number exceeds :data:`MOTOR_COND_LIMIT`, or when the fit explains less than
+    :data:`MOTOR_MIN_R2` of the angular acceleration about an axis."""
+    from scipy.optimize import least_squares
+
+    usable = [f for f in flights if f.commands is not None and f.angular_acceleration_B is not None]
+    nan3 = (math.nan, math.nan, math.nan)
+    if not usable:
+        return MotorFit(False, "no flight has motor commands and angular accelerations", math.nan, math.nan, nan3, nan3,
+                        math.nan, nan3)  # fmt: skip
+    r = base.rotor_positions_B
+    arm = np.cross(r, E3)  # moment of unit thrust at each hub (4, 3)
+    arm[:, 2] += base.yaw_signs * base.c
+    I = np.asarray(base.inertia, float)
+    Iinv_diag = 1.0 / np.diag(I)
+
+    def model(z):
+        tau = z[0] * 0.01
+        gains = z[1:4]
+        out = []
+        for i, f in enumerate(usable):
+            assert f.commands is not None and f.angular_acceleration_B is not None
+            x = lag_commands(f.t, f.commands, tau)
+            thrust = thrust_per_rotor(thrust_model, coef, x)
+            M = thrust @ arm  # (n, 3)
+            w = f.omega_B
+            gyro = np.cross(w, w @ I.T)
+            bias = z[4 + 3 * i : 7 + 3 * i]
+            pred = gains * (M - gyro) * Iinv_diag + bias
+            out.append(pred)
+        return out
+
+    meas = [f.angular_acceleration_B for f in usable]
+    scale = np.concatenate([np.std(m, axis=0) for m in meas]).reshape(-1, 3).mean(axis=0)
+    scale = np.where(scale > 0, scale, 1.0)
+
+    def res(z):
+        return np.concatenate([((m - p) / scale).ravel() for m, p in zip(meas, model(z))])
+
+    z0 = np.concatenate([[base.tau_m / 0.01 if base.tau_m > 0 else 3.0], [1.0, 1.0, 1.0], np.zeros(3 * len(usable))])
+    sol = least_squares(res, z0, bounds=(np.r_[1e-3, [0.05] * 3, [-np.inf] * (3 * len(usable))],
+                                         np.r_[50.0, [20.0] * 3, [np.inf] * (3 * len(usable))]))  # fmt: skip
+    se, cond, _ = _stderr(sol, [f.n for f in usable])
+    pred = np.concatenate(model(sol.x))
+    m_all = np.concatenate(meas)
+    sse = np.sum((m_all - pred) ** 2, axis=0)
+    ss = np.sum((m_all - m_all.mean(axis=0)) ** 2, axis=0)
+    r2 = tuple(float(v) for v in 1.0 - sse / np.where(ss > 0, ss, np.nan))
+    reason = ""
+    if not cond <= MOTOR_COND_LIMIT:
+        reason = (
+            f"condition number {cond:.3g} > {MOTOR_COND_LIMIT:g}: the excitation cannot separate tau_m and the inertia"
+        )
+    elif not min(r2) >= MOTOR_MIN_R2:
+        axis = "xyz"[int(np.nanargmin(r2))]
+        reason = (
+            f"the rotors' moment explains R^2 = {min(r2):.2f} of the angular acceleration about body {axis} "
+            f"(< {MOTOR_MIN_R2}): too little excitation or too noisy a derivative"
+        )
+    return MotorFit(
+        accepted=not reason,
+        reason=reason,
+        tau_m=float(sol.x[0] * 0.01),
+        tau_m_se=float(se[0] * 0.01),
+        inertia_ratio=tuple(float(v) for v in sol.x[1:4]),  # type: ignore[arg-type]
+        inertia_ratio_se=tuple(float(v) for v in se[1:4]),  # type: ignore[arg-type]
+        condition=cond,
+        r2=r2,  # type: ignore[arg-type]
+    )
