@@ -111,6 +111,14 @@ def test_failed_run_writes_partial_log_and_exits_1(tmp_path):
 def test_scenarios_listing():
     proc = run_cli("scenarios")
     assert proc.returncode == 0 and "sim1" in proc.stdout and "sim2-cg2" in proc.stdout
+    # Columns are as wide as their widest cell: every row's duration starts at the header's
+    # "duration", also after the longest names (hummingbird-aero-circle, iris-ground-effect).
+    lines = proc.stdout.splitlines()
+    col = lines[0].index("duration")
+    assert col >= max(len(line.split()[0]) for line in lines[1:]) + 2
+    for line in lines[1:]:
+        name = line.split()[0]
+        assert line[len(name) : col].strip() == "" and line[col].isdigit(), line
 
 
 def test_load_log_rejects_non_logs(tmp_path):

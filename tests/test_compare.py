@@ -231,3 +231,75 @@ def test_comparison_plots_thinned_and_drawn_in_workers_equal_in_process(tmp_path
         tmp_path / "there" / "plots" / "suite-loop.png"
     ).read_bytes()
     assert here["csv"].read_bytes() == there["csv"].read_bytes()
+
+
+def test_effort_is_of_the_applied_forces():
+    """With rotor limits the log holds what the rotors gave (``applied_forces``) beside the commands:
+    the effort integrates the applied forces, held over the n - 1 applied steps (the NaN last row,
+    never applied, counts nothing)."""
+    log = _hover_log(101, 0.01, 2.0)  # commanded 2 N per rotor
+    log.arrays["applied_forces"] = np.full((101, 4), 1.5)  # clipped to 1.5 N
+    log.arrays["applied_forces"][-1] = np.nan
+    r = summarize_run("t", "c", log)
+    assert r.effort == pytest.approx(4 * 1.5**2 * 1.0, rel=1e-12)  # not 4 * 2^2 * 1.0
+    assert r.peak_force == 2.0 and r.peak_applied_force == 1.5
+
+
+USER_CONTROLLER = '''
+import numpy as np
+from quadfl import command_from_wrench
+
+
+class Hover:
+    """Hover thrust, no torque; its name says the option it was built with."""
+
+    def __init__(self, params, gains, tag="none"):
+        self.params, self.name = params, f"hover-{tag}"
+
+    def reset(self):
+        pass
+
+    def step(self, t, state, ref, dt):
+        return command_from_wrench(self.params.mass * self.params.g, np.zeros(3), self.params)
+'''
+
+
+def test_controller_option_names_its_controller(tmp_path, capsys):
+    """``--controller-option CONTROLLER:KEY=VALUE`` reaches that controller only, named by its spec
+    (FILE.py:CLASS keeps its colon) or its label; the per-run lines carry no unexplained times."""
+    from quadfl.cli.compare import controller_options
+
+    (tmp_path / "ctl.py").write_text(USER_CONTROLLER)
+    spec = f"{tmp_path / 'ctl.py'}:Hover"
+    specs = [spec, "pid"]
+    assert controller_options([f"{spec}:tag=a", "pid:integral_limit=0.5"], specs) == {
+        spec: {"tag": "a"},
+        "pid": {"integral_limit": 0.5},
+    }
+    assert controller_options(['Hover:tag="x:y"', "Hover:tag=b"], specs) == {spec: {"tag": "b"}}  # a later KEY wins
+    comp = run_comparison(specs, ["suite-step"], duration=0.05, options={spec: {"tag": "a"}})
+    assert comp.logs[("suite-step", "Hover")].metadata["controller"] == "hover-a"
+    out = tmp_path / "cmp"
+    code = main(
+        ["compare", "--controllers", *specs, "--suite", "suite-step", "--duration", "0.05", "--out", str(out)]
+        + ["--controller-option", "Hover:tag=b"]
+    )
+    stdout = capsys.readouterr().out
+    assert code == 0
+    runs = [ln for ln in stdout.splitlines() if ln.startswith("  suite-step")]
+    assert len(runs) == 2 and not any(ln.rstrip().endswith(" s)") for ln in runs), runs
+    assert "simulations " in stdout and "(wall clock)" in stdout
+    for bad, needle in (
+        ("tag=b", "expected CONTROLLER:KEY=VALUE"),
+        ("se3:tag=b", "--controller-option se3: not among the compared controllers"),
+        ("Hover:nope=1", "ctl.py:Hover:nope: Hover() takes no option 'nope'"),
+    ):
+        code = main(["compare", "--controllers", *specs, "--out", str(out), "--controller-option", bad])
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert code == 2 and len(err) == 1 and needle in err[0], (bad, err)
+
+
+def test_plot_title_says_vehicle_and_controllers():
+    from quadfl.studies.compare import plot_title
+
+    assert plot_title("suite-loop", "paper", ["paper", "se3"]) == "suite-loop — vehicle: paper, controllers: paper, se3"

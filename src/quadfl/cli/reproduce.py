@@ -60,10 +60,17 @@ def _write(rep, args: argparse.Namespace, figures) -> None:
         progress=sys.stderr.isatty(),
         figures=figures,
     )
+    total = time.perf_counter() - t0
+    parts = []
+    if "videos" in art.seconds:
+        parts.append(f"videos {art.seconds['videos']:.1f} s")
+    parts.append(f"figures beyond the videos {art.seconds.get('figures', 0.0):.1f} s")
+    what = "report with videos and figures" if art.videos else "report with figures"
     print(
         f"report {art.report} ({len(art.figures)} figures in {art.out_dir / 'figures'}, "
-        f"{len(art.videos)} videos in {art.out_dir}) written in {time.perf_counter() - t0:.1f} s"
+        f"{len(art.videos)} videos in {art.out_dir})"
     )
+    print(f"{what}: {total:.1f} s in all ({', '.join(parts)})")
 
 
 def _compare(args: argparse.Namespace) -> None:
@@ -95,7 +102,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"engine {args.engine}, quadfl {__version__}")
         print()
         print(format_claims(rep))
-        print(f"wall time {time.perf_counter() - t0:.1f} s")
+        print(f"simulations ({len(rep.seconds)} runs) and claims: {time.perf_counter() - t0:.1f} s")
         if args.compare:
             _compare(args)
         _write(rep, args, figures)

@@ -24,6 +24,8 @@ __all__ = [
     "SETTLE_FLOOR",
     "LOST_TRACK_LIMIT",
     "significant",
+    "failure_time",
+    "settling_text",
 ]
 
 SETTLE_FRACTION, SETTLE_FLOOR = 0.02, 0.02
@@ -83,6 +85,32 @@ def saturation(log: SimLog) -> tuple[int, float]:
     steps = int(np.count_nonzero(sat[:-1]))
     dt = float(log.metadata.get("dt", log.t[1] - log.t[0]))
     return steps, steps * dt
+
+
+def failure_time(log: SimLog) -> float | None:
+    """When a failed run failed [s]: the time its message names (the step whose state or command was
+    refused, one step after the log's last row), or None for a completed run. Read from
+    ``metadata["failure_time"]`` (what :func:`quadfl.sim.simulate.simulate` records), else from the
+    message's ``at t = ... s``, else the log's last row."""
+    if log.status is ExitStatus.COMPLETED:
+        return None
+    value = log.metadata.get("failure_time")
+    if isinstance(value, int | float) and np.isfinite(value):
+        return float(value)
+    import re
+
+    found = re.search(r"\bat t = ([-+0-9.eE]+) s\b", log.message or "")
+    if found:
+        try:
+            return float(found.group(1))
+        except ValueError:
+            pass
+    return float(log.t[-1]) if log.n else None
+
+
+def settling_text(seconds: float) -> str:
+    """A settling time in words: '1.23 s', or 'not settled' where there is none (NaN)."""
+    return f"{seconds:.2f} s" if np.isfinite(seconds) else "not settled"
 
 
 def significant(value: float, digits: int = 3) -> str:
@@ -177,14 +205,18 @@ def format_summary(log: SimLog) -> str:
         applied = "not in this log (written before quadfl logged them)"
     else:
         applied = "= commanded (no rotor limits)"
+    failed_at = failure_time(log)
+    # a failed run: the time its failure message names (the same text), not the log's last row before it
+    when = f"{m.final_time:.3f} s" if failed_at is None else f"{failed_at:.4f} s"
     lines = [
         f"{md.get('scenario', '?')} on {md.get('engine', '?')} (dt = {md.get('dt')} s, controller "
-        f"{md.get('controller', '?')}{_gains_label(md)}): {m.status} at t = {m.final_time:.3f} s",
+        f"{md.get('controller', '?')}{_gains_label(md)}): {m.status} at t = {when}",
         f"  position error: final {m.final_position_error:.3e} m, RMS {m.rms_position_error:.3e} m, max {m.max_position_error:.3g} m",
         f"  yaw error: final {m.final_yaw_error:.3e} rad (psi - psi_r); heading error: final {m.final_heading_error:.3e} rad",
         f"  rotor forces commanded: {commanded}",
         f"  rotor forces applied:   {applied}",
-        f"  max tilt {np.degrees(m.max_tilt):.1f} deg, settling time (2 %, 2 cm floor) {m.settling_time:.2f} s",
+        f"  max tilt {np.degrees(m.max_tilt):.1f} deg, settling time (2 %, 2 cm floor) "
+        f"{settling_text(m.settling_time)}",
     ]
     effects = plant_effects_text(md)
     if effects:

@@ -355,6 +355,7 @@ def simulate(
         else:
             controller = CheckedController(controller, max_position_error=lost_track)
     status, message = ExitStatus.COMPLETED, ""
+    failed_at: float | None = None  # [s] the time the failure message names (one step after the last row)
 
     bar = nullcontext()
     if progress:
@@ -385,9 +386,9 @@ def simulate(
                 recorder = _Recorder(n + 1)
                 _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar, lost_track)
     except SingularityError as exc:
-        status, message = ExitStatus.SINGULAR, str(exc)
+        status, message, failed_at = ExitStatus.SINGULAR, str(exc), exc.t
     except DivergenceError as exc:
-        status, message = ExitStatus.DIVERGED, str(exc)
+        status, message, failed_at = ExitStatus.DIVERGED, str(exc), exc.t
     except KeyboardInterrupt:
         status, message = ExitStatus.INTERRUPTED, "interrupted by the user"
 
@@ -408,12 +409,15 @@ def simulate(
         )
         status = ExitStatus.DIVERGED
         message = f"non-finite {name} at t = {t_bad:.4f} s ({who} gave NaN or inf); the log ends before it"
+        failed_at = t_bad
         arrays = {k: v[:row] for k, v in arrays.items()}
     if status is not ExitStatus.COMPLETED and status is not ExitStatus.INTERRUPTED:
         why = hover_shortfall(scenario, plant_params)
         if why:
             message = f"{message}; {why}"
     metadata = run_metadata(scenario, engine, mode, controller, params, plant_params, extended, status, message)
+    if failed_at is not None:
+        metadata["failure_time"] = float(failed_at)
     return SimLog(arrays=arrays, metadata=metadata)
 
 

@@ -21,7 +21,7 @@ import csv
 import re
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -88,8 +88,9 @@ class RunSummary:
     NaN if still outside at the end). peak_force: max |f_i| commanded; peak_applied_force: max |f_i|
     the rotors gave (the commands clipped to the rotor limits; = peak_force without limits);
     saturated_time: time with a clipped command (:func:`quadfl.sim.metrics.saturation`). vehicle: the
-    simulated vehicle's name. effort: int sum f_i^2 dt [N^2 s] (the
-    held commands). max_tilt: max angle between body and world z. failure: "" or the reason. max_abs_theta: max
+    simulated vehicle's name. effort: int sum f_i^2 dt [N^2 s] of the forces the rotors gave
+    (the log's ``applied_forces`` where it has them: the held commands clipped to the rotor limits, or
+    the lagged rotors' forces; else the held commands). max_tilt: max angle between body and world z. failure: "" or the reason. max_abs_theta: max
     |theta| (the Euler pitch whose cos(theta) = 0 is the singularity of J and of the paper's N).
     """
 
@@ -161,8 +162,10 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
     settle = position_settling_time(log)  # the one definition (quadfl.sim.metrics); NaN for a failed run
     forces = log.rotor_forces
     dt = float(log.metadata.get("dt", t[1] - t[0] if len(t) > 1 else 0.0))
-    # Row k is held over [t_k, t_k + dt); the last row of a completed run is never applied.
-    applied = forces[:-1] if len(forces) > 1 else forces[:0]
+    # Row k is held over [t_k, t_k + dt); the last row of a completed run is never applied. The effort
+    # is of what the rotors gave (applied_forces: clipped, lagged), where the log has it.
+    given = log.arrays.get("applied_forces", forces)
+    applied = given[:-1] if len(given) > 1 else given[:0]
     late = t >= 0.5 * float(log.metadata.get("duration", t[-1]))
     late_rms = float(np.sqrt(np.mean(err[late] ** 2))) if log.status is ExitStatus.COMPLETED and late.any() else nan
     if failure == "" and log.status is not ExitStatus.COMPLETED:
@@ -180,7 +183,7 @@ def summarize_run(trajectory: str, controller: str, log: SimLog | None, failure:
         yaw_final=float(np.degrees(yaw[-1])),
         settling_time=settle,
         peak_force=float(np.abs(forces).max()),
-        effort=float(np.sum(applied**2) * dt),
+        effort=float(np.nansum(applied**2) * dt),  # a NaN row was never applied
         max_tilt=float(np.degrees(tilt_angle(log.attitude).max())),
         failure=failure,
         max_abs_theta=float(np.degrees(np.abs(log.attitude[:, 1]).max())),
@@ -270,6 +273,7 @@ def run_comparison(
     batch: bool = True,
     nthread: int = 2,
     notice: Callable[[str], None] | None = None,
+    options: Mapping[str, Mapping[str, object]] | None = None,
 ) -> Comparison:
     """Run every controller (registry name or FILE.py:CLASS) on every trajectory (scenario name or file).
 
@@ -285,6 +289,10 @@ def run_comparison(
     batched user controller (``batched = True``) in a Batch of its own; every log equals its
     sequential run bit for bit (``batch=False`` runs one after another). Other controllers run one
     after another; ``notice`` (default: a line on stderr) says so once.
+
+    ``options`` maps a controller (its spec as given in ``controllers``) to keyword arguments of its
+    constructor (``quadfl compare --controller-option CONTROLLER:KEY=VALUE``); the other controllers
+    are built without them.
     """
     if not controllers:
         raise QuadflError("--controllers: give at least one controller")
@@ -292,8 +300,18 @@ def run_comparison(
         raise QuadflError("--suite: give at least one trajectory")
     # Build each controller once up front (with the paper's CG1; each run gets its scenario's
     # gains): an error in any spec is reported before the scenarios are parsed and run.
+    options = {spec: dict(kw) for spec, kw in (options or {}).items() if kw}
+    for spec in options:
+        if spec not in controllers:
+            raise QuadflError(f"--controller-option: controller {spec!r} is not among --controllers")
+
+    def opts(spec: str) -> tuple[dict | None, dict | None]:
+        kw = options.get(spec)
+        return (kw, {k: f"--controller-option {spec}:{k}" for k in kw}) if kw else (None, None)
+
     for spec in controllers:
-        resolve_controller(spec, params or PAPER_PARAMS, CG1, option="--controllers")
+        kw, sources = opts(spec)
+        resolve_controller(spec, params or PAPER_PARAMS, CG1, option="--controllers", options=kw, sources=sources)
     loaded = []
     for name in suite:
         sc = load_scenario(name).with_overrides(engine=engine)
@@ -317,7 +335,15 @@ def run_comparison(
         vehicle_params = sc.vehicle.params if params is None else params
         ctrls = [
             CheckedController(
-                resolve_controller(spec, vehicle_params, sc.gains, option="--controllers", gains_given=sc.gains_given),
+                resolve_controller(
+                    spec,
+                    vehicle_params,
+                    sc.gains,
+                    option="--controllers",
+                    gains_given=sc.gains_given,
+                    options=opts(spec)[0],
+                    sources=opts(spec)[1],
+                ),
                 label=label,
                 max_position_error=LOST_TRACK_LIMIT,
             )
@@ -443,7 +469,7 @@ _COLUMNS = [
     ("peak_force", "peak rotor force [N]", "{:.3g}"),  # significant digits: a Crazyflie's 0.0879 N
     ("peak_applied_force", "peak applied [N]", "{:.3g}"),
     ("saturated_time", "saturated [s]", "{:.3g}"),
-    ("effort", "∫Σf_i² dt [N² s]", "{:.3g}"),
+    ("effort", "applied ∫Σf_i² dt [N² s]", "{:.3g}"),
     ("max_tilt", "max tilt [deg]", "{:.3g}"),
 ]
 
@@ -481,7 +507,8 @@ def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, video
         "Yaw error is psi - psi_r in the XYZ Euler angles, wrapped; n/a where |theta| came within "
         f"{90 - YAW_UNDEFINED_THETA:g} deg of 90 deg (there the Euler angles jump and psi is not defined). "
         "Peak rotor force: max over rotors and time of the magnitude of the commanded f_i; peak applied: of what "
-        "the rotors gave (the commands clipped to the vehicle's rotor limits); saturated: time with a clipped command. "
+        "the rotors gave (the commands clipped to the vehicle's rotor limits); saturated: time with a clipped command; "
+        "applied ∫Σf_i² dt: the control effort of the forces the rotors gave (= the commands' without rotor limits). "
         "RMS over the whole run is dominated by the start-up transient; the 2nd-half RMS is the tracking "
         "error after it. Best completed value of each RMS column in bold.",
         "",
@@ -556,13 +583,22 @@ def plot_series(comp: Comparison, traj: str) -> list[tuple]:
     return series
 
 
+def plot_title(traj: str, vehicle: str, controllers: Sequence[str]) -> str:
+    """'suite-loop — vehicle: paper, controllers: paper, se3': what was flown and by whom, so that
+    neither a vehicle nor a controller called "paper" reads as the other."""
+    parts = ([f"vehicle: {vehicle}"] if vehicle else []) + (
+        [f"controllers: {', '.join(controllers)}"] if controllers else []
+    )
+    return f"{traj} — {', '.join(parts)}" if parts else traj
+
+
 def draw_trajectory_plot(
     traj: str, series: list[tuple], path: Path, horizon: float | None = None, vehicle: str = ""
 ) -> Path:
     """Position error |e_p| (log scale) and tilt against time, one line per controller; x marks a
     failure (its last sample). ``series`` from :func:`plot_series`; runs in a figure worker.
     ``horizon`` [s]: the x axis spans [0, horizon] (a failed run's line stops where it failed);
-    ``vehicle``: named in the title."""
+    ``vehicle``: named in the title (:func:`plot_title`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -576,7 +612,8 @@ def draw_trajectory_plot(
             ax_e.plot(t[-1], err[-1], "x", color=colour, ms=10, mew=2)
             ax_t.plot(t[-1], tilt[-1], "x", color=colour, ms=10, mew=2)
     ax_e.set_ylabel("|p - p_r| [m]")
-    ax_e.set_title(f"{traj}{f' on {vehicle}' if vehicle else ''}: position error and tilt (x = run failed)")
+    title = plot_title(traj, vehicle, [s[0] for s in series])
+    ax_e.set_title(f"{title}\nposition error and tilt (x = run failed)", fontsize=10)
     if horizon is not None and np.isfinite(horizon) and horizon > 0:
         ax_t.set_xlim(0.0, float(horizon))
     ax_e.grid(True, which="both", alpha=0.3)
