@@ -145,6 +145,9 @@ class AnalyticEffectsPlant:
         self.rotor_speeds = np.zeros(4)
         self.wind_W = np.zeros(3)
         self.external_force = np.zeros(3)
+        self._kernel = None
+        self._cfg = np.zeros(0)
+        self._scratch = np.zeros(96)
 
     def reset(self, state: QuadState, rotor_speeds: np.ndarray) -> None:
         self.x = state.as_vector().astype(float)
@@ -167,14 +170,27 @@ class AnalyticEffectsPlant:
         return dz
 
     def step(self, rotor_forces: np.ndarray) -> None:
-        omega_cmd = commanded_rotor_speeds(self.effects.rotor, rotor_forces)
-        h = self.dt
+        """One RK4 step in the compiled kernel (:func:`quadfl.sim.engine.plant.effects_plant_step`, the
+        arithmetic of :meth:`derivative` in the compiled loops' order), omega_cmd of the forces clipped to
+        the rotors' thrust range (:func:`~quadfl.model.rotor.commanded_rotor_speeds`)."""
+        if self._kernel is None:
+            from quadfl.control.gains import CG1
+            from quadfl.sim.engine import kernels as K
+            from quadfl.sim.engine import make_config, vehicle_vector
+            from quadfl.sim.engine.cache import load
+
+            self._cfg = make_config(
+                dt=self.dt, every=1, law=K.LAW_PAPER, params=self.params, gains=CG1,
+                plant_vehicle=vehicle_vector(self.params), effects=self.effects, effects_params=self.params,
+            )  # fmt: skip
+            self._kernel = load().effects_plant_step
+        f_min, f_max = self.effects.rotor.thrust_limits
+        f_app = np.clip(np.asarray(rotor_forces, dtype=float), f_min, f_max)
         z = np.concatenate([self.x, self.rotor_speeds])
-        k1 = self.derivative(z, omega_cmd)
-        k2 = self.derivative(z + 0.5 * h * k1, omega_cmd)
-        k3 = self.derivative(z + 0.5 * h * k2, omega_cmd)
-        k4 = self.derivative(z + h * k3, omega_cmd)
-        z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        self._kernel(
+            z, f_app, np.ascontiguousarray(self.wind_W, float), np.ascontiguousarray(self.external_force, float),
+            self._cfg, self._scratch,
+        )  # fmt: skip
         self.x, self.rotor_speeds = z[:12], z[12:]
 
     def specific_force_B(self) -> np.ndarray:

@@ -11,7 +11,6 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
-from quadfl.model.dynamics import state_derivative
 from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
 from quadfl.model.params import PLUS_DIRECTIONS, QuadParams
 from quadfl.model.state import QuadState
@@ -171,12 +170,16 @@ def make_mujoco_plant(
 
 
 class AnalyticPlant:
-    """Eqs. (3)-(4) integrated by fixed-step RK4 with the rotor forces held over each step."""
+    """Eqs. (3)-(4) integrated by fixed-step RK4 with the rotor forces held over each step.
+
+    The step is the compiled engine's (:func:`quadfl.sim.engine.plant.analytic_plant_step`), so a
+    Python loop over this plant and the compiled loops integrate the very same arithmetic."""
 
     def __init__(self, dt: float, params: QuadParams):
         self.dt = dt
         self.params = params
         self.x = np.zeros(12)
+        self._step = _CompiledStep(dt, params, 0.0)
 
     def reset(self, state: QuadState) -> None:
         self.x = state.as_vector().astype(float)
@@ -185,9 +188,40 @@ class AnalyticPlant:
         return QuadState.from_vector(self.x.copy())
 
     def step(self, rotor_forces: np.ndarray) -> None:
-        wrench = self.params.wrench(rotor_forces)
-        u, tau = wrench[0], wrench[1:]
-        self.x = rk4_step(lambda _t, x: state_derivative(x, u, tau, self.params), 0.0, self.x, self.dt)
+        self.x = self._step(self.x, None, rotor_forces, None)[:12].copy()
+
+
+class _CompiledStep:
+    """One RK4 step of the analytic plant in the compiled kernel: z = (x, rotor forces with lag)."""
+
+    def __init__(self, dt: float, params: QuadParams, rotor_lag: float):
+        from quadfl.control.gains import CG1
+        from quadfl.sim.engine import kernels as K
+        from quadfl.sim.engine import make_config, vehicle_vector
+        from quadfl.sim.engine.cache import load
+
+        self._cfg = make_config(
+            dt=dt, every=1, law=K.LAW_PAPER, params=params, gains=CG1, plant_vehicle=vehicle_vector(params),
+            rotor_lag=rotor_lag,
+        )  # fmt: skip
+        self._z = np.zeros(16)
+        self._f = np.zeros(4)
+        self._fext = np.zeros(3)
+        self._scratch = np.zeros(96)
+        self._kern = load().analytic_plant_step
+
+    def __call__(self, x: np.ndarray, rotor, forces, fext_per_mass) -> np.ndarray:
+        z = self._z
+        z[:12] = x
+        if rotor is not None:
+            z[12:] = rotor
+        self._f[:] = forces
+        if fext_per_mass is None:
+            self._fext[:] = 0.0
+        else:
+            self._fext[:] = fext_per_mass
+        self._kern(z, self._f, self._fext, self._cfg, self._scratch)
+        return z
 
 
 class AnalyticRealismPlant:
@@ -206,6 +240,7 @@ class AnalyticRealismPlant:
         self.x = np.zeros(12)
         self.rotor = np.zeros(4)
         self.external_force = np.zeros(3)
+        self._step: _CompiledStep | None = None
 
     def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
         self.x = state.as_vector().astype(float)
@@ -216,24 +251,14 @@ class AnalyticRealismPlant:
         return QuadState.from_vector(self.x.copy())
 
     def step(self, rotor_forces: np.ndarray) -> None:
-        params, fext = self.params, self.external_force / self.params.mass
-        f_cmd = np.asarray(rotor_forces, float)
-        tau_m = self.rotor_lag
-
-        def deriv(_t, z):
-            f = z[12:] if tau_m > 0 else f_cmd
-            w = params.wrench(f)
-            dz = np.empty_like(z)
-            dz[:12] = state_derivative(z[:12], w[0], w[1:], params)
-            dz[3:6] += fext
-            if tau_m > 0:
-                dz[12:] = (f_cmd - z[12:]) / tau_m
-            return dz
-
-        z = np.concatenate([self.x, self.rotor]) if tau_m > 0 else self.x
-        z = rk4_step(deriv, 0.0, z, self.dt)
-        self.x = z[:12]
-        self.rotor = z[12:] if tau_m > 0 else f_cmd.copy()
+        # The compiled step (quadfl.sim.engine.plant.analytic_plant_step): the same arithmetic as the
+        # compiled loops.
+        if self._step is None:
+            self._step = _CompiledStep(self.dt, self.params, self.rotor_lag)
+        fext = np.asarray(self.external_force, float) / self.params.mass
+        z = self._step(self.x, self.rotor if self.rotor_lag > 0 else None, rotor_forces, fext)
+        self.x = z[:12].copy()
+        self.rotor = z[12:].copy()
 
 
 def held_command_gap(

@@ -17,7 +17,9 @@ The kernel modules (:data:`KERNEL_MODULES`), each importing only those before it
 * :mod:`~quadfl.sim.engine.stages`: the controller and actuation stages (noise, limits, wind, lag);
 * :mod:`~quadfl.sim.engine.record`: the log row, the checks after a step, a batch's metrics;
 * :mod:`~quadfl.sim.engine.plant`: the analytic model and its RK4 loops;
-* :mod:`~quadfl.sim.engine.steps`: a MuJoCo step of one vehicle, a single run, a batch.
+* :mod:`~quadfl.sim.engine.steps`: a MuJoCo step of one vehicle, a single run, a batch;
+* :mod:`~quadfl.sim.engine.stepping`: the same stages split at the controller, for a command from
+  outside (:class:`quadfl.sim.simulator.Simulator` and its batch).
 
 This module gathers their names (``kernels.fl_law``, ``kernels.C_DT``, ...), compiles them
 (:func:`jit`) and names the entry points Python calls, with their ahead-of-time signatures
@@ -41,10 +43,12 @@ from quadfl.sim.engine.plant import *  # noqa: F403
 from quadfl.sim.engine.readout import *  # noqa: F403
 from quadfl.sim.engine.record import *  # noqa: F403
 from quadfl.sim.engine.stages import *  # noqa: F403
+from quadfl.sim.engine.stepping import *  # noqa: F403
 from quadfl.sim.engine.steps import *  # noqa: F403
 
 KERNEL_MODULES: tuple[str, ...] = tuple(
-    f"quadfl.sim.engine.{m}" for m in ("compiling", "layout", "readout", "laws", "stages", "record", "plant", "steps")
+    f"quadfl.sim.engine.{m}"
+    for m in ("compiling", "layout", "readout", "laws", "stages", "record", "plant", "steps", "stepping")
 )
 """The modules the compiled kernels are built from (with this one): what the ahead-of-time module's
 name hashes (:func:`quadfl.sim.engine.cache.module_path`) and what :func:`jit` rebinds."""
@@ -84,5 +88,20 @@ ENTRY_POINTS: dict[str, str] = {
     "f8[:, ::1], "
     "f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], b1, f8[:, ::1], f8[:, ::1], i8, b1[::1], "
     "i8[::1], i8[::1])",
+    "analytic_plant_step": "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
+    "effects_plant_step": "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
+    "mujoco_observe": "i8(i8, f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], f8[::1])",
+    "mujoco_act": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
+    "mujoco_between": "i8(i8, f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
+    "f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
+    "analytic_observe": "i8(i8, f8[::1], f8[::1], f8[:, ::1], f8[::1])",
+    "analytic_period": "i8(i8, i8, f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], b1, "
+    "f8[::1], f8[::1])",
+    "batch_observe": "i8(i8[::1], f8[:, :], f8[:, :], i4[:, :], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], "
+    "b1[::1], i8[::1])",
+    "batch_act": "i8(i8[::1], f8[:, ::1], f8[:, :], f8[:, :], f8[:, :, :], i8, f8[:, :], f8[:, ::1], f8[:, ::1], "
+    "f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], b1, b1[::1], i8[::1])",
+    "batch_analytic_period": "i8(i8[::1], i8, f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], "
+    "f8[:, :, ::1], f8[:, :, ::1], b1, f8[::1], f8[:, ::1], b1[::1], i8[::1])",
 }
 """numba type signatures of the functions :mod:`quadfl.sim.engine` calls (the arrays' dtypes and layouts)."""

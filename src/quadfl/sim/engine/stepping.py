@@ -1,0 +1,268 @@
+"""Stepping kernels: the closed loop's stages split at the controller, for a command from outside.
+
+The loop kernels of :mod:`quadfl.sim.engine.steps` and :mod:`quadfl.sim.engine.plant` run the law
+between the read-out and the actuation. A program that steps the plant itself
+(:class:`quadfl.sim.simulator.Simulator`, :class:`~quadfl.sim.simulator.BatchSimulator`) brings its
+own command, so the step splits in two halves around it:
+
+* **observe** step k: the check of the step into k (MuJoCo's warnings, the divergence limit), the
+  read-out of the true state into ``wk[W_TRUE]``, the latency's delay line, and at a control step the
+  measured state (the delayed state plus the pre-drawn measurement noise) into ``meas``;
+* **act** step k: at a control step the command ``cmd`` (:data:`CMD_SIZE`: f_1..f_4 [N], tau_B (3)
+  [N m], u [N], u' [N/s]) into the work vector and its finiteness check, then the same actuation
+  (:func:`~quadfl.sim.engine.stages.actuate`: limits, wind and gusts, lag), log row
+  (:func:`~quadfl.sim.engine.record.record`) and write to ``ctrl`` as the loop kernels.
+
+The stages are the loop kernels' own (the same functions), so a plant stepped with a controller's
+commands from outside equals the compiled closed loop flown by that controller bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+from quadfl.sim.engine.compiling import kernel
+from quadfl.sim.engine.layout import (
+    C_CHECKCMD,
+    C_COM,
+    C_EVERY,
+    C_KETA,
+    C_NOISE,
+    C_NSTD,
+    C_PVEH,
+    C_SPEED,
+    C_WARN,
+    C_WIND,
+    NONFINITE_CMD,
+    NONFINITE_STATE,
+    O_F,
+    O_TAU,
+    OK,
+    STATE_SIZE,
+    V_M,
+    VEH_SIZE,
+    W_AIR,
+    W_FAPP,
+    W_FW,
+    W_LU,
+    W_LUD,
+    W_OUT,
+    W_STOP,
+    W_TRUE,
+    W_X,
+    W_YAW,
+)
+from quadfl.sim.engine.plant import analytic_plant_step, effects_plant_step
+from quadfl.sim.engine.readout import complete_state, fill_trig, readout_mujoco
+from quadfl.sim.engine.record import finite_within, mujoco_check, record
+from quadfl.sim.engine.stages import actuate, delay_slot
+
+CMD_SIZE = 9
+"""A command row: rotor forces f_1..f_4 [N], tau_B (3) [N m], thrust u [N], thrust rate u' [N/s] (NaN if none)."""
+
+
+@kernel
+def observe(k, s, cfg, wk, noise, meas):
+    """The delay line at step k (``s`` the true state) and, at a control step, the measured state into
+    ``meas`` (STATE_SIZE): the state of the latency ago plus std * xi of the noise row k // every
+    (as :func:`quadfl.sim.engine.stages.control` measures it)."""
+    o = delay_slot(k, s, cfg, wk)
+    every = int(cfg[C_EVERY])
+    if k % every != 0:
+        return
+    if o < 0:
+        for i in range(STATE_SIZE):
+            meas[i] = s[i]
+    else:
+        for i in range(STATE_SIZE):
+            meas[i] = wk[o + i]
+    if cfg[C_NOISE] != 0.0:
+        xi = noise[(k // every) % noise.shape[0]]
+        src = s if o < 0 else wk[o : o + STATE_SIZE]
+        for f in range(4):
+            sd = cfg[C_NSTD + f]
+            for i in range(3):
+                meas[3 * f + i] = src[3 * f + i] + sd * xi[3 * f + i]
+        fill_trig(meas)
+
+
+@kernel
+def take_command(k, cmd, cfg, wk):
+    """At a control step, the command row ``cmd`` (CMD_SIZE) into the work vector (what the law would
+    have written: W_OUT, the logged thrust and thrust rate), then its finiteness check."""
+    if k % int(cfg[C_EVERY]) != 0:
+        return OK
+    for i in range(4):
+        wk[W_OUT + O_F + i] = cmd[i]
+    for i in range(3):
+        wk[W_OUT + O_TAU + i] = cmd[4 + i]
+    wk[W_LU], wk[W_LUD] = cmd[7], cmd[8]
+    if cfg[C_CHECKCMD] != 0.0:
+        for i in range(4):
+            if not math.isfinite(cmd[i]):
+                return NONFINITE_CMD
+    return OK
+
+
+@kernel
+def mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, meas):
+    """Observe step k of a MuJoCo vehicle (the check of the step into k first). Returns an exit code."""
+    if k > 0:
+        code = mujoco_check(qpos, qvel, warn, cfg[C_WARN] != 0.0)
+        if code != OK:
+            return code
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    wk[W_YAW] = readout_mujoco(qpos, qvel, cfg[C_PVEH : C_PVEH + VEH_SIZE], cfg[C_COM] != 0.0, wk[W_YAW], s)
+    observe(k, s, cfg, wk, noise, meas)
+    return OK
+
+
+@kernel
+def mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row):
+    """Act at step k on a MuJoCo vehicle: the command, actuation, the log row, the writes to ``ctrl``
+    (forces, or rotor-speed commands sqrt(f / k_eta)), ``xfrc`` and ``air`` (as
+    :func:`quadfl.sim.engine.steps.mujoco_vehicle_step`). Returns an exit code."""
+    code = take_command(k, cmd, cfg, wk)
+    if code != OK:
+        return code
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    actuate(k, s, cfg, wk, gust, act)
+    record(k, s, cfg, wk, ref, act, row)
+    if cfg[C_SPEED] != 0.0:
+        for i in range(4):
+            ctrl[i] = math.sqrt(wk[W_FAPP + i] / cfg[C_KETA])
+    else:
+        for i in range(4):
+            ctrl[i] = wk[W_FAPP + i]
+    if cfg[C_WIND] != 0.0:
+        xfrc[0], xfrc[1], xfrc[2] = wk[W_FW], wk[W_FW + 1], wk[W_FW + 2]
+        if air.shape[0] >= 3:
+            air[0], air[1], air[2] = wk[W_AIR], wk[W_AIR + 1], wk[W_AIR + 2]
+    return OK
+
+
+@kernel
+def mujoco_between(k, qpos, qvel, warn, cmd, ctrl, act, xfrc, air, cfg, wk, ref, noise, gust, row):
+    """A physics step inside a control period (not a control step): observe, then act (the command
+    held). Returns an exit code."""
+    code = mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, wk[W_TRUE : W_TRUE + STATE_SIZE])
+    if code != OK:
+        return code
+    return mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row)
+
+
+@kernel
+def analytic_observe(k, cfg, wk, noise, meas):
+    """Observe step k of the analytic plant (z = wk[W_X:]): the divergence check, the true state, the
+    delay line, the measured state. Returns an exit code."""
+    z = wk[W_X : W_X + 16]
+    if k > 0 and not finite_within(z, 12):
+        return NONFINITE_STATE
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    for i in range(12):
+        s[i] = z[i]
+    complete_state(s)
+    observe(k, s, cfg, wk, noise, meas)
+    return OK
+
+
+@kernel
+def analytic_period(k0, n, cmd, cfg, wk, ref, noise, gust, log, full, scratch, meas):
+    """One control period of the analytic plant from control step k0 (already observed): for each
+    physics step k, act (the command held), record row k of ``log``, RK4 (as
+    :func:`quadfl.sim.engine.plant.analytic_held_run`); stop at the next control step (observed into
+    ``meas``) or after recording row n (``full`` False: every row into log[0], a run that keeps no
+    log). Returns an exit code; wk[W_STOP] is the step reached (n + 1 after the last row)."""
+    z = wk[W_X : W_X + 16]
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    fext = scratch[84:87]
+    every = int(cfg[C_EVERY])
+    m_plant = cfg[C_PVEH + V_M]
+    k = k0
+    while True:
+        if k > k0:
+            code = analytic_observe(k, cfg, wk, noise, meas)
+            if code != OK:
+                wk[W_STOP] = k
+                return code
+            if k % every == 0:
+                wk[W_STOP] = k
+                return OK
+        code = take_command(k, cmd, cfg, wk)
+        if code != OK:
+            wk[W_STOP] = k
+            return code
+        actuate(k, s, cfg, wk, gust, z[12:16])
+        record(k, s, cfg, wk, ref, z[12:16], log[k] if full else log[0])
+        if k == n:
+            wk[W_STOP] = k + 1
+            return OK
+        if cfg[C_SPEED] != 0.0:
+            for i in range(3):
+                fext[i] = wk[W_FW + i] if cfg[C_WIND] != 0.0 else 0.0
+            effects_plant_step(z, wk[W_FAPP : W_FAPP + 4], wk[W_AIR : W_AIR + 3], fext, cfg, scratch)
+        else:
+            for i in range(3):
+                fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
+            analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)
+        k += 1
+
+
+# ---- N vehicles ----------------------------------------------------------------------------------
+
+
+@kernel
+def batch_observe(ks, qpos, qvel, warn, cfg, wk, noise, meas, alive, codes):
+    """:func:`mujoco_observe` of every live lane i at its own step ks[i] (``noise`` (rows, N, 12)
+    step-major); a lane that fails is marked (alive False, its code). Returns the number that failed."""
+    failed = 0
+    for i in range(qpos.shape[0]):
+        if not alive[i]:
+            continue
+        code = mujoco_observe(ks[i], qpos[i], qvel[i], warn[i], cfg[i], wk[i], noise[:, i], meas[i])
+        if code != OK:
+            alive[i] = False
+            codes[i] = code
+            failed += 1
+    return failed
+
+
+@kernel
+def batch_act(ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, ref, gust, log, full, alive, codes):
+    """:func:`mujoco_act` of every live lane at its step ks[i] with its command row cmd[i] (``log``
+    (N, rows, NCOL): row ks[i] when ``full``, else row 0); a failed lane is marked and its ctrl
+    zeroed. Returns the number that failed."""
+    failed = 0
+    for i in range(ctrl.shape[0]):
+        if not alive[i]:
+            continue
+        k = ks[i]
+        row = log[i, k] if full else log[i, 0]
+        code = mujoco_act(k, cmd[i], ctrl[i], act[i], xfrc[i, body], air[i], cfg[i], wk[i], ref, gust[:, i], row)
+        if code != OK:
+            alive[i] = False
+            codes[i] = code
+            for j in range(ctrl.shape[1]):
+                ctrl[i, j] = 0.0
+            failed += 1
+    return failed
+
+
+@kernel
+def batch_analytic_period(ks, n, cmd, cfg, wk, ref, noise, gust, log, full, scratch, meas, alive, codes):
+    """:func:`analytic_period` of every live lane from its step ks[i] (advanced to the step reached);
+    a lane that fails is marked. ``full`` False: every lane records into its row 0 only. Returns the
+    number that failed."""
+    failed = 0
+    for i in range(cmd.shape[0]):
+        if not alive[i]:
+            continue
+        code = analytic_period(
+            ks[i], n, cmd[i], cfg[i], wk[i], ref, noise[:, i], gust[:, i], log[i], full, scratch, meas[i]
+        )
+        ks[i] = int(wk[i, W_STOP])
+        if code != OK:
+            alive[i] = False
+            codes[i] = code
+            failed += 1
+    return failed

@@ -1,0 +1,894 @@
+"""A plant you can step: one vehicle (:class:`Simulator`) or N at once (:class:`BatchSimulator`).
+
+``simulate()`` flies a scenario from start to end with a controller it calls itself. These classes
+hand the controller's seat to the caller: ``reset()`` returns what a controller would read at
+t = 0, and each ``step(command)`` holds the command over one control period (``[realism]
+control_dt``, else dt) and returns what the controller reads at the next control step. Everything
+else is the scenario's, in the order of the closed loop: the latency's delay line, the measurement
+noise, the state estimator (reading its IMU and fix), the rotor limits, rotor lag or rotor speeds,
+aerodynamics, ground effect, wind and gusts, and the log (:class:`~quadfl.sim.log.SimLog`).
+
+The stages are the compiled engine's own kernels (:mod:`quadfl.sim.engine.stepping`) around the
+plant's step (``mj_step`` on MuJoCo, ``mujoco.batch.Batch.step`` for N, the compiled RK4 of eqs.
+(3)-(4) on the analytic plant): no physics runs in Python. A controller that steps a
+:class:`Simulator` (reading the state it returns, the reference of :attr:`Simulator.reference`)
+produces the log :func:`quadfl.sim.simulate.simulate` produces with that controller, bit for bit.
+
+Commands (:meth:`Simulator.step`): a :class:`~quadfl.control.api.Command` (rotor forces f_1..f_4
+[N], with the thrust, torque and thrust rate it logs), an array of four rotor forces [N], a
+:class:`Wrench` (u [N], tau_B [N m], mapped through the inverse of eq. (1) of the scenario's
+``[vehicle]``), or :class:`RotorSpeeds` (omega [rad/s], on a plant vehicle with a rotor model: flown
+as the forces k_eta omega^2).
+"""
+
+from __future__ import annotations
+
+import math
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from quadfl.errors import QuadflError, ScenarioError
+from quadfl.model.params import QuadParams
+from quadfl.model.state import QuadState
+from quadfl.sim.engine import kernels as K
+from quadfl.sim.log import ExitStatus, SimLog
+from quadfl.sim.scenarios import ENGINES, Scenario
+from quadfl.trajectory.reference import ReferenceSample
+
+__all__ = ["Simulator", "BatchSimulator", "Wrench", "RotorSpeeds", "SimulatorError", "as_scenario"]
+
+
+class SimulatorError(QuadflError):
+    """A simulator stepped past its end or after a failure (reset it), or given a command it cannot fly."""
+
+
+@dataclass(frozen=True)
+class Wrench:
+    """A command as total thrust u [N] along the body z axis and body torque tau_B (3,) [N m] (eq. 1)."""
+
+    thrust: float
+    torque: npt.ArrayLike
+
+
+@dataclass(frozen=True)
+class RotorSpeeds:
+    """A command as rotor speeds omega_1..omega_4 [rad/s] (a plant vehicle with ``[vehicle.rotor]``)."""
+
+    omega: npt.ArrayLike
+
+
+def as_scenario(scenario: Scenario | str | Path) -> Scenario:
+    """A loaded :class:`~quadfl.sim.scenarios.Scenario`, a built-in scenario's name, or a TOML file's path."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    from quadfl.sim.scenarios import load_scenario
+
+    return load_scenario(scenario)
+
+
+class _External:
+    """The controller a simulator's log names: the program that stepped it."""
+
+    name = "external"
+
+
+# ---- what both classes share ----------------------------------------------------------------------
+
+
+def _kernels():
+    from quadfl.sim.engine.cache import load
+
+    return load()
+
+
+def _failure_status(code: int) -> ExitStatus:
+    return ExitStatus.SINGULAR if code == K.SINGULAR else ExitStatus.DIVERGED
+
+
+def _message(code: int, t: float, cfg: np.ndarray, wk: np.ndarray) -> str:
+    """The message :func:`quadfl.sim.simulate.simulate` gives for an exit code at time t [s]."""
+    from quadfl.sim.engine import failure
+
+    return str(failure(code, t, wk, cfg, "external"))
+
+
+def _state_of(buf: np.ndarray) -> QuadState:
+    """A QuadState over a copy of a state vector (STATE_SIZE or (N, STATE_SIZE)): the sensor-side
+    fields (rotation, quaternion, body rate) included; built without QuadState's constructor, which
+    costs a microsecond per field."""
+    b = buf.copy()
+    st = object.__new__(QuadState)
+    lead = b.shape[:-1]
+    st.__dict__.update(
+        position=b[..., K.S_P : K.S_P + 3],
+        velocity=b[..., K.S_V : K.S_V + 3],
+        attitude=b[..., K.S_A : K.S_A + 3],
+        attitude_rate=b[..., K.S_AD : K.S_AD + 3],
+        rotation=b[..., K.S_R : K.S_R + 9].reshape(*lead, 3, 3),
+        quaternion=b[..., K.S_Q : K.S_Q + 4],
+        body_rate=b[..., K.S_W : K.S_W + 3],
+    )
+    return st
+
+
+def _limits(r):
+    if r.rotor_limits is None:
+        return None
+    lim = np.asarray(r.rotor_limits, float)
+    return lim if lim.shape == (4, 2) else lim.reshape(2)
+
+
+def _config(scenario: Scenario, engine: str, plant_params: QuadParams, effects) -> np.ndarray:
+    """The run configuration (kernels.C_*) of the scenario's stages, as the compiled single run
+    builds it (:func:`quadfl.sim.engine.run_single`); the law's fields are unused (the command comes from outside)."""
+    from quadfl.sim.engine import make_config, vehicle_vector
+
+    r = scenario.realism
+    dt = scenario.dt
+    return make_config(
+        dt=dt,
+        every=r.control_every(dt),
+        law=K.LAW_PAPER,
+        params=scenario.vehicle.params,
+        gains=scenario.gains,
+        plant_vehicle=vehicle_vector(plant_params, _limits(r)),
+        limits=r.rotor_limits is not None,
+        rotor_lag=r.rotor_lag,
+        noise_std=r.noise_std,
+        wind_velocity=r.wind_velocity,
+        drag=r.drag,
+        gust_std=r.gust_std,
+        gust_time=r.gust_time,
+        check_warnings=engine == "mujoco",
+        has_com=False if engine != "mujoco" else None,
+        rotor=None if effects is None else effects.rotor,
+        air=effects is not None and effects.aero is not None,
+        effects=None if effects is None or engine == "mujoco" else effects,
+        effects_params=plant_params,
+        delay=r.latency_steps(dt),
+    )
+
+
+class _Commands:
+    """Commands to the kernels' rows (:data:`quadfl.sim.engine.stepping.CMD_SIZE`: f (4), tau_B (3), u, u')."""
+
+    def __init__(self, params: QuadParams, rotor):
+        self.params = params
+        self.rotor = rotor
+        self.mixer = np.asarray(params.mixer, float)
+
+    def fill(self, row: np.ndarray, command) -> None:
+        """One command into ``row`` (9,) or N commands into rows (N, 9)."""
+        forces = getattr(command, "rotor_forces", None)
+        if forces is not None:  # a Command (or the paper's ControlOutput)
+            row[..., 0:4] = forces
+            row[..., 4:7] = command.torque
+            row[..., 7] = command.thrust
+            row[..., 8] = getattr(command, "thrust_rate", math.nan)
+            return
+        if isinstance(command, Wrench):
+            u = np.asarray(command.thrust, float)
+            tau = np.asarray(command.torque, float)
+            row[..., 0:4] = (
+                self.params.rotor_forces(u, tau)
+                if u.ndim == 0
+                else np.stack([self.params.rotor_forces(a, b) for a, b in zip(u, tau)])
+            )
+            row[..., 4:7] = tau
+            row[..., 7] = u
+            row[..., 8] = math.nan
+            return
+        if isinstance(command, RotorSpeeds):
+            if self.rotor is None:
+                raise SimulatorError("a RotorSpeeds command needs a plant vehicle with a rotor model ([vehicle.rotor])")
+            omega = np.asarray(command.omega, float)
+            forces = self.rotor.k_eta * omega * omega
+        else:
+            forces = np.asarray(command, float)
+        if forces.shape[-1:] != (4,) or forces.shape[:-1] != row.shape[:-1]:
+            raise SimulatorError(f"a command of rotor forces has shape {row.shape[:-1] + (4,)}, got {forces.shape}")
+        row[..., 0:4] = forces
+        B = self.mixer  # (u, tau_B) of eq. (1), logged: element by element, one order for 1 and N vehicles
+        with np.errstate(all="ignore"):  # a non-finite command is refused by the kernel, not here
+            for r in range(4):
+                w = (
+                    B[r, 0] * forces[..., 0]
+                    + B[r, 1] * forces[..., 1]
+                    + B[r, 2] * forces[..., 2]
+                    + B[r, 3] * forces[..., 3]
+                )
+                row[..., 7 if r == 0 else 3 + r] = w
+        row[..., 8] = math.nan
+
+
+def _callback_stack(effects) -> ExitStack:
+    """The passive-force callback of the rotor-speed plant, installed while a simulator lives."""
+    stack = ExitStack()
+    if effects is not None:
+        from quadfl.sim import mujoco_effects as E
+
+        stack.enter_context(E.effects_callback())
+    return stack
+
+
+# ---- one vehicle ------------------------------------------------------------------------------------
+
+
+class Simulator:
+    """One vehicle of ``scenario`` stepped by the caller, one control period per :meth:`step`.
+
+    Parameters
+    ----------
+    scenario : a :class:`~quadfl.sim.scenarios.Scenario`, a built-in scenario's name or a TOML path.
+    engine : ``"mujoco"`` or ``"analytic"`` (default: the scenario's).
+    plant_params : the plant's parameters where they differ from the plant vehicle's (model mismatch;
+        :func:`quadfl.sim.batch.case` gives a batch simulation's).
+
+    The run lasts the scenario's ``duration``: its n = duration / dt physics steps and n + 1 log rows.
+    The step whose period reaches row n records it (the command logged, not flown) and ends the run
+    (:attr:`done`); stepping on raises :class:`SimulatorError` until :meth:`reset`. A step that fails
+    (a non-finite command, MuJoCo's warnings, a state beyond
+    :data:`~quadfl.sim.simulate.DIVERGENCE_LIMIT`) ends the run too: :attr:`terminated`, with
+    :attr:`status` and :attr:`message` as :func:`~quadfl.sim.simulate.simulate` reports them.
+
+    Attributes
+    ----------
+    t : time [s] of the state the last call returned.
+    control_dt : the period [s] one step holds its command over.
+    """
+
+    def __init__(
+        self, scenario: Scenario | str | Path, engine: str | None = None, *, plant_params: QuadParams | None = None
+    ):
+        from quadfl.sim.effects import plant_effects, uses_effects
+        from quadfl.sim.engine import reference_table
+        from quadfl.sim.simulate import check_run_memory
+
+        sc = as_scenario(scenario)
+        engine = engine or sc.engine
+        if engine not in ENGINES:
+            raise ScenarioError(f"engine: unknown engine {engine!r} (one of {', '.join(ENGINES)})")
+        check_run_memory(sc)
+        self.scenario, self.engine = sc, engine
+        r = sc.realism
+        self.dt = sc.dt
+        self.every = r.control_every(sc.dt)
+        self.control_dt = self.every * sc.dt
+        self.n = sc.n_steps
+        if plant_params is None and sc.plant is not None:
+            plant_params = sc.plant.params
+        self._mismatch = plant_params is not None
+        self.params = sc.vehicle.params if plant_params is None else plant_params
+        self.effects = plant_effects(sc)
+        self.extended = r.active or self._mismatch or uses_effects(sc)
+        self._cfg = _config(sc, engine, self.params, self.effects)
+        self._t_grid = np.arange(self.n + 1) * sc.dt
+        self._ref = sc.reference.sample(self._t_grid)
+        self._reft = reference_table(self._ref)
+        self._commands = _Commands(sc.vehicle.params, self.effects.rotor if self.effects is not None else None)
+        self._cmd = np.zeros(K.CMD_SIZE)
+        self._meas = np.zeros(K.STATE_SIZE)
+        self._log = np.full((self.n + 1, K.NCOL), np.nan)
+        self._scratch = np.zeros(96)
+        self._stack = _callback_stack(self.effects if engine == "mujoco" else None)
+        self._plant = self._build_plant()
+        self._k = 0
+        self._rows = 0
+        self._code = K.OK
+        self._state: QuadState | None = None
+        self._seed = r.seed
+        if r.estimator is not None:
+            raise ScenarioError(
+                "realism.estimator: the stepped simulator does not run a state estimator yet; "
+                "remove [realism.estimator] or use simulate()"
+            )
+
+    # -- construction --------------------------------------------------------------------------------
+
+    def _build_plant(self):
+        sc = self.scenario
+        if self.engine != "mujoco":
+            return None
+        if self.effects is not None:
+            from quadfl.sim.effects import MujocoEffectsPlant
+
+            return MujocoEffectsPlant(sc.dt, sc.plant_vehicle, self.params, self.effects)
+        from quadfl.sim.engine import mujoco_plant
+
+        return mujoco_plant(sc, self.params, self.extended, sc.realism.rotor_lag)
+
+    def close(self) -> None:
+        """Release the rotor-speed plant's passive-force callback (also when the simulator is collected)."""
+        self._stack.close()
+
+    def __del__(self) -> None:
+        stack = getattr(self, "_stack", None)
+        if stack is not None:
+            stack.close()
+
+    # -- the loop ------------------------------------------------------------------------------------
+
+    def reset(
+        self, seed: int | None = None, *, initial: QuadState | None = None, rotor_forces: npt.ArrayLike | None = None
+    ) -> QuadState:
+        """Start again at t = 0 and return what a controller reads there.
+
+        ``seed``: the seed of the measurement-noise and gust streams (default the scenario's
+        ``[realism] seed``); ``initial``: the initial state (default the scenario's); ``rotor_forces``:
+        the rotor state at t = 0 with rotor lag or rotor speeds [N] (default the plant's hover split).
+        """
+        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, noise_table, work_size
+
+        sc, r, cfg = self.scenario, self.scenario.realism, self._cfg
+        self._seed = r.seed if seed is None else int(seed)
+        init = sc.initial if initial is None else initial
+        rotor0 = self.params.hover_forces if rotor_forces is None else np.asarray(rotor_forces, float)
+        n, every = self.n, self.every
+        self._noise = (
+            noise_table(self._seed, MEASUREMENT_STREAM, 12, n // every + 1) if r.has_noise else np.zeros((1, 12))
+        )
+        self._gust = noise_table(self._seed, GUST_STREAM, 3, n + 2) if cfg[K.C_WIND] != 0.0 else np.zeros((1, 3))
+        self._wk = wk = np.zeros(work_size(r.latency_steps(sc.dt), n))
+        wk[K.W_YAW] = float(np.asarray(init.attitude, float)[2])
+        self._log[:] = np.nan
+        self._k, self._rows, self._code, self._message = 0, 0, K.OK, ""
+        kern = _kernels()
+        if self.engine == "mujoco":
+            plant = self._plant
+            if self.effects is not None:
+                from quadfl.model.rotor import commanded_rotor_speeds
+
+                plant.reset(init, commanded_rotor_speeds(self.effects.rotor, rotor0))
+            else:
+                plant.reset(init)
+                if r.rotor_lag > 0:
+                    plant.data.act[:] = rotor0
+            com = plant.params.com if self.effects is not None else getattr(plant, "com_B", None)
+            if com is not None and np.any(np.asarray(com) != 0.0):
+                cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = np.asarray(com, float)
+                cfg[K.C_COM] = 1.0
+            else:
+                cfg[K.C_COM] = 0.0
+            d = plant.data
+            self._m, self._d = plant.model, d
+            air = np.zeros(0)
+            if self.effects is not None:
+                from quadfl.sim import mujoco_effects as E
+
+                air = d.userdata[E.wind_slice(plant.model)]
+            self._io = (d.qpos, d.qvel, d.warning.number, d.ctrl, d.act, d.xfrc_applied[int(plant.body_id)], air)
+            qpos, qvel, warn = self._io[:3]
+            code = kern.mujoco_observe(0, qpos, qvel, warn, cfg, wk, self._noise, self._meas)
+        else:
+            z = wk[K.W_X : K.W_X + 16]
+            z[:12] = init.as_vector()
+            if self.effects is not None:
+                from quadfl.model.rotor import commanded_rotor_speeds
+
+                z[12:] = commanded_rotor_speeds(self.effects.rotor, rotor0)
+            else:
+                z[12:] = rotor0
+            code = kern.analytic_observe(0, cfg, wk, self._noise, self._meas)
+        assert code == K.OK  # the state at t = 0 is the scenario's (checked finite)
+        self._state = _state_of(self._meas)
+        return self._state
+
+    @property
+    def t(self) -> float:
+        """Time [s] of the state the last :meth:`reset` or :meth:`step` returned."""
+        return min(self._k, self.n) * self.dt
+
+    @property
+    def done(self) -> bool:
+        """Whether the run is over: its last row recorded, or a step failed (:attr:`terminated`)."""
+        return self._k > self.n or self._code != K.OK
+
+    @property
+    def terminated(self) -> bool:
+        """Whether a step failed (non-finite command or state, MuJoCo's warnings)."""
+        return self._code != K.OK
+
+    @property
+    def status(self) -> ExitStatus:
+        if self._code != K.OK:
+            return _failure_status(self._code)
+        return ExitStatus.COMPLETED if self._k > self.n else ExitStatus.INTERRUPTED
+
+    @property
+    def message(self) -> str:
+        return self._message
+
+    @property
+    def reference(self) -> ReferenceSample:
+        """The reference at :attr:`t`: p_r and its derivatives (5, 3), psi_r and two derivatives (3,)."""
+        k = min(self._k, self.n)
+        return ReferenceSample(position=self._ref.position[k], yaw=self._ref.yaw[k])
+
+    def step(self, command: Any) -> QuadState:
+        """Hold ``command`` over one control period; return the state a controller reads at the next
+        control step (the last one's where the period reached the end of the run or failed)."""
+        if self._state is None:
+            raise SimulatorError("call reset() before step()")
+        if self.done:
+            raise SimulatorError(f"the run is over ({self.status.value} at t = {self.t:.4f} s): call reset()")
+        cmd = self._cmd
+        self._commands.fill(cmd, command)
+        kern = _kernels()
+        k, n, every, cfg, wk = self._k, self.n, self.every, self._cfg, self._wk
+        log, reft, noise, gust, meas = self._log, self._reft, self._noise, self._gust, self._meas
+        if self.engine == "mujoco":
+            qpos, qvel, warn, ctrl, act, xfrc, air = self._io
+            m, d = self._m, self._d
+            from mujoco import mj_step
+
+            code = kern.mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, reft, gust, log[k])
+            while code == K.OK:
+                if k == n:
+                    k += 1
+                    break
+                mj_step(m, d)
+                k += 1
+                if k % every == 0:
+                    code = kern.mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, meas)
+                    break
+                code = kern.mujoco_between(
+                    k, qpos, qvel, warn, cmd, ctrl, act, xfrc, air, cfg, wk, reft, noise, gust, log[k]
+                )
+        else:
+            code = kern.analytic_period(k, n, cmd, cfg, wk, reft, noise, gust, log, True, self._scratch, meas)
+            k = int(wk[K.W_STOP])
+        self._k = k
+        self._rows = min(k, n + 1)
+        if code != K.OK:
+            self._code = code
+            self._message = _message(code, float(self._t_grid[min(k, n)]), cfg, wk)
+            return self._state  # type: ignore[return-value]
+        if k <= n:
+            self._state = _state_of(meas)
+        return self._state  # type: ignore[return-value]
+
+    def log(self, controller=None) -> SimLog:
+        """The :class:`~quadfl.sim.log.SimLog` recorded so far (status ``completed`` once :attr:`done`,
+        ``interrupted`` before, ``diverged`` after a failure), its metadata naming ``controller``
+        (default "external"), as :func:`quadfl.sim.simulate.simulate` writes it."""
+        from quadfl.sim.engine import log_arrays
+        from quadfl.sim.simulate import first_nonfinite_row, hover_shortfall, run_metadata
+
+        rows = self._rows
+        arrays = log_arrays(self._log, rows, self.extended, self.effects is not None)
+        status, message = self.status, self._message
+        if status is ExitStatus.INTERRUPTED:
+            message = f"stepped to t = {self.t:.4f} s of {self.scenario.duration:g} s"
+        bad = first_nonfinite_row(arrays) if status is ExitStatus.COMPLETED else None
+        if bad is not None:
+            row, name = bad
+            who = "the state" if name in ("position", "velocity", "attitude", "attitude_rate") else "the command"
+            status = ExitStatus.DIVERGED
+            message = f"non-finite {name} at t = {float(arrays['t'][row]):.4f} s ({who} gave NaN or inf); the log ends before it"
+            arrays = {k: v[:row] for k, v in arrays.items()}
+        if status in (ExitStatus.DIVERGED, ExitStatus.SINGULAR):
+            why = hover_shortfall(self.scenario, self.params)
+            if why:
+                message = f"{message}; {why}"
+        md = run_metadata(
+            self.scenario,
+            self.engine,
+            "held",
+            _External() if controller is None else controller,
+            self.scenario.vehicle.params,
+            self.params,
+            self.extended,
+            status,
+            message,
+        )
+        return SimLog(arrays=arrays, metadata=md)
+
+
+# ---- N vehicles -------------------------------------------------------------------------------------
+
+
+class BatchSimulator:
+    """N vehicles of ``scenario`` stepped together by the caller: (N, 4) rotor forces per :meth:`step`.
+
+    Parameters
+    ----------
+    scenario : as :class:`Simulator`'s.
+    n : the number of vehicles ("lanes").
+    overrides : name (one of :data:`quadfl.sim.batch.PARAMETERS`) -> (N,) per-lane values (initial
+        state, plant parameters, realism), as :func:`quadfl.sim.batch.simulate_batch` takes them.
+    engine : ``"mujoco"`` (a ``mujoco.batch.Batch`` of N simulations on ``nthread`` threads) or
+        ``"analytic"`` (the compiled RK4, one lane after another).
+    record : keep each lane's full log (memory: N x (n + 1) x 35 floats) for :meth:`log`.
+
+    Lane i equals ``Simulator(*quadfl.sim.batch.case(scenario, overrides, i))`` stepped with the same
+    commands, bit for bit. Each lane runs its own clock (:attr:`t`); a lane ends when it fails
+    (:attr:`terminated`, with :attr:`diverged`, :attr:`nonfinite` and :attr:`singular` saying why)
+    or records its last row (:attr:`truncated`); ended lanes are no longer stepped (their commands
+    ignored, their state frozen) until :meth:`reset` restarts them.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Path,
+        n: int,
+        overrides: dict | None = None,
+        engine: str = "mujoco",
+        *,
+        nthread: int = 2,
+        record: bool = False,
+    ):
+        from quadfl.sim.batch.overrides import check_overrides, per_simulation_inputs
+        from quadfl.sim.effects import plant_effects, uses_effects
+        from quadfl.sim.engine import _batch_configs, reference_table
+
+        sc = as_scenario(scenario)
+        if engine not in ENGINES:
+            raise ScenarioError(f"engine: unknown engine {engine!r} (one of {', '.join(ENGINES)})")
+        if sc.realism.estimator is not None:
+            raise ScenarioError("realism.estimator: the stepped batch does not run a state estimator yet")
+        self.scenario, self.engine, self.n = sc, engine, int(n)
+        self.ov = check_overrides(overrides or {}, self.n, dt=sc.dt)
+        self.steps = sc.n_steps
+        self.dt = sc.dt
+        self.every = sc.realism.control_every(sc.dt)
+        self.control_dt = self.every * sc.dt
+        self.record = bool(record)
+        self.inputs = inputs = per_simulation_inputs(sc, self.ov, self.n, sc.plant_vehicle.params)
+        self.effects = plant_effects(sc)
+        self._full = self.record
+        n_ = self.n
+        if engine == "mujoco":
+            holder = SimpleNamespace(params=sc.vehicle.params, gains=sc.gains)
+            sims = [(K.LAW_PAPER, holder, None, "external", np.zeros(K.LGAINS_SIZE))] * n_
+            self._cfg = _batch_configs(sc, inputs, sims, n_, self.every)
+        else:
+            self._cfg = self._analytic_configs()
+        self.extended = sc.realism.active or sc.plant is not None or uses_effects(sc) or bool(self.ov)
+        self._reft = reference_table(sc.reference.sample(np.arange(self.steps + 1) * sc.dt))
+        delay = int(self._cfg[:, K.C_DELAY].max()) if n_ else 0
+        from quadfl.sim.engine import check_delay_memory, work_size
+
+        check_delay_memory(delay, self.steps, n_, sc.dt)
+        self._wk = np.zeros((n_, work_size(delay, self.steps)))
+        self._log = np.full((n_, self.steps + 1 if self._full else 1, K.NCOL), np.nan)
+        self._cmd = np.zeros((n_, K.CMD_SIZE))
+        self._meas = np.zeros((n_, K.STATE_SIZE))
+        self._ks = np.zeros(n_, dtype=np.int64)
+        self._alive = np.zeros(n_, dtype=np.bool_)
+        self._codes = np.zeros(n_, dtype=np.int64)
+        self._seeds = np.asarray(inputs["seeds"], dtype=np.int64).copy()
+        self._scratch = np.zeros(96)
+        self._commands = _Commands(sc.vehicle.params, self.effects.rotor if self.effects is not None else None)
+        self._noise_on = bool(np.any(self._cfg[:, K.C_NOISE] != 0.0))
+        self._gust_on = bool(np.any(self._cfg[:, K.C_WIND] != 0.0))
+        full_tables = self.steps if engine != "mujoco" else None
+        self._streams = _LaneStreams(self._seeds, self._noise_on, self._gust_on, self.every, full_tables)
+        self._stack = ExitStack()
+        self._b = None
+        if engine == "mujoco":
+            self._build_batch(nthread)
+        self.reset()
+
+    def _analytic_configs(self) -> np.ndarray:
+        """Each lane's configuration for the analytic plant (its case's, as a single Simulator's)."""
+        from quadfl.sim.batch.overrides import case
+        from quadfl.sim.effects import plant_effects
+
+        rows = np.empty((self.n, K.CFG_SIZE))
+        for i in range(self.n):
+            sc, plant = case(self.scenario, self.ov, i)
+            params = plant if plant is not None else (sc.plant.params if sc.plant is not None else sc.vehicle.params)
+            rows[i] = _config(sc, "analytic", params, plant_effects(sc))
+        return rows
+
+    def _build_batch(self, nthread: int) -> None:
+        from quadfl.sim.batch.physics import build_batch
+
+        sc, inputs = self.scenario, self.inputs
+        if inputs.get("effects") is not None:
+            from quadfl.sim import mujoco_effects
+
+            if mujoco_effects._compiled_callback() is None:
+                raise ScenarioError(
+                    "vehicle.rotor: a batch with rotor speeds needs the compiled passive callback, which is "
+                    f"unavailable here ({mujoco_effects.OFFSETS_ERROR})"
+                )
+            self._stack.enter_context(mujoco_effects.effects_callback())
+        self._rotor0 = np.broadcast_to(sc.plant_vehicle.params.hover_forces, (self.n, 4)).copy()
+        if "plant" in inputs and inputs["plant"] is not None:
+            self._rotor0 = np.array([self._lane_params(i).hover_forces for i in range(self.n)])
+        b = build_batch(sc, inputs, self.n, nthread, self._rotor0)
+        self._b = b
+        com = np.asarray(sc.plant_vehicle.params.com, float)
+        self._com = com
+        self._init = inputs["initial"]
+        self._qpos, self._qvel, self._ctrl = b.qpos, b.qvel, b.ctrl
+        self._xfrc = b.xfrc_applied
+        self._act = b.act if (inputs["lag"] is not None or inputs.get("effects") is not None) else np.zeros((self.n, 0))
+        self._air = np.zeros((self.n, 0))
+        if inputs.get("effects") is not None and inputs["wind"] is not None:
+            from quadfl.sim.mujoco_effects import wind_slice
+
+            self._air = b.userdata[:, wind_slice(b.model)]
+        self._body = int(b.model.jnt_bodyid[0])
+        self._fresh = True  # build_batch left every lane at its initial state
+
+    def _lane_params(self, i: int) -> QuadParams:
+        from quadfl.sim.batch.overrides import case
+
+        sc, plant = case(self.scenario, self.ov, i)
+        return plant if plant is not None else (sc.plant.params if sc.plant is not None else sc.vehicle.params)
+
+    def close(self) -> None:
+        self._stack.close()
+
+    def __del__(self) -> None:
+        stack = getattr(self, "_stack", None)
+        if stack is not None:
+            stack.close()
+
+    # -- lanes ---------------------------------------------------------------------------------------
+
+    def _lanes(self, lanes) -> np.ndarray:
+        if lanes is None:
+            return np.arange(self.n)
+        a = np.asarray(lanes)
+        if a.dtype == bool:
+            if a.shape != (self.n,):
+                raise SimulatorError(f"lanes: a mask of shape ({self.n},), got {a.shape}")
+            return np.flatnonzero(a)
+        return np.unique(a.astype(np.int64))
+
+    def reset(self, lanes=None, seeds: npt.ArrayLike | None = None) -> QuadState:
+        """Restart ``lanes`` (a boolean mask (N,) or indices; default all) at t = 0 and return the
+        state of every lane (the others' unchanged). ``seeds``: new seeds of the reset lanes' noise
+        and gust streams (one per lane reset), default each lane's own."""
+        from quadfl.model.rotor import commanded_rotor_speeds
+        from quadfl.sim.plants import mujoco_state
+
+        idx = self._lanes(lanes)
+        if seeds is not None:
+            self._seeds[idx] = np.broadcast_to(np.asarray(seeds, dtype=np.int64), idx.shape)
+        wk, cfg, init = self._wk, self._cfg, self.inputs["initial"]
+        wk[idx] = 0.0
+        wk[idx, K.W_YAW] = init["attitude"][idx, 2]
+        self._ks[idx] = 0
+        self._codes[idx] = K.OK
+        self._log[idx] = np.nan
+        self._streams.reset(idx, self._seeds)
+        sel = np.zeros(self.n, dtype=np.bool_)
+        sel[idx] = True
+        kern = _kernels()
+        if self.engine == "mujoco":
+            import mujoco
+
+            b = self._b
+            assert b is not None
+            if not self._fresh and len(idx):
+                b.reset(ids=idx.tolist(), stage=mujoco.mjtStage.mjSTAGE_NONE.value)
+                for i in idx.tolist():
+                    st = QuadState(*(init[f][i] for f in ("position", "velocity", "attitude", "attitude_rate")))
+                    self._qpos[i], self._qvel[i] = mujoco_state(st, self._com)
+                if self.inputs["lag"] is not None:
+                    self._act[idx] = self._rotor0[idx]
+                fx = self.inputs.get("effects")
+                if fx is not None:
+                    self._act[idx] = np.array(
+                        [commanded_rotor_speeds(fx["rotor"][i], self._rotor0[i]) for i in idx.tolist()]
+                    )
+            self._fresh = False
+            warn = b.warning[:, :, 1]
+            kern.batch_observe(
+                self._ks, self._qpos, self._qvel, warn, cfg, wk, self._streams.noise, self._meas, sel, self._codes
+            )
+        else:
+            for i in idx.tolist():
+                z = wk[i, K.W_X : K.W_X + 16]
+                z[:12] = np.concatenate([init[f][i] for f in ("position", "velocity", "attitude", "attitude_rate")])
+                lane_fx = self._lane_effects(i)
+                rotor0 = self._lane_params(i).hover_forces
+                z[12:] = commanded_rotor_speeds(lane_fx.rotor, rotor0) if lane_fx is not None else rotor0
+                kern.analytic_observe(0, cfg[i], wk[i], self._streams.lane_noise(i), self._meas[i])
+        self._alive[idx] = True
+        return _state_of(self._meas)
+
+    def _lane_effects(self, i: int):
+        from quadfl.sim.batch.overrides import case
+        from quadfl.sim.effects import plant_effects
+
+        return plant_effects(case(self.scenario, self.ov, i)[0])
+
+    # -- stepping ------------------------------------------------------------------------------------
+
+    def step(self, commands: Any) -> QuadState:
+        """Hold ``commands`` ((N, 4) rotor forces [N], a batched Command, a :class:`Wrench` or
+        :class:`RotorSpeeds` of (N, ...) arrays) over one control period on every live lane; return
+        every lane's state (N, ...) at its next control step (ended lanes: their last)."""
+        cmd = self._cmd
+        self._commands.fill(cmd, commands)
+        kern = _kernels()
+        ks, alive, codes, cfg, wk = self._ks, self._alive, self._codes, self._cfg, self._wk
+        steps, every, streams = self.steps, self.every, self._streams
+        if self.engine != "mujoco":
+            kern.batch_analytic_period(
+                ks, steps, cmd, cfg, wk, self._reft, streams.noise, streams.gust, self._log, self._full,
+                self._scratch, self._meas, alive, codes,
+            )  # fmt: skip
+            self._end_finished()
+            return _state_of(self._meas)
+        b = self._b
+        assert b is not None
+        qpos, qvel, ctrl, act, xfrc, air, body = (
+            self._qpos, self._qvel, self._ctrl, self._act, self._xfrc, self._air, self._body,
+        )  # fmt: skip
+        warn = b.warning[:, :, 1]
+        log, reft, full = self._log, self._reft, self._full
+        for j in range(every):
+            if j > 0:
+                streams.refill(ks, alive)
+                kern.batch_observe(ks, qpos, qvel, warn, cfg, wk, streams.noise, self._meas, alive, codes)
+            streams.refill_gust(ks, alive)
+            kern.batch_act(ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, reft, streams.gust, log, full, alive, codes)
+            live = alive & (ks < steps)
+            ks[alive & (ks == steps)] = steps + 1  # their last row recorded: the lane is over
+            all_live = bool(live.all())
+            b.step(ids=None if all_live else np.flatnonzero(live).tolist())
+            ks[live] += 1
+            alive &= ks <= steps
+            if not alive.any():
+                break
+        streams.refill(ks, alive)
+        kern.batch_observe(ks, qpos, qvel, warn, cfg, wk, streams.noise, self._meas, alive, codes)
+        self._end_finished()
+        return _state_of(self._meas)
+
+    def _end_finished(self) -> None:
+        """Lanes whose last row is recorded are over (not failed)."""
+        self._alive &= self._ks <= self.steps
+
+    # -- what the caller reads -------------------------------------------------------------------
+
+    @property
+    def t(self) -> np.ndarray:
+        """Each lane's time [s] (N,)."""
+        return np.minimum(self._ks, self.steps) * self.dt
+
+    @property
+    def terminated(self) -> np.ndarray:
+        """Lanes whose step failed (N,) bool."""
+        return self._codes != K.OK
+
+    @property
+    def truncated(self) -> np.ndarray:
+        """Lanes that recorded their last row (the scenario's duration) (N,) bool."""
+        return (self._codes == K.OK) & (self._ks > self.steps)
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """Lanes ended by MuJoCo's warnings or a state beyond the divergence limit (N,) bool."""
+        c = self._codes
+        return (c == K.BAD_QACC) | (c == K.BAD_CTRL) | (c == K.BAD_QPOS) | (c == K.NONFINITE_STATE)
+
+    @property
+    def nonfinite(self) -> np.ndarray:
+        """Lanes ended by a non-finite command (N,) bool."""
+        return self._codes == K.NONFINITE_CMD
+
+    @property
+    def singular(self) -> np.ndarray:
+        """Lanes whose attitude is at the Euler angles' singularity, |cos theta| below
+        :data:`quadfl.control.paper.SINGULAR_TOLERANCE` (alpha' is undefined there) (N,) bool."""
+        return np.abs(self._meas[:, K.S_TRIG + 3]) < K.SINGULAR_TOLERANCE
+
+    @property
+    def done(self) -> np.ndarray:
+        """Lanes no longer stepped (terminated or truncated) (N,) bool."""
+        return ~self._alive
+
+    def messages(self) -> list[str]:
+        """Each lane's failure message ("" where none), as :func:`~quadfl.sim.simulate.simulate` words it."""
+        out = []
+        for i in range(self.n):
+            code = int(self._codes[i])
+            out.append(
+                ""
+                if code == K.OK
+                else _message(code, float(min(self._ks[i], self.steps) * self.dt), self._cfg[i], self._wk[i])
+            )
+        return out
+
+    def log(self, lane: int) -> SimLog:
+        """Lane ``lane``'s :class:`~quadfl.sim.log.SimLog` so far (``record=True`` only)."""
+        from quadfl.sim.engine import log_arrays
+        from quadfl.sim.simulate import run_metadata
+
+        if not self._full:
+            raise SimulatorError("BatchSimulator(..., record=True) keeps the lanes' logs")
+        k, code = int(self._ks[lane]), int(self._codes[lane])
+        rows = min(k, self.steps + 1)
+        from quadfl.sim.batch.overrides import case
+        from quadfl.sim.effects import uses_effects
+
+        sc, plant = case(self.scenario, self.ov, lane)
+        extended = sc.realism.active or plant is not None or sc.plant is not None or uses_effects(sc)
+        arrays = log_arrays(self._log[lane], rows, extended, self.effects is not None)
+        if code != K.OK:
+            status, msg = _failure_status(code), self.messages()[lane]
+        elif k > self.steps:
+            status, msg = ExitStatus.COMPLETED, ""
+        else:
+            status, msg = ExitStatus.INTERRUPTED, f"stepped to t = {rows * self.dt:.4f} s"
+        pp = plant if plant is not None else (sc.plant.params if sc.plant is not None else sc.vehicle.params)
+        md = run_metadata(sc, self.engine, "held", _External(), sc.vehicle.params, pp, extended, status, msg)
+        return SimLog(arrays=arrays, metadata=md)
+
+
+class _LaneStreams:
+    """Each lane's measurement-noise and gust streams in blocks, step-major (NOISE_BLOCK, N, dim) as
+    :class:`quadfl.sim.engine.NoiseBlocks`, but refilled lane by lane: each lane runs its own clock."""
+
+    def __init__(self, seeds: np.ndarray, noise: bool, gust: bool, every: int, steps: int | None = None):
+        from quadfl.sim.engine import NOISE_BLOCK
+
+        n = len(seeds)
+        self.every = every
+        self.block = NOISE_BLOCK
+        # steps: whole tables (the analytic batch runs a control period inside one kernel call)
+        self.steps = steps
+        rows_noise = NOISE_BLOCK if steps is None else steps // every + 1
+        rows_gust = NOISE_BLOCK if steps is None else steps + 2
+        self.noise = np.zeros((rows_noise if noise else 1, n, 12))
+        self.gust = np.zeros((rows_gust if gust else 1, n, 3))
+        self._on = (noise, gust)
+        self._rngs: list[list[Any]] = [[None] * n, [None] * n]
+        self._drawn = np.zeros((2, n), dtype=np.int64)  # blocks drawn so far, per stream and lane
+
+    def reset(self, idx: np.ndarray, seeds: np.ndarray) -> None:
+        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, _generator
+
+        for s, (on, stream, arr) in enumerate(
+            ((self._on[0], MEASUREMENT_STREAM, self.noise), (self._on[1], GUST_STREAM, self.gust))
+        ):
+            if not on:
+                continue
+            for i in idx.tolist():
+                g = _generator(int(seeds[i]), stream)
+                self._rngs[s][i] = g
+                if self.steps is None:
+                    arr[:, i] = g.standard_normal((self.block, arr.shape[2]))
+                else:  # the whole table, block by block (quadfl.sim.engine.noise_table)
+                    rows = arr.shape[0]
+                    blocks = [g.standard_normal((self.block, arr.shape[2])) for _ in range(-(-rows // self.block))]
+                    arr[:, i] = np.concatenate(blocks)[:rows]
+                self._drawn[s, i] = 1
+
+    def _next(self, s: int, arr: np.ndarray, lanes: np.ndarray) -> None:
+        for i in lanes.tolist():
+            arr[:, i] = self._rngs[s][i].standard_normal((self.block, arr.shape[2]))
+            self._drawn[s, i] += 1
+
+    def refill(self, ks: np.ndarray, alive: np.ndarray) -> None:
+        """Before observing step ks: lanes whose noise row (k // every) starts a new block."""
+        if not self._on[0] or self.steps is not None:
+            return
+        rows = ks // self.every
+        due = alive & (ks % self.every == 0) & (rows > 0) & (rows // self.block >= self._drawn[0])
+        if due.any():
+            self._next(0, self.noise, np.flatnonzero(due))
+
+    def refill_gust(self, ks: np.ndarray, alive: np.ndarray) -> None:
+        """Before acting at step ks: lanes whose gust row k + 1 starts a new block."""
+        if not self._on[1] or self.steps is not None:
+            return
+        due = alive & ((ks + 1) // self.block >= self._drawn[1])
+        if due.any():
+            self._next(1, self.gust, np.flatnonzero(due))
+
+    def lane_noise(self, i: int) -> np.ndarray:
+        return np.ascontiguousarray(self.noise[:, i])
