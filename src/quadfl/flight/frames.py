@@ -42,12 +42,15 @@ def px4_to_quadfl(vector: np.ndarray | None = None, quaternion_wxyz: np.ndarray 
     quadfl's q_WB (w, x, y, z), body FLU -> world z up, with w >= 0. Pass exactly one."""
     if (vector is None) == (quaternion_wxyz is None):
         raise ValueError("pass a vector or a quaternion")
-    f = PX4_TO_QUADFL.as_matrix()
+    # exactly (no rounding of cos pi, sin pi): F v = (x, -y, -z); q_F q q_F^* with q_F = (0, 1, 0, 0)
+    # is (w, x, -y, -z)
     if vector is not None:
-        return np.asarray(vector, dtype=float) @ f.T
-    q = np.asarray(quaternion_wxyz, dtype=float)
-    rot = PX4_TO_QUADFL * Rotation.from_quat(q.reshape(-1, 4), scalar_first=True) * PX4_TO_QUADFL.inv()
-    return canonical_quaternion(rot.as_quat(scalar_first=True)).reshape(q.shape)
+        return np.asarray(vector, dtype=float) * _F_DIAG
+    return canonical_quaternion(np.asarray(quaternion_wxyz, dtype=float) * _F_QUAT)
+
+
+_F_DIAG = np.array([1.0, -1.0, -1.0])
+_F_QUAT = np.array([1.0, 1.0, -1.0, -1.0])
 
 
 def canonical_quaternion(q_wxyz: np.ndarray) -> np.ndarray:
@@ -310,7 +313,7 @@ def consistency_report(log) -> ConsistencyReport:
         savgol_filter(v, win, 2, deriv=1, delta=float(np.median(dt)), axis=0) if win >= 5 else np.gradient(v, t, axis=0)
     )
     gvec = np.array([0.0, 0.0, GRAVITY])
-    if log.has("specific_force") if hasattr(log, "has") else False:
+    if hasattr(log, "has") and log.has("specific_force"):
         f_b = log["specific_force"]
         f_w = rot.apply(f_b)
         source = "accelerometer"
@@ -361,6 +364,43 @@ def consistency_report(log) -> ConsistencyReport:
                 f"tilt acceleration rms {np.std(tilt_h):.3g} m/s^2 below {EXCITATION:g} x noise {f_noise:.2g}",
             )
         )
+    # the thrust command against the vertical acceleration: more thrust along R e3 accelerates the
+    # vehicle up (rho > 0); a vertical axis read the wrong way round makes them anti-correlated. This
+    # is the check that sees a flipped world z without an accelerometer (the velocity's derivative is
+    # small beside g, so the angle above cannot). Judged where std(a_z) exceeds EXCITATION x the
+    # derivative's noise: a quadratic Savitzky-Golay slope over N samples has sigma_v / (dt sqrt(N(N^2-1)/12)).
+    thrust = None
+    for key in ("thrust_setpoint", "motor_commands", "pwm"):
+        if hasattr(log, "has") and log.has(key):
+            arr = np.asarray(log[key], dtype=float)
+            thrust, thrust_src = (arr if arr.ndim == 1 else arr.mean(axis=1)), key
+            break
+    if thrust is not None:
+        x = thrust * e3[:, 2]
+        sig_a = float(_noise_floor(v[:, 2:3])[0]) / (float(np.median(dt)) * np.sqrt(win * (win**2 - 1) / 12.0))
+        if np.std(a_w[:, 2]) > EXCITATION * sig_a and np.std(x) > 0:
+            rho = float(np.corrcoef(x, a_w[:, 2])[0, 1])
+            rep.checks.append(
+                Check(
+                    "thrust vs vertical acceleration",
+                    rho,
+                    -RHO_LIMIT,
+                    "rho",
+                    bool(rho > -RHO_LIMIT),
+                    f"correlation of {thrust_src} x (R e3)_z with a_z",
+                )
+            )
+        else:
+            rep.checks.append(
+                Check(
+                    "thrust vs vertical acceleration",
+                    float("nan"),
+                    -RHO_LIMIT,
+                    "rho",
+                    None,
+                    f"a_z rms {np.std(a_w[:, 2]):.3g} m/s^2 below {EXCITATION:g} x noise {sig_a:.2g}",
+                )
+            )
     along = float(np.mean(f_b[:, 2]))
     rep.info["specific force along body z"] = f"mean {along:.3f} m/s^2 (gravity {GRAVITY})"
     if source == "accelerometer":

@@ -62,6 +62,7 @@ __all__ = [
     "lag_commands",
     "derivative",
     "integrated_autocorrelation",
+    "smooth",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -120,7 +121,6 @@ class FlightData:
     commands : (n, 4) normalised motor commands in [0, 1], in the base vehicle's rotor order, or None.
     wind_W : (n, 3) wind velocity [m/s], world frame, or None: unknown (a constant horizontal wind is
         fitted per flight; the vertical wind is taken as 0).
-    angular_acceleration_B : (n, 3) omega_B' [rad/s^2], or None (the motor and inertia fit needs it).
     source_residual_W : (n, 3) the residual force as the source computed it [N] (Neural-Fly's ``fa``), or None.
     """
 
@@ -132,7 +132,6 @@ class FlightData:
     omega_B: FloatArray
     commands: FloatArray | None = None
     wind_W: FloatArray | None = None
-    angular_acceleration_B: FloatArray | None = None
     source_residual_W: FloatArray | None = None
 
     @property
@@ -184,14 +183,26 @@ def derivative(t: FloatArray, y: FloatArray, window_s: float = 0.1) -> FloatArra
     y = np.asarray(y, float)
     dt = np.diff(t)
     h = float(np.median(dt))
-    if len(t) >= 7 and np.all(np.abs(dt - h) <= 0.05 * h):
+    n = _savgol_window(t, window_s)
+    if n is not None:
         from scipy.signal import savgol_filter
 
-        n = max(5, int(round(window_s / h)) | 1)
-        n = min(n, (len(t) - 1) | 1 if len(t) % 2 == 0 else len(t))
-        if n >= 5:
-            return savgol_filter(y, n, 3, deriv=1, delta=h, axis=0, mode="interp")
+        return savgol_filter(y, n, 3, deriv=1, delta=h, axis=0, mode="interp")
     return np.gradient(y, t, axis=0)
+
+
+def _savgol_window(t: FloatArray, window_s: float) -> int | None:
+    """The odd number of samples (>= 5) spanning ``window_s`` on a uniform time base (steps within 5 % of
+    their median), or None where the base is not uniform or too short."""
+    if len(t) < 7:
+        return None
+    dt = np.diff(t)
+    h = float(np.median(dt))
+    if not (h > 0 and np.all(np.abs(dt - h) <= 0.05 * h)):
+        return None
+    n = max(5, int(round(window_s / h)) | 1)
+    limit = len(t) if len(t) % 2 else len(t) - 1
+    return min(n, limit)
 
 
 def lag_commands(t: FloatArray, commands: FloatArray, tau: float) -> FloatArray:
@@ -457,16 +468,6 @@ def _stderr(sol, n_flights_rows: Sequence[int]) -> tuple[FloatArray, float, floa
     except np.linalg.LinAlgError:
         se = np.full(p, np.inf)
     return se, cond, tau
-
-
-def _weakest(sol, k: int) -> int:
-    """Index (among the first k columns) of the coefficient with the largest share of the weakest direction."""
-    J = sol.jac
-    norms = np.linalg.norm(J, axis=0)
-    norms[norms == 0] = 1.0
-    _, _, vt = np.linalg.svd(J / norms, full_matrices=False)
-    v = np.abs(vt[-1, :k])
-    return int(np.argmax(v))
 
 
 def fit_force(
@@ -739,48 +740,78 @@ class MotorFit:
     r2: tuple[float, float, float]
 
 
+def smooth(t: FloatArray, y: FloatArray, window_s: float = 0.1) -> FloatArray:
+    """y through the Savitzky-Golay smoother of :func:`derivative` (the same window and order), so that a
+    prediction compared with a derivative has passed the same filter; unchanged off a uniform time base."""
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
+    n = _savgol_window(t, window_s)
+    if n is None:
+        return y
+    from scipy.signal import savgol_filter
+
+    return savgol_filter(y, n, 3, deriv=0, axis=0, mode="interp")
+
+
 def fit_motor_inertia(
-    flights: Sequence[FlightData], base: BaseVehicle, thrust_model: str, coef: dict[str, float]
+    flights: Sequence[FlightData],
+    base: BaseVehicle,
+    force_fit: ForceFit,
+    window_s: float = 0.05,
 ) -> MotorFit:
     """Fit tau_m and the per-axis gains g = I_base / I (yaw: (c / I_zz) / (c / I_zz)_base) of
 
-        omega' = g * I_base^-1 (M(f(x_lag(tau))) - omega x I_base omega) + b_flight
+        omega' = g * I_base^-1 (M - omega x I_base omega) + b_flight
 
-    to the angular acceleration, with M the rotors' moment about the COM (geometry and c of the base)
-    and b a constant moment per flight and axis (trim, COM offset). Refused (``accepted`` False, with
-    the reason) without motor commands or angular accelerations, when the column-normalised
-    Jacobian's condition number exceeds :data:`MOTOR_COND_LIMIT`, or when the fit explains less than
-    :data:`MOTOR_MIN_R2` of the angular acceleration about an axis."""
+    to the angular acceleration over each sample interval, with M RotorPy's moment about the COM
+    (:func:`quadfl.model.rotor.body_wrench_B`: thrust and rotor drag at the hubs, reaction torques,
+    flapping) of the rotor speeds sqrt(f(x_lag(tau)) / k_eta), with ``force_fit``'s thrust map,
+    aerodynamics and winds (k_flap the base's), the base's geometry and c, and b a constant per flight
+    and axis (trim, COM offset). The measured side is the difference of the body rates over each
+    interval (its exact mean angular acceleration), the predicted side the trapezoid mean of the model
+    over it; both pass the same Savitzky-Golay smoother over ``window_s`` (:func:`smooth`), so the
+    filter's lag and attenuation bias neither tau_m nor the gains. Refused (``accepted`` False, with the reason) without
+    motor commands, when the column-normalised Jacobian's condition number exceeds
+    :data:`MOTOR_COND_LIMIT`, or when the fit explains less than :data:`MOTOR_MIN_R2` of the angular
+    acceleration about an axis."""
     from scipy.optimize import least_squares
 
-    usable = [f for f in flights if f.commands is not None and f.angular_acceleration_B is not None]
+    from quadfl.model.rotor import AeroModel, RotorModel, body_wrench_B
+
+    usable = [f for f in flights if f.commands is not None and f.n >= 7]
     nan3 = (math.nan, math.nan, math.nan)
     if not usable:
-        return MotorFit(False, "no flight has motor commands and angular accelerations", math.nan, math.nan, nan3, nan3,
-                        math.nan, nan3)  # fmt: skip
-    r = base.rotor_positions_B
-    arm = np.cross(r, E3)  # moment of unit thrust at each hub (4, 3)
-    arm[:, 2] += base.yaw_signs * base.c
+        return MotorFit(False, "no flight has motor commands", math.nan, math.nan, nan3, nan3, math.nan, nan3)
+    rotor = RotorModel(k_eta=base.k_eta, k_m=base.c * base.k_eta, tau_m=1.0, rotor_speed_min=0.0, rotor_speed_max=1e6)
+    aero = AeroModel(**force_fit.aero_table(base))
     I = np.asarray(base.inertia, float)
     Iinv_diag = 1.0 / np.diag(I)
+    # The mean angular acceleration over each sample interval (exact), against the trapezoid mean of the
+    # prediction over it; both pass the same smoother, which attenuates the noise of the differences.
+    meas = [smooth(f.t[:-1], np.diff(f.omega_B, axis=0) / np.diff(f.t)[:, None], window_s) for f in usable]
+    gyro = [np.cross(f.omega_B, f.omega_B @ I.T) for f in usable]
+    v_air = []
+    for f in usable:
+        if f.wind_W is not None:
+            w = f.wind_W
+        else:
+            w = np.broadcast_to(np.asarray(force_fit.winds.get(f.name, (0.0, 0.0, 0.0))), (f.n, 3))
+        v_air.append(np.einsum("nji,nj->ni", f.R_WB, f.velocity_W - w))
 
     def model(z):
         tau = z[0] * 0.01
         gains = z[1:4]
         out = []
         for i, f in enumerate(usable):
-            assert f.commands is not None and f.angular_acceleration_B is not None
+            assert f.commands is not None
             x = lag_commands(f.t, f.commands, tau)
-            thrust = thrust_per_rotor(thrust_model, coef, x)
-            M = thrust @ arm  # (n, 3)
-            w = f.omega_B
-            gyro = np.cross(w, w @ I.T)
+            speeds = np.sqrt(np.maximum(thrust_per_rotor(force_fit.thrust_model, force_fit.coef, x), 0.0) / base.k_eta)
+            _, M = body_wrench_B(rotor, aero, base.rotor_positions_B, base.yaw_signs, v_air[i], f.omega_B, speeds)
             bias = z[4 + 3 * i : 7 + 3 * i]
-            pred = gains * (M - gyro) * Iinv_diag + bias
-            out.append(pred)
+            pred = gains * (M - gyro[i]) * Iinv_diag
+            out.append(smooth(f.t[:-1], 0.5 * (pred[1:] + pred[:-1]), window_s) + bias)
         return out
 
-    meas = [f.angular_acceleration_B for f in usable]
     scale = np.concatenate([np.std(m, axis=0) for m in meas]).reshape(-1, 3).mean(axis=0)
     scale = np.where(scale > 0, scale, 1.0)
 
@@ -790,7 +821,7 @@ def fit_motor_inertia(
     z0 = np.concatenate([[base.tau_m / 0.01 if base.tau_m > 0 else 3.0], [1.0, 1.0, 1.0], np.zeros(3 * len(usable))])
     sol = least_squares(res, z0, bounds=(np.r_[1e-3, [0.05] * 3, [-np.inf] * (3 * len(usable))],
                                          np.r_[50.0, [20.0] * 3, [np.inf] * (3 * len(usable))]))  # fmt: skip
-    se, cond, _ = _stderr(sol, [f.n for f in usable])
+    se, cond, _ = _stderr(sol, [f.n - 1 for f in usable])
     pred = np.concatenate(model(sol.x))
     m_all = np.concatenate(meas)
     sse = np.sum((m_all - pred) ** 2, axis=0)

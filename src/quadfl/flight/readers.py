@@ -243,13 +243,20 @@ def _ulog_topics(path: Path) -> tuple[dict[str, _Topic], Any]:
     return topics, ulog
 
 
-def _truncated(path: Path, size: int, ulog: Any) -> bool:
-    """A file that ends inside a message: pyulog stops silently at the last whole message."""
-    try:
-        last = max((int(d.data["timestamp"][-1]) for d in ulog.data_list if len(d.data["timestamp"])), default=0)
-    except Exception:
-        return False
-    return last <= 0
+def _truncated(path: Path) -> str | None:
+    """Where a ULog ends inside a message, why (pyulog stops silently at the last whole message):
+    walks the messages' headers (uint16 size, uint8 type) from the 16-byte file header to the end."""
+    import struct
+
+    data = path.read_bytes()
+    end = len(data)
+    off = 16
+    while off + 3 <= end:
+        (size,) = struct.unpack_from("<H", data, off)
+        off += 3 + size
+    if off != end:
+        return f"the ULog is truncated: its last message ends {off - end} byte(s) past the end of the file"
+    return None
 
 
 def read_ulog(path: str | Path, time_base: str | None = None) -> FlightLog:
@@ -270,6 +277,9 @@ def read_ulog(path: str | Path, time_base: str | None = None) -> FlightLog:
         raise _err(path, "no such flight log")
     size = _check_memory(path, ULOG_MEMORY_FACTOR, "ULog")
     topics, ulog = _ulog_topics(path)
+    why = _truncated(path)
+    if why is not None:
+        raise _err(path, why)
     for name in ULOG_REQUIRED:
         if name not in topics or topics[name].t.shape[0] < 2:
             raise _err(path, f"topic {name!r} is missing (a ULog must hold {', '.join(ULOG_REQUIRED)})")
