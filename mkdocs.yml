@@ -4,6 +4,8 @@ docs_dir: docs
 site_dir: site            # git-ignored; `mkdocs build --strict` writes the HTML here
 use_directory_urls: false # the built site opens straight from disk
 strict: true
+exclude_docs: |         # the build's own hooks (below) are not pages or assets of the site
+  /hooks/
 
 theme:
   name: material
@@ -26,10 +28,18 @@ markdown_extensions:
   - pymdownx.inlinehilite
   - pymdownx.superfences
   - pymdownx.arithmatex:
-      generic: true
+      generic: true      # LaTeX kept as \( .. \) / \[ .. \]; docs/hooks/mathml.py renders it to MathML
   - pymdownx.snippets:
       base_path: ["."]
       check_paths: true
+
+extra_css:
+  - assets/mathml.css     # the display of the MathML below
+
+hooks:
+  # Equations to MathML at build time (latex2mathml): the site shows them with no script and no network;
+  # a formula that does not convert fails the build.
+  - docs/hooks/mathml.py
 
 plugins:
   - search
@@ -89,5 +99,6 @@ nav:
       - quadfl.sim: api/sim.md
       - quadfl.viz: api/viz.md
       - quadfl.studies: api/studies.md
+      - quadfl.verify: api/verify.md
       - quadfl.errors and helpers: api/errors.md
   - Changelog: changelog.md
