@@ -160,7 +160,8 @@ def test_junit_parses_with_one_testcase_per_finding(made):
     suite = tree.getroot().find("testsuite")
     assert suite is not None and suite.get("tests") == "2" and suite.get("failures") == "1"
     message = cases[0].find("failure").get("message")  # type: ignore[union-attr]
-    assert "p-hold" in message and " m " in message and "e_p <= 0.01" in message
+    # in the formula's unit (cm), on the predicate as the formula wrote it
+    assert "p-hold" in message and " cm " in message and "e_p <= 1 cm" in message
 
 
 def test_verdict_json_fields(made):
@@ -177,7 +178,7 @@ def test_verdict_json_fields(made):
     assert 2.0 <= z["witness"]["time"] <= 3.0  # inside the requirement's window [2, end]
     assert z["simulations"] == 3 and z["method"] == "random" and z["seed"] == 0
     assert set(z["worst_parameters"]) == {"realism.wind.velocity.x", "initial.position.x"}
-    assert z["counterexample"] == "counterexample-p-hold-hover.toml" and tilt["counterexample"] is None
+    assert z["counterexample"] == "counterexample-p-hold-hover-paper.toml" and tilt["counterexample"] is None
     assert "counterexample_note" not in z  # the file parsed back to exactly the batch's simulation
     md = (made["out"] / "verdict.md").read_text()
     assert md.count("| p-hold |") == 1 and "**FAIL**" in md and "**PASS**" in md
@@ -186,7 +187,7 @@ def test_verdict_json_fields(made):
 def test_counterexample_reproduces_bit_for_bit(made, tmp_path):
     """``quadfl run`` on the written file prints the batch's robustness exactly (repr)."""
     f = made["result"].findings[0]
-    cex = made["out"] / "counterexample-p-hold-hover.toml"
+    cex = made["out"] / "counterexample-p-hold-hover-paper.toml"
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         code = main(["run", str(cex), "--quiet"])
@@ -232,12 +233,17 @@ def test_plant_counterexample_is_checked(tmp_path):
 
 def test_html_embeds_its_figures(made):
     html = (made["out"] / "verdict.html").read_text()
-    # per finding: the deciding signal against its threshold, and the convergence of a search
-    pngs = re.findall(r"src='data:image/png;base64,([A-Za-z0-9+/=]+)'", html)
-    assert len(pngs) == 4
-    import base64
-
-    assert all(base64.b64decode(p)[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    # per requirement, its failing finding (p-hold) or its tightest pass (tilt): the deciding signal
+    # against its threshold, and the convergence of the search; inline SVG, each a well-formed document
+    svgs = re.findall(r"<svg .*?</svg>", html, flags=re.S)
+    assert len(svgs) == 4
+    for svg in svgs:
+        ET.fromstring(svg)
+    assert "[cm]" in svgs[0] and "[deg]" in svgs[2]  # drawn in the formulas' units
+    # the counterexample is a link to its file, which lies beside verdict.html
+    links = re.findall(r"<a href='([^']+)'>", html)
+    assert links == ["counterexample-p-hold-hover-paper.toml"]
+    assert (made["out"] / links[0]).is_file()
 
 
 def test_predicate_units():

@@ -1,5 +1,10 @@
 """``quadfl verify CAMPAIGN.toml [--out DIR] [--junit FILE] [--threads K] [--scheduler tcp://HOST:PORT]
 [--quiet]``: a verdict per requirement x scenario x controller (:mod:`quadfl.verify`).
+``quadfl verify --list``: the built-in campaigns, one line each.
+
+Each finding is printed (robustness in the unit its formula used, on the predicate as written, and
+the simulations judged) before the verdict files are written; the output paths are checked before
+any simulation, and a write that fails all the same (a full disk) is one line, exit 2.
 
 With ``--scheduler`` each batch (a chunk, a generation) runs as tasks on that Dask scheduler's workers,
 with the same verdict as in-process; an address that does not answer is one line (exit 2).
@@ -20,6 +25,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from quadfl.cli.common import EXIT_FAILED_RUN, EXIT_OK, thread_count
+from quadfl.errors import QuadflError
 
 __all__ = ["add_verify_command", "cmd_verify"]
 
@@ -32,9 +38,18 @@ EXIT_INTERRUPTED = 130
 def add_verify_command(sub) -> None:
     """Register the ``verify`` subcommand on the CLI's subparsers."""
     p = sub.add_parser(
-        "verify", help="judge requirements (STL) over scenarios and an envelope: PASS/FAIL, worst case, counterexamples"
+        "verify",
+        help="judge requirements (STL) over scenarios and an envelope: PASS/FAIL, worst case, counterexamples",
+        description="Judge a campaign's requirements (STL) over its scenarios and envelope. "
+        "'quadfl verify --list' lists the built-in campaigns.",
     )
-    p.add_argument("campaign", metavar="CAMPAIGN.toml", help="campaign file, or a built-in campaign's name")
+    p.add_argument(
+        "campaign",
+        nargs="?",
+        metavar="CAMPAIGN.toml",
+        help="campaign file, or a built-in campaign's name (see --list)",
+    )
+    p.add_argument("--list", action="store_true", help="list the built-in campaigns, one line each, and exit")
     p.add_argument(
         "--out", default="verdict", metavar="DIR", help="output folder: verdict.json/.md/.html, counterexamples"
     )
@@ -97,17 +112,64 @@ def _first_ctrl_c_stops() -> Iterator[threading.Event]:
         signal.signal(signal.SIGINT, previous)
 
 
-def cmd_verify(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def _list_campaigns() -> int:
+    from quadfl.verify.campaign import builtin_campaigns
 
+    rows = builtin_campaigns()
+    width = max((len(name) for name, _ in rows), default=0) + 2
+    for name, description in rows:
+        print(f"{name:<{width}}{description}")
+    return EXIT_OK
+
+
+def _probe_writable(path: str | None, option: str) -> None:
+    """An existing ``path`` opened for writing (not truncated) and given an empty write, which a full
+    device (``/dev/full``) refuses: one line now instead of after the search."""
+    import os
+
+    if not path or not os.path.exists(path) or os.path.isdir(path):
+        return
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+        try:
+            os.write(fd, b"")
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise QuadflError(f"{option}: cannot write {path!r}: {exc.strerror or exc}") from None
+
+
+def finding_line(f) -> str:
+    """One finding for the terminal: verdict, names, robustness in the formula's unit on the predicate as
+    written (with where a failure is decided) and what its simulation count is."""
+    from quadfl.verify.verdict import controller_label, predicate_text, robustness_text, simulations_text
+
+    w = f.witness
+    pred = w.predicate if w is not None else None
+    on = ""
+    if pred is not None:
+        when = f" at t = {w.time:.4g} s" if not f.passed else ""
+        on = f"{when} on {predicate_text(pred)}"
+    return (
+        f"{'PASS' if f.passed else 'FAIL'}  {f.requirement} | {f.scenario} | {controller_label(f.controller)}: "
+        f"robustness {robustness_text(float(f.robustness), pred)}{on} ({simulations_text(f)})"
+    )
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
     from quadfl.paths import check_output_dir, check_output_file
     from quadfl.verify.campaign import load_campaign
 
+    if args.list:
+        return _list_campaigns()
+    if not args.campaign:
+        raise QuadflError("campaign: give a campaign file or a built-in campaign's name (quadfl verify --list)")
     campaign = load_campaign(args.campaign)  # a file or a built-in name; one-line errors
     out = check_output_dir(args.out, "--out")  # checked before any simulation
     check_output_file(args.junit, "--junit")
+    _probe_writable(args.junit, "--junit")
     from quadfl.verify.search import run_campaign
-    from quadfl.verify.verdict import all_passed, format_robustness, predicate_unit, write_junit, write_verdict
+    from quadfl.verify.verdict import all_passed, write_junit, write_verdict
 
     progress = _Progress(not args.quiet and sys.stderr.isatty())
     with _first_ctrl_c_stops() as stop:
@@ -117,18 +179,17 @@ def cmd_verify(args: argparse.Namespace) -> int:
             )
         finally:
             progress.close()
-    paths = write_verdict(result, out)
-    if args.junit:
-        paths.append(write_junit(result, args.junit))
-    for f in result.findings:
-        unit = predicate_unit(f.witness.predicate if f.witness is not None else None)
-        where = ""
-        if not f.passed and f.witness is not None and f.witness.predicate is not None:
-            where = f" at t = {f.witness.time:.4g} s on {f.witness.text}"
-        print(
-            f"{'PASS' if f.passed else 'FAIL'}  {f.requirement} | {f.scenario} | {Path(f.controller).name}: "
-            f"robustness {format_robustness(float(f.robustness), unit)}{where} ({f.simulations} simulations)"
-        )
+    for f in result.findings:  # printed first: a write that fails below loses none of it
+        print(finding_line(f))
+    option = "--out"
+    try:
+        paths = write_verdict(result, out)
+        if args.junit:
+            option = "--junit"
+            paths.append(write_junit(result, args.junit))
+    except OSError as exc:
+        where = exc.filename if exc.filename is not None else (args.junit if option == "--junit" else str(out))
+        raise QuadflError(f"{option}: cannot write {str(where)!r}: {exc.strerror or exc}") from None
     if result.interrupted:
         print("quadfl: interrupted: the verdict covers what was found before Ctrl-C", file=sys.stderr)
     for path in paths:

@@ -23,12 +23,14 @@
     budget = 200                 # simulations per scenario x controller (nominal: ignored)
     seed = 1
     worst-case = false           # falsify / random: true spends the whole budget on the minimum
-    population = 8               # falsify / random: simulations per generation (default: CMA-ES's)
+    population = 8               # falsify / random: simulations per generation (default: CMA-ES's;
+                                 # at most MAX_POPULATION)
 
 Every envelope parameter must be bounded for ``falsify`` and ``random`` (``uniform = [lo, hi]`` or
 ``list``); ``monte-carlo`` also takes ``normal`` (drawn as a sweep draws it). The draws are checked as a
 sweep's are (:func:`quadfl.studies.sweep.check_samples`): for ``falsify``/``random`` the corners of
-the box, for ``monte-carlo`` every sample. Errors are one line naming the key.
+the box, for ``monte-carlo`` every sample. A requirement's windows must each hold a sample at every
+scenario's step (:func:`quadfl.verify.monitor.check_windows`). Errors are one line naming the key.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ import numpy as np
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
 from quadfl.sim.scenarios import Scenario, load_scenario, loads_toml, read_toml
 from quadfl.studies.sweep import SweepSpec, _distribution, _int, _name, _number, _short, check_samples, sample
+from quadfl.verify.monitor import check_windows
 from quadfl.verify.stl import Always, And, Eventually, Formula, Implies, Not, Or, Requirement, Until, parse_requirement
 
 __all__ = [
@@ -55,7 +58,9 @@ __all__ = [
     "load_campaign",
     "parse_campaign",
     "builtin_campaign_names",
+    "builtin_campaigns",
     "envelope_spec",
+    "MAX_POPULATION",
 ]
 
 METHODS = ("nominal", "monte-carlo", "falsify", "random")
@@ -65,6 +70,10 @@ _REQUIREMENT_KEYS = {"name", "formula", "description"}
 _CONTROLLER_KEYS = {"name", "options"}
 MAX_BUDGET = 10_000_000
 """Most simulations a campaign may spend per scenario x controller."""
+MAX_POPULATION = 10_000
+"""Most simulations of one generation (``[search] population``): CMA-ES asks for them all at once, and
+one generation is one batch (beyond 10 000 a generation holds more than its search can learn from:
+CMA-ES's default for 20 parameters is 12)."""
 MAX_CORNERS = 4096
 """Most corners of a falsification box checked before any run (2^d; beyond it, 4096 random points)."""
 
@@ -183,6 +192,10 @@ def _search(value: Any, source: str) -> SearchSpec:
     population = value.get("population")
     if population is not None:
         population = _int(population, "search.population", 2)
+        if population > MAX_POPULATION:
+            raise ScenarioError(
+                f"search.population: {population} simulations per generation exceeds the limit of {MAX_POPULATION}"
+            )
     return SearchSpec(method=method, budget=budget, seed=seed, worst_case=worst, population=population)
 
 
@@ -383,11 +396,15 @@ def parse_campaign(data: dict, base_dir: str | Path = ".", source: str = "<campa
     search = _search(data.get("search", {}), source)
     requirements = _requirements(data["requirement"])
     envelope = _envelope(data.get("envelope", {}), search.method)
-    base = Path(base_dir)
+    base = Path(base_dir).absolute()  # FILE.py:CLASS made absolute: a counterexample runs from anywhere
     controllers, options = _controllers(data.get("controllers", ["paper"]), base)
     scenarios = _scenarios(data["scenarios"], base, data)
     for label, sc in scenarios:
         for req in requirements:
+            try:
+                check_windows(req.tree, sc.dt, req.name)
+            except ScenarioError as exc:
+                raise ScenarioError(f"{exc} (scenario {label!r})") from None
             start = _earliest(req.tree)
             if start > sc.duration * (1 + 1e-12):
                 raise ScenarioError(
@@ -430,6 +447,16 @@ def builtin_campaign_names() -> list[str]:
         return []
 
 
+def builtin_campaigns() -> list[tuple[str, str]]:
+    """(name, one-line description) of each built-in campaign (its file's ``description``), by name."""
+    out = []
+    for name in builtin_campaign_names():
+        text = resources.files("quadfl.verify").joinpath("campaigns", f"{name}.toml").read_text()
+        data = loads_toml(text, f"built-in campaign {name!r}", "campaign")
+        out.append((name, str(data.get("description", "")).strip()))
+    return out
+
+
 def load_campaign(name_or_path: str | Path) -> Campaign:
     """Read and validate a campaign: a built-in name (:func:`builtin_campaign_names`) or a TOML file
     (read by :func:`quadfl.sim.scenarios.read_toml`: its size and nesting bounded before parsing)."""
@@ -445,7 +472,7 @@ def load_campaign(name_or_path: str | Path) -> Campaign:
         names = builtin_campaign_names()
         raise ScenarioError(
             f"campaign: no such file or built-in campaign {key!r}"
-            + (f" (built-ins: {', '.join(names)})" if names else "")
+            + (f"; {did_you_mean(key, names, 'built-in campaigns')} (quadfl verify --list)" if names else "")
         )
     data = read_toml(path, "campaign")
     return parse_campaign(data, path.parent, str(path))

@@ -27,9 +27,15 @@ until[0, D] = min(◇[0, D] ψ, φ U ψ), holds for robustness: ≤ as each side
 shorter than it.) All operations are min, max, negation and the arithmetic of the predicates, so
 the values are exactly those of a direct evaluation of the definitions.
 
-Signals should be finite on each simulation's recorded samples: a NaN there makes that
-simulation's robustness through any temporal operator NaN for the whole trace (min/max elsewhere
-propagate it), which the caller judges as failed; samples past ``lengths`` may be NaN.
+**Undefined values.** A predicate whose value is not finite on a sample (a term divided by zero, as
+``e_p / (t - t)``, or one that overflows) is NaN there, whatever the sign of the infinity. A NaN on
+a recorded sample makes that simulation's robustness through any temporal operator NaN for the whole
+trace (min/max elsewhere propagate it), and a NaN robustness is a violation (:func:`passes`), so the
+verdict, this monitor and ``quadfl run`` of a counterexample all give the same NaN. Samples past
+``lengths`` may be NaN (they are outside the trace). Constants are finite by construction
+(:func:`quadfl.verify.stl.parse_formula` refuses ``1 / 0``), and :func:`check_windows` refuses a
+window that holds no sample, so +inf arises only where a nested window runs past the trace's end; a
+requirement whose robustness is +inf is not a pass either (nothing decided it).
 """
 
 from __future__ import annotations
@@ -58,11 +64,21 @@ from quadfl.verify.stl import (
     Signal,
     Term,
     Until,
+    predicates_of,
     signals_of,
     to_text,
 )
 
-__all__ = ["window_samples", "robustness_trace", "robustness", "Witness", "explain"]
+__all__ = [
+    "window_samples",
+    "check_windows",
+    "passes",
+    "violates",
+    "robustness_trace",
+    "robustness",
+    "Witness",
+    "explain",
+]
 
 _INF = math.inf
 _TOL = 1e-9  # a bound within 1e-9 of a whole number of samples is that number (10 s / 0.01 s)
@@ -77,7 +93,7 @@ def window_samples(interval: Interval, dt: float, n: int) -> tuple[int, int]:
     def count(v: float, up: bool) -> int:
         if v == _INF:
             return max(n - 1, 0)
-        x = v / dt
+        x = min(v / dt, float(n))  # a bound past the trace's end is its end (1e308 s: no overflow)
         r = round(x)
         if abs(x - r) <= _TOL * max(1.0, abs(x)):
             return int(r)
@@ -85,6 +101,49 @@ def window_samples(interval: Interval, dt: float, n: int) -> tuple[int, int]:
 
     lo, hi = count(interval.lo, True), count(interval.hi, False)
     return lo, min(hi, max(n - 1, 0))
+
+
+def check_windows(formula: Formula, dt: float, name: str = "formula") -> None:
+    """Refuse a temporal operator whose window holds no sample at step ``dt`` [s] (``always[1 ms, 2 ms]``
+    at dt = 10 ms: A = ⌈lo/dt⌉ > B = ⌊hi/dt⌋ wherever it stands), which would judge nothing and give
+    ±inf.
+
+    Raises
+    ------
+    RequirementError
+        One line naming the requirement, the operator, its window and the step.
+    """
+    from quadfl.verify.stl import RequirementError
+
+    stack: list[Formula | Term] = [formula]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, Always | Eventually | Until):
+            big = 2**53  # any trace: the window's offsets without the cut at the end
+            a, b = window_samples(node.interval, dt, big)
+            if node.interval.hi != _INF and a > b:
+                word = {Always: "always", Eventually: "eventually", Until: "until"}[type(node)]
+                bounds = node.interval.text or f"[{node.interval.lo:g}, {node.interval.hi:g}]"
+                raise RequirementError(
+                    f"requirement {name!r}: the window {word}{bounds} holds no sample at dt = {dt:g} s "
+                    f"(one every {dt:g} s); widen it to hold at least one"
+                )
+        for attr in ("arg", "left", "right"):
+            child = getattr(node, attr, None)
+            if child is not None and not isinstance(node, Compare):
+                stack.append(child)
+
+
+def passes(value: float) -> bool:
+    """Whether a requirement's robustness is a pass: finite and >= 0 (0 passes: ``abs(e_z) <= 5 cm``
+    holds at 5 cm). A NaN (a term undefined on a sample), −inf (a failed simulation) and +inf (no sample
+    decided it) are not passes."""
+    return math.isfinite(value) and value >= 0.0
+
+
+def violates(value: float) -> bool:
+    """Whether a robustness is a violation: negative or NaN (+inf is not a pass, but no violation)."""
+    return not value >= 0.0
 
 
 def _shift(x: np.ndarray, a: int, fill: float) -> np.ndarray:
@@ -203,6 +262,9 @@ class _Eval:
         if isinstance(f, Compare):
             left, right = _term(f.left, self.sig, self.shape), _term(f.right, self.sig, self.shape)
             diff = np.asarray((right - left) if f.op in ("<", "<=") else (left - right), dtype=float)
+            finite = np.isfinite(diff)
+            if not finite.all():  # a term not finite here (x / 0, an overflow): undefined, NaN
+                diff = np.where(finite, diff, np.nan)
             return diff if diff.shape == self.shape else np.broadcast_to(diff, self.shape).copy()
         if isinstance(f, Not):
             return -self.rho(f.arg)
@@ -335,6 +397,12 @@ def explain(
     n = ev.shape[1]
     last = n - 1 if valid is None else int(valid[sim].sum()) - 1
 
+    if np.isnan(root[0, 0]):  # undefined: the first predicate and sample where a term is not finite
+        for pred in predicates_of(formula):
+            bad = np.flatnonzero(np.isnan(rho[id(pred)][: last + 1]))
+            if bad.size:
+                k = int(bad[0])
+                return Witness(math.nan, k, k * dt, pred, math.nan, tuple(signals_of(pred)), to_text(pred))
     node: Formula = formula
     k = 0
     while not isinstance(node, Compare):

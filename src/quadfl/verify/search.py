@@ -30,9 +30,12 @@ Methods (``[search] method``):
 
 A failed simulation (singular or diverged) violates every requirement: its robustness is −inf
 (nothing a controller does is worse than losing the vehicle); its witness is taken on the rows it
-recorded. A NaN robustness (a NaN in a recorded signal) counts as a failure too. A requirement is
-violated when its robustness is < 0 (0 is a pass: ``abs(e_z) <= 5 cm`` holds at 5 cm). CMA-ES is told
-a finite stand-in for −inf (below every finite value seen), so that its ranking stays sound.
+recorded. A NaN robustness (a term of the formula undefined on a recorded sample, as a division by
+zero: :mod:`quadfl.verify.monitor`) is kept as NaN, the value the monitor and ``quadfl run`` give,
+and ranks as the worst, with −inf. A requirement is violated when its robustness is < 0 or NaN (0 is a
+pass: ``abs(e_z) <= 5 cm`` holds at 5 cm), and passes only when its worst is finite and >= 0
+(:func:`quadfl.verify.monitor.passes`). CMA-ES is told a finite stand-in for −inf and NaN (below
+every finite value seen), so that its ranking stays sound.
 
 Every draw derives from ``[search] seed`` (``numpy.random.SeedSequence`` of the seed, the method, the
 scenario's and controller's positions and the requirement's), so a campaign is reproduced by its
@@ -64,7 +67,7 @@ from quadfl.errors import QuadflError
 from quadfl.sim.log import SimLog
 from quadfl.sim.scenarios import Scenario
 from quadfl.verify.campaign import Campaign, envelope_spec
-from quadfl.verify.monitor import Witness, explain, robustness
+from quadfl.verify.monitor import Witness, explain, passes, robustness, violates
 from quadfl.verify.signals import compute_signals
 from quadfl.verify.stl import Requirement, signals_of
 
@@ -78,6 +81,7 @@ __all__ = [
     "box_map",
     "run_verify_chunk",
     "signal_names",
+    "simulated_parameters",
 ]
 
 MAX_CHUNK_ROWS = 4_000_000
@@ -95,11 +99,14 @@ class Finding:
     Attributes
     ----------
     requirement, scenario, controller : names (the scenario's campaign label).
-    passed : no simulation violated it (worst robustness >= 0).
-    robustness : the worst robustness found, in the units of its predicates (−inf: a simulation failed).
+    passed : no simulation violated it and its worst robustness is finite and >= 0.
+    robustness : the worst robustness found, in the SI units of its predicates (−inf: a simulation
+        failed; NaN: the formula is undefined on a sample of it; +inf: no sample decided it).
     witness : where the worst simulation's robustness is attained.
-    worst_parameters : the worst simulation's override values (``{}`` for nominal).
-    simulations : simulations spent on this scenario x controller.
+    worst_parameters : the worst simulation's parameters as simulated (``{}`` for nominal): a drawn
+        ``realism.latency`` rounded to whole steps dt, as the simulation rounds it.
+    simulations : simulations judged against this requirement: all spent on this scenario x
+        controller (each is judged against every requirement).
     history : (simulations,) best-so-far worst robustness after each simulation.
     first_violation : simulations spent until the first violation, or None.
     probability : monte-carlo: (violation rate, 95 % Clopper-Pearson lo, hi); else None.
@@ -125,6 +132,11 @@ class Finding:
     worst_log: SimLog | None = None
     worst_status: str = "completed"
     worst_message: str = ""
+    worst_simulation: int | None = None
+    """The worst simulation's number, 1-based in the order spent (None: none judged)."""
+    search_simulations: int | None = None
+    """``falsify``: simulations this requirement's own CMA-ES search spent (0: it was already violated,
+    or no budget was left); None for the other methods."""
 
 
 @dataclass
@@ -204,6 +216,7 @@ class _Pair:
         self.requirements = requirements
         self.names = signal_names(requirements)
         self.tracks = [_Track() for _ in requirements]
+        self.own: list[int] | None = None  # falsify: simulations each requirement's own search spent
         self.nthread = nthread
         self.tick = tick
         self.remote = remote
@@ -246,11 +259,12 @@ class _Pair:
             track = self.tracks[r]
             new = None
             for j in range(n):
-                track.values.append(float(rob[r, j]))
-                if track.first is None and rob[r, j] < 0:
+                value = float(rob[r, j])
+                track.values.append(value)
+                if track.first is None and violates(value):
                     track.first = self.spent + j + 1
-                if rob[r, j] < track.best or (new is None and track.index is None):  # +inf: the first
-                    track.best, new = float(rob[r, j]), j
+                if _rank(value) < _rank(track.best) or (new is None and track.index is None):  # +inf: the first
+                    track.best, new = value, j
             if new is not None:
                 track.index = self.spent + new
                 track.params = {k: float(v[new]) for k, v in overrides.items()}
@@ -270,7 +284,7 @@ class _Pair:
                     self.scenario, self.controller, self.requirements, self.names, ov, 1, self.nthread
                 )
             res, sig, rob = done[track.index]
-            if not rob[r, 0] == track.best:  # a worker of another build (MuJoCo, numpy) gave another run
+            if not _same(float(rob[r, 0]), track.best):  # a worker of another build (MuJoCo, numpy) gave another run
                 raise QuadflError(
                     f"requirement {self.requirements[r].name!r}: simulation {track.index + 1} gave robustness "
                     f"{track.best!r} on its Dask worker and {float(rob[r, 0])!r} rerun here; run the workers "
@@ -285,11 +299,11 @@ class _Pair:
         self._rebuild()
         out = []
         search = campaign.search
-        for req, track in zip(self.requirements, self.tracks):
+        for r, (req, track) in enumerate(zip(self.requirements, self.tracks)):
             values = np.asarray(track.values, dtype=float)
             prob = None
             if search.method == "monte-carlo" and len(values):
-                k = int(np.sum(values < 0))
+                k = int(np.sum(~(values >= 0)))  # negative or NaN
                 ci = binomtest(k, len(values)).proportion_ci(0.95, method="exact")
                 prob = (k / len(values), float(ci.low), float(ci.high))
             out.append(
@@ -297,10 +311,10 @@ class _Pair:
                     requirement=req.name,
                     scenario=scenario,
                     controller=controller,
-                    passed=not track.violated,
+                    passed=not track.violated and passes(track.best),
                     robustness=track.best,
                     witness=track.witness or Witness(track.best, -1, math.nan, None, math.nan, (), ""),
-                    worst_parameters=dict(track.params),
+                    worst_parameters=simulated_parameters(self.scenario, track.params),
                     simulations=self.spent,
                     history=np.minimum.accumulate(values) if len(values) else values,
                     first_violation=track.first,
@@ -310,9 +324,33 @@ class _Pair:
                     worst_log=track.log,
                     worst_status=track.status,
                     worst_message=track.message,
+                    worst_simulation=None if track.index is None else track.index + 1,
+                    search_simulations=None if self.own is None else self.own[r],
                 )
             )
         return out
+
+
+def _rank(value: float) -> float:
+    """The order of worst: the value, NaN (undefined) as −inf."""
+    return -math.inf if math.isnan(value) else value
+
+
+def _same(a: float, b: float) -> bool:
+    """The same robustness: equal, or both NaN."""
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def simulated_parameters(scenario: Scenario, params: dict[str, float]) -> dict[str, float]:
+    """``params`` (a simulation's override values) as the simulation used them: ``realism.latency``
+    rounded to whole steps dt (:func:`quadfl.sim.batch.case`), the others as drawn."""
+    out = dict(params)
+    if "realism.latency" in out:
+        from quadfl.sim.batch import case
+
+        sc, _ = case(scenario, {"realism.latency": np.array([out["realism.latency"]])}, 0)
+        out["realism.latency"] = float(sc.realism.latency)
+    return out
 
 
 def signal_names(requirements: tuple[Requirement, ...]) -> list[str]:
@@ -340,7 +378,7 @@ def _simulate_and_judge(
     rob = np.empty((len(requirements), n))
     for r, req in enumerate(requirements):
         v = robustness(req.tree, sig, dt, res.rows)
-        rob[r] = np.where(failed | np.isnan(v), -math.inf, v)
+        rob[r] = np.where(failed, -math.inf, v)  # NaN (undefined) kept: the monitor's and quadfl run's value
     return res, sig, rob
 
 
@@ -433,10 +471,10 @@ def _seed(*key: int) -> int:
 
 
 def _stand_in(values: np.ndarray, seen: list[float]) -> np.ndarray:
-    """What CMA-ES is told: −inf (a failure) below every finite value seen, +inf above."""
+    """What CMA-ES is told: −inf (a failure) and NaN (undefined) below every finite value seen, +inf above."""
     finite = [v for v in seen if math.isfinite(v)] + [float(v) for v in values if math.isfinite(v)]
     lo, hi = (min(finite), max(finite)) if finite else (0.0, 0.0)
-    out = np.where(values == -math.inf, lo - max(1.0, abs(lo)), values)
+    out = np.where((values == -math.inf) | np.isnan(values), lo - max(1.0, abs(lo)), values)
     return np.where(out == math.inf, hi + max(1.0, abs(hi)), out)
 
 
@@ -468,6 +506,7 @@ def _falsify(pair: _Pair, campaign: Campaign, si: int, ci: int, check) -> None:
     search = campaign.search
     names, to_values = box_map(campaign.envelope)
     d = len(names)
+    pair.own = [0] * len(pair.requirements)
     for r in range(len(pair.requirements)):
         left = search.budget - pair.spent
         share = left // (len(pair.requirements) - r)
@@ -482,6 +521,7 @@ def _falsify(pair: _Pair, campaign: Campaign, si: int, ci: int, check) -> None:
             k = min(len(xs), share - used)
             rob = pair.run(to_values(np.array(xs[:k])), k)[r]
             used += k
+            pair.own[r] += k
             if not search.worst_case and pair.tracks[r].violated:
                 break
             if k < len(xs):

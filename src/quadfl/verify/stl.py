@@ -57,6 +57,7 @@ __all__ = [
     "Requirement",
     "parse_formula",
     "parse_requirement",
+    "constant_value",
     "signals_of",
     "predicates_of",
     "to_text",
@@ -96,10 +97,12 @@ _KEYWORDS = frozenset({"always", "eventually", "until", "and", "or", "not", "imp
 # --- the tree -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Const:
-    """A constant, in SI units; ``text`` is how the formula wrote it (``"5 cm"``)."""
+    """A constant, in SI units; ``text`` is how the formula wrote it (``"5 cm"``), ``unit`` the unit it
+    was written in (``"cm"``; ``""`` for a bare number, which is SI)."""
 
     value: float
     text: str = field(default="", compare=False)
+    unit: str = field(default="", compare=False)
 
 
 @dataclass(frozen=True)
@@ -137,22 +140,26 @@ Term: TypeAlias = Const | Signal | Neg | Abs | BinOp
 
 @dataclass(frozen=True)
 class Interval:
-    """Time bounds [lo, hi] [s] of a temporal operator, relative to the current sample; ``math.inf``
+    """Time bounds ``[lo, hi]`` in s of a temporal operator, relative to the current sample; ``math.inf``
     stands for ``end`` (the horizon)."""
 
     lo: float
     hi: float
+    text: str = field(default="", compare=False)
+    """How the formula wrote the bounds (``"[1 ms, 2 ms]"``; ``""`` when it wrote none)."""
 
 
 @dataclass(frozen=True)
 class Compare:
     """A predicate ``left op right``; robustness right − left for < and <=, left − right for > and >=.
-    ``column`` is where its operator stands in the formula (1-based)."""
+    ``column`` is where its operator stands in the formula (1-based); ``source`` is the predicate as
+    the formula wrote it (``"abs(e_z) <= 5 cm"``)."""
 
     op: Literal["<", "<=", ">", ">="]
     left: Term
     right: Term
     column: int = field(default=0, compare=False)
+    source: str = field(default="", compare=False)
 
 
 @dataclass(frozen=True)
@@ -319,6 +326,16 @@ class _Parser:
             )
         return x
 
+    def finite(self, x: BinOp, start: _Tok) -> BinOp:
+        """``x`` unless it is made of constants only and their value is not finite (``1 / 0``,
+        ``1e308 * 10``): a constant must be a finite number, as a written one must."""
+        value = constant_value(x)
+        if value is not None and not math.isfinite(value):
+            last = self.toks[self.i - 1]
+            text = self.text[start.col - 1 : last.col - 1 + len(last.text)]
+            raise self.error(f"the constant {text!r} is not a finite number ({value!r})", start.col)
+        return x
+
     def as_term(self, x: object, tok: _Tok) -> Term:
         if isinstance(x, _FORMULA_TYPES):
             raise self.error(f"expected a term, got a formula at {tok.text!r}", tok.col)
@@ -391,7 +408,9 @@ class _Parser:
             self.node(op)
             right_tok = self.tok
             right = self.sum()
-            return Compare(op.text, self.as_term(left, start), self.as_term(right, right_tok), op.col)  # type: ignore[arg-type]
+            last = self.toks[self.i - 1]
+            source = self.text[start.col - 1 : last.col - 1 + len(last.text)]
+            return Compare(op.text, self.as_term(left, start), self.as_term(right, right_tok), op.col, source)  # type: ignore[arg-type]
         return left
 
     def sum(self) -> Formula | Term:
@@ -402,7 +421,7 @@ class _Parser:
             self.node(op)
             right_tok = self.tok
             right = self.product()
-            left = BinOp(op.text, self.as_term(left, start), self.as_term(right, right_tok))  # type: ignore[arg-type]
+            left = self.finite(BinOp(op.text, self.as_term(left, start), self.as_term(right, right_tok)), start)  # type: ignore[arg-type]
         return left
 
     def product(self) -> Formula | Term:
@@ -413,7 +432,7 @@ class _Parser:
             self.node(op)
             right_tok = self.tok
             right = self.unary()
-            left = BinOp(op.text, self.as_term(left, start), self.as_term(right, right_tok))  # type: ignore[arg-type]
+            left = self.finite(BinOp(op.text, self.as_term(left, start), self.as_term(right, right_tok)), start)  # type: ignore[arg-type]
         return left
 
     def unary(self) -> Formula | Term:
@@ -438,7 +457,10 @@ class _Parser:
             unit = self.unit()
             if unit is None:
                 return Const(value, tok.text)
-            return Const(value * UNITS[unit][0], f"{tok.text} {unit}")
+            scaled = value * UNITS[unit][0]
+            if not math.isfinite(scaled):
+                raise self.error(f"number {tok.text!r} {unit} out of range", tok.col)
+            return Const(scaled, f"{tok.text} {unit}", unit)
         if tok.kind == "name" and tok.text == "abs":
             self.take()
             self.expect("(")
@@ -481,7 +503,7 @@ class _Parser:
     def bounds(self) -> Interval:
         if not self.at("["):
             return Interval(0.0, math.inf)
-        self.take()
+        open_tok = self.take()
         lo_tok = self.tok
         lo = self.time()
         if not self.at(",", ":"):
@@ -489,10 +511,10 @@ class _Parser:
         self.take()
         hi_tok = self.tok
         hi = self.time()
-        self.expect("]")
+        close = self.expect("]")
         if lo > hi:
             raise self.error(f"time bounds out of order: {lo_tok.text!r} after {hi_tok.text!r}", lo_tok.col)
-        return Interval(lo, hi)
+        return Interval(lo, hi, self.text[open_tok.col - 1 : close.col])
 
     def time(self) -> float:
         tok = self.take()
@@ -545,6 +567,30 @@ def parse_formula(text: str, name: str = "formula", signals: object = "default")
 def parse_requirement(name: str, formula: str) -> Requirement:
     """A :class:`Requirement` from its ``name`` and ``formula`` text (:func:`parse_formula`)."""
     return Requirement(name, formula, parse_formula(formula, name))
+
+
+def constant_value(x: Term) -> float | None:
+    """The value of a term made of constants only (``1 / 0`` is inf, ``0 / 0`` NaN, as IEEE 754
+    gives them), or None when it reads a signal."""
+    if isinstance(x, Const):
+        return x.value
+    if isinstance(x, Signal):
+        return None
+    if isinstance(x, Neg | Abs):
+        v = constant_value(x.arg)
+        return None if v is None else (-v if isinstance(x, Neg) else abs(v))
+    left, right = constant_value(x.left), constant_value(x.right)
+    if left is None or right is None:
+        return None
+    if x.op == "+":
+        return left + right
+    if x.op == "-":
+        return left - right
+    if x.op == "*":
+        return left * right
+    if right == 0.0:  # x / 0: inf (NaN for 0 / 0), where Python raises
+        return math.nan if left == 0.0 or math.isnan(left) else math.inf
+    return left / right
 
 
 # --- walking the tree ---------------------------------------------------------------------------

@@ -1,20 +1,25 @@
 """The verdict of a campaign: ``verdict.json``, ``verdict.md``, ``verdict.html``, JUnit XML and the
 counterexamples, from a :class:`quadfl.verify.search.CampaignResult`.
 
-One *finding* per requirement x scenario x controller: PASS unless the worst robustness found is < 0
-(the search's rule, :mod:`quadfl.verify.search`: 0 is a pass, a failed or NaN simulation is −inf). The robustness is in the
-units of the predicate that decides it (:func:`predicate_unit`): the one unit of the signals it reads
+One *finding* per requirement x scenario x controller: PASS when the worst robustness found is finite
+and >= 0 (the search's rule, :func:`quadfl.verify.monitor.passes`: 0 is a pass; a failed simulation
+is −inf, a formula undefined on a sample NaN, and neither passes). The robustness is in the SI units
+of the predicate that decides it (:func:`predicate_unit`): the one unit of the signals it reads
 (:data:`quadfl.verify.signals.SIGNALS`), when its terms only add, subtract and scale signals of that
-unit by constants; otherwise no unit is claimed (``null`` in the JSON).
+unit by constants; otherwise no unit is claimed (``null`` in the JSON). The verdict's text shows it
+in the unit the formula wrote its constants in (:func:`display_unit`: ``e_p <= 5 cm`` in cm,
+``tilt <= 60 deg`` in deg), to 4 significant digits, beside the predicate as the formula wrote it;
+``verdict.json`` keeps the exact SI value (``robustness``) and the shown one (``display``).
 
 A failed finding's worst case is written as a standalone scenario file,
-``counterexample-<requirement>-<scenario>.toml`` (``-<controller>`` added when the campaign flies
-several): the scenario's own TOML data with the worst parameters folded in (``initial.*`` into
-``[initial]``, ``realism.*`` into ``[realism]``, ``plant.*`` into ``[plant]``), the campaign's
-``duration``/``dt``, its controller and its ``[[requirement]]`` tables. Floats are written with
-``repr``, so they read back as the same doubles, and the file is parsed back before it is kept to
-check that it makes exactly the batch's simulation; ``quadfl run`` on it prints the same robustness
-bit for bit.
+``counterexample-<requirement>-<scenario>-<controller>.toml`` (:func:`counterexample_name`; its
+``name`` is the same text), the scenario's own TOML data with the worst parameters folded in
+(``initial.*`` into ``[initial]``, ``realism.*`` into ``[realism]``, ``plant.*`` into ``[plant]``),
+the campaign's ``duration``/``dt``, its controller and its ``[[requirement]]`` tables. Paths in it
+(a ``FILE.py:CLASS`` controller, an MJCF file) are absolute, so ``quadfl run`` on it reproduces the
+run from any folder. Floats are written with ``repr``, so they read back as the same doubles, and the
+file is parsed back before it is kept to check that it makes exactly the batch's simulation;
+``quadfl run`` on it prints the same robustness bit for bit.
 
 Functions
 ---------
@@ -28,8 +33,6 @@ dumps_toml(data) -> str
 
 from __future__ import annotations
 
-import base64
-import io
 import json
 import math
 import re
@@ -40,9 +43,22 @@ from typing import Any
 import numpy as np
 
 from quadfl.errors import ScenarioError
-from quadfl.verify.monitor import Witness, explain, robustness, robustness_trace
+from quadfl.verify.monitor import Witness, check_windows, explain, passes, robustness, robustness_trace
 from quadfl.verify.signals import SIGNALS, log_signals
-from quadfl.verify.stl import Abs, BinOp, Compare, Const, Neg, Requirement, Signal, Term, parse_requirement, signals_of
+from quadfl.verify.stl import (
+    UNITS,
+    Abs,
+    BinOp,
+    Compare,
+    Const,
+    Neg,
+    Requirement,
+    Signal,
+    Term,
+    parse_requirement,
+    signals_of,
+    to_text,
+)
 
 __all__ = [
     "write_verdict",
@@ -50,7 +66,14 @@ __all__ = [
     "verdict_data",
     "evaluate_log",
     "predicate_unit",
+    "display_unit",
     "format_robustness",
+    "robustness_text",
+    "predicate_text",
+    "simulations_text",
+    "requirement_line",
+    "counterexample_name",
+    "check_requirements",
     "counterexample_data",
     "dumps_toml",
     "all_passed",
@@ -91,13 +114,87 @@ def predicate_unit(predicate: Compare | None) -> str | None:
     return next(iter(units)) if len(units) == 1 else None
 
 
+def _const_units(x: Term) -> set[str]:
+    """The units the constants of ``x`` were written in (``"cm"``), bare numbers left out."""
+    if isinstance(x, Const):
+        return {x.unit} if x.unit else set()
+    if isinstance(x, Signal):
+        return set()
+    if isinstance(x, Neg | Abs):
+        return _const_units(x.arg)
+    return _const_units(x.left) | _const_units(x.right)
+
+
+def display_unit(predicate: Compare | None) -> tuple[str | None, float]:
+    """(unit, factor to SI) to show a predicate's robustness in: the one unit its constants were
+    written in when it converts to the predicate's SI unit (``e_p <= 5 cm``: ("cm", 0.01)); else the SI
+    unit (:func:`predicate_unit`; ``u >= 5``: ("N", 1.0)); (None, 1.0) when no unit is claimed."""
+    si = predicate_unit(predicate)
+    if predicate is None or si is None or si == "-":
+        return None, 1.0
+    written = {u for u in _const_units(predicate.left) | _const_units(predicate.right) if UNITS[u][1] == si}
+    if len(written) == 1:
+        unit = next(iter(written))
+        return unit, UNITS[unit][0]
+    return si, 1.0
+
+
 def format_robustness(value: float, unit: str | None) -> str:
-    """``+0.0123 m`` / ``-1.085 m``: the sign always shown, 4 significant digits, the unit if known."""
+    """``+0.01230 m`` / ``-1.085 m``: the sign always shown, 4 significant digits, the unit if known;
+    ``nan (undefined)`` for a NaN."""
     if not math.isfinite(value):
-        text = "nan" if math.isnan(value) else ("+inf" if value > 0 else "-inf")
+        text = "nan (undefined)" if math.isnan(value) else ("+inf" if value > 0 else "-inf")
     else:
-        text = f"{value:+.4g}"
+        text = f"{value:+#.4g}".replace("e+0", "e+").replace("e-0", "e-")  # 4 digits shown: +1.000, +0.2000
+        text = text[:-1] if text.endswith(".") else text
     return text if not unit or unit == "-" else f"{text} {unit}"
+
+
+def robustness_text(value: float, predicate: Compare | None) -> str:
+    """A robustness [SI] in the unit its deciding predicate's formula used, to 4 significant digits
+    (``+1.591 cm``, ``+3.66 deg``, ``-2.167 m``)."""
+    unit, factor = display_unit(predicate)
+    return format_robustness(float(value) / factor if math.isfinite(value) else float(value), unit)
+
+
+def predicate_text(predicate: Compare | None) -> str:
+    """The predicate as the formula wrote it (``abs(e_z) <= 1 cm``), else written out in SI."""
+    if predicate is None:
+        return ""
+    return predicate.source or to_text(predicate)
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def simulations_text(finding) -> str:
+    """What the simulation count of a finding is: ``1 simulation`` (nominal), ``60 simulations judged``,
+    and, for a failure, at which simulation it was first violated and its worst found (1-based, in the
+    order spent; every simulation of the scenario x controller is judged against every requirement)."""
+    n = int(finding.simulations)
+    if n == 1:
+        return _plural(1, "simulation")
+    text = f"{n} simulations judged"
+    own = getattr(finding, "search_simulations", None)
+    if own is not None:
+        text += f", {own} by its own search"
+    first = finding.first_violation
+    worst = getattr(finding, "worst_simulation", None)
+    if not finding.passed and first is not None:
+        text += f"; first violated at #{first}"
+        if worst is not None and worst != first:
+            text += f", worst at #{worst}"
+    elif worst is not None:
+        text += f"; worst at #{worst}"
+    return text
+
+
+def check_requirements(requirements: Iterable[Requirement], dt: float) -> None:
+    """Refuse, before any run, a requirement whose windows hold no sample at the step ``dt`` [s]
+    (:func:`quadfl.verify.monitor.check_windows`): one line naming it and the window."""
+    for req in requirements:
+        check_windows(req.tree, dt, req.name)
 
 
 def _log_dt(log) -> float:
@@ -124,12 +221,18 @@ def evaluate_log(
 
 
 def requirement_line(req: Requirement, rho: float, witness: Witness) -> str:
-    """One line of ``quadfl run``: the requirement, PASS/FAIL, its robustness exactly (``repr``) and unit,
-    and where it is decided."""
+    """One line of ``quadfl run``: the requirement, PASS/FAIL, its robustness exactly (``repr``, SI) and
+    unit, the same in the formula's unit (4 significant digits), and where it is decided, on the
+    predicate as written."""
     unit = predicate_unit(witness.predicate)
-    verdict = "PASS" if rho >= 0 else "FAIL"  # as the search judges: 0 passes, NaN fails
-    where = f" at t = {witness.time:.6g} s on {witness.text}" if witness.predicate is not None else ""
-    return f"  requirement {req.name}: {verdict} robustness {rho!r}{' ' + unit if unit else ''}{where}"
+    verdict = "PASS" if passes(rho) else "FAIL"  # as the search judges: 0 passes; NaN and inf do not
+    shown, _ = display_unit(witness.predicate)
+    also = f" ({robustness_text(rho, witness.predicate)})" if shown and shown != unit and math.isfinite(rho) else ""
+    undefined = " (undefined: a term of the formula is not finite)" if math.isnan(rho) else ""
+    where = (
+        f" at t = {witness.time:.6g} s on {predicate_text(witness.predicate)}" if witness.predicate is not None else ""
+    )
+    return f"  requirement {req.name}: {verdict} robustness {rho!r}{' ' + unit if unit else ''}{also}{undefined}{where}"
 
 
 # --- the verdict data ---------------------------------------------------------------------------
@@ -164,20 +267,39 @@ def _scenario_stem(label: str) -> str:
     return _safe(name[:-5] if name.endswith(".toml") else name)
 
 
-def counterexample_name(result, finding) -> str:
-    """``counterexample-<requirement>-<scenario>.toml`` (``-<controller>`` too when the campaign flies
-    several controllers)."""
-    stem = f"counterexample-{_safe(finding.requirement)}-{_scenario_stem(finding.scenario)}"
-    if len(result.campaign.controllers) > 1:
-        stem += f"-{_safe(Path(finding.controller).name)}"
-    return stem + ".toml"
+def controller_label(ref: str) -> str:
+    """A controller's short name: a registry name as is, ``/path/my_law.py:MyLaw`` as ``my_law.MyLaw``."""
+    path, sep, cls = str(ref).rpartition(":")
+    if sep and path.endswith(".py"):
+        return f"{Path(path).stem}.{cls}"
+    return str(ref)
+
+
+def counterexample_name(result, finding, taken: set[str] | None = None) -> str:
+    """``counterexample-<requirement>-<scenario>-<controller>.toml``: the requirement's name, the
+    scenario's name in the campaign (a built-in's name, a file's stem) and the controller's
+    (:func:`controller_label`), each cut to characters safe in a file name (others become ``_``) and
+    to 60 of them. ``taken``: the names already written; a name that would repeat one (``a/b`` and
+    ``a_b`` both give ``a_b``) gets ``-2``, ``-3``, ... before ``.toml``."""
+    parts = (finding.requirement, _scenario_stem(finding.scenario), controller_label(finding.controller))
+    stem = "counterexample-" + "-".join(_safe(p)[:60] for p in parts)
+    name, k = stem + ".toml", 1
+    while taken is not None and name.lower() in taken:  # case-insensitive file systems too
+        k += 1
+        name = f"{stem}-{k}.toml"
+    if taken is not None:
+        taken.add(name.lower())
+    return name
 
 
 def _finding_data(result, f, counterexample: str | None, note: str | None) -> dict[str, Any]:
     w = f.witness
-    unit = predicate_unit(w.predicate if w is not None else None)
+    pred = w.predicate if w is not None else None
+    unit = predicate_unit(pred)
+    shown, factor = display_unit(pred)
     req = _requirement(result, f.requirement)
     violated = not f.passed
+    value = float(f.robustness)
     data: dict[str, Any] = {
         "requirement": f.requirement,
         "formula": req.formula if req is not None else None,
@@ -185,8 +307,13 @@ def _finding_data(result, f, counterexample: str | None, note: str | None) -> di
         "controller": f.controller,
         "verdict": "PASS" if f.passed else "FAIL",
         "robustness": _json_float(f.robustness),
-        "robustness_text": format_robustness(float(f.robustness), unit),
+        "robustness_text": robustness_text(value, pred),
         "unit": unit,
+        "display": {
+            "unit": shown,
+            "value": _json_float(value / factor if math.isfinite(value) else value),
+            "text": robustness_text(value, pred),
+        },
         "unit_source": (
             f"the signals {', '.join(w.signals)} of the deciding predicate (quadfl.verify.signals)"
             if unit is not None and w is not None
@@ -199,10 +326,14 @@ def _finding_data(result, f, counterexample: str | None, note: str | None) -> di
             "time": _json_float(w.time),
             "index": int(w.index),
             "predicate": w.text,
+            "predicate_as_written": predicate_text(w.predicate),
             "predicate_robustness": _json_float(w.predicate_value),
             "signals": list(w.signals),
         },
         "simulations": int(f.simulations),
+        "simulations_text": simulations_text(f),
+        "worst_simulation": getattr(f, "worst_simulation", None),
+        "search_simulations": getattr(f, "search_simulations", None),
         "first_violation": None if f.first_violation is None else int(f.first_violation),
         "method": f.method,
         "seed": int(f.seed),
@@ -284,21 +415,22 @@ def write_junit(result, path: str | Path) -> Path:
     )
     per = float(result.wall_time) / max(1, len(result.findings))
     for f in result.findings:
-        unit = predicate_unit(f.witness.predicate if f.witness is not None else None)
+        pred = f.witness.predicate if f.witness is not None else None
         case = ET.SubElement(
             suite,
             "testcase",
-            classname=f"quadfl.{_safe(c.name)}.{_scenario_stem(f.scenario)}.{_safe(Path(f.controller).name)}",
+            classname=f"quadfl.{_safe(c.name)}.{_scenario_stem(f.scenario)}.{_safe(controller_label(f.controller))}",
             name=f.requirement,
             time=f"{per:.3f}",
         )
-        text = (
-            f"robustness {format_robustness(float(f.robustness), unit)} ({f.method}, {f.simulations} simulations, "
-            f"seed {f.seed})"
-        )
+        text = f"robustness {robustness_text(float(f.robustness), pred)} ({f.method}, {simulations_text(f)}, seed {f.seed})"
         if not f.passed:
             w = f.witness
-            where = f" at t = {w.time:.6g} s on {w.text}" if w is not None and w.predicate is not None else ""
+            where = (
+                f" at t = {w.time:.6g} s on {predicate_text(w.predicate)}"
+                if w is not None and w.predicate is not None
+                else ""
+            )
             failure = ET.SubElement(case, "failure", message=f"{f.requirement} violated: {text}{where}", type="FAIL")
             failure.text = json.dumps({k: _json_float(v) for k, v in (f.worst_parameters or {}).items()})
         else:
@@ -418,12 +550,13 @@ def _inertia_table(p) -> list:
     return [[p.Ixx, p.Ixy, p.Ixz], [p.Ixy, p.Iyy, p.Iyz], [p.Ixz, p.Iyz, p.Izz]]
 
 
-def counterexample_data(result, finding, scenario) -> tuple[dict, Path | None]:
+def counterexample_data(result, finding, scenario, name: str | None = None) -> tuple[dict, Path | None]:
     """The standalone scenario data of ``finding``'s worst case and the folder its paths are relative to.
 
     The scenario's own TOML data, with the campaign's horizon and step, the worst parameters folded in
     (exactly the values :func:`quadfl.sim.batch.overrides.case` gives that simulation), the controller
-    and the campaign's requirements.
+    and the campaign's requirements; its ``name`` is ``name`` (default: the file name of
+    :func:`counterexample_name` without ``.toml``).
     """
     from quadfl.sim.batch.overrides import case
 
@@ -502,7 +635,7 @@ def counterexample_data(result, finding, scenario) -> tuple[dict, Path | None]:
         data["controller"] = {"name": controller, **({"options": options} if options else {})}
     data.pop("requirement", None)
     data["requirement"] = [{"name": r.name, "formula": r.formula} for r in campaign.requirements]
-    data["name"] = f"counterexample-{finding.requirement}-{scenario.name}"[:80]
+    data["name"] = name if name is not None else counterexample_name(result, finding)[: -len(".toml")]
     data["description"] = (
         f"Worst case of requirement {finding.requirement!r} found by quadfl verify ({finding.method}, seed "
         f"{finding.seed}, campaign {campaign.name!r}): robustness {finding.robustness!r}"
@@ -566,6 +699,8 @@ def _reproduced(value: float, status: str, finding) -> bool:
     """Whether a rerun matches the batch: the same robustness bit for bit, or a failed run for a failed one."""
     if getattr(finding, "worst_status", "completed") != "completed":
         return status != "completed"
+    if math.isnan(value) and math.isnan(finding.robustness):  # undefined in both: the same value
+        return True
     return np.float64(value).tobytes() == np.float64(finding.robustness).tobytes()
 
 
@@ -575,6 +710,7 @@ def _write_counterexamples(
     scenarios = dict(result.campaign.scenarios)
     info: dict[int, tuple[str | None, str | None]] = {}
     paths = []
+    taken: set[str] = set()
     for i, f in enumerate(result.findings):
         if f.passed:
             continue
@@ -582,21 +718,21 @@ def _write_counterexamples(
         if scenario is None:
             info[i] = (None, f"no scenario {f.scenario!r} in the campaign")
             continue
+        name = counterexample_name(result, f, taken)
         try:
-            data, base = counterexample_data(result, f, scenario)
+            data, base = counterexample_data(result, f, scenario, name[: -len(".toml")])
             note = _check_counterexample(data, base, scenario, f)
-        except (ScenarioError, OSError, ValueError) as exc:
+        except (ScenarioError, OSError, ValueError) as exc:  # reading the scenario's own files
             info[i] = (None, f"not written: {' '.join(str(exc).split())}")
             continue
-        name = counterexample_name(result, f)
         header = (
             f"quadfl verify counterexample: requirement {f.requirement!r}, scenario {f.scenario!r}, controller "
-            f"{f.controller!r}\nworst robustness {f.robustness!r} ({f.method}, seed {f.seed}, after {f.simulations} "
-            f"simulations)\nworst parameters: {json.dumps({k: _json_float(v) for k, v in f.worst_parameters.items()})}"
+            f"{f.controller!r}\nworst robustness {f.robustness!r} ({f.method}, seed {f.seed}, {simulations_text(f)})"
+            f"\nworst parameters: {json.dumps({k: _json_float(v) for k, v in f.worst_parameters.items()})}"
             f"\nreproduce: quadfl run {name}"
         )
         path = out / name
-        path.write_text(dumps_toml(data, header), encoding="utf-8")
+        path.write_text(dumps_toml(data, header), encoding="utf-8")  # OSError: the caller's one line
         paths.append(path)
         req = _requirement(result, f.requirement)
         if check and req is not None:  # rerun it as `quadfl run` would: one simulation per counterexample
@@ -615,35 +751,61 @@ def _md_cell(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _violated_at(f: dict) -> str:
+    """Where a failed finding is decided: the time and the predicate as written ("" for a pass)."""
+    w = f["witness"]
+    if not w or not w["violated"]:
+        return ""
+    when = "" if not isinstance(w["time"], float) else f"t = {w['time']:.4g} s: "
+    return f"{when}{w.get('predicate_as_written') or w['predicate']}"
+
+
+def _summary(data: dict) -> str:
+    return (
+        f"{data['counts']['pass']} passed, {data['counts']['fail']} failed; {data['search']['method']} search, "
+        f"seed {data['search']['seed']}, {data['counts']['simulations']} simulations in {data['wall_time_s']:.3g} s "
+        f"(quadfl {data['quadfl_version']})"
+    )
+
+
+_COLUMNS = (
+    "requirement",
+    "scenario",
+    "controller",
+    "verdict",
+    "worst robustness",
+    "violated at",
+    "simulations",
+    "probability (95 % CI)",
+    "counterexample",
+)
+
+
 def verdict_markdown(data: dict) -> str:
-    """``verdict.md``: a header and one table row per finding."""
+    """``verdict.md``: a header and one table row per finding, robustness in the formulas' units."""
     lines = [
         f"# quadfl verify: {data['campaign']}",
         "",
-        f"{'**PASS**' if data['passed'] else '**FAIL**'}: {data['counts']['pass']} passed, {data['counts']['fail']} "
-        f"failed; {data['search']['method']} search, seed {data['search']['seed']}, "
-        f"{data['counts']['simulations']} simulations in {data['wall_time_s']:.3g} s (quadfl {data['quadfl_version']})"
+        f"{'**PASS**' if data['passed'] else '**FAIL**'}: {_summary(data)}"
         + (" — **interrupted**: the search stopped early" if data["interrupted"] else ""),
         "",
-        "| requirement | scenario | controller | verdict | worst robustness | violated at | simulations | "
-        "probability (95 % CI) | counterexample |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| " + " | ".join(_COLUMNS) + " |",
+        "|" + "---|" * len(_COLUMNS),
     ]
     for f in data["findings"]:
-        w = f["witness"]
-        at = f"t = {w['time']:.4g} s: `{w['predicate']}`" if w and w["violated"] else ""
         p = f["probability"]
         prob = f"{p['violation_rate']:.3g} [{p['ci95'][0]:.3g}, {p['ci95'][1]:.3g}]" if p else ""
+        at = _violated_at(f)
         row = [
             f["requirement"],
             f["scenario"],
-            f["controller"],
+            controller_label(f["controller"]),
             f"**{f['verdict']}**",
             f["robustness_text"],
-            at,
-            str(f["simulations"]),
+            f"`{at}`" if at else "",
+            f["simulations_text"],
             prob,
-            f["counterexample"] or "",
+            f"[{f['counterexample']}]({f['counterexample']})" if f["counterexample"] else "",
         ]
         lines.append("| " + " | ".join(_md_cell(x) for x in row) + " |")
     lines += ["", "Requirements:", ""]
@@ -652,6 +814,11 @@ def verdict_markdown(data: dict) -> str:
 
 
 # --- HTML and its figures -----------------------------------------------------------------------
+FAILING_FIGURES = 3
+"""Signal figures drawn per requirement for its failing findings (the worst first); a requirement with
+none failing gets one, of its tightest pass. The table has every finding."""
+
+
 def _eval_term(x: Term, sig: dict[str, np.ndarray], n: int) -> np.ndarray:
     if isinstance(x, Const):
         return np.full(n, float(x.value))
@@ -665,15 +832,6 @@ def _eval_term(x: Term, sig: dict[str, np.ndarray], n: int) -> np.ndarray:
     a, b = _eval_term(x.left, sig, n), _eval_term(x.right, sig, n)
     with np.errstate(all="ignore"):
         return {"+": a + b, "-": a - b, "*": a * b, "/": a / b}[x.op]
-
-
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 def _has_temporal(f, kinds) -> bool:
@@ -698,159 +856,172 @@ def _window_of(req: Requirement | None, t: np.ndarray) -> np.ndarray:
     return np.ones(len(t), dtype=bool)
 
 
-def _signal_figure(result, f) -> str | None:
-    """The deciding predicate's two sides over time on the worst case, its violation shaded."""
+def _rank(value: float) -> float:
+    return -math.inf if math.isnan(value) else float(value)
+
+
+def figure_findings(result) -> list[int]:
+    """The findings ``verdict.html`` draws, by index: per requirement its failing findings, the worst
+    :data:`FAILING_FIGURES` of them, or, when none fails, its tightest pass."""
+    chosen: list[int] = []
+    for req in result.campaign.requirements:
+        mine = [i for i, f in enumerate(result.findings) if f.requirement == req.name]
+        failing = sorted(
+            (i for i in mine if not result.findings[i].passed), key=lambda i: _rank(result.findings[i].robustness)
+        )
+        if failing:
+            chosen += failing[:FAILING_FIGURES]
+        elif mine:
+            chosen.append(min(mine, key=lambda i: _rank(result.findings[i].robustness)))
+    return sorted(chosen)
+
+
+def _signal_figure(result, f, ident: str) -> str | None:
+    """The deciding predicate's two sides over time on the worst case (in the formula's unit), the
+    requirement's window and the predicate's violation shaded: an inline SVG."""
+    from quadfl.verify.figures import COLORS, Series, Span, line_plot
+
     w = f.witness
     if f.worst_log is None or w is None or w.predicate is None:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from quadfl.verify.stl import to_text
-
     pred = w.predicate
     log = f.worst_log
     t = np.asarray(log.arrays["t"], dtype=float)
     names = signals_of(pred)
     sig = log_signals(log, names)
     dt = _log_dt(log)
-    left, right = _eval_term(pred.left, sig, len(t)), _eval_term(pred.right, sig, len(t))
-    rho = robustness_trace(pred, sig, dt)[0] if names else np.full(len(t), w.predicate_value)
-    unit = predicate_unit(pred)
-    fig, ax = plt.subplots(figsize=(7.5, 3.2))
-    ax.plot(t, left, lw=1.2, label=to_text(pred.left))
-    ax.plot(t, right, lw=1.2, ls="--", color="k", label=to_text(pred.right))
+    unit, factor = display_unit(pred)
+    left = _eval_term(pred.left, sig, len(t)) / factor
+    right = _eval_term(pred.right, sig, len(t)) / factor
+    with np.errstate(all="ignore"):
+        rho = robustness_trace(pred, sig, dt)[0] if names else np.full(len(t), w.predicate_value)
     window = _window_of(_requirement(result, f.requirement), t)
-    bad = (rho < 0) & window
+    spans = []
     if not window.all():
-        ax.fill_between(
-            t,
-            0,
-            1,
-            where=window,
-            transform=ax.get_xaxis_transform(),
-            color="0.9",
-            step="mid",
-            label="requirement's window",
-        )
-    if bad.any():
-        ax.fill_between(
-            t,
-            0,
-            1,
-            where=bad,
-            transform=ax.get_xaxis_transform(),
-            color="tab:red",
-            alpha=0.2,
-            step="mid",
-            label="predicate violated",
-        )
-    if math.isfinite(w.time):
-        ax.axvline(w.time, color="tab:red", lw=0.9)
-        late = w.time > 0.6 * float(t[-1])
-        ax.annotate(
-            f"worst: {format_robustness(w.predicate_value, unit)} at t = {w.time:.4g} s",
-            (w.time, float(left[w.index]) if 0 <= w.index < len(left) else 0.0),
-            fontsize=8,
-            xytext=(-5 if late else 5, 5),
-            textcoords="offset points",
-            ha="right" if late else "left",
-        )
+        spans.append(Span(t, window, "requirement's window", "#999999", 0.18))
+    spans.append(Span(t, ~(rho >= 0) & window, "predicate violated", "#d62728", 0.22))
+    ylim = None
     if not window.all() and window.any():  # the values the requirement looks at, not the transient before
         seen = np.concatenate([left[window], right[window]])
         seen = seen[np.isfinite(seen)]
         if seen.size:
             lo, hi = float(seen.min()), float(seen.max())
             pad = 0.15 * (hi - lo) or 0.1 * max(abs(hi), 1e-12)
-            ax.set_ylim(lo - pad, hi + pad)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(f"[{unit}]" if unit else "value")
-    ax.set_title(
-        f"{f.requirement}: {_scenario_stem(f.scenario)}, {Path(f.controller).name} ({'PASS' if f.passed else 'FAIL'})",
-        fontsize=9,
+            ylim = (lo - pad, hi + pad)
+    shown = robustness_text(w.predicate_value, pred)
+    return line_plot(
+        [
+            Series(t, left, _term_text(pred.left), COLORS[0]),
+            Series(t, right, _term_text(pred.right), COLORS[1], dashed=True),
+        ],
+        title=f"{f.requirement}: {_scenario_stem(f.scenario)}, {controller_label(f.controller)} "
+        f"({'PASS' if f.passed else 'FAIL'}) on {predicate_text(pred)}",
+        xlabel="t [s]",
+        ylabel=f"[{unit}]" if unit else "value",
+        spans=spans,
+        vline=w.time if math.isfinite(w.time) else None,
+        note=f"worst: {shown} at t = {w.time:.4g} s" if math.isfinite(w.time) else "",
+        ylim=ylim,
+        ident=ident,
     )
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    return _png(fig)
 
 
-def _convergence_figure(group: Sequence) -> str | None:
-    """Best-so-far worst robustness against simulations spent, one line per method."""
+def _term_text(x: Term) -> str:
+    """A term for a legend: a constant as written (``5 cm``), else in the formula's notation."""
+    if isinstance(x, Const) and x.text:
+        return x.text
+    return to_text(x)
+
+
+def _convergence_figure(group: Sequence, ident: str) -> str | None:
+    """Best-so-far worst robustness (in the formula's unit) against simulations spent, one line per
+    method: an inline SVG."""
+    from quadfl.verify.figures import COLORS, Series, line_plot
+
     curves = [f for f in group if f.history is not None and len(f.history) > 1]
     if not curves:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.5, 3.0))
-    for f in curves:
-        h = np.asarray(f.history, dtype=float)
-        ax.step(np.arange(1, len(h) + 1), h, where="post", label=f"{f.method} (seed {f.seed})")
-        if f.first_violation is not None:
-            ax.axvline(f.first_violation, ls=":", lw=0.8, color=ax.lines[-1].get_color())
-    ax.axhline(0.0, color="k", lw=0.8)
-    unit = predicate_unit(curves[0].witness.predicate if curves[0].witness is not None else None)
-    ax.set_xlabel("simulations spent")
-    ax.set_ylabel(f"worst robustness so far [{unit}]" if unit else "worst robustness so far")
-    ax.set_title(
-        f"{curves[0].requirement}: {_scenario_stem(curves[0].scenario)}, {Path(curves[0].controller).name}", fontsize=9
+    pred = curves[0].witness.predicate if curves[0].witness is not None else None
+    unit, factor = display_unit(pred)
+    series = []
+    for j, f in enumerate(curves):
+        h = np.asarray(f.history, dtype=float) / factor
+        series.append(
+            Series(np.arange(1, len(h) + 1, dtype=float), h, f"{f.method} (seed {f.seed})", COLORS[j % 6], step=True)
+        )
+    first = curves[0].first_violation
+    c = curves[0]
+    return line_plot(
+        series,
+        title=f"{c.requirement}: {_scenario_stem(c.scenario)}, {controller_label(c.controller)}",
+        xlabel="simulations spent",
+        ylabel=f"worst robustness so far [{unit}]" if unit else "worst robustness so far",
+        hlines=[0.0],
+        vline=float(first) if first is not None else None,
+        note=f"first violation: #{first}" if first is not None else "",
+        ident=ident,
     )
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _png(fig)
 
 
 def _esc(text: Any) -> str:
     import html
 
-    return html.escape(str(text))
+    return html.escape(str(text), quote=True)
+
+
+def _link(name: str) -> str:
+    from urllib.parse import quote
+
+    return f"<a href='{_esc(quote(name))}'>{_esc(name)}</a>"
 
 
 def verdict_html(result, data: dict) -> str:
-    """``verdict.html``: self-contained (figures embedded as base64 PNGs): the table, then per requirement
-    the deciding signal against its threshold for each case's worst simulation and, for a search, the
-    convergence of robustness against simulations spent (beside random search where the result has it)."""
+    """``verdict.html``: self-contained (figures inline as SVG): the table (counterexamples as links to
+    their files beside it), then per requirement the deciding signal against its threshold on the
+    worst simulation of the findings :func:`figure_findings` picks and, for a search, the convergence
+    of robustness against simulations spent (beside random search where the result has it)."""
     baseline = list(getattr(result, "baseline", None) or [])
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'>",
         f"<title>quadfl verify {_esc(data['campaign'])}</title>",
         "<style>body{font-family:sans-serif;max-width:70em;margin:1em auto}table{border-collapse:collapse}"
         "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%}.PASS{color:#070}.FAIL{color:#b00}"
-        "img{max-width:100%}</style></head><body>",
+        "svg{max-width:100%;height:auto}</style></head><body>",
         f"<h1>quadfl verify: {_esc(data['campaign'])}</h1>",
         f"<p class='{'PASS' if data['passed'] else 'FAIL'}'><b>{'PASS' if data['passed'] else 'FAIL'}</b>: "
-        f"{data['counts']['pass']} passed, {data['counts']['fail']} failed; {_esc(data['search']['method'])} search, "
-        f"seed {data['search']['seed']}, {data['counts']['simulations']} simulations in {data['wall_time_s']:.3g} s "
-        f"(quadfl {_esc(data['quadfl_version'])}){' <b>interrupted</b>' if data['interrupted'] else ''}</p>",
-        "<table><tr><th>requirement</th><th>scenario</th><th>controller</th><th>verdict</th><th>worst robustness</th>"
-        "<th>violated at</th><th>simulations</th><th>probability (95 % CI)</th><th>counterexample</th></tr>",
+        f"{_esc(_summary(data))}{' <b>interrupted</b>' if data['interrupted'] else ''}</p>",
+        "<table><tr>" + "".join(f"<th>{c}</th>" for c in _COLUMNS) + "</tr>",
     ]
     for f in data["findings"]:
-        w = f["witness"]
-        at = f"t = {w['time']:.4g} s: <code>{_esc(w['predicate'])}</code>" if w and w["violated"] else ""
+        at = _violated_at(f)
         p = f["probability"]
         prob = f"{p['violation_rate']:.3g} [{p['ci95'][0]:.3g}, {p['ci95'][1]:.3g}]" if p else ""
         parts.append(
-            f"<tr><td>{_esc(f['requirement'])}</td><td>{_esc(f['scenario'])}</td><td>{_esc(f['controller'])}</td>"
-            f"<td class='{f['verdict']}'>{f['verdict']}</td><td>{_esc(f['robustness_text'])}</td><td>{at}</td>"
-            f"<td>{f['simulations']}</td><td>{prob}</td><td>{_esc(f['counterexample'] or '')}</td></tr>"
+            f"<tr><td>{_esc(f['requirement'])}</td><td>{_esc(f['scenario'])}</td>"
+            f"<td>{_esc(controller_label(f['controller']))}</td>"
+            f"<td class='{f['verdict']}'>{f['verdict']}</td><td>{_esc(f['robustness_text'])}</td>"
+            f"<td>{f'<code>{_esc(at)}</code>' if at else ''}</td><td>{_esc(f['simulations_text'])}</td>"
+            f"<td>{prob}</td><td>{_link(f['counterexample']) if f['counterexample'] else ''}</td></tr>"
         )
     parts.append("</table>")
+    drawn = figure_findings(result)
+    left_out = len(result.findings) - len(drawn)
+    if left_out:
+        parts.append(
+            f"<p>Figures: each requirement's failing findings (the worst {FAILING_FIGURES}) or, where none fails, "
+            f"its tightest pass; the table above has all {len(result.findings)}.</p>"
+        )
     for req in result.campaign.requirements:
         parts.append(f"<h2>{_esc(req.name)}</h2><p><code>{_esc(req.formula)}</code></p>")
-        for f in result.findings:
+        for i in drawn:
+            f = result.findings[i]
             if f.requirement != req.name:
                 continue
-            png = _signal_figure(result, f)
-            if png:
+            svg = _signal_figure(result, f, f"s{i}")
+            if svg:
                 parts.append(
-                    f"<figure><img alt='{_esc(req.name)} on {_esc(f.scenario)}' src='data:image/png;base64,{png}'>"
-                    f"<figcaption>worst case of {_esc(f.scenario)} / {_esc(f.controller)}: the deciding predicate's "
-                    "two sides over time, its violation shaded</figcaption></figure>"
+                    f"<figure>{svg}<figcaption>worst case of {_esc(f.scenario)} / {_esc(controller_label(f.controller))}: "
+                    "the deciding predicate's two sides over time, its violation shaded</figcaption></figure>"
                 )
             if f.method in ("falsify", "random", "monte-carlo"):
                 group = [f] + [
@@ -859,11 +1030,10 @@ def verdict_html(result, data: dict) -> str:
                     if b is not f
                     and (b.requirement, b.scenario, b.controller) == (f.requirement, f.scenario, f.controller)
                 ]
-                png = _convergence_figure(group)
-                if png:
+                svg = _convergence_figure(group, f"c{i}")
+                if svg:
                     parts.append(
-                        f"<figure><img alt='convergence' src='data:image/png;base64,{png}'><figcaption>worst "
-                        "robustness found against simulations spent</figcaption></figure>"
+                        f"<figure>{svg}<figcaption>worst robustness found against simulations spent</figcaption></figure>"
                     )
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
