@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -63,6 +64,16 @@ __all__ = [
     "derivative",
     "integrated_autocorrelation",
     "smooth",
+    "base_vehicle",
+    "flight_data",
+    "motor_order",
+    "identify",
+    "Identification",
+    "vehicle_tables",
+    "vehicle_toml",
+    "report_lines",
+    "DEFAULT_MODELS",
+    "PWM_RANGE",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -97,6 +108,10 @@ MOTOR_COND_LIMIT = 1e3
 
 MOTOR_MIN_R2 = 0.5
 """Smallest R^2 of the angular acceleration the motor and inertia fit must reach to be believed."""
+
+BURN_IN_S = 0.25
+"""Seconds at the start of each flight left out of the fits: the lagged commands start from the first
+command (the motors' state before it is unknown), and their error decays as exp(-t / tau_m)."""
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -212,7 +227,16 @@ def lag_commands(t: FloatArray, commands: FloatArray, tau: float) -> FloatArray:
     x = np.asarray(commands, float)
     if tau <= 0:
         return x.copy()
-    alpha = 1.0 - np.exp(-np.diff(t) / tau)
+    dt = np.diff(t)
+    alpha = 1.0 - np.exp(-dt / tau)
+    if len(dt) and np.all(np.abs(dt - dt[0]) <= 1e-9 * abs(dt[0])):  # uniform: one linear filter
+        from scipy.signal import lfilter
+
+        a = float(alpha[0])
+        out = np.empty_like(x)
+        out[0] = x[0]
+        out[1:] = lfilter([a], [1.0, -(1.0 - a)], x[:-1], axis=0, zi=((1.0 - a) * x[0])[None, :])[0]
+        return out
     out = np.empty_like(x)
     out[0] = x[0]
     for k in range(len(alpha)):
@@ -265,6 +289,7 @@ class _Prepared:
     measured_W: FloatArray  # m (p'' + g e3), (n, 3) [N]
     x: FloatArray  # (n, 4) lagged commands
     omega_cross_r: FloatArray  # (n, 4, 3) omega_B x r_i
+    keep: npt.NDArray[np.bool_]  # (n,) the rows the fits use (after the burn-in)
 
 
 def _prepare(flights: Sequence[FlightData], base: BaseVehicle, tau: float) -> list[_Prepared]:
@@ -275,7 +300,8 @@ def _prepare(flights: Sequence[FlightData], base: BaseVehicle, tau: float) -> li
         measured = base.mass * (f.acceleration_W + base.g * E3)
         x = lag_commands(f.t, f.commands, tau)
         wr = np.cross(f.omega_B[:, None, :], base.rotor_positions_B[None, :, :])
-        out.append(_Prepared(f, measured, x, wr))
+        keep = f.t - f.t[0] >= min(BURN_IN_S, 0.25 * (f.t[-1] - f.t[0]))
+        out.append(_Prepared(f, measured, x, wr, keep))
     return out
 
 
@@ -425,7 +451,7 @@ def _solve(
             else:
                 F_B, _ = _force_B(p, base, thrust_model, coef, _wind(p, e))
                 pred = np.einsum("nij,nj->ni", p.flight.R_WB, F_B)
-            out.append((p.measured_W - pred).ravel())
+            out.append((p.measured_W - pred)[p.keep].ravel())
         return np.concatenate(out) / weight
 
     n_z = len(names) + len(free) * per
@@ -498,7 +524,7 @@ def fit_force(
     while True:
         names = [*THRUST_MODELS[thrust_model], *aero]
         sol, scales, free, per = _solve(prepared, base, thrust_model, names, constant)
-        se_z, cond, tau_int = _stderr(sol, [p.flight.n for p in prepared])
+        se_z, cond, tau_int = _stderr(sol, [int(p.keep.sum()) for p in prepared])
         n_thrust = len(THRUST_MODELS[thrust_model])
         if not drop_undetermined or not aero:
             break
@@ -640,7 +666,7 @@ def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle) -> Float
     weight = base.mass * base.g
     if fit.aero_model == CONSTANT_MODEL:
         pred, _ = predict_force_W(_without_constants(fit), flight, base, np.zeros(3))
-        const = np.mean(p.measured_W - pred, axis=0)
+        const = np.mean((p.measured_W - pred)[p.keep], axis=0)
         return pred + const[None, :]
     has_aero = any(k in AERO_TERMS for k in fit.coef)
     if flight.wind_W is not None or not has_aero:
@@ -648,7 +674,7 @@ def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle) -> Float
 
     def res(z):
         F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, z))
-        return ((p.measured_W - np.einsum("nij,nj->ni", flight.R_WB, F_B)) / weight).ravel()
+        return ((p.measured_W - np.einsum("nij,nj->ni", flight.R_WB, F_B))[p.keep] / weight).ravel()
 
     sol = least_squares(res, np.zeros(2), method="trf", x_scale=1.0)
     F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, sol.x))
@@ -675,7 +701,9 @@ def leave_one_flight_out(
     ``reference``: the fit whose thrust map defines the measured residual force of the R^2."""
     if len(flights) < 2:
         raise IdentifyError("leaving one flight out needs at least two flights")
-    measured = [residual_force_W(reference, f, base) for f in flights]
+    measured = [
+        residual_force_W(reference, f, base)[p.keep] for f, p in zip(flights, _prepare(flights, base, reference.tau_m))
+    ]
     pooled = np.concatenate(measured)
     ss = np.sum((pooled - pooled.mean(axis=0)) ** 2, axis=0)
     scores = []
@@ -688,7 +716,8 @@ def leave_one_flight_out(
             train = [f for i, f in enumerate(flights) if i != j]
             fit = fit_force(train, base, thrust_model, aero_model, tau_m=tau_m)
             pred = _fit_held_out(fit, held, base)
-            e = base.mass * (held.acceleration_W + base.g * E3) - pred
+            keep = _prepare([held], base, fit.tau_m)[0].keep
+            e = (base.mass * (held.acceleration_W + base.g * E3) - pred)[keep]
             errors.append(e)
             per.append(HeldOut(held.name, tuple(float(v) for v in np.sqrt(np.mean(e**2, axis=0)))))  # type: ignore[arg-type]
         err = np.concatenate(errors)
@@ -815,13 +844,20 @@ def fit_motor_inertia(
     scale = np.concatenate([np.std(m, axis=0) for m in meas]).reshape(-1, 3).mean(axis=0)
     scale = np.where(scale > 0, scale, 1.0)
 
+    keep = [f.t[:-1] - f.t[0] >= min(BURN_IN_S, 0.25 * (f.t[-1] - f.t[0])) for f in usable]
+    meas = [m[k] for m, k in zip(meas, keep)]
+    model_all = model
+
+    def model(z):  # noqa: F811 - the same model on the kept rows
+        return [p[k] for p, k in zip(model_all(z), keep)]
+
     def res(z):
         return np.concatenate([((m - p) / scale).ravel() for m, p in zip(meas, model(z))])
 
     z0 = np.concatenate([[base.tau_m / 0.01 if base.tau_m > 0 else 3.0], [1.0, 1.0, 1.0], np.zeros(3 * len(usable))])
     sol = least_squares(res, z0, bounds=(np.r_[1e-3, [0.05] * 3, [-np.inf] * (3 * len(usable))],
                                          np.r_[50.0, [20.0] * 3, [np.inf] * (3 * len(usable))]))  # fmt: skip
-    se, cond, _ = _stderr(sol, [f.n - 1 for f in usable])
+    se, cond, _ = _stderr(sol, [int(k.sum()) for k in keep])
     pred = np.concatenate(model(sol.x))
     m_all = np.concatenate(meas)
     sse = np.sum((m_all - pred) ** 2, axis=0)
@@ -848,3 +884,314 @@ def fit_motor_inertia(
         condition=cond,
         r2=r2,  # type: ignore[arg-type]
     )
+
+
+# ---- from recorded flights to a vehicle ---------------------------------------------------------------
+
+PWM_RANGE = (1000.0, 2000.0)
+"""PWM pulse widths [us] of a zero and a full motor command (PX4's PWM_MAIN_MIN / PWM_MAIN_MAX defaults):
+a log with ``pwm`` and no ``motor_commands`` is normalised with them, x = (pwm - 1000) / 1000."""
+
+PX4_QUAD_X_FLU = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]])
+"""PX4's quadrotor-X motor channels 1..4 (front-right, rear-left, front-left, rear-right) as (x, y)
+directions in the body FLU frame: the order of a log's motors where its parameters give no geometry."""
+
+
+def base_vehicle(vehicle, mass: float | None = None, mass_source: str = "") -> BaseVehicle:
+    """The :class:`BaseVehicle` of a quadfl :class:`~quadfl.model.vehicle.Vehicle` (its rotor model gives
+    k_eta and tau_m; one line when it has none), the mass replaced by ``mass`` where given."""
+    from quadfl.model.vehicle import AERO_KEYS
+
+    p = vehicle.params
+    if vehicle.rotor is None:
+        raise IdentifyError(
+            f"--vehicle: {vehicle.name} has no rotor model ([vehicle.rotor] k_eta, ...): the aerodynamics need "
+            "the rotor speeds; give a preset with one (crazyflie, iris, hummingbird) or a [vehicle.rotor] table"
+        )
+    aero = {k: float(getattr(vehicle.aero, k)) for k in AERO_KEYS} if vehicle.aero is not None else {}
+    return BaseVehicle(
+        mass=float(p.mass if mass is None else mass),
+        g=float(p.g),
+        rotor_positions_B=np.asarray(p.rotor_positions, float) - np.asarray(p.com, float),
+        yaw_signs=np.asarray(p.rotor_yaw_signs, float),
+        c=float(p.c),
+        inertia=np.asarray(p.inertia, float),
+        k_eta=float(vehicle.rotor.k_eta),
+        tau_m=float(vehicle.rotor.tau_m),
+        aero=aero,
+        mass_source=mass_source or (f"--vehicle {vehicle.name}" if mass is None else "--mass"),
+    )
+
+
+def motor_order(log, base: BaseVehicle, channels: int) -> tuple[int, ...]:
+    """The log's motor channel (0-based) of each of the base's rotors: by the closest direction in the
+    body xy plane, the channels' positions from PX4's ``CA_ROTOR{i}_PX/PY`` parameters (FRD, turned to
+    FLU) where the log has them, else :data:`PX4_QUAD_X_FLU`."""
+    params = log.flight.get("parameters") or {}
+    pos = []
+    for i in range(channels):
+        px, py = params.get(f"CA_ROTOR{i}_PX"), params.get(f"CA_ROTOR{i}_PY")
+        if px is None or py is None:
+            pos = []
+            break
+        pos.append((float(px), -float(py)))
+    chan = np.array(pos) if pos else PX4_QUAD_X_FLU[:channels]
+    rotors = base.rotor_positions_B[:, :2]
+    cos = (rotors / np.linalg.norm(rotors, axis=1, keepdims=True)) @ (
+        chan / np.linalg.norm(chan, axis=1, keepdims=True)
+    ).T
+    from scipy.optimize import linear_sum_assignment
+
+    rows, cols = linear_sum_assignment(-cos)
+    order = [0] * len(rows)
+    for r, c in zip(rows, cols):
+        order[r] = int(c)
+    return tuple(order)
+
+
+def flight_data(log, name: str, base: BaseVehicle, wind=None, motors: tuple[int, ...] | None = None) -> FlightData:
+    """A :class:`~quadfl.flight.log.FlightLog` as :class:`FlightData`: the acceleration from the
+    accelerometer (``specific_force``) where the log has it, else the estimator's ``acceleration``, else
+    the derivative of the velocity (:func:`derivative`); the motor commands (``motor_commands``, else
+    ``pwm`` normalised by :data:`PWM_RANGE`) in the base's rotor order (``motors``, else
+    :func:`motor_order`); ``wind`` a :class:`~quadfl.flight.flightset.Wind` or None (unknown)."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(log.quaternion, float)
+    R = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    t = np.asarray(log.t, float)
+    if log.has("specific_force"):
+        acc = np.einsum("nij,nj->ni", R, log["specific_force"]) - base.g * E3
+    elif log.has("acceleration"):
+        acc = np.asarray(log["acceleration"], float)
+    else:
+        acc = derivative(t, np.asarray(log.velocity, float))
+    commands = None
+    if log.has("motor_commands"):
+        raw = np.asarray(log["motor_commands"], float)
+    elif log.has("pwm"):
+        raw = (np.asarray(log["pwm"], float) - PWM_RANGE[0]) / (PWM_RANGE[1] - PWM_RANGE[0])
+    else:
+        raw = None
+    if raw is not None:
+        if raw.shape[1] != 4:
+            raise IdentifyError(f"{name}: {raw.shape[1]} motor channels; the fits are for four rotors")
+        order = motors if motors is not None else motor_order(log, base, raw.shape[1])
+        commands = raw[:, list(order)]
+    wind_W = None if wind is None else wind.sample(t)
+    return FlightData(
+        name=name,
+        t=t,
+        velocity_W=np.asarray(log.velocity, float),
+        acceleration_W=acc,
+        R_WB=R,
+        omega_B=np.asarray(log.body_rate, float),
+        commands=commands,
+        wind_W=wind_W,
+        source_residual_W=np.asarray(log["residual_force"], float) if log.has("residual_force") else None,
+    )
+
+
+@dataclass(frozen=True)
+class Identification:
+    """Everything ``quadfl identify`` found.
+
+    Attributes
+    ----------
+    base : the base vehicle (with the mass used).
+    force : the chosen force model's fit on every flight.
+    scores : the leave-one-flight-out scores of every model compared (empty with one flight).
+    motor : the motor and inertia fit (accepted or refused, with the reason).
+    hover_command : x_h with 4 f(x_h) = m g [-].
+    undetermined : {quantity: why the flights cannot determine it}.
+    flights : the flights' names.
+    seconds : wall time of the fits [s].
+    """
+
+    base: BaseVehicle
+    force: ForceFit
+    scores: tuple[ModelScore, ...]
+    motor: MotorFit
+    hover_command: float
+    undetermined: dict[str, str]
+    flights: tuple[str, ...]
+    seconds: float
+
+
+DEFAULT_MODELS: tuple[tuple[str, str], ...] = (
+    ("quadratic", "none"),
+    ("quadratic", CONSTANT_MODEL),
+    ("quadratic", "rotor-drag"),
+    ("quadratic", "frame-drag"),
+    ("quadratic", "rotorpy"),
+    ("square", "rotorpy"),
+)
+"""The models ``quadfl identify`` compares on held-out flights (thrust map, aerodynamics)."""
+
+
+def identify(flights: Sequence[FlightData], base: BaseVehicle, models=DEFAULT_MODELS) -> Identification:
+    """Fit every model, score them by leaving each flight out, choose the physical model (not the
+    per-flight constant, which describes no vehicle) with the smallest held-out RMSE, refit it on
+    every flight, then fit the motors and inertia with it."""
+    import time
+
+    start = time.perf_counter()
+    undetermined: dict[str, str] = {
+        "k_eta": "the logs have motor commands, not rotor speeds: k_eta is the base's, and k_d, k_z are given for it",
+        "k_flap": "a moment: not fitted from the forces (the base's value is kept)",
+        "mass": f"not in the logs: {base.mass:g} kg from {base.mass_source}; every force coefficient scales with it",
+    }
+    reference = fit_force(flights, base, "quadratic", "none")
+    physical = [m for m in models if m[1] != CONSTANT_MODEL]
+    if len(flights) >= 2:
+        scores = leave_one_flight_out(flights, base, models, reference)
+        best = min((s for s in scores if s.aero_model != CONSTANT_MODEL), key=lambda s: s.rmse)
+        choice = (best.thrust_model, best.aero_model)
+    else:
+        scores = []
+        choice = physical[-1] if physical else ("quadratic", "rotorpy")
+        undetermined["model choice"] = "one flight: no flight to hold out; the richest model is fitted"
+    force = fit_force(flights, base, *choice)
+    for k, why in force.dropped.items():
+        undetermined[k] = why
+    if all(f.wind_W is None for f in flights) and force.coef.keys() & set(AERO_TERMS):
+        undetermined["vertical wind"] = "taken as 0 on every flight without a given wind"
+    motor = fit_motor_inertia(flights, base, force)
+    if not motor.accepted:
+        undetermined["tau_m, inertia"] = motor.reason
+    else:
+        undetermined["I_zz"] = "seen only as c / I_zz (the reaction torque coefficient c is not measured)"
+    x_h = hover_command(force.thrust_model, force.coef, base.mass, base.g)
+    return Identification(
+        base=base,
+        force=force,
+        scores=tuple(scores),
+        motor=motor,
+        hover_command=x_h,
+        undetermined=undetermined,
+        flights=tuple(f.name for f in flights),
+        seconds=time.perf_counter() - start,
+    )
+
+
+def vehicle_tables(result: Identification, vehicle) -> dict[str, Any]:
+    """The ``[vehicle]`` table (with ``[vehicle.rotor]`` and ``[vehicle.aero]``) of the identified vehicle:
+    the base ``vehicle``'s geometry, the mass used, the inertia (roll and pitch scaled where the motor
+    fit was accepted), the rotor limits of the thrust map at commands 0 and 1, the rotor speed limit
+    they give with the base's k_eta, tau_m (fitted where accepted) and the aerodynamic coefficients."""
+    base = result.base
+    p = vehicle.params
+    fit = result.force
+    f0 = float(thrust_per_rotor(fit.thrust_model, fit.coef, np.array(0.0)))
+    f1 = float(thrust_per_rotor(fit.thrust_model, fit.coef, np.array(1.0)))
+    inertia = np.asarray(p.inertia, float).copy()
+    tau_m = base.tau_m
+    if result.motor.accepted:
+        g = np.array(result.motor.inertia_ratio[:2])
+        S = np.diag([1 / math.sqrt(g[0]), 1 / math.sqrt(g[1]), 1.0])
+        inertia = S @ inertia @ S  # I_xx / g_x, I_yy / g_y, products scaled consistently
+        tau_m = result.motor.tau_m
+    table: dict[str, Any] = {
+        "name": f"{vehicle.name}-identified"[:80],
+        "mass": float(base.mass),
+        "inertia": [[float(v) for v in row] for row in inertia],
+        "rotor_positions": [[float(v) for v in row] for row in np.asarray(p.rotor_positions, float)],
+        "rotor_spin": [int(v) for v in p.rotor_spin],
+        "com": [float(v) for v in p.com],
+        "rotor_limits": [max(f0, 0.0), f1],
+    }
+    table["rotor"] = {
+        "k_eta": float(base.k_eta),
+        "k_m": float(base.c * base.k_eta),
+        "tau_m": float(tau_m),
+        "rotor_speed_min": math.sqrt(max(f0, 0.0) / base.k_eta),
+        "rotor_speed_max": math.sqrt(max(f1, 1e-12) / base.k_eta),
+    }
+    table["aero"] = fit.aero_table(base)
+    return table
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        import json
+
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(type(v))
+
+
+def report_lines(result: Identification) -> list[str]:
+    """The identification as text lines (the command's output and the TOML file's comments)."""
+    f = result.force
+    out = [
+        f"flights: {len(result.flights)} ({', '.join(result.flights)}); mass {result.base.mass:g} kg "
+        f"from {result.base.mass_source}",
+        f"model: thrust {f.thrust_model}, aerodynamics {f.aero_model}; condition number {f.condition:.3g}; "
+        f"residual RMS (x, y, z) {', '.join(f'{v:.3g}' for v in f.rms_W)} N; "
+        f"standard errors x sqrt({f.tau_int:.3g}) for the residuals' autocorrelation",
+    ]
+    for k, v in f.coef.items():
+        unit = "N" if k in ("a", "b", "c") else "kg/m" if k.startswith("c_D") or k == "k_h" else "kg/rad"
+        out.append(f"  {k:5s} = {v:.6g} +- {f.stderr[k]:.2g} {unit}")
+    out.append(f"  hover command x_h = {result.hover_command:.4g}")
+    for name, w in f.winds.items():
+        se = f.wind_stderr[name]
+        out.append(f"  wind {name}: ({w[0]:.3g} +- {se[0]:.2g}, {w[1]:.3g} +- {se[1]:.2g}, 0) m/s (fitted)")
+    m = result.motor
+    if m.accepted:
+        out.append(
+            f"motors: tau_m = {m.tau_m:.4g} +- {m.tau_m_se:.2g} s; I_base / I (x, y) = "
+            f"{m.inertia_ratio[0]:.4g} +- {m.inertia_ratio_se[0]:.2g}, {m.inertia_ratio[1]:.4g} +- "
+            f"{m.inertia_ratio_se[1]:.2g}; (c / I_zz) / base = {m.inertia_ratio[2]:.4g}; condition number "
+            f"{m.condition:.3g}; R^2 {', '.join(f'{v:.3f}' for v in m.r2)}"
+        )
+    else:
+        out.append(f"motors and inertia: refused ({m.reason})")
+    if result.scores:
+        out.append("held-out flights (leave one out): RMSE x, y, z [N]; R^2 x, y, z; unknowns per held-out flight")
+        for s in result.scores:
+            out.append(
+                f"  {s.thrust_model:9s} {s.aero_model:10s} RMSE {', '.join(f'{v:.3f}' for v in s.rmse_W)}; "
+                f"R^2 {', '.join(f'{v:+.3f}' for v in s.r2_W)}; {s.free_per_flight}"
+            )
+    for k, why in result.undetermined.items():
+        out.append(f"not determined: {k}: {why}")
+    return out
+
+
+def vehicle_toml(result: Identification, vehicle) -> str:
+    """The identified vehicle as TOML: ``[vehicle]``, ``[vehicle.rotor]``, ``[vehicle.aero]`` (what any
+    scenario's ``[vehicle]`` accepts) and ``[identification]`` (the thrust map in the motor command,
+    the hover command and what was not determined: read by ``quadfl replay``), the report as comments."""
+    t = vehicle_tables(result, vehicle)
+    lines = ["# Identified by quadfl identify from recorded flights.", *(f"# {ln}" for ln in report_lines(result)), ""]
+    lines.append("[vehicle]")
+    for k, v in t.items():
+        if k not in ("rotor", "aero"):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for sub in ("rotor", "aero"):
+        lines.append("")
+        lines.append(f"[vehicle.{sub}]")
+        for k, v in t[sub].items():
+            lines.append(f"{k} = {_toml_value(v)}")
+    f = result.force
+    lines += [
+        "",
+        "[identification]",
+        f"thrust_model = {_toml_value(f.thrust_model)}",
+        f"aero_model = {_toml_value(f.aero_model)}",
+        "thrust_map = "
+        + _toml_value([float(f.coef.get(k, 0.0)) for k in ("a", "b", "c")])
+        + "  # f = a + b x + c x^2 [N]",
+        f"hover_command = {_toml_value(float(result.hover_command))}",
+        f"mass_source = {_toml_value(result.base.mass_source)}",
+        "flights = " + _toml_value(list(result.flights)),
+    ]
+    return "\n".join(lines) + "\n"

@@ -62,13 +62,13 @@ position (~100 Hz) is interpolated and the attitude (~200 Hz) slerped onto it.""
 
 MAX_FLIGHT_ROWS = 10_000_000
 """Rows of an imported flight (a day at 100 Hz)."""
-ULOG_MEMORY_FACTOR = 40
-"""Bytes of memory a ULog import may take per byte of file (pyulog's parse of every message, then
-the topics' float arrays): the file is refused before parsing where size x this exceeds the memory
-available. Measured peak (tracemalloc) on the shared 1.4 MB log: about 12x; 40 leaves margin."""
-CSV_MEMORY_FACTOR = 60
-"""The same for a CSV (the decompressed text, Python's parsed cells, then float arrays): measured
-peak about 16x the gzip file on the shared Neural-Fly logs (text ~4x the gzip); 60 leaves margin."""
+ULOG_MEMORY_FACTOR = 10
+"""Bytes of memory a ULog import may take per byte of file (the file's bytes, pyulog's arrays of the
+topics read, the resampled arrays): the file is refused before parsing where size x this exceeds the
+memory available. Measured peak (tracemalloc) on the shared 1.4 MB log: 3.3x; 10 leaves margin."""
+CSV_MEMORY_FACTOR = 30
+"""The same for a CSV (Python's lists of parsed cells, then float arrays): measured peak 8.6x the gzip
+file on a shared Neural-Fly log; 30 leaves margin (an uncompressed CSV needs less per byte)."""
 MAX_MAP_CHARS = 100_000
 """Characters of a column map file."""
 
@@ -333,23 +333,23 @@ def read_ulog(path: str | Path, time_base: str | None = None) -> FlightLog:
         idx = np.clip(np.searchsorted(top.t, t, side="right") - 1, 0, top.t.shape[0] - 1)
         return values[idx]
 
-    def optional(name: str, hold: bool, build) -> None:
+    def optional(name: str, hold: bool, build) -> np.ndarray | None:
         top = topics.get(name)
         if top is None:
-            return
+            return None
         try:
             values = build(top)
         except FlightLogError as exc:
             skipped[name] = str(exc).split(": ", 1)[-1]
-            return
+            return None
         keep = _finite_rows(values)
         if not np.any(keep):
             skipped[name] = "no finite samples"
-            return
+            return None
         sub = _Topic(top.name, top.t[keep], {})
         if not covers(sub, hold):
             skipped[name] = f"covers {sub.t[0]:.3f}..{sub.t[-1]:.3f} s, not the time base {t[0]:.3f}..{t[-1]:.3f} s"
-            return
+            return None
         vals = values[keep]
         return held(sub, vals) if hold else interpolate(sub.t, vals, t)
 
@@ -701,11 +701,17 @@ def read_csv(path: str | Path, map: str | Path | ColumnMap = "neural-fly") -> Fl
                     raise _err(path, f"column {col.column!r} (signal {sig!r}) is not in the header")
                 where[sig] = index[col.column]
             widths: dict[str, int] = {}
+            avail = _available_bytes()
+            budget = None if avail is None else avail // 2
             for rownum, row in enumerate(reader, start=2):
                 if not row:
                     continue
                 if rownum > MAX_FLIGHT_ROWS + 1:
                     raise _err(path, f"more than {MAX_FLIGHT_ROWS} rows")
+                # a compressed file can expand without bound: the parsed rows (about 40 B a value in
+                # Python lists, then 8 B in arrays) are checked against half the memory as they grow
+                if budget is not None and rownum % 4096 == 0 and rownum * sum(widths.values()) * 48 > budget:
+                    raise _err(path, f"its rows would take more than half the memory available by row {rownum}")
                 for sig, i in where.items():
                     col_name = cmap.columns[sig].column
                     if i >= len(row):
