@@ -97,6 +97,7 @@ nav:
       - quadfl.trajectory: api/trajectory.md
       - quadfl.control: api/control.md
       - quadfl.sim: api/sim.md
+      - Simulator and BatchSimulator: api/simulator.md
       - quadfl.viz: api/viz.md
       - quadfl.studies: api/studies.md
       - quadfl.verify: api/verify.md

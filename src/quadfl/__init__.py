@@ -34,6 +34,7 @@ The public names, by role:
 
 * scenarios and runs: :class:`Scenario`, :func:`load_scenario`, :func:`parse_scenario`,
   :func:`simulate`, :func:`simulate_batch`, :class:`SimLog`, :func:`load_log`, :class:`ExitStatus`;
+* a plant stepped by the caller's own commands: :class:`Simulator` (one vehicle), :class:`BatchSimulator` (N);
 * the controller interface: :class:`Controller`, :class:`Command`, :func:`command_from_wrench`,
   :class:`QuadState`, :class:`ReferenceSample`; the paper's law
   :class:`FeedbackLinearizationController`, :func:`resolve_controller` (a built-in by name or
@@ -62,6 +63,8 @@ _HOMES = {
     "SimLog": "quadfl.sim.log",
     "load_log": "quadfl.sim.log",
     "ExitStatus": "quadfl.sim.log",
+    "Simulator": "quadfl.sim.simulator",
+    "BatchSimulator": "quadfl.sim.simulator",
     # the controller interface
     "Controller": "quadfl.control.api",
     "Command": "quadfl.control.api",

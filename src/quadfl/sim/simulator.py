@@ -162,9 +162,19 @@ class _Commands:
         self.params = params
         self.rotor = rotor
         self.mixer = np.asarray(params.mixer, float)
+        self._B = self.mixer.tolist()
 
     def fill(self, row: np.ndarray, command) -> None:
         """One command into ``row`` (9,) or N commands into rows (N, 9)."""
+        if type(command) is np.ndarray and command.shape == (4,) and row.ndim == 1:  # the common case, quickly
+            row[0:4] = command
+            B = self._B
+            f0, f1, f2, f3 = command.tolist()
+            row[7] = B[0][0] * f0 + B[0][1] * f1 + B[0][2] * f2 + B[0][3] * f3
+            for r in (1, 2, 3):
+                row[3 + r] = B[r][0] * f0 + B[r][1] * f1 + B[r][2] * f2 + B[r][3] * f3
+            row[8] = math.nan
+            return
         forces = getattr(command, "rotor_forces", None)
         if forces is not None:  # a Command (or the paper's ControlOutput)
             row[..., 0:4] = forces
@@ -278,6 +288,11 @@ class Simulator:
         self._scratch = np.zeros(96)
         self._stack = _callback_stack(self.effects if engine == "mujoco" else None)
         self._plant = self._build_plant()
+        self._kern = _kernels()
+        self._io: tuple | None = None
+        import mujoco
+
+        self._mj_step = mujoco.mj_step
         self._k = 0
         self._rows = 0
         self._code = K.OK
@@ -419,16 +434,14 @@ class Simulator:
             raise SimulatorError(f"the run is over ({self.status.value} at t = {self.t:.4f} s): call reset()")
         cmd = self._cmd
         self._commands.fill(cmd, command)
-        kern = _kernels()
+        kern = self._kern
         k, n, every, cfg, wk = self._k, self.n, self.every, self._cfg, self._wk
         log, reft, noise, gust, meas = self._log, self._reft, self._noise, self._gust, self._meas
-        if self.engine == "mujoco":
+        if self._io is not None:  # MuJoCo
             qpos, qvel, warn, ctrl, act, xfrc, air = self._io
-            m, d = self._m, self._d
-            from mujoco import mj_step
-
+            m, d, mj_step = self._m, self._d, self._mj_step
             code = kern.mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, reft, gust, log[k])
-            while code == K.OK:
+            while code == 0:  # K.OK
                 if k == n:
                     k += 1
                     break
@@ -448,10 +461,10 @@ class Simulator:
         if code != K.OK:
             self._code = code
             self._message = _message(code, float(self._t_grid[min(k, n)]), cfg, wk)
-            return self._state  # type: ignore[return-value]
+            return self._state
         if k <= n:
             self._state = _state_of(meas)
-        return self._state  # type: ignore[return-value]
+        return self._state
 
     def log(self, controller=None) -> SimLog:
         """The :class:`~quadfl.sim.log.SimLog` recorded so far (status ``completed`` once :attr:`done`,
