@@ -165,3 +165,19 @@ def test_python_m_quadfl_is_the_command():
 
     proc = subprocess.run([sys.executable, "-m", "quadfl", "--version"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == f"quadfl {__version__}", proc.stderr
+
+
+def test_infeasibility_warning_is_brief_and_verbose_gives_the_numbers(capsys):
+    """iris-step asks more of the rotors than their limits [0, 7.07] N from the first step: one short
+    warning line (what and when, no forces), the full verdict with the forces under --verbose."""
+
+    args = ["run", "iris-step", "--duration", "0.05", "--engine", "analytic", "--quiet"]
+    assert main(args) == 0
+    warn = [ln for ln in capsys.readouterr().err.splitlines() if "infeasible" in ln]
+    assert len(warn) == 1
+    assert warn[0].startswith("quadfl: warning: iris-step: infeasible: the commands leave the rotor limits for t in [")
+    assert "from the initial error" in warn[0] and warn[0].endswith("(--verbose gives the numbers)")
+    assert " N on rotor " not in warn[0] and len(warn[0]) < 160
+    assert main([*args, "--verbose"]) == 0
+    warn = [ln for ln in capsys.readouterr().err.splitlines() if "infeasible" in ln]
+    assert len(warn) == 1 and " N on rotor 1 at t = " in warn[0] and "rotor limits [0, 7.0664] N" in warn[0]

@@ -219,6 +219,27 @@ def test_settling_time_of_a_run_starting_on_its_reference(capsys):
     assert math.isnan(position_settling_time(failed))
 
 
+def test_failed_run_summary_gives_one_failure_time_and_no_nan(capsys):
+    """suite-loop: the paper's law goes singular as theta passes 90 deg. The summary's status line and
+    the failure line name the same time, the step the law refused (one dt after the log's last row,
+    which is the last state it could fly), and a run without a settling time says so in words."""
+    code, stdout, stderr = _main(capsys, "run", "suite-loop", "--duration", "1.2", "--quiet")
+    assert code == 1
+    head = stdout.splitlines()[0]
+    failed = [ln for ln in stderr.splitlines() if ln.startswith("quadfl: run failed: ")]
+    assert len(failed) == 1
+    t_head = re.search(r": singular at t = ([0-9.]+) s$", head).group(1)
+    t_fail = re.search(r"singular control law at t = ([0-9.]+) s", failed[0]).group(1)
+    assert t_head == t_fail
+    log = simulate(load_scenario("suite-loop").with_overrides(duration=1.2))
+    assert log.metadata["failure_time"] == pytest.approx(log.t[-1] + log.metadata["dt"], abs=1e-12)
+    assert float(t_head) == pytest.approx(log.metadata["failure_time"], abs=5e-5)  # printed to 4 decimals
+    assert "settling time (2 %, 2 cm floor) not settled" in stdout and "nan" not in stdout
+    # A log without the key (written by a batch, or before it was recorded): the message's time
+    del log.metadata["failure_time"]
+    assert f"singular at t = {t_fail} s" in format_summary(log)
+
+
 # ---- lost track ------------------------------------------------------------------------------------
 
 

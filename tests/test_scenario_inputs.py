@@ -831,3 +831,106 @@ def test_mutated_commands(thrust, torque, rate, forces):
             assert not np.isinf(np.asarray(out.thrust_rate, float)).any()
             assert np.isfinite(np.asarray(out.rotor_forces, float)).all() and np.shape(out.rotor_forces) == (4,)
     assert not caught, [str(w.message) for w in caught]
+
+
+# ---- errors name the file; gains decided for the controller flown ---------------------------------
+
+FILE_TEXT = """\
+name = "f"
+duration = 0.02
+dt = 0.001
+gains = "CG1"
+engine = "analytic"
+
+[initial]
+position = [0.0, 0.0, 0.0]
+attitude = [0.0, 0.0, 0.0]
+
+[reference]
+x = "0"
+y = "0"
+z = "0"
+yaw = "0"
+"""
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "expected"),
+    [
+        ("dt = 0.001", "dt = 0.001\ndtt = 1", "dtt: unknown key in {f}; did you mean 'dt'?"),
+        ("position = [", "postion = [", "initial.postion: unknown key in {f}; did you mean 'position'?"),
+        ('yaw = "0"', 'yaww = "0"', "reference.yaww: unknown key in {f}; did you mean 'yaw'?"),
+        ("[initial]", "[realism]\nrotor_limit = [0, 1]\n[initial]", "realism.rotor_limit: unknown key in {f}; did you"),
+        ("[initial]", "[vehicle]\nmas = 1.0\n[initial]", "vehicle.mas: unknown key in {f}; did you mean 'mass'?"),
+        ('gains = "CG1"', "gains = { q = [1, 0, 0.5, 0], r = 1.0 }", "gains.omega_n: missing key in {f}"),
+        ("position = [0.0, 0.0, 0.0]\n", "", "initial.position: missing key in {f}"),
+        ("attitude = [0.0, 0.0, 0.0]", "attitude = [2.0, 0.0, 0.0]", "is beyond +-pi/2 (90 deg); attitude is in"),
+        ('x = "0"', 'x = "sin(t"', "(in {f})"),
+        ("[initial]", '[controller]\nname = "sea3"\n[initial]', "controller.name: unknown controller 'sea3'; did"),
+    ],
+)
+def test_every_scenario_key_error_names_the_file(tmp_path, old, new, expected):
+    """An error at any depth of the file says which file, as the top-level keys' errors do: 'KEY:
+    unknown key in FILE; ...', 'KEY: missing key in FILE', and any other 'KEY: reason (in FILE)'."""
+    path = tmp_path / "s.toml"
+    assert old in FILE_TEXT
+    path.write_text(FILE_TEXT.replace(old, new, 1))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(str(path))
+    text = str(info.value)
+    assert expected.format(f=path) in text and text.count(str(path)) == 1 and "\n" not in text, text
+    if "unknown key" not in text and "missing key" not in text:
+        assert text.endswith(f"(in {path})"), text
+
+
+def test_errors_found_after_parsing_name_the_file_too(ctrl_dir, capsys):
+    """The file's [controller] options and [[requirement]] formulas are checked when the run is
+    prepared, after the file is parsed: their one line names the file as well."""
+    from quadfl.cli import main
+
+    path = ctrl_dir / "s.toml"
+    path.write_text(FILE_TEXT + '\n[controller]\nname = "ctrl.py:Hover"\noptions = { kk = 1 }\n')
+    assert main(["run", str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err
+        == f"quadfl: error: controller.options.kk: Hover() takes no option 'kk'; valid options: bad, k_eta, kp (in {path})"
+    )
+    path.write_text(FILE_TEXT + '\n[[requirement]]\nname = "r"\nformula = "always(e_pp <= 1)"\n')
+    assert main(["run", str(path), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("quadfl: error: requirement 'r': unknown signal 'e_pp'") and err.endswith(f"(in {path})")
+
+
+def test_gains_are_required_only_by_the_controller_flown(ctrl_dir, capsys):
+    """A file without gains and without [controller] flies a --controller FILE.py:CLASS that takes none;
+    a --controller that uses gains (se3, a class requiring them) is refused naming that controller
+    and the file, not the paper's law; a file whose own controller uses gains flies a class that
+    takes none."""
+    from quadfl.cli import main
+
+    no_gains = FILE_TEXT.replace('gains = "CG1"\n', "")
+    path = ctrl_dir / "nog.toml"
+    path.write_text(no_gains)
+    hover = f"{ctrl_dir / 'ctrl.py'}:Hover"
+    assert main(["run", str(path), "--controller", hover, "--quiet"]) == 0
+    out = capsys.readouterr()
+    assert "controller hover): completed at t = 0.020 s" in out.out and out.err == ""
+    assert not load_scenario(str(path), controller=hover).gains_given
+    for spec, who in (
+        ("se3", "controller 'se3' uses it"),
+        (f"{ctrl_dir / 'ctrl.py'}:NeedsGains", "NeedsGains() requires gains"),
+    ):
+        assert main(["run", str(path), "--controller", spec, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"quadfl: error: gains: missing key in {path}; ") and who in err[0]
+        assert "the paper's law" not in err[0]
+    # Without --controller the paper's law flies it: still refused, naming the file.
+    assert main(["run", str(path), "--quiet"]) == 2
+    assert f"gains: missing key in {path}; the paper's law" in capsys.readouterr().err
+    # The file's own controller uses gains (se3); the one flown takes none.
+    path.write_text(no_gains + '\n[controller]\nname = "se3"\n')
+    assert main(["run", str(path), "--controller", hover, "--quiet"]) == 0
+    assert "completed" in capsys.readouterr().out
+    with pytest.raises(ScenarioError, match=r"controller 'se3' uses it"):
+        load_scenario(str(path))

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from quadfl.cli.common import EXIT_FAILED_RUN, EXIT_OK, add_scenario_argument, positive_float
 from quadfl.cli.outputs import add_video_options
@@ -25,6 +27,11 @@ def add_run_command(sub) -> None:
     run.add_argument("--dt", type=positive_float, help="override the step [s]")
     run.add_argument("--duration", type=positive_float, help="override the horizon [s]")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--verbose",
+        action="store_true",
+        help="warnings in full: an infeasibility warning gives the forces, rotors and limits (as quadfl check)",
+    )
     run.add_argument(
         "--vehicle",
         metavar="PRESET|FILE.xml",
@@ -67,7 +74,10 @@ def _prepare(args: argparse.Namespace):
     from quadfl.sim.scenarios import load_scenario, parse_controller_options
     from quadfl.studies.check import warn_if_infeasible
 
-    scenario = load_scenario(args.scenario).with_overrides(engine=args.engine, dt=args.dt, duration=args.duration)
+    # whether the file may leave gains out is decided for the controller flown (--controller), not the file's
+    scenario = load_scenario(args.scenario, controller=args.controller).with_overrides(
+        engine=args.engine, dt=args.dt, duration=args.duration
+    )
     if args.vehicle:
         from quadfl.model.vehicle import vehicle_from_option
 
@@ -76,9 +86,35 @@ def _prepare(args: argparse.Namespace):
     check_output_file(args.out, "--out")
     check_output_file(args.csv, "--csv")
     prepare_outputs(args, duration=scenario.duration)  # video size and length checked before simulating
-    controller = scenario_controller(scenario, args.controller, parse_controller_options(args.controller_option))
-    warn_if_infeasible(scenario, controller)  # one warning line when the rotors cannot fly it
+    cli_options = parse_controller_options(args.controller_option)
+    with naming_file(args.scenario):  # the file's [controller] options, the gains a class requires
+        controller = scenario_controller(scenario, args.controller, cli_options)
+    # one warning line when the rotors cannot fly it (the numbers with --verbose)
+    warn_if_infeasible(scenario, controller, verbose=args.verbose, hint="--verbose gives the numbers")
     return scenario, controller
+
+
+_FILE_KEYS = ("gains", "controller.", "requirement")
+"""Starts of the messages of errors found after the file was parsed that concern its keys."""
+
+
+@contextmanager
+def naming_file(scenario: str) -> Iterator[None]:
+    """Errors about the scenario file's keys found after it was parsed (its ``[controller]`` options, a
+    class that requires its ``gains``, a ``[[requirement]]`` formula) name the file, as the parser's do
+    (:func:`quadfl.sim.scenarios.name_source`); a built-in's are left as they are."""
+    from quadfl.errors import QuadflError
+    from quadfl.sim.scenarios import builtin_names, name_source
+
+    try:
+        yield
+    except QuadflError as exc:
+        text = exc.args[0] if exc.args and isinstance(exc.args[0], str) else None
+        if text is None or not text.startswith(_FILE_KEYS) or scenario in builtin_names():
+            raise
+        text = text.replace(" in the scenario", f" in {scenario}", 1)
+        exc.args = (name_source(text, scenario), *exc.args[1:])
+        raise
 
 
 def _fold_mujoco_warnings(log, cap) -> None:
@@ -100,7 +136,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     if scenario.requirements:  # [[requirement]]: parsed (one-line errors) before simulating
         from quadfl.verify.stl import parse_requirement
 
-        requirements = [parse_requirement(name, formula) for name, formula in scenario.requirements]
+        with naming_file(args.scenario):
+            requirements = [parse_requirement(name, formula) for name, formula in scenario.requirements]
+        from quadfl.verify.verdict import check_requirements
+
+        check_requirements(requirements, scenario.dt)  # a window that holds no sample: one line now
     log = simulate(
         scenario,
         controller=controller,
@@ -119,8 +159,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if requirements and log.n:  # each requirement's robustness on this run, exactly (repr)
         from quadfl.verify.verdict import evaluate_log, requirement_line
 
-        for req, rho, witness in evaluate_log(requirements, log):
+        evaluated = evaluate_log(requirements, log)
+        for req, rho, witness in evaluated:
             print(requirement_line(req, rho, witness))
+        if getattr(args, "video", None):  # the video shows each requirement and what decides it
+            from quadfl.cli.render import requirement_marks
+            from quadfl.viz.defaults import REQUIREMENT_MARKS_KEY
+
+            log.metadata[REQUIREMENT_MARKS_KEY] = requirement_marks(evaluated, log)
     if log.n:
         saved.extend(write_outputs(log, args))
     for path in saved:

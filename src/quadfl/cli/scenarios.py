@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 
 from quadfl.cli.common import EXIT_OK
 
@@ -15,7 +16,7 @@ def add_scenarios_command(sub) -> None:
     lst.set_defaults(func=cmd_scenarios)
 
 
-def scenario_table(rows: list[tuple[str, ...]], gap: int = 2) -> list[str]:
+def scenario_table(rows: Sequence[Sequence[str]], gap: int = 2) -> list[str]:
     """``rows`` (the first the header) as lines of left-aligned columns, each as wide as its widest
     cell plus ``gap`` spaces; the last column is not padded."""
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]

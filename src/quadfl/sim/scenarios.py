@@ -469,9 +469,47 @@ def _plant_vehicle(data: dict[str, Any], vehicle: Vehicle, base_dir: Path | None
     return plant
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: Path | None = None) -> Scenario:
+_KEY_ERROR = re.compile(r"(?s)(?P<key>[^\s:][^:]*): (?P<kind>unknown key|missing key)(?P<rest>.*)")
+"""A message about a key of a file: ``KEY: unknown key; ...`` or ``KEY: missing key ...``."""
+
+
+def name_source(message: str, source: str) -> str:
+    """``message`` (an error in the scenario ``source``) naming the file, as the top-level keys'
+    messages do: ``KEY: unknown key in FILE; did you mean ...`` and ``KEY: missing key in FILE``;
+    any other ``KEY: reason`` gets `` (in FILE)`` at its end. Unchanged where it names ``source``."""
+    if source in message:
+        return message
+    found = _KEY_ERROR.fullmatch(message)
+    if found:
+        return f"{found['key']}: {found['kind']} in {source}{found['rest']}"
+    return f"{message} (in {source})"
+
+
+def parse_scenario(
+    data: dict[str, Any],
+    source: str = "<scenario>",
+    base_dir: Path | None = None,
+    *,
+    flown_controller: str | None = None,
+) -> Scenario:
     """Validate a parsed TOML document and build a :class:`Scenario`; ``base_dir`` resolves a
-    relative ``vehicle.mjcf`` path and ``[controller] name = "FILE.py:CLASS"`` (the scenario file's folder)."""
+    relative ``vehicle.mjcf`` path and ``[controller] name = "FILE.py:CLASS"`` (the scenario file's folder).
+
+    ``flown_controller``: the controller that will fly it where the caller replaces the file's ``[controller]``
+    (``quadfl run --controller``): whether ``gains`` may be left out is decided for that controller,
+    not for the file's. Every error names ``source`` (a file's path; not the placeholder
+    ``"<scenario>"`` of a table built in code) with :func:`name_source`.
+    """
+    try:
+        return _parse_scenario(data, source, base_dir, flown_controller)
+    except QuadflError as exc:
+        if source == "<scenario>" or not exc.args or not isinstance(exc.args[0], str):
+            raise
+        exc.args = (name_source(exc.args[0], source), *exc.args[1:])
+        raise exc from None
+
+
+def _parse_scenario(data: dict[str, Any], source: str, base_dir: Path | None, flown_controller: str | None) -> Scenario:
     if not isinstance(data, dict):
         raise ScenarioError(f"scenario: {source} is not a table")
     _unknown(data, _TOP_KEYS, "", f" in {source}")
@@ -486,13 +524,15 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>", base_dir: P
     dt = _positive(data["dt"], "dt")
     _check_steps(duration, dt, "dt")
     gains_given = "gains" in data
+    flies = flown_controller if flown_controller is not None else controller  # the controller that will fly it
     if gains_given:
         gains = _gains(data["gains"])
-    elif controller is None or ":" not in controller:
-        who = "the paper's law (the default controller)" if controller is None else f"controller {controller!r}"
+    elif flies is None or ":" not in flies:
+        who = "the paper's law (the default controller)" if flies is None else f"controller {flies!r}"
         raise ScenarioError(
             f'gains: missing key in {source}; {who} uses it: give gains = "CG1", "CG2" or a '
-            "[gains] table (only a [controller] FILE.py:CLASS that takes no gains may leave it out)"
+            "[gains] table (only a FILE.py:CLASS controller, in [controller] or --controller, that takes no gains "
+            "may leave it out)"
         )
     else:
         gains = CG1  # a placeholder (gains_given = False): the controller takes none
@@ -819,13 +859,17 @@ def read_toml(path: str | Path, what: str = "scenario") -> dict[str, Any]:
     return loads_toml(text, key, what)
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a built-in scenario by name, or a TOML file by path."""
+def load_scenario(name_or_path: str | Path, *, controller: str | None = None) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path.
+
+    ``controller``: the controller that will fly it instead of the file's ``[controller]`` (a registry
+    name or FILE.py:CLASS, ``quadfl run --controller``): a file without ``gains`` is refused only when
+    that controller uses them (see :func:`parse_scenario`)."""
     key = str(name_or_path)
     if key in builtin_names():
         res = resources.files("quadfl.builtin_scenarios") / f"{key}.toml"
         source = f"built-in scenario {key!r}"
-        return parse_scenario(loads_toml(res.read_text(), source), source, None)
+        return parse_scenario(loads_toml(res.read_text(), source), source, None, flown_controller=controller)
     path = Path(key)
     try:
         is_file = path.is_file()
@@ -834,7 +878,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not is_file:
         hint = "" if key.endswith(".toml") else f" (built-ins: {', '.join(builtin_names())})"
         raise ScenarioError(f"scenario: no such file or built-in scenario {key!r}{hint}")
-    return parse_scenario(read_toml(path, "scenario"), key, path.resolve().parent)
+    return parse_scenario(read_toml(path, "scenario"), key, path.resolve().parent, flown_controller=controller)
 
 
 def parse_controller_options(items: Sequence[str] | None, option: str = "--controller-option") -> dict[str, Any]:

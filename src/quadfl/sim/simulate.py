@@ -28,6 +28,7 @@ from quadfl.control.paper import (
     describe_singularity,
     feedback_linearization_law,
 )
+from quadfl.diagnostics import mujoco_warnings_routed
 from quadfl.errors import DivergenceError, ScenarioError, SingularityError
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
@@ -291,7 +292,9 @@ def simulate(
     run's message says when the vehicle cannot hover (:func:`hover_shortfall`). A run whose log
     holds a NaN or inf (a controller's thrust or torque, say) never completes: it ends as diverged
     with the rows before the first such row. A run whose log would not fit in memory is refused
-    before it starts (:func:`check_run_memory`).
+    before it starts (:func:`check_run_memory`). MuJoCo's warnings come back as Python
+    ``RuntimeWarning`` ``"MuJoCo: ..."`` (:func:`quadfl.diagnostics.mujoco_warnings_routed`); MuJoCo
+    writes no ``MUJOCO_LOG.TXT``.
 
     ``controller`` defaults to the paper's law with the scenario's gains and ``params`` (default: the
     scenario's ``[vehicle]``); any object implementing :class:`~quadfl.control.api.Controller` can
@@ -363,7 +366,8 @@ def simulate(
 
         bar = tqdm(total=n, desc=f"{scenario.name} [{engine}]", unit="step", unit_scale=True, leave=False)
     try:
-        with bar as pbar:
+        # MuJoCo's warnings (a model compiled, a bad control stepped) as Python warnings, not MUJOCO_LOG.TXT
+        with bar as pbar, mujoco_warnings_routed():
             if compiled:
                 # The paper's law (exact or small-angle): the compiled engine (quadfl.sim.engine).
                 from quadfl.sim.engine import run_single

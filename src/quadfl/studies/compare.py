@@ -29,6 +29,7 @@ import numpy as np
 
 from quadfl.control import CheckedController, ControllerError, controller_label, resolve_controller
 from quadfl.control.gains import CG1
+from quadfl.diagnostics import mujoco_warnings_routed
 from quadfl.errors import QuadflError
 from quadfl.model.kinematics import wrap_angle
 from quadfl.model.params import PAPER_PARAMS, QuadParams
@@ -361,49 +362,51 @@ def run_comparison(
     # The batches of the trajectories run on ``nthread`` threads, longest first (Batch.step releases the
     # GIL; each Batch steps its few simulations on one thread, so no thread waits on another per step).
     # The controllers without a batch run afterwards on this thread, one simulation after another.
-    order = sorted(range(len(jobs)), key=lambda i: -jobs[i][0].n_steps)
-    pool = None
-    futures: dict = {}
-    if batched and any(m != "per-simulation" for job in jobs for m in job[2]):
-        from quadfl.sim.engine.cache import load
+    # MuJoCo's warnings (the batches' models compiled and stepped) as Python warnings, not MUJOCO_LOG.TXT
+    with mujoco_warnings_routed():
+        order = sorted(range(len(jobs)), key=lambda i: -jobs[i][0].n_steps)
+        pool = None
+        futures: dict = {}
+        if batched and any(m != "per-simulation" for job in jobs for m in job[2]):
+            from quadfl.sim.engine.cache import load
 
-        load()  # build or import the kernels once, before the threads start
-        if nthread > 1 and len(jobs) > 1:
-            from concurrent.futures import ThreadPoolExecutor
+            load()  # build or import the kernels once, before the threads start
+            if nthread > 1 and len(jobs) > 1:
+                from concurrent.futures import ThreadPoolExecutor
 
-            pool = ThreadPoolExecutor(min(nthread, len(jobs)))
-            futures = {i: pool.submit(_batch_job, *jobs[i]) for i in order}
-        else:
-            futures = {i: _batch_job(*jobs[i]) for i in order}
-    try:
-        # Rows in suite order, each trajectory as soon as its batches are done (progress).
-        for i, ((name, _), (sc, ctrls, _modes, vehicle_params)) in enumerate(zip(scenarios, jobs)):
-            done = futures.get(i)
-            # index -> (log, failure, wall); every index has its future where there is a pool
-            results = dict((done.result() if pool is not None and done is not None else done) or {})
-            if len(results) < len(ctrls) and pool is not None:
-                pool.shutdown(wait=True)  # no model is compiled while batches are built on other threads
-            for j, ctrl in enumerate(ctrls):
-                if j in results:
-                    continue
-                t1 = time.perf_counter()
-                try:
-                    results[j] = (simulate(sc, engine, params=vehicle_params, controller=ctrl), "")
-                except ControllerError as exc:
-                    results[j] = (None, f"controller error: {exc}")
-                results[j] = (*results[j], time.perf_counter() - t1)
-            for j, label in enumerate(labels):
-                log, failure, wall = results[j]
-                if log is not None:
-                    comp.logs[(name, label)] = log
-                summary = summarize_run(name, label, log, failure=failure)
-                comp.wall_seconds[(name, label)] = wall
-                comp.rows.append(summary)
-                if on_run is not None:
-                    on_run(summary, wall)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+                pool = ThreadPoolExecutor(min(nthread, len(jobs)))
+                futures = {i: pool.submit(_batch_job, *jobs[i]) for i in order}
+            else:
+                futures = {i: _batch_job(*jobs[i]) for i in order}
+        try:
+            # Rows in suite order, each trajectory as soon as its batches are done (progress).
+            for i, ((name, _), (sc, ctrls, _modes, vehicle_params)) in enumerate(zip(scenarios, jobs)):
+                done = futures.get(i)
+                # index -> (log, failure, wall); every index has its future where there is a pool
+                results = dict((done.result() if pool is not None and done is not None else done) or {})
+                if len(results) < len(ctrls) and pool is not None:
+                    pool.shutdown(wait=True)  # no model is compiled while batches are built on other threads
+                for j, ctrl in enumerate(ctrls):
+                    if j in results:
+                        continue
+                    t1 = time.perf_counter()
+                    try:
+                        results[j] = (simulate(sc, engine, params=vehicle_params, controller=ctrl), "")
+                    except ControllerError as exc:
+                        results[j] = (None, f"controller error: {exc}")
+                    results[j] = (*results[j], time.perf_counter() - t1)
+                for j, label in enumerate(labels):
+                    log, failure, wall = results[j]
+                    if log is not None:
+                        comp.logs[(name, label)] = log
+                    summary = summarize_run(name, label, log, failure=failure)
+                    comp.wall_seconds[(name, label)] = wall
+                    comp.rows.append(summary)
+                    if on_run is not None:
+                        on_run(summary, wall)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
     return comp
 
 

@@ -697,7 +697,10 @@ def run_sweep(
     try:
         if scheduler is None and client is None:
             nthread = threads if threads is not None else (os.cpu_count() or 1)
-            parts = _run_in_process(spec, chunks, nthread, steps, bar)
+            from quadfl.diagnostics import mujoco_warnings_routed
+
+            with mujoco_warnings_routed():  # MuJoCo's warnings as Python warnings, not MUJOCO_LOG.TXT
+                parts = _run_in_process(spec, chunks, nthread, steps, bar)
         else:
             parts = _run_dask(spec, chunks, threads or 1, scheduler, client, bar)
     finally:
