@@ -174,6 +174,12 @@ def test_verdict_json_fields(made):
     assert z["robustness"] == f.robustness  # JSON floats are repr: exact
     assert z["robustness"] < 0 < tilt["robustness"]
     assert z["unit"] == "m" and tilt["unit"] == "rad"  # from the deciding predicate's signals e_p, tilt
+    # shown in the units the formulas wrote (1 cm, 35 deg), the exact SI value kept beside
+    assert z["display"]["unit"] == "cm" and tilt["display"]["unit"] == "deg"
+    assert z["display"]["value"] == pytest.approx(f.robustness / 0.01, rel=1e-15)
+    assert tilt["display"]["value"] == pytest.approx(np.degrees(tilt["robustness"]), rel=1e-14)
+    assert z["robustness_text"] == f"{f.robustness / 0.01:+#.4g} cm"
+    assert z["witness"]["predicate_as_written"] == "e_p <= 1 cm"
     assert z["witness"]["signals"] == ["e_p"] and z["witness"]["violated"] is True
     assert 2.0 <= z["witness"]["time"] <= 3.0  # inside the requirement's window [2, end]
     assert z["simulations"] == 3 and z["method"] == "random" and z["seed"] == 0
@@ -182,6 +188,8 @@ def test_verdict_json_fields(made):
     assert "counterexample_note" not in z  # the file parsed back to exactly the batch's simulation
     md = (made["out"] / "verdict.md").read_text()
     assert md.count("| p-hold |") == 1 and "**FAIL**" in md and "**PASS**" in md
+    assert "| 3 simulations judged; first violated at #" in md and "e_p <= 1 cm" in md
+    assert "0.01" not in md.split("Requirements:")[0]  # no SI rewriting of the user's constants in the table
 
 
 def test_counterexample_reproduces_bit_for_bit(made, tmp_path):

@@ -60,7 +60,7 @@ def nice_ticks(lo: float, hi: float, target: int = 6) -> list[float]:
     power = 10.0 ** math.floor(math.log10(raw))
     step = next(m * power for m in (1.0, 2.0, 5.0, 10.0) if m * power >= raw)
     first = math.ceil(lo / step - 1e-9) * step
-    ticks = []
+    ticks: list[float] = []
     v = first
     while v <= hi + 1e-9 * step and len(ticks) < 50:
         ticks.append(0.0 if abs(v) < 1e-12 * step else v)
@@ -130,10 +130,10 @@ def line_plot(
         ylim = (lo - pad, hi + pad)
     y0, y1 = ylim
 
-    def px(x: np.ndarray | float) -> np.ndarray | float:
+    def px(x: np.ndarray | float) -> np.ndarray:
         return _LEFT + (np.asarray(x, dtype=float) - x0) / (x1 - x0) * pw
 
-    def py(y: np.ndarray | float) -> np.ndarray | float:
+    def py(y: np.ndarray | float) -> np.ndarray:
         return (
             _TOP + (1.0 - (np.clip(np.asarray(y, dtype=float), y0 - (y1 - y0), y1 + (y1 - y0)) - y0) / (y1 - y0)) * ph
         )
@@ -189,7 +189,7 @@ def line_plot(
         ok = np.isfinite(x) & np.isfinite(y)
         dash = " stroke-dasharray='5,3'" if s.dashed else ""
         for a, b in _runs(ok):
-            pts = " ".join(f"{u:.1f},{w:.1f}" for u, w in zip(px(x[a:b]), py(y[a:b])))  # type: ignore[call-overload]
+            pts = " ".join(f"{u:.1f},{w:.1f}" for u, w in zip(px(x[a:b]), py(y[a:b])))
             out.append(f"<polyline points='{pts}' stroke='{s.color}'{dash}/>")
         legend.append((s.label, s.color, "dash" if s.dashed else "line"))
     out.append("</g>")

@@ -141,9 +141,9 @@ def display_unit(predicate: Compare | None) -> tuple[str | None, float]:
 
 def format_robustness(value: float, unit: str | None) -> str:
     """``+0.01230 m`` / ``-1.085 m``: the sign always shown, 4 significant digits, the unit if known;
-    ``nan (undefined)`` for a NaN."""
+    ``nan (undefined)`` for a NaN, ``+inf (no sample decided it)`` for +inf (not a pass)."""
     if not math.isfinite(value):
-        text = "nan (undefined)" if math.isnan(value) else ("+inf" if value > 0 else "-inf")
+        text = "nan (undefined)" if math.isnan(value) else ("+inf (no sample decided it)" if value > 0 else "-inf")
     else:
         text = f"{value:+#.4g}".replace("e+0", "e+").replace("e-0", "e-")  # 4 digits shown: +1.000, +0.2000
         text = text[:-1] if text.endswith(".") else text
