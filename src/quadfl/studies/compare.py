@@ -472,7 +472,7 @@ _COLUMNS = [
     ("peak_force", "peak rotor force [N]", "{:.3g}"),  # significant digits: a Crazyflie's 0.0879 N
     ("peak_applied_force", "peak applied [N]", "{:.3g}"),
     ("saturated_time", "saturated [s]", "{:.3g}"),
-    ("effort", "applied ∫Σf_i² dt [N² s]", "{:.3g}"),
+    ("effort", "∫Σf_i² dt [N² s]", "{:.3g}"),
     ("max_tilt", "max tilt [deg]", "{:.3g}"),
 ]
 
@@ -511,7 +511,7 @@ def format_markdown(comp: Comparison, plots: dict[str, str] | None = None, video
         f"{90 - YAW_UNDEFINED_THETA:g} deg of 90 deg (there the Euler angles jump and psi is not defined). "
         "Peak rotor force: max over rotors and time of the magnitude of the commanded f_i; peak applied: of what "
         "the rotors gave (the commands clipped to the vehicle's rotor limits); saturated: time with a clipped command; "
-        "applied ∫Σf_i² dt: the control effort of the forces the rotors gave (= the commands' without rotor limits). "
+        "∫Σf_i² dt: the control effort of the forces the rotors gave (= the commands' without rotor limits). "
         "RMS over the whole run is dominated by the start-up transient; the 2nd-half RMS is the tracking "
         "error after it. Best completed value of each RMS column in bold.",
         "",
