@@ -516,6 +516,132 @@ FAMILIES = {
     "toml": case_toml,
 }
 
+FLIGHTS = ROOT / "tests" / "data" / "flights"
+HOSTILE_CELLS = [
+    "__import__('os')",
+    "[1e999]",
+    "[" * 5000 + "]" * 5000,
+    "nan",
+    "",
+    "[1, 2",
+    '["a", 1, 2]',
+    "[true, 1, 2]",
+    "[" + "1," * 20000 + "1]",
+    "1e309",
+    "[[1,2],[3,[4,[5,[6]]]]]",
+    "\x00",
+    "[-0.0, 0, 0]",
+]
+HOSTILE_EXPRESSIONS = [
+    "__import__('os').system('true')",
+    "x**x**x**x**x",
+    "9**9**9",
+    "lambda: 0",
+    "t",
+    "x.real",
+    "(" * 200 + "x" + ")" * 200,
+    "abs(x)",
+    "x / 0",
+    "log(-x)",
+    "1e999",
+    "x" * 2000,
+]
+
+
+def case_import(rng: random.Random, tmp: Path) -> list[str]:
+    """``quadfl import`` of a truncated, tampered, huge or hostile flight log or column map."""
+    import gzip as _gz
+
+    kind = rng.choice(["ulog", "ulog", "csv", "csv", "map"])
+    out = ["--out", str(tmp / "flight.npz")]
+    if kind == "ulog":
+        data = bytearray((FLIGHTS / "synthetic.ulg").read_bytes())
+        how = rng.choice(["truncate", "flip", "size", "garbage", "empty", "magic"])
+        if how == "truncate":
+            data = data[: rng.randrange(len(data))]
+        elif how == "flip":
+            for _ in range(rng.choice([1, 4, 64])):
+                data[rng.randrange(len(data))] = rng.randrange(256)
+        elif how == "size":  # a message header claiming 65535 bytes
+            off = rng.randrange(16, len(data) - 3)
+            data[off : off + 2] = b"\xff\xff"
+        elif how == "garbage":
+            data += bytes(rng.randrange(256) for _ in range(rng.choice([1, 3, 1000])))
+        elif how == "empty":
+            data = bytearray()
+        else:
+            data = bytearray(b"ULog\x01\x12\x35\x01" + bytes(rng.randrange(256) for _ in range(rng.choice([8, 500]))))
+        path = tmp / "f.ulg"
+        path.write_bytes(bytes(data))
+        return (
+            ["import", str(path)]
+            + out
+            + (["--time-base", rng.choice(["vehicle_attitude", "nope"])] if rng.random() < 0.2 else [])
+        )
+    if kind == "csv":
+        text = _gz.decompress((FLIGHTS / "synthetic_neural_fly.csv.gz").read_bytes()).decode()
+        rows = text.splitlines()
+        how = rng.choice(["cell", "cell", "row", "header", "truncate_gz", "binary", "time"])
+        if how == "cell":
+            i = rng.randrange(1, len(rows))
+            cells = rows[i].split('"')
+            j = rng.randrange(1, len(cells), 2) if len(cells) > 1 else 0
+            cells[j] = rng.choice(HOSTILE_CELLS)
+            rows[i] = '"'.join(cells)
+        elif how == "row":
+            rows.insert(rng.randrange(1, len(rows)), rng.choice(["", ",,,", "1,2", "x" * 100000]))
+        elif how == "header":
+            rows[0] = rng.choice(["", "t", rows[0].replace(",q,", ",q,q,"), rows[0].replace(",t,", ",T,")])
+        elif how == "time":
+            i = rng.randrange(2, len(rows))
+            rows[i] = (
+                rows[i].split(",", 2)[0]
+                + ","
+                + rng.choice(["0.0", "-1", "nan", "1e300"])
+                + ","
+                + rows[i].split(",", 2)[2]
+            )
+        body = "\n".join(rows).encode()
+        if how == "binary":
+            body = bytes(rng.randrange(256) for _ in range(2000))
+        packed = _gz.compress(body)
+        if how == "truncate_gz":
+            packed = packed[: rng.randrange(len(packed))]
+        path = tmp / "f.csv.gz"
+        path.write_bytes(packed if rng.random() < 0.8 or how == "truncate_gz" else body)
+        return ["import", str(path)] + out + (["--format", "csv"] if rng.random() < 0.5 else [])
+    base = (ROOT / "src" / "quadfl" / "flight" / "maps" / "neural-fly.toml").read_text()
+    how = rng.choice(["expr", "key", "type", "frame", "column", "toml"])
+    if how == "expr":
+        text = base.replace('t = "t"', f't = {{column = "t", value = {json.dumps(rng.choice(HOSTILE_EXPRESSIONS))}}}')
+    elif how == "key":
+        text = base + rng.choice(["\nbogus = 1\n", "\n[columns.extra]\ncolumn = 1\n", "\n[frames.x]\n"])
+    elif how == "type":
+        text = base.replace('quaternion_order = "xyzw"', rng.choice(["quaternion_order = 3", "quaternion_order = []"]))
+    elif how == "frame":
+        text = base.replace('world = "z-up"', rng.choice(['world = "ned"', 'world = "enu"', "world = 1"]))
+    elif how == "column":
+        text = base.replace(
+            'position = "p"',
+            rng.choice(
+                [
+                    'position = "nope"',
+                    'position = ""',
+                    f'position = "{"p" * 5000}"',
+                    "position = {column = 1}",
+                    'position = {column = "p", x = 1}',
+                ]
+            ),
+        )
+    else:
+        text = rng.choice(["[[[[", "a = " + "[" * 10000, "\x00\x01", base[: rng.randrange(len(base))]])
+    path = tmp / "map.toml"
+    path.write_text(text)
+    return ["import", str(FLIGHTS / "synthetic_neural_fly.csv.gz"), "--map", str(path)] + out
+
+
+FAMILIES["import"] = case_import
+
 
 # ---- running one case -----------------------------------------------------------------------------
 def _child(argv: list[str], out: Path, mem_bytes: int) -> None:
