@@ -64,7 +64,8 @@ def _write(rep, args: argparse.Namespace, figures) -> None:
     parts = []
     if "videos" in art.seconds:
         parts.append(f"videos {art.seconds['videos']:.1f} s")
-    parts.append(f"figures beyond the videos {art.seconds.get('figures', 0.0):.1f} s")
+    figures_s = art.seconds.get("figures", 0.0)  # drawn in workers while the videos render: the wait after them
+    parts.append(f"figures {'beyond the videos ' if 'videos' in art.seconds else ''}{figures_s:.1f} s")
     what = "report with videos and figures" if art.videos else "report with figures"
     print(
         f"report {art.report} ({len(art.figures)} figures in {art.out_dir / 'figures'}, "
