@@ -22,15 +22,17 @@ RotorPy does not model.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
 
 from quadfl.errors import VehicleError
-from quadfl.model.params import QuadParams, _finite_real, _show
+from quadfl.model.params import MAX_MAGNITUDE, MIN_VALUE, QuadParams, _finite_real, _show
 
 __all__ = [
+    "check_constant",
     "RotorModel",
     "AeroModel",
     "rotor_thrusts",
@@ -55,15 +57,39 @@ FloatArray = npt.NDArray[np.float64]
 E3 = np.array([0.0, 0.0, 1.0])  # body z, the rotor axis
 
 
+def check_constant(name: str, value: object) -> float:
+    """The one check of a plant-effect constant (``[vehicle.rotor]``, ``[vehicle.aero]``,
+    ``[plant.rotor]``, ``[plant.aero]``, the ground effect's and a sweep's ``plant.rotor.*`` /
+    ``plant.aero.*`` draws): a finite real number (not a bool, a string or an integer beyond float64)
+    of magnitude at most :data:`~quadfl.model.params.MAX_MAGNITUDE`, and either 0 or at least
+    :data:`~quadfl.model.params.MIN_VALUE` in magnitude (a subnormal such as 1e-320 is refused: a rotor
+    coefficient that small makes no force in float64, and a quotient by it overflows). Returns it
+    as a float; raises a one-line :class:`VehicleError` naming ``name``."""
+    if not _finite_real(value):  # QuadParams' own test (a 10**400 int, a string, a bool: refused)
+        raise VehicleError(f"{name}: must be a finite number, got {_show(value)}", name)
+    x = float(value)  # type: ignore[arg-type]  # _finite_real: a real scalar
+    if abs(x) > MAX_MAGNITUDE:
+        raise VehicleError(
+            f"{name}: {_show(x)} is beyond the {MAX_MAGNITUDE:g} a vehicle's numbers may reach "
+            "(1e-3 of MuJoCo's mjMAXVAL, where it declares a simulation diverged)",
+            name,
+        )
+    if x != 0 and abs(x) < MIN_VALUE:
+        raise VehicleError(
+            f"{name}: {_show(x)} is below MuJoCo's mjMINVAL ({MIN_VALUE:g}), too small to act in float64",
+            name,
+        )
+    return x + 0.0
+
+
 def _check_numbers(obj: object, nonnegative: tuple[str, ...], positive: tuple[str, ...]) -> None:
-    """Raise a one-line :class:`VehicleError` naming the first key that is not a finite number of its sign."""
+    """Raise a one-line :class:`VehicleError` naming the first key that is not a finite number of its
+    sign within the bounds of :func:`check_constant`."""
     for name in nonnegative + positive:
-        value = getattr(obj, name)
-        if not _finite_real(value):  # QuadParams' own test (a 10**400 int, a string, a bool: refused)
-            raise VehicleError(f"{name}: must be a finite number, got {_show(value)}", name)
-        if name in positive and not float(value) > 0:
+        value = check_constant(name, getattr(obj, name))
+        if name in positive and not value > 0:
             raise VehicleError(f"{name}: must be positive, got {_show(value)}", name)
-        if name in nonnegative and float(value) < 0:
+        if name in nonnegative and value < 0:
             raise VehicleError(f"{name}: must be >= 0, got {_show(value)}", name)
 
 
@@ -100,6 +126,19 @@ class RotorModel:
                 f"rotor_speed_max: must exceed rotor_speed_min ({self.rotor_speed_min!r}), "
                 f"got {self.rotor_speed_max!r}",
                 "rotor_speed_max",
+            )
+        # The derived numbers, from bounded constants: finite, and a rotor that can make a force.
+        c, f_max = self.k_m / self.k_eta, self.k_eta * self.rotor_speed_max**2
+        if not (math.isfinite(c) and math.isfinite(f_max)):  # (cannot happen within the bounds above)
+            raise VehicleError(
+                f"k_eta: k_m / k_eta = {c!r} m or k_eta omega_max^2 = {f_max!r} N is not finite", "k_eta"
+            )
+        if not f_max > MIN_VALUE:
+            raise VehicleError(
+                f"k_eta: the rotors make at most k_eta omega_max^2 = {f_max:.3g} N, not above MuJoCo's "
+                f"mjMINVAL ({MIN_VALUE:g}): no force to fly with (k_eta = {self.k_eta!r}, "
+                f"rotor_speed_max = {self.rotor_speed_max!r})",
+                "k_eta",
             )
 
     @property
@@ -467,8 +506,11 @@ class GroundEffect:
 
     def __post_init__(self) -> None:
         _check_numbers(self, (), ("rotor_radius", "min_height_ratio"))
-        if not _finite_real(self.floor_height):
-            raise VehicleError(f"floor_height: must be a finite number, got {_show(self.floor_height)}", "floor_height")
+        if not _finite_real(self.floor_height) or abs(float(self.floor_height)) > MAX_MAGNITUDE:
+            raise VehicleError(
+                f"floor_height: must be a finite number within +-{MAX_MAGNITUDE:g} m, got {_show(self.floor_height)}",
+                "floor_height",
+            )
         if not self.min_height_ratio > 0.25:
             raise VehicleError(
                 f"min_height_ratio: must exceed 0.25 (the gain diverges at z = R/4), got {_show(self.min_height_ratio)}",

@@ -39,6 +39,7 @@ from quadfl.model.rotor import (
     HUMMINGBIRD_ROTOR,
     AeroModel,
     RotorModel,
+    check_constant,
 )
 from quadfl.model.template import model_path
 
@@ -506,10 +507,12 @@ def _effect_numbers(table: Any, keys: tuple[str, ...], key: str) -> dict[str, fl
         raise ScenarioError(f"{key}.{_key_text(unknown[0])}: unknown key; {did_you_mean(unknown[0], keys, 'keys')}")
     out = {}
     for k, v in table.items():
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+        if isinstance(v, bool) or not isinstance(v, int | float):
             raise ScenarioError(f"{key}.{k}: expected a finite number, got {_short(v)}")
-        _bounded(float(v), f"{key}.{k}")
-        out[k] = float(v)
+        try:  # the rotor and aerodynamic models' own bounds (a 10**400 integer, 1e-320, 1e308: one line)
+            out[k] = check_constant(k, v)
+        except VehicleError as exc:
+            raise ScenarioError(f"{key}.{exc}") from None
     return out
 
 

@@ -29,6 +29,8 @@ __all__ = [
     "LIMIT_ARRAYS",
     "EFFECT_ARRAYS",
     "load_log",
+    "check_log_memory",
+    "available_memory",
     "attitude_arrays",
     "heading",
     "wrap_pi",
@@ -254,6 +256,15 @@ MAX_LOG_BYTES = 4 * 2**30
 """Uncompressed bytes of a log's arrays: bounds what loading a (hostile) file can allocate."""
 MAX_METADATA_CHARS = 1_000_000
 """Characters of a log's JSON metadata."""
+LOG_WORK_FACTOR = 2.0
+"""Peak memory of a command that reads a log and draws it (``quadfl render`` with ``--video`` and
+``--plot``), per byte of the log's arrays (rows x columns x 8 B): the arrays themselves, the derived
+and thinned copies of the renderer and the figures. Measured with ``/usr/bin/time`` (peak RSS less a
+0.2 s log's 380 MB): 1.67 for a log of 1e6 rows (0.26 GB), 1.73 for 3e6 rows (0.79 GB); 2 leaves
+room above both."""
+MAX_LOG_MEMORY_FRACTION = 0.5
+"""A log may ask for at most this fraction of the memory available when it is read (the fraction a
+run may ask for, :data:`quadfl.sim.simulate.MAX_RUN_BYTES_FRACTION`)."""
 
 _MD_STRINGS = (
     "scenario",
@@ -267,6 +278,43 @@ _MD_STRINGS = (
 )
 _MD_TABLES = ("gains", "reference", "initial", "params", "plant_params", "realism", "vehicle", "plant_vehicle")
 _MD_NUMBERS = ("dt", "duration", "control_dt")
+
+
+def available_memory() -> int | None:
+    """Bytes [B] a new allocation can take now: the memory available (Linux ``MemAvailable``, else
+    free pages) and, under an address-space limit (``ulimit -v``), the room left below it; None
+    where neither can be read."""
+    import resource
+
+    from quadfl.sim.simulate import _available_bytes
+
+    avail = _available_bytes()
+    try:
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+        if soft != resource.RLIM_INFINITY:
+            with open("/proc/self/status") as fh:
+                size = next((int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("VmSize:")), None)
+            if size is not None:
+                room = max(0, soft - size)
+                avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError, IndexError):
+        pass
+    return avail
+
+
+def check_log_memory(path: Path, array_bytes: int, factor: float = LOG_WORK_FACTOR) -> None:
+    """Refuse, before anything is read, a log whose reading and drawing would need more than
+    :data:`MAX_LOG_MEMORY_FRACTION` of the memory available: ``array_bytes`` (from the ``.npy``
+    headers: rows x columns x 8 B) times ``factor`` (:data:`LOG_WORK_FACTOR`, what a command that
+    renders and plots it allocates)."""
+    need = array_bytes * factor
+    avail = available_memory()
+    if avail is not None and need > MAX_LOG_MEMORY_FRACTION * avail:
+        raise LogError(
+            f"log {str(path)!r} is too large for the memory here: its arrays take {array_bytes / 2**30:.3g} GiB, "
+            f"and reading and drawing them needs about {need / 2**30:.3g} GiB, more than "
+            f"{MAX_LOG_MEMORY_FRACTION:.0%} of the {avail / 2**30:.3g} GiB available"
+        )
 
 
 def _not_a_log(path: Path, why: str) -> LogError:
@@ -322,7 +370,8 @@ def load_log(path: str | Path) -> SimLog:
     Nothing of the file is trusted: it must be a zip of ``.npy`` members (no pickles, no object
     arrays), each array's header is checked (float dtype, bool for ``saturated``, the schema's
     shape (:data:`LOG_ARRAYS`, and :data:`OPTIONAL_ARRAYS` where present: older logs lack them), at most
-    :data:`MAX_LOG_ROWS` rows and :data:`MAX_LOG_BYTES` in all) before anything is read, and the
+    :data:`MAX_LOG_ROWS` rows and :data:`MAX_LOG_BYTES` in all, and what reading and drawing them
+    needs within the memory available, :func:`check_log_memory`) before anything is read, and the
     metadata must be a JSON object of bounded size whose known keys have the right types.
     Reference expressions in it are parsed later, like a scenario's, by :mod:`quadfl.trajectory.expr`.
     """
@@ -369,6 +418,7 @@ def load_log(path: str | Path) -> SimLog:
                 raise _not_a_log(
                     path, f"its arrays would take {total / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:g} GiB)"
                 )
+            check_log_memory(path, total)
             arrays = {}
             for name in present:
                 with zf.open(infos[f"{name}.npy"]) as fh:

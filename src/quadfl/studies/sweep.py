@@ -49,6 +49,7 @@ import numpy as np
 
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
 from quadfl.sim.batch import PARAMETERS, case, check_plant_variation, simulate_batch
+from quadfl.sim.realism import Realism
 from quadfl.sim.scenarios import MAX_STEPS, Scenario, check_duration, load_scenario, parse_realism
 
 __all__ = [
@@ -262,7 +263,7 @@ def parse_spec(data: dict, base_dir: str | Path = ".", source: str = "<spec>", c
         _check_memory(n, len(vary), int(round(horizon)), envelope_points, chunk, None)
     scenario = _with_overrides(scenario, duration, dt)
     if "realism" in data:
-        scenario = replace(scenario, realism=parse_realism(data["realism"], scenario.dt))
+        scenario = replace(scenario, realism=_spec_realism(data["realism"], scenario))
     if check:  # (a Dask worker, whose CPUs are not the sweep's lanes, skips it)
         _check_memory(n, len(vary), scenario.n_steps, envelope_points, chunk, None)
     # What the plant vehicle cannot vary (an MJCF's gears, explicit rotor positions), by name.
@@ -289,6 +290,32 @@ def parse_spec(data: dict, base_dir: str | Path = ".", source: str = "<spec>", c
     if check:
         check_samples(spec, sample(spec))
     return spec
+
+
+def _spec_realism(table: Any, scenario: Scenario) -> Realism:
+    """A spec's ``[realism]`` table, checked as the scenario file's own table is: with the plant
+    vehicle's rotor radius (the ground effect's default) and aerodynamics (wind without ``drag``), the
+    same refusals of a rotor lag beside a rotor model and of a ground effect without one, and the
+    vehicle's own rotor limits where the table gives none."""
+    from quadfl.model.vehicle import PRESET_ROTOR_RADIUS
+
+    flown = scenario.plant_vehicle
+    realism = parse_realism(
+        table, scenario.dt, rotor_radius=PRESET_ROTOR_RADIUS.get(flown.preset), aero=flown.aero is not None
+    )
+    if realism.rotor_lag > 0 and flown.rotor is not None:
+        raise ScenarioError(
+            "realism.rotor_lag: the vehicle has a rotor model, whose motors lag by [vehicle.rotor] tau_m; "
+            "leave rotor_lag out (or set tau_m)"
+        )
+    if realism.ground_effect is not None and flown.rotor is None:
+        raise ScenarioError(
+            "realism.ground_effect: the ground effect scales the rotors' thrust k_eta omega^2; add [vehicle.rotor] "
+            "to the scenario (an empty table takes a preset's constants)"
+        )
+    if realism.rotor_limits is None and flown.params.rotor_limits is not None:
+        realism = replace(realism, rotor_limits=flown.params.rotor_limits)
+    return realism
 
 
 MAX_SWEEP_BYTES = 8 * 2**30
@@ -477,7 +504,8 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
     """
     from quadfl.sim.batch import check_overrides
 
-    check_overrides(values, spec.n, key="vary.")
+    _check_supports(spec)
+    check_overrides(values, spec.n, key="vary.", dt=spec.scenario.dt)
     r = spec.scenario.realism
     wind = {
         **{f"realism.wind.velocity.{a}": r.wind_velocity[j] for j, a in enumerate("xyz")},
@@ -496,6 +524,20 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
                     "with drag 0; wind acts through drag: give realism.wind.drag > 0 [N s^2/m^2]"
                 )
     _check_plants(spec, values)
+
+
+def _check_supports(spec: SweepSpec) -> None:
+    """Each bounded distribution's support (a uniform's [lo, hi], a list's least and greatest value)
+    within the range a scenario file allows for the parameter
+    (:func:`quadfl.sim.batch.overrides.parameter_bounds`): a draw is held to the bounds the same
+    number in a scenario file is. A normal distribution has no bounds: its samples are checked."""
+    from quadfl.sim.batch.overrides import check_support
+
+    for name, (kind, args) in sorted(spec.vary.items()):
+        if kind == "normal":
+            continue
+        text = f"{kind} = {_short(list(args), 40)} reaches"
+        check_support(name, min(args), max(args), key="vary.", dt=spec.scenario.dt, what=text)
 
 
 PLANT_CHECK_BLOCK = 4096

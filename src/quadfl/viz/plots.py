@@ -138,11 +138,22 @@ def _drawable(y) -> np.ndarray:
         return np.where(np.abs(y) <= MAX_DRAWN, y, np.nan)
 
 
+GAP_NOTE = f"samples not finite or beyond {MAX_DRAWN:g} are drawn as gaps: only the finite part is plotted"
+"""The note :func:`save_figure` writes at the foot of a figure that has such gaps."""
+
+
+def _mark_gaps(fig, *drawn: np.ndarray) -> None:
+    """Flag ``fig`` for :data:`GAP_NOTE` where a series it draws (:func:`_drawable` values) has a gap."""
+    if not all(np.isfinite(d).all() for d in drawn):
+        fig._quadfl_gaps = True
+
+
 def _plot_thinned(ax, t: np.ndarray, y: np.ndarray, method: str = "plot", floor: float | None = None, **style):
     """``ax.plot`` (or ``ax.semilogy``) of y(t) thinned by :func:`_decimate`, each line on its own
     extremes; ``floor`` clips from below (log axes: exact zeros). Values beyond :data:`MAX_DRAWN`
     are gaps (:func:`_drawable`)."""
     t, y = _drawable(t), _drawable(y)
+    _mark_gaps(ax.figure, t, y)
     idx = _decimate(t, y)
     yy = y[idx] if floor is None else np.maximum(y[idx], floor)
     return getattr(ax, method)(t[idx], yy, **style)
@@ -166,7 +177,8 @@ def _log_floor(ax, values: Sequence[np.ndarray], decades: float = 9.0) -> None:
     from matplotlib.ticker import FuncFormatter
 
     ax.yaxis.set_major_formatter(FuncFormatter(_power_label))
-    top = max((float(np.nanmax(v)) for v in values if np.size(v) and np.any(np.isfinite(v))), default=0.0)
+    drawn = [d[np.isfinite(d)] for d in (_drawable(v) for v in values)]  # what the axis shows: no inf, no 1e308
+    top = max((float(d.max()) for d in drawn if d.size), default=0.0)
     if top > 0:
         ax.set_ylim(bottom=top * 10.0 ** (-decades))
 
@@ -312,6 +324,8 @@ def save_figure(fig, out_dir: str | Path, stem: str) -> list[Path]:
 
     plt = _plt()
     out_dir = Path(out_dir)
+    if getattr(fig, "_quadfl_gaps", False):  # a log with NaN, inf or 1e308 samples: say what is not drawn
+        fig.supxlabel(GAP_NOTE, fontsize=7, color="tab:red")  # below the axes: the layout makes room for it
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.svg"]
@@ -376,6 +390,7 @@ def fig_path3d(logs: Mapping[str, SimLog] | SimLog, title: str = "Fig. 5: path (
     ax = fig.add_subplot(projection="3d")
     first = next(iter(logs.values()))
     ref_position = _drawable(first.ref_position)
+    _mark_gaps(fig, ref_position)
     i = _decimate(first.t, ref_position)
     r = ref_position[i]
     style = dict(REF_STYLE)
@@ -384,6 +399,7 @@ def fig_path3d(logs: Mapping[str, SimLog] | SimLog, title: str = "Fig. 5: path (
         ax.scatter(*ref_position[0], color="tab:red", s=40, marker="x")
     for j, (label, log) in enumerate(logs.items()):
         position = _drawable(log.position)
+        _mark_gaps(fig, position)
         idx = _decimate(log.t, position)
         p = position[idx]
         ax.plot(p[:, 0], p[:, 1], p[:, 2], label=label, **RUN_STYLES[j % len(RUN_STYLES)])
@@ -432,8 +448,8 @@ def fig_thrusts(
         linestyles=":",
         label=f"+-{steady_level:g} N, t >= {steady_from:g} s",
     )
-    late = np.abs(log.rotor_forces[log.t >= steady_from])
-    lim = max(1.3 * steady_level, 1.2 * float(late.max()) if late.size else 0.0)
+    late = _finite_range(np.abs(log.rotor_forces[log.t >= steady_from]))  # a non-finite force is a gap
+    lim = max(1.3 * steady_level, 1.2 * late[1] if late is not None else 0.0)
     bottom.set_ylim(-lim, lim)
     top.legend(loc="upper right", fontsize=8, ncol=5)
     bottom.legend(loc="upper right", fontsize=8)
@@ -759,8 +775,9 @@ def fig_linear_prediction(log: SimLog, name: str | None = None, pred: LinearPred
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    dp = np.linalg.norm(pred.position_measured - pred.position_predicted, axis=1)
-    dy = np.abs(pred.yaw_measured - pred.yaw_predicted)
+    with np.errstate(over="ignore", invalid="ignore"):  # a hostile log's 1e308 or inf: a gap, not a warning
+        dp = np.linalg.norm(pred.position_measured - pred.position_predicted, axis=1)
+        dy = np.abs(pred.yaw_measured - pred.yaw_predicted)
     _plot_thinned(axes[2, 0], t, dp, "semilogy", 1e-16, color="tab:red")
     axes[2, 0].set_ylabel("|e_p - e_p,lin| [m]")
     _plot_thinned(axes[2, 1], t, dy, "semilogy", 1e-16, color="tab:red")

@@ -205,7 +205,9 @@ def simulate_batch(
     ``time_in_saturation`` [s], ``max_tilt`` [rad], ``converged`` (completed and final error < band).
     """
     ov = check_overrides(
-        overrides or {}, n if n is not None else (len(next(iter(overrides.values()))) if overrides else 1)
+        overrides or {},
+        n if n is not None else (len(next(iter(overrides.values()))) if overrides else 1),
+        dt=scenario.dt,
     )
     n = n if n is not None else (len(next(iter(ov.values()))) if ov else 1)
     params = scenario.vehicle.params if params is None else params

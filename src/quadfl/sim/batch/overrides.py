@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from quadfl.errors import ScenarioError
-from quadfl.model.params import QuadParams
+from quadfl.model.params import MAX_MAGNITUDE, QuadParams
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import AERO_KEYS
 from quadfl.sim.realism import Realism
@@ -27,6 +27,9 @@ __all__ = [
     "PLANT_GEOMETRY",
     "check_overrides",
     "check_plant_variation",
+    "check_support",
+    "parameter_bounds",
+    "MAX_LATENCY_STEPS",
     "case",
     "plant_params",
     "per_simulation_inputs",
@@ -81,9 +84,55 @@ def is_params_override(name: str) -> bool:
     return name.startswith("plant.") and not name.startswith(EFFECT_PREFIXES)
 
 
-def check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.ndarray]:
-    """The overrides as float arrays (n,), checked: known names, shapes, finite values, initial states
-    within :data:`~quadfl.sim.scenarios.INITIAL_LIMIT` (``key`` prefixes the name in errors)."""
+MAX_LATENCY_STEPS = 10**6
+"""Longest transport delay [steps dt] a value of ``realism.latency`` may take, as a scenario's
+``[realism] latency`` (:mod:`quadfl.sim.scenarios`)."""
+
+
+def parameter_bounds(name: str, dt: float | None = None) -> tuple[float, float, str] | None:
+    """The closed range ``(lo, hi, what)`` that a scenario file allows for parameter ``name``, or None
+    where only finiteness (and the checks of the plant a value builds) applies.
+
+    The one home of the bounds a sampled value is held to (a sweep's ``[vary]``, a campaign's
+    ``[envelope]``, a batch's overrides), so that no draw reaches a run that the same number in a
+    scenario file could not: the rotor and aerodynamic constants and the floor height within
+    :data:`~quadfl.model.params.MAX_MAGNITUDE` (:func:`quadfl.model.rotor.check_constant`; their signs
+    are the models' own checks, per sample), the latency from 0 to :data:`MAX_LATENCY_STEPS` steps of
+    ``dt`` [s] (``dt`` None: only >= 0), an initial state within :data:`INITIAL_LIMIT`. ``what`` names
+    the scenario file's key for the error line."""
+    if name.startswith(EFFECT_PREFIXES):
+        table = "rotor" if name.startswith("plant.rotor.") else "aero"
+        return -MAX_MAGNITUDE, MAX_MAGNITUDE, f"[vehicle.{table}] {name.split('.')[-1]}"
+    if name == "realism.ground_effect.floor_height":
+        return -MAX_MAGNITUDE, MAX_MAGNITUDE, "[realism.ground_effect] floor_height [m]"
+    if name == "realism.latency":
+        hi = math.inf if dt is None else MAX_LATENCY_STEPS * dt
+        return 0.0, hi, f"[realism] latency [s] ({MAX_LATENCY_STEPS:g} steps of dt = {dt!r} s at most)"
+    if name.startswith("initial."):
+        return -INITIAL_LIMIT, INITIAL_LIMIT, f"[initial] (MuJoCo's mjMAXVAL, {INITIAL_LIMIT:g})"
+    return None
+
+
+def check_support(name: str, lo: float, hi: float, key: str = "", dt: float | None = None, what: str = "") -> None:
+    """Refuse a distribution whose support [lo, hi] (a uniform's range, a list's least and greatest
+    value) leaves :func:`parameter_bounds`: one line naming ``key`` + ``name`` and the bound."""
+    bounds = parameter_bounds(name, dt)
+    if bounds is None:
+        return
+    low, high, where = bounds
+    for end, ok in ((lo, lo >= low), (hi, hi <= high)):
+        if not ok:
+            raise ScenarioError(
+                f"{key}{name}: {what or 'the draws reach'} {end!r}, outside [{low:g}, {high:g}], the range a "
+                f"scenario file allows for {where}"
+            )
+
+
+def check_overrides(overrides: dict, n: int, key: str = "", dt: float | None = None) -> dict[str, np.ndarray]:
+    """The overrides as float arrays (n,), checked: known names, shapes, finite values, each within
+    :func:`parameter_bounds` (initial states within :data:`~quadfl.sim.scenarios.INITIAL_LIMIT`, the
+    latency within :data:`MAX_LATENCY_STEPS` steps of ``dt`` [s] when given); ``key`` prefixes the
+    name in errors."""
     from quadfl.errors import did_you_mean
 
     out = {}
@@ -111,6 +160,15 @@ def check_overrides(overrides: dict, n: int, key: str = "") -> dict[str, np.ndar
             raise ScenarioError(
                 f"{key}{name}: value {float(arr[i])!r} (simulation {i}) is negative; a delay is >= 0 [s]"
             )
+        bounds = parameter_bounds(name, dt)
+        if bounds is not None and not name.startswith("initial."):
+            outside = (arr < bounds[0]) | (arr > bounds[1])
+            if outside.any():
+                i = int(np.argmax(outside))
+                raise ScenarioError(
+                    f"{key}{name}: value {float(arr[i])!r} (simulation {i}) is outside [{bounds[0]:g}, "
+                    f"{bounds[1]:g}], the range a scenario file allows for {bounds[2]}"
+                )
         out[name] = arr
     return out
 
@@ -144,6 +202,11 @@ def check_plant_variation(vehicle, names, key: str = "", model: mujoco.MjModel |
     if not plant:
         return
     what = f"the plant vehicle {vehicle.name!r}"
+    if "plant.c" in plant and vehicle.rotor is not None:  # as a [plant] c beside [plant.rotor] is refused
+        raise ScenarioError(
+            f"{key}plant.c: {what} has a rotor model, whose yaw coefficient is its k_m / k_eta "
+            f"({vehicle.rotor.yaw_factor:.6g} m); vary plant.rotor.k_m (or plant.rotor.k_eta) instead"
+        )
     if vehicle.kind == "mjcf":
         geometry = [n for n in plant if n in PLANT_GEOMETRY]
         if geometry:
@@ -232,15 +295,18 @@ def _effects_plant(scenario: Scenario, v: dict[str, float]):
     vehicle = scenario.plant_vehicle
     if vehicle.rotor is None:
         raise ScenarioError(f"{sorted(v)[0]}: the plant vehicle has no rotor model; add [vehicle.rotor]")
-    try:
+    try:  # the models' own checks (check_constant's bounds, signs, derived numbers), as [plant.rotor]'s
         rotor = replace(vehicle.rotor, **{k[12:]: x for k, x in v.items() if k.startswith("plant.rotor.")})
-        aero = vehicle.aero
-        if any(k.startswith("plant.aero.") for k in v):
-            if aero is None:
-                raise ScenarioError(f"{sorted(v)[0]}: the plant vehicle has no aerodynamics; add [vehicle.aero]")
-            aero = replace(aero, **{k[11:]: x for k, x in v.items() if k.startswith("plant.aero.")})
     except VehicleError as exc:
-        raise ScenarioError(f"plant.{exc}") from None
+        raise ScenarioError(f"plant.rotor.{exc}") from None
+    aero = vehicle.aero
+    if any(k.startswith("plant.aero.") for k in v):
+        if aero is None:
+            raise ScenarioError(f"{sorted(v)[0]}: the plant vehicle has no aerodynamics; add [vehicle.aero]")
+        try:
+            aero = replace(aero, **{k[11:]: x for k, x in v.items() if k.startswith("plant.aero.")})
+        except VehicleError as exc:
+            raise ScenarioError(f"plant.aero.{exc}") from None
     out = with_effects(vehicle, rotor, aero, "plant")
     if out.params != vehicle.params and out.model_base is None and vehicle.kind != "mjcf":
         out = replace(out, model_base=replace(vehicle, rotor=None, aero=None, model_base=None))
