@@ -85,6 +85,7 @@ nav:
       - Many runs, sweeps and Dask: sweeps.md
       - Requirements and falsification (quadfl verify): verify.md
       - "Rotor speeds, aerodynamics, latency, estimators": effects.md
+      - "Real flights: import, identify, replay": flights.md
       - Videos, figures and the report: videos.md
       - The engine and speed: engine.md
       - The log schema: logs.md
