@@ -26,7 +26,7 @@ from quadfl.sim.scenarios import load_scenario
 from quadfl.sim.simulate import simulate
 from quadfl.viz import render
 from quadfl.viz.render import (
-    LIMIT_ARROW_ARMS,
+    HOVER_ARROW_ARMS,
     MAX_DASHES,
     SATURATED_RGBA,
     SATURATED_TEXT_RGB,
@@ -112,6 +112,57 @@ def test_imported_mjcf_run_and_render_at_the_default_size(tmp_path):
     result = render_video(load_log(log_path), tmp_path / "again.mp4", fps=10)
     n, meta = _read_back(result.path)
     assert n == 3 and tuple(meta["size"]) == (W, H)
+
+
+WORLD_MJCF = """
+<mujoco model="boxworld">
+  <worldbody>
+    <geom name="ground" type="plane" size="4 4 0.1" rgba="0.5 0.5 0.5 1"/>
+    <geom name="obstacle" type="box" pos="0.9 0.9 0.6" size="0.25 0.25 0.6" rgba="1 1 0 1"/>
+    <body name="pillar" pos="0.9 -0.9 0.5">
+      <geom name="pillar" type="cylinder" size="0.15 0.5" rgba="0 1 1 1"/>
+    </body>
+    <body name="quad" pos="0 0 1">
+      <freejoint/>
+      <inertial pos="0 0 0" mass="1.0" diaginertia="0.01 0.01 0.02"/>
+      <geom type="box" size="0.08 0.08 0.02" mass="0" contype="0" conaffinity="0"/>
+      <site name="r1" pos="0.15 0 0"/>
+      <site name="r2" pos="0 -0.15 0"/>
+      <site name="r3" pos="-0.15 0 0"/>
+      <site name="r4" pos="0 0.15 0"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <general site="r1" gear="0 0 1 0 0 -0.01"/>
+    <general site="r2" gear="0 0 1 0 0 0.01"/>
+    <general site="r3" gear="0 0 1 0 0 -0.01"/>
+    <general site="r4" gear="0 0 1 0 0 0.01"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def test_an_imported_mjcf_world_is_drawn_with_its_floor_and_obstacles(tmp_path):
+    # The file's world geoms (a floor plane, a yellow box) and a static body's geom (a cyan pillar)
+    # are drawn where it puts them; the template's floor goes FLOOR_GAP under the file's floor.
+    (tmp_path / "world.xml").write_text(WORLD_MJCF)
+    scenario = tmp_path / "world.toml"
+    scenario.write_text(
+        'name = "world"\nduration = 0.05\ndt = 0.01\ngains = "CG1"\nengine = "analytic"\n'
+        '[vehicle]\nmjcf = "world.xml"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
+        '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
+    )
+    log = simulate(load_scenario(scenario))
+    with LogReplay([log], 320, 240, "chase", overlay=False) as replay:
+        model = replay.model
+        names = {model.geom(i).name for i in range(model.ngeom)}
+        floor_z = float(model.geom_pos[replay._floor, 2])
+        frame = replay.render(0.0, log.position[0]).astype(int)
+    assert {"v1/ground", "v1/obstacle", "v1/pillar"} <= names
+    assert floor_z == pytest.approx(0.0 - render.FLOOR_GAP)
+    r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
+    assert ((r > 170) & (g > 170) & (b < 90)).sum() > 200  # the yellow box (lit: darker on its sides)
+    assert ((g > 170) & (b > 170) & (r < 90)).sum() > 100  # the cyan pillar
 
 
 def test_the_off_screen_buffer_follows_the_requested_size_beyond_the_template():
@@ -264,12 +315,14 @@ def test_saturated_rotors_get_their_own_colour_and_applied_forces_at_the_vehicle
         # one white arrow per rotor clipped at its upper limit (a rotor clipped at 0 N draws no arrow,
         # only its thin line down to the negative command)
         assert len(white) == int(np.sum(cmd > hi))
-        # arrow lengths are the *applied* forces on the Iris's own scale: its 7.07 N limit draws
-        # LIMIT_ARROW_ARMS arm lengths (arm = its largest rotor distance, hypot(0.13, 0.22) m)
+        # arrow lengths are the *applied* forces on the Iris's own scale: its hover force per rotor
+        # draws HOVER_ARROW_ARMS arm lengths (arm = its largest rotor distance, hypot(0.13, 0.22) m),
+        # so a rotor clipped at its 7.07 N limit draws limit / hover times that
         arm = float(np.max(np.hypot(0.13, np.array([0.22, 0.20]))))
-        assert v.force_scale == pytest.approx(LIMIT_ARROW_ARMS * arm / hi.max())
+        hover = float(np.max(replay.vehicles[0].params.hover_forces))
+        assert v.force_scale == pytest.approx(HOVER_ARROW_ARMS * arm / hover)
         lengths = sorted(float(g.size[2]) for g in white)
-        assert lengths == pytest.approx([LIMIT_ARROW_ARMS * arm] * len(white), rel=1e-5)
+        assert lengths == pytest.approx([HOVER_ARROW_ARMS * arm * hi.max() / hover] * len(white), rel=1e-5)
         # a row without saturation: no white arrow
         free = np.nonzero(~log.arrays["saturated"])[0]
         if len(free):

@@ -48,7 +48,7 @@ import os
 import re
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -93,6 +93,11 @@ from quadfl.sim.log import SimLog  # noqa: E402
 __all__ = [
     "RenderError",
     "VideoResult",
+    "RequirementMark",
+    "requirement_marks",
+    "wind_velocity",
+    "FrameRenderer",
+    "REQUIREMENT_MARKS_KEY",
     "LogReplay",
     "render_video",
     "parse_size",
@@ -117,7 +122,7 @@ __all__ = [
     "SATURATED_TEXT_RGB",
 ]
 
-from quadfl.viz.defaults import CAMERAS, DEFAULT_FPS, DEFAULT_SIZE  # noqa: E402  (one home, light)
+from quadfl.viz.defaults import CAMERAS, DEFAULT_FPS, DEFAULT_SIZE, REQUIREMENT_MARKS_KEY  # noqa: E402  (one home, light)
 
 MIN_SIDE = 64
 MAX_SIDE = 4096
@@ -129,6 +134,8 @@ Checked from the logs' time span and the frame rate before anything is allocated
 MAX_COORDINATE = 1.0e6
 """Positions [m] beyond this (any axis) are not drawn: a diverging run leaves the scene there, and
 float32 OpenGL coordinates lose all precision long before 1e308."""
+FLOOR_GAP = 0.05
+"""The template's floor is drawn this far [m] below an imported world's own floor plane."""
 MAX_WAYPOINT_MARKERS = 1000
 """At most this many waypoint spheres are drawn (evenly chosen from longer courses)."""
 
@@ -143,24 +150,48 @@ SATURATED_RGBA = (1.0, 1.0, 1.0, 1.0)
 """Arrow (and the thin line out to the commanded force) of a rotor whose command was clipped."""
 SATURATED_TEXT_RGB = (255, 80, 60)
 """Overlay colour of a saturated rotor's forces (also marked with ``!``)."""
+WIND_RGBA = (0.55, 0.8, 1.0, 1.0)
+"""Arrow of the wind (the log's ``realism.wind_velocity``), pointing downwind onto the vehicle."""
+WIND_ARROW_ARMS = 1.5
+"""Wind arrow length per m/s of wind, in arm lengths of the vehicle."""
+WIND_ARROW_MAX_ARMS = 6.0
+"""Longest wind arrow [arm lengths]; the overlay prints the wind's components."""
+VIOLATION_RGBA = (1.0, 0.15, 0.45, 1.0)
+"""Pin (a sphere on a line down to the floor) where the vehicle was at the time that decides a failed
+requirement (its worst violation)."""
+PASS_TEXT_RGB = (110, 230, 120)
+FAIL_TEXT_RGB = (255, 90, 110)
+"""Overlay colours of a passed and of a failed requirement (and of its marker in the time strip)."""
+SKY_TOP_RGB = (0.42, 0.52, 0.66)
+SKY_HORIZON_RGB = (0.3, 0.33, 0.38)
+"""Gradient of the sky above the horizon (top of the frame) and of the haze at the horizon."""
+INSET_MIN_ARM_PX = 18.0
+"""The close-up inset is shown while a vehicle's arm length spans fewer pixels than this in the main
+view (the chase camera backed off to frame a far reference, or the wide camera): at the chase camera's
+own distance an arm spans about 29 px of a 540 px high frame."""
+INSET_FRACTION = 0.3
+"""Inset size as a fraction of the frame's width and height (same aspect, so the same field of view)."""
+INSET_DISTANCE_ARMS = 4.5
+"""Distance of the inset's camera from its vehicle [arm lengths]."""
+MAX_INSETS = 2
+"""Close-ups of at most this many vehicles (the first ones), stacked along the right edge."""
+STRIP_FRACTION = 0.13
+"""Height of the time strip of a requirement's deciding signal, as a fraction of the frame height."""
 HEADING_RGBA = (1.0, 0.45, 0.05, 1.0)
 """Heading marker added to imported vehicles (the template's ``nose`` material)."""
 HEADING_GEOM = "quadfl_heading"
 """Name of that marker's geom (a user's model may have a geom called ``nose`` already)."""
 
-THRUST_SCALE = 0.03
-"""Arrow length per newton of rotor force on the paper's vehicle [m/N] (hover, 4.9 N: 0.15 m)."""
+HOVER_ARROW_ARMS = 1.25
+"""Arrow length of a vehicle's hover force per rotor, in its arm lengths: every vehicle's arrows are
+scaled by its own hover force (a 28 g Crazyflie's 0.07 N and a 2 kg vehicle's 4.9 N alike)."""
+THRUST_SCALE = HOVER_ARROW_ARMS * float(PAPER_PARAMS.arm_length) / float(PAPER_PARAMS.hover_forces[0])
+"""Arrow length per newton of rotor force on the paper's vehicle [m/N] (hover, 4.905 N: 0.25 m)."""
 THRUST_MAX_LENGTH = 1.5
 """Arrows of the paper's vehicle are clipped at this length [m] (the overlay prints the forces); other
 vehicles clip at the same multiple of their arm length."""
 PAPER_ARM = float(PAPER_PARAMS.arm_length)
 """Arm length of the paper's vehicle [m] (Table 1, 0.2 m): the unit of the vehicle scale of markers and camera."""
-HOVER_ARROW_ARMS = THRUST_SCALE * float(PAPER_PARAMS.hover_forces[0]) / PAPER_ARM
-"""Arrow length of a vehicle's hover force, in arm lengths, without rotor limits: the paper's
-proportion (THRUST_SCALE x 4.905 N / 0.2 m = 0.74)."""
-LIMIT_ARROW_ARMS = 1.5
-"""Arrow length of a vehicle's largest rotor force limit, in arm lengths; commanded forces beyond it
-(saturated) are drawn up to twice that."""
 CHASE_TIME_CONSTANT = 0.35
 """Low-pass time constant of the chase camera's look-at point [s]."""
 CHASE_DISTANCE = 4.5
@@ -208,6 +239,108 @@ class VideoResult:
     def render_fps(self) -> float:
         """Frames rendered and encoded per wall-clock second."""
         return self.frames / self.seconds if self.seconds > 0 else float("nan")
+
+
+MAX_REQUIREMENT_LINES = 3
+"""Requirements named in the overlay (the first ones; a counterexample file has one)."""
+MAX_TRACE_POINTS = 4096
+"""Samples of a deciding signal kept for the time strip (one per pixel column of a 4K frame)."""
+
+
+@dataclass(frozen=True)
+class RequirementMark:
+    """A requirement evaluated on the rendered run, as the overlay shows it.
+
+    Attributes
+    ----------
+    name, formula : the requirement's name and its formula as written.
+    passed : robustness >= 0.
+    robustness : its robustness as text, in the unit the formula wrote (``-140.1 cm``).
+    time : log time [s] of the sample that decides it (the worst violation of a failed one); NaN if none.
+    predicate : the deciding predicate as written (``e_p <= 50 cm``), "" if none.
+    signal : what the time strip plots: the predicate's non-constant side (``e_p``), or its margin.
+    unit : the unit of ``trace`` and ``threshold`` ("" for none).
+    trace_t, trace : (n,) times [s] and values of ``signal`` [unit] over the run (empty: no strip).
+    threshold : the predicate's constant side [unit] (0 for a margin), NaN if none.
+    """
+
+    name: str
+    formula: str
+    passed: bool
+    robustness: str
+    time: float = float("nan")
+    predicate: str = ""
+    signal: str = ""
+    unit: str = ""
+    trace_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    trace: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    threshold: float = float("nan")
+
+
+def _mark_text(value, limit: int = 200) -> str:
+    return " ".join(str(value).split())[:limit] if isinstance(value, str | int | float) else ""
+
+
+def _mark_float(value) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError, OverflowError):
+        return float("nan")
+    return x if math.isfinite(x) else float("nan")
+
+
+def requirement_marks(metadata) -> list[RequirementMark]:
+    """The :class:`RequirementMark` entries of a log's metadata (:data:`REQUIREMENT_MARKS_KEY`, a list
+    of tables with the dataclass's fields); malformed entries (a hand-made log) are left out, and a
+    trace that is not two equal-length finite-time arrays is dropped (no strip)."""
+    rows = metadata.get(REQUIREMENT_MARKS_KEY) if isinstance(metadata, dict) else None
+    if not isinstance(rows, list):
+        return []
+    out = []
+    for row in rows[:MAX_REQUIREMENT_LINES]:
+        if isinstance(row, RequirementMark):
+            out.append(row)
+            continue
+        if not isinstance(row, dict) or not isinstance(row.get("name"), str):
+            continue
+        t, y = np.zeros(0), np.zeros(0)
+        try:
+            tt = np.asarray(row.get("trace_t", []), dtype=float).ravel()
+            yy = np.asarray(row.get("trace", []), dtype=float).ravel()
+            if 1 < len(tt) == len(yy) <= MAX_TRACE_POINTS and np.all(np.isfinite(tt)) and np.all(np.diff(tt) >= 0):
+                t, y = tt, yy
+        except (TypeError, ValueError, OverflowError):
+            pass
+        out.append(
+            RequirementMark(
+                name=_mark_text(row["name"], 60),
+                formula=_mark_text(row.get("formula", "")),
+                passed=row.get("passed") is True,
+                robustness=_mark_text(row.get("robustness", "?"), 40),
+                time=_mark_float(row.get("time")),
+                predicate=_mark_text(row.get("predicate", "")),
+                signal=_mark_text(row.get("signal", ""), 60),
+                unit=_mark_text(row.get("unit", ""), 12),
+                trace_t=t,
+                trace=y,
+                threshold=_mark_float(row.get("threshold")),
+            )
+        )
+    return out
+
+
+def wind_velocity(metadata) -> np.ndarray | None:
+    """The run's steady wind (3,) [m/s] from its metadata (``realism.wind_velocity``), None for none,
+    zero or malformed."""
+    realism = metadata.get("realism") if isinstance(metadata, dict) else None
+    value = realism.get("wind_velocity") if isinstance(realism, dict) else None
+    try:
+        w = np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    if w.shape != (3,) or not np.all(np.isfinite(w)) or not np.any(w) or np.max(np.abs(w)) > MAX_COORDINATE:
+        return None
+    return w
 
 
 # ---- input checks ---------------------------------------------------------------------------------
@@ -345,13 +478,81 @@ def _gl_hint() -> str:
     )
 
 
-def _open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int) -> mujoco.Renderer:
+class FrameRenderer:
+    """Off-screen RGB frames of one scene: :class:`mujoco.Renderer`'s RGB path (the same GL context,
+    ``MjrContext`` and ``MjvScene``; ``update_scene``, ``scene``, ``render``, ``close``), and further
+    views of the same scene drawn into rectangles of the frame before its one ``mjr_readPixels`` (the
+    close-up insets: llvmpipe finishes the frame in readPixels, which a second renderer would pay again).
+
+    Raises ``ValueError`` (a size beyond the model's off-screen buffer) like :class:`mujoco.Renderer`.
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, max_geom: int):
+        if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
+            raise ValueError(
+                f"image size {width}x{height} exceeds the model's off-screen framebuffer, "
+                f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}; specify a larger one in the "
+                'model XML: <visual><global offwidth="..." offheight="..."/></visual>'
+            )
+        self.model, self.width, self.height = model, int(width), int(height)
+        self._gl: mujoco.GLContext | None = None
+        self._ctx: mujoco.MjrContext | None = None
+        self.scene = mujoco.MjvScene(model, maxgeom=max_geom)
+        self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
+        self._gl = mujoco.GLContext(self.width, self.height)
+        self._gl.make_current()
+        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        self._buffer = np.empty((self.height, self.width, 3), dtype=np.uint8)
+
+    def update_scene(self, data: mujoco.MjData, camera: mujoco.MjvCamera, scene_option: mujoco.MjvOption) -> None:
+        """The scene's geometry and camera from ``data`` (``mjv_updateScene``, every category)."""
+        mujoco.mjv_updateScene(
+            self.model, data, scene_option, None, camera, mujoco.mjtCatBit.mjCAT_ALL.value, self.scene
+        )
+
+    def render(
+        self,
+        views: Sequence[tuple[mujoco.MjvCamera, tuple[int, int, int, int]]] = (),
+        data: mujoco.MjData | None = None,
+    ) -> np.ndarray:
+        """The frame (height, width, 3) uint8, top row first: the scene from its camera, then from each
+        of ``views`` (camera, (left, bottom, width, height) [px] from the frame's bottom-left corner)
+        into that rectangle (``data``: the poses those cameras look at)."""
+        if self._ctx is None or self._gl is None:
+            raise RuntimeError("render cannot be called after close")
+        self._gl.make_current()
+        mujoco.mjr_render(self._rect, self.scene, self._ctx)
+        for cam, (left, bottom, w, h) in views:
+            assert data is not None
+            mujoco.mjv_updateCamera(self.model, data, cam, self.scene)
+            mujoco.mjr_render(mujoco.MjrRect(left, bottom, w, h), self.scene, self._ctx)
+        mujoco.mjr_readPixels(self._buffer, None, self._rect, self._ctx)
+        return self._buffer[::-1].copy()  # OpenGL's rows run bottom up
+
+    def close(self) -> None:
+        if self._ctx is not None and self._gl is not None:
+            self._gl.make_current()
+            self._ctx.free()
+        self._ctx = None
+        if self._gl is not None:
+            self._gl.free()
+        self._gl = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+def _open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int) -> FrameRenderer:
     import warnings
 
     try:
         with warnings.catch_warnings():  # glfw warns (no DISPLAY) before it fails; the error below says it all
             warnings.simplefilter("ignore")
-            return mujoco.Renderer(model, height=height, width=width, max_geom=max_geom)
+            return FrameRenderer(model, width, height, max_geom)
     except ValueError as exc:  # size beyond the model's off-screen buffer: the whole reason, one line
         raise RenderError(_one_line(exc)) from None
     except Exception as exc:  # ImportError, RuntimeError, mujoco.FatalError, OSError, AttributeError...
@@ -457,6 +658,7 @@ class _Drawn:
     nose: int  # its heading marker's geom id
     com_B: np.ndarray | None  # COM in the body frame [m] (None: at the origin)
     scale: float  # size / PAPER_ARM, clipped to [0.2, 5]: markers and camera distance
+    arm: float  # its arm length [m] (largest horizontal rotor distance): the close-up's distance
     force_scale: float  # arrow length per newton [m/N]
     force_clip: float  # arrows are clipped at this length [m]
     limits: np.ndarray | None  # (4, 2) rotor limits [N] or None
@@ -472,6 +674,18 @@ def _scene_spec(width: int, height: int) -> mujoco.MjSpec:
         spec.delete(spec.body("quad"))
     spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), int(width))
     spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), int(height))
+    # A sky: the chase and wide cameras look 22 deg down with a 45 deg field of view, so the top rows
+    # see above the horizon, which is black without a skybox; the haze at the horizon takes its colour.
+    spec.add_texture(
+        name="quadfl_sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=list(SKY_TOP_RGB),
+        rgb2=list(SKY_HORIZON_RGB),
+        width=64,
+        height=64,
+    )
+    spec.visual.rgba.haze = [*SKY_HORIZON_RGB, 1.0]
     return spec
 
 
@@ -479,9 +693,14 @@ def _video_model(vehicles: Sequence, width: int, height: int) -> tuple[mujoco.Mj
     """The scene of a video: :func:`_scene_spec` with the free body of each vehicle (the paper's, a
     generated one, or an imported MJCF's) attached under the prefix ``v1/``, ``v2/``, ...; compiled with
     an off-screen buffer of the frame size. Two visual-only changes: no floor reflection (a mirror pass
-    doubles the render cost with llvmpipe) and a brighter headlight (dark body on a dark floor)."""
+    doubles the render cost with llvmpipe) and a brighter headlight (dark body on a dark floor).
+
+    An imported MJCF's whole world is attached (once per file): its world geoms and static bodies
+    (floor, obstacles) are drawn where the file puts them; for other vehicles only the free body
+    (their world is the template's)."""
     spec = _scene_spec(width, height)
     prefixes = []
+    worlds: set[tuple[str, str | None]] = set()
     try:
         for i, vehicle in enumerate(vehicles):
             child = vehicle.spec()
@@ -501,7 +720,16 @@ def _video_model(vehicles: Sequence, width: int, height: int) -> tuple[mujoco.Mj
                     size=[0.06 * size, 0.0, 0.0],
                 )
             prefix = f"v{i + 1}/"
-            spec.worldbody.add_frame().attach_body(body, prefix, "")
+            world = (str(vehicle.mjcf_path), vehicle.mjcf_sha256) if vehicle.kind == "mjcf" else None
+            if world is not None and world not in worlds:
+                # an imported MJCF brings its world: floor, obstacles (world geoms, static bodies), drawn
+                # once per file; its keyframes (sized for its own model) and lights (the scene has one) are not
+                worlds.add(world)
+                for element in [*child.keys, *child.lights]:
+                    child.delete(element)
+                spec.attach(child, prefix=prefix, frame=spec.worldbody.add_frame())
+            else:
+                spec.worldbody.add_frame().attach_body(body, prefix, "")
             prefixes.append((prefix, vehicle, size))
         model = spec.compile()
     except QuadflError:
@@ -528,6 +756,7 @@ def _video_model(vehicles: Sequence, width: int, height: int) -> tuple[mujoco.Mj
                 ),
                 com_B=np.asarray(p.com, float) if np.any(p.com) else None,
                 scale=float(np.clip(size / PAPER_ARM, 0.2, 5.0)),
+                arm=size,
                 force_scale=0.0,
                 force_clip=0.0,
                 limits=None,
@@ -536,17 +765,28 @@ def _video_model(vehicles: Sequence, width: int, height: int) -> tuple[mujoco.Mj
     return model, drawn
 
 
-def _force_scale(vehicle, limits: np.ndarray | None) -> tuple[float, float]:
-    """(arrow length per newton [m/N], clip length [m]) of a vehicle: its largest finite upper rotor
-    limit draws LIMIT_ARROW_ARMS arms; without limits its hover force draws HOVER_ARROW_ARMS arms (the
-    paper's vehicle exactly THRUST_SCALE, clipped at THRUST_MAX_LENGTH)."""
-    if vehicle.is_paper and limits is None:
+def _world_plane_heights(model: mujoco.MjModel, floor: int) -> list[float]:
+    """Heights [m] of the horizontal planes fixed to the world (an imported MJCF's floor), but ``floor``."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    static = model.body_weldid[model.geom_bodyid] == 0
+    planes = np.nonzero((model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & static)[0]
+    return [
+        float(data.geom_xpos[g, 2])
+        for g in planes
+        if g != floor and abs(float(data.geom_xmat[g, 8])) > 0.999 and math.isfinite(float(data.geom_xpos[g, 2]))
+    ]
+
+
+def _force_scale(vehicle, limits: np.ndarray | None = None) -> tuple[float, float]:
+    """(arrow length per newton [m/N], clip length [m]) of a vehicle: its hover force per rotor draws
+    HOVER_ARROW_ARMS arm lengths whatever its size or rotor limits (a 28 g Crazyflie's 0.07 N and a
+    hummingbird's 1.2 N under a 12.5 N limit alike), clipped at THRUST_MAX_LENGTH in the paper's
+    proportion (7.5 arms); the paper's vehicle exactly THRUST_SCALE. ``limits`` do not change the
+    scale (a generous limit would shrink the arrows out of sight); saturated rotors have their colour."""
+    if vehicle.is_paper:
         return THRUST_SCALE, THRUST_MAX_LENGTH
     size = _vehicle_size(vehicle)
-    if limits is not None:
-        hi = limits[:, 1][np.isfinite(limits[:, 1]) & (limits[:, 1] > 0)]
-        if len(hi):
-            return LIMIT_ARROW_ARMS * size / float(hi.max()), 2 * LIMIT_ARROW_ARMS * size
     try:
         hover = float(np.max(np.abs(vehicle.params.hover_forces)))
     except Exception:  # noqa: BLE001
@@ -667,7 +907,12 @@ class LogReplay:
     camera : "chase" or "wide".
     labels : one label per vehicle for the overlay (default: :func:`default_labels`).
     shadows : render shadows (about 3x slower with llvmpipe).
-    overlay : burn the text overlay into the frames.
+    overlay : burn the text overlay into the frames (and the time strip of a requirement).
+    requirements : the requirements evaluated on the run, shown in the overlay, a time strip of the
+        deciding signal and a marker where the vehicle was when a failed one was decided; default: the
+        first log's metadata (:func:`requirement_marks`).
+    insets : draw a close-up of each of the first :data:`MAX_INSETS` vehicles into a corner of the
+        frame while the main view shows it small (:data:`INSET_MIN_ARM_PX`).
     """
 
     @_quiet
@@ -681,6 +926,8 @@ class LogReplay:
         labels: Sequence[str] | None = None,
         shadows: bool = False,
         overlay: bool = True,
+        requirements: Sequence[RequirementMark] | None = None,
+        insets: bool = True,
     ):
         if not logs:
             raise RenderError("nothing to render: no logs")
@@ -723,6 +970,14 @@ class LogReplay:
             last = np.maximum.accumulate(idx)
             last[last < 0] = int(np.argmax(good))
             self._good_row.append(last)
+        if requirements is None:
+            requirements = next(
+                (requirement_marks(log.metadata) for log in self.logs if requirement_marks(log.metadata)), []
+            )
+        self.marks = list(requirements)[:MAX_REQUIREMENT_LINES]
+        self.winds = [wind_velocity(log.metadata) for log in self.logs]
+        self._violations = self._violation_points()
+        self.insets = bool(insets)
         self._applied = [self._forces_applied(log) for log in self.logs]
         self._saturated = [self._saturation(log, v) for log, v in zip(self.logs, self.drawn)]
         # The floor is only for depth; lower it under the lowest point of the flight so that nothing
@@ -731,7 +986,11 @@ class LogReplay:
         self._floor = floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         if floor >= 0:
             z_min = float(self._all_points()[:, 2].min())
-            self.model.geom_pos[floor, 2] = min(float(self.model.geom_pos[floor, 2]), z_min - 0.3)
+            z_floor = min(float(self.model.geom_pos[floor, 2]), z_min - 0.3)
+            # an imported world's own floor plane stays where it is: the template's goes a little below
+            # it (two planes at one height flicker, each winning the depth test on alternate pixels)
+            z_floor = min([z_floor, *(z - FLOOR_GAP for z in _world_plane_heights(self.model, floor))])
+            self.model.geom_pos[floor, 2] = z_floor
         self.data = mujoco.MjData(self.model)
         self.option = mujoco.MjvOption()
         self.pert = mujoco.MjvPerturb()
@@ -750,14 +1009,37 @@ class LogReplay:
             keep = _simplify(pts[ok], tol)
             self._trails.append((grid[ok][keep], pts[ok][keep]))
         n_extra = (
-            len(self._dashes) + len(self._waypoints) + sum(len(p) for _, p in self._trails) + 12 * len(self.logs) + 16
+            len(self._dashes)
+            + len(self._waypoints)
+            + sum(len(p) for _, p in self._trails)
+            + 14 * len(self.logs)
+            + len(self._violations)
+            + 16
         )
         max_geom = int(self.model.ngeom + n_extra)
         self.renderer = _open_renderer(self.model, width, height, max_geom)
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
+        md = self.logs[0].metadata if isinstance(self.logs[0].metadata, dict) else {}
         self._overlay = (
-            _Overlay(width, height, self.labels, [a is not None for a in self._applied]) if overlay else None
+            _Overlay(
+                width,
+                height,
+                self.labels,
+                [a is not None for a in self._applied],
+                marks=self.marks,
+                effects=_plant_effects(md),
+                wind=self.winds[0],
+            )
+            if overlay
+            else None
         )
+        strip_mark = next((m for m in self.marks if not m.passed and len(m.trace)), None) or next(
+            (m for m in self.marks if len(m.trace)), None
+        )
+        self._strip = _Strip(width, height, strip_mark, self.t0, self.t1) if overlay and strip_mark else None
+        self._inset_cams = [mujoco.MjvCamera() for _ in self.drawn[:MAX_INSETS]]
+        for cam in self._inset_cams:
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
 
     # -- set-up ----------------------------------------------------------------------------------
     @staticmethod
@@ -807,6 +1089,17 @@ class LogReplay:
             b = np.stack([np.interp(np.minimum(starts + dash, arc[-1]), arc, pts[:, j]) for j in range(3)], axis=1)
             dashes.extend(zip(a, b))
         return dashes
+
+    def _violation_points(self) -> list[np.ndarray]:
+        """Where the first vehicle was [m] at the deciding time of each failed requirement."""
+        log, out = self.logs[0], []
+        for mark in self.marks:
+            if mark.passed or not math.isfinite(mark.time):
+                continue
+            k = int(self._good_row[0][int(_nearest_index(log.t, np.array([mark.time]))[0])])
+            if _drawable(log.position[k]):
+                out.append(np.asarray(log.position[k], dtype=float))
+        return out
 
     def _waypoint_points(self) -> np.ndarray:
         """(k, 3) positions [m] of the distinct waypoints of every log's waypoint course;
@@ -996,6 +1289,15 @@ class LogReplay:
             self._geom(line, 3.0, a, b, REFERENCE_RGBA, checked=True)
         for p in self._waypoints:
             self._sphere(p, WAYPOINT_RADIUS * s * zoom, WAYPOINT_RGBA)
+        floor_z = float(self.model.geom_pos[self._floor, 2]) if self._floor >= 0 else None
+        for p in self._violations:  # a pin: a disc on the floor and a line up to where the vehicle was
+            if floor_z is not None and p[2] > floor_z:
+                foot = np.array([p[0], p[1], floor_z])
+                self._geom(line, 3.0, foot, p, VIOLATION_RGBA, checked=True)
+                r = 0.15 * min(s, self.drawn[0].scale) * zoom
+                self._geom(mujoco.mjtGeom.mjGEOM_CYLINDER, r, foot, foot + np.array([0, 0, 0.01 * r]), VIOLATION_RGBA)
+            else:
+                self._sphere(p, 0.05 * min(s, self.drawn[0].scale) * zoom, VIOLATION_RGBA)
         d = self.data
         for i, (log, v, k) in enumerate(zip(self.logs, self.drawn, rows)):
             colour = TRAIL_RGBA[i % len(TRAIL_RGBA)]
@@ -1006,6 +1308,13 @@ class LogReplay:
             pts = np.vstack([pts[times < log.t[k]], log.position[k][None]])
             for j in range(len(pts) - 1):  # drawable rows only (k is a drawable row too)
                 self._geom(line, 3.0, pts[j], pts[j + 1], colour, checked=True)
+            wind = self.winds[i]
+            if wind is not None:  # downwind onto the vehicle, ending just outside its rotors
+                speed = float(np.linalg.norm(wind))
+                towards = wind / speed
+                length = min(WIND_ARROW_ARMS * speed, WIND_ARROW_MAX_ARMS) * v.arm
+                end = np.asarray(log.position[k], float) - 1.3 * v.arm * towards
+                self._geom(mujoco.mjtGeom.mjGEOM_ARROW, 0.08 * v.arm, end - length * towards, end, WIND_RGBA)
             z_axis = d.xmat[v.body].reshape(3, 3)[:, 2]
             cmd, applied, sat = self.forces_at(i, k)
             shown = cmd if applied is None else applied
@@ -1028,21 +1337,67 @@ class LogReplay:
                 rgba = THRUST_POSITIVE_RGBA if f >= 0 else THRUST_NEGATIVE_RGBA
                 self._geom(mujoco.mjtGeom.mjGEOM_ARROW, 0.025 * v.scale, base, base + length * z_axis, rgba)
 
+    def inset_views(self, rows: Sequence[int]) -> list[tuple[int, tuple[int, int, int, int]]]:
+        """(vehicle, (left, bottom, width, height) [px, from the frame's bottom-left]) of the close-ups
+        this frame gets: each of the first :data:`MAX_INSETS` vehicles whose arm length spans fewer than
+        :data:`INSET_MIN_ARM_PX` pixels in the main view, stacked up the right edge above the time strip."""
+        if not self.insets:
+            return []
+        w, h = int(self.width * INSET_FRACTION), int(self.height * INSET_FRACTION)
+        margin = max(2, self.height // 90)
+        bottom = margin + (self._strip.height if self._strip is not None else 0)
+        half = math.tan(math.radians(float(self.model.vis.global_.fovy)) / 2)
+        eye = self._eye()
+        out = []
+        for i, (v, k) in enumerate(zip(self.drawn[:MAX_INSETS], rows)):
+            depth = float(np.linalg.norm(np.asarray(self.logs[i].position[k], float) - eye))
+            arm_px = v.arm / max(depth * half, 1e-9) * self.height / 2
+            if arm_px >= INSET_MIN_ARM_PX or bottom + h > self.height - margin:
+                continue
+            out.append((i, (self.width - w - margin, bottom, w, h)))
+            bottom += h + margin
+        return out
+
+    def _eye(self) -> np.ndarray:
+        """Position [m] of the main camera (free camera: back from its look-at point along its azimuth
+        and elevation)."""
+        az, el = math.radians(float(self.cam.azimuth)), math.radians(float(self.cam.elevation))
+        forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        return np.asarray(self.cam.lookat, float) - float(self.cam.distance) * forward
+
+    def _inset_camera(self, i: int, k: int) -> mujoco.MjvCamera:
+        """The close-up camera of vehicle i at row k: looking at it from the main camera's direction."""
+        cam = self._inset_cams[i]
+        cam.lookat[:] = self.logs[i].position[k]
+        cam.distance = INSET_DISTANCE_ARMS * self.drawn[i].arm
+        cam.azimuth = self.cam.azimuth
+        cam.elevation = self.cam.elevation
+        return cam
+
     @_quiet
     def render(self, t: float, lookat: np.ndarray | None = None) -> np.ndarray:
         """One finished frame (H, W, 3) uint8 at time t."""
         rows = self.update_scene(t, lookat)
-        frame = self.renderer.render()
+        insets = self.inset_views(rows)
+        frame = self.renderer.render([(self._inset_camera(i, rows[i]), rect) for i, rect in insets], self.data)
+        for i, (left, bottom, w, h) in insets:
+            _frame_box(frame, left, self.height - bottom - h, w, h, TRAIL_RGBA[i % len(TRAIL_RGBA)])
+        if self._strip is not None:
+            self._strip.draw(frame, t)
         if self._overlay is not None:
             md = self.logs[0].metadata if isinstance(self.logs[0].metadata, dict) else {}
-            header = f"t = {t:6.2f} s   {_md_text(md.get('engine'), 12) or '?'}, dt {_md_text(md.get('dt'), 12) or '?'} s, {self.camera_name}"
+            header = [
+                f"t = {t:6.2f} s",
+                f"{_md_text(md.get('engine'), 12) or '?'}, dt {_md_text(md.get('dt'), 12) or '?'} s",
+                f"{self.camera_name} camera" + (", close-up right" if insets else ""),
+            ]
             entries = []
             for i, (log, k) in enumerate(zip(self.logs, rows)):
                 cmd, applied, sat = self.forces_at(i, k)
                 entries.append(
                     _Entry(float(np.linalg.norm(log.position_error[k])), float(log.yaw_error[k]), cmd, applied, sat)
                 )
-            self._overlay.draw(frame, header, entries)
+            self._overlay.draw(frame, header, entries, t)
         return frame
 
     def frames(self, fps: float) -> Iterator[np.ndarray]:
@@ -1078,75 +1433,245 @@ def _force_text(v: float) -> str:
     return f"{float(v):+9.3g}"
 
 
+def _font(size: int):
+    """DejaVu Sans Mono from matplotlib at ``size`` px (PIL's built-in font without matplotlib)."""
+    from PIL import ImageFont
+
+    try:
+        import matplotlib
+
+        font_path = Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSansMono.ttf"
+        return ImageFont.truetype(str(font_path), size)
+    except Exception:  # noqa: BLE001 - no matplotlib font: PIL's built-in one
+        return ImageFont.load_default()
+
+
+def _plant_effects(md) -> str:
+    """The plant's effects in words (:func:`quadfl.sim.metrics.plant_effects_text`), "" when none or
+    when a hand-made log's metadata cannot be read."""
+    from quadfl.sim.metrics import plant_effects_text
+
+    try:
+        return plant_effects_text(md) if isinstance(md, dict) else ""
+    except Exception:  # noqa: BLE001 - hostile metadata: TypeError, ValueError, AttributeError
+        return ""
+
+
+def _rgb(rgba) -> tuple[int, int, int]:
+    return (int(255 * rgba[0]), int(255 * rgba[1]), int(255 * rgba[2]))
+
+
+def _frame_box(frame: np.ndarray, x: int, y: int, w: int, h: int, rgba, width: int = 2) -> None:
+    """A ``width`` px border in ``rgba``'s colour around the rectangle (x, y, w, h) [px, top-left origin]."""
+    colour = np.array(_rgb(rgba), dtype=np.uint8)
+    x0, y0, x1, y1 = max(0, x), max(0, y), min(frame.shape[1], x + w), min(frame.shape[0], y + h)
+    frame[y0 : y0 + width, x0:x1] = colour
+    frame[max(y0, y1 - width) : y1, x0:x1] = colour
+    frame[y0:y1, x0 : x0 + width] = colour
+    frame[y0:y1, max(x0, x1 - width) : x1] = colour
+
+
+SEPARATOR = "  |  "
+"""Between the fields of an overlay line: they never run together, whatever a label's length."""
+
+_Segment = tuple[str, tuple[int, int, int]]
+
+
 class _Overlay:
     """Text burned into the top-left corner of each frame (PIL, DejaVu Sans Mono from matplotlib).
 
-    Per vehicle: label, |e_p| and e_psi; the commanded rotor forces; with applied forces in the log
-    (rotor limits or lag) a line of the applied ones. A saturated rotor's numbers are drawn in
-    :data:`SATURATED_TEXT_RGB` followed by ``!``.
+    Lines: the header (time, engine and step, camera); the plant's effects and the wind, where the run
+    has them; per vehicle its label, |e_p| and e_psi (separated by :data:`SEPARATOR`), the commanded
+    rotor forces and, with applied forces in the log (rotor limits or lag), the applied ones; per
+    requirement its verdict, name and formula as written, then its robustness and what decides it (the
+    signal and the time). A saturated rotor's numbers are drawn in :data:`SATURATED_TEXT_RGB` followed
+    by ``!``. Each piece of text is placed by its measured width, so nothing overlaps; the box grows to
+    the widest line drawn so far (within the frame).
     """
 
-    def __init__(self, width: int, height: int, labels: Sequence[str], has_applied: Sequence[bool]):
-        from PIL import ImageFont
+    GREY = (220, 220, 220)
+    WHITE = (255, 255, 255)
 
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        labels: Sequence[str],
+        has_applied: Sequence[bool],
+        *,
+        marks: Sequence[RequirementMark] = (),
+        effects: str = "",
+        wind: np.ndarray | None = None,
+    ):
         self.size = max(9, round(height / 36))
-        self.font: ImageFont.FreeTypeFont | ImageFont.ImageFont
-        try:
-            import matplotlib
-
-            font_path = Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSansMono.ttf"
-            self.font = ImageFont.truetype(str(font_path), self.size)
-        except Exception:  # no matplotlib font: PIL's built-in one
-            self.font = ImageFont.load_default()
-        self.labels = [str(label)[:24] for label in labels]
+        self.font = _font(self.size)
+        self.width = width
+        self.labels = [_md_text(label, 40) or "run" for label in labels]
         self.has_applied = list(has_applied)
-        self.width_label = max(10, max(len(label) for label in self.labels))
+        self.marks = list(marks)
+        self.fixed: list[list[_Segment]] = []  # the lines that do not change from frame to frame
+        if effects or wind is not None:
+            line: list[_Segment] = []
+            if effects:
+                line.append((f"plant: {effects}", self.GREY))
+            if wind is not None:
+                if line:
+                    line.append((SEPARATOR, self.GREY))
+                line.append((f"wind ({wind[0]:+.3g}, {wind[1]:+.3g}, {wind[2]:+.3g}) m/s (arrow)", _rgb(WIND_RGBA)))
+            self.fixed.append(line)
+        self.requirement_lines: list[list[_Segment]] = []
+        for m in self.marks:
+            verdict = ("PASS", PASS_TEXT_RGB) if m.passed else ("FAIL", FAIL_TEXT_RGB)
+            self.requirement_lines.append([verdict, (f" requirement {m.name}: {m.formula}", self.WHITE)])
+            decided = f"robustness {m.robustness}"
+            if m.predicate and math.isfinite(m.time):
+                decided += f"{SEPARATOR}{'worst' if not m.passed else 'closest'} at t = {m.time:.3f} s on {m.predicate}"
+            self.requirement_lines.append([("  " + decided, verdict[1])])
         self.line = int(self.size * 1.3)
         self.pad = max(3, self.size // 3)
-        n_lines = 1 + sum(3 if a else 2 for a in self.has_applied)
+        n_lines = 1 + len(self.fixed) + sum(3 if a else 2 for a in self.has_applied) + len(self.requirement_lines)
         self.box_h = min(height, self.pad * 2 + self.line * n_lines)
-        chars = max(52, self.width_label + 40)
-        self.box_w = min(width, int(self.size * 0.62 * chars) + 2 * self.pad)
+        self.box_w = 0
 
-    def _forces(self, draw, x: float, y: float, name: str, forces: np.ndarray, sat: np.ndarray) -> None:
-        grey = (220, 220, 220)
-        draw.text((x, y), f"  {name}", font=self.font, fill=grey)
-        x += self.font.getlength(f"  {name}")
+    def _length(self, text: str) -> float:
+        return float(self.font.getlength(text))
+
+    def _forces(self, name: str, forces: np.ndarray, sat: np.ndarray) -> list[_Segment]:
+        line: list[_Segment] = [(f"  {name}", self.GREY)]
         for f, s in zip(forces, sat):
-            text = _force_text(f) + ("!" if s else " ")
-            draw.text((x, y), text, font=self.font, fill=SATURATED_TEXT_RGB if s else grey)
-            x += self.font.getlength(text)
-        draw.text((x, y), " N", font=self.font, fill=grey)
+            line.append((_force_text(f) + ("!" if s else " "), SATURATED_TEXT_RGB if s else self.GREY))
+        line.append((" N", self.GREY))
+        return line
 
-    def draw(self, frame: np.ndarray, header: str, entries: Sequence[_Entry]) -> None:
-        """Burn ``header`` and one block per vehicle into the top-left corner of ``frame`` (in place)."""
+    def lines(self, header: str | Sequence[str], entries: Sequence[_Entry]) -> list[list[_Segment]]:
+        """The overlay's lines for one frame, each a list of (text, colour) pieces drawn side by side."""
+        head = header if isinstance(header, str) else SEPARATOR.join(header)
+        out: list[list[_Segment]] = [[(head, self.WHITE)], *self.fixed]
+        no_sat = np.zeros(4, dtype=bool)
+        for i, e in enumerate(entries):
+            colour = _rgb(TRAIL_RGBA[i % len(TRAIL_RGBA)])
+            label = self.labels[i] if i < len(self.labels) else f"run {i + 1}"
+            out.append(
+                [
+                    (label, colour),
+                    (f"{SEPARATOR}|e_p| {e.position_error:.3g} m{SEPARATOR}e_psi {e.yaw_error:+.3g} rad", colour),
+                ]
+            )
+            if i < len(self.has_applied) and self.has_applied[i] and e.applied is not None:
+                out.append(self._forces("cmd", e.commanded, no_sat))
+                out.append(self._forces("app", e.applied, e.saturated))
+            else:
+                out.append(self._forces("f  ", e.commanded, e.saturated))
+        out.extend(self.requirement_lines)
+        return out
+
+    def draw(self, frame: np.ndarray, header: str | Sequence[str], entries: Sequence[_Entry], t: float = 0.0) -> None:
+        """Burn the header, the fixed lines, one block per vehicle and the requirements into the top-left
+        corner of ``frame`` (in place)."""
         from PIL import Image, ImageDraw
 
-        h, w = self.box_h, self.box_w
+        lines = self.lines(header, entries)
+        widest = max(sum(self._length(text) for text, _ in line) for line in lines)
+        self.box_w = min(frame.shape[1], max(self.box_w, int(math.ceil(widest)) + 2 * self.pad))
+        h, w = min(self.box_h, frame.shape[0]), self.box_w
         region = frame[:h, :w]
         region[:] = (region.astype(np.uint16) * 2 // 7).astype(np.uint8)  # darken for contrast
         img = Image.fromarray(region)
         draw = ImageDraw.Draw(img)
-        x, y = self.pad, self.pad
-        draw.text((x, y), header[:80], font=self.font, fill=(255, 255, 255))
-        no_sat = np.zeros(4, dtype=bool)
-        for i, e in enumerate(entries):
-            colour = tuple(int(255 * c) for c in TRAIL_RGBA[i % len(TRAIL_RGBA)][:3])
+        y = self.pad
+        for line in lines:
+            x = float(self.pad)
+            for text, colour in line:
+                draw.text((x, y), text, font=self.font, fill=colour)
+                x += self._length(text)
             y += self.line
-            draw.text(
-                (x, y),
-                f"{self.labels[i]:<{self.width_label}} |e_p| {e.position_error:9.3g} m  e_psi {e.yaw_error:+9.3g} rad",
-                font=self.font,
-                fill=colour,
-            )
-            y += self.line
-            if self.has_applied[i] and e.applied is not None:
-                self._forces(draw, x, y, "cmd", e.commanded, no_sat)
-                y += self.line
-                self._forces(draw, x, y, "app", e.applied, e.saturated)
-            else:
-                self._forces(draw, x, y, "f  ", e.commanded, e.saturated)
         region[:] = np.asarray(img)
+
+
+class _Strip:
+    """A time strip along the bottom of the frame: the signal that decides a requirement over the run
+    (white), its threshold (dashed, in the verdict's colour), a marker at the deciding time (the worst
+    violation of a failed requirement) and a cursor at the frame's time with the signal's value there.
+
+    The static part (trace, threshold, marker, labels) is drawn once; a frame darkens the strip, pastes
+    it and draws the cursor and the value.
+    """
+
+    def __init__(self, width: int, height: int, mark: RequirementMark, t0: float, t1: float):
+        from PIL import Image, ImageDraw
+
+        self.mark = mark
+        self.width = width
+        self.height = max(24, int(height * STRIP_FRACTION)) // 2 * 2
+        self.size = max(8, round(height / 42))
+        self.font = _font(self.size)
+        self.t0, self.t1 = float(t0), float(max(t1, t0 + 1e-9))
+        self.left = max(4, width // 60)
+        self.right = width - max(4, width // 60)
+        self.top, self.bottom = self.size + 6, self.height - 4
+        colour = PASS_TEXT_RGB if mark.passed else FAIL_TEXT_RGB
+        self.colour = colour
+        t, y = mark.trace_t, mark.trace
+        finite = np.isfinite(y)
+        values = np.concatenate([y[finite], [mark.threshold] if math.isfinite(mark.threshold) else []])
+        lo, hi = (float(values.min()), float(values.max())) if len(values) else (0.0, 1.0)
+        if hi - lo < 1e-12 * max(1.0, abs(hi)):
+            lo, hi = lo - 1.0, hi + 1.0
+        pad = 0.08 * (hi - lo)
+        self.lo, self.hi = lo - pad, hi + pad
+        layer = Image.new("RGBA", (width, self.height), (0, 0, 0, 0))
+        draw = ImageDraw.Draw(layer)
+        unit = f" [{mark.unit}]" if mark.unit else ""
+        draw.text(
+            (self.left, 2),
+            f"{mark.signal}{unit} over the run{SEPARATOR}requirement {mark.name}",
+            font=self.font,
+            fill=(*colour, 255),
+        )
+        if math.isfinite(mark.threshold):
+            yy = self._y(mark.threshold)
+            for dash in range(self.left, self.right, 12):
+                draw.line([(dash, yy), (min(dash + 6, self.right), yy)], fill=(*colour, 255), width=1)
+        px = [(self._x(a), self._y(b)) for a, b in zip(t[finite], y[finite])]
+        if len(px) > 1:
+            draw.line(px, fill=(255, 255, 255, 255), width=max(1, height // 300))
+        if math.isfinite(mark.time):
+            x = self._x(mark.time)
+            draw.line([(x, self.top), (x, self.bottom)], fill=(*colour, 255), width=2)
+            s = max(4, self.size // 2)
+            draw.polygon([(x - s, self.top - s), (x + s, self.top - s), (x, self.top)], fill=(*colour, 255))
+        rgba = np.asarray(layer)
+        self._mask = rgba[..., 3] > 0
+        self._rgb = rgba[..., :3]
+
+    def _x(self, t: float) -> float:
+        return self.left + (float(t) - self.t0) / (self.t1 - self.t0) * (self.right - self.left)
+
+    def _y(self, v: float) -> float:
+        return self.bottom - (float(v) - self.lo) / (self.hi - self.lo) * (self.bottom - self.top)
+
+    def value_at(self, t: float) -> float:
+        """The plotted signal at time t [unit] (nearest sample)."""
+        k = int(_nearest_index(self.mark.trace_t, np.array([t]))[0])
+        return float(self.mark.trace[k])
+
+    def draw(self, frame: np.ndarray, t: float) -> None:
+        from PIL import Image, ImageDraw
+
+        region = frame[frame.shape[0] - self.height :, :]
+        region[:] = (region.astype(np.uint16) * 2 // 7).astype(np.uint8)
+        region[self._mask] = self._rgb[self._mask]
+        x = int(round(min(max(self._x(t), self.left), self.right)))
+        region[self.top : self.bottom, max(0, x - 1) : x + 1] = 255
+        value = self.value_at(t)
+        text = f"{self.mark.signal} = {value:.4g}{' ' + self.mark.unit if self.mark.unit else ''}  t = {t:.2f} s"
+        font = self.font
+        w = int(font.getlength(text)) + 4
+        x0 = min(max(0, x + 6), self.width - w)
+        box = region[self.bottom - self.size - 4 : self.bottom, x0 : x0 + w]
+        img = Image.fromarray(box)
+        ImageDraw.Draw(img).text((2, 0), text, font=font, fill=(255, 255, 255))
+        box[:] = np.asarray(img)
 
 
 # ---- the video path -------------------------------------------------------------------------------
@@ -1169,6 +1694,7 @@ def render_video(
     labels: Sequence[str] | None = None,
     shadows: bool = False,
     progress: bool = False,
+    requirements: Sequence[RequirementMark] | None = None,
 ) -> VideoResult:
     """Render ``logs`` (one or several vehicles) to an H.264 yuv420p MP4 at ``path``.
 
@@ -1176,6 +1702,9 @@ def render_video(
     t_end - t_start seconds, at most :data:`MAX_FRAMES` (checked before anything is built). Writes to
     a temporary ``.part.mp4`` beside ``path`` and renames it, so an interrupted run leaves no truncated
     video under the final name. Every refusal is a one-line :class:`RenderError`.
+
+    ``requirements``: the requirements evaluated on the run, for the overlay, the time strip and the
+    marker of the failing time (default: the logs' metadata, :func:`requirement_marks`).
     """
     import mediapy
 
@@ -1197,7 +1726,7 @@ def render_video(
     _set_ffmpeg()
     tmp = path.with_name(path.stem + ".part.mp4")
     t_start = time.perf_counter()
-    with LogReplay(logs, width, height, camera, labels=labels, shadows=shadows) as replay:
+    with LogReplay(logs, width, height, camera, labels=labels, shadows=shadows, requirements=requirements) as replay:
         times = replay.frame_times(fps)
         bar = None
         if progress:
