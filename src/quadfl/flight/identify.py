@@ -109,6 +109,9 @@ MOTOR_COND_LIMIT = 1e3
 MOTOR_MIN_R2 = 0.5
 """Smallest R^2 of the angular acceleration the motor and inertia fit must reach to be believed."""
 
+MAX_NFEV = 100
+"""Most model evaluations of one force fit (the fits converge in a few tens)."""
+
 BURN_IN_S = 0.25
 """Seconds at the start of each flight left out of the fits: the lagged commands start from the first
 command (the motors' state before it is unknown), and their error decays as exp(-t / tau_m)."""
@@ -465,7 +468,34 @@ def _solve(
                 z0[j] = 4.0
             elif k in AERO_TERMS:
                 z0[j] = 1.0
-    sol = least_squares(residuals, z0, method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    # Each flight's own unknowns touch only its rows: the forward differences perturb the same unknown
+    # of every flight at once (one evaluation for all flights' winds instead of one per flight).
+    rows = [3 * int(p.keep.sum()) for p in prepared]
+    start = np.cumsum([0, *rows])
+    n_c = len(names)
+
+    def jac(z: FloatArray) -> FloatArray:
+        r0 = residuals(z)
+        J = np.empty((r0.size, n_z))
+        for k in range(n_c):
+            h = 1.5e-8 * max(1.0, abs(z[k]))
+            dz = z.copy()
+            dz[k] += h
+            J[:, k] = (residuals(dz) - r0) / h
+        for q in range(per if slot else 0):
+            dz = z.copy()
+            cols = [n_c + j * per + q for j in range(len(free))]
+            hs = 1.5e-8 * np.maximum(1.0, np.abs(z[cols]))
+            dz[cols] += hs
+            d = residuals(dz) - r0
+            J[:, n_c:] = J[:, n_c:] if q else 0.0
+            for i, j in slot.items():
+                J[start[i] : start[i + 1], n_c + j * per + q] = d[start[i] : start[i + 1]] / hs[j]
+        return J
+
+    sol = least_squares(
+        residuals, z0, jac=jac, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=MAX_NFEV
+    )
     return sol, scales, free, per
 
 
@@ -534,6 +564,16 @@ def fit_force(
                 f"not determined: the flights cannot tell it from the others (condition number {cond:.3g})"
             )
             aero.remove(names[j])
+            continue
+        neg = [j for j in range(len(aero)) if sol.x[n_thrust + j] < 0]
+        if neg:
+            j = min(neg, key=lambda j: sol.x[n_thrust + j] / max(se_z[n_thrust + j], 1e-300))
+            dropped[aero[j]] = (
+                f"not determined: fitted negative, {sol.x[n_thrust + j] * scales[n_thrust + j]:.3g} +- "
+                f"{se_z[n_thrust + j] * scales[n_thrust + j]:.3g} (a drag coefficient is >= 0; the model "
+                "does not describe these flights along it)"
+            )
+            aero.pop(j)
             continue
         t_ratio = np.abs(sol.x[n_thrust : len(names)]) / np.maximum(se_z[n_thrust : len(names)], 1e-300)
         if t_ratio.size and float(t_ratio.min()) < MIN_T_RATIO:
@@ -888,9 +928,11 @@ def fit_motor_inertia(
 
 # ---- from recorded flights to a vehicle ---------------------------------------------------------------
 
-PWM_RANGE = (1000.0, 2000.0)
-"""PWM pulse widths [us] of a zero and a full motor command (PX4's PWM_MAIN_MIN / PWM_MAIN_MAX defaults):
-a log with ``pwm`` and no ``motor_commands`` is normalised with them, x = (pwm - 1000) / 1000."""
+PWM_RANGE = (0.0, 2000.0)
+"""Pulse widths [us] taken as a zero and a full motor command where a log has ``pwm`` and no
+``motor_commands``: x = pwm / 2000. The thrust map is quadratic in x, so any affine normalisation gives
+the same fit; this one only sets where the rotor limits (x = 0, 1) fall. (The shared Neural-Fly logs
+hover near pwm = 1000, which a 1000-2000 us range would put at a zero command.)"""
 
 PX4_QUAD_X_FLU = np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]])
 """PX4's quadrotor-X motor channels 1..4 (front-right, rear-left, front-left, rear-right) as (x, y)
