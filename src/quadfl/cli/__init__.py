@@ -26,6 +26,7 @@ from quadfl import __version__
 from quadfl.cli.check import add_check_command
 from quadfl.cli.common import EXIT_USAGE
 from quadfl.cli.compare import add_compare_command
+from quadfl.cli.identify import add_identify_command
 from quadfl.cli.import_ import add_import_command
 from quadfl.cli.render import add_render_command
 from quadfl.cli.reproduce import add_reproduce_command
@@ -60,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_check_command,
         add_verify_command,
         add_import_command,
+        add_identify_command,
     ):
         add(sub)
     return parser
