@@ -39,7 +39,10 @@ the *nominal* vehicle (the contract's, the controller's model), never the plant'
 
   with J the nominal inertia about the COM (body frame): it makes omega_B' = K_omega (omega_cmd -
   omega_B) on the nominal model. Held over a control period dt_c it converges without overshoot for
-  K_omega dt_c < 1 (the defaults: 20 and 10 1/s, 0.2 and 0.1 at 100 Hz); f = B^-1 (u, tau_B).
+  K_omega dt_c < 1 (the defaults: 20 and 10 1/s, 0.2 and 0.1 at 100 Hz). Each component of tau_B is
+  then limited to +-tau_auth,r (the hover authority, below), so that a rate the vehicle cannot
+  reach soon asks for the most torque it has rather than for forces far outside its rotors'
+  range; f = B^-1 (u, tau_B).
 * ``wrench``: u = m g (1 + s_f a_0) and tau_B,r = s_tau a_{r+1} tau_auth,r [N m], where tau_auth,r =
   sum_i |B[r+1, i]| f_hover,i is the largest torque about axis r the rotors give at hover thrust (at
   a = +-1 and s_tau = ``torque_scale`` = 1 one rotor pair of a '+' vehicle sits at 0 and 2 f_hover);
@@ -477,42 +480,69 @@ class ActionMap:
         )
 
     def wrench(self, action: npt.ArrayLike, body_rate_B: npt.ArrayLike | None = None) -> np.ndarray:
-        """(u [N], tau_B [N m]) (..., 4) the action asks for (``ctbr`` and ``wrench``; ``thrusts``: B f)."""
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        if a.shape[-1:] != (ACTION_SIZE,):
-            raise ContractError(f"action: expected (..., 4) numbers in [-1, 1], got shape {a.shape}")
+        """(u [N], tau_B [N m]) (..., 4) the action asks for (``thrusts``: B f of its forces, before clipping).
+
+        Written element by element (no matrix products, whose summation order may depend on the
+        number of rows), so that row i of N actions equals that action alone, bit for bit."""
+        a = _action(action)
         sc = self.scaling
         out = np.empty(a.shape)
+        if self.mode == "thrusts":
+            return _rows(self.mixer, self.hover_forces * (1.0 + sc.thrust_scale * a))
         out[..., 0] = self.hover_thrust * (1.0 + sc.thrust_scale * a[..., 0])
         if self.mode == "wrench":
             out[..., 1:4] = sc.torque_scale * a[..., 1:4] * self.torque_authority
-        elif self.mode == "ctbr":
-            if body_rate_B is None:
-                raise ContractError("action: the ctbr rate loop needs the body rate omega_B")
-            w = np.asarray(body_rate_B, dtype=float)
-            w_cmd = a[..., 1:4] * np.asarray(sc.rate_max)
-            J = self.inertia
-            acc = np.asarray(sc.rate_gain) * (w_cmd - w)  # omega_B' the loop asks for [rad/s^2]
-            Jw = w @ J.T
-            out[..., 1:4] = acc @ J.T + np.cross(w, Jw)
-        else:
-            f = self.hover_forces * (1.0 + sc.thrust_scale * a)
-            return f @ self.mixer.T
+            return out
+        if body_rate_B is None:
+            raise ContractError("action: the ctbr rate loop needs the body rate omega_B")
+        w = np.asarray(body_rate_B, dtype=float)
+        w_cmd = a[..., 1:4] * np.asarray(sc.rate_max)
+        acc = np.asarray(sc.rate_gain) * (w_cmd - w)  # omega_B' the loop asks for [rad/s^2]
+        J = self.inertia
+        Jw = _rows(J, w)
+        Jacc = _rows(J, acc)
+        out[..., 1] = Jacc[..., 0] + (w[..., 1] * Jw[..., 2] - w[..., 2] * Jw[..., 1])
+        out[..., 2] = Jacc[..., 1] + (w[..., 2] * Jw[..., 0] - w[..., 0] * Jw[..., 2])
+        out[..., 3] = Jacc[..., 2] + (w[..., 0] * Jw[..., 1] - w[..., 1] * Jw[..., 0])
+        out[..., 1:4] = np.clip(out[..., 1:4], -self.torque_authority, self.torque_authority)
         return out
 
     def forces(self, action: npt.ArrayLike, body_rate_B: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(rotor forces f (..., 4) [N] within the rotor bounds, saturated (...) bool: clipped)."""
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        if a.shape[-1:] != (ACTION_SIZE,):
-            raise ContractError(f"action: expected (..., 4) numbers in [-1, 1], got shape {a.shape}")
+        """(rotor forces f (..., 4) [N] within the rotor bounds, saturated (...) bool: where they were
+        clipped, or the rate loop's torque limited)."""
+        a = _action(action)
+        limited = None
         if self.mode == "thrusts":
             f = self.hover_forces * (1.0 + self.scaling.thrust_scale * a)
         else:
-            f = self.wrench(a, body_rate_B) @ self.mixer_inverse.T
+            wr = self.wrench(a, body_rate_B)
+            f = _rows(self.mixer_inverse, wr)
+            if self.mode == "ctbr":
+                limited = np.any(np.abs(wr[..., 1:4]) >= self.torque_authority, axis=-1)
         clipped = np.clip(f, self.lo, self.hi)
         with np.errstate(invalid="ignore"):
             saturated = np.any(clipped != f, axis=-1)
+        if limited is not None:
+            saturated = saturated | limited
         return clipped, saturated
+
+
+def _action(action: npt.ArrayLike) -> np.ndarray:
+    a = np.asarray(action, dtype=float)
+    if a.shape[-1:] != (ACTION_SIZE,):
+        raise ContractError(f"action: expected (..., 4) numbers in [-1, 1], got shape {a.shape}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def _rows(M: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """M x for each row x (..., k) of a matrix M (m, k), summed left to right, element by element."""
+    out = np.empty((*x.shape[:-1], M.shape[0]))
+    for r in range(M.shape[0]):
+        acc = M[r, 0] * x[..., 0]
+        for c in range(1, M.shape[1]):
+            acc = acc + M[r, c] * x[..., c]
+        out[..., r] = acc
+    return out
 
 
 def action_to_rotor_forces(
