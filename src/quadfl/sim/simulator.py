@@ -658,16 +658,20 @@ class BatchSimulator:
             return np.flatnonzero(a)
         return np.unique(a.astype(np.int64))
 
-    def reset(self, lanes=None, seeds: npt.ArrayLike | None = None) -> QuadState:
+    def reset(self, lanes=None, seeds: npt.ArrayLike | None = None, *, initial: QuadState | None = None) -> QuadState:
         """Restart ``lanes`` (a boolean mask (N,) or indices; default all) at t = 0 and return the
         state of every lane (the others' unchanged). ``seeds``: new seeds of the reset lanes' noise
-        and gust streams (one per lane reset), default each lane's own."""
+        and gust streams (one per lane reset), default each lane's own. ``initial``: new initial
+        states of the reset lanes (fields (lanes reset, 3), in lane order), kept as theirs."""
         from quadfl.model.rotor import commanded_rotor_speeds
         from quadfl.sim.plants import mujoco_state
 
         idx = self._lanes(lanes)
         if seeds is not None:
             self._seeds[idx] = np.broadcast_to(np.asarray(seeds, dtype=np.int64), idx.shape)
+        if initial is not None:
+            for f in ("position", "velocity", "attitude", "attitude_rate"):
+                self.inputs["initial"][f][idx] = np.broadcast_to(np.asarray(getattr(initial, f), float), (len(idx), 3))
         wk, cfg, init = self._wk, self._cfg, self.inputs["initial"]
         wk[idx] = 0.0
         wk[idx, K.W_YAW] = init["attitude"][idx, 2]
