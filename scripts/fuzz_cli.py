@@ -36,6 +36,8 @@ import tempfile
 import time
 import xml.etree.ElementTree as ET
 from collections import Counter, defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -352,7 +354,8 @@ def case_log(rng: random.Random, tmp: Path, base_log: Path):
         arrays["metadata"] = np.array(json.dumps(md))
     path = tmp / "bad.npz"
     np.savez(path, **arrays)
-    return ["render", str(path), "--video", str(tmp / "v.mp4"), "--size", "320x240", "--fps", "5"]
+    plot = ["--plot", str(tmp / "plots")] if rng.random() < 0.3 else []  # the figures of a hostile log too
+    return ["render", str(path), "--video", str(tmp / "v.mp4"), "--size", "320x240", "--fps", "5"] + plot
 
 
 SWEEP_KEYS = [
@@ -504,17 +507,402 @@ def to_toml_nested(data: dict, prefix: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-FAMILIES = {
-    "vehicle": case_vehicle,
-    "effects": case_effects,
-    "mjcf": case_mjcf,
-    "initial": case_initial,
-    "waypoints": case_waypoints,
-    "log": case_log,
-    "sweep": case_sweep,
-    "options": case_options,
-    "toml": case_toml,
+# ---- the family registry ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Context:
+    """What a case generator may use besides its generator and folder: files made once per fuzz run."""
+
+    root: Path
+    base_log: Path
+
+
+Generator = Callable[[random.Random, Path, Context], list[str]]
+FAMILIES: dict[str, Generator] = {}
+"""name -> generator(rng, tmp, ctx) returning one ``quadfl`` command line; add one with :func:`family`."""
+
+
+def family(name: str, needs_context: bool = False):
+    """Register a case generator under ``name``: ``gen(rng, tmp)``, or ``gen(rng, tmp, ctx)`` with
+    ``needs_context`` (a :class:`Context`: the base log, the run's folder)."""
+
+    def register(gen):
+        FAMILIES[name] = gen if needs_context else (lambda rng, tmp, ctx: gen(rng, tmp))
+        return gen
+
+    return register
+
+
+family("vehicle")(case_vehicle)
+family("effects")(case_effects)
+family("mjcf")(case_mjcf)
+family("initial")(case_initial)
+family("waypoints")(case_waypoints)
+family("log", needs_context=True)(lambda rng, tmp, ctx: case_log(rng, tmp, ctx.base_log))
+family("sweep")(case_sweep)
+family("options")(case_options)
+family("toml")(case_toml)
+
+
+# ---- campaigns, formulas and the plant-effect tables -----------------------------------------------
+HUGE_INT = 10**400  # a TOML integer beyond float64 (tomllib keeps it a Python int)
+HOSTILE_EFFECT = [*HOSTILE_NUMBERS, HUGE_INT, -HUGE_INT, 1e-320, -1e-320, 2**70, 1e7, 1.0000001e7, "1e3", True]
+
+SCENARIO_SMALL = {
+    "name": "fz",
+    "duration": 0.1,
+    "dt": 0.005,
+    "gains": "CG1",
+    "initial": {"position": [0.0, 0.0, 1.0]},
+    "reference": {"x": "0.1*t", "y": "0", "z": "1", "yaw": "0"},
 }
+
+
+def _hostile(rng: random.Random, typical: float):
+    """A hostile number (or a wrong type) most of the time, else a typical value."""
+    r = rng.random()
+    if r < 0.55:
+        return rng.choice(HOSTILE_EFFECT)
+    if r < 0.75:
+        return copy.deepcopy(rng.choice(HOSTILE_OTHER))
+    return typical
+
+
+SIGNALS = ["t", "e_p", "e_x", "e_y", "e_z", "e_psi", "e_yaw", "tilt", "omega", "speed", "z", "f1", "f4_applied"]
+SIGNALS += ["f_min", "f_max", "u", "saturated", "sat_time"]
+BAD_SIGNALS = ["e_q", "E_P", "f5", "p", "__import__", "os", "e_p.real", "t()", "ê_p"]
+NUMBERS = ["1", "0", "-1", "0.5", "5", "60", "1e308", "1e309", "1e-320", "5e-324", "1e308 * 10", "1 / 0", "0 / 0"]
+NUMBERS += ["(t - t)", str(HUGE_INT), "1e400", "-1e308", "nan", "inf", "1_000", "0x10", "1e", ".5", "5.", "--1"]
+UNITS = ["", "", "", " cm", " mm", " m", " deg", " rad", " s", " ms", " N", " furlong", " cm cm", " km", " %"]
+WINDOWS = ["", "", "[0, end]", "[0, 1e308]", "[1 ms, 2 ms]", "[5, 1]", "[-1, 2]", "[0, 1e309]", "[nan, 1]"]
+WINDOWS += ["[end, end]", "[0.001, 0.002]", "[0, 0]", "[1e-320, 1]", f"[0, {HUGE_INT}]", "[0, 1 / 0]", "[0.05, end]"]
+WINDOWS += ["[0, 20]", "[1 cm, 2 cm]", "[0 s, 50 ms]", "[0]", "[a, b]", "[0, end + 1]"]
+COMPARISONS = ["<=", "<", ">=", ">", "==", "!=", "=", "=<"]
+
+
+def _term(rng: random.Random, depth: int) -> str:
+    r = rng.random()
+    if depth <= 0 or r < 0.35:
+        return rng.choice(SIGNALS) if rng.random() < 0.9 else rng.choice(BAD_SIGNALS)
+    if r < 0.6:
+        return rng.choice(NUMBERS) + rng.choice(UNITS)
+    if r < 0.85:
+        op = rng.choice(["+", "-", "*", "/", "/", "**", "%"] if rng.random() < 0.1 else ["+", "-", "*", "/"])
+        return f"{_term(rng, depth - 1)} {op} {_term(rng, depth - 1)}"
+    if r < 0.95:
+        return f"abs({_term(rng, depth - 1)})"
+    return f"({_term(rng, depth - 1)})"
+
+
+def _formula(rng: random.Random, depth: int) -> str:
+    r = rng.random()
+    if depth <= 0 or r < 0.3:
+        return f"{_term(rng, 2)} {rng.choice(COMPARISONS)} {_term(rng, 2)}"
+    if r < 0.55:
+        return f"{rng.choice(['always', 'eventually'])}{rng.choice(WINDOWS)} ({_formula(rng, depth - 1)})"
+    if r < 0.65:
+        return f"({_formula(rng, depth - 1)}) until{rng.choice(WINDOWS)} ({_formula(rng, depth - 1)})"
+    if r < 0.85:
+        op = rng.choice(["and", "or", "implies"])
+        return f"({_formula(rng, depth - 1)}) {op} ({_formula(rng, depth - 1)})"
+    return f"not ({_formula(rng, depth - 1)})"
+
+
+def hostile_formula(rng: random.Random) -> str:
+    """An STL formula string: random over the grammar with hostile atoms, or a pathological shape."""
+    r = rng.random()
+    if r < 0.12:  # deep nesting
+        k = rng.choice([50, 200, 1000, 10000])
+        op = rng.choice(["always (", "not (", "(", "eventually[0, 1] ("])
+        return op * k + "e_p <= 1 m" + ")" * k
+    if r < 0.17:  # long, flat
+        return " and ".join(["e_p <= 1 m"] * rng.choice([1000, 100000]))
+    if r < 0.22:  # a long arithmetic chain
+        return "e_p" + " + e_p" * rng.choice([1000, 50000]) + " <= 1"
+    if r < 0.3:  # the reported shapes, with a twist
+        return rng.choice(
+            [
+                "always[0, 1e308](e_p <= 1)",
+                "always(e_p <= 1 / 0)",
+                "e_p <= 1e308 * 10",
+                "always[1 ms, 2 ms](e_p <= 1 mm)",
+                "always(e_p / (t - t) <= 1)",
+                "eventually[0, 1e-320](e_p <= 1)",
+                "always(e_p * 1e308 * 1e308 <= 1)",
+                "always(-(e_p) <= 1)",
+                "always[20, 30](e_p <= 1)",
+                "",
+                "   ",
+                "e_p",
+                "always",
+                "always (e_p <= 1 m",
+                "e_p <= 1 m)",
+            ]
+        )
+    return _formula(rng, rng.choice([1, 2, 3, 4]))
+
+
+def _requirement(rng: random.Random, formula: str | None = None) -> dict:
+    req: dict = {"name": "r", "formula": formula if formula is not None else hostile_formula(rng)}
+    if rng.random() < 0.15:  # a hostile name or description
+        req["name"] = rng.choice(["a/b", "", "../x", "a" * 300, "x\ny", " ", "CON", "r", 3])
+    if rng.random() < 0.05:
+        req[rng.choice(["formula", "name"])] = _mutate_value(rng, "x")
+    return req
+
+
+def _campaign_files(tmp: Path, campaign: dict, scenario: dict | None = None) -> Path:
+    if scenario is not None:
+        (tmp / "s.toml").write_text(to_toml_nested(scenario))
+    path = tmp / "c.toml"
+    path.write_text(to_toml_campaign(campaign))
+    return path
+
+
+def to_toml_campaign(data: dict) -> str:
+    """TOML of a campaign: top-level keys, [tables] (one level of nesting as inline tables) and
+    ``requirement`` as [[requirement]] array tables."""
+    reqs = data.get("requirement")
+    body = {k: v for k, v in data.items() if k != "requirement"}
+    text = to_toml_nested(body)
+    if isinstance(reqs, list) and all(isinstance(r, dict) for r in reqs):
+        for r in reqs:
+            text += "\n[[requirement]]\n" + "\n".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in r.items())
+            text += "\n"
+    elif reqs is not None:
+        text = f"requirement = {_toml_value(reqs)}\n" + text
+    return text
+
+
+def _verify_argv(tmp: Path, path: Path, rng: random.Random | None = None) -> list[str]:
+    out = str(tmp / "out")
+    argv = ["verify", str(path), "--out", out, "--quiet", "--threads", "1"]
+    if rng is not None and rng.random() < 0.15:  # hostile output paths
+        r = rng.random()
+        if r < 0.3:
+            argv += ["--junit", rng.choice(["/dev/full", str(tmp), "/nonexistent/dir/j.xml", str(tmp / "out")])]
+        elif r < 0.6:
+            argv[3] = rng.choice(["/dev/full", "/dev/null", "/proc/version", str(tmp / "c.toml")])
+        else:
+            (tmp / "file").write_text("x")
+            argv[3] = str(tmp / "file" / "sub")
+    return argv
+
+
+def _base_campaign(rng: random.Random) -> dict:
+    return {
+        "name": "fz",
+        "controllers": rng.choice([["paper"], ["paper", "se3"], ["se3"]]),
+        "scenarios": rng.choice([["s.toml"], ["sim1"], ["hummingbird-aero-circle"], ["s.toml", "iris-step"]]),
+        "duration": 0.1,
+        "dt": 0.005,
+        "envelope": {"plant.mass": {"uniform": [0.9, 1.1]}} if rng.random() < 0.5 else {},
+        "requirement": [{"name": "hold", "formula": "always (e_p <= 1 m)"}],
+        "search": {"method": rng.choice(["random", "falsify", "monte-carlo", "nominal"]), "budget": 4, "seed": 0},
+    }
+
+
+@family("campaign")
+def case_campaign(rng: random.Random, tmp: Path):
+    """A verify campaign with one mutation: a top-level key, a requirement, the envelope, the search
+    settings or the output paths."""
+    data = _base_campaign(rng)
+    if not data["envelope"] and data["search"]["method"] in ("random", "falsify"):
+        data["envelope"] = {"realism.wind.drag": {"uniform": [0.0, 0.05]}}
+    r = rng.random()
+    if r < 0.2:  # a top-level key
+        key = rng.choice(["name", "controllers", "scenarios", "duration", "dt", "description", "scenaros", "seed"])
+        if key == "controllers":
+            data[key] = rng.choice(
+                [[], ["nope"], ["ctl.py:C"], [{"name": "paper", "options": {"k": 1}}], "paper", [3], ["paper"] * 50]
+            )
+        elif key == "scenarios":
+            data[key] = rng.choice([[], ["nowhere.toml"], ["s.toml"] * 20, "s.toml", [1], ["/dev/zero"], ["../c.toml"]])
+        else:
+            data[key] = _mutate_value(rng, 0.1)
+    elif r < 0.4:  # the requirements
+        k = rng.choice([0, 1, 1, 2, 3])
+        data["requirement"] = [_requirement(rng) for _ in range(k)] if rng.random() < 0.9 else _mutate_value(rng, [])
+        if k >= 2 and rng.random() < 0.5:  # names that collide in a file name
+            data["requirement"][0]["name"], data["requirement"][1]["name"] = "a/b", "a_b"
+            data["requirement"][0]["formula"] = data["requirement"][1]["formula"] = "always (e_p <= 1 cm)"
+    elif r < 0.65:  # the envelope
+        name = rng.choice(_EFFECT_VARY + ["plant.mass", "plant.Ixx", "initial.position.x", "realism.seed", "x.y"])
+        data["envelope"] = {name: _hostile_distribution(rng, name)}
+        data["scenarios"] = [_scenario_for(rng, name)] if name in _EFFECT_VARY else data["scenarios"]
+        if rng.random() < 0.2:
+            data["envelope"] = _mutate_value(rng, {})
+    elif r < 0.9:  # the search settings
+        search = data["search"]
+        key = rng.choice(["method", "budget", "seed", "worst-case", "population", "budgt"])
+        if key == "method":
+            search[key] = rng.choice(["cma", "", "FALSIFY", 3, "random"])
+        elif key == "population":
+            search[key] = rng.choice([0, 1, 2, 10000, 10001, 1000000000, HUGE_INT, -1, 2.5, "8", 1e308])
+        elif key == "budget":
+            search[key] = rng.choice([0, 1, -1, 2.5, 10_000_001, 1000000000, HUGE_INT, "4", math.nan, True])
+        else:
+            search[key] = _mutate_value(rng, 0)
+    else:  # valid campaign, hostile outputs
+        return _verify_argv(tmp, _campaign_files(tmp, data, SCENARIO_SMALL), rng)
+    return _verify_argv(tmp, _campaign_files(tmp, data, SCENARIO_SMALL))
+
+
+@family("formula")
+def case_formula(rng: random.Random, tmp: Path):
+    """An STL formula string: in a scenario's [[requirement]] (``quadfl run``/``check``) or a campaign's."""
+    formula = hostile_formula(rng)
+    scenario = copy.deepcopy(SCENARIO_SMALL)
+    scenario["engine"] = rng.choice(["analytic", "mujoco"])
+    scenario["dt"] = rng.choice([0.005, 0.01, 0.001])
+    if rng.random() < 0.5:
+        text = to_toml_nested(scenario) + "\n[[requirement]]\n" + f'name = "r"\nformula = {_toml_value(formula)}\n'
+        (tmp / "scenario.toml").write_text(text)
+        cmd = rng.choice(["run", "run", "check"])
+        return [cmd, str(tmp / "scenario.toml")] + (["--out", str(tmp / "log.npz"), "--quiet"] if cmd == "run" else [])
+    data = _base_campaign(rng)
+    data["scenarios"] = ["s.toml"]
+    data.pop("dt")
+    data["requirement"] = [_requirement(rng, formula)]
+    data["search"]["method"] = rng.choice(["nominal", "random"])
+    if data["search"]["method"] == "random":
+        data["envelope"] = {"plant.mass": {"uniform": [0.9, 1.1]}}
+    return _verify_argv(tmp, _campaign_files(tmp, data, scenario))
+
+
+_EFFECT_VARY = [f"plant.rotor.{k}" for k in ("k_eta", "k_m", "tau_m", "rotor_speed_max")]
+_EFFECT_VARY += [f"plant.aero.{k}" for k in ("c_Dx", "k_d", "k_z", "k_flap", "k_h")]
+_EFFECT_VARY += ["realism.latency", "realism.ground_effect.floor_height", "plant.c", "realism.wind.velocity.x"]
+_EFFECT_VARY += ["realism.wind.drag", "realism.rotor_lag"]
+_EFFECT_SCENARIOS = ["hummingbird-aero-circle", "crazyflie-motors", "iris-ground-effect", "sim1-latency", "sim1"]
+
+
+_TYPICAL = {  # a plausible value of each drawn parameter (a draw around it should run)
+    "plant.rotor.k_eta": 5.84e-6,
+    "plant.rotor.k_m": 3.5e-7,
+    "plant.rotor.tau_m": 0.02,
+    "plant.rotor.rotor_speed_max": 1500.0,
+    "plant.aero.k_d": 1.19e-4,
+    "realism.latency": 0.01,
+    "realism.ground_effect.floor_height": 0.0,
+    "realism.wind.velocity.x": 2.0,
+    "realism.wind.drag": 0.02,
+    "realism.rotor_lag": 0.02,
+    "plant.mass": 2.0,
+}
+
+
+def _scenario_for(rng: random.Random, name: str) -> str:
+    """A built-in scenario whose plant can take ``name`` (mostly; else any)."""
+    if rng.random() < 0.15:
+        return rng.choice(_EFFECT_SCENARIOS)
+    if name.startswith("plant.aero."):
+        return "hummingbird-aero-circle"
+    if name.startswith("plant.rotor.") or name == "realism.rotor_lag":
+        return rng.choice(["crazyflie-motors", "iris-ground-effect", "hummingbird-aero-circle"])
+    if name == "realism.ground_effect.floor_height":
+        return "iris-ground-effect"
+    return rng.choice(_EFFECT_SCENARIOS)
+
+
+def _hostile_distribution(rng: random.Random, name: str = ""):
+    if rng.random() < 0.35:  # a plausible draw: the case should run
+        x = _TYPICAL.get(name, 0.01)
+        return rng.choice([{"uniform": sorted([0.9 * x, 1.1 * x])}, {"list": [x, 1.05 * x]}])
+    lo, hi = rng.choice(
+        [
+            (1e200, 1e300),
+            (0.0, 1e308),
+            (-1.0, 1.0),
+            (1e-320, 1e-310),
+            (0.0, HUGE_INT),
+            (math.nan, 1.0),
+            (0.0, 1e6),
+            (1e6, 1e7),
+            (0.0, 0.01),
+            (0.9e-5, 1.1e-5),
+            (0.001, 0.05),
+            (-1e7, 1e7),
+        ]
+    )
+    return rng.choice(
+        [
+            {"uniform": [lo, hi]},
+            {"uniform": [lo, hi]},
+            {"normal": [lo, abs(hi) if not isinstance(hi, float) or not math.isnan(hi) else 1.0]},
+            {"list": [lo, hi]},
+            {"list": [hi]},
+            {"uniform": [hi, lo]},
+            {"uniform": "x"},
+        ]
+    )
+
+
+def _effect_tables(rng: random.Random, vehicle: dict, realism: dict) -> None:
+    """One to three hostile values in [vehicle.rotor], [vehicle.aero] or the [realism] effect tables."""
+    for _ in range(rng.choice([1, 1, 2, 3])):
+        table = rng.choice(sorted(EFFECT_KEYS) + ["latency", "wind", "rotor_lag"])
+        if table == "latency":
+            realism[rng.choice(["latency", "latency_periods"])] = _hostile(rng, 0.01)
+        elif table == "rotor_lag":
+            realism["rotor_lag"] = _hostile(rng, 0.02)
+        elif table == "wind":
+            wind = realism.setdefault("wind", {})
+            key = rng.choice(["velocity", "gust_std", "gust_time", "drag"])
+            wind[key] = [_hostile(rng, 2.0), 0.0, 0.0] if key == "velocity" else _hostile(rng, 0.5)
+        else:
+            key = rng.choice(EFFECT_KEYS[table])
+            holder = vehicle if table in ("rotor", "aero") else realism
+            holder.setdefault(table, {})[key] = _hostile(rng, 0.01)
+
+
+@family("plant")
+def case_plant(rng: random.Random, tmp: Path):
+    """The plant-effect tables ([vehicle.rotor], [vehicle.aero], [plant.rotor], [plant.aero], realism's
+    effects) with huge, tiny, negative, non-finite and wrong-typed values: in a scenario file, as a
+    sweep's draws and [realism] table, and as a campaign's envelope."""
+    where = rng.choice(["scenario", "scenario", "sweep", "campaign"])
+    if where == "scenario":
+        data = base_scenario(rng.choice(["analytic", "mujoco", "mujoco"]))
+        preset = rng.choice(["hummingbird", "crazyflie", "iris", "paper"])
+        data["vehicle"] = {"preset": preset, "rotor": {}} if rng.random() < 0.8 else {"preset": preset}
+        if rng.random() < 0.5:
+            data["vehicle"]["aero"] = {}
+        realism: dict = {}
+        if rng.random() < 0.35:  # a [plant] of its own, whose tables take the hostile values
+            data["plant"] = {"preset": rng.choice(["hummingbird", "crazyflie", "iris"]), "rotor": {}}
+            if rng.random() < 0.5:
+                data["plant"]["aero"] = {}
+            if rng.random() < 0.2:
+                data["plant"]["c"] = _hostile(rng, 0.01)
+            _effect_tables(rng, data["plant"], realism)
+        else:
+            _effect_tables(rng, data["vehicle"], realism)
+        if rng.random() < 0.3:
+            realism["ground_effect"] = realism.get("ground_effect", {})
+        data["realism"] = realism
+        (tmp / "scenario.toml").write_text(to_toml_nested(data))
+        cmd = rng.choice(["run", "run", "check"])
+        return [cmd, str(tmp / "scenario.toml")] + (["--out", str(tmp / "log.npz"), "--quiet"] if cmd == "run" else [])
+    name = rng.choice(_EFFECT_VARY)
+    dist = _hostile_distribution(rng, name)
+    scenario = _scenario_for(rng, name)
+    realism = {}
+    if rng.random() < 0.3:  # a [realism] table of the spec's own, checked with the vehicle
+        _effect_tables(rng, {}, realism)
+        realism = {k: v for k, v in realism.items() if k not in ("rotor", "aero")}
+        if rng.random() < 0.5:
+            realism = rng.choice([{"wind": {"velocity": [2.0, 0.0, 0.0]}}, {"ground_effect": {"floor_height": 0.0}}])
+    if where == "sweep":
+        spec: dict = {"scenario": scenario, "n": 4, "duration": 0.02, "seed": 1, "vary": {name: dist}}
+        if realism:
+            spec["realism"] = realism
+        (tmp / "spec.toml").write_text(to_toml_nested(spec))
+        return ["sweep", str(tmp / "spec.toml"), "--out", str(tmp / "out"), "--no-plots", "--quiet", "--threads", "1"]
+    data = _base_campaign(rng)
+    data.update(scenarios=[scenario], envelope={name: dist}, duration=0.05)
+    data["search"].update(method=rng.choice(["random", "falsify", "monte-carlo"]), budget=4)
+    return _verify_argv(tmp, _campaign_files(tmp, data))
+
 
 FLIGHTS = ROOT / "tests" / "data" / "flights"
 HOSTILE_CELLS = [
@@ -640,7 +1028,7 @@ def case_import(rng: random.Random, tmp: Path) -> list[str]:
     return ["import", str(FLIGHTS / "synthetic_neural_fly.csv.gz"), "--map", str(path)] + out
 
 
-FAMILIES["import"] = case_import
+family("import")(case_import)
 
 
 # ---- running one case -----------------------------------------------------------------------------
@@ -672,6 +1060,57 @@ def _child(argv: list[str], out: Path, mem_bytes: int) -> None:
     os._exit(code if isinstance(code, int) else 99)
 
 
+def _shown(arg: str) -> str:
+    return arg if len(arg) <= 200 else arg[:200] + "..."
+
+
+def _walk_numbers(obj, path: str = ""):
+    """(path, value) of every number in a parsed JSON document."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _walk_numbers(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _walk_numbers(v, f"{path}[{i}]")
+    elif isinstance(obj, float):
+        yield path, obj
+
+
+def nonfinite_result(argv: list[str], tmp: Path) -> str:
+    """'' or why a completed command's result holds a non-finite value where none may be: a run's
+    log, a PASS with a non-finite robustness (in ``quadfl run``'s requirement lines or a verdict), a
+    verdict's worst parameters. (A FAIL with robustness nan, "undefined", or -inf for a diverged
+    simulation is documented behaviour, not a finding.)"""
+    out = (tmp / "stdout").read_text(errors="replace") if (tmp / "stdout").exists() else ""
+    for ln in out.splitlines():
+        words = ln.lower().replace("(", " ").replace(")", " ").split()
+        if ("requirement" in words[:1] or ln.startswith("PASS")) and "pass" in words:
+            if any(w.strip("+-,") in ("nan", "inf") for w in words):
+                return f"PASS with a non-finite value: {ln.strip()[:160]}"
+    verdict = None
+    if argv[0] == "verify" and "--out" in argv:
+        verdict = Path(argv[argv.index("--out") + 1]) / "verdict.json"
+    if verdict is not None and verdict.is_file():
+        try:
+            doc = json.loads(verdict.read_text())
+        except ValueError as exc:
+            return f"verdict.json unreadable: {exc}"
+        for i, f in enumerate(doc.get("findings", []) if isinstance(doc, dict) else []):
+            rob = f.get("robustness")
+            if f.get("verdict") == "PASS" and not (isinstance(rob, float | int) and math.isfinite(rob)):
+                return f"verdict.json findings[{i}]: PASS with robustness {rob!r}"
+            for path, v in _walk_numbers(f.get("worst_parameters") or {}, f"findings[{i}].worst_parameters"):
+                if not math.isfinite(v):
+                    return f"verdict.json {path} = {v!r}"
+        if (
+            isinstance(doc, dict)
+            and doc.get("passed") is True
+            and any(f.get("verdict") != "PASS" for f in doc.get("findings", []))
+        ):
+            return "verdict.json passed = true with a finding that is not PASS"
+    return ""
+
+
 def run_case(argv: list[str], tmp: Path, timeout: float, mem_bytes: int) -> tuple[str, str]:
     pid = os.fork()
     if pid == 0:
@@ -699,6 +1138,10 @@ def run_case(argv: list[str], tmp: Path, timeout: float, mem_bytes: int) -> tupl
         if len(lines) == 1 and lines[0].startswith("quadfl: error: "):
             return "error", lines[0]
         return "noisy", " | ".join(lines[:3])
+    if code in (0, 1):
+        why = nonfinite_result(argv, tmp)
+        if why:
+            return "nonfinite", why
     if code == 1:
         if (
             any(ln.startswith("quadfl: run failed:") for ln in lines)
@@ -760,22 +1203,22 @@ def main() -> int:
 
         rc = qmain(["run", "sim1", "--duration", "0.2", "--quiet", "--out", str(base_log)])
         assert rc == 0 and base_log.exists(), "the base log could not be made"
+        ctx = Context(root=root, base_log=base_log)
         t0 = time.monotonic()
         for i in range(args.cases):
-            family = families[i % len(families)]
+            name = families[i % len(families)]
             tmp = root / f"c{i}"
             tmp.mkdir(exist_ok=True)
             crng = random.Random(rng.getrandbits(64))
-            gen = FAMILIES[family]
-            argv = gen(crng, tmp, base_log) if family == "log" else gen(crng, tmp)
+            argv = FAMILIES[name](crng, tmp, ctx)
             outcome, detail = run_case(argv, tmp, args.timeout, int(args.memory * 2**30))
-            counts[family][outcome] += 1
+            counts[name][outcome] += 1
             if outcome not in ("ok", "failed", "error"):
-                findings.append((family, outcome, detail, argv))
+                findings.append((name, outcome, detail, argv))
                 if args.verbose:
-                    print(f"[{family}] {outcome}: {detail}\n    quadfl {' '.join(argv)}", flush=True)
+                    print(f"[{name}] {outcome}: {detail}\n    quadfl {' '.join(_shown(a) for a in argv)}", flush=True)
             elif args.verbose and outcome == "error":
-                print(f"[{family}] {detail}", flush=True)
+                print(f"[{name}] {detail}", flush=True)
         wall = time.monotonic() - t0
     outcomes = ["ok", "failed", "error", "noisy", "traceback", "hang", "oom", "nonfinite"]
     print(f"\n{args.cases} cases, seed {args.seed}, {wall:.0f} s")
@@ -788,8 +1231,8 @@ def main() -> int:
     print(f"{'all':<10}" + "".join(f"{total[o]:>10}" for o in outcomes))
     if findings and not args.verbose:
         print("\nfindings:")
-        for family, outcome, detail, argv in findings[:40]:
-            print(f"  [{family}] {outcome}: {detail}\n      quadfl {' '.join(argv)}")
+        for fam, outcome, detail, argv in findings[:40]:
+            print(f"  [{fam}] {outcome}: {detail}\n      quadfl {' '.join(_shown(a) for a in argv)}")
     return 1 if findings else 0
 
 

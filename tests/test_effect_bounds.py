@@ -91,6 +91,13 @@ def test_derived_numbers_are_checked():
     assert msg.startswith("vehicle.rotor.k_eta: the rotors make at most k_eta omega_max^2 = 1e-16 N"), msg
 
 
+@pytest.mark.parametrize("latency", ["1.7976931348623157e308", "1e306", "1e4"])
+def test_a_huge_latency_is_one_line(latency):
+    """latency / dt overflowed to inf before round() (an OverflowError); now the 1e6-step bound first."""
+    msg = _refused(f"[realism]\nlatency = {latency}\n")
+    assert msg.startswith("realism.latency: ") and "more than 1e6 steps" in msg, msg
+
+
 def test_plausible_constants_still_fly():
     """The bounds leave every preset's constants (the smallest: the Crazyflie's k_m = 7.6e-11) alone."""
     for name in PRESET_ROTORS:

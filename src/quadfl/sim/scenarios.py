@@ -686,6 +686,8 @@ def _latency(value: dict, dt: float, control_dt: float | None, key: str) -> floa
     latency = _nonnegative(value.get("latency", 0.0), f"{key}.latency")
     if latency > 0:
         ratio = latency / dt
+        if not ratio <= 10**6:  # (before round(): 1e308 / dt overflows to inf)
+            raise ScenarioError(f"{key}.latency: {latency!r} s is more than 1e6 steps of dt = {dt!r} s")
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
             raise ScenarioError(f"{key}.latency: {latency!r} s is not a whole number of steps dt = {dt!r} s")
         if ratio > 10**6:
