@@ -450,7 +450,8 @@ def _solve(
             e = extra[slot[i]] if i in slot else None
             if constant:
                 F_B, _ = _force_B(p, base, thrust_model, coef, _wind(p, None))
-                pred = np.einsum("nij,nj->ni", p.flight.R_WB, F_B) + (e * weight)[None, :]
+                assert e is not None  # every flight has its constant
+                pred = np.einsum("nij,nj->ni", p.flight.R_WB, F_B) + (np.asarray(e) * weight)[None, :]
             else:
                 F_B, _ = _force_B(p, base, thrust_model, coef, _wind(p, e))
                 pred = np.einsum("nij,nj->ni", p.flight.R_WB, F_B)
@@ -507,7 +508,8 @@ def _stderr(sol, n_flights_rows: Sequence[int]) -> tuple[FloatArray, float, floa
     dof = max(n - p, 1)
     s2 = float(r @ r) / dof
     # autocorrelation of each flight's residual rows (x, y, z interleaved: take each axis's series)
-    taus, start = [], 0
+    taus: list[float] = []
+    start = 0
     for rows in n_flights_rows:
         block = r[start : start + 3 * rows].reshape(rows, 3)
         taus.extend(integrated_autocorrelation(block[:, k]) for k in range(3))
@@ -888,17 +890,17 @@ def fit_motor_inertia(
     meas = [m[k] for m, k in zip(meas, keep)]
     model_all = model
 
-    def model(z):  # noqa: F811 - the same model on the kept rows
+    def kept(z):  # the same model on the kept rows
         return [p[k] for p, k in zip(model_all(z), keep)]
 
     def res(z):
-        return np.concatenate([((m - p) / scale).ravel() for m, p in zip(meas, model(z))])
+        return np.concatenate([((m - p) / scale).ravel() for m, p in zip(meas, kept(z))])
 
     z0 = np.concatenate([[base.tau_m / 0.01 if base.tau_m > 0 else 3.0], [1.0, 1.0, 1.0], np.zeros(3 * len(usable))])
     sol = least_squares(res, z0, bounds=(np.r_[1e-3, [0.05] * 3, [-np.inf] * (3 * len(usable))],
                                          np.r_[50.0, [20.0] * 3, [np.inf] * (3 * len(usable))]))  # fmt: skip
     se, cond, _ = _stderr(sol, [int(k.sum()) for k in keep])
-    pred = np.concatenate(model(sol.x))
+    pred = np.concatenate(kept(sol.x))
     m_all = np.concatenate(meas)
     sse = np.sum((m_all - pred) ** 2, axis=0)
     ss = np.sum((m_all - m_all.mean(axis=0)) ** 2, axis=0)
@@ -970,7 +972,7 @@ def motor_order(log, base: BaseVehicle, channels: int) -> tuple[int, ...]:
     body xy plane, the channels' positions from PX4's ``CA_ROTOR{i}_PX/PY`` parameters (FRD, turned to
     FLU) where the log has them, else :data:`PX4_QUAD_X_FLU`."""
     params = log.flight.get("parameters") or {}
-    pos = []
+    pos: list[tuple[float, float]] = []
     for i in range(channels):
         px, py = params.get(f"CA_ROTOR{i}_PX"), params.get(f"CA_ROTOR{i}_PY")
         if px is None or py is None:
