@@ -1,6 +1,10 @@
-"""``quadfl verify CAMPAIGN.toml [--out DIR] [--junit FILE] [--threads K] [--scheduler tcp://HOST:PORT]
-[--quiet]``: a verdict per requirement x scenario x controller (:mod:`quadfl.verify`).
-``quadfl verify --list``: the built-in campaigns, one line each.
+"""``quadfl verify CAMPAIGN.toml [--flights FLIGHT ...] [--out DIR] [--junit FILE] [--threads K]
+[--scheduler tcp://HOST:PORT] [--quiet]``: a verdict per requirement x scenario x controller and per
+requirement x recorded flight (:mod:`quadfl.verify`). ``quadfl verify --list``: the built-in campaigns,
+one line each.
+
+``--flights`` judges these flights (log files or flight-set TOMLs, relative to the working folder)
+instead of the campaign's own ``flights``: the campaign's requirements on your recorded flights.
 
 Each finding is printed (robustness in the unit its formula used, on the predicate as written, and
 the simulations judged) before the verdict files are written; the output paths are checked before
@@ -50,6 +54,12 @@ def add_verify_command(sub) -> None:
         help="campaign file, or a built-in campaign's name (see --list)",
     )
     p.add_argument("--list", action="store_true", help="list the built-in campaigns, one line each, and exit")
+    p.add_argument(
+        "--flights",
+        nargs="+",
+        metavar="FLIGHT",
+        help="judge these recorded flights (.npz, .ulg, .csv[.gz] or flight-set .toml) instead of the campaign's",
+    )
     p.add_argument(
         "--out", default="verdict", metavar="DIR", help="output folder: verdict.json/.md/.html, counterexamples"
     )
@@ -164,7 +174,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
         return _list_campaigns()
     if not args.campaign:
         raise QuadflError("campaign: give a campaign file or a built-in campaign's name (quadfl verify --list)")
-    campaign = load_campaign(args.campaign)  # a file or a built-in name; one-line errors
+    campaign = load_campaign(args.campaign, args.flights)  # a file or a built-in name; one-line errors
+    if campaign.flights_note:
+        print(f"quadfl: {campaign.flights_note}", file=sys.stderr)
+    from quadfl.verify.recorded import read_campaign_flights
+
+    flights = read_campaign_flights(campaign)  # read and checked before any output is made
     out = check_output_dir(args.out, "--out")  # checked before any simulation
     check_output_file(args.junit, "--junit")
     _probe_writable(args.junit, "--junit")
@@ -175,7 +190,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     with _first_ctrl_c_stops() as stop:
         try:
             result = run_campaign(
-                campaign, threads=args.threads or None, progress=progress, stop=stop, scheduler=args.scheduler
+                campaign,
+                threads=args.threads or None,
+                progress=progress,
+                stop=stop,
+                scheduler=args.scheduler,
+                **({"flights": flights} if flights else {}),
             )
         finally:
             progress.close()

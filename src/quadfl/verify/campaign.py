@@ -7,6 +7,12 @@
                                  # registry names or FILE.py:CLASS (relative to the campaign's folder);
                                  # default ["paper"]
     scenarios = ["sim1", "hover.toml"]   # built-in names or files (relative to the campaign's folder)
+    flights = ["flight.npz", "log.ulg", "set.toml", { file = "f.csv.gz", map = "neural-fly" }]
+                                 # recorded flights judged beside (or instead of) the scenarios:
+                                 # logs (a saved quadfl flight .npz, a PX4 ULog, a CSV), flight-set
+                                 # TOMLs ([[flight]] tables) or such tables inline; relative to the
+                                 # campaign's folder
+    fallback-flights = ["synthetic.csv.gz"]   # judged instead where a flight of ``flights`` is absent
     duration = 10.0              # optional overrides of every scenario's horizon / step [s]
     dt = 0.01
 
@@ -31,11 +37,18 @@ Every envelope parameter must be bounded for ``falsify`` and ``random`` (``unifo
 sweep's are (:func:`quadfl.studies.sweep.check_samples`): for ``falsify``/``random`` the corners of
 the box, for ``monte-carlo`` every sample. A requirement's windows must each hold a sample at every
 scenario's step (:func:`quadfl.verify.monitor.check_windows`). Errors are one line naming the key.
+
+``scenarios`` may be left out where ``flights`` is given. A flight's file must exist when the campaign
+is read: an absent one is one line naming it and the folder it was looked for in, unless
+``fallback-flights`` is given, whose flights are then judged instead (and the verdict says so). The
+flights are read, and their signals and windows checked, by :mod:`quadfl.verify.recorded` before any
+simulation.
 """
 
 from __future__ import annotations
 
 import itertools
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -46,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
+from quadfl.flight.flightset import FlightEntry
 from quadfl.sim.scenarios import Scenario, load_scenario, loads_toml, read_toml
 from quadfl.studies.sweep import SweepSpec, _distribution, _int, _name, _number, _short, check_samples, sample
 from quadfl.verify.monitor import check_windows
@@ -61,10 +75,26 @@ __all__ = [
     "builtin_campaigns",
     "envelope_spec",
     "MAX_POPULATION",
+    "FLIGHT_SUFFIXES",
+    "flight_label",
 ]
 
 METHODS = ("nominal", "monte-carlo", "falsify", "random")
-_KEYS = {"name", "description", "controllers", "scenarios", "duration", "dt", "envelope", "requirement", "search"}
+_KEYS = {
+    "name",
+    "description",
+    "controllers",
+    "scenarios",
+    "flights",
+    "fallback-flights",
+    "duration",
+    "dt",
+    "envelope",
+    "requirement",
+    "search",
+}
+FLIGHT_SUFFIXES = (".npz", ".ulg", ".csv", ".csv.gz", ".txt", ".txt.gz")
+"""Endings of a flight log's file name: cut from it to make the flight's label in a verdict."""
 _SEARCH_KEYS = {"method", "budget", "seed", "worst-case", "population"}
 _REQUIREMENT_KEYS = {"name", "formula", "description"}
 _CONTROLLER_KEYS = {"name", "options"}
@@ -119,6 +149,10 @@ class Campaign:
     source : the file read (or ``<campaign>``).
     base_dir : the folder relative paths are resolved against.
     data : the parsed TOML.
+    flights : (label, flight) pairs of the recorded flights judged (``flights``, or
+        ``fallback-flights`` where one of them is absent); the label is the ``name`` given or the
+        file's name without its ending (:data:`FLIGHT_SUFFIXES`).
+    flights_note : one line saying that ``fallback-flights`` were judged instead, and why ("" if not).
     """
 
     name: str
@@ -131,6 +165,8 @@ class Campaign:
     source: str = "<campaign>"
     base_dir: str = "."
     data: dict = field(default_factory=dict)
+    flights: tuple[tuple[str, FlightEntry], ...] = ()
+    flights_note: str = ""
 
 
 @contextmanager
@@ -272,6 +308,114 @@ def _scenarios(value: Any, base_dir: Path, data: dict) -> tuple[tuple[str, Scena
     return tuple(out)
 
 
+def flight_label(entry: FlightEntry) -> str:
+    """A flight's label: its ``name``, else its file's name without the log ending (``.csv.gz``)."""
+    if entry.name:
+        return entry.name
+    name = entry.file.name
+    for suffix in sorted(FLIGHT_SUFFIXES, key=len, reverse=True):
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def _flight_list(value: Any, key: str, base_dir: Path) -> tuple[list[FlightEntry], list[str]]:
+    """The flights of ``flights`` (or ``fallback-flights``) and the files of it that are absent."""
+    from quadfl.flight.flightset import _entry, load_flight_set
+
+    items = [value] if isinstance(value, str | dict) else value
+    if not isinstance(items, list) or not items:
+        raise ScenarioError(
+            f"{key}: expected a list of flight logs (.npz, .ulg, .csv[.gz]), flight-set TOMLs or "
+            f"{{ file = ..., format = ..., map = ... }} tables, got {_short(value)}"
+        )
+    out: list[FlightEntry] = []
+    absent: list[str] = []
+    for i, item in enumerate(items):
+        where = f"{key}[{i}]"
+        if isinstance(item, dict):
+            file = item.get("file")
+            if isinstance(file, str) and file and not (base_dir / file).is_file():
+                absent.append(os.path.normpath(base_dir / file))
+                continue
+            try:
+                out.append(_entry(item, i, base_dir, "the campaign"))
+            except ScenarioError as exc:
+                text = str(exc)
+                prefix = f"flight[{i}]"
+                raise ScenarioError(
+                    where + text[len(prefix) :] if text.startswith(prefix) else f"{where}: {text}"
+                ) from None
+            continue
+        if not isinstance(item, str) or not item:
+            raise ScenarioError(
+                f"{where}: expected a flight log's path, a flight-set TOML or a table, got {_short(item)}"
+            )
+        path = base_dir / item
+        try:
+            present = path.is_file()
+        except OSError as exc:
+            raise ScenarioError(f"{where}: cannot read {_short(item)}: {exc.strerror or type(exc).__name__}") from None
+        if not present:
+            absent.append(os.path.normpath(path))
+        elif item.endswith(".toml"):
+            try:
+                out.extend(load_flight_set(path))
+            except QuadflError as exc:
+                raise ScenarioError(f"{where}: {exc}") from None
+        else:
+            out.append(FlightEntry(file=path.resolve()))
+    return out, absent
+
+
+def _flights(data: dict, base_dir: Path, source: str) -> tuple[tuple[tuple[str, FlightEntry], ...], str]:
+    """The campaign's (label, flight) pairs and the note saying fallback flights were judged ("" if not)."""
+    if "flights" not in data:
+        if "fallback-flights" in data:
+            raise ScenarioError(f"fallback-flights: given without flights in {source}")
+        return (), ""
+    entries, absent = _flight_list(data["flights"], "flights", base_dir)
+    note = ""
+    if absent:
+        if "fallback-flights" not in data:
+            raise ScenarioError(
+                f"flights: no such flight log {absent[0]!r} (paths are relative to the campaign's folder"
+                f"{'' if len(absent) == 1 else f'; {len(absent) - 1} more absent'})"
+            )
+        entries, fallback_absent = _flight_list(data["fallback-flights"], "fallback-flights", base_dir)
+        if fallback_absent:
+            raise ScenarioError(
+                f"fallback-flights: no such flight log {fallback_absent[0]!r}, and flights: {absent[0]!r} is absent "
+                "too (paths are relative to the campaign's folder; give quadfl verify --flights FILE ...)"
+            )
+        note = (
+            f"flights: {absent[0]!r}{'' if len(absent) == 1 else f' and {len(absent) - 1} more'} absent: "
+            "judged fallback-flights instead"
+        )
+    out: list[tuple[str, FlightEntry]] = []
+    for entry in entries:
+        label = flight_label(entry)
+        if label in dict(out):
+            raise ScenarioError(f"flights: two flights are called {label!r}; give each a distinct name")
+        out.append((label, entry))
+    return tuple(out), note
+
+
+def _given_flights(paths: list[str], option: str = "--flights") -> tuple[tuple[str, FlightEntry], ...]:
+    """The (label, flight) pairs of flights given on the command line (log files or flight-set TOMLs,
+    relative to the working folder)."""
+    from quadfl.flight.flightset import flight_entries
+
+    entries = flight_entries(list(paths), option)
+    out: list[tuple[str, FlightEntry]] = []
+    for entry in entries:
+        label = flight_label(entry)
+        if label in dict(out):
+            raise ScenarioError(f"{option}: two flights are called {label!r}")
+        out.append((label, entry))
+    return tuple(out)
+
+
 def _requirements(value: Any) -> tuple[Requirement, ...]:
     if not isinstance(value, list) or not value or not all(isinstance(v, dict) for v in value):
         raise ScenarioError("requirement: expected [[requirement]] tables with name and formula (at least one)")
@@ -380,16 +524,22 @@ def _check_limits(scenario: Scenario, values: dict[str, np.ndarray], n: int) -> 
         raise ScenarioError("vary.realism.rotor_limits: a corner of the envelope has f_min not below f_max")
 
 
-def parse_campaign(data: dict, base_dir: str | Path = ".", source: str = "<campaign>") -> Campaign:
-    """Validate a parsed campaign; errors are one line naming the key (:class:`ScenarioError`)."""
+def parse_campaign(
+    data: dict, base_dir: str | Path = ".", source: str = "<campaign>", flights: list[str] | None = None
+) -> Campaign:
+    """Validate a parsed campaign; errors are one line naming the key (:class:`ScenarioError`).
+
+    ``flights``: judge these flights (log files or flight-set TOMLs, relative to the working folder)
+    instead of the file's ``flights`` and ``fallback-flights`` (``quadfl verify --flights``)."""
     from quadfl.control import resolve_controller
 
     if not isinstance(data, dict):
         raise ScenarioError(f"campaign: expected a table of keys, got {type(data).__name__}")
     _unknown(data, _KEYS, "", source)
-    for key in ("scenarios", "requirement"):
-        if key not in data:
-            raise ScenarioError(f"{key}: missing key in {source}")
+    if "requirement" not in data:
+        raise ScenarioError(f"requirement: missing key in {source}")
+    if "scenarios" not in data and "flights" not in data and not flights:
+        raise ScenarioError(f"scenarios: missing key in {source} (give scenarios, flights or both)")
     name = data.get("name", Path(source).stem if source != "<campaign>" else "campaign")
     if not isinstance(name, str) or not name:
         raise ScenarioError(f"name: expected a string, got {_short(name)}")
@@ -398,7 +548,17 @@ def parse_campaign(data: dict, base_dir: str | Path = ".", source: str = "<campa
     envelope = _envelope(data.get("envelope", {}), search.method)
     base = Path(base_dir).absolute()  # FILE.py:CLASS made absolute: a counterexample runs from anywhere
     controllers, options = _controllers(data.get("controllers", ["paper"]), base)
-    scenarios = _scenarios(data["scenarios"], base, data)
+    scenarios = _scenarios(data["scenarios"], base, data) if "scenarios" in data else ()
+    if flights:
+        recorded, flights_note = _given_flights(flights), ""
+    else:
+        recorded, flights_note = _flights(data, base, source)
+    for label, _entry in recorded:
+        if label in dict(scenarios):
+            raise ScenarioError(
+                f"{'--flights' if flights else 'flights'}: a flight and a scenario are both called {label!r}; "
+                "give the flight a name"
+            )
     for label, sc in scenarios:
         for req in requirements:
             try:
@@ -435,6 +595,8 @@ def parse_campaign(data: dict, base_dir: str | Path = ".", source: str = "<campa
         source=source,
         base_dir=str(base),
         data=data,
+        flights=recorded,
+        flights_note=flights_note,
     )
 
 
@@ -457,16 +619,17 @@ def builtin_campaigns() -> list[tuple[str, str]]:
     return out
 
 
-def load_campaign(name_or_path: str | Path) -> Campaign:
+def load_campaign(name_or_path: str | Path, flights: list[str] | None = None) -> Campaign:
     """Read and validate a campaign: a built-in name (:func:`builtin_campaign_names`) or a TOML file
-    (read by :func:`quadfl.sim.scenarios.read_toml`: its size and nesting bounded before parsing)."""
+    (read by :func:`quadfl.sim.scenarios.read_toml`: its size and nesting bounded before parsing).
+    ``flights``: as :func:`parse_campaign`'s."""
     key = str(name_or_path)
     if key in builtin_campaign_names():
         res = resources.files("quadfl.verify").joinpath("campaigns", f"{key}.toml")
         source = f"built-in campaign {key!r}"
         with resources.as_file(res) as path:
             data = loads_toml(res.read_text(), source, "campaign")
-            return parse_campaign(data, Path(path).parent, source)
+            return parse_campaign(data, Path(path).parent, source, flights)
     path = Path(key)
     if not key.endswith(".toml") and not path.exists():
         names = builtin_campaign_names()
@@ -475,4 +638,4 @@ def load_campaign(name_or_path: str | Path) -> Campaign:
             + (f"; {did_you_mean(key, names, 'built-in campaigns')} (quadfl verify --list)" if names else "")
         )
     data = read_toml(path, "campaign")
-    return parse_campaign(data, path.parent, str(path))
+    return parse_campaign(data, path.parent, str(path), flights)

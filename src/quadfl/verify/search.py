@@ -1,5 +1,9 @@
 """Running a campaign: nominal runs, Monte Carlo, CMA-ES falsification and random search over the envelope.
 
+A campaign's recorded ``flights`` are read, checked and judged first, before any simulation
+(:mod:`quadfl.verify.recorded`: one finding per requirement x flight, method ``recorded``); their
+findings follow the simulations' in the result.
+
 Per scenario x controller (:func:`run_campaign`), every simulation is judged against every
 requirement from the batch's own arrays (:func:`quadfl.verify.signals.compute_signals`,
 :func:`quadfl.verify.monitor.robustness` with each simulation's recorded rows), and each
@@ -137,6 +141,9 @@ class Finding:
     search_simulations: int | None = None
     """``falsify``: simulations this requirement's own CMA-ES search spent (0: it was already violated,
     or no budget was left); None for the other methods."""
+    flight: dict | None = None
+    """A recorded flight's row (method ``recorded``, :mod:`quadfl.verify.recorded`): the flight's file,
+    SHA-256, samples and time base; None for a simulation's."""
 
 
 @dataclass
@@ -391,6 +398,7 @@ def _campaign_from(data: dict, base_dir: str, source: str) -> Campaign:
 
     from quadfl.verify.campaign import parse_campaign
 
+    data = {k: v for k, v in data.items() if k not in ("flights", "fallback-flights")}  # judged here, not there
     key = json.dumps([data, base_dir, source], sort_keys=True, default=str)
     campaign = _CAMPAIGN_CACHE.get(key)
     if campaign is None:
@@ -581,6 +589,7 @@ def run_campaign(
     scheduler: str | None = None,
     client=None,
     chunk: int | None = None,
+    flights: list | None = None,
 ) -> CampaignResult:
     """Run every scenario x controller of ``campaign`` with its search; see the module docstring.
 
@@ -595,22 +604,26 @@ def run_campaign(
         when it does not answer) or on this ``dask.distributed.Client``. The findings are the same as
         in-process, field for field.
     chunk : on Dask, most simulations per task (default: a batch shared out over the workers' threads).
+    flights : the campaign's flights already read and checked
+        (:func:`quadfl.verify.recorded.read_campaign_flights`); default: read here, before any simulation.
     """
     if client is not None or scheduler is None:
-        return _run_campaign(campaign, threads, progress, stop, client, chunk)
+        return _run_campaign(campaign, threads, progress, stop, client, chunk, flights)
     from quadfl.studies.sweep import connect
 
     own = connect(scheduler)  # one line, within SCHEDULER_TIMEOUT_S, before any simulation
     try:
-        return _run_campaign(campaign, threads, progress, stop, own, chunk)
+        return _run_campaign(campaign, threads, progress, stop, own, chunk, flights)
     finally:
         own.close()
 
 
-def _run_campaign(campaign: Campaign, threads, progress, stop, client, chunk) -> CampaignResult:
+def _run_campaign(campaign: Campaign, threads, progress, stop, client, chunk, flights=None) -> CampaignResult:
     from quadfl.sim.batch import Stopped
+    from quadfl.verify.recorded import judge_flights
 
     t0 = time.perf_counter()
+    recorded = judge_flights(campaign, flights)  # read and checked before any simulation (one line on bad input)
     search = campaign.search
     per_pair = 1 if search.method == "nominal" else search.budget
     total = per_pair * len(campaign.scenarios) * len(campaign.controllers)
@@ -649,8 +662,8 @@ def _run_campaign(campaign: Campaign, threads, progress, stop, client, chunk) ->
             if pair.spent:
                 findings += pair.findings(campaign, label, ref)
             if interrupted:
-                return CampaignResult(campaign, findings, time.perf_counter() - t0, True)
-    return CampaignResult(campaign, findings, time.perf_counter() - t0, interrupted)
+                return CampaignResult(campaign, findings + recorded, time.perf_counter() - t0, True)
+    return CampaignResult(campaign, findings + recorded, time.perf_counter() - t0, interrupted)
 
 
 def counterexample_overrides(campaign: Campaign, finding: Finding) -> Scenario:

@@ -24,6 +24,12 @@ name               unit    meaning
 ``saturated``      −       1 where the row's command was clipped to the rotor limits, else 0
 ``sat_time``       s       cumulative saturation time, cumsum(saturated) · dt
 =================  ======  ===========================================================================
+
+A recorded flight (:mod:`quadfl.flight`) holds the state and, where its source has one, the position
+and yaw reference, but no commanded thrust, rotor forces or saturation flags in newtons:
+:func:`flight_arrays` gives the arrays it holds and :func:`missing_array` the array a signal would
+need that they lack (:data:`SIGNAL_ARRAYS`), so that a requirement naming ``u`` on a flight is refused
+by name instead of judged on NaN.
 """
 
 from __future__ import annotations
@@ -37,7 +43,18 @@ from quadfl.errors import ScenarioError, did_you_mean
 from quadfl.sim.log import SimLog, attitude_arrays, heading, wrap_pi
 from quadfl.sim.metrics import tilt_angle
 
-__all__ = ["Signal", "SIGNALS", "signal_names", "check_signal", "compute_signals", "log_signals"]
+__all__ = [
+    "Signal",
+    "SIGNALS",
+    "SIGNAL_ARRAYS",
+    "ARRAY_MEANINGS",
+    "signal_names",
+    "check_signal",
+    "compute_signals",
+    "log_signals",
+    "missing_array",
+    "flight_arrays",
+]
 
 
 @dataclass(frozen=True)
@@ -126,6 +143,69 @@ _TABLE: dict[str, tuple[str, str, _Compute]] = {
 
 SIGNALS: dict[str, Signal] = {name: Signal(name, unit, desc) for name, (unit, desc, _) in _TABLE.items()}
 """The signals a formula may name: name -> :class:`Signal` (unit, description)."""
+
+
+SIGNAL_ARRAYS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "t": (("t",),),
+    **{name: (("position",), ("ref_position",)) for name in ("e_p", "e_x", "e_y", "e_z")},
+    "e_psi": (("attitude",), ("ref_yaw",)),
+    "e_yaw": (("attitude",), ("ref_yaw",)),
+    "tilt": (("attitude",),),
+    "omega": (("body_rate", "attitude_rate"),),
+    "speed": (("velocity",),),
+    "z": (("position",),),
+    **{f"f{i + 1}": (("rotor_forces",),) for i in range(4)},
+    **{f"f{i + 1}_applied": (("applied_forces", "rotor_forces"),) for i in range(4)},
+    "f_min": (("rotor_forces",),),
+    "f_max": (("rotor_forces",),),
+    "u": (("thrust",),),
+    "saturated": (("saturated",),),
+    "sat_time": (("saturated",),),
+}
+"""The log arrays each signal reads: a tuple of requirements, each satisfied by any one of its names
+(``omega`` reads ``body_rate``, or ``attitude_rate`` with the attitude). A simulated log has them all
+(``saturated`` is 0 where a run has no rotor limits); a recorded flight only some (:func:`flight_arrays`)."""
+
+ARRAY_MEANINGS: dict[str, str] = {
+    "t": "time",
+    "position": "the position",
+    "ref_position": "a position reference",
+    "attitude": "the attitude",
+    "ref_yaw": "a yaw reference",
+    "body_rate": "the body rates",
+    "attitude_rate": "the attitude rates",
+    "velocity": "the velocity",
+    "rotor_forces": "rotor forces in newtons",
+    "applied_forces": "rotor forces in newtons",
+    "thrust": "a collective thrust in newtons",
+    "saturated": "rotor saturation flags (its rotor limits and commands in newtons)",
+}
+"""What each array a signal reads holds, for the line refusing a signal a log lacks."""
+
+
+def missing_array(name: str, available: Iterable[str]) -> str | None:
+    """The first array signal ``name`` reads (:data:`SIGNAL_ARRAYS`) that ``available`` lacks, or None."""
+    have = set(available)
+    for options in SIGNAL_ARRAYS[check_signal(name).name]:
+        if not have.intersection(options):
+            return options[0]
+    return None
+
+
+def flight_arrays(flight) -> dict[str, np.ndarray]:
+    """The log arrays a recorded flight (:class:`quadfl.flight.FlightLog`) holds, as :func:`compute_signals`
+    reads them: time, state, and the position and yaw reference where its source has them. A flight
+    holds no commanded thrust, rotor forces or saturation flags in newtons (they are NaN in its saved
+    file), so they are left out here: :func:`missing_array` names them."""
+    out = {
+        name: np.asarray(getattr(flight, name), dtype=float)
+        for name in ("t", "position", "velocity", "attitude", "attitude_rate", "body_rate", "quaternion")
+    }
+    for name in ("ref_position", "ref_yaw"):
+        value = getattr(flight, name)
+        if value is not None:
+            out[name] = np.asarray(value, dtype=float)
+    return out
 
 
 def signal_names() -> list[str]:

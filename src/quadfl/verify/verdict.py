@@ -21,6 +21,13 @@ run from any folder. Floats are written with ``repr``, so they read back as the 
 file is parsed back before it is kept to check that it makes exactly the batch's simulation;
 ``quadfl run`` on it prints the same robustness bit for bit.
 
+A recorded flight's finding (:mod:`quadfl.verify.recorded`: method ``recorded``, controller
+``recorded``, the flight's label in the scenario column) has no counterexample file, since nothing
+can rerun a recorded flight: its row points at the flight's file instead, and ``verdict.json`` holds
+the file and its SHA-256 (``flight``). Where a campaign has both simulations and flights,
+``verdict.md`` and ``verdict.html`` add a side-by-side table: one row per requirement, one column per
+scenario x controller and per flight.
+
 Functions
 ---------
 write_verdict(result, out_dir) -> list[Path]
@@ -77,6 +84,7 @@ __all__ = [
     "counterexample_data",
     "dumps_toml",
     "all_passed",
+    "side_by_side",
 ]
 
 
@@ -172,6 +180,8 @@ def simulations_text(finding) -> str:
     """What the simulation count of a finding is: ``1 simulation`` (nominal), ``60 simulations judged``,
     and, for a failure, at which simulation it was first violated and its worst found (1-based, in the
     order spent; every simulation of the scenario x controller is judged against every requirement)."""
+    if getattr(finding, "flight", None) is not None:
+        return "1 flight"
     n = int(finding.simulations)
     if n == 1:
         return _plural(1, "simulation")
@@ -270,6 +280,9 @@ def _scenario_stem(label: str) -> str:
 def controller_label(ref: str) -> str:
     """A controller's short name: a registry name as is, ``/path/my_law.py:MyLaw`` as ``my_law.MyLaw``."""
     path, sep, cls = str(ref).rpartition(":")
+    kind, _, file = str(ref).partition(":")
+    if kind in ("policy", "onnx", "torchscript") and file:  # a learned policy: KIND:FILE (its name)
+        return f"{kind}:{Path(file).name}"
     if sep and path.endswith(".py"):
         return f"{Path(path).stem}.{cls}"
     return str(ref)
@@ -351,7 +364,32 @@ def _finding_data(result, f, counterexample: str | None, note: str | None) -> di
     }
     if note:
         data["counterexample_note"] = note
+    flight = getattr(f, "flight", None)
+    if flight is not None:
+        data["flight"] = _json_safe(flight)
+        data["counterexample_note"] = (
+            f"a recorded flight: no counterexample file (nothing to rerun); the flight is {flight.get('source')}"
+        )
     return data
+
+
+def _json_safe(value: Any) -> Any:
+    """Plain data for JSON: floats as :func:`_json_float`, tuples as lists, other leaves as text."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return _json_float(float(value))
+    return str(value)
+
+
+def _flight_count(findings) -> int:
+    return len({f.scenario for f in findings if getattr(f, "flight", None) is not None})
 
 
 def verdict_data(result, counterexamples: dict[int, tuple[str | None, str | None]] | None = None) -> dict[str, Any]:
@@ -382,8 +420,10 @@ def verdict_data(result, counterexamples: dict[int, tuple[str | None, str | None
             "pass": sum(1 for f in result.findings if f.passed),
             "fail": sum(1 for f in result.findings if not f.passed),
             "simulations": int(sum(int(f.simulations) for f in _per_case(result.findings))),
+            "flights": _flight_count(result.findings),
         },
         "findings": findings,
+        **({"flights_note": c.flights_note} if getattr(c, "flights_note", "") else {}),
     }
 
 
@@ -393,6 +433,10 @@ def _per_case(findings) -> list:
     for f in findings:
         seen.setdefault((f.scenario, f.controller), f)
     return list(seen.values())
+
+
+RECORDED_TEXT = "recorded flight"
+"""How JUnit and the tables say a row judges a recorded flight, not a simulation."""
 
 
 # --- JUnit --------------------------------------------------------------------------------------
@@ -423,7 +467,13 @@ def write_junit(result, path: str | Path) -> Path:
             name=f.requirement,
             time=f"{per:.3f}",
         )
+        flight = getattr(f, "flight", None)
         text = f"robustness {robustness_text(float(f.robustness), pred)} ({f.method}, {simulations_text(f)}, seed {f.seed})"
+        if flight is not None:
+            text = (
+                f"robustness {robustness_text(float(f.robustness), pred)} ({RECORDED_TEXT}, "
+                f"{flight.get('source')}, sha256 {flight.get('sha256')})"
+            )
         if not f.passed:
             w = f.witness
             where = (
@@ -432,7 +482,10 @@ def write_junit(result, path: str | Path) -> Path:
                 else ""
             )
             failure = ET.SubElement(case, "failure", message=f"{f.requirement} violated: {text}{where}", type="FAIL")
-            failure.text = json.dumps({k: _json_float(v) for k, v in (f.worst_parameters or {}).items()})
+            if flight is not None:
+                failure.text = json.dumps({"flight": flight.get("source"), "sha256": flight.get("sha256")})
+            else:
+                failure.text = json.dumps({k: _json_float(v) for k, v in (f.worst_parameters or {}).items()})
         else:
             ET.SubElement(case, "system-out").text = text
     if result.interrupted:
@@ -712,7 +765,7 @@ def _write_counterexamples(
     paths = []
     taken: set[str] = set()
     for i, f in enumerate(result.findings):
-        if f.passed:
+        if f.passed or getattr(f, "flight", None) is not None:  # a recorded flight: nothing to rerun
             continue
         scenario = scenarios.get(f.scenario)
         if scenario is None:
@@ -761,11 +814,41 @@ def _violated_at(f: dict) -> str:
 
 
 def _summary(data: dict) -> str:
+    flights = int(data["counts"].get("flights", 0))
+    sims = int(data["counts"]["simulations"])
+    if flights and not sims:
+        spent = f"{_plural(flights, 'recorded flight')}"
+    else:
+        spent = f"{data['search']['method']} search, seed {data['search']['seed']}, {sims} simulations"
+        spent += f" and {_plural(flights, 'recorded flight')}" if flights else ""
     return (
-        f"{data['counts']['pass']} passed, {data['counts']['fail']} failed; {data['search']['method']} search, "
-        f"seed {data['search']['seed']}, {data['counts']['simulations']} simulations in {data['wall_time_s']:.3g} s "
+        f"{data['counts']['pass']} passed, {data['counts']['fail']} failed; {spent} in {data['wall_time_s']:.3g} s "
         f"(quadfl {data['quadfl_version']})"
     )
+
+
+def _flight_cell(f: dict) -> str:
+    """A recorded flight's last column: its file (a flight has no counterexample)."""
+    return f"flight: {f['flight'].get('source')}" if f.get("flight") else ""
+
+
+def side_by_side(data: dict) -> tuple[list[str], list[tuple[str, list[str]]]] | None:
+    """(column titles, rows of (requirement, cells)): each requirement's verdict and robustness on every
+    scenario x controller and every flight, where the campaign has both; None otherwise."""
+    findings = data["findings"]
+    if not any(f.get("flight") for f in findings) or all(f.get("flight") for f in findings):
+        return None
+    columns: list[tuple[str, str]] = []
+    for f in findings:
+        key = (f["scenario"], f["controller"])
+        if key not in columns:
+            columns.append(key)
+    cells: dict[tuple[str, str, str], str] = {
+        (f["requirement"], f["scenario"], f["controller"]): f"{f['verdict']} {f['robustness_text']}" for f in findings
+    }
+    titles = [f"{s} (flight)" if c == "recorded" else f"{s} / {controller_label(c)}" for s, c in columns]
+    rows = [(r["name"], [cells.get((r["name"], s, c), "") for s, c in columns]) for r in data["requirements"]]
+    return titles, rows
 
 
 _COLUMNS = (
@@ -805,9 +888,17 @@ def verdict_markdown(data: dict) -> str:
             f"`{at}`" if at else "",
             f["simulations_text"],
             prob,
-            f"[{f['counterexample']}]({f['counterexample']})" if f["counterexample"] else "",
+            f"[{f['counterexample']}]({f['counterexample']})" if f["counterexample"] else _flight_cell(f),
         ]
         lines.append("| " + " | ".join(_md_cell(x) for x in row) + " |")
+    table = side_by_side(data)
+    if table is not None:
+        titles, rows = table
+        lines += ["", "Side by side (simulated and recorded flights):", ""]
+        lines += ["| requirement | " + " | ".join(_md_cell(t) for t in titles) + " |", "|" + "---|" * (len(titles) + 1)]
+        lines += ["| " + " | ".join(_md_cell(x) for x in [name, *row]) + " |" for name, row in rows]
+    if data.get("flights_note"):
+        lines += ["", f"Note: {data['flights_note']}."]
     lines += ["", "Requirements:", ""]
     lines += [f"- `{r['name']}`: `{r['formula']}`" for r in data["requirements"]]
     return "\n".join(lines) + "\n"
@@ -1001,9 +1092,20 @@ def verdict_html(result, data: dict) -> str:
             f"<td>{_esc(controller_label(f['controller']))}</td>"
             f"<td class='{f['verdict']}'>{f['verdict']}</td><td>{_esc(f['robustness_text'])}</td>"
             f"<td>{f'<code>{_esc(at)}</code>' if at else ''}</td><td>{_esc(f['simulations_text'])}</td>"
-            f"<td>{prob}</td><td>{_link(f['counterexample']) if f['counterexample'] else ''}</td></tr>"
+            f"<td>{prob}</td><td>{_link(f['counterexample']) if f['counterexample'] else _esc(_flight_cell(f))}</td></tr>"
         )
     parts.append("</table>")
+    table = side_by_side(data)
+    if table is not None:
+        titles, rows = table
+        parts.append("<h2>Side by side (simulated and recorded flights)</h2><table><tr><th>requirement</th>")
+        parts.append("".join(f"<th>{_esc(t)}</th>" for t in titles) + "</tr>")
+        for name, row in rows:
+            tds = "".join(f"<td class='{_esc(c.split(' ')[0])}'>{_esc(c)}</td>" for c in row)
+            parts.append(f"<tr><td>{_esc(name)}</td>{tds}</tr>")
+        parts.append("</table>")
+    if data.get("flights_note"):
+        parts.append(f"<p>Note: {_esc(data['flights_note'])}.</p>")
     drawn = figure_findings(result)
     left_out = len(result.findings) - len(drawn)
     if left_out:
