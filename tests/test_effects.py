@@ -440,17 +440,21 @@ def test_the_controller_reads_the_estimate_and_the_log_keeps_the_truth(tmp_path)
     assert "estimate_position_x" in header and "rotor_speeds_4" in header
 
 
-def test_a_batch_without_the_compiled_callback_is_one_line(monkeypatch):
-    # mujoco.batch accepts only C callbacks: where the struct offsets cannot be found (a MuJoCo whose
-    # layout changed), a batch with rotor speeds is refused in one line, before any Batch is built.
+def test_rotor_speeds_without_the_compiled_callback_are_one_line(monkeypatch):
+    # Where the struct offsets cannot be found (a MuJoCo whose layout changed), a MuJoCo plant with
+    # rotor speeds is refused in one line, a single run as a batch (before any Batch is built):
+    # no Python callback flies it 80-100x slower (and mujoco.batch accepts only C callbacks).
     from quadfl.sim import mujoco_effects
     from quadfl.sim.batch import simulate_batch
 
     monkeypatch.setattr(mujoco_effects, "_compiled_callback", lambda: None)
     monkeypatch.setattr(mujoco_effects, "OFFSETS_ERROR", "offsets not found")
     sc = replace(_scenario(engine="mujoco"), duration=0.05)
-    with pytest.raises(ScenarioError, match=r"vehicle\.rotor: a batch with rotor speeds needs the compiled passive"):
+    line = r"^vehicle\.rotor: rotor speeds need quadfl's compiled passive-force callback, .*\(offsets not found\)$"
+    with pytest.raises(ScenarioError, match=line):
         simulate_batch(sc, 2)
+    with pytest.raises(ScenarioError, match=line):
+        simulate(sc)
 
 
 def test_a_batch_whose_delay_lines_would_not_fit_is_refused_before_it_starts():

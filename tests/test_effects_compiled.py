@@ -107,17 +107,17 @@ def test_the_compiled_analytic_and_mujoco_plants_agree_to_rk4_order_with_every_e
     assert gaps[0.004] / gaps[0.002] > 10.0, gaps  # fourth order: 16; second order would give 4
 
 
-def test_an_estimator_keeps_the_python_loop_and_no_effects_keep_the_config():
+def test_latency_and_an_estimator_run_compiled_and_no_effects_keep_the_config():
     from quadfl.control.gains import CG1
     from quadfl.model.params import PAPER_PARAMS
     from quadfl.sim import engine as E
 
-    # latency runs compiled (the kernels' ring buffer); an estimator only in the Python loop
+    # latency runs compiled (the kernels' ring buffer), and so does an estimator (its kernels)
     assert compiled_effects(_scenario(HUMMINGBIRD, latency=0.004), "analytic")
     assert compiled_effects(_scenario(HUMMINGBIRD, latency=0.004), "mujoco")
     sensors = {"imu": {}, "fix": {}, "estimator": {"kind": "ekf"}}
-    assert not compiled_effects(_scenario(HUMMINGBIRD, **sensors), "analytic")
-    assert not compiled_effects(_scenario(HUMMINGBIRD, **sensors), "mujoco")
+    assert compiled_effects(_scenario(HUMMINGBIRD, **sensors), "analytic")
+    assert compiled_effects(_scenario(HUMMINGBIRD, **sensors), "mujoco")
     # a run without effects has a zero effects block (the kernels then never read it)
     cfg = E.make_config(
         dt=0.001,
@@ -152,3 +152,31 @@ def test_the_effects_kernels_run_as_plain_python_give_the_same_run(tmp_path):
         assert sorted(npz.files) == sorted(log.arrays)
         for name, arr in log.arrays.items():
             np.testing.assert_array_equal(arr, npz[name], err_msg=name)
+
+
+@pytest.mark.parametrize("engine", ["analytic", "mujoco"])
+@pytest.mark.parametrize("kind", ["ekf", "complementary"])
+def test_an_estimator_flies_compiled_as_the_python_loop_flies_it(engine, kind, monkeypatch):
+    # Every effect and the estimator on its IMU (biases, walks) and fixes: the compiled loop
+    # (quadfl.sim.engine.estimator) against run_effects' StateEstimator. Their filters differ by a few
+    # ulp a step (tests/test_estimation.py), and the closed loop carries that through the law and the
+    # plant over the run: measured 7e-16 m over 1 s on both engines; 1e-12 leaves that growth a factor
+    # 1000, far below a misplaced sample or a wrong step (1e-5 and more).
+    sensors = {
+        "imu": {"rate": 250.0, "gyro_noise": 0.003, "accel_noise": 0.05, "gyro_bias_walk": 1e-3,
+                "accel_bias_walk": 1e-2, "gyro_bias_std": 0.01, "accel_bias_std": 0.05},
+        "fix": {"rate": 100.0, "position_noise": 0.005, "attitude_noise": 0.01},
+        "estimator": {"kind": kind},
+    }  # fmt: skip
+    sc = _scenario(HUMMINGBIRD, engine, **sensors)
+    with monkeypatch.context() as m:
+        m.setattr(quadfl.sim.effects, "run_effects", _no_python_loop)
+        compiled = simulate(sc).arrays
+    m = monkeypatch
+    m.setattr(quadfl.sim.effects, "compiled_effects", lambda *a: False)
+    python = simulate(sc).arrays
+    assert sorted(compiled) == sorted(python)
+    for name in ("position", "velocity", "attitude", "rotor_speeds", "estimate_position", "estimate_velocity",
+                 "estimate_attitude", "estimate_attitude_rate"):  # fmt: skip
+        scale = max(1.0, float(np.max(np.abs(python[name]))))
+        assert np.max(np.abs(compiled[name] - python[name])) < 1e-12 * scale, name

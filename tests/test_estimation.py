@@ -25,6 +25,8 @@ from quadfl.sim.estimation import (
     Imu,
     ImuSpec,
     StateEstimator,
+    _quat_log,
+    _quat_mul,
     complementary_times,
     parse_sensors,
 )
@@ -231,16 +233,112 @@ NOISY_IMU = ImuSpec(
 NOISY_FIX = FixSpec(rate=50.0, position_noise=0.02, attitude_noise=0.01)
 
 
-def test_ekf_nees_is_within_the_chi_square_bounds():
+class CompiledEstimator:
+    """The compiled estimator (quadfl.sim.engine.estimator.estimate, the engine's entry point) behind
+    StateEstimator's interface: update(k, state, f_B) -> QuadState, filter.P, error_state(state)."""
+
+    def __init__(self, imu, fix, est, dt: float, seed: int, initial: QuadState, g: float = G):
+        from types import SimpleNamespace
+
+        from quadfl.sim.engine import EstimatorSetup, K
+        from quadfl.sim.engine.cache import load
+
+        self.K = K
+        setup = EstimatorSetup(SimpleNamespace(imu=imu, fix=fix, estimator=est), dt, g, initial, seed, 20000)
+        self.cfg = np.zeros(K.CFG_SIZE)
+        self.wk = np.zeros(setup.size)
+        setup.attach(self.cfg, self.wk, 0)
+        self.filter = self  # .P, as StateEstimator.filter.P
+        self._estimate = load().estimate
+        self._s = np.zeros(K.STATE_SIZE)
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.wk[self.K.EW_COV : self.K.EW_COV + 225].reshape(15, 15)
+
+    def update(self, k: int, state: QuadState, f_B: np.ndarray) -> QuadState:
+        K, s = self.K, self._s
+        s[K.S_P : K.S_P + 3], s[K.S_V : K.S_V + 3] = state.position, state.velocity
+        s[K.S_A : K.S_A + 3], s[K.S_AD : K.S_AD + 3] = state.attitude, state.attitude_rate
+        s[K.S_R : K.S_R + 9] = np.asarray(state.rotation).ravel()
+        s[K.S_Q : K.S_Q + 4], s[K.S_W : K.S_W + 3] = state.quaternion, state.body_rate
+        o = self._estimate(k, s, np.ascontiguousarray(f_B, float), self.cfg, self.wk)
+        e = self.wk[o : o + K.STATE_SIZE]
+        return QuadState.measured(
+            e[0:3].copy(), e[3:6].copy(), e[6:9].copy(), e[9:12].copy(), quaternion=e[K.S_Q : K.S_Q + 4].copy()
+        )
+
+    def nominal(self) -> np.ndarray:
+        """p, v, q, a_b, w_b (16,) of the filter."""
+        return self.wk[self.K.EW_P : self.K.EW_BG + 3].copy()
+
+    def error_state(self, state: QuadState) -> np.ndarray:
+        K, w = self.K, self.wk
+        q_hat = w[K.EW_Q : K.EW_Q + 4]
+        conj = np.array([q_hat[0], -q_hat[1], -q_hat[2], -q_hat[3]])
+        return np.concatenate(
+            [
+                np.asarray(state.position, float) - w[K.EW_P : K.EW_P + 3],
+                np.asarray(state.velocity, float) - w[K.EW_V : K.EW_V + 3],
+                _quat_log(_quat_mul(conj, np.asarray(state.quaternion, float))),
+                w[K.EW_TBA : K.EW_TBA + 3] - w[K.EW_BA : K.EW_BA + 3],
+                w[K.EW_TBG : K.EW_TBG + 3] - w[K.EW_BG : K.EW_BG + 3],
+            ]
+        )
+
+
+@pytest.mark.parametrize("kind", ["ekf", "complementary"])
+def test_the_compiled_estimator_equals_the_python_one_to_rounding(kind):
+    # The kernels compute what StateEstimator computes with the same samples (the same streams), but
+    # sum the covariance products in another order (F P F^T block by block, the Joseph form as
+    # P - K (H P) and its transpose) and solve the 6 x 6 innovation by their own LU: each step's
+    # results differ by a few ulp of the magnitudes summed, and the solve's by up to ~ n eps cond(S).
+    # The filter is stable, so these differences stay at that level instead of growing with the run:
+    # bound them by 100 eps cond(S) (measured over 3 s with cond(S) ~ 4: the EKF's covariance 90 eps of
+    # max |P|, its state 14 eps, relative; the complementary filter's state 1.3 eps).
+    # An off-by-one step, a sample from the wrong row or a wrong block of F is 1e-6 or more.
+    dt, T = 0.001, 3.0
+    imu = ImuSpec(rate=500.0, gyro_noise=0.002, gyro_bias_walk=1e-4, accel_noise=0.05, accel_bias_walk=1e-3,
+                  gyro_bias_std=0.01, accel_bias_std=0.05)  # fmt: skip
+    fix = FixSpec(rate=200.0, position_noise=0.02, attitude_noise=0.01)  # between IMU samples: pending fixes
+    est = EstimatorSpec(kind=kind)
+    py = StateEstimator(imu, fix, est, dt, 5, truth(0.0)[0])
+    cc = CompiledEstimator(imu, fix, est, dt, 5, truth(0.0)[0])
+    eps = np.finfo(float).eps
+    worst_x = worst_p = worst_nominal = 0.0
+    cond = 1.0
+    for k in range(int(round(T / dt)) + 1):
+        state, f_B = truth(k * dt)
+        a, b = py.update(k, state, f_B), cc.update(k, state, f_B)
+        worst_x = max(worst_x, float(np.max(np.abs(a.as_vector() - b.as_vector()) / (1.0 + np.abs(a.as_vector())))))
+        f = py.filter
+        nominal = np.concatenate([f.p_W, f.v_W, f.q_WB, f.accel_bias, f.gyro_bias])
+        worst_nominal = max(worst_nominal, float(np.max(np.abs(nominal - cc.nominal()) / (1.0 + np.abs(nominal)))))
+        if kind == "ekf":
+            P = f.P
+            worst_p = max(worst_p, float(np.max(np.abs(P - cc.P)) / np.max(np.abs(P))))
+            idx = np.r_[0:3, 6:9]
+            cond = max(cond, float(np.linalg.cond(P[np.ix_(idx, idx)] + f._R)))
+    bound = 100 * eps * cond
+    assert worst_x < bound and worst_nominal < bound and worst_p < bound, (worst_x, worst_nominal, worst_p, cond)
+    # the two filters read the same samples: the fixes and the IMU's true biases agree exactly
+    assert np.array_equal(py.sensor.gyro_bias, cc.wk[cc.K.EW_TBG : cc.K.EW_TBG + 3])
+    assert np.array_equal(py.last_fix[0], cc.wk[cc.K.EW_LFIX : cc.K.EW_LFIX + 3])
+
+
+@pytest.mark.parametrize("which", ["python", "compiled"])
+def test_ekf_nees_is_within_the_chi_square_bounds(which):
     # NEES_k = dx^T P^-1 dx of the 15-dim error (true biases included) is chi^2(15) for a consistent
     # filter; its mean over M independent runs is chi^2(15 M) / M. Averaging over time as well only
     # narrows it, so the two-sided 99 % interval of chi^2(15 M) / M is a conservative bound. A process
     # noise with the wrong power of h (sigma^2 h instead of sigma^2 h^2), a missing coupling block in F
-    # or a reset with the wrong sign puts the mean far outside it.
+    # or a reset with the wrong sign puts the mean far outside it. The compiled filter (the engine's
+    # kernels) passes the same test.
     dt, T, M = 0.002, 2.0, 8
     means = []
+    make = StateEstimator if which == "python" else CompiledEstimator
     for seed in range(M):
-        estimator = StateEstimator(NOISY_IMU, NOISY_FIX, EstimatorSpec(), dt, seed, truth(0.0)[0])
+        estimator = make(NOISY_IMU, NOISY_FIX, EstimatorSpec(), dt, seed, truth(0.0)[0])
         nees = []
         for k in range(int(round(T / dt)) + 1):
             state, f_B = truth(k * dt)

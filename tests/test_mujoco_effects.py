@@ -161,13 +161,10 @@ def test_compiled_callback_equals_python(aero, ground):
         np.testing.assert_allclose(data.qacc, ref_acc, rtol=0, atol=64 * EPS * np.abs(ref_acc).max())
 
 
-def test_other_models_untouched_and_previous_callback_restored():
-    """A model without the numeric is stepped bit for bit as without a callback; the previous callback returns."""
-    calls = []
-
-    def previous(m, d):
-        calls.append(1)
-
+def test_other_models_pass_through_the_callback_installed_once():
+    """A model without the numeric is stepped bit for bit as without a callback, with the compiled
+    callback installed (it stays installed: once per process) and with the Python reference; the
+    reference is the compiled one again once its context ends."""
     plain = build(effects=False)
     data = mujoco.MjData(plain)
     qvel0 = np.random.default_rng(3).normal(size=6)
@@ -182,23 +179,26 @@ def test_other_models_untouched_and_previous_callback_restored():
         return np.concatenate([data.qpos, data.qvel])
 
     runs = []
-    mujoco.set_mjcb_passive(previous)
     try:
-        for compiled in (True, False):
-            with fx.effects_callback(compiled=compiled):
-                assert mujoco.get_mjcb_passive() is not previous
-                runs.append(run())
-            assert mujoco.get_mjcb_passive() is previous
+        fx.install_callback()
+        native = mujoco.get_mjcb_passive()
+        assert native is not None and native is not fx.python_passive
+        runs.append(run())
+        with fx.effects_callback():  # installing again changes nothing, leaving uninstalls nothing
+            assert mujoco.get_mjcb_passive() is native
+        assert mujoco.get_mjcb_passive() is native
+        with fx.effects_callback(compiled=False):
+            assert mujoco.get_mjcb_passive() is fx.python_passive
+            runs.append(run())
+        assert mujoco.get_mjcb_passive() is native
         mujoco.set_mjcb_passive(None)
         bare = run()
+        fx.install_callback()  # something else replaced it: installed again
+        assert mujoco.get_mjcb_passive() is native
     finally:
-        mujoco.set_mjcb_passive(None)
+        fx.install_callback()
     for with_cb in runs:
         np.testing.assert_array_equal(with_cb, bare)
-    assert not calls  # the previous callback was not called while the effects were installed
-    with fx.effects_callback():
-        pass
-    assert mujoco.get_mjcb_passive() is None
 
 
 def test_rotor_speeds_follow_first_order_lag_in_rk4():
@@ -241,7 +241,11 @@ def test_hover_keyframe_balances_gravity():
         mujoco.mj_forward(model, data)
     # |qacc| ~ g eps: the thrust k_eta omega_h^2 rounds to m g / 4 within a few ulps
     np.testing.assert_allclose(data.qacc, 0.0, atol=64 * EPS * HUMMINGBIRD_PARAMS.g)
-    mujoco.mj_forward(model, data)  # without the callback the vehicle falls
+    mujoco.set_mjcb_passive(None)  # without the callback (installed once per process) the vehicle falls
+    try:
+        mujoco.mj_forward(model, data)
+    finally:
+        fx.install_callback()
     assert data.qacc[2] == pytest.approx(-HUMMINGBIRD_PARAMS.g)
 
 
@@ -303,37 +307,55 @@ def test_batch_threads_equal_loop_with_per_simulation_coefficients():
     assert len({tuple(row) for row in np.round(b.qvel, 12)}) == nsim
 
 
-def test_overlapping_contexts_on_two_threads_keep_the_callback_until_the_last_exits():
+def test_overlapping_runs_on_threads_keep_their_rotor_forces():
     # quadfl compare runs batches on a thread pool and a sweep its chunks side by side: a run that
-    # finishes first must not uninstall the callback under one still flying (it would lose its
-    # rotor forces and fall). Open A, open B, close A: still installed; close B: the previous is back.
+    # finishes first must not take the callback away from one still flying (it would lose its rotor
+    # forces and fall). Thread B flies a long run while thread A flies three short ones, each ending
+    # while B flies; every run equals the same run flown alone, bit for bit.
     import threading
 
     import mujoco
 
-    from quadfl.sim.mujoco_effects import effects_callback
+    from quadfl.sim.scenarios import parse_scenario
+    from quadfl.sim.simulate import simulate
 
-    before = mujoco.get_mjcb_passive()
-    a_open, a_closed, b_done = threading.Event(), threading.Event(), threading.Event()
-    seen = {}
+    def scenario(duration: float, x: float):
+        return parse_scenario(
+            {
+                "name": "threads",
+                "duration": duration,
+                "dt": 0.002,
+                "gains": "CG1",
+                "engine": "mujoco",
+                "vehicle": {"preset": "hummingbird", "rotor": {}, "aero": {}},
+                "initial": {"position": [x, 0.0, 0.0]},
+                "reference": {"x": "0.3*sin(t)", "y": "0", "z": "0.2*t", "yaw": "0"},
+            }
+        )
+
+    short = [scenario(0.2, 0.01 * i) for i in range(3)]
+    long = scenario(1.0, -0.02)
+    alone = [simulate(sc).arrays for sc in (*short, long)]
+    got: dict[int, dict] = {}
+    b_started = threading.Event()
 
     def a():
-        with effects_callback():
-            a_open.set()
-            b_done.wait(5)  # B has opened its own context meanwhile
-        a_closed.set()
+        b_started.wait(10)
+        for i, sc in enumerate(short):
+            got[i] = simulate(sc).arrays
 
     def b():
-        a_open.wait(5)
-        with effects_callback():
-            b_done.set()
-            a_closed.wait(5)
-            seen["after A closed"] = mujoco.get_mjcb_passive()
+        b_started.set()
+        got[3] = simulate(long).arrays
 
+    mujoco.set_mjcb_passive(None)  # as in a fresh process: the first run installs it
     threads = [threading.Thread(target=a), threading.Thread(target=b)]
     for t in threads:
         t.start()
     for t in threads:
-        t.join(10)
-    assert seen["after A closed"] is not None and seen["after A closed"] != before
-    assert mujoco.get_mjcb_passive() == before
+        t.join(60)
+    assert sorted(got) == [0, 1, 2, 3]
+    for i, want in enumerate(alone):
+        for name in ("position", "attitude", "rotor_speeds"):
+            np.testing.assert_array_equal(got[i][name], want[name], err_msg=f"run {i} {name}")
+    assert mujoco.get_mjcb_passive() is not None  # and it stays installed

@@ -236,3 +236,80 @@ def test_a_failing_lane_ends_alone_and_says_why():
     assert bs.t[0] == pytest.approx(5 * bs.dt) and bs.t[1] == pytest.approx(bs.dt)
     bs.reset(lanes=[1])
     assert not bs.terminated.any()
+
+
+# ---- with a state estimator ----------------------------------------------------------------------
+
+# The EKF on the sensors (IMU at 1 kHz, so a 0.3 s run reads past the first 256-row block of its
+# stream and a batch refills it), fixes between IMU samples on the analytic plant's 2 ms step.
+SENSORS = {
+    "imu": {"rate": 1000.0, "gyro_noise": 0.003, "accel_noise": 0.05, "gyro_bias_walk": 1e-3, "gyro_bias_std": 0.01},
+    "fix": {"rate": 200.0, "position_noise": 0.005, "attitude_noise": 0.01},
+}
+
+
+def _estimated(kind: str = "ekf", duration: float = 0.3):
+    sc = load_scenario("sim1").with_overrides(duration=duration)
+    r = dict(REALISM, latency=0.002, **SENSORS, estimator={"kind": kind})
+    return replace(sc, realism=parse_realism(r, sc.dt))
+
+
+@pytest.mark.parametrize("engine", ["mujoco", "analytic"])
+@pytest.mark.parametrize("kind", ["ekf", "complementary"])
+def test_the_law_stepping_a_simulator_with_an_estimator_equals_the_compiled_closed_loop(engine, kind):
+    """step() returns the estimate (delayed, with the measurement noise): the Python law reading it
+    flies simulate()'s compiled run with the estimator, bit for bit (the same kernels)."""
+    sc = _estimated(kind)
+    want = simulate(sc, engine, analytic_control="held")
+    assert "estimate_position" in want.arrays
+    sim = Simulator(sc, engine)
+    _fly(sim, FeedbackLinearizationController(sc.gains, sc.vehicle.params))
+    _assert_same(sim.log(), want)
+
+
+def test_a_batch_with_an_estimator_runs_compiled_and_equals_its_single_runs(monkeypatch):
+    import quadfl.sim.effects
+    from quadfl.sim.batch import simulate_batch
+
+    sc = _estimated()
+    ov = dict(OVERRIDES, **{"realism.seed": np.array([3, 8, 13])})
+    singles = [simulate(*case(sc, ov, i)[:1], plant_params=case(sc, ov, i)[1]) for i in range(3)]
+
+    def no_python_loop(*args, **kwargs):
+        raise AssertionError("a batch with an estimator ran the Python loop")
+
+    monkeypatch.setattr(quadfl.sim.effects, "run_effects", no_python_loop)
+    for group in (True, False):  # on lanes (a Batch and a thread each), and on one Batch
+        res = simulate_batch(sc, 3, ov, nthread=2, group=group)
+        assert res.metadata["controller_mode"] == "compiled"
+        for i, log in enumerate(singles):
+            assert res.status[i] == log.metadata["status"] == "completed"
+            for name in ("position", "attitude", "estimate_position", "estimate_attitude_rate", "applied_forces"):
+                np.testing.assert_array_equal(res.arrays[name][i], log.arrays[name], err_msg=f"{name} lane {i}")
+
+
+@pytest.mark.parametrize("engine", ["mujoco", "analytic"])
+def test_batch_lanes_with_an_estimator_equal_single_simulators_and_restart_alone(engine):
+    sc = _estimated(duration=0.3)
+    n = 3
+    bs = BatchSimulator(sc, n, OVERRIDES, engine=engine, record=True)
+    singles = [Simulator(*case(sc, OVERRIDES, i)[:1], engine, plant_params=case(sc, OVERRIDES, i)[1]) for i in range(n)]
+    for s in singles:
+        s.reset()
+    cmds = _commands(sc, sc.n_steps + 1)
+    k = 0
+    while not bs.done.all():
+        forces = np.stack([cmds[k] + 0.01 * i for i in range(n)])
+        state = bs.step(forces)
+        for i, s in enumerate(singles):
+            np.testing.assert_array_equal(state.as_vector()[i], s.step(forces[i]).as_vector(), err_msg=f"{i} {k}")
+        k += 1
+    for i, s in enumerate(singles):
+        _assert_same(bs.log(i), s.log())
+    # a lane reset restarts its estimator and its sensor streams: it flies the first steps again
+    bs.reset(lanes=[1])
+    first = singles[1]
+    first.reset()
+    for k in range(5):
+        forces = np.stack([cmds[k] + 0.01 * i for i in range(n)])
+        np.testing.assert_array_equal(bs.step(forces).as_vector()[1], first.step(forces[1]).as_vector())

@@ -12,9 +12,10 @@ latency and an estimator, on both plants, in one held loop.
   (:mod:`quadfl.sim.mujoco_effects`) in every RK4 stage of ``mj_step``.
 * :func:`run_effects` is :func:`quadfl.sim.simulate.simulate`'s held loop for such a plant in
   Python, with the transport delay (``[realism] latency``) and the estimator (``[realism.estimator]``).
-  Without an estimator the compiled engine runs the effects instead (:func:`compiled_effects`;
-  :mod:`quadfl.sim.engine`), and equals this loop: bit for bit on MuJoCo, to a few ulp on the
-  analytic plant.
+  A compiled controller flies them in the compiled engine instead (:func:`compiled_effects`;
+  :mod:`quadfl.sim.engine`), which equals this loop: bit for bit on MuJoCo, to a few ulp on the
+  analytic plant, and with an estimator to rounding (its covariance products are summed in
+  another order).
 
 Both plants hold the command omega_cmd = sqrt(clip(f, k_eta omega_min^2, k_eta omega_max^2) / k_eta)
 and the wind over a step (zero-order hold), and evaluate everything that depends on the state in
@@ -80,11 +81,12 @@ def uses_effects(scenario) -> bool:
 
 def compiled_effects(scenario, engine: str) -> bool:
     """Whether the compiled engine runs ``scenario``'s effects: rotor speeds, aerodynamics, ground
-    effect and latency, with no estimator, on MuJoCo (the passive callback) or the analytic plant
+    effect, latency and the estimator, on MuJoCo (the passive callback) or the analytic plant
     (:func:`quadfl.sim.engine.plant.effects_derivative` in its compiled RK4 loop; the latency's ring
-    buffer, :func:`quadfl.sim.engine.stages.delayed`, in both). An estimator runs in :func:`run_effects`
-    (Python)."""
-    return engine in ("mujoco", "analytic") and scenario.realism.estimator is None
+    buffer, :func:`quadfl.sim.engine.stages.delay_slot`, and the estimator's kernels,
+    :mod:`quadfl.sim.engine.estimator`, in both). A controller that is not compiled flies them in
+    :func:`run_effects` (Python)."""
+    return engine in ("mujoco", "analytic")
 
 
 def _rotor_offsets(params: QuadParams) -> np.ndarray:
@@ -203,11 +205,23 @@ class AnalyticEffectsPlant:
         return self.effects.rotor.k_eta * self.rotor_speeds**2
 
 
-def effects_model(dt: float, vehicle, params: QuadParams, effects: PlantEffects, general_inertia: bool = False):
+def effects_model(
+    dt: float, vehicle, params: QuadParams, effects: PlantEffects, general_inertia: bool = False, shared: bool = False
+):
     """The plant vehicle's MuJoCo model at step dt with the rotor speeds as actuator filters and the
     callback's coefficients (:mod:`quadfl.sim.mujoco_effects`) of ``params`` (a plant override's mass,
-    inertia, rotor sites and COM written in) and ``effects``, finished (ids filled)."""
+    inertia, rotor sites and COM written in) and ``effects``, finished (ids filled). Building one
+    installs the passive callback (once per process, :func:`quadfl.sim.mujoco_effects.install_callback`:
+    one line where it is unavailable). ``shared``: compiled once per process for these arguments and
+    shared (:func:`quadfl.sim.plants.shared_model`), for plants that only read it."""
     from quadfl.sim import mujoco_effects as E
+
+    E.install_callback()
+    if shared:
+        from quadfl.sim.plants import shared_model
+
+        key = ("effects", dt, vehicle, params, effects, bool(general_inertia))
+        return shared_model(key, lambda: effects_model(dt, vehicle, params, effects, general_inertia))
 
     def edit(spec):
         E.add_effects(spec, params, effects.rotor, effects.aero, effects.ground, vehicle.body)
@@ -231,8 +245,9 @@ class MujocoEffectsPlant:
     """The plant vehicle's MuJoCo model with the rotor speeds as actuator states and the wrench of
     :func:`effects_wrench` applied by :mod:`quadfl.sim.mujoco_effects`' passive-force callback.
 
-    The callback is global to the process: :func:`run_effects` installs it for the run only
-    (``mujoco_effects.effects_callback``), and it leaves every model without quadfl's coefficients alone.
+    The callback is global to the process: building the model installs it, once per process
+    (:func:`quadfl.sim.mujoco_effects.install_callback`), and it leaves every model without quadfl's
+    coefficients alone.
     """
 
     def __init__(self, dt: float, vehicle, params: QuadParams, effects: PlantEffects):
@@ -242,7 +257,7 @@ class MujocoEffectsPlant:
         self._E = E
         self.params = params
         self.effects = effects
-        model = effects_model(dt, vehicle, params, effects, not params.inertia_is_diagonal)
+        model = effects_model(dt, vehicle, params, effects, not params.inertia_is_diagonal, shared=True)
         self._plant = MujocoPlant(dt, model=model, com_B=params.com)
         self.model, self.data = self._plant.model, self._plant.data
         self.dt = dt
@@ -409,19 +424,11 @@ def run_effects(engine: str, controller, scenario, t_grid, ref, recorder, plant_
     if estimator is not None:
         for name in ("position", "velocity", "attitude", "attitude_rate"):
             a[f"estimate_{name}"] = np.full((n + 1, 3), np.nan)
-    from contextlib import AbstractContextManager, nullcontext
-
-    callback: AbstractContextManager[None] = nullcontext()
-    if isinstance(plant, MujocoEffectsPlant):
-        from quadfl.sim.mujoco_effects import effects_callback
-
-        callback = effects_callback()
-    with callback:
-        _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar)
+    _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar)
 
 
 def _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar) -> None:
-    """:func:`run_effects`' steps (the MuJoCo callback installed around it)."""
+    """:func:`run_effects`' steps."""
     from quadfl.sim.simulate import _ref_at, check_command, check_plant
 
     r = scenario.realism

@@ -59,9 +59,12 @@ Per simulation of a ``mujoco.batch.Batch`` (mujoco 4.1): ``b.numeric(NUMERIC_NAM
 :func:`python_passive` is the reference implementation (numpy, through ``body_wrench_B``); the compiled
 callback (a numba ``cfunc``, ``cache=True``, fastmath off) writes the same floating-point operations in
 scalar form and reads the struct fields from raw pointers, at byte offsets found at import by scanning
-the ``mjModel`` / ``mjData`` structs for known array addresses (:func:`discover_offsets`). Where that
-fails, :func:`effects_callback` falls back to the Python callback with a warning (which a
-``mujoco.batch.Batch`` refuses: its physics callbacks must be C functions).
+the ``mjModel`` / ``mjData`` structs for known array addresses (:func:`discover_offsets`). It is
+installed once per process (:func:`install_callback`, when the first model with the effects is
+built) and stays: models without the numeric pass through it. Where the offsets are not found, a
+plant with rotor speeds is refused in one line (:func:`unavailable_message`), not flown by the
+Python callback (80-100x slower, and refused by a ``mujoco.batch.Batch``, whose physics callbacks
+must be C functions).
 """
 
 from __future__ import annotations
@@ -70,7 +73,6 @@ import contextlib
 import ctypes
 import math
 import threading
-import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -106,6 +108,8 @@ __all__ = [
     "set_wind",
     "python_passive",
     "effects_callback",
+    "install_callback",
+    "unavailable_message",
     "StructOffsets",
     "discover_offsets",
     "OFFSETS",
@@ -805,51 +809,63 @@ def _compiled_callback() -> Any | None:
 
 
 _INSTALL_LOCK = threading.Lock()
-_INSTALLED = [0]  # how many effects_callback contexts are open (on any thread)
-_PREVIOUS: list[Any] = [None]  # the callback the first of them replaced
+
+
+def unavailable_message() -> str:
+    """The one line that refuses a plant with rotor speeds where the compiled callback is unavailable."""
+    return (
+        "vehicle.rotor: rotor speeds need quadfl's compiled passive-force callback, which is unavailable with "
+        f"this MuJoCo ({OFFSETS_ERROR or 'its struct offsets were not found'})"
+    )
+
+
+def install_callback() -> None:
+    """Install the compiled callback as ``mjcb_passive``, once per process (again only if something
+    else replaced it). It reads its coefficients from each model it is called with and leaves every
+    model without quadfl's numeric alone, so it stays installed for every run, on every thread and
+    every ``mujoco.batch`` Batch, and nothing uninstalls it.
+
+    Raises
+    ------
+    ScenarioError
+        One line (:func:`unavailable_message`) where the callback cannot be compiled here (the struct
+        offsets of this MuJoCo were not found): a Python callback would fly 80-100x slower, and a
+        ``mujoco.batch`` Batch refuses one.
+    """
+    from quadfl.errors import ScenarioError
+
+    try:
+        native = _compiled_callback()
+    except Exception as exc:  # noqa: BLE001 - numba's errors: refuse in one line
+        raise ScenarioError(f"{unavailable_message()}; {' '.join(f'{type(exc).__name__}: {exc}'.split())}") from None
+    if native is None:
+        raise ScenarioError(unavailable_message())
+    with _INSTALL_LOCK:
+        if mujoco.get_mjcb_passive() is not native:
+            mujoco.set_mjcb_passive(native)
 
 
 @contextlib.contextmanager
 def effects_callback(compiled: bool = True) -> Iterator[None]:
-    """Install the effects as ``mjcb_passive`` for the duration; restore the previous callback on exit
-    (of the last of several contexts open at once, on any thread: they share one installation).
+    """The effects' passive callback for the duration.
 
     Parameters
     ----------
     compiled : bool, optional
-        True: the numba callback (no GIL, usable on ``mujoco.batch`` threads); where its struct offsets
-        could not be found, the Python one with a warning. False: :func:`python_passive`.
+        True: :func:`install_callback` (installed for good: leaving the context uninstalls nothing).
+        False: :func:`python_passive`, the numpy reference, for the duration only (tests and
+        benchmarks compare against it; not for runs on several threads), then the compiled callback
+        where it was installed before.
     """
-    callback: Any = python_passive
     if compiled:
-        try:
-            native = _compiled_callback()
-        except Exception as exc:  # noqa: BLE001 - numba's errors: fall back
-            native, reason = None, " ".join(f"{type(exc).__name__}: {exc}".split())
-        else:
-            reason = OFFSETS_ERROR or ""
-        if native is None:
-            warnings.warn(
-                f"quadfl effects: no compiled passive callback ({reason}); using the Python one "
-                "(slow, and refused by mujoco.batch)",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-        else:
-            callback = native
-    # Reference-counted: runs on several threads at once (quadfl compare's pool, a sweep's chunks)
-    # share one installation; the first in installs, the last out restores the previous callback.
-    # (The callback leaves every model without quadfl's numeric alone, so it may stay while others run.)
+        install_callback()
+        yield
+        return
     with _INSTALL_LOCK:
-        if _INSTALLED[0] == 0:
-            _PREVIOUS[0] = mujoco.get_mjcb_passive()
-            mujoco.set_mjcb_passive(callback)
-        _INSTALLED[0] += 1
+        previous = mujoco.get_mjcb_passive()
+        mujoco.set_mjcb_passive(python_passive)
     try:
         yield
     finally:
         with _INSTALL_LOCK:
-            _INSTALLED[0] -= 1
-            if _INSTALLED[0] == 0:
-                mujoco.set_mjcb_passive(_PREVIOUS[0])
-                _PREVIOUS[0] = None
+            mujoco.set_mjcb_passive(previous)

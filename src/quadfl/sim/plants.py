@@ -6,6 +6,9 @@ report the state in the paper's coordinates (:class:`~quadfl.model.state.QuadSta
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable
 from typing import Protocol
 
 import mujoco
@@ -157,15 +160,46 @@ class MujocoPlant:
         return float(self.data.time)
 
 
+MODEL_CACHE_SIZE = 32
+"""Models :func:`shared_model` keeps (the most recently used)."""
+
+_MODELS: OrderedDict[Hashable, mujoco.MjModel] = OrderedDict()
+_MODELS_LOCK = threading.Lock()
+
+
+def shared_model(key: Hashable, build: Callable[[], mujoco.MjModel]) -> mujoco.MjModel:
+    """The model ``build()`` compiles for ``key`` (every parameter that determines it), compiled once
+    per process and shared by every plant that asks for it: the runs of a sweep or a campaign on one
+    vehicle skip the MjSpec compile (5 ms a run). Each plant makes its own MjData on it; nothing
+    writes to a model once it is built (MuJoCo only reads it while stepping). The last
+    :data:`MODEL_CACHE_SIZE` are kept; two threads missing at once may each compile (the same model)."""
+    with _MODELS_LOCK:
+        model = _MODELS.get(key)
+        if model is not None:
+            _MODELS.move_to_end(key)
+            return model
+    model = build()
+    with _MODELS_LOCK:
+        model = _MODELS.setdefault(key, model)
+        while len(_MODELS) > MODEL_CACHE_SIZE:
+            _MODELS.popitem(last=False)
+    return model
+
+
 def make_mujoco_plant(
     dt: float, vehicle: Vehicle | None = None, params: QuadParams | None = None, rotor_lag: float = 0.0
 ) -> MujocoPlant:
     """A :class:`MujocoPlant` of ``vehicle`` (default the paper's), optionally with plant parameters
-    ``params`` that differ from the vehicle's and rotor lag; the COM offset is the plant's."""
+    ``params`` that differ from the vehicle's and rotor lag; the COM offset is the plant's. Its model
+    is compiled once per process for these arguments (:func:`shared_model`)."""
     vehicle = PAPER_VEHICLE if vehicle is None else vehicle
     if vehicle.is_paper and params is None and rotor_lag <= 0:
-        return MujocoPlant(dt)
-    model = build_mujoco_model(dt, params, rotor_lag, vehicle)
+        from quadfl.model.template import model_path
+
+        return MujocoPlant(dt, model=shared_model(("template", str(model_path()), dt), lambda: load_model(dt)))
+    model = shared_model(
+        ("vehicle", dt, vehicle, params, float(rotor_lag)), lambda: build_mujoco_model(dt, params, rotor_lag, vehicle)
+    )
     return MujocoPlant(dt, model=model, com_B=(params or vehicle.params).com)
 
 

@@ -98,22 +98,47 @@ def _message(code: int, t: float, cfg: np.ndarray, wk: np.ndarray) -> str:
     return str(failure(code, t, wk, cfg, "external"))
 
 
+_FIELDS = {
+    "position": (K.S_P, 3),
+    "velocity": (K.S_V, 3),
+    "attitude": (K.S_A, 3),
+    "attitude_rate": (K.S_AD, 3),
+    "rotation": (K.S_R, 9),
+    "quaternion": (K.S_Q, 4),
+    "body_rate": (K.S_W, 3),
+}
+
+
+class _StateView(QuadState):
+    """A :class:`~quadfl.model.state.QuadState` over a copy of a kernel state vector (STATE_SIZE, or
+    (N, STATE_SIZE)): each field (the sensor-side rotation, quaternion and body rate included) is a
+    view of it, made when first read, so a step returns its state without building seven arrays a
+    caller may not read."""
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        where = _FIELDS.get(name)
+        buf = self.__dict__.get("_buf")
+        if where is None or buf is None:  # not a field, or made by the constructor (dataclasses.replace)
+            return QuadState.__getattr__(self, name)
+        o, size = where
+        value = buf[..., o : o + size]
+        if name == "rotation":
+            value = value.reshape(*buf.shape[:-1], 3, 3)
+        self.__dict__[name] = value
+        return value
+
+    def __reduce__(self):
+        return QuadState.measured, tuple(getattr(self, f) for f in _FIELDS)[:4], {
+            f: getattr(self, f) for f in ("rotation", "quaternion", "body_rate")
+        }
+
+
 def _state_of(buf: np.ndarray) -> QuadState:
-    """A QuadState over a copy of a state vector (STATE_SIZE or (N, STATE_SIZE)): the sensor-side
-    fields (rotation, quaternion, body rate) included; built without QuadState's constructor, which
+    """A QuadState over a copy of a state vector (STATE_SIZE or (N, STATE_SIZE)), its fields views
+    made on first use (:class:`_StateView`): about a microsecond, where QuadState's constructor
     costs a microsecond per field."""
-    b = buf.copy()
-    st = object.__new__(QuadState)
-    lead = b.shape[:-1]
-    st.__dict__.update(
-        position=b[..., K.S_P : K.S_P + 3],
-        velocity=b[..., K.S_V : K.S_V + 3],
-        attitude=b[..., K.S_A : K.S_A + 3],
-        attitude_rate=b[..., K.S_AD : K.S_AD + 3],
-        rotation=b[..., K.S_R : K.S_R + 9].reshape(*lead, 3, 3),
-        quaternion=b[..., K.S_Q : K.S_Q + 4],
-        body_rate=b[..., K.S_W : K.S_W + 3],
-    )
+    st = object.__new__(_StateView)
+    st.__dict__["_buf"] = buf.copy()
     return st
 
 
@@ -168,13 +193,9 @@ class _Commands:
         """One command into ``row`` (9,) or N commands into rows (N, 9)."""
         if type(command) is np.ndarray and command.shape == (4,) and row.ndim == 1:  # the common case, quickly
             row[0:4] = command
-            B = self._B
-            f0, f1, f2, f3 = command.tolist()
-            row[7] = B[0][0] * f0 + B[0][1] * f1 + B[0][2] * f2 + B[0][3] * f3
-            for r in (1, 2, 3):
-                row[3 + r] = B[r][0] * f0 + B[r][1] * f1 + B[r][2] * f2 + B[r][3] * f3
-            row[8] = math.nan
+            row[9] = 1.0  # the kernel derives (u, tau_B) = B f (eq. 1) in this order
             return
+        row[..., 9] = 0.0
         forces = getattr(command, "rotor_forces", None)
         if forces is not None:  # a Command (or the paper's ControlOutput)
             row[..., 0:4] = forces
@@ -218,13 +239,9 @@ class _Commands:
 
 
 def _callback_stack(effects) -> ExitStack:
-    """The passive-force callback of the rotor-speed plant, installed while a simulator lives."""
-    stack = ExitStack()
-    if effects is not None:
-        from quadfl.sim import mujoco_effects as E
-
-        stack.enter_context(E.effects_callback())
-    return stack
+    """What a simulator holds while it lives (the rotor-speed plant's passive-force callback is
+    installed once per process when its model is built: nothing to hold)."""
+    return ExitStack()
 
 
 # ---- one vehicle ------------------------------------------------------------------------------------
@@ -284,7 +301,12 @@ class Simulator:
         self._commands = _Commands(sc.vehicle.params, self.effects.rotor if self.effects is not None else None)
         self._cmd = np.zeros(K.CMD_SIZE)
         self._meas = np.zeros(K.STATE_SIZE)
-        self._log = np.full((self.n + 1, K.NCOL), np.nan)
+        self._estimated = r.estimator is not None
+        if self._estimated and self.effects is not None and engine == "mujoco":
+            from quadfl.sim.engine import _effects_config
+
+            _effects_config(self._cfg, self.effects, self.params)  # what the accelerometer feels
+        self._log = np.full((self.n + 1, K.NCOL_EST if self._estimated else K.NCOL), np.nan)
         self._scratch = np.zeros(96)
         self._stack = _callback_stack(self.effects if engine == "mujoco" else None)
         self._plant = self._build_plant()
@@ -298,11 +320,6 @@ class Simulator:
         self._code = K.OK
         self._state: QuadState | None = None
         self._seed = r.seed
-        if r.estimator is not None:
-            raise ScenarioError(
-                "realism.estimator: the stepped simulator does not run a state estimator yet; "
-                "remove [realism.estimator] or use simulate()"
-            )
 
     # -- construction --------------------------------------------------------------------------------
 
@@ -334,11 +351,11 @@ class Simulator:
     ) -> QuadState:
         """Start again at t = 0 and return what a controller reads there.
 
-        ``seed``: the seed of the measurement-noise and gust streams (default the scenario's
+        ``seed``: the seed of the measurement-noise, gust and sensor streams (default the scenario's
         ``[realism] seed``); ``initial``: the initial state (default the scenario's); ``rotor_forces``:
         the rotor state at t = 0 with rotor lag or rotor speeds [N] (default the plant's hover split).
         """
-        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, noise_table, work_size
+        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, EstimatorSetup, noise_table, work_size
 
         sc, r, cfg = self.scenario, self.scenario.realism, self._cfg
         self._seed = r.seed if seed is None else int(seed)
@@ -349,7 +366,12 @@ class Simulator:
             noise_table(self._seed, MEASUREMENT_STREAM, 12, n // every + 1) if r.has_noise else np.zeros((1, 12))
         )
         self._gust = noise_table(self._seed, GUST_STREAM, 3, n + 2) if cfg[K.C_WIND] != 0.0 else np.zeros((1, 3))
-        self._wk = wk = np.zeros(work_size(r.latency_steps(sc.dt), n))
+        base = work_size(r.latency_steps(sc.dt), n)
+        est = EstimatorSetup(r, sc.dt, self.params.g, init, self._seed, n) if self._estimated else None
+        self._wk = wk = np.zeros(base + (est.size if est is not None else 0))
+        if est is not None:
+            est.attach(cfg, wk, base)
+        wk[K.W_FAPP : K.W_FAPP + 4] = rotor0  # the forces applied before step 0 (the accelerometer's at k = 0)
         wk[K.W_YAW] = float(np.asarray(init.attitude, float)[2])
         self._log[:] = np.nan
         self._k, self._rows, self._code, self._message = 0, 0, K.OK, ""
@@ -379,7 +401,7 @@ class Simulator:
                 air = d.userdata[E.wind_slice(plant.model)]
             self._io = (d.qpos, d.qvel, d.warning.number, d.ctrl, d.act, d.xfrc_applied[int(plant.body_id)], air)
             qpos, qvel, warn = self._io[:3]
-            code = kern.mujoco_observe(0, qpos, qvel, warn, cfg, wk, self._noise, self._meas)
+            code = kern.mujoco_observe(0, qpos, qvel, d.act, warn, cfg, wk, self._noise, self._gust, self._meas)
         else:
             z = wk[K.W_X : K.W_X + 16]
             z[:12] = init.as_vector()
@@ -389,7 +411,7 @@ class Simulator:
                 z[12:] = commanded_rotor_speeds(self.effects.rotor, rotor0)
             else:
                 z[12:] = rotor0
-            code = kern.analytic_observe(0, cfg, wk, self._noise, self._meas)
+            code = kern.analytic_observe(0, cfg, wk, self._noise, self._gust, self._meas)
         assert code == K.OK  # the state at t = 0 is the scenario's (checked finite)
         self._state = _state_of(self._meas)
         return self._state
@@ -433,7 +455,11 @@ class Simulator:
         if self.done:
             raise SimulatorError(f"the run is over ({self.status.value} at t = {self.t:.4f} s): call reset()")
         cmd = self._cmd
-        self._commands.fill(cmd, command)
+        if type(command) is np.ndarray and command.shape == (4,):  # rotor forces, the common case, quickly
+            cmd[0:4] = command
+            cmd[9] = 1.0  # the kernel derives (u, tau_B) of eq. (1)
+        else:
+            self._commands.fill(cmd, command)
         kern = self._kern
         k, n, every, cfg, wk = self._k, self.n, self.every, self._cfg, self._wk
         log, reft, noise, gust, meas = self._log, self._reft, self._noise, self._gust, self._meas
@@ -448,7 +474,7 @@ class Simulator:
                 mj_step(m, d)
                 k += 1
                 if k % every == 0:
-                    code = kern.mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, meas)
+                    code = kern.mujoco_observe(k, qpos, qvel, act, warn, cfg, wk, noise, gust, meas)
                     break
                 code = kern.mujoco_between(
                     k, qpos, qvel, warn, cmd, ctrl, act, xfrc, air, cfg, wk, reft, noise, gust, log[k]
@@ -543,8 +569,6 @@ class BatchSimulator:
         sc = as_scenario(scenario)
         if engine not in ENGINES:
             raise ScenarioError(f"engine: unknown engine {engine!r} (one of {', '.join(ENGINES)})")
-        if sc.realism.estimator is not None:
-            raise ScenarioError("realism.estimator: the stepped batch does not run a state estimator yet")
         self.scenario, self.engine, self.n = sc, engine, int(n)
         self.ov = check_overrides(overrides or {}, self.n, dt=sc.dt)
         self.steps = sc.n_steps
@@ -568,8 +592,19 @@ class BatchSimulator:
         from quadfl.sim.engine import check_delay_memory, work_size
 
         check_delay_memory(delay, self.steps, n_, sc.dt)
-        self._wk = np.zeros((n_, work_size(delay, self.steps)))
-        self._log = np.full((n_, self.steps + 1 if self._full else 1, K.NCOL), np.nan)
+        self._base = work_size(delay, self.steps)
+        self._est = None
+        if sc.realism.estimator is not None:  # each lane's estimator block, its streams refilled as it reads
+            from quadfl.sim.engine import EstimatorStreams, _batch_estimators
+
+            self._est = _batch_estimators(sc, inputs, self._cfg, n_, slots=self._est_slots())
+        self._wk = np.zeros((n_, self._base + (self._est[0].size if self._est else 0)))
+        self._est_streams = None
+        if self._est:
+            for i, setup in enumerate(self._est):
+                setup.attach(self._cfg[i], self._wk[i], self._base)
+            self._est_streams = EstimatorStreams(self._est, self._wk, self._base, self._est_slots())
+        self._log = np.full((n_, self.steps + 1 if self._full else 1, K.NCOL_EST if self._est else K.NCOL), np.nan)
         self._cmd = np.zeros((n_, K.CMD_SIZE))
         self._meas = np.zeros((n_, K.STATE_SIZE))
         self._ks = np.zeros(n_, dtype=np.int64)
@@ -587,6 +622,11 @@ class BatchSimulator:
         if engine == "mujoco":
             self._build_batch(nthread)
         self.reset()
+
+    def _est_slots(self) -> int:
+        """Blocks in a lane's sensor tables: a MuJoCo lane reads one row a call, an analytic lane up to
+        a control period's (one kernel call a period)."""
+        return 2 if self.engine == "mujoco" else 2 + -(-self.every // K.EST_BLOCK)
 
     def _analytic_configs(self) -> np.ndarray:
         """Each lane's configuration for the analytic plant (its case's, as a single Simulator's)."""
@@ -607,12 +647,7 @@ class BatchSimulator:
         if inputs.get("effects") is not None:
             from quadfl.sim import mujoco_effects
 
-            if mujoco_effects._compiled_callback() is None:
-                raise ScenarioError(
-                    "vehicle.rotor: a batch with rotor speeds needs the compiled passive callback, which is "
-                    f"unavailable here ({mujoco_effects.OFFSETS_ERROR})"
-                )
-            self._stack.enter_context(mujoco_effects.effects_callback())
+            mujoco_effects.install_callback()  # one line where it is unavailable
         self._rotor0 = np.broadcast_to(sc.plant_vehicle.params.hover_forces, (self.n, 4)).copy()
         if "plant" in inputs and inputs["plant"] is not None:
             self._rotor0 = np.array([self._lane_params(i).hover_forces for i in range(self.n)])
@@ -675,6 +710,17 @@ class BatchSimulator:
         wk, cfg, init = self._wk, self._cfg, self.inputs["initial"]
         wk[idx] = 0.0
         wk[idx, K.W_YAW] = init["attitude"][idx, 2]
+        if self._est:
+            from quadfl.sim.engine import EstimatorSetup
+
+            assert self._est_streams is not None
+            r = self.scenario.realism
+            g = self.scenario.plant_vehicle.params.g
+            for i in idx.tolist():
+                st = QuadState(*(init[f][i] for f in ("position", "velocity", "attitude", "attitude_rate")))
+                setup = EstimatorSetup(r, self.dt, g, st, int(self._seeds[i]), self.steps, self._est_slots())
+                setup.attach(cfg[i], wk[i], self._base)
+                self._est_streams.restart(i, int(self._seeds[i]))
         self._ks[idx] = 0
         self._codes[idx] = K.OK
         self._log[idx] = np.nan
@@ -700,10 +746,12 @@ class BatchSimulator:
                         [commanded_rotor_speeds(fx["rotor"][i], self._rotor0[i]) for i in idx.tolist()]
                     )
             self._fresh = False
+            wk[idx, K.W_FAPP : K.W_FAPP + 4] = self._rotor0[idx]  # the forces before step 0 (the accelerometer's)
             warn = b.warning[:, :, 1]
             kern.batch_observe(
-                self._ks, self._qpos, self._qvel, warn, cfg, wk, self._streams.noise, self._meas, sel, self._codes
-            )
+                self._ks, self._qpos, self._qvel, self._act, warn, cfg, wk, self._streams.noise, self._streams.gust,
+                self._meas, sel, self._codes,
+            )  # fmt: skip
         else:
             for i in idx.tolist():
                 z = wk[i, K.W_X : K.W_X + 16]
@@ -711,7 +759,10 @@ class BatchSimulator:
                 lane_fx = self._lane_effects(i)
                 rotor0 = self._lane_params(i).hover_forces
                 z[12:] = commanded_rotor_speeds(lane_fx.rotor, rotor0) if lane_fx is not None else rotor0
-                kern.analytic_observe(0, cfg[i], wk[i], self._streams.lane_noise(i), self._meas[i])
+                wk[i, K.W_FAPP : K.W_FAPP + 4] = rotor0
+                kern.analytic_observe(
+                    0, cfg[i], wk[i], self._streams.lane_noise(i), self._streams.lane_gust(i), self._meas[i]
+                )
         self._alive[idx] = True
         return _state_of(self._meas)
 
@@ -737,6 +788,8 @@ class BatchSimulator:
                 ks, steps, cmd, cfg, wk, self._reft, streams.noise, streams.gust, self._log, self._full,
                 self._scratch, self._meas, alive, codes,
             )  # fmt: skip
+            if self._est_streams is not None:
+                self._est_streams.refill()
             self._end_finished()
             return _state_of(self._meas)
         b = self._b
@@ -746,10 +799,15 @@ class BatchSimulator:
         )  # fmt: skip
         warn = b.warning[:, :, 1]
         log, reft, full = self._log, self._reft, self._full
+        est = self._est_streams
         for j in range(every):
             if j > 0:
                 streams.refill(ks, alive)
-                kern.batch_observe(ks, qpos, qvel, warn, cfg, wk, streams.noise, self._meas, alive, codes)
+                kern.batch_observe(
+                    ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes
+                )
+                if est is not None:
+                    est.refill()
             streams.refill_gust(ks, alive)
             kern.batch_act(ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, reft, streams.gust, log, full, alive, codes)
             live = alive & (ks < steps)
@@ -761,7 +819,9 @@ class BatchSimulator:
             if not alive.any():
                 break
         streams.refill(ks, alive)
-        kern.batch_observe(ks, qpos, qvel, warn, cfg, wk, streams.noise, self._meas, alive, codes)
+        kern.batch_observe(ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes)
+        if est is not None:
+            est.refill()
         self._end_finished()
         return _state_of(self._meas)
 
@@ -909,3 +969,6 @@ class _LaneStreams:
 
     def lane_noise(self, i: int) -> np.ndarray:
         return np.ascontiguousarray(self.noise[:, i])
+
+    def lane_gust(self, i: int) -> np.ndarray:
+        return np.ascontiguousarray(self.gust[:, i])

@@ -30,13 +30,11 @@ One front door, :func:`simulate_batch`, and a module per part:
 from __future__ import annotations
 
 from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
 from typing import Literal
 
 import mujoco
 import numpy as np
 
-from quadfl.errors import ScenarioError
 from quadfl.model.params import QuadParams
 from quadfl.sim.batch.batched_loop import batched_loop
 from quadfl.sim.batch.lanes import (
@@ -108,10 +106,10 @@ def _metadata_gains(controller):
 def needs_effects_loop(scenario: Scenario, overrides, mode: str = "compiled") -> bool:
     """Whether a batch of ``scenario`` with these override names runs one
     :func:`quadfl.sim.simulate.simulate` per simulation (:mod:`quadfl.sim.effects`' Python loop):
-    an estimator (the compiled batch has none), or rotor speeds, aerodynamics, ground effect or latency
-    under a controller that is not compiled. The compiled batch runs those four itself (the passive
-    callback on the Batch's threads, the latency's ring buffer in each simulation's work vector)."""
-    if scenario.realism.estimator is not None:
+    an estimator, rotor speeds, aerodynamics, ground effect or latency under a controller that is not
+    compiled. The compiled batch runs those itself (the passive callback on the Batch's threads, the
+    latency's ring buffer and the estimator's block in each simulation's work vector)."""
+    if scenario.realism.estimator is not None and mode != "compiled":
         return True
     from quadfl.sim.effects import uses_effects
 
@@ -221,20 +219,13 @@ def simulate_batch(
         from quadfl.sim.engine import check_delay_memory
 
         check_delay_memory(int(inputs["delay"].max()), scenario.n_steps, n, scenario.dt)
-    callback: AbstractContextManager[None] = nullcontext()
-    if inputs.get("effects") is not None and mode == "compiled":
+    if inputs.get("effects") is not None:
         from quadfl.sim import mujoco_effects
 
-        if mujoco_effects._compiled_callback() is None:  # a Batch takes only a C callback
-            raise ScenarioError(
-                "vehicle.rotor: a batch with rotor speeds needs the compiled passive callback, which is "
-                f"unavailable here ({mujoco_effects.OFFSETS_ERROR}); single runs still fly (slowly, in Python)"
-            )
-        callback = mujoco_effects.effects_callback()  # the rotors' and the air's wrench, on every thread
-    with callback:
-        parts = _run(
-            scenario, ov, inputs, n, controller, params, mode, nthread, record, envelope_points, progress, group
-        )
+        # the rotors' and the air's wrench on every thread, installed once per process (one line
+        # before any Batch is built where the compiled callback is unavailable)
+        mujoco_effects.install_callback()
+    parts = _run(scenario, ov, inputs, n, controller, params, mode, nthread, record, envelope_points, progress, group)
     status, messages, rows, acc, arrays, env_t, envelope = merge_parts(parts, record)
     return BatchResult(
         scenario=scenario,

@@ -53,6 +53,7 @@ __all__ = [
 
 NOISE_BLOCK = 256  # as quadfl.sim.realism.NOISE_BLOCK: samples are drawn per simulation in blocks of this many steps
 MEASUREMENT_STREAM, GUST_STREAM = 0, 1  # as quadfl.sim.realism
+IMU_STREAM, FIX_STREAM = 2, 3  # as quadfl.sim.estimation
 
 
 # ---- packing ------------------------------------------------------------------------------------
@@ -198,6 +199,120 @@ def work_size(delay: int, n: int) -> int:
     ``delay`` steps over ``n`` steps the ring buffer of min(delay, n) + 1 states
     (:func:`quadfl.sim.engine.stages.delayed`)."""
     return K.WORK_SIZE + (min(int(delay), int(n)) + 1) * K.STATE_SIZE if delay > 0 else K.WORK_SIZE
+
+
+# ---- the estimator's configuration, work block and streams ------------------------------------------
+
+
+def _stream_rows(samples: int) -> int:
+    """Rows of a stream table holding ``samples`` rows, whole blocks of K.EST_BLOCK."""
+    return -(-max(int(samples), 1) // K.EST_BLOCK) * K.EST_BLOCK
+
+
+class EstimatorSetup:
+    """One simulation's compiled estimator: its configuration ``ecfg`` (K.ECFG_SIZE, cfg[C_E:]), its
+    kind (K.EST_EKF, K.EST_CF) and its initial work block ``block`` (without the stream tables'
+    numbers when ``refill``), built from :class:`quadfl.sim.estimation.StateEstimator`'s own start
+    (its turn-on biases, priors, assumed noise and gains), so the kernels start where it starts.
+
+    ``steps``: the run's physics steps (full tables: every sample's numbers drawn at once);
+    ``refill``: tables of that many blocks each, refilled as the simulation reads on
+    (:class:`EstimatorStreams`)."""
+
+    def __init__(self, realism, dt: float, g: float, initial: QuadState, seed: int, steps: int, refill: int = 0):
+        from quadfl.sim.estimation import ComplementaryFilter, StateEstimator
+
+        est = StateEstimator(realism.imu, realism.fix, realism.estimator, dt, seed, initial, g=g)
+        self.seed = int(seed)
+        f = est.filter
+        c = np.zeros(K.ECFG_SIZE)
+        c[K.EC_IMUSTEPS], c[K.EC_FIXSTEPS], c[K.EC_DT], c[K.EC_G] = est.imu_steps, est.fix_steps, dt, g
+        imu, fix = realism.imu, realism.fix
+        c[K.EC_GN], c[K.EC_AN] = imu.gyro_noise, imu.accel_noise
+        c[K.EC_WG], c[K.EC_WA] = est.sensor._walk_g, est.sensor._walk_a
+        c[K.EC_PN], c[K.EC_QN] = fix.position_noise, fix.attitude_noise
+        if isinstance(f, ComplementaryFilter):
+            self.kind = K.EST_CF
+            c[K.EC_KA], c[K.EC_ALPHA], c[K.EC_BETA] = f._k_a, f._alpha, f._beta_per_s
+        else:
+            self.kind = K.EST_EKF
+            c[K.EC_SG], c[K.EC_SA], c[K.EC_SGW], c[K.EC_SAW] = f._sg, f._sa, f._sgw, f._saw
+            c[K.EC_RP], c[K.EC_RA] = f._R[0, 0], f._R[3, 3]
+        npend = est.imu_steps // est.fix_steps + 1  # fixes between two IMU samples, at most
+        if refill:
+            imu_rows = fix_rows = refill * K.EST_BLOCK
+        else:
+            imu_rows = _stream_rows(steps // est.imu_steps + 2)  # row 0: the turn-on biases
+            fix_rows = _stream_rows(steps // est.fix_steps + 1)
+        c[K.EC_IMUROWS], c[K.EC_FIXROWS], c[K.EC_NPEND], c[K.EC_REFILL] = imu_rows, fix_rows, npend, 1.0 * bool(refill)
+        self.ecfg = c
+        self.imu_base = K.EW_PEND + 8 * npend
+        self.fix_base = self.imu_base + 12 * imu_rows
+        self.size = self.fix_base + 6 * fix_rows
+        b = np.zeros(self.size)
+        b[K.EW_K0] = -1.0
+        b[K.EW_JIMU] = 1.0  # row 0 gave the turn-on biases
+        b[K.EW_YAW] = est._yaw
+        b[K.EW_TBG : K.EW_TBG + 3] = est.sensor.gyro_bias
+        b[K.EW_TBA : K.EW_TBA + 3] = est.sensor.accel_bias
+        b[K.EW_P : K.EW_P + 3], b[K.EW_V : K.EW_V + 3], b[K.EW_Q : K.EW_Q + 4] = f.p_W, f.v_W, f.q_WB
+        if not isinstance(f, ComplementaryFilter):  # the EKF's prior covariance
+            b[K.EW_COV : K.EW_COV + 225] = f.P.ravel()
+        if not refill:
+            b[self.imu_base : self.fix_base] = noise_table(seed, IMU_STREAM, 12, imu_rows).ravel()
+            b[self.fix_base :] = noise_table(seed, FIX_STREAM, 6, fix_rows).ravel()
+        self.block = b
+
+    def attach(self, cfg: np.ndarray, wk: np.ndarray, base: int) -> None:
+        """Point ``cfg`` at the block written into ``wk`` at offset ``base``."""
+        cfg[K.C_EST], cfg[K.C_EOFF] = self.kind, base
+        cfg[K.C_E : K.C_E + K.ECFG_SIZE] = self.ecfg
+        wk[base : base + self.size] = self.block
+
+
+class EstimatorStreams:
+    """The IMU and fix streams of N simulations' estimators (``wk`` (N, ...), their blocks at
+    ``base``), refilled block by block as each reads on: a table of ``slots`` blocks holds blocks
+    b .. b + slots - 1 around the next row; :meth:`refill` draws the next ones of each simulation
+    whose reading moved into a new block (one simulation reads at most one row a physics step, so
+    between two refills it reads at most ``slots - 1`` blocks: ``slots`` = 2 + rows a call may read
+    / K.EST_BLOCK)."""
+
+    def __init__(self, setups: list[EstimatorSetup], wk: np.ndarray, base: int, slots: int):
+        self.wk, self.base, self.slots = wk, base, slots
+        self.imu_base = base + setups[0].imu_base if setups else 0
+        self.fix_base = base + setups[0].fix_base if setups else 0
+        n = len(setups)
+        self._rng = [[_generator(s.seed, IMU_STREAM), _generator(s.seed, FIX_STREAM)] for s in setups]
+        self._drawn = np.zeros((n, 2), dtype=np.int64)
+        for i in range(n):
+            self.restart(i, setups[i].seed)
+
+    def restart(self, i: int, seed: int) -> None:
+        """Simulation i's streams from their start (a reset of its block): its first ``slots`` blocks."""
+        self._rng[i] = [_generator(seed, IMU_STREAM), _generator(seed, FIX_STREAM)]
+        self._drawn[i] = 0
+        for _ in range(self.slots):
+            self._draw(i, 0)
+            self._draw(i, 1)
+
+    def _draw(self, i: int, which: int) -> None:
+        dim, base = (12, self.imu_base) if which == 0 else (6, self.fix_base)
+        b = int(self._drawn[i, which])
+        o = base + (b % self.slots) * K.EST_BLOCK * dim
+        view = self.wk[i, o : o + K.EST_BLOCK * dim].reshape(K.EST_BLOCK, dim)
+        self._rng[i][which].standard_normal(out=view)
+        self._drawn[i, which] = b + 1
+
+    def refill(self) -> None:
+        """Draw each simulation's next blocks where its next row moved past a block boundary."""
+        nxt = self.wk[:, [self.base + K.EW_JIMU, self.base + K.EW_JFIX]].astype(np.int64) // K.EST_BLOCK
+        need = nxt + self.slots > self._drawn
+        if not need.any():
+            return
+        for i, which in zip(*np.nonzero(need)):
+            while self._drawn[i, which] < nxt[i, which] + self.slots:
+                self._draw(int(i), int(which))
 
 
 def check_delay_memory(delay: int, steps: int, n: int, dt: float) -> None:
@@ -365,6 +480,9 @@ def log_arrays(log: np.ndarray, rows: int, extended: bool, speeds: bool = False)
         out["saturated"] = L[:, K.L_SAT] == 1.0
     if speeds:
         out["rotor_speeds"] = L[:, K.L_OMEGA : K.L_OMEGA + 4].copy()
+    if log.shape[-1] >= K.NCOL_EST:  # a run with an estimator: what the controller read
+        for j, name in enumerate(("position", "velocity", "attitude", "attitude_rate")):
+            out[f"estimate_{name}"] = L[:, K.L_EST + 3 * j : K.L_EST + 3 * j + 3].copy()
     return out
 
 
@@ -441,15 +559,24 @@ def run_single(
         effects_params=plant_params,
         delay=r.latency_steps(dt),
     )
-    wk = np.zeros(work_size(r.latency_steps(dt), n))
+    base = work_size(r.latency_steps(dt), n)
+    est = None
+    if getattr(r, "estimator", None) is not None:  # the law reads the estimator (quadfl.sim.engine.estimator)
+        est = EstimatorSetup(r, dt, plant_params.g, scenario.initial, r.seed, n)
+        if effects is not None and engine == "mujoco":  # the accelerometer feels the rotors' and the air's wrench
+            _effects_config(cfg, effects, plant_params)
+    wk = np.zeros(base + (est.size if est is not None else 0))
+    if est is not None:
+        est.attach(cfg, wk, base)
     _init_work(law, fl, wk)
     wk[K.W_YAW] = float(np.asarray(scenario.initial.attitude, float)[2])
     reft = reference_table(ref)
-    log = np.full((n + 1, K.NCOL), np.nan)
+    log = np.full((n + 1, K.NCOL if est is None else K.NCOL_EST), np.nan)
     noise = noise_table(r.seed, MEASUREMENT_STREAM, 12, n // every + 1) if r.has_noise else np.zeros((1, 12))
     gust = noise_table(r.seed, GUST_STREAM, 3, n + 2) if cfg[K.C_WIND] != 0.0 else np.zeros((1, 3))
     rotor0 = getattr(fl.params, "hover_forces", None)
     rotor0 = np.full(4, fl.params.hover_thrust / 4.0) if rotor0 is None else np.asarray(rotor0, float)
+    wk[K.W_FAPP : K.W_FAPP + 4] = rotor0  # the forces "applied before step 0" (the accelerometer's at k = 0)
     if engine == "mujoco" and effects is not None:
         code, k = _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
         t = t_grid[min(k, n)]
@@ -545,8 +672,8 @@ def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, nois
 
 def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
     """:func:`_run_mujoco` on the rotor-speed plant of :mod:`quadfl.sim.effects` (act = omega, the
-    wrench from the compiled passive callback, installed for the run; the kernel writes each step's
-    wind into the model's userdata)."""
+    wrench from the compiled passive callback, installed once per process when the model is built;
+    the kernel writes each step's wind into the model's userdata)."""
     from quadfl.model.rotor import commanded_rotor_speeds
     from quadfl.sim import mujoco_effects as E
     from quadfl.sim.effects import MujocoEffectsPlant
@@ -554,8 +681,7 @@ def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, 
     plant = MujocoEffectsPlant(scenario.dt, scenario.plant_vehicle, plant_params, effects)
     plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
     air = plant.data.userdata[E.wind_slice(plant.model)]
-    with E.effects_callback():
-        return _mujoco_loop(plant, plant.params.com, air, cfg, wk, reft, noise, gust, log, n, pbar)
+    return _mujoco_loop(plant, plant.params.com, air, cfg, wk, reft, noise, gust, log, n, pbar)
 
 
 def _mujoco_loop(plant, com, air, cfg, wk, reft, noise, gust, log, n, pbar):
@@ -647,16 +773,22 @@ def batch_group_loop(
     seeds = inputs["seeds"]
     cfg = _batch_configs(scenario, inputs, sims, n, every)
     delay = int(cfg[:, K.C_DELAY].max()) if n else 0
-    wk = np.zeros((n, work_size(delay, steps)))  # checked against the memory by simulate_batch
+    base = work_size(delay, steps)
+    setups = _batch_estimators(scenario, inputs, cfg, n) if scenario.realism.estimator is not None else []
+    wk = np.zeros((n, base + (setups[0].size if setups else 0)))  # checked against the memory by simulate_batch
     for i, (law, holder, *_rest) in enumerate(sims):
         _init_work(law, holder, wk[i])
+        wk[i, K.W_FAPP : K.W_FAPP + 4] = _hover_forces(holder.params)
+    for i, setup in enumerate(setups):
+        setup.attach(cfg[i], wk[i], base)
+    streams = EstimatorStreams(setups, wk, base, 2) if setups else None  # one row a step: two blocks suffice
     wk[:, K.W_YAW] = inputs["initial"]["attitude"][:, 2]
     noise = NoiseBlocks(seeds, MEASUREMENT_STREAM, 12) if noise_std is not None else None
     gust = NoiseBlocks(seeds, GUST_STREAM, 3) if wind is not None else None
     noise_blk = noise.block if noise is not None else np.zeros((1, n, 12))
     gust_blk = gust.block if gust is not None else np.zeros((1, n, 3))
     full = record == "full"
-    log = np.full((n, steps + 1 if full else 1, K.NCOL), np.nan)
+    log = np.full((n, steps + 1 if full else 1, K.NCOL_EST if setups else K.NCOL), np.nan)
     acc, env_every, env_rows, envelope = _batch_metric_buffers(n, steps, envelope_points)
     alive = np.ones(n, dtype=np.bool_)
     codes = np.zeros(n, dtype=np.int64)
@@ -711,6 +843,8 @@ def batch_group_loop(
                 status[i] = (ExitStatus.SINGULAR if codes[i] == K.SINGULAR else ExitStatus.DIVERGED).value
                 messages[i] = str(exc)
             ids = np.flatnonzero(alive)
+        if streams is not None:
+            streams.refill()
         if k == steps or (ids is not None and not len(ids)):
             break
         yield ids
@@ -719,6 +853,36 @@ def batch_group_loop(
     return _batch_results(
         status, messages, rows, log, acc, envelope, t_grid[env_rows], full, n, steps, effects is not None
     )
+
+
+def _hover_forces(params) -> np.ndarray:
+    """The law's hover split [N] (what a run starts its rotors at)."""
+    rotor0 = getattr(params, "hover_forces", None)
+    return np.full(4, params.hover_thrust / 4.0) if rotor0 is None else np.asarray(rotor0, float)
+
+
+def _batch_estimators(scenario, inputs: dict, cfg: np.ndarray, n: int, slots: int = 2) -> list[EstimatorSetup]:
+    """Each simulation's estimator (its seed and initial state), with what its accelerometer needs in
+    its configuration row: the plant's mass and mixer (and with rotor speeds its effects block), as
+    a single run of the simulation has them (:func:`quadfl.sim.batch.case`)."""
+    r = scenario.realism
+    nominal = scenario.plant_vehicle.params
+    init = inputs["initial"]
+    fx, plant = inputs.get("effects"), inputs.get("plant")
+    out = []
+    for i in range(n):
+        params = fx["params"][i] if fx is not None else nominal
+        veh = vehicle_vector(params)
+        row = cfg[i]
+        row[K.C_PVEH + K.V_M] = float(plant["mass"][i]) if plant is not None and fx is None else params.mass
+        row[K.C_PVEH + K.V_B : K.C_PVEH + K.V_B + 16] = veh[K.V_B : K.V_B + 16]
+        if fx is not None:
+            from quadfl.sim.effects import PlantEffects
+
+            _effects_config(row, PlantEffects(fx["rotor"][i], fx["aero"][i], fx["ground"][i]), params)
+        state = QuadState(init["position"][i], init["velocity"][i], init["attitude"][i], init["attitude_rate"][i])
+        out.append(EstimatorSetup(r, scenario.dt, nominal.g, state, int(inputs["seeds"][i]), scenario.n_steps, slots))
+    return out
 
 
 def _batch_laws(scenario, params: QuadParams, controller, n: int) -> list[tuple]:
@@ -812,7 +976,7 @@ def _batch_results(
     (``speeds``: the plant has rotor speeds, logged as ``rotor_speeds``)."""
     arrays = {}
     if full:
-        arrays = log_arrays(log.reshape(n * (steps + 1), K.NCOL), n * (steps + 1), True, speeds)
+        arrays = log_arrays(log.reshape(n * (steps + 1), log.shape[-1]), n * (steps + 1), True, speeds)
         arrays = {k: v.reshape(n, steps + 1, *v.shape[1:]) for k, v in arrays.items()}
     a = acc
     acc_out = {

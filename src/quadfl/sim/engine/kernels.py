@@ -16,6 +16,7 @@ The kernel modules (:data:`KERNEL_MODULES`), each importing only those before it
 * :mod:`~quadfl.sim.engine.laws`: one kernel per law (the paper's, SE(3), PID);
 * :mod:`~quadfl.sim.engine.stages`: the controller and actuation stages (noise, limits, wind, lag);
 * :mod:`~quadfl.sim.engine.record`: the log row, the checks after a step, a batch's metrics;
+* :mod:`~quadfl.sim.engine.estimator`: the IMU, the fix and the two filters of :mod:`quadfl.sim.estimation`;
 * :mod:`~quadfl.sim.engine.plant`: the analytic model and its RK4 loops;
 * :mod:`~quadfl.sim.engine.steps`: a MuJoCo step of one vehicle, a single run, a batch;
 * :mod:`~quadfl.sim.engine.stepping`: the same stages split at the controller, for a command from
@@ -37,6 +38,7 @@ from types import ModuleType
 from quadfl.sim.engine import compiling as _compiling
 from quadfl.sim.engine.compiling import NJIT_OPTIONS as NJIT_OPTIONS
 from quadfl.sim.engine.compiling import kernel as kernel
+from quadfl.sim.engine.estimator import *  # noqa: F403
 from quadfl.sim.engine.laws import *  # noqa: F403
 from quadfl.sim.engine.layout import *  # noqa: F403
 from quadfl.sim.engine.plant import *  # noqa: F403
@@ -48,7 +50,18 @@ from quadfl.sim.engine.steps import *  # noqa: F403
 
 KERNEL_MODULES: tuple[str, ...] = tuple(
     f"quadfl.sim.engine.{m}"
-    for m in ("compiling", "layout", "readout", "laws", "stages", "record", "plant", "steps", "stepping")
+    for m in (
+        "compiling",
+        "layout",
+        "readout",
+        "laws",
+        "stages",
+        "record",
+        "estimator",
+        "plant",
+        "steps",
+        "stepping",
+    )
 )
 """The modules the compiled kernels are built from (with this one): what the ahead-of-time module's
 name hashes (:func:`quadfl.sim.engine.cache.module_path`) and what :func:`jit` rebinds."""
@@ -90,15 +103,16 @@ ENTRY_POINTS: dict[str, str] = {
     "i8[::1], i8[::1])",
     "analytic_plant_step": "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
     "effects_plant_step": "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
-    "mujoco_observe": "i8(i8, f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], f8[::1])",
+    "mujoco_observe": "i8(i8, f8[::1], f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "mujoco_act": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "mujoco_between": "i8(i8, f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
     "f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-    "analytic_observe": "i8(i8, f8[::1], f8[::1], f8[:, ::1], f8[::1])",
+    "analytic_observe": "i8(i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "analytic_period": "i8(i8, i8, f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], b1, "
     "f8[::1], f8[::1])",
-    "batch_observe": "i8(i8[::1], f8[:, :], f8[:, :], i4[:, :], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], "
-    "b1[::1], i8[::1])",
+    "batch_observe": "i8(i8[::1], f8[:, :], f8[:, :], f8[:, :], i4[:, :], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], "
+    "f8[:, :, ::1], f8[:, ::1], b1[::1], i8[::1])",
+    "estimate": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1])",
     "batch_act": "i8(i8[::1], f8[:, ::1], f8[:, :], f8[:, :], f8[:, :, :], i8, f8[:, :], f8[:, ::1], f8[:, ::1], "
     "f8[:, ::1], f8[:, :, ::1], f8[:, :, ::1], b1, b1[::1], i8[::1])",
     "batch_analytic_period": "i8(i8[::1], i8, f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], "

@@ -80,7 +80,41 @@ C_TAUM = C_GROUND + 3
 # Latency: the law reads the state of C_DELAY steps ago, from a ring buffer of
 # min(C_DELAY, n) + 1 states (STATE_SIZE each) in the work vector after WORK_SIZE (delay_rows).
 C_DELAY = C_TAUM + 1
-CFG_SIZE = C_DELAY + 1
+# A state estimator (quadfl.sim.estimation, compiled in quadfl.sim.engine.estimator): C_EST 0 none,
+# EST_EKF or EST_CF; its block of the work vector starts at wk[C_EOFF] (after the latency's ring), and
+# its configuration is cfg[C_E:C_E + ECFG_SIZE] (EC_* offsets from C_E).
+C_EST = C_DELAY + 1
+C_EOFF = C_EST + 1
+C_E = C_EOFF + 1
+# Estimator configuration (offsets from C_E): physics steps per IMU sample and per fix, dt [s], g
+# [m/s^2]; the IMU's noise std (gyro, accel), its bias walks per sample (walk sqrt(T)); the fix's
+# position and attitude noise std; the EKF's assumed noise (gyro, accel per sample, gyro and accel
+# walk per sqrt(s)) and its fix variances (position, attitude); the complementary filter's k_a,
+# alpha and beta / T_fix; the rows of the IMU and fix stream tables, the pending-fix capacity; the
+# specific force's source (ESF_*); and 1.0 where the stream tables are refilled block by block.
+(EC_IMUSTEPS, EC_FIXSTEPS, EC_DT, EC_G, EC_GN, EC_AN, EC_WG, EC_WA, EC_PN, EC_QN) = range(10)
+(EC_SG, EC_SA, EC_SGW, EC_SAW, EC_RP, EC_RA, EC_KA, EC_ALPHA, EC_BETA) = range(10, 19)
+(EC_IMUROWS, EC_FIXROWS, EC_NPEND, EC_SF, EC_REFILL) = range(19, 24)
+ECFG_SIZE = 24
+CFG_SIZE = C_E + ECFG_SIZE
+EST_NONE, EST_EKF, EST_CF = 0, 1, 2
+ESF_FORCES, ESF_LAG, ESF_SPEEDS = 0, 1, 2  # the specific force from W_FAPP, from act (rotor lag), from rotor speeds
+# The estimator's work block (offsets from wk[C_EOFF]): the first step k0 (-1 before it), the filter's
+# step, the last IMU sample's step, whether there is one, the next row of the IMU and the fix streams,
+# pending fixes, IMU samples taken, the estimate's yaw; the last raw sample (gyro, accel), the IMU's
+# true biases (gyro, accel), the nominal state p, v, q, a_b, w_b, the latest fix (p, q), the estimate
+# (a state, STATE_SIZE), the covariance (15 x 15), scratch, the pending fixes (k, p, q: 8 each), then
+# the IMU stream table (rows x 12) and the fix stream table (rows x 6).
+EW_K0, EW_KF, EW_KS, EW_HAS, EW_JIMU, EW_JFIX, EW_NPEND, EW_NSAMP, EW_YAW = range(9)
+EW_SMP, EW_TBG, EW_TBA = 9, 15, 18
+EW_P, EW_V, EW_Q, EW_BA, EW_BG = 21, 24, 27, 31, 34
+EW_LFIX = 37
+EW_OUT = 44
+EW_COV = EW_OUT + 34
+EW_SCR = EW_COV + 225
+EW_SCR_SIZE = 225 + 90 + 36 + 6 + 99
+EW_PEND = EW_SCR + EW_SCR_SIZE
+EST_BLOCK = 256  # rows per block of a stream table (quadfl.sim.estimation draws 256 samples at a time)
 
 LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
 
@@ -120,6 +154,8 @@ L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = (
 )
 L_OMEGA = 31  # rotor speeds omega_1..4 [rad/s] (a plant with rotor speeds, C_SPEED; NaN otherwise)
 NCOL = 35
+L_EST = NCOL  # a run with an estimator logs NCOL_EST columns: its estimate p, p', alpha, alpha' after NCOL
+NCOL_EST = NCOL + 12
 
 # Exit codes of a step.
 OK, SINGULAR, BAD_QACC, NONFINITE_STATE, BAD_CTRL, NONFINITE_CMD, LOST_TRACK, BAD_QPOS = 0, 1, 2, 3, 4, 5, 6, 7

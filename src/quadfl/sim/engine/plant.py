@@ -13,12 +13,15 @@ from __future__ import annotations
 import math
 
 from quadfl.sim.engine.compiling import kernel
+from quadfl.sim.engine.estimator import T_FB, T_OFFSET, estimate
 from quadfl.sim.engine.laws import fl_law
 from quadfl.sim.engine.layout import (
     C_AERO,
     C_AERO_ON,
     C_CHECKCMD,
     C_DT,
+    C_EOFF,
+    C_EST,
     C_GAINS,
     C_GROUND,
     C_GROUND_ON,
@@ -34,6 +37,7 @@ from quadfl.sim.engine.layout import (
     C_VEH,
     C_WIND,
     C_YAWS,
+    EW_SCR,
     GAINS_SIZE,
     L_A,
     L_AD,
@@ -55,6 +59,10 @@ from quadfl.sim.engine.layout import (
     OK,
     OUT_SIZE,
     R_YAW,
+    S_P,
+    S_R,
+    S_V,
+    S_W,
     SINGULAR,
     STATE_SIZE,
     V_B,
@@ -77,7 +85,7 @@ from quadfl.sim.engine.layout import (
 )
 from quadfl.sim.engine.readout import complete_state, fill_trig
 from quadfl.sim.engine.record import finite_within, record
-from quadfl.sim.engine.stages import actuate, delayed_control
+from quadfl.sim.engine.stages import actuate, delayed_control, wind_now
 
 # ---- the analytic model: eqs. (1), (3), (4) ------------------------------------------------------
 
@@ -321,6 +329,78 @@ def effects_plant_step(z, f_app, air, fw, cfg, scratch):
         z[i] = z[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
+# ---- what the estimator's sensors read ----------------------------------------------------------
+
+
+@kernel
+def specific_force(s, act, cfg, wk, fb):
+    """f_B = (F_B + R^T F_W) / m [m/s^2] into ``fb`` (3,): the non-gravity force per unit mass in the
+    body frame at the true state ``s``, what an ideal accelerometer at the COM reads
+    (quadfl.sim.effects.specific_force_B and _IdealPlant.specific_force_B). F_B: with rotor speeds
+    ``act`` (C_SPEED) the rotors' and the air's wrench (:func:`rotor_air_wrench`, the wind of
+    wk[W_AIR]); else the thrust of the applied forces, row 0 of the plant's mixer times ``act``
+    (rotor lag) or wk[W_FAPP] (the forces applied over the last step). F_W: the wind's drag wk[W_FW]."""
+    pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
+    r00, r01, r02 = s[S_R], s[S_R + 1], s[S_R + 2]
+    r10, r11, r12 = s[S_R + 3], s[S_R + 4], s[S_R + 5]
+    r20, r21, r22 = s[S_R + 6], s[S_R + 7], s[S_R + 8]
+    if cfg[C_SPEED] != 0.0:
+        ax, ay, az = (wk[W_AIR], wk[W_AIR + 1], wk[W_AIR + 2]) if cfg[C_WIND] != 0.0 else (0.0, 0.0, 0.0)
+        ux, uy, uz = s[S_V] - ax, s[S_V + 1] - ay, s[S_V + 2] - az
+        vx = r00 * ux + r10 * uy + r20 * uz
+        vy = r01 * ux + r11 * uy + r21 * uz
+        vz = r02 * ux + r12 * uy + r22 * uz
+        fx, fy, fz, _, _, _ = rotor_air_wrench(
+            act,
+            cfg[C_HUBS : C_HUBS + 12],
+            0.0,
+            0.0,
+            0.0,
+            cfg[C_YAWS : C_YAWS + 4],
+            s[S_P + 2],
+            r20,
+            r21,
+            r22,
+            vx,
+            vy,
+            vz,
+            s[S_W],
+            s[S_W + 1],
+            s[S_W + 2],
+            cfg[C_KETA],
+            cfg[C_KM],
+            cfg[C_AERO : C_AERO + 7],
+            cfg[C_AERO_ON] != 0.0,
+            cfg[C_GROUND : C_GROUND + 3],
+            cfg[C_GROUND_ON] != 0.0,
+        )
+    else:
+        fx = fy = 0.0
+        b = pveh[V_B : V_B + 4]
+        if cfg[C_LAG] != 0.0:
+            fz = b[0] * act[0] + b[1] * act[1] + b[2] * act[2] + b[3] * act[3]
+        else:
+            fz = b[0] * wk[W_FAPP] + b[1] * wk[W_FAPP + 1] + b[2] * wk[W_FAPP + 2] + b[3] * wk[W_FAPP + 3]
+    wx, wy, wz = (wk[W_FW], wk[W_FW + 1], wk[W_FW + 2]) if cfg[C_WIND] != 0.0 else (0.0, 0.0, 0.0)
+    m = pveh[V_M]
+    fb[0] = (fx + (r00 * wx + r10 * wy + r20 * wz)) / m
+    fb[1] = (fy + (r01 * wx + r11 * wy + r21 * wz)) / m
+    fb[2] = (fz + (r02 * wx + r12 * wy + r22 * wz)) / m
+
+
+@kernel
+def sense(k, s, act, cfg, wk, gust):
+    """The estimator's step k (C_EST): the wind of step k (:func:`~quadfl.sim.engine.stages.wind_now`),
+    the specific force at the true state ``s`` (:func:`specific_force`), and the filter
+    (:func:`~quadfl.sim.engine.estimator.estimate`). Returns the estimate's offset in ``wk``."""
+    if cfg[C_WIND] != 0.0:
+        wind_now(k, s, cfg, wk, gust)
+    o = int(cfg[C_EOFF]) + EW_SCR + T_OFFSET + T_FB
+    fb = wk[o : o + 3]
+    specific_force(s, act, cfg, wk, fb)
+    return estimate(k, s, fb, cfg, wk)
+
+
 # ---- the analytic plant's loops (compiled whole) --------------------------------------------------
 
 
@@ -384,7 +464,11 @@ def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
         for i in range(12):
             s[i] = z[i]
         complete_state(s)
-        code = delayed_control(k, s, cfg, wk, ref, noise)
+        if cfg[C_EST] != 0.0:  # the law reads the estimate
+            o = sense(k, s, z[12:16], cfg, wk, gust)
+            code = delayed_control(k, wk[o : o + STATE_SIZE], cfg, wk, ref, noise)
+        else:
+            code = delayed_control(k, s, cfg, wk, ref, noise)
         if code != OK:
             wk[W_STOP] = k
             return code

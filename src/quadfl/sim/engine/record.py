@@ -23,12 +23,16 @@ from quadfl.sim.engine.layout import (
     BAD_QACC,
     BAD_QPOS,
     C_DT,
+    C_EOFF,
+    C_EST,
     C_KETA,
     C_LAG,
     C_SPEED,
+    EW_OUT,
     L_A,
     L_AD,
     L_APP,
+    L_EST,
     L_F,
     L_OMEGA,
     L_P,
@@ -94,6 +98,10 @@ def record(k, s, cfg, wk, ref, act, row):
             row[L_APP + i] = act[i] if cfg[C_LAG] != 0.0 else wk[W_FAPP + i]
     row[L_RYAW] = ref[k, R_YAW]
     row[L_SAT] = wk[W_SAT]
+    if cfg[C_EST] != 0.0:  # the estimate the controller read (the row has NCOL_EST columns)
+        o = int(cfg[C_EOFF]) + EW_OUT
+        for i in range(12):
+            row[L_EST + i] = wk[o + i]
 
 
 @kernel

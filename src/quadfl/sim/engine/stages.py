@@ -193,20 +193,27 @@ def actuate(k, s, cfg, wk, gust, act):
         wk[W_FAPP + i] = f
     wk[W_SAT] = 1.0 if sat else 0.0
     if cfg[C_WIND] != 0.0:
-        nb = gust.shape[0]
-        sig = cfg[C_GSIG]
-        if k == 0:
-            for i in range(3):
-                wk[W_GUST + i] = sig * gust[0, i]
-        # Quadratic drag F = -drag |v - w| (v - w) (realism.drag_force).
-        x = s[S_V] - (cfg[C_WVEL] + wk[W_GUST])
-        y = s[S_V + 1] - (cfg[C_WVEL + 1] + wk[W_GUST + 1])
-        z = s[S_V + 2] - (cfg[C_WVEL + 2] + wk[W_GUST + 2])
-        for i in range(3):  # the air's velocity at step k (quadfl.sim.effects: wind0 + gust)
-            wk[W_AIR + i] = cfg[C_WVEL + i] + wk[W_GUST + i]
-        kd = -cfg[C_DRAG] * math.sqrt(x * x + y * y + z * z)
-        wk[W_FW], wk[W_FW + 1], wk[W_FW + 2] = kd * x, kd * y, kd * z
-        xi = gust[(k + 1) % nb]
+        wind_now(k, s, cfg, wk, gust)
+        xi = gust[(k + 1) % gust.shape[0]]
         a, b = cfg[C_GA], cfg[C_GB]
         for i in range(3):
             wk[W_GUST + i] = a * wk[W_GUST + i] + b * xi[i]
+
+
+@kernel
+def wind_now(k, s, cfg, wk, gust):
+    """The wind of step k (where C_WIND): the gust (started stationary at k = 0, g_0 = sigma xi_0),
+    the air's velocity wind + gust into wk[W_AIR] and the drag on the true state ``s`` into wk[W_FW]
+    (what :func:`actuate` applies, and what the estimator's accelerometer feels before it)."""
+    if k == 0:
+        sig = cfg[C_GSIG]
+        for i in range(3):
+            wk[W_GUST + i] = sig * gust[0, i]
+    # Quadratic drag F = -drag |v - w| (v - w) (realism.drag_force).
+    x = s[S_V] - (cfg[C_WVEL] + wk[W_GUST])
+    y = s[S_V + 1] - (cfg[C_WVEL + 1] + wk[W_GUST + 1])
+    z = s[S_V + 2] - (cfg[C_WVEL + 2] + wk[W_GUST + 2])
+    for i in range(3):  # the air's velocity at step k (quadfl.sim.effects: wind0 + gust)
+        wk[W_AIR + i] = cfg[C_WVEL + i] + wk[W_GUST + i]
+    kd = -cfg[C_DRAG] * math.sqrt(x * x + y * y + z * z)
+    wk[W_FW], wk[W_FW + 1], wk[W_FW + 2] = kd * x, kd * y, kd * z

@@ -25,12 +25,14 @@ from quadfl.sim.engine.compiling import kernel
 from quadfl.sim.engine.layout import (
     C_CHECKCMD,
     C_COM,
+    C_EST,
     C_EVERY,
     C_KETA,
     C_NOISE,
     C_NSTD,
     C_PVEH,
     C_SPEED,
+    C_VEH,
     C_WARN,
     C_WIND,
     NONFINITE_CMD,
@@ -39,6 +41,7 @@ from quadfl.sim.engine.layout import (
     O_TAU,
     OK,
     STATE_SIZE,
+    V_B,
     V_M,
     VEH_SIZE,
     W_AIR,
@@ -52,20 +55,27 @@ from quadfl.sim.engine.layout import (
     W_X,
     W_YAW,
 )
-from quadfl.sim.engine.plant import analytic_plant_step, effects_plant_step
+from quadfl.sim.engine.plant import analytic_plant_step, effects_plant_step, sense
 from quadfl.sim.engine.readout import complete_state, fill_trig, readout_mujoco
 from quadfl.sim.engine.record import finite_within, mujoco_check, record
 from quadfl.sim.engine.stages import actuate, delay_slot
 
-CMD_SIZE = 9
-"""A command row: rotor forces f_1..f_4 [N], tau_B (3) [N m], thrust u [N], thrust rate u' [N/s] (NaN if none)."""
+CMD_SIZE = 10
+"""A command row: rotor forces f_1..f_4 [N], tau_B (3) [N m], thrust u [N], thrust rate u' [N/s] (NaN if none),
+and 1.0 where only the forces are given: u and tau_B are then eq. (1) of the controller model's mixer
+(cfg[C_VEH + V_B], summed in the order of :class:`quadfl.sim.simulator.Simulator`'s commands), u' NaN."""
 
 
 @kernel
-def observe(k, s, cfg, wk, noise, meas):
-    """The delay line at step k (``s`` the true state) and, at a control step, the measured state into
-    ``meas`` (STATE_SIZE): the state of the latency ago plus std * xi of the noise row k // every
-    (as :func:`quadfl.sim.engine.stages.control` measures it)."""
+def observe(k, s, act, cfg, wk, noise, gust, meas):
+    """The estimator (where C_EST: it reads the true state ``s``, the rotor state ``act`` and the
+    wind, :func:`quadfl.sim.engine.plant.sense`, and the rest reads its estimate), the delay line at
+    step k and, at a control step, the measured state into ``meas`` (STATE_SIZE): the state of the
+    latency ago plus std * xi of the noise row k // every (as :func:`quadfl.sim.engine.stages.control`
+    measures it)."""
+    if cfg[C_EST] != 0.0:
+        e = sense(k, s, act, cfg, wk, gust)
+        s = wk[e : e + STATE_SIZE]
     o = delay_slot(k, s, cfg, wk)
     every = int(cfg[C_EVERY])
     if k % every != 0:
@@ -94,9 +104,18 @@ def take_command(k, cmd, cfg, wk):
         return OK
     for i in range(4):
         wk[W_OUT + O_F + i] = cmd[i]
-    for i in range(3):
-        wk[W_OUT + O_TAU + i] = cmd[4 + i]
-    wk[W_LU], wk[W_LUD] = cmd[7], cmd[8]
+    if cmd[9] != 0.0:  # the forces only: (u, tau_B) = B f (eq. 1)
+        b = C_VEH + V_B
+        f0, f1, f2, f3 = cmd[0], cmd[1], cmd[2], cmd[3]
+        for r in range(1, 4):
+            o = b + 4 * r
+            wk[W_OUT + O_TAU + r - 1] = cfg[o] * f0 + cfg[o + 1] * f1 + cfg[o + 2] * f2 + cfg[o + 3] * f3
+        wk[W_LU] = cfg[b] * f0 + cfg[b + 1] * f1 + cfg[b + 2] * f2 + cfg[b + 3] * f3
+        wk[W_LUD] = math.nan
+    else:
+        for i in range(3):
+            wk[W_OUT + O_TAU + i] = cmd[4 + i]
+        wk[W_LU], wk[W_LUD] = cmd[7], cmd[8]
     if cfg[C_CHECKCMD] != 0.0:
         for i in range(4):
             if not math.isfinite(cmd[i]):
@@ -105,7 +124,7 @@ def take_command(k, cmd, cfg, wk):
 
 
 @kernel
-def mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, meas):
+def mujoco_observe(k, qpos, qvel, act, warn, cfg, wk, noise, gust, meas):
     """Observe step k of a MuJoCo vehicle (the check of the step into k first). Returns an exit code."""
     if k > 0:
         code = mujoco_check(qpos, qvel, warn, cfg[C_WARN] != 0.0)
@@ -113,7 +132,7 @@ def mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, meas):
             return code
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     wk[W_YAW] = readout_mujoco(qpos, qvel, cfg[C_PVEH : C_PVEH + VEH_SIZE], cfg[C_COM] != 0.0, wk[W_YAW], s)
-    observe(k, s, cfg, wk, noise, meas)
+    observe(k, s, act, cfg, wk, noise, gust, meas)
     return OK
 
 
@@ -145,14 +164,14 @@ def mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row):
 def mujoco_between(k, qpos, qvel, warn, cmd, ctrl, act, xfrc, air, cfg, wk, ref, noise, gust, row):
     """A physics step inside a control period (not a control step): observe, then act (the command
     held). Returns an exit code."""
-    code = mujoco_observe(k, qpos, qvel, warn, cfg, wk, noise, wk[W_TRUE : W_TRUE + STATE_SIZE])
+    code = mujoco_observe(k, qpos, qvel, act, warn, cfg, wk, noise, gust, wk[W_TRUE : W_TRUE + STATE_SIZE])
     if code != OK:
         return code
     return mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row)
 
 
 @kernel
-def analytic_observe(k, cfg, wk, noise, meas):
+def analytic_observe(k, cfg, wk, noise, gust, meas):
     """Observe step k of the analytic plant (z = wk[W_X:]): the divergence check, the true state, the
     delay line, the measured state. Returns an exit code."""
     z = wk[W_X : W_X + 16]
@@ -162,7 +181,7 @@ def analytic_observe(k, cfg, wk, noise, meas):
     for i in range(12):
         s[i] = z[i]
     complete_state(s)
-    observe(k, s, cfg, wk, noise, meas)
+    observe(k, s, z[12:16], cfg, wk, noise, gust, meas)
     return OK
 
 
@@ -181,7 +200,7 @@ def analytic_period(k0, n, cmd, cfg, wk, ref, noise, gust, log, full, scratch, m
     k = k0
     while True:
         if k > k0:
-            code = analytic_observe(k, cfg, wk, noise, meas)
+            code = analytic_observe(k, cfg, wk, noise, gust, meas)
             if code != OK:
                 wk[W_STOP] = k
                 return code
@@ -212,14 +231,14 @@ def analytic_period(k0, n, cmd, cfg, wk, ref, noise, gust, log, full, scratch, m
 
 
 @kernel
-def batch_observe(ks, qpos, qvel, warn, cfg, wk, noise, meas, alive, codes):
+def batch_observe(ks, qpos, qvel, act, warn, cfg, wk, noise, gust, meas, alive, codes):
     """:func:`mujoco_observe` of every live lane i at its own step ks[i] (``noise`` (rows, N, 12)
     step-major); a lane that fails is marked (alive False, its code). Returns the number that failed."""
     failed = 0
     for i in range(qpos.shape[0]):
         if not alive[i]:
             continue
-        code = mujoco_observe(ks[i], qpos[i], qvel[i], warn[i], cfg[i], wk[i], noise[:, i], meas[i])
+        code = mujoco_observe(ks[i], qpos[i], qvel[i], act[i], warn[i], cfg[i], wk[i], noise[:, i], gust[:, i], meas[i])
         if code != OK:
             alive[i] = False
             codes[i] = code

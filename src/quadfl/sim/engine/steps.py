@@ -11,6 +11,7 @@ import math
 from quadfl.sim.engine.compiling import kernel
 from quadfl.sim.engine.layout import (
     C_COM,
+    C_EST,
     C_KETA,
     C_PVEH,
     C_SPEED,
@@ -26,6 +27,7 @@ from quadfl.sim.engine.layout import (
     W_TRUE,
     W_YAW,
 )
+from quadfl.sim.engine.plant import sense
 from quadfl.sim.engine.readout import readout_mujoco
 from quadfl.sim.engine.record import accumulate, mujoco_check, record
 from quadfl.sim.engine.stages import actuate, delayed_control
@@ -43,7 +45,11 @@ def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, ref,
             return code
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     wk[W_YAW] = readout_mujoco(qpos, qvel, cfg[C_PVEH : C_PVEH + VEH_SIZE], cfg[C_COM] != 0.0, wk[W_YAW], s)
-    code = delayed_control(k, s, cfg, wk, ref, noise)
+    if cfg[C_EST] != 0.0:  # the law reads the estimator's estimate
+        o = sense(k, s, act, cfg, wk, gust)
+        code = delayed_control(k, wk[o : o + STATE_SIZE], cfg, wk, ref, noise)
+    else:
+        code = delayed_control(k, s, cfg, wk, ref, noise)
     if code != OK:
         return code
     actuate(k, s, cfg, wk, gust, act)
