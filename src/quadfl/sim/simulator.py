@@ -128,9 +128,11 @@ class _StateView(QuadState):
         return value
 
     def __reduce__(self):
-        return QuadState.measured, tuple(getattr(self, f) for f in _FIELDS)[:4], {
-            f: getattr(self, f) for f in ("rotation", "quaternion", "body_rate")
-        }
+        return (
+            QuadState.measured,
+            tuple(getattr(self, f) for f in _FIELDS)[:4],
+            {f: getattr(self, f) for f in ("rotation", "quaternion", "body_rate")},
+        )
 
 
 def _state_of(buf: np.ndarray) -> QuadState:
@@ -401,6 +403,10 @@ class Simulator:
                 air = d.userdata[E.wind_slice(plant.model)]
             self._io = (d.qpos, d.qvel, d.warning.number, d.ctrl, d.act, d.xfrc_applied[int(plant.body_id)], air)
             qpos, qvel, warn = self._io[:3]
+            self._fast = (
+                kern.mujoco_act, kern.mujoco_observe, kern.mujoco_between, self._mj_step, plant.model, d,
+                *self._io, cfg, wk, self._reft, self._noise, self._gust, self._log, self._meas, self.every,
+            )  # fmt: skip
             code = kern.mujoco_observe(0, qpos, qvel, d.act, warn, cfg, wk, self._noise, self._gust, self._meas)
         else:
             z = wk[K.W_X : K.W_X + 16]
@@ -452,7 +458,8 @@ class Simulator:
         control step (the last one's where the period reached the end of the run or failed)."""
         if self._state is None:
             raise SimulatorError("call reset() before step()")
-        if self.done:
+        k, n = self._k, self.n
+        if k > n or self._code:
             raise SimulatorError(f"the run is over ({self.status.value} at t = {self.t:.4f} s): call reset()")
         cmd = self._cmd
         if type(command) is np.ndarray and command.shape == (4,):  # rotor forces, the common case, quickly
@@ -460,13 +467,10 @@ class Simulator:
             cmd[9] = 1.0  # the kernel derives (u, tau_B) of eq. (1)
         else:
             self._commands.fill(cmd, command)
-        kern = self._kern
-        k, n, every, cfg, wk = self._k, self.n, self.every, self._cfg, self._wk
-        log, reft, noise, gust, meas = self._log, self._reft, self._noise, self._gust, self._meas
-        if self._io is not None:  # MuJoCo
-            qpos, qvel, warn, ctrl, act, xfrc, air = self._io
-            m, d, mj_step = self._m, self._d, self._mj_step
-            code = kern.mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, reft, gust, log[k])
+        if self._io is not None:  # MuJoCo: the arguments packed once per reset
+            (act_k, observe_k, between_k, mj_step, m, d, qpos, qvel, warn, ctrl, act, xfrc, air, cfg, wk, reft,
+             noise, gust, log, meas, every) = self._fast  # fmt: skip
+            code = act_k(k, cmd, ctrl, act, xfrc, air, cfg, wk, reft, gust, log[k])
             while code == 0:  # K.OK
                 if k == n:
                     k += 1
@@ -474,22 +478,25 @@ class Simulator:
                 mj_step(m, d)
                 k += 1
                 if k % every == 0:
-                    code = kern.mujoco_observe(k, qpos, qvel, act, warn, cfg, wk, noise, gust, meas)
+                    code = observe_k(k, qpos, qvel, act, warn, cfg, wk, noise, gust, meas)
                     break
-                code = kern.mujoco_between(
-                    k, qpos, qvel, warn, cmd, ctrl, act, xfrc, air, cfg, wk, reft, noise, gust, log[k]
-                )
+                code = between_k(k, qpos, qvel, warn, cmd, ctrl, act, xfrc, air, cfg, wk, reft, noise, gust, log[k])
         else:
-            code = kern.analytic_period(k, n, cmd, cfg, wk, reft, noise, gust, log, True, self._scratch, meas)
+            cfg, wk, meas = self._cfg, self._wk, self._meas
+            code = self._kern.analytic_period(
+                k, n, cmd, cfg, wk, self._reft, self._noise, self._gust, self._log, True, self._scratch, meas
+            )
             k = int(wk[K.W_STOP])
         self._k = k
-        self._rows = min(k, n + 1)
-        if code != K.OK:
+        self._rows = k if k <= n else n + 1
+        if code:
             self._code = code
             self._message = _message(code, float(self._t_grid[min(k, n)]), cfg, wk)
             return self._state
         if k <= n:
-            self._state = _state_of(meas)
+            st = object.__new__(_StateView)  # _state_of, inline
+            st.__dict__["_buf"] = meas.copy()
+            self._state = st
         return self._state
 
     def log(self, controller=None) -> SimLog:
