@@ -2,7 +2,11 @@
 (leave one flight out) RMSE and R^2 of the residual force per axis, mean drag predicted against measured
 per wind speed, the mass the authors' residual force implies, and the time ``identify`` takes.
 
-    .venv/bin/python scripts/identify_study.py [--mass 2.645] [--vehicle iris] [--unknown-wind]
+    .venv/bin/python scripts/identify_study.py [--mass 2.645] [--vehicle iris] [--unknown-wind] [--baseline]
+
+``--baseline`` also runs ``identify`` with finite-difference Jacobians (the slower reference) in the
+same process, and prints the ratio of the two wall times and the largest difference of any fitted
+number between them, in its standard errors (coefficients, winds) or in absolute terms (scores).
 
 The winds are those of the shared README (toward -x): nowind 0, 35wind 4.2, 70p20sint 8.5 + 2.4 sin t m/s;
 ``--unknown-wind`` fits them per flight instead. Needs ../shared/flightdata (exits 0 with a note without it).
@@ -27,6 +31,7 @@ def main() -> int:
     ap.add_argument("--mass", type=float, default=2.645, help="kg (not in the files)")
     ap.add_argument("--vehicle", default="iris", help="base vehicle for geometry and k_eta")
     ap.add_argument("--unknown-wind", action="store_true")
+    ap.add_argument("--baseline", action="store_true", help="also time the finite-difference Jacobians")
     args = ap.parse_args()
     if not DATA.is_dir():
         print(f"no {DATA}: nothing to measure")
@@ -55,6 +60,13 @@ def main() -> int:
     res = identify(flights, base)
     print("\n".join(report_lines(res)))
     print(f"read {len(flights)} flights in {t_read:.2f} s; identify in {res.seconds:.2f} s")
+    if args.baseline:
+        ref = identify(flights, base, jacobian="finite-difference")
+        print(
+            f"identify with finite-difference Jacobians: {ref.seconds:.2f} s; analytic {res.seconds:.2f} s "
+            f"(ratio {ref.seconds / res.seconds:.1f}x, the same process)"
+        )
+        _compare(res, ref)
     print("mean residual force x [N] per flight: measured (this thrust map) / authors' fa / predicted")
     for f in flights:
         meas = residual_force_W(res.force, f, base)
@@ -81,6 +93,28 @@ def main() -> int:
         (m, k), *_ = np.linalg.lstsq(np.concatenate(rows), np.concatenate(rhs), rcond=None)
         print(f"the authors' fa fits m (p'' + g e3) - k T_sp R e3 with m = {m:.4g} kg, k = {k:.4g} N")
     return 0
+
+
+def _compare(new, ref) -> None:
+    """The largest difference between two identifications: coefficients and winds in the reference's
+    standard errors, held-out RMSE [N] and R^2 absolute, the choices and drops compared."""
+    a, b = new.force, ref.force
+    print(
+        f"  same model: {(a.thrust_model, a.aero_model) == (b.thrust_model, b.aero_model)}; "
+        f"same drops: {sorted(a.dropped) == sorted(b.dropped)}; same motor verdict: "
+        f"{new.motor.accepted == ref.motor.accepted}"
+    )
+    dz = [abs(a.coef[k] - b.coef[k]) / b.stderr[k] for k in b.coef if k in a.coef and b.stderr[k] > 0]
+    dse = [abs(a.stderr[k] / b.stderr[k] - 1) for k in b.coef if k in a.stderr and b.stderr[k] > 0]
+    dw = [abs(a.winds[f][i] - b.winds[f][i]) / b.wind_stderr[f][i] for f in b.winds for i in range(2)]
+    rm = [abs(x - y) for s, t in zip(new.scores, ref.scores) for x, y in zip(s.rmse_W, t.rmse_W)]
+    r2 = [abs(x - y) for s, t in zip(new.scores, ref.scores) for x, y in zip(s.r2_W, t.r2_W)]
+    print(
+        f"  max |coef difference| = {max(dz, default=0):.2g} standard errors; standard errors within "
+        f"{max(dse, default=0):.2g} (relative); winds {max(dw, default=0):.2g} standard errors; held-out RMSE "
+        f"{max(rm, default=0):.2g} N, R^2 {max(r2, default=0):.2g}; hover command "
+        f"{abs(new.hover_command - ref.hover_command):.2g}"
+    )
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from quadfl.flight.identify import (
     BaseVehicle,
     FlightData,
     _force_B,
+    _force_jacobian_B,
     _prepare,
     derivative,
     fit_force,
@@ -102,6 +103,54 @@ def test_force_model_is_rotorpys(synthetic):
     np.testing.assert_allclose(F, F_ref, rtol=1e-12, atol=1e-12)
 
 
+def test_analytic_jacobian_is_the_derivative_of_the_force(synthetic):
+    """_force_jacobian_B against central differences of _force_B, every coefficient of the quadratic map
+    and of RotorPy's force plus the horizontal wind. A central difference errs by O(h^2) times the third
+    derivative plus the rounding eps |F| / h: with h = 1e-6 of each value, both below 1e-7 of a column."""
+    flights, base = synthetic
+    f = flights[1]
+    p = _prepare([f], base, TAU_M)[0]
+    coef = {"a": 0.05, "b": 0.3, "c": HUMMINGBIRD_ROTOR.k_eta * HUMMINGBIRD_ROTOR.rotor_speed_max**2}
+    coef.update({k: getattr(HUMMINGBIRD_AERO, k) for k in ("c_Dx", "c_Dy", "c_Dz", "k_d", "k_z", "k_h")})
+    names = list(coef)
+    wind = np.array([1.5, -0.7, 0.0])
+    _, J = _force_jacobian_B(p, base, coef, np.broadcast_to(wind, (f.n, 3)), names, True)
+    assert J.shape == (f.n, 3, len(names) + 2)
+    for j, k in enumerate([*names, "w_x", "w_y"]):
+        if k.startswith("w_"):
+            h = 1e-6
+            dw = np.zeros(3)
+            dw[j - len(names)] = h
+            hi, _ = _force_B(p, base, "quadratic", coef, np.broadcast_to(wind + dw, (f.n, 3)))
+            lo, _ = _force_B(p, base, "quadratic", coef, np.broadcast_to(wind - dw, (f.n, 3)))
+        else:
+            h = 1e-6 * abs(coef[k])
+            hi, _ = _force_B(p, base, "quadratic", {**coef, k: coef[k] + h}, np.broadcast_to(wind, (f.n, 3)))
+            lo, _ = _force_B(p, base, "quadratic", {**coef, k: coef[k] - h}, np.broadcast_to(wind, (f.n, 3)))
+        fd = (hi - lo) / (2 * h)
+        scale = max(np.abs(fd).max(), 1e-30)
+        assert np.abs(J[:, :, j] - fd).max() <= 1e-7 * scale, (k, np.abs(J[:, :, j] - fd).max(), scale)
+
+
+def test_analytic_and_finite_difference_fits_agree(synthetic):
+    """The analytic Jacobian changes the solver's path, not the optimum: both fits (wind unknown, the
+    hardest case) agree to 1e-3 of a standard error, and their standard errors to 1e-3 relative (the
+    Jacobians differ by the forward differences' truncation, ~1e-8, and both stop at 1e-10 tolerances)."""
+    flights, base = synthetic
+    from dataclasses import replace
+
+    unknown = [replace(f, wind_W=None) for f in flights]
+    a = fit_force(unknown, base, "quadratic", "rotorpy")
+    b = fit_force(unknown, base, "quadratic", "rotorpy", jacobian="finite-difference")
+    assert a.coef.keys() == b.coef.keys() and a.dropped.keys() == b.dropped.keys()
+    for k in b.coef:
+        assert abs(a.coef[k] - b.coef[k]) <= 1e-3 * b.stderr[k], (k, a.coef[k], b.coef[k], b.stderr[k])
+        assert a.stderr[k] == pytest.approx(b.stderr[k], rel=1e-3)
+    for name in b.winds:
+        for i in range(2):
+            assert abs(a.winds[name][i] - b.winds[name][i]) <= 1e-3 * b.wind_stderr[name][i]
+
+
 def test_aero_coefficients_come_back_within_their_standard_errors(synthetic):
     """The strongest test: every coefficient of the simulated vehicle is recovered within 3 standard
     errors, and each standard error is below 25 % of its coefficient (so the test has teeth)."""
@@ -141,6 +190,20 @@ def test_motor_time_constant_and_inertia(synthetic):
     assert abs(m.tau_m - TAU_M) <= 3 * m.tau_m_se + 1e-3, (m.tau_m, m.tau_m_se)
     for g, se in zip(m.inertia_ratio, m.inertia_ratio_se):
         assert abs(g - 1.0) <= max(3 * se, 0.01), (g, se)
+
+
+def test_motor_fit_projection_agrees_with_the_full_search(synthetic):
+    """Variable projection (tau searched alone, the gains and biases solved linearly at each tau) reaches
+    the optimum of scipy's search over every unknown at once: tau_m and the gains to 1e-2 of their
+    standard errors (both stop at least_squares' default 1e-8 tolerances)."""
+    flights, base = synthetic
+    fit = fit_force(flights, base, "square", "rotorpy")
+    a = fit_motor_inertia(flights, base, fit)
+    b = fit_motor_inertia(flights, base, fit, jacobian="finite-difference")
+    assert a.accepted and b.accepted
+    assert abs(a.tau_m - b.tau_m) <= 1e-2 * b.tau_m_se, (a.tau_m, b.tau_m, b.tau_m_se)
+    for x, y, se in zip(a.inertia_ratio, b.inertia_ratio, b.inertia_ratio_se):
+        assert abs(x - y) <= 1e-2 * se, (x, y, se)
 
 
 def test_motor_fit_refused_without_excitation(synthetic):
@@ -199,6 +262,27 @@ def test_written_vehicle_runs_in_a_scenario(synthetic, tmp_path):
     log = simulate(sc)
     assert log.status.value == "completed"
     assert np.abs(log.arrays["position"][-1] - [0, 0, 1]).max() < 0.05
+
+
+def test_written_vehicle_file_is_accepted_by_quadfl_run(synthetic, tmp_path, capsys):
+    """The file identify writes, appended unchanged to a scenario's own keys, is a scenario that quadfl
+    run flies (exit 0); its commented identification block reads back (the thrust map replay needs)."""
+    from quadfl.cli import main
+    from quadfl.flight.replay import read_identification
+    from quadfl.model.vehicle import parse_vehicle
+
+    flights, base = synthetic
+    result = identify(flights[:2], base, models=(("square", "none"), ("square", "rotorpy")))
+    text = vehicle_toml(result, parse_vehicle({"preset": "hummingbird", "aero": {}}))
+    assert "[identification]" not in [ln.strip() for ln in text.splitlines()]  # only as a comment
+    head = 'name = "identified"\nduration = 0.3\ndt = 0.005\ngains = "CG1"\nengine = "analytic"\n'
+    head += '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n[initial]\nposition = [0, 0, 1]\n'
+    (tmp_path / "run.toml").write_text(head + text)
+    assert main(["run", str(tmp_path / "run.toml"), "--quiet"]) == 0, capsys.readouterr().err
+    info = read_identification(text)
+    assert info is not None and info["thrust_model"] == result.force.thrust_model
+    assert info["thrust_map"] == [0.0, 0.0, result.force.coef["c"]]
+    assert info["hover_command"] == pytest.approx(result.hover_command, rel=1e-15)
 
 
 def test_flight_set(tmp_path):

@@ -72,6 +72,8 @@ __all__ = [
     "vehicle_tables",
     "vehicle_toml",
     "report_lines",
+    "IDENTIFICATION_HEADER",
+    "identification_comments",
     "DEFAULT_MODELS",
     "PWM_RANGE",
 ]
@@ -336,6 +338,78 @@ def _force_B(
     return F, total
 
 
+def _force_jacobian_B(
+    p: _Prepared, base: BaseVehicle, coef: dict[str, float], wind_W: FloatArray, names: Sequence[str], wind_free: bool
+) -> tuple[FloatArray, FloatArray]:
+    """(F_B (n, 3) [N] of :func:`_force_B`, dF_B / d(names, w_x, w_y) (n, 3, k)): the force and its exact
+    derivatives with respect to the coefficients ``names`` and, where ``wind_free``, the flight's
+    horizontal wind (w_x, w_y) [m/s] (the last two columns).
+
+    With the rotor speeds w_i = sqrt(f(x_i) / k_eta), the force is linear in the aerodynamic coefficients
+    and in the thrust map except through w_i (rotor drag k_d w_i v_ai): d w_i / d theta = f'_theta / (2 k_eta w_i)
+    (0 where f <= 0, as the clipped square root is flat there). The wind enters through v_a = R^T (v - w):
+    d v_a / d w_j = -(row j of R) for every hub."""
+    x = p.x
+    f = thrust_per_rotor("", coef, x)  # (n, 4)
+    R = p.flight.R_WB
+    n = p.flight.n
+    v_a = np.einsum("nji,nj->ni", R, p.flight.velocity_W - wind_W)
+    hub = v_a[:, None, :] + p.omega_cross_r  # (n, 4, 3)
+    positive = f > 0
+    w = np.sqrt(np.where(positive, f, 0.0) / base.k_eta)
+    kd, kz, kh = coef.get("k_d", 0.0), coef.get("k_z", 0.0), coef.get("k_h", 0.0)
+    cd = np.array([coef.get("c_Dx", 0.0), coef.get("c_Dy", 0.0), coef.get("c_Dz", 0.0)])
+    speed = np.linalg.norm(v_a, axis=1)
+    sw_hub = np.einsum("ni,nik->nk", w, hub)  # sum_i w_i hub_i (n, 3)
+    hxy2 = (hub[:, :, 0] ** 2 + hub[:, :, 1] ** 2).sum(axis=1)
+    F = np.zeros((n, 3))
+    F[:, 2] = f.sum(axis=1)
+    F[:, 0] -= kd * sw_hub[:, 0]
+    F[:, 1] -= kd * sw_hub[:, 1]
+    F[:, 2] -= kz * sw_hub[:, 2]
+    F[:, 2] += kh * hxy2
+    F -= (cd[None, :] * speed[:, None]) * v_a
+    cols = len(names) + (2 if wind_free else 0)
+    J = np.zeros((n, 3, cols))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dw_df = np.where(positive, 0.5 / (base.k_eta * np.where(w > 0, w, 1.0)), 0.0)  # (n, 4)
+    basis = {"a": np.ones_like(x), "b": x, "c": x * x}
+    for j, k in enumerate(names):
+        if k in basis:
+            df = basis[k]
+            J[:, 2, j] = df.sum(axis=1)
+            if kd or kz:
+                dhub = np.einsum("ni,nik->nk", dw_df * df, hub)
+                J[:, 0, j] -= kd * dhub[:, 0]
+                J[:, 1, j] -= kd * dhub[:, 1]
+                J[:, 2, j] -= kz * dhub[:, 2]
+        elif k == "k_d":
+            J[:, 0, j] = -sw_hub[:, 0]
+            J[:, 1, j] = -sw_hub[:, 1]
+        elif k == "k_z":
+            J[:, 2, j] = -sw_hub[:, 2]
+        elif k == "k_h":
+            J[:, 2, j] = hxy2
+        else:  # c_Dx, c_Dy, c_Dz
+            axis = ("c_Dx", "c_Dy", "c_Dz").index(k)
+            J[:, axis, j] = -speed * v_a[:, axis]
+    if wind_free:
+        sum_w = w.sum(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            unit = np.where(speed[:, None] > 0, v_a / np.where(speed > 0, speed, 1.0)[:, None], 0.0)
+        for q in range(2):
+            d = -R[:, q, :]  # d v_a / d w_q (n, 3), the same at every hub
+            col = len(names) + q
+            J[:, 0, col] -= kd * sum_w * d[:, 0]
+            J[:, 1, col] -= kd * sum_w * d[:, 1]
+            J[:, 2, col] -= kz * sum_w * d[:, 2]
+            J[:, 2, col] += 2.0 * kh * np.einsum("nik,nk->n", hub[:, :, :2], d[:, :2])
+            # d(|v| v_k) = |v| d_k + v_k (u . d)
+            ud = np.einsum("nk,nk->n", unit, d)
+            J[:, :, col] -= cd[None, :] * (speed[:, None] * d + v_a * ud[:, None])
+    return F, J
+
+
 def _wind(p: _Prepared, fitted: FloatArray | None) -> FloatArray:
     if p.flight.wind_W is not None:
         return p.flight.wind_W
@@ -425,9 +499,14 @@ def _solve(
     constant: bool,
     fixed: dict[str, float] | None = None,
     z0: FloatArray | None = None,
+    jacobian: str = "analytic",
 ):
     """least_squares over ``names`` (scaled) plus the per-flight unknowns: the horizontal wind of each
-    flight without a known wind (aerodynamic models), or a constant force (``constant``)."""
+    flight without a known wind (aerodynamic models), or a constant force (``constant``).
+
+    ``jacobian``: ``"analytic"`` (:func:`_force_jacobian_B`, one model evaluation per iteration) or
+    ``"finite-difference"`` (forward differences, one evaluation per coefficient: the slower reference
+    the analytic one is checked and timed against)."""
     from scipy.optimize import least_squares
 
     fixed = dict(fixed or {})
@@ -494,8 +573,37 @@ def _solve(
                 J[start[i] : start[i + 1], n_c + j * per + q] = d[start[i] : start[i + 1]] / hs[j]
         return J
 
+    def jac_analytic(z: FloatArray) -> FloatArray:
+        coef, extra = _unpack(z, names, scales, len(free), per)
+        coef = {**fixed, **coef}
+        J = np.zeros((int(start[-1]), n_z))
+        for i, p in enumerate(prepared):
+            e = extra[slot[i]] if i in slot else None
+            wind_free = not constant and i in slot
+            _, dF = _force_jacobian_B(p, base, coef, _wind(p, None if constant else e), names, wind_free)
+            block = -np.matmul(p.flight.R_WB[p.keep], dF[p.keep]) / weight  # (m, 3, k)
+            rows = slice(int(start[i]), int(start[i + 1]))
+            J[rows, :n_c] = (block[:, :, :n_c] * scales).reshape(-1, n_c)
+            if wind_free:
+                c0 = n_c + slot[i] * per
+                J[rows, c0 : c0 + 2] = block[:, :, n_c:].reshape(-1, 2)
+            if constant:  # the constant's rows: d r / d e = -1 on its own axis
+                c0 = n_c + slot[i] * per
+                J[rows, c0 : c0 + 3] = np.tile(-np.eye(3), (int(p.keep.sum()), 1))
+        return J
+
+    if jacobian not in ("analytic", "finite-difference"):
+        raise IdentifyError(f"jacobian {jacobian!r}: choose analytic or finite-difference")
     sol = least_squares(
-        residuals, z0, jac=jac, method="lm", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=MAX_NFEV
+        residuals,
+        z0,
+        jac=jac_analytic if jacobian == "analytic" else jac,
+        method="lm",
+        x_scale="jac",
+        xtol=1e-10,
+        ftol=1e-10,
+        gtol=1e-10,
+        max_nfev=MAX_NFEV,
     )
     return sol, scales, free, per
 
@@ -515,17 +623,29 @@ def _stderr(sol, n_flights_rows: Sequence[int]) -> tuple[FloatArray, float, floa
         taus.extend(integrated_autocorrelation(block[:, k]) for k in range(3))
         start += 3 * rows
     tau = float(np.mean(taus)) if taus else 1.0
-    norms = np.linalg.norm(J, axis=0)
-    norms[norms == 0] = 1.0
-    Jn = J / norms
-    sv = np.linalg.svd(Jn, compute_uv=False)
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    G = J.T @ J
+    cond = _normalised_condition(G)
     try:
-        cov = np.linalg.pinv(J.T @ J) * s2 * tau
+        cov = np.linalg.pinv(G) * s2 * tau
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         se = np.full(p, np.inf)
     return se, cond, tau
+
+
+def _normalised_gram(G: FloatArray) -> FloatArray:
+    """J_n^T J_n of the column-normalised J_n = J / |J_:k| from G = J^T J (a zero column left as is)."""
+    norms = np.sqrt(np.maximum(np.diag(G), 0.0))
+    norms[norms == 0] = 1.0
+    return G / np.outer(norms, norms)
+
+
+def _normalised_condition(G: FloatArray) -> float:
+    """The condition number of the column-normalised J, sqrt of its Gram matrix's eigenvalue ratio
+    (the singular values of J_n are the square roots of those of J_n^T J_n: the same number as an SVD of
+    the tall J_n, from a k x k matrix)."""
+    ev = np.linalg.eigvalsh(_normalised_gram(G))
+    return float(math.sqrt(ev[-1] / ev[0])) if ev[0] > 0 else math.inf
 
 
 def fit_force(
@@ -535,13 +655,14 @@ def fit_force(
     aero_model: str = "rotorpy",
     tau_m: float | None = None,
     drop_undetermined: bool = True,
+    jacobian: str = "analytic",
 ) -> ForceFit:
     """Fit the thrust map and the aerodynamic coefficients of ``aero_model`` (or a constant force per
     flight, ``"constant"``) to ``flights``, with the wind fitted per flight where it is unknown.
 
     Undetermined aerodynamic coefficients (condition number beyond :data:`COND_LIMIT`, or smaller than
     :data:`MIN_T_RATIO` standard errors) are dropped one at a time and the fit repeated; each is
-    named in :attr:`ForceFit.dropped` with the reason."""
+    named in :attr:`ForceFit.dropped` with the reason. ``jacobian``: see :func:`_solve`."""
     if thrust_model not in THRUST_MODELS:
         raise IdentifyError(f"thrust model {thrust_model!r}: choose one of {', '.join(THRUST_MODELS)}")
     constant = aero_model == CONSTANT_MODEL
@@ -555,7 +676,7 @@ def fit_force(
     dropped: dict[str, str] = {}
     while True:
         names = [*THRUST_MODELS[thrust_model], *aero]
-        sol, scales, free, per = _solve(prepared, base, thrust_model, names, constant)
+        sol, scales, free, per = _solve(prepared, base, thrust_model, names, constant, jacobian=jacobian)
         se_z, cond, tau_int = _stderr(sol, [int(p.keep.sum()) for p in prepared])
         n_thrust = len(THRUST_MODELS[thrust_model])
         if not drop_undetermined or not aero:
@@ -623,10 +744,8 @@ def fit_force(
 def _weakest_aero(sol, n_thrust: int, n_aero: int) -> int:
     """Among the aerodynamic columns, the one with the largest share of the weakest direction."""
     J = sol.jac
-    norms = np.linalg.norm(J, axis=0)
-    norms[norms == 0] = 1.0
-    _, _, vt = np.linalg.svd(J / norms, full_matrices=False)
-    v = np.abs(vt[-1, n_thrust : n_thrust + n_aero])
+    _, vecs = np.linalg.eigh(_normalised_gram(J.T @ J))  # ascending: column 0 is the weakest direction
+    v = np.abs(vecs[n_thrust : n_thrust + n_aero, 0])
     return int(np.argmax(v))
 
 
@@ -698,7 +817,7 @@ class ModelScore:
         return float(np.sqrt(np.sum(np.square(self.rmse_W))))
 
 
-def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle) -> FloatArray:
+def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle, jacobian: str = "analytic") -> FloatArray:
     """The force prediction on a flight the fit never saw: its own per-flight unknowns (the wind of an
     aerodynamic model where it is unknown, the constant of the constant model) fitted on it, every
     coefficient frozen."""
@@ -718,7 +837,11 @@ def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle) -> Float
         F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, z))
         return ((p.measured_W - np.einsum("nij,nj->ni", flight.R_WB, F_B))[p.keep] / weight).ravel()
 
-    sol = least_squares(res, np.zeros(2), method="trf", x_scale=1.0)
+    def jac(z):
+        _, dF = _force_jacobian_B(p, base, fit.coef, _wind(p, z), (), True)
+        return (-np.einsum("nij,njk->nik", flight.R_WB[p.keep], dF[p.keep]) / weight).reshape(-1, 2)
+
+    sol = least_squares(res, np.zeros(2), jac=jac if jacobian == "analytic" else "2-point", method="trf", x_scale=1.0)
     F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, sol.x))
     return np.einsum("nij,nj->ni", flight.R_WB, F_B)
 
@@ -736,6 +859,7 @@ def leave_one_flight_out(
     reference: ForceFit,
     tau_m: float | None = None,
     progress: Callable[[str], None] | None = None,
+    jacobian: str = "analytic",
 ) -> list[ModelScore]:
     """Score each (thrust model, aero model) by leaving each flight out in turn: fit on the others,
     predict the held-out flight's force (its own wind or constant fitted on it, see
@@ -756,8 +880,8 @@ def leave_one_flight_out(
         per = []
         for j, held in enumerate(flights):
             train = [f for i, f in enumerate(flights) if i != j]
-            fit = fit_force(train, base, thrust_model, aero_model, tau_m=tau_m)
-            pred = _fit_held_out(fit, held, base)
+            fit = fit_force(train, base, thrust_model, aero_model, tau_m=tau_m, jacobian=jacobian)
+            pred = _fit_held_out(fit, held, base, jacobian)
             keep = _prepare([held], base, fit.tau_m)[0].keep
             e = (base.mass * (held.acceleration_W + base.g * E3) - pred)[keep]
             errors.append(e)
@@ -824,11 +948,55 @@ def smooth(t: FloatArray, y: FloatArray, window_s: float = 0.1) -> FloatArray:
     return savgol_filter(y, n, 3, deriv=0, axis=0, mode="interp")
 
 
+GAIN_BOUNDS = (0.05, 20.0)
+"""Bounds of the motor fit's inertia gains I_base / I (a base inertia 20 times off is not a base)."""
+
+
+def _linear_gains(b: list[FloatArray], meas: list[FloatArray]) -> FloatArray:
+    """Per axis, the least-squares gain and per-flight biases of meas ~ g b + bias_flight: the linear
+    unknowns of the motor fit for a given tau. Returns (3, 1 + flights): gain, then the biases."""
+    out = np.zeros((3, 1 + len(b)))
+    for a in range(3):
+        # with the biases free, the gain is the regression of the per-flight centred series
+        bc = np.concatenate([u[:, a] - u[:, a].mean() for u in b])
+        mc = np.concatenate([m[:, a] - m[:, a].mean() for m in meas])
+        den = float(bc @ bc)
+        g = float(bc @ mc) / den if den > 0 else 1.0
+        g = min(max(g, GAIN_BOUNDS[0]), GAIN_BOUNDS[1])  # a bound that binds holds the gain there
+        out[a, 0] = g
+        out[a, 1:] = [float(np.mean(m[:, a] - g * u[:, a])) for m, u in zip(meas, b)]
+    return out
+
+
+def _motor_projected(basis, meas, keep, scale, z0, lower, upper, res, jac):
+    """The motor fit by variable projection: the gains and biases enter linearly
+    (:func:`_linear_gains`), so least_squares searches tau alone, the residual at each tau being the one
+    of its best gains and biases; then the full problem's least_squares takes one last look from that
+    point (with :func:`jac`: exact in the linear unknowns, one difference in tau), which gives the
+    Jacobian of the standard errors and the same optimum as a search over every unknown at once."""
+    from scipy.optimize import least_squares
+
+    def full(z_tau: float) -> FloatArray:
+        b = [u[k] for u, k in zip(basis(z_tau), keep)]
+        lin = _linear_gains(b, meas)
+        z = np.empty(z0.size)
+        z[0] = z_tau
+        z[1:4] = lin[:, 0]
+        for i in range(len(b)):
+            z[4 + 3 * i : 7 + 3 * i] = lin[:, 1 + i]
+        return z
+
+    outer = least_squares(lambda q: res(full(float(q[0]))), z0[:1], bounds=(lower[:1], upper[:1]))
+    start = np.clip(full(float(outer.x[0])), lower, upper)
+    return least_squares(res, start, jac=jac, bounds=(lower, upper), tr_solver="lsmr")
+
+
 def fit_motor_inertia(
     flights: Sequence[FlightData],
     base: BaseVehicle,
     force_fit: ForceFit,
     window_s: float = 0.05,
+    jacobian: str = "analytic",
 ) -> MotorFit:
     """Fit tau_m and the per-axis gains g = I_base / I (yaw: (c / I_zz) / (c / I_zz)_base) of
 
@@ -844,7 +1012,8 @@ def fit_motor_inertia(
     filter's lag and attenuation bias neither tau_m nor the gains. Refused (``accepted`` False, with the reason) without
     motor commands, when the column-normalised Jacobian's condition number exceeds
     :data:`MOTOR_COND_LIMIT`, or when the fit explains less than :data:`MOTOR_MIN_R2` of the angular
-    acceleration about an axis."""
+    acceleration about an axis. ``jacobian``: ``"analytic"`` (exact in the gains and biases, one forward
+    difference in tau_m) or ``"finite-difference"`` (scipy's 2-point scheme over every unknown)."""
     from scipy.optimize import least_squares
 
     from quadfl.model.rotor import AeroModel, RotorModel, body_wrench_B
@@ -869,19 +1038,30 @@ def fit_motor_inertia(
             w = np.broadcast_to(np.asarray(force_fit.winds.get(f.name, (0.0, 0.0, 0.0))), (f.n, 3))
         v_air.append(np.einsum("nji,nj->ni", f.R_WB, f.velocity_W - w))
 
-    def model(z):
-        tau = z[0] * 0.01
-        gains = z[1:4]
+    cache: dict[float, list[FloatArray]] = {}
+
+    def basis(z0: float) -> list[FloatArray]:
+        """Per flight, the smoothed trapezoid mean of I_base^-1 (M - omega x I_base omega) with the commands
+        lagged by tau = z0 / 100 s: the prediction with unit gains and no bias (the last few kept)."""
+        if z0 in cache:
+            return cache[z0]
+        tau = z0 * 0.01
         out = []
         for i, f in enumerate(usable):
             assert f.commands is not None
             x = lag_commands(f.t, f.commands, tau)
             speeds = np.sqrt(np.maximum(thrust_per_rotor(force_fit.thrust_model, force_fit.coef, x), 0.0) / base.k_eta)
             _, M = body_wrench_B(rotor, aero, base.rotor_positions_B, base.yaw_signs, v_air[i], f.omega_B, speeds)
-            bias = z[4 + 3 * i : 7 + 3 * i]
-            pred = gains * (M - gyro[i]) * Iinv_diag
-            out.append(smooth(f.t[:-1], 0.5 * (pred[1:] + pred[:-1]), window_s) + bias)
+            pred = (M - gyro[i]) * Iinv_diag
+            out.append(smooth(f.t[:-1], 0.5 * (pred[1:] + pred[:-1]), window_s))
+        if len(cache) > 4:
+            cache.pop(next(iter(cache)))
+        cache[z0] = out
         return out
+
+    def model(z):
+        # The gains and biases enter linearly (the smoother is linear): gains * basis(tau) + bias.
+        return [z[1:4] * b + z[4 + 3 * i : 7 + 3 * i] for i, b in enumerate(basis(float(z[0])))]
 
     scale = np.concatenate([np.std(m, axis=0) for m in meas]).reshape(-1, 3).mean(axis=0)
     scale = np.where(scale > 0, scale, 1.0)
@@ -896,9 +1076,37 @@ def fit_motor_inertia(
     def res(z):
         return np.concatenate([((m - p) / scale).ravel() for m, p in zip(meas, kept(z))])
 
+    rows = [3 * int(k.sum()) for k in keep]
+    start = np.cumsum([0, *rows])
+
+    def jac(z):
+        """d res / dz: exact in the gains and biases (linear), a forward difference in tau (one more
+        evaluation of the rotors' moment, where the finite-difference Jacobian takes one per unknown)."""
+        z0 = float(z[0])
+        h = 1.4901161193847656e-08 * max(1.0, abs(z0))
+        h = h if z0 + h <= 50.0 else -h  # stay inside the bound, as scipy's 2-point scheme does
+        b0 = [b[k] for b, k in zip(basis(z0), keep)]
+        b1 = [b[k] for b, k in zip(basis(z0 + h), keep)]
+        J = np.zeros((int(start[-1]), z.size))
+        for i, (u, w) in enumerate(zip(b0, b1)):
+            r = slice(int(start[i]), int(start[i + 1]))
+            J[r, 0] = (-(z[1:4] * (w - u) / h) / scale).ravel()
+            for a in range(3):
+                col = np.zeros_like(u)
+                col[:, a] = -u[:, a] / scale[a]
+                J[r, 1 + a] = col.ravel()
+                bias = np.zeros_like(u)
+                bias[:, a] = -1.0 / scale[a]
+                J[r, 4 + 3 * i + a] = bias.ravel()
+        return J
+
     z0 = np.concatenate([[base.tau_m / 0.01 if base.tau_m > 0 else 3.0], [1.0, 1.0, 1.0], np.zeros(3 * len(usable))])
-    sol = least_squares(res, z0, bounds=(np.r_[1e-3, [0.05] * 3, [-np.inf] * (3 * len(usable))],
-                                         np.r_[50.0, [20.0] * 3, [np.inf] * (3 * len(usable))]))  # fmt: skip
+    lower = np.r_[1e-3, [GAIN_BOUNDS[0]] * 3, [-np.inf] * (3 * len(usable))]
+    upper = np.r_[50.0, [GAIN_BOUNDS[1]] * 3, [np.inf] * (3 * len(usable))]
+    if jacobian == "analytic":
+        sol = _motor_projected(basis, meas, keep, scale, z0, lower, upper, res, jac)
+    else:
+        sol = least_squares(res, z0, jac="2-point", bounds=(lower, upper))
     se, cond, _ = _stderr(sol, [int(k.sum()) for k in keep])
     pred = np.concatenate(kept(sol.x))
     m_all = np.concatenate(meas)
@@ -1073,10 +1281,13 @@ DEFAULT_MODELS: tuple[tuple[str, str], ...] = (
 """The models ``quadfl identify`` compares on held-out flights (thrust map, aerodynamics)."""
 
 
-def identify(flights: Sequence[FlightData], base: BaseVehicle, models=DEFAULT_MODELS) -> Identification:
+def identify(
+    flights: Sequence[FlightData], base: BaseVehicle, models=DEFAULT_MODELS, jacobian: str = "analytic"
+) -> Identification:
     """Fit every model, score them by leaving each flight out, choose the physical model (not the
     per-flight constant, which describes no vehicle) with the smallest held-out RMSE, refit it on
-    every flight, then fit the motors and inertia with it."""
+    every flight, then fit the motors and inertia with it. ``jacobian``: the fits' (see :func:`_solve`;
+    ``"finite-difference"`` is the slower reference)."""
     import time
 
     start = time.perf_counter()
@@ -1085,22 +1296,22 @@ def identify(flights: Sequence[FlightData], base: BaseVehicle, models=DEFAULT_MO
         "k_flap": "a moment: not fitted from the forces (the base's value is kept)",
         "mass": f"not in the logs: {base.mass:g} kg from {base.mass_source}; every force coefficient scales with it",
     }
-    reference = fit_force(flights, base, "quadratic", "none")
+    reference = fit_force(flights, base, "quadratic", "none", jacobian=jacobian)
     physical = [m for m in models if m[1] != CONSTANT_MODEL]
     if len(flights) >= 2:
-        scores = leave_one_flight_out(flights, base, models, reference)
+        scores = leave_one_flight_out(flights, base, models, reference, jacobian=jacobian)
         best = min((s for s in scores if s.aero_model != CONSTANT_MODEL), key=lambda s: s.rmse)
         choice = (best.thrust_model, best.aero_model)
     else:
         scores = []
         choice = physical[-1] if physical else ("quadratic", "rotorpy")
         undetermined["model choice"] = "one flight: no flight to hold out; the richest model is fitted"
-    force = fit_force(flights, base, *choice)
+    force = fit_force(flights, base, *choice, jacobian=jacobian)
     for k, why in force.dropped.items():
         undetermined[k] = why
     if all(f.wind_W is None for f in flights) and force.coef.keys() & set(AERO_TERMS):
         undetermined["vertical wind"] = "taken as 0 on every flight without a given wind"
-    motor = fit_motor_inertia(flights, base, force)
+    motor = fit_motor_inertia(flights, base, force, jacobian=jacobian)
     if not motor.accepted:
         undetermined["tau_m, inertia"] = motor.reason
     else:
@@ -1171,6 +1382,19 @@ def _toml_value(v: Any) -> str:
     raise TypeError(type(v))
 
 
+IDENTIFICATION_HEADER = "# [identification]"
+"""The line that opens the commented, machine-read block of a vehicle file written by :func:`vehicle_toml`:
+each following line ``# key = value`` (TOML) until the first line that is not a comment. Comments, so
+that the file is a scenario's ``[vehicle]`` tables and nothing else (``quadfl run`` accepts it
+unchanged); ``quadfl replay`` reads the thrust map from them."""
+
+
+def identification_comments(entries: dict[str, Any]) -> list[str]:
+    """The commented block ``quadfl replay`` reads back (:func:`quadfl.flight.replay.read_identification`):
+    :data:`IDENTIFICATION_HEADER`, then one ``# key = value`` TOML line per entry."""
+    return [IDENTIFICATION_HEADER, *(f"# {k} = {_toml_value(v)}" for k, v in entries.items())]
+
+
 def report_lines(result: Identification) -> list[str]:
     """The identification as text lines (the command's output and the TOML file's comments)."""
     f = result.force
@@ -1212,10 +1436,29 @@ def report_lines(result: Identification) -> list[str]:
 
 def vehicle_toml(result: Identification, vehicle) -> str:
     """The identified vehicle as TOML: ``[vehicle]``, ``[vehicle.rotor]``, ``[vehicle.aero]`` (what any
-    scenario's ``[vehicle]`` accepts) and ``[identification]`` (the thrust map in the motor command,
-    the hover command and what was not determined: read by ``quadfl replay``), the report as comments."""
+    scenario's ``[vehicle]`` accepts: the file is nothing else, so ``quadfl run`` takes it unchanged),
+    the report as comments, and the thrust map in the motor command, the hover command and the mass's
+    source as the commented block of :data:`IDENTIFICATION_HEADER` (read by ``quadfl replay``)."""
     t = vehicle_tables(result, vehicle)
-    lines = ["# Identified by quadfl identify from recorded flights.", *(f"# {ln}" for ln in report_lines(result)), ""]
+    f = result.force
+    block = identification_comments(
+        {
+            "thrust_model": f.thrust_model,
+            "aero_model": f.aero_model,
+            "thrust_map": [float(f.coef.get(k, 0.0)) for k in ("a", "b", "c")],
+            "hover_command": float(result.hover_command),
+            "mass_source": result.base.mass_source,
+            "flights": list(result.flights),
+        }
+    )
+    lines = [
+        "# Identified by quadfl identify from recorded flights.",
+        *(f"# {ln}" for ln in report_lines(result)),
+        "#",
+        "# The thrust map f = a + b x + c x^2 [N] per rotor of the normalised motor command x (read by quadfl replay):",
+        *block,
+        "",
+    ]
     lines.append("[vehicle]")
     for k, v in t.items():
         if k not in ("rotor", "aero"):
@@ -1225,17 +1468,4 @@ def vehicle_toml(result: Identification, vehicle) -> str:
         lines.append(f"[vehicle.{sub}]")
         for k, v in t[sub].items():
             lines.append(f"{k} = {_toml_value(v)}")
-    f = result.force
-    lines += [
-        "",
-        "[identification]",
-        f"thrust_model = {_toml_value(f.thrust_model)}",
-        f"aero_model = {_toml_value(f.aero_model)}",
-        "thrust_map = "
-        + _toml_value([float(f.coef.get(k, 0.0)) for k in ("a", "b", "c")])
-        + "  # f = a + b x + c x^2 [N]",
-        f"hover_command = {_toml_value(float(result.hover_command))}",
-        f"mass_source = {_toml_value(result.base.mass_source)}",
-        "flights = " + _toml_value(list(result.flights)),
-    ]
     return "\n".join(lines) + "\n"
