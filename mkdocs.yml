@@ -86,6 +86,7 @@ nav:
       - Requirements and falsification (quadfl verify): verify.md
       - "Rotor speeds, aerodynamics, latency, estimators": effects.md
       - "Real flights: import, identify, replay": flights.md
+      - "Learning: Gymnasium environments and the policy contract": gym.md
       - Videos, figures and the report: videos.md
       - The engine and speed: engine.md
       - The log schema: logs.md

@@ -72,7 +72,7 @@ def make_sb3_vec_env(task: str = "hover", num_envs: int = 64, *, seed: int | Non
             self.lanes.close()
 
         def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-            return [getattr(self, attr_name)] * len(self._get_indices(indices))
+            return [getattr(self, attr_name)] * len(list(self._get_indices(indices)))
 
         def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
             setattr(self, attr_name, value)
@@ -81,7 +81,7 @@ def make_sb3_vec_env(task: str = "hover", num_envs: int = 64, *, seed: int | Non
             raise AttributeError(f"QuadflSB3VecEnv has no per-lane environments to call {method_name!r} on")
 
         def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-            return [False] * len(self._get_indices(indices))
+            return [False] * len(list(self._get_indices(indices)))
 
         def seed(self, seed: int | None = None):
             self._seed = seed

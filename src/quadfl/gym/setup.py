@@ -113,7 +113,8 @@ def _hover(sc: Scenario, target: Any) -> Scenario:
     p = np.asarray(HOVER_TARGET if target is None else target, dtype=float)
     if p.shape != (3,) or not np.isfinite(p).all():
         raise ScenarioError(f"target: expected 3 finite numbers (x, y, z) [m], got {target!r}")
-    ref = Trajectory.from_strings(*(repr(float(v)) for v in p), "0")
+    x, y, z = (repr(float(v)) for v in p)
+    ref = Trajectory.from_strings(x, y, z, "0")
     z3 = np.zeros(3)
     return replace(sc, reference=ref, initial=QuadState(p.copy(), z3, z3.copy(), z3.copy()), name=f"hover-{sc.name}")
 
@@ -156,6 +157,7 @@ def make_config(
     realism: Mapping[str, Any] | None = None,
     control_rate: float | None = 100.0,
     episode_length: float | None = None,
+    dt: float | None = None,
     engine: str | None = None,
     randomize: Any = None,
     action: str = "thrusts",
@@ -180,6 +182,7 @@ def make_config(
     control_rate : the policy's rate [Hz] (the control period a multiple of the scenario's dt); None
         keeps the scenario's ``control_dt``.
     episode_length : the horizon [s] (default: 5 s for hover, the scenario's duration for track).
+    dt : the physics step [s] (default the scenario's).
     engine : ``"mujoco"`` or ``"analytic"`` (default the scenario's).
     randomize : ``[vary]`` distributions (name -> ``{uniform = [lo, hi]}``, ``{normal = [mean, std]}``
         or ``{list = [...]}``, names of :data:`quadfl.sim.batch.PARAMETERS`) or a sweep spec file
@@ -209,6 +212,10 @@ def make_config(
         if engine not in ENGINES:
             raise ScenarioError(f"engine: unknown engine {engine!r} (one of {', '.join(ENGINES)})")
         sc = replace(sc, engine=engine)
+    if dt is not None:
+        if control_rate is not None:  # the new rate below, on the new step
+            sc = replace(sc, realism=replace(sc.realism, control_dt=None))
+        sc = sc.with_overrides(dt=dt)
     if realism is not None:
         sc = replace(sc, realism=_spec_realism(dict(realism), sc))
     if control_rate is not None:
