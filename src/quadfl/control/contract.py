@@ -394,7 +394,7 @@ def observe(
     size = observation_size(encoding)
     if out is None:
         out = np.empty((*lead, size), dtype=np.float32)
-    s = observation_slices(encoding)
+    s = _SLICES[encoding]
     out[..., s["position_error"]] = p - np.asarray(ref_position_W, dtype=float)
     out[..., s["velocity_error"]] = np.asarray(velocity_W, dtype=float) - np.asarray(ref_velocity_W, dtype=float)
     att = np.asarray(attitude, dtype=float)
@@ -410,6 +410,9 @@ def observe(
     out[..., s["body_rate"]] = np.asarray(body_rate_B, dtype=float)
     out[..., s["previous_action"]] = np.clip(np.asarray(previous_action, dtype=float), -1.0, 1.0)
     return out
+
+
+_SLICES = {a: observation_slices(a) for a in ATTITUDES}
 
 
 # ---- actions ---------------------------------------------------------------------------------------
