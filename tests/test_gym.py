@@ -117,6 +117,11 @@ def test_termination_lost_track_and_diverged():
     env.reset(seed=0)
     _, _, term, _, info = env.step(np.full(4, np.nan, np.float32))
     assert term and info["diverged"] and "non-finite" in info["message"]
+    venv = quadfl.gym.HoverVectorEnv(num_envs=2, randomize={}, episode_length=0.1, engine="analytic")
+    venv.reset(seed=0)
+    _, _, term, _, info = venv.step(np.array([[0.0] * 4, [np.nan] * 4], np.float32))
+    assert term.tolist() == [False, True] and info["diverged"].tolist() == [False, True]
+    assert info["message"][0] == "" and "non-finite" in info["message"][1]
 
 
 def test_reward_callable_and_contract():

@@ -9,7 +9,8 @@ theirs across their automatic resets and redraw them when the whole environment 
 
 Automatic reset follows Gymnasium's default (``AutoresetMode.NEXT_STEP``): the step after a lane's
 episode ended resets that lane (its action ignored) and returns its first observation, reward 0.
-``info`` holds each verify signal (N,) plus ``lost_track``, ``singular``, ``diverged`` (N,) bool.
+``info`` holds each verify signal (N,) plus ``lost_track``, ``singular``, ``diverged`` (N,) bool, and
+``message`` (N,) (the simulator's failure, "" on the other lanes) on a step where a lane failed.
 """
 
 from __future__ import annotations
@@ -59,6 +60,8 @@ class QuadflVectorEnv(VectorEnv):
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.lanes.step(np.asarray(actions, dtype=float))
+        if info["diverged"].any():  # the simulator's failure messages, "" on the other lanes
+            info["message"] = np.array(self.lanes.messages(), dtype=object)
         again = self._autoreset
         if again.any():
             idx = np.flatnonzero(again)
