@@ -42,6 +42,7 @@ def make_sb3_vec_env(task: str = "hover", num_envs: int = 64, *, seed: int | Non
             self._seed = seed
             self._actions: np.ndarray | None = None
             self.info_names = sb3_info
+            self.render_mode = None
             super().__init__(num_envs, observation_space(self.contract), action_space())
 
         def reset(self):
