@@ -29,6 +29,7 @@ from quadfl.cli.compare import add_compare_command
 from quadfl.cli.identify import add_identify_command
 from quadfl.cli.import_ import add_import_command
 from quadfl.cli.render import add_render_command
+from quadfl.cli.replay import add_replay_command
 from quadfl.cli.reproduce import add_reproduce_command
 from quadfl.cli.run import add_run_command
 from quadfl.cli.scenarios import add_scenarios_command
@@ -62,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_verify_command,
         add_import_command,
         add_identify_command,
+        add_replay_command,
     ):
         add(sub)
     return parser
