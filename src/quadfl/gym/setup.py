@@ -40,8 +40,9 @@ HOVER_RANDOMIZE = {
 """Hover's default initial error, drawn every episode: offsets from the target [m], velocities [m/s]
 and roll/pitch [rad] (``[vary]`` distributions; the position ones are shifted by the target)."""
 
-DEFAULT_INFO = ("t", "e_p", "e_x", "e_y", "e_z", "e_psi", "tilt", "omega", "speed", "z", "u", "f_min", "f_max")
-"""The verify signals every step's ``info`` carries by default (plus ``saturated`` and ``sat_time``)."""
+DEFAULT_INFO = ("t", "e_p", "e_x", "e_y", "e_z", "e_yaw", "tilt", "omega", "speed", "z", "u", "f_min", "f_max")
+"""The verify signals every step's ``info`` carries by default (plus ``saturated`` and ``sat_time``);
+the wrapped heading error ``e_psi`` on request (``info_signals``: it alone takes about a third of the signals' time)."""
 
 _LOST_TRACK = 2.0  # m: the default position error beyond which an episode terminates
 
