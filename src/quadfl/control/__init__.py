@@ -26,6 +26,7 @@ from quadfl.control.gains import Gains
 from quadfl.control.loader import CheckedController, ControllerError, instantiate, load_controller_class
 from quadfl.control.paper import FeedbackLinearizationController
 from quadfl.control.pid import CascadedPID
+from quadfl.control.policy import is_policy_spec
 from quadfl.control.se3 import GeometricController
 from quadfl.control.small_angle import SmallAngleFeedbackLinearization
 from quadfl.model.params import QuadParams
@@ -91,7 +92,11 @@ def make_controller(
 
 
 def controller_label(spec: str) -> str:
-    """Short label of a controller spec: the registry name, or the class name of FILE.py:CLASS."""
+    """Short label of a controller spec: the registry name, the class name of FILE.py:CLASS, or
+    ``KIND:FILE`` (the file's name) of a policy."""
+    if is_policy_spec(spec):
+        kind, _, path = spec.partition(":")
+        return f"{kind}:{path.replace(chr(92), '/').rpartition('/')[2]}"
     return spec if spec in REGISTRY else spec.rpartition(":")[2] or spec
 
 
@@ -117,6 +122,10 @@ def resolve_controller(
                 '"CG1", "CG2" or a [gains] table'
             )
         return make_controller(spec, params, gains, options, sources=sources)
+    if is_policy_spec(spec):  # policy:FILE.zip, onnx:FILE.onnx, torchscript:FILE.pt (quadfl.control.policy)
+        from quadfl.control.policy import load_policy
+
+        return load_policy(spec, params, gains, options, option=option)
     if ":" not in spec:
         raise ControllerError(
             f"{option}: unknown controller {spec!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS"

@@ -393,9 +393,16 @@ def _controller_table(value: Any, base_dir: Path | None) -> tuple[str | None, di
         if not isinstance(name, str) or not name:
             raise ScenarioError(f'controller.name: expected a controller name or "FILE.py:CLASS", got {_show(name)}')
         from quadfl.control import REGISTRY
+        from quadfl.control.policy import is_policy_spec, resolve_policy_path
 
         path, sep, cls = name.rpartition(":")
-        if not sep:
+        if is_policy_spec(name):  # policy:FILE.zip, onnx:FILE.onnx, torchscript:FILE.pt, relative to the folder
+            try:
+                name = resolve_policy_path(name, base_dir)
+            except QuadflError as exc:
+                raise ScenarioError(str(exc)) from None
+            sep = ""
+        elif not sep:
             if name not in REGISTRY:
                 raise ScenarioError(
                     f"controller.name: unknown controller {_show(name)}; {did_you_mean(name, REGISTRY, 'names')} "

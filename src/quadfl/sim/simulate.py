@@ -318,6 +318,9 @@ def simulate(
         plant_params = scenario.plant.params
     if controller is None:
         controller = FeedbackLinearizationController(scenario.gains, params)
+    from quadfl.control.policy import check_flown
+
+    check_flown(controller, scenario)  # a learned policy's contract: the scenario's control rate and vehicle
     if getattr(controller, "batched", False) is True:  # a batched controller (control_api): a batch of one
         from quadfl.control.loader import SingleFromBatched
 

@@ -408,6 +408,13 @@ def _controller_ref(value: Any, base_dir: Path) -> str:
         )
     if value in REGISTRY:
         return value
+    from quadfl.control.policy import is_policy_spec, resolve_policy_path
+
+    if is_policy_spec(value):  # policy:FILE.zip, onnx:FILE.onnx, torchscript:FILE.pt
+        try:
+            return resolve_policy_path(value, base_dir, key="controller")
+        except QuadflError as exc:
+            raise ScenarioError(str(exc)) from None
     path, sep, cls = value.rpartition(":")
     if not sep or not path or not cls:
         raise ScenarioError(

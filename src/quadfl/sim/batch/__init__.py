@@ -149,6 +149,9 @@ def batch_controller(controller, params: QuadParams, scenario: Scenario):
             )
         return controller, _law_params(controller[0]) if controller else params, "compiled"
     controller = build(controller)
+    from quadfl.control.policy import check_flown
+
+    check_flown(controller, scenario)  # a learned policy's contract: the scenario's control rate and vehicle
     mode = batch_mode(controller)
     if mode == "compiled":
         return controller, _law_params(controller), mode

@@ -98,6 +98,8 @@ def law_gains_vector(law: int, controller) -> np.ndarray:
     elif law == K.LAW_PID:
         v[:15] = np.concatenate([controller.k_d, controller.k_p, controller.k_i, controller.k_R, controller.k_W])
         v[15] = controller.integral_limit
+    elif law == K.LAW_POLICY:  # a learned MLP policy's constants (quadfl.sim.engine.policy_law)
+        v[:] = K.law_constants(controller)
     return v
 
 
@@ -393,6 +395,9 @@ def compiled_law(controller) -> tuple[int, Any, float | None, str] | None:
         lost, label = controller.max_position_error, controller.label
         controller = controller.inner
     inner = controller
+    policy = _compiled_policy(inner)
+    if policy is not None:  # a learned MLP policy (quadfl.control.policy): quadfl.sim.engine.policy_law
+        return K.LAW_POLICY, policy, lost, getattr(policy, "name", label) if not checked else label
     if type(inner) is GeometricController:
         return K.LAW_SE3, inner, lost, label
     if type(inner) is CascadedPID:
@@ -407,9 +412,28 @@ def compiled_law(controller) -> tuple[int, Any, float | None, str] | None:
     return law, inner, lost, label
 
 
+def _compiled_policy(controller):
+    """The PolicyController (through a SingleFromBatched) whose network the engine runs, or None."""
+    from quadfl.control.policy import PolicyController
+
+    if type(controller).__name__ == "SingleFromBatched":
+        controller = controller.inner
+    if type(controller) is PolicyController and controller.program is not None:
+        return controller
+    return None
+
+
+def _policy_block(law: int, ctrl) -> int:
+    """Numbers a law needs at the end of the work vector (a policy's block, quadfl.sim.engine.policy_law)."""
+    return K.block_size(ctrl) if law == K.LAW_POLICY else 0
+
+
 def _init_work(law: int, ctrl, wk: np.ndarray) -> None:
-    """The law's state (after ``ctrl.reset()``) into the work vector: the paper's (u, u'), the PID's integral."""
-    if law == K.LAW_PID:
+    """The law's state (after ``ctrl.reset()``) into the work vector: the paper's (u, u'), the PID's
+    integral, a policy's block at the end."""
+    if law == K.LAW_POLICY:
+        K.init_block(ctrl, wk)
+    elif law == K.LAW_PID:
         wk[..., K.W_INT : K.W_INT + 3] = np.asarray(ctrl.integral, float)
     elif law in (K.LAW_PAPER, K.LAW_SMALL_ANGLE):
         wk[..., K.W_EXT], wk[..., K.W_EXT + 1] = float(ctrl.thrust), float(ctrl.thrust_rate)
@@ -565,7 +589,7 @@ def run_single(
         est = EstimatorSetup(r, dt, plant_params.g, scenario.initial, r.seed, n)
         if effects is not None and engine == "mujoco":  # the accelerometer feels the rotors' and the air's wrench
             _effects_config(cfg, effects, plant_params)
-    wk = np.zeros(base + (est.size if est is not None else 0))
+    wk = np.zeros(base + (est.size if est is not None else 0) + _policy_block(law, fl))
     if est is not None:
         est.attach(cfg, wk, base)
     _init_work(law, fl, wk)
@@ -775,7 +799,8 @@ def batch_group_loop(
     delay = int(cfg[:, K.C_DELAY].max()) if n else 0
     base = work_size(delay, steps)
     setups = _batch_estimators(scenario, inputs, cfg, n) if scenario.realism.estimator is not None else []
-    wk = np.zeros((n, base + (setups[0].size if setups else 0)))  # checked against the memory by simulate_batch
+    tail = max([_policy_block(sp[0], sp[1]) for sp in sims] + [0])  # a policy's block, at the end of each row
+    wk = np.zeros((n, base + (setups[0].size if setups else 0) + tail))  # checked against the memory by simulate_batch
     for i, (law, holder, *_rest) in enumerate(sims):
         _init_work(law, holder, wk[i])
         wk[i, K.W_FAPP : K.W_FAPP + 4] = _hover_forces(holder.params)

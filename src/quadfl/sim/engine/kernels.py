@@ -42,19 +42,21 @@ from quadfl.sim.engine.estimator import *  # noqa: F403
 from quadfl.sim.engine.laws import *  # noqa: F403
 from quadfl.sim.engine.layout import *  # noqa: F403
 from quadfl.sim.engine.plant import *  # noqa: F403
+from quadfl.sim.engine.policy_law import *  # noqa: F403
 from quadfl.sim.engine.readout import *  # noqa: F403
 from quadfl.sim.engine.record import *  # noqa: F403
 from quadfl.sim.engine.stages import *  # noqa: F403
 from quadfl.sim.engine.stepping import *  # noqa: F403
 from quadfl.sim.engine.steps import *  # noqa: F403
 
-KERNEL_MODULES: tuple[str, ...] = tuple(
+KERNEL_MODULES: tuple[str, ...] = ("quadfl.control.mlp",) + tuple(
     f"quadfl.sim.engine.{m}"
     for m in (
         "compiling",
         "layout",
         "readout",
         "laws",
+        "policy_law",
         "stages",
         "record",
         "estimator",

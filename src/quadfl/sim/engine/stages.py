@@ -66,6 +66,7 @@ from quadfl.sim.engine.layout import (
     W_SAT,
     W_WHY,
 )
+from quadfl.sim.engine.policy_law import LAW_POLICY, policy_law
 from quadfl.sim.engine.readout import fill_trig
 
 
@@ -146,6 +147,8 @@ def _control_law(k, m, cfg, wk, ref):
         if singular:
             return SINGULAR
         u_dot = math.nan  # the PID has no thrust rate (Command's default)
+    elif law == LAW_POLICY:  # a learned MLP policy (quadfl.sim.engine.policy_law)
+        u, u_dot = policy_law(m, r, cfg, wk, out), math.nan
     else:
         ext = wk[W_EXT : W_EXT + 2]
         if fl_law(m, ext[0], ext[1], r, cfg[C_GAINS : C_GAINS + GAINS_SIZE], veh, law == LAW_SMALL_ANGLE, out):
