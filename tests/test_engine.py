@@ -30,9 +30,10 @@ from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
 from quadfl.sim import engine as E
 from quadfl.sim.engine import kernels as K
+from quadfl.sim.loop import DIVERGENCE_LIMIT
 from quadfl.sim.plants import MujocoPlant, mujoco_state
 from quadfl.sim.scenarios import load_scenario, parse_realism
-from quadfl.sim.simulate import DIVERGENCE_LIMIT, simulate
+from quadfl.sim.simulate import simulate
 from quadfl.trajectory.reference import ReferenceSample
 
 K.jit()  # the kernels called one by one below, compiled (the runs use quadfl.sim.engine.cache's entry points)
@@ -294,7 +295,7 @@ def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
 def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     """Past 1e10 MuJoCo resets the simulation (it would fly on from rest): the kernels stop the run with
     simulate.check_plant's message, single and batch (the warning counters set by hand after a step)."""
-    from quadfl.sim.simulate import check_plant
+    from quadfl.sim.loop import check_plant
 
     w = int(getattr(mujoco.mjtWarning, warning))
     plant = MujocoPlant(0.001)

@@ -455,7 +455,7 @@ def test_non_finite_commands_in_the_log_end_the_run(ctrl_file, capsys, cls, name
 def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatch):
     import dataclasses
 
-    import quadfl.sim.simulate as S
+    import quadfl.sim.memory as M
 
     # 1.5e7 steps: a 4.15 GiB log, beyond what load_log reads back (4 GiB). (Built with replace():
     # with_overrides would first check the reference at all 1.5e7 sample times, ~10 s.)
@@ -469,7 +469,7 @@ def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatc
         simulate(huge)
     # Within that, but more than half the memory available now: refused with the estimate, one line,
     # exit 2, before any allocation (the run would take ~110 MB; pretend 100 MiB are available).
-    monkeypatch.setattr(S, "_available_bytes", lambda: 100 * 2**20)
+    monkeypatch.setattr(M, "available_bytes", lambda: 100 * 2**20)
     code = main(["run", "sim1", "--duration", "100", "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
@@ -478,7 +478,7 @@ def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatc
         r"of memory \(1100 B per step\), more than 50% of the 0\.0977 GiB available",
         err[0],
     ), err[0]
-    monkeypatch.setattr(S, "_available_bytes", lambda: 4 * 2**30)
+    monkeypatch.setattr(M, "available_bytes", lambda: 4 * 2**30)
     check_run_memory(load_scenario("sim1").with_overrides(duration=100.0))  # fits
 
 

@@ -86,7 +86,7 @@ def _err(path: Path | str, msg: str) -> FlightLogError:
 
 
 def _available_bytes() -> int | None:
-    from quadfl.sim.simulate import _available_bytes as avail
+    from quadfl.sim.log import available_bytes as avail
 
     return avail()
 

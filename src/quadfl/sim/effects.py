@@ -374,7 +374,7 @@ class _IdealPlant:
 
 
 def _checked(plant):
-    """The object :func:`quadfl.sim.simulate.check_plant` checks: the MuJoCo plant, or one with ``x``."""
+    """The object :func:`quadfl.sim.loop.check_plant` checks: the MuJoCo plant, or one with ``x``."""
     if isinstance(plant, MujocoEffectsPlant):
         return plant._plant
     if isinstance(plant, _IdealPlant):
@@ -429,7 +429,7 @@ def run_effects(engine: str, controller, scenario, t_grid, ref, recorder, plant_
 
 def _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar) -> None:
     """:func:`run_effects`' steps."""
-    from quadfl.sim.simulate import _ref_at, check_command, check_plant
+    from quadfl.sim.loop import _ref_at, check_command, check_plant
 
     r = scenario.realism
     n = len(t_grid) - 1

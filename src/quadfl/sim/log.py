@@ -31,6 +31,7 @@ __all__ = [
     "load_log",
     "check_log_memory",
     "available_memory",
+    "available_bytes",
     "attitude_arrays",
     "heading",
     "wrap_pi",
@@ -264,7 +265,7 @@ and thinned copies of the renderer and the figures. Measured with ``/usr/bin/tim
 room above both."""
 MAX_LOG_MEMORY_FRACTION = 0.5
 """A log may ask for at most this fraction of the memory available when it is read (the fraction a
-run may ask for, :data:`quadfl.sim.simulate.MAX_RUN_BYTES_FRACTION`)."""
+run may ask for, :data:`quadfl.sim.memory.MAX_RUN_BYTES_FRACTION`)."""
 
 _MD_STRINGS = (
     "scenario",
@@ -280,15 +281,31 @@ _MD_TABLES = ("gains", "reference", "initial", "params", "plant_params", "realis
 _MD_NUMBERS = ("dt", "duration", "control_dt")
 
 
+def available_bytes() -> int | None:
+    """Memory available to a new allocation now [B] (Linux MemAvailable; else free pages), or None
+    (:func:`available_memory` adds an address-space limit; the run's budget is in :mod:`quadfl.sim.memory`)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 def available_memory() -> int | None:
     """Bytes [B] a new allocation can take now: the memory available (Linux ``MemAvailable``, else
     free pages) and, under an address-space limit (``ulimit -v``), the room left below it; None
     where neither can be read."""
     import resource
 
-    from quadfl.sim.simulate import _available_bytes
-
-    avail = _available_bytes()
+    avail = available_bytes()
     try:
         soft, _ = resource.getrlimit(resource.RLIMIT_AS)
         if soft != resource.RLIM_INFINITY:

@@ -215,7 +215,7 @@ def _check_step_count(duration: Any, dt: Any, key: str) -> None:
 def _check_reference_horizon(traj, dt: float, n: int) -> None:
     """The reference and the derivatives the law uses, finite at every sample time of the run (after
     the memory check of the run: sampling 1e7 steps takes seconds, a refusal must not)."""
-    from quadfl.sim.simulate import check_steps_memory
+    from quadfl.sim.memory import check_steps_memory
 
     check_steps_memory(n, n * dt, dt)
     try:

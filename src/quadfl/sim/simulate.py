@@ -12,7 +12,6 @@ A run that goes singular or diverges stops there and returns its partial log wit
 
 from __future__ import annotations
 
-import math
 from contextlib import nullcontext
 from typing import Literal
 
@@ -29,11 +28,21 @@ from quadfl.control.paper import (
     feedback_linearization_law,
 )
 from quadfl.diagnostics import mujoco_warnings_routed
-from quadfl.errors import DivergenceError, ScenarioError, SingularityError
+from quadfl.errors import DivergenceError, SingularityError
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
 from quadfl.sim.engine import compiled_law
 from quadfl.sim.log import LOG_ARRAYS, ExitStatus, SimLog
+from quadfl.sim.log import available_bytes as _available_bytes  # noqa: F401  (its old name here)
+from quadfl.sim.loop import DIVERGENCE_LIMIT, _check_finite, _ref_at, check_command, check_plant
+from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: its old name here)
+    EFFECT_ROW_BYTES,  # noqa: F401
+    MAX_RUN_BYTES_FRACTION,
+    RUN_BYTES_PER_ROW,
+    check_steps_memory,
+    estimate_run_bytes,
+    log_bytes,
+)
 from quadfl.sim.plants import AnalyticPlant, AnalyticRealismPlant, MujocoPlant, make_mujoco_plant
 from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.sim.scenarios import ENGINES, Scenario
@@ -52,23 +61,6 @@ __all__ = [
     "first_nonfinite_row",
     "controller_gains",
 ]
-
-DIVERGENCE_LIMIT = 1e6
-"""A state component beyond this magnitude (m, m/s, rad, rad/s) counts as divergence."""
-
-RUN_BYTES_PER_ROW = 1100
-"""[B] Peak memory of a run per log row (step): the reference samples (p_r^(0..4), psi_r^(0..2):
-144 B, again for the continuous mode's half steps), the engine's log buffer (31 floats) and its
-named arrays, the derived quaternion and body rate, and the temporaries of the summary and of saving
-the log (.npz and CSV). Measured (tracemalloc, 2e5 steps, run + summary + .npz + CSV; see
-:func:`estimate_run_bytes`): at most 896 B, and 893 B from the peak RSS of a 2e6-step analytic run
-(1.70 GiB above the interpreter's); the constant has ~20 % margin. ``tests/test_output.py`` checks it."""
-EFFECT_ROW_BYTES = 2 * 8 * 16
-"""[B] More memory per step of a run with the plant effects: the 16 floats of
-:data:`~quadfl.sim.log.EFFECT_ARRAYS` (rotor speeds, the estimate), in the log and saved."""
-MAX_RUN_BYTES_FRACTION = 0.5
-"""A run may ask for at most this fraction of the memory available when it starts
-(:func:`_available_bytes`): refused with its estimate rather than killed for memory halfway."""
 
 
 class _Recorder:
@@ -98,121 +90,18 @@ class _Recorder:
         return {k: v if len(v) == self.rows else v[: self.rows].copy() for k, v in self.arrays.items()}
 
 
-def _check_finite(t: float, x: np.ndarray) -> None:
-    # NaN fails the comparison, so one reduction catches NaN, inf and runaway values.
-    if not np.abs(x).max() <= DIVERGENCE_LIMIT:
-        raise DivergenceError(
-            f"diverged at t = {t:.4f} s: state left the finite range (|x| > {DIVERGENCE_LIMIT:g} or non-finite)", t=t
-        )
-
-
-def check_command(controller, t: float, forces) -> None:
-    """Raise :class:`DivergenceError` if a command is not finite: it ends the run (as in the compiled
-    engine) and never reaches the plant (MuJoCo would zero the controls and fly on)."""
-    try:  # one scalar test per step; NaN and inf propagate through the sum
-        if math.isfinite(forces[0] + forces[1] + forces[2] + forces[3]):
-            return
-    except (TypeError, IndexError, ValueError):
-        pass
-    if np.all(np.isfinite(np.asarray(forces, dtype=float))):
-        return  # finite, only large enough for the sum to overflow (MuJoCo's BADCTRL check catches it)
-    label = getattr(controller, "label", None) or getattr(controller, "name", type(controller).__name__)
-    raise DivergenceError(f"controller {label} commanded non-finite rotor forces at t = {t:.4f} s", t=t)
-
-
-def check_plant(plant, t: float) -> None:
-    """Raise :class:`DivergenceError` if the plant's state after a step (ending at t) is not sane."""
-    if isinstance(plant, MujocoPlant):
-        if plant.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
-            raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad acceleration", t=t)
-        if plant.data.warning[mujoco.mjtWarning.mjWARN_BADCTRL].number:  # it zeroed the controls
-            raise DivergenceError(
-                f"diverged at t = {t:.4f} s: MuJoCo reported a bad control (NaN, inf or huge ctrl)", t=t
-            )
-        w = plant.data.warning
-        if w[mujoco.mjtWarning.mjWARN_BADQPOS].number or w[mujoco.mjtWarning.mjWARN_BADQVEL].number:
-            # MuJoCo reset the simulation (it would go on from rest)
-            raise DivergenceError(f"diverged at t = {t:.4f} s: MuJoCo reported a bad position or velocity", t=t)
-        _check_finite(t, plant.data.qvel)
-        _check_finite(t, plant.data.qpos)
-    else:
-        _check_finite(t, plant.x)
-
-
-def _available_bytes() -> int | None:
-    """Memory available to a new allocation now [B] (Linux MemAvailable; else free pages), or None."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        import os
-
-        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, OSError, ValueError):
-        return None
-
-
-def estimate_run_bytes(n_steps: int) -> int:
-    """Peak memory [B] of a run of ``n_steps`` steps (n_steps + 1 log rows): rows x
-    :data:`RUN_BYTES_PER_ROW`. Measured peak per row with tracemalloc on 2e5 steps (run, summary,
-    .npz and CSV): analytic continuous 896 B, analytic held with rotor limits 785 B, MuJoCo 752 B,
-    MuJoCo with rotor limits 785 B, a Python controller held 588 B."""
-    return (int(n_steps) + 1) * RUN_BYTES_PER_ROW
-
-
-def log_bytes(n_steps: int, effects: bool = False) -> int:
-    """Bytes [B] of the arrays of a log of ``n_steps`` steps with every array of the schema
-    (:data:`~quadfl.sim.log.LOG_ARRAYS` and :data:`~quadfl.sim.log.OPTIONAL_ARRAYS`; the
-    :data:`~quadfl.sim.log.EFFECT_ARRAYS` only for a run with ``effects``): what ``load_log`` counts
-    against :data:`~quadfl.sim.log.MAX_LOG_BYTES`."""
-    from quadfl.sim.log import EFFECT_ARRAYS, OPTIONAL_ARRAYS
-
-    schema = {k: v for k, v in {**LOG_ARRAYS, **OPTIONAL_ARRAYS}.items() if effects or k not in EFFECT_ARRAYS}
-    per_row = sum(8 * int(np.prod(shape)) for shape, _ in schema.values()) - 7  # bool: 1 B
-    return (int(n_steps) + 1) * per_row
-
-
 def check_run_memory(scenario: Scenario) -> None:
     """Refuse (one-line :class:`~quadfl.errors.ScenarioError`, before anything is allocated) a run
     whose log would exceed :data:`quadfl.sim.log.MAX_LOG_BYTES` (``load_log`` could not read it back:
     no render, no plot) or whose memory estimate (:func:`estimate_run_bytes`) exceeds
     :data:`MAX_RUN_BYTES_FRACTION` of the memory available now."""
     from quadfl.sim.effects import uses_effects
+    from quadfl.sim.engine import work_size
 
     r = scenario.realism
     delay = r.latency_steps(scenario.dt) if r is not None else 0
-    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt, uses_effects(scenario), delay)
-
-
-def check_steps_memory(n: int, duration: float, dt: float, effects: bool = False, delay: int = 0) -> None:
-    """:func:`check_run_memory` for a run of ``n`` steps (``duration`` and ``dt`` [s] for the message):
-    ``effects``: a run of :mod:`quadfl.sim.effects` (more log arrays); ``delay``: its latency in steps.
-    Also called by :mod:`quadfl.sim.scenarios` before it samples the reference over the horizon, which
-    for 1e7 steps takes longer than the refusal should."""
-    from quadfl.sim.log import MAX_LOG_BYTES
-
-    what = f"duration: {duration:g} s at dt = {dt:g} s is {n} steps"
-    fix = "shorten the duration or lengthen dt"
-    if log_bytes(n, effects) > MAX_LOG_BYTES:
-        raise ScenarioError(
-            f"{what}, whose log would take {log_bytes(n, effects) / 2**30:.3g} GiB, more than the "
-            f"{MAX_LOG_BYTES / 2**30:g} GiB a quadfl log may have; {fix}"
-        )
-    need = estimate_run_bytes(n) + (n + 1) * (EFFECT_ROW_BYTES if effects else 0)
-    if delay > 0:  # the latency's delay line: min(delay, n) + 1 states (engine.work_size)
-        from quadfl.sim.engine import work_size
-
-        need += 8 * work_size(delay, n)
-    avail = _available_bytes()
-    if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
-        raise ScenarioError(
-            f"{what}, which needs about {need / 2**30:.3g} GiB of memory ({RUN_BYTES_PER_ROW} B per "
-            f"step), more than {MAX_RUN_BYTES_FRACTION:.0%} of the {avail / 2**30:.3g} GiB available; {fix}"
-        )
+    extra = 8 * work_size(delay, scenario.n_steps) if delay > 0 else 0  # the latency's delay line
+    check_steps_memory(scenario.n_steps, scenario.duration, scenario.dt, uses_effects(scenario), extra)
 
 
 def hover_shortfall(scenario: Scenario, plant_params: QuadParams | None = None) -> str:
@@ -482,10 +371,6 @@ def run_metadata(
         "quadfl_version": __version__,
         "mujoco_version": mujoco.__version__,
     }
-
-
-def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
-    return ReferenceSample(position=ref.position[k], yaw=ref.yaw[k])
 
 
 def _run_held(

@@ -21,7 +21,7 @@ from quadfl.trajectory.reference import ReferenceSample
 __all__ = ["batched_loop"]
 
 
-DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.simulate.DIVERGENCE_LIMIT
+DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.loop.DIVERGENCE_LIMIT
 _WARNINGS = [
     int(w)
     for w in (

@@ -325,10 +325,10 @@ def check_delay_memory(delay: int, steps: int, n: int, dt: float) -> None:
     if delay <= 0:
         return
     from quadfl.errors import ScenarioError
-    from quadfl.sim.simulate import MAX_RUN_BYTES_FRACTION, _available_bytes
+    from quadfl.sim.memory import MAX_RUN_BYTES_FRACTION, available_bytes
 
     need = 8 * n * work_size(delay, steps)
-    avail = _available_bytes()
+    avail = available_bytes()
     if avail is not None and need > MAX_RUN_BYTES_FRACTION * avail:
         raise ScenarioError(
             f"realism.latency: {delay * dt:g} s ({delay} steps) over {steps} steps in {n} simulations needs "

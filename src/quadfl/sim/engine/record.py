@@ -64,7 +64,7 @@ from quadfl.sim.engine.layout import (
     WARN_BADQVEL,
 )
 
-DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.simulate.DIVERGENCE_LIMIT (tests check they agree)
+DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.loop.DIVERGENCE_LIMIT (tests check they agree)
 
 
 @kernel
