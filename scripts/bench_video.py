@@ -8,9 +8,10 @@
     python scripts/bench_video.py --scenario examples/xframe-mjcf.toml --no-reproduce   # an imported MJCF
 
 "Bare" is what any MuJoCo video needs at least: pose the model (mj_kinematics), ``update_scene``
-and ``Renderer.render`` per frame, same model, camera, size and shadow setting. The video path adds
-the reference polyline, trail, thrust arrows, markers, the text overlay, H.264 encoding and the
-file. Aim: ratio >= 0.8. Timings on a shared machine are noisy: each is the best of ``--repeat``,
+and one ``render`` per frame, same model, camera, size and shadow setting. The video path adds
+the reference polyline, trail, thrust arrows, markers, the sky, the text overlay, the close-up inset
+(a second view of the scene into a corner of the frame, on the frames where the main view shows the
+vehicle small: about a third of Sim 1's chase frames), H.264 encoding and the file. Aim: ratio >= 0.8. Timings on a shared machine are noisy: each is the best of ``--repeat``,
 bare and video interleaved. Profile (960x540, llvmpipe): mjr_readPixels, where llvmpipe finishes the
 frame, is ~85 % of the time; the extras cost ~2 ms/frame of Python, the overlay ~1.5 ms; the rest
 of the gap is x264 (veryfast) competing with llvmpipe for the 2 cores.

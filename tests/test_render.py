@@ -322,14 +322,13 @@ def hover_log(tmp_path_factory):
 
 
 def test_the_top_rows_show_the_sky_not_a_black_strip(hover_log):
-    # The cameras look 22 deg down with a 45 deg field of view: the top rows see above the horizon,
-    # which was black (no skybox). Now they show the sky's gradient, between its two colours.
+    # The cameras look 22 deg down with a 45 deg field of view: the top rows see just above the
+    # horizon, where nothing is drawn (black). They are painted in the sky's colour.
     with LogReplay([hover_log], 320, 240, "chase", overlay=False) as replay:
         frame = replay.render(0.1, hover_log.position[100])
-    top = frame[:2].reshape(-1, 3).astype(float)
-    lo = 255 * np.minimum(render.SKY_TOP_RGB, render.SKY_HORIZON_RGB) - 12  # 8-bit rounding, the haze
-    hi = 255 * np.maximum(render.SKY_TOP_RGB, render.SKY_HORIZON_RGB) + 12
-    assert np.all(top >= lo) and np.all(top <= hi), (top.min(axis=0), top.max(axis=0))
+    assert (frame[0] == render.SKY_RGB).all(axis=-1).mean() > 0.9
+    assert not (frame[:40] == 0).all(axis=-1).any()  # no black pixel left in the top rows
+    assert (frame[60:] == render.SKY_RGB).all(axis=-1).mean() < 0.01  # the floor below is not painted
 
 
 H_SMALL = 240

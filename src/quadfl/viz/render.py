@@ -5,27 +5,43 @@ engine: the MJCF is only used to draw, never to simulate. Frames are sampled at 
 from the log (nearest logged sample), not one per physics step.
 
 The scene is built once per video with ``mujoco.MjSpec``: the world of ``models/quadrotor.xml``
-(checker floor, light) and, attached to it, the free body of every log's vehicle (the paper's, a
-generated one, or the user's imported MJCF), each under its own name prefix. So a 28 g Crazyflie and
-a 1.2 kg quad are drawn at their own sizes in one scene; the off-screen buffer of that model is set to
-the requested frame size (MuJoCo's default is 640x480).
+(checker floor, light) and, attached to it, the free body of every
+log's vehicle (the paper's, a generated one, or the user's imported MJCF), each under its own name
+prefix; an imported MJCF brings its whole world (its own floor, obstacles: world geoms and static
+bodies), drawn where the file puts them. So a 28 g Crazyflie and a 1.2 kg quad are drawn at their own
+sizes in one scene; the off-screen buffer of that model is set to the requested frame size (MuJoCo's
+default is 640x480).
 
 In every frame:
 
 * every vehicle's geoms over the checker floor (imported vehicles get an orange heading marker along
-  body +x like the generated ones); with several vehicles each frame is tinted with its trail colour;
+  body +x like the generated ones), the sky (:data:`SKY_RGB`) above the horizon; with several vehicles
+  each frame is tinted with its trail colour;
 * the reference path as a dashed red polyline, a red sphere at the current reference point, the flown
   trail behind each vehicle in its own colour (blue, yellow, ...); for a waypoint course (log metadata
   ``reference.waypoints``) a small orange sphere at every waypoint;
 * one arrow per rotor along the body z axis, its length proportional to the force the rotor *applied*
   (the log's ``applied_forces`` when it has them, else the commanded ``rotor_forces``), scaled to the
-  vehicle: its largest rotor force limit draws :data:`LIMIT_ARROW_ARMS` arm lengths, or without limits
-  its hover force draws :data:`HOVER_ARROW_ARMS`. Green for a positive force, magenta for a negative
-  one (pointing down: a real propeller cannot give it, the paper's controller asks for it), and
-  :data:`SATURATED_RGBA` (white) for a saturated rotor, with a thin line of the same colour out to the
-  commanded force it was clipped from;
-* an overlay burned into the frame: time, position error, yaw error, commanded and applied rotor
-  forces per vehicle (saturated rotors' forces in :data:`SATURATED_TEXT_RGB` with a ``!``).
+  vehicle: its hover force per rotor draws :data:`HOVER_ARROW_ARMS` arm lengths, whatever its size
+  and rotor limits. Green for a positive force, magenta for a negative one (pointing down: a real
+  propeller cannot give it, the paper's controller asks for it), and :data:`SATURATED_RGBA` (white)
+  for a saturated rotor, with a thin line of the same colour out to the commanded force it was
+  clipped from;
+* the steady wind of the run (metadata ``realism.wind_velocity``) as a light-blue arrow blowing onto
+  the vehicle, :data:`WIND_ARROW_ARMS` arm lengths per m/s;
+* a close-up inset of each of the first :data:`MAX_INSETS` vehicles in the bottom-right corner while
+  the main view shows it small (its arm under :data:`INSET_MIN_ARM_PX` pixels: the chase camera backed
+  off to frame a far reference, or the wide camera), the same scene from :data:`INSET_DISTANCE_ARMS`
+  arm lengths, framed in the vehicle's trail colour;
+* an overlay burned into the frame: time, engine and step, camera; the plant's effects and the wind;
+  position error, yaw error, commanded and applied rotor forces per vehicle (saturated rotors' forces in
+  :data:`SATURATED_TEXT_RGB` with a ``!``); fields are placed by their measured widths, separated by
+  :data:`SEPARATOR`;
+* for a run with requirements (:class:`RequirementMark`, from ``quadfl run`` of a scenario with
+  ``[[requirement]]`` tables): each one's verdict, formula as written, robustness in the formula's unit
+  and the deciding predicate and time in the overlay; a time strip along the bottom with the deciding
+  signal over the run against its threshold, a marker at the deciding time (the worst violation) and a
+  cursor at the frame's time; a pin (:data:`VIOLATION_RGBA`) where the vehicle was at that time.
 
 Cameras: ``chase`` follows the vehicles (the mean of their positions) through a first-order low-pass
 filter with time constant :data:`CHASE_TIME_CONSTANT`, so the view does not jerk with the vehicle, and
@@ -162,9 +178,11 @@ requirement (its worst violation)."""
 PASS_TEXT_RGB = (110, 230, 120)
 FAIL_TEXT_RGB = (255, 90, 110)
 """Overlay colours of a passed and of a failed requirement (and of its marker in the time strip)."""
-SKY_TOP_RGB = (0.42, 0.52, 0.66)
-SKY_HORIZON_RGB = (0.3, 0.33, 0.38)
-"""Gradient of the sky above the horizon (top of the frame) and of the haze at the horizon."""
+SKY_RGB = (107, 133, 168)
+"""Colour of what no geom covers at the top of a view: the sky above the horizon (the cameras look 22 deg
+down with a 45 deg field of view, so the top rows see just above it) and the floor beyond the far
+clipping plane. Painted into the frame after it is read: a MuJoCo skybox costs about 15 ms a frame with
+llvmpipe (it shades every pixel)."""
 INSET_MIN_ARM_PX = 18.0
 """The close-up inset is shown while a vehicle's arm length spans fewer pixels than this in the main
 view (the chase camera backed off to frame a far reference, or the wide camera): at the chase camera's
@@ -173,6 +191,9 @@ INSET_FRACTION = 0.3
 """Inset size as a fraction of the frame's width and height (same aspect, so the same field of view)."""
 INSET_DISTANCE_ARMS = 4.5
 """Distance of the inset's camera from its vehicle [arm lengths]."""
+INSET_TRAIL_SEGMENTS = 40
+"""Segments of each trail's end that the close-ups draw (the rest of the trail and the dashed
+reference only the main view)."""
 MAX_INSETS = 2
 """Close-ups of at most this many vehicles (the first ones), stacked along the right edge."""
 STRIP_FRACTION = 0.13
@@ -515,18 +536,26 @@ class FrameRenderer:
         self,
         views: Sequence[tuple[mujoco.MjvCamera, tuple[int, int, int, int]]] = (),
         data: mujoco.MjData | None = None,
+        view_geoms: int | None = None,
     ) -> np.ndarray:
         """The frame (height, width, 3) uint8, top row first: the scene from its camera, then from each
         of ``views`` (camera, (left, bottom, width, height) [px] from the frame's bottom-left corner)
-        into that rectangle (``data``: the poses those cameras look at)."""
+        into that rectangle (``data``: the poses those cameras look at), drawing the scene's first
+        ``view_geoms`` geoms (default all)."""
         if self._ctx is None or self._gl is None:
             raise RuntimeError("render cannot be called after close")
         self._gl.make_current()
         mujoco.mjr_render(self._rect, self.scene, self._ctx)
-        for cam, (left, bottom, w, h) in views:
+        if views:
             assert data is not None
-            mujoco.mjv_updateCamera(self.model, data, cam, self.scene)
-            mujoco.mjr_render(mujoco.MjrRect(left, bottom, w, h), self.scene, self._ctx)
+            ngeom = self.scene.ngeom
+            self.scene.ngeom = ngeom if view_geoms is None else min(ngeom, int(view_geoms))
+            try:
+                for cam, (left, bottom, w, h) in views:
+                    mujoco.mjv_updateCamera(self.model, data, cam, self.scene)
+                    mujoco.mjr_render(mujoco.MjrRect(left, bottom, w, h), self.scene, self._ctx)
+            finally:
+                self.scene.ngeom = ngeom
         mujoco.mjr_readPixels(self._buffer, None, self._rect, self._ctx)
         return self._buffer[::-1].copy()  # OpenGL's rows run bottom up
 
@@ -674,18 +703,6 @@ def _scene_spec(width: int, height: int) -> mujoco.MjSpec:
         spec.delete(spec.body("quad"))
     spec.visual.global_.offwidth = max(int(spec.visual.global_.offwidth), int(width))
     spec.visual.global_.offheight = max(int(spec.visual.global_.offheight), int(height))
-    # A sky: the chase and wide cameras look 22 deg down with a 45 deg field of view, so the top rows
-    # see above the horizon, which is black without a skybox; the haze at the horizon takes its colour.
-    spec.add_texture(
-        name="quadfl_sky",
-        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=list(SKY_TOP_RGB),
-        rgb2=list(SKY_HORIZON_RGB),
-        width=64,
-        height=64,
-    )
-    spec.visual.rgba.haze = [*SKY_HORIZON_RGB, 1.0]
     return spec
 
 
@@ -1037,6 +1054,7 @@ class LogReplay:
             (m for m in self.marks if len(m.trace)), None
         )
         self._strip = _Strip(width, height, strip_mark, self.t0, self.t1) if overlay and strip_mark else None
+        self.close_geoms = 0  # scene geoms the close-ups draw (set per frame by update_scene)
         self._inset_cams = [mujoco.MjvCamera() for _ in self.drawn[:MAX_INSETS]]
         for cam in self._inset_cams:
             cam.type = mujoco.mjtCamera.mjCAMERA_FREE
@@ -1209,6 +1227,7 @@ class LogReplay:
             self._set_zfar(self.cam.distance, radius)
         r = self.renderer
         r.update_scene(self.data, camera=self.cam, scene_option=self.option)
+        self.close_geoms = r.scene.ngeom
         if len(self.logs) > 1:
             self._tint(range(r.scene.ngeom))
         if extras:
@@ -1279,26 +1298,19 @@ class LogReplay:
         return self.logs[i].rotor_forces[k], None if applied is None else applied[k], self._saturated[i][k]
 
     def _add_extras(self, t: float, rows: list[int]) -> None:
+        """The reference, markers, trails, wind and rotor arrows, after the model's geoms. Those near the
+        vehicles come first (rotor arrows, wind, reference point, the trail's last
+        :data:`INSET_TRAIL_SEGMENTS` segments, the violation pins): the close-ups draw the scene up to
+        them (:attr:`close_geoms`), not the long dashed reference and trail (each segment is a draw
+        call, which llvmpipe pays for again in every view)."""
         line = mujoco.mjtGeom.mjGEOM_LINE
         s = self.scale
         # markers keep their size on screen when the chase camera backs off (a far reference point)
         zoom = (
             max(1.0, self.cam.distance / (CHASE_DISTANCE * self.vehicle_scale)) if self.camera_name == "chase" else 1.0
         )
-        for a, b in self._dashes:
-            self._geom(line, 3.0, a, b, REFERENCE_RGBA, checked=True)
-        for p in self._waypoints:
-            self._sphere(p, WAYPOINT_RADIUS * s * zoom, WAYPOINT_RGBA)
-        floor_z = float(self.model.geom_pos[self._floor, 2]) if self._floor >= 0 else None
-        for p in self._violations:  # a pin: a disc on the floor and a line up to where the vehicle was
-            if floor_z is not None and p[2] > floor_z:
-                foot = np.array([p[0], p[1], floor_z])
-                self._geom(line, 3.0, foot, p, VIOLATION_RGBA, checked=True)
-                r = 0.15 * min(s, self.drawn[0].scale) * zoom
-                self._geom(mujoco.mjtGeom.mjGEOM_CYLINDER, r, foot, foot + np.array([0, 0, 0.01 * r]), VIOLATION_RGBA)
-            else:
-                self._sphere(p, 0.05 * min(s, self.drawn[0].scale) * zoom, VIOLATION_RGBA)
         d = self.data
+        older = []
         for i, (log, v, k) in enumerate(zip(self.logs, self.drawn, rows)):
             colour = TRAIL_RGBA[i % len(TRAIL_RGBA)]
             self._sphere(
@@ -1306,8 +1318,10 @@ class LogReplay:
             )  # not hiding a small vehicle
             times, pts = self._trails[i]
             pts = np.vstack([pts[times < log.t[k]], log.position[k][None]])
-            for j in range(len(pts) - 1):  # drawable rows only (k is a drawable row too)
+            first = max(0, len(pts) - 1 - INSET_TRAIL_SEGMENTS)
+            for j in range(first, len(pts) - 1):  # drawable rows only (k is a drawable row too)
                 self._geom(line, 3.0, pts[j], pts[j + 1], colour, checked=True)
+            older.append((pts[: first + 1], colour))
             wind = self.winds[i]
             if wind is not None:  # downwind onto the vehicle, ending just outside its rotors
                 speed = float(np.linalg.norm(wind))
@@ -1336,6 +1350,24 @@ class LogReplay:
                 length = float(np.clip(f * v.force_scale, -v.force_clip, v.force_clip))
                 rgba = THRUST_POSITIVE_RGBA if f >= 0 else THRUST_NEGATIVE_RGBA
                 self._geom(mujoco.mjtGeom.mjGEOM_ARROW, 0.025 * v.scale, base, base + length * z_axis, rgba)
+        floor_z = float(self.model.geom_pos[self._floor, 2]) if self._floor >= 0 else None
+        for p in self._violations:  # a pin: a disc on the floor and a line up to where the vehicle was
+            if floor_z is not None and p[2] > floor_z:
+                foot = np.array([p[0], p[1], floor_z])
+                self._geom(line, 3.0, foot, p, VIOLATION_RGBA, checked=True)
+                disc = 0.15 * min(s, self.drawn[0].scale) * zoom  # radius [m]
+                top = foot + np.array([0, 0, 0.01 * disc])
+                self._geom(mujoco.mjtGeom.mjGEOM_CYLINDER, disc, foot, top, VIOLATION_RGBA)
+            else:
+                self._sphere(p, 0.05 * min(s, self.drawn[0].scale) * zoom, VIOLATION_RGBA)
+        self.close_geoms = self.renderer.scene.ngeom
+        for pts, colour in older:
+            for j in range(len(pts) - 1):
+                self._geom(line, 3.0, pts[j], pts[j + 1], colour, checked=True)
+        for a, b in self._dashes:
+            self._geom(line, 3.0, a, b, REFERENCE_RGBA, checked=True)
+        for p in self._waypoints:
+            self._sphere(p, WAYPOINT_RADIUS * s * zoom, WAYPOINT_RGBA)
 
     def inset_views(self, rows: Sequence[int]) -> list[tuple[int, tuple[int, int, int, int]]]:
         """(vehicle, (left, bottom, width, height) [px, from the frame's bottom-left]) of the close-ups
@@ -1379,9 +1411,14 @@ class LogReplay:
         """One finished frame (H, W, 3) uint8 at time t."""
         rows = self.update_scene(t, lookat)
         insets = self.inset_views(rows)
-        frame = self.renderer.render([(self._inset_camera(i, rows[i]), rect) for i, rect in insets], self.data)
+        frame = self.renderer.render(
+            [(self._inset_camera(i, rows[i]), rect) for i, rect in insets], self.data, self.close_geoms
+        )
+        _paint_sky(frame)
         for i, (left, bottom, w, h) in insets:
-            _frame_box(frame, left, self.height - bottom - h, w, h, TRAIL_RGBA[i % len(TRAIL_RGBA)])
+            top = self.height - bottom - h
+            _paint_sky(frame[top : top + h, left : left + w])
+            _frame_box(frame, left, top, w, h, TRAIL_RGBA[i % len(TRAIL_RGBA)])
         if self._strip is not None:
             self._strip.draw(frame, t)
         if self._overlay is not None:
@@ -1459,6 +1496,17 @@ def _plant_effects(md) -> str:
 
 def _rgb(rgba) -> tuple[int, int, int]:
     return (int(255 * rgba[0]), int(255 * rgba[1]), int(255 * rgba[2]))
+
+
+def _paint_sky(view: np.ndarray) -> None:
+    """Paint :data:`SKY_RGB` over the background (exactly black: nothing drawn; every lit geom has the
+    headlight's ambient) of a view's top rows, down to the first row without any (in place)."""
+    sky = np.array(SKY_RGB, dtype=np.uint8)
+    for row in view:
+        background = ~row.any(axis=-1)
+        if not background.any():
+            break
+        row[background] = sky
 
 
 def _frame_box(frame: np.ndarray, x: int, y: int, w: int, h: int, rgba, width: int = 2) -> None:
