@@ -379,7 +379,9 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     pos[5, 4, 0] = np.nan
     bad = ReferenceSample(pos, ref.yaw)
     ctrl = FeedbackLinearizationController(sc.gains, P)
-    arrays, err = E.run_single("analytic", "continuous", ctrl, sc, t_grid, bad, P, False)
+    from quadfl.sim.drivers import run_single
+
+    arrays, err = run_single("analytic", "continuous", ctrl, sc, t_grid, bad, P, False)
     assert isinstance(err, DivergenceError)
     assert str(err) == "controller feedback-linearization commanded non-finite rotor forces at t = 0.0050 s"
     assert len(arrays["t"]) == 5 and np.isfinite(arrays["rotor_forces"]).all()

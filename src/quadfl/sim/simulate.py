@@ -262,7 +262,7 @@ def simulate(
         with bar as pbar, mujoco_warnings_routed():
             if compiled:
                 # The paper's law (exact or small-angle): the compiled engine (quadfl.sim.engine).
-                from quadfl.sim.engine import run_single
+                from quadfl.sim.drivers import run_single
 
                 recorder.arrays, err = run_single(
                     engine, mode, controller, scenario, t_grid, ref, plant_params, extended, pbar, lost_track=lost_track

@@ -153,7 +153,7 @@ def _limits(r):
 
 def _config(scenario: Scenario, engine: str, plant_params: QuadParams, effects) -> np.ndarray:
     """The run configuration (kernels.C_*) of the scenario's stages, as the compiled single run
-    builds it (:func:`quadfl.sim.engine.run_single`); the law's fields are unused (the command comes from outside)."""
+    builds it (:func:`quadfl.sim.drivers.run_single`); the law's fields are unused (the command comes from outside)."""
     from quadfl.sim.engine import make_config, vehicle_vector
 
     r = scenario.realism
@@ -333,7 +333,7 @@ class Simulator:
             from quadfl.sim.effects import MujocoEffectsPlant
 
             return MujocoEffectsPlant(sc.dt, sc.plant_vehicle, self.params, self.effects)
-        from quadfl.sim.engine import mujoco_plant
+        from quadfl.sim.drivers import mujoco_plant
 
         return mujoco_plant(sc, self.params, self.extended, sc.realism.rotor_lag)
 
@@ -602,7 +602,8 @@ class BatchSimulator:
         self._base = work_size(delay, self.steps)
         self._est = None
         if sc.realism.estimator is not None:  # each lane's estimator block, its streams refilled as it reads
-            from quadfl.sim.engine import EstimatorStreams, _batch_estimators
+            from quadfl.sim.drivers import _batch_estimators
+            from quadfl.sim.engine import EstimatorStreams
 
             self._est = _batch_estimators(sc, inputs, self._cfg, n_, slots=self._est_slots())
         self._wk = np.zeros((n_, self._base + (self._est[0].size if self._est else 0)))
