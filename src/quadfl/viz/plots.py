@@ -809,14 +809,20 @@ def run_figures(
     stem = stem or str(log.metadata.get("scenario", "run"))
     label = label or run_label(log.metadata) or "run"
     named = f"{stem} ({label})" if label not in stem else stem
+    from quadfl.sim.metrics import plant_effects_text
+
+    effects = plant_effects_text(log.metadata)  # the plant beyond eqs. (3)-(4), named in every title
+    plant = f"\nplant: {effects}" if effects else ""
     out: dict[str, list[Path]] = {}
     out["tracking"] = save_figure(
-        fig_compare_tracking({label: log}, f"{named}: position and yaw, reference dashed red"),
+        fig_compare_tracking({label: log}, f"{named}: position and yaw, reference dashed red{plant}"),
         out_dir,
         f"{stem}-tracking",
     )
-    out["path3d"] = save_figure(fig_path3d({label: log}, f"{named}: path, reference red"), out_dir, f"{stem}-path3d")
-    out["thrusts"] = save_figure(fig_rotor_forces(log, f"{named}: rotor forces"), out_dir, f"{stem}-thrusts")
+    out["path3d"] = save_figure(
+        fig_path3d({label: log}, f"{named}: path, reference red{plant}"), out_dir, f"{stem}-path3d"
+    )
+    out["thrusts"] = save_figure(fig_rotor_forces(log, f"{named}: rotor forces{plant}"), out_dir, f"{stem}-thrusts")
     try:
         out["linear"] = save_figure(fig_linear_prediction(log, stem), out_dir, f"{stem}-linear-prediction")
     except PlotError:
