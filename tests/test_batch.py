@@ -20,7 +20,7 @@ from quadfl.model.state import QuadState
 from quadfl.sim.batch import case, simulate_batch
 from quadfl.sim.log import LOG_ARRAYS
 from quadfl.sim.metrics import summarize
-from quadfl.sim.plants import AnalyticRealismPlant, build_mujoco_model
+from quadfl.sim.plants import AnalyticPlant, build_mujoco_model
 from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
 from quadfl.sim.simulate import simulate
 
@@ -199,7 +199,7 @@ def test_rotor_lag_step_response_is_first_order():
     mujoco.mj_forward(model, data)
     np.testing.assert_array_equal(data.actuator_force, data.act)  # force = act (gain 1, no bias)
     # The analytic plant's lag is the same filter in the same RK4.
-    plant = AnalyticRealismPlant(dt, PAPER_PARAMS, tau)
+    plant = AnalyticPlant(dt, PAPER_PARAMS, tau)
     plant.reset(QuadState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)), rotor=np.zeros(4))
     forces = []
     for _ in range(n):

@@ -311,7 +311,7 @@ class _IdealPlant:
     or MuJoCo plant of :func:`quadfl.sim.simulate._run_held` (lag, limits), held forces."""
 
     def __init__(self, engine: str, dt: float, scenario, params: QuadParams, rotor_lag: float):
-        from quadfl.sim.plants import AnalyticRealismPlant, make_mujoco_plant
+        from quadfl.sim.plants import AnalyticPlant, make_mujoco_plant
 
         self.params = params
         self.rotor_lag = rotor_lag
@@ -320,7 +320,7 @@ class _IdealPlant:
         if engine == "mujoco":
             self.mj = make_mujoco_plant(dt, scenario.plant_vehicle, params, rotor_lag)
         else:
-            self.an = AnalyticRealismPlant(dt, params, rotor_lag)
+            self.an = AnalyticPlant(dt, params, rotor_lag)
         self.wind_W = np.zeros(3)
         self._last = np.zeros(4)
 

@@ -24,7 +24,6 @@ __all__ = [
     "Plant",
     "MujocoPlant",
     "AnalyticPlant",
-    "AnalyticRealismPlant",
     "rk4_step",
     "mujoco_state",
     "build_mujoco_model",
@@ -203,28 +202,6 @@ def make_mujoco_plant(
     return MujocoPlant(dt, model=model, com_B=(params or vehicle.params).com)
 
 
-class AnalyticPlant:
-    """Eqs. (3)-(4) integrated by fixed-step RK4 with the rotor forces held over each step.
-
-    The step is the compiled engine's (:func:`quadfl.sim.engine.plant.analytic_plant_step`), so a
-    Python loop over this plant and the compiled loops integrate the very same arithmetic."""
-
-    def __init__(self, dt: float, params: QuadParams):
-        self.dt = dt
-        self.params = params
-        self.x = np.zeros(12)
-        self._step = _CompiledStep(dt, params, 0.0)
-
-    def reset(self, state: QuadState) -> None:
-        self.x = state.as_vector().astype(float)
-
-    def measure(self) -> QuadState:
-        return QuadState.from_vector(self.x.copy())
-
-    def step(self, rotor_forces: np.ndarray) -> None:
-        self.x = self._step(self.x, None, rotor_forces, None)[:12].copy()
-
-
 class _CompiledStep:
     """One RK4 step of the analytic plant in the compiled kernel: z = (x, rotor forces with lag)."""
 
@@ -258,14 +235,18 @@ class _CompiledStep:
         return z
 
 
-class AnalyticRealismPlant:
-    """Eqs. (3)-(4) by RK4 with the realism toggles that make sense for the analytic model.
+class AnalyticPlant:
+    """Eqs. (3)-(4) integrated by fixed-step RK4 with the rotor forces held over each step, with the
+    realism toggles that make sense for the analytic model.
 
-    * rotor lag: the state carries the rotor forces f (4,), f' = (f_cmd - f) / tau_m, integrated in the
-      same RK4 as the body (as MuJoCo's ``dyntype="filter"``); ``rotor_lag=0`` applies f_cmd directly;
-    * an external world-frame force on the centre of mass [N] (wind drag), held over the step, as
-      MuJoCo's ``xfrc_applied``.
-    """
+    * rotor lag (``rotor_lag`` [s] > 0): the state carries the rotor forces f (4,),
+      f' = (f_cmd - f) / tau_m, integrated in the same RK4 as the body (as MuJoCo's
+      ``dyntype="filter"``); ``rotor_lag=0`` applies f_cmd directly;
+    * an external world-frame force on the centre of mass [N] (``external_force``, wind drag), held
+      over the step, as MuJoCo's ``xfrc_applied``.
+
+    The step is the compiled engine's (:func:`quadfl.sim.engine.plant.analytic_plant_step`), so a
+    Python loop over this plant and the compiled loops integrate the very same arithmetic."""
 
     def __init__(self, dt: float, params: QuadParams, rotor_lag: float = 0.0):
         self.dt = dt
@@ -277,6 +258,7 @@ class AnalyticRealismPlant:
         self._step: _CompiledStep | None = None
 
     def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
+        """Start at ``state`` with the (lagged) rotors at ``rotor`` [N] (default the hover split)."""
         self.x = state.as_vector().astype(float)
         self.rotor = self.params.hover_forces if rotor is None else np.asarray(rotor, float).copy()
         self.external_force = np.zeros(3)
@@ -285,8 +267,6 @@ class AnalyticRealismPlant:
         return QuadState.from_vector(self.x.copy())
 
     def step(self, rotor_forces: np.ndarray) -> None:
-        # The compiled step (quadfl.sim.engine.plant.analytic_plant_step): the same arithmetic as the
-        # compiled loops.
         if self._step is None:
             self._step = _CompiledStep(self.dt, self.params, self.rotor_lag)
         fext = np.asarray(self.external_force, float) / self.params.mass

@@ -43,7 +43,7 @@ from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: it
     estimate_run_bytes,
     log_bytes,
 )
-from quadfl.sim.plants import AnalyticPlant, AnalyticRealismPlant, MujocoPlant, make_mujoco_plant
+from quadfl.sim.plants import AnalyticPlant, MujocoPlant, make_mujoco_plant
 from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.sim.scenarios import ENGINES, Scenario
 from quadfl.trajectory.reference import ReferenceSample
@@ -401,9 +401,9 @@ def _run_held(
     # holds that force at t = 0. Controllers without a model use the plant's.
     rotor0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
     body = 0
-    plant: MujocoPlant | AnalyticRealismPlant | AnalyticPlant
+    plant: MujocoPlant | AnalyticPlant
     mj: MujocoPlant | None = None  # the plant, where it is MuJoCo's
-    analytic: AnalyticRealismPlant | None = None  # the plant, where it is the extended analytic one
+    analytic: AnalyticPlant | None = None  # the plant, where it is the extended analytic one
     if engine == "mujoco":
         plant = mj = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params if extended else None, r.rotor_lag)
         mj.reset(scenario.initial)
@@ -411,7 +411,7 @@ def _run_held(
             mj.data.act[:] = rotor0
         body = mj.body_id
     elif extended:
-        plant = analytic = AnalyticRealismPlant(dt, plant_params, r.rotor_lag)
+        plant = analytic = AnalyticPlant(dt, plant_params, r.rotor_lag)
         analytic.reset(scenario.initial, rotor0)
     else:
         plant = AnalyticPlant(dt, params)

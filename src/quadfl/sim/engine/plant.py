@@ -406,7 +406,7 @@ def sense(k, s, act, cfg, wk, gust):
 
 @kernel
 def _plant_derivative(z, f_cmd, fext, cfg, w, dz):
-    """AnalyticRealismPlant's right-hand side: eqs. (3)-(4) of z = (x, f) with the rotor lag
+    """AnalyticPlant's right-hand side (with rotor lag): eqs. (3)-(4) of z = (x, f) with the rotor lag
     f' = (f_cmd - f) / tau_m (when C_LAG), the external force fext / m on the COM."""
     pveh = cfg[C_PVEH : C_PVEH + VEH_SIZE]
     lag = cfg[C_LAG] != 0.0
