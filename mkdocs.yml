@@ -87,6 +87,7 @@ nav:
       - "Rotor speeds, aerodynamics, latency, estimators": effects.md
       - "Real flights: import, identify, replay": flights.md
       - "Learning: Gymnasium environments and the policy contract": gym.md
+      - "Learned policies as controllers": policies.md
       - Videos, figures and the report: videos.md
       - The engine and speed: engine.md
       - The log schema: logs.md

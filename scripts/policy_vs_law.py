@@ -8,7 +8,7 @@ initial error for both), judges every requirement on each flight, and prints per
 many points both pass, only the policy fails, only the law fails, and both fail. For each group of
 disagreement it prints which parameters set it apart: the mean of each parameter in the group, in
 units of its envelope interval (0 = the lower bound, 1 = the upper bound; 0.5 is the envelope's
-middle), next to that of all points, and the group's worst point.
+middle) and its mean distance from the middle (0 the middle, 1 a bound), and the group's worst point.
 """
 
 from __future__ import annotations
@@ -61,11 +61,13 @@ def main(argv: list[str] | None = None) -> int:
             mask = groups[g]
             if not mask.any():
                 continue
-            print(f"  {g} -- mean position in the envelope [0, 1] (all points: 0.50 expected):")
+            print(f"  {g} ({int(mask.sum())}): mean position in the envelope (0 lower bound, 1 upper) and mean")
+            print("    distance from its middle (0 middle, 1 a bound); over all points about 0.50 each:")
             for k in names:
                 m = float(unit[k][mask].mean())
-                flag = "  <-" if abs(m - 0.5) > 0.2 else ""
-                print(f"    {k:<26} {m:5.2f}{flag}")
+                dist = float(np.abs(2.0 * unit[k][mask] - 1.0).mean())
+                flag = "  <-" if abs(m - 0.5) > 0.15 or abs(dist - 0.5) > 0.15 else ""
+                print(f"    {k:<26} {m:5.2f} {dist:5.2f}{flag}")
             who = pol if g.startswith("policy") else law
             i = int(np.flatnonzero(mask)[np.argmin(who[r][mask])])
             pt = ", ".join(f"{k}={values[k][i]:.3g}" for k in names)
