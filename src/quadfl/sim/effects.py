@@ -41,6 +41,7 @@ from quadfl.model.rotor import (
     ground_effect_gain,
 )
 from quadfl.model.state import QuadState
+from quadfl.sim.plants import AnalyticPlant, MujocoPlant, make_mujoco_plant
 from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 
 __all__ = [
@@ -252,7 +253,6 @@ class MujocoEffectsPlant:
 
     def __init__(self, dt: float, vehicle, params: QuadParams, effects: PlantEffects):
         from quadfl.sim import mujoco_effects as E
-        from quadfl.sim.plants import MujocoPlant
 
         self._E = E
         self.params = params
@@ -306,79 +306,10 @@ class MujocoEffectsPlant:
         return specific_force_B(self.params, self.effects, x, self.rotor_speeds, self.wind_W, self.external_force)
 
 
-class _IdealPlant:
-    """Eq. (1) rotors (no rotor model) with latency, ground effect or an estimator on: the analytic
-    or MuJoCo plant of :func:`quadfl.sim.simulate._run_held` (lag, limits), held forces."""
-
-    def __init__(self, engine: str, dt: float, scenario, params: QuadParams, rotor_lag: float):
-        from quadfl.sim.plants import AnalyticPlant, make_mujoco_plant
-
-        self.params = params
-        self.rotor_lag = rotor_lag
-        self.mj = None
-        self.an = None
-        if engine == "mujoco":
-            self.mj = make_mujoco_plant(dt, scenario.plant_vehicle, params, rotor_lag)
-        else:
-            self.an = AnalyticPlant(dt, params, rotor_lag)
-        self.wind_W = np.zeros(3)
-        self._last = np.zeros(4)
-
-    def reset(self, state: QuadState, forces0: np.ndarray) -> None:
-        if self.mj is not None:
-            self.mj.reset(state)
-            if self.rotor_lag > 0:
-                self.mj.data.act[:] = forces0
-        else:
-            assert self.an is not None
-            self.an.reset(state, forces0)
-        self._last = np.asarray(forces0, float).copy()
-
-    def set_wind(self, wind_W: np.ndarray) -> None:
-        self.wind_W = np.asarray(wind_W, float)
-
-    @property
-    def external_force(self) -> np.ndarray:
-        if self.mj is not None:
-            return self.mj.data.xfrc_applied[self.mj.body_id, :3]
-        assert self.an is not None
-        return self.an.external_force
-
-    @external_force.setter
-    def external_force(self, value: np.ndarray) -> None:
-        if self.mj is not None:
-            self.mj.data.xfrc_applied[self.mj.body_id, :3] = value
-        else:
-            assert self.an is not None
-            self.an.external_force = np.asarray(value, float).copy()
-
-    def measure(self) -> QuadState:
-        return self.mj.measure() if self.mj is not None else self.an.measure()  # type: ignore[union-attr]
-
-    def step(self, forces: np.ndarray) -> None:
-        self._last = np.asarray(forces, float).copy()
-        (self.mj or self.an).step(forces)  # type: ignore[union-attr]
-
-    @property
-    def applied_forces(self) -> np.ndarray:
-        if self.rotor_lag > 0:
-            return np.asarray(self.mj.data.act if self.mj is not None else self.an.rotor, float).copy()  # type: ignore[union-attr]
-        return self._last
-
-    def specific_force_B(self) -> np.ndarray:
-        s = self.measure()
-        x = s.as_vector()
-        R = rotation_matrix(x[6:9])
-        w = self.params.wrench(self.applied_forces)
-        return (np.array([0.0, 0.0, w[0]]) + R.T @ np.asarray(self.external_force, float)) / self.params.mass
-
-
 def _checked(plant):
     """The object :func:`quadfl.sim.loop.check_plant` checks: the MuJoCo plant, or one with ``x``."""
     if isinstance(plant, MujocoEffectsPlant):
         return plant._plant
-    if isinstance(plant, _IdealPlant):
-        return plant.mj if plant.mj is not None else plant.an
     return plant
 
 
@@ -398,9 +329,12 @@ def run_effects(engine: str, controller, scenario, t_grid, ref, recorder, plant_
     effects = plant_effects(scenario)
     forces0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
     forces0 = np.asarray(forces0, float)
-    plant: AnalyticEffectsPlant | MujocoEffectsPlant | _IdealPlant
-    if effects is None:
-        plant = _IdealPlant(engine, dt, scenario, plant_params, r.rotor_lag)
+    plant: AnalyticEffectsPlant | MujocoEffectsPlant | MujocoPlant | AnalyticPlant
+    if effects is None:  # eq. (1) rotors (lag, limits) with latency, ground effect or an estimator
+        if engine == "mujoco":
+            plant = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params, r.rotor_lag)
+        else:
+            plant = AnalyticPlant(dt, plant_params, r.rotor_lag)
         plant.reset(scenario.initial, forces0)
     else:
         if engine == "mujoco":
@@ -472,9 +406,7 @@ def _loop(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gu
         if gust is not None:
             gust.advance()
         recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
-        a["applied_forces"][k] = (
-            clipped if isinstance(plant, _IdealPlant) and r.rotor_lag <= 0 else plant.applied_forces
-        )
+        a["applied_forces"][k] = clipped if effects is None and r.rotor_lag <= 0 else plant.applied_forces
         if effects is not None:
             a["rotor_speeds"][k] = plant.rotor_speeds
         if k == n:

@@ -29,6 +29,7 @@ __all__ = [
     "build_mujoco_model",
     "apply_plant_params",
     "make_mujoco_plant",
+    "ideal_specific_force_B",
     "held_command_gap",
 ]
 
@@ -105,9 +106,19 @@ class MujocoPlant:
     world velocity, omega_B). The state reported and accepted is the COM's: with the COM at c_B
     (``com_B``, body frame) off the origin, p = qpos[:3] + R c_B and p' = v + R (omega_B x c_B).
     The paper's model has its COM at the body origin (``<inertial pos="0 0 0">``), so qpos[:3] is p.
+
+    With rotor lag the model's actuators are filters and ``act`` holds the rotor forces [N];
+    ``params`` (the plant's, set by :func:`make_mujoco_plant`) gives the accelerometer's view
+    (:meth:`specific_force_B`).
     """
 
-    def __init__(self, dt: float, model: mujoco.MjModel | None = None, com_B: np.ndarray | None = None):
+    def __init__(
+        self,
+        dt: float,
+        model: mujoco.MjModel | None = None,
+        com_B: np.ndarray | None = None,
+        params: QuadParams | None = None,
+    ):
         self.model = load_model(dt) if model is None else model
         self.model.opt.timestep = dt
         self.dt = dt
@@ -117,12 +128,44 @@ class MujocoPlant:
         self.com_B = None if com_B is None or not np.any(com_B) else np.asarray(com_B, float)
         self._veh: np.ndarray | None = None  # the read-out's vehicle layout (COM offset)
         self._s: np.ndarray | None = None  # and state buffer
+        self.params = params
+        self.wind_W = np.zeros(3)
+        self._last = np.zeros(4)  # the forces of the last step (without lag: what the rotors apply)
 
-    def reset(self, state: QuadState) -> None:
+    def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
+        """Start at ``state``; ``rotor`` [N]: the forces applied before t = 0 (a lagged model's
+        ``act``)."""
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:], self.data.qvel[:] = mujoco_state(state, self.com_B)
         self._yaw = float(np.asarray(state.attitude, float)[2])
         mujoco.mj_forward(self.model, self.data)
+        if rotor is not None:
+            if self.model.na > 0:
+                self.data.act[:] = rotor
+            self._last = np.asarray(rotor, float).copy()
+
+    def set_wind(self, wind_W: np.ndarray) -> None:
+        """The air's velocity [m/s], world frame (read by the aerodynamics only: none on this plant)."""
+        self.wind_W = np.asarray(wind_W, float)
+
+    @property
+    def external_force(self) -> np.ndarray:
+        """The world-frame force on the body [N] (``xfrc_applied``: the wind's lumped drag)."""
+        return self.data.xfrc_applied[self.body_id, :3]
+
+    @external_force.setter
+    def external_force(self, value: np.ndarray) -> None:
+        self.data.xfrc_applied[self.body_id, :3] = value
+
+    @property
+    def applied_forces(self) -> np.ndarray:
+        """The rotor forces [N] acting now: the lagged ``act``, else the last step's command."""
+        return np.asarray(self.data.act, float).copy() if self.model.na > 0 else self._last
+
+    def specific_force_B(self) -> np.ndarray:
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`ideal_specific_force_B`)."""
+        assert self.params is not None, "a MujocoPlant built with its params (make_mujoco_plant)"
+        return ideal_specific_force_B(self.params, self.measure(), self.applied_forces, self.external_force)
 
     def measure(self) -> QuadState:
         # The compiled engine's read-out (quadfl.sim.engine.kernels.readout_mujoco): the same code as the compiled
@@ -151,6 +194,7 @@ class MujocoPlant:
         )
 
     def step(self, rotor_forces: np.ndarray) -> None:
+        self._last = np.asarray(rotor_forces, float).copy()
         self.data.ctrl[:] = rotor_forces
         mujoco.mj_step(self.model, self.data)
 
@@ -195,11 +239,12 @@ def make_mujoco_plant(
     if vehicle.is_paper and params is None and rotor_lag <= 0:
         from quadfl.model.template import model_path
 
-        return MujocoPlant(dt, model=shared_model(("template", str(model_path()), dt), lambda: load_model(dt)))
+        model = shared_model(("template", str(model_path()), dt), lambda: load_model(dt))
+        return MujocoPlant(dt, model=model, params=vehicle.params)
     model = shared_model(
         ("vehicle", dt, vehicle, params, float(rotor_lag)), lambda: build_mujoco_model(dt, params, rotor_lag, vehicle)
     )
-    return MujocoPlant(dt, model=model, com_B=(params or vehicle.params).com)
+    return MujocoPlant(dt, model=model, com_B=(params or vehicle.params).com, params=params or vehicle.params)
 
 
 class _CompiledStep:
@@ -255,6 +300,8 @@ class AnalyticPlant:
         self.x = np.zeros(12)
         self.rotor = np.zeros(4)
         self.external_force = np.zeros(3)
+        self.wind_W = np.zeros(3)
+        self._last = np.zeros(4)  # the forces of the last step (without lag: what the rotors apply)
         self._step: _CompiledStep | None = None
 
     def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
@@ -262,17 +309,43 @@ class AnalyticPlant:
         self.x = state.as_vector().astype(float)
         self.rotor = self.params.hover_forces if rotor is None else np.asarray(rotor, float).copy()
         self.external_force = np.zeros(3)
+        self._last = np.asarray(self.rotor, float).copy()
+
+    def set_wind(self, wind_W: np.ndarray) -> None:
+        """The air's velocity [m/s], world frame (read by the aerodynamics only: none on this plant)."""
+        self.wind_W = np.asarray(wind_W, float)
+
+    @property
+    def applied_forces(self) -> np.ndarray:
+        """The rotor forces [N] acting now: the lagged rotor state, else the last step's command."""
+        return np.asarray(self.rotor, float).copy() if self.rotor_lag > 0 else self._last
+
+    def specific_force_B(self) -> np.ndarray:
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`ideal_specific_force_B`)."""
+        return ideal_specific_force_B(self.params, self.measure(), self.applied_forces, self.external_force)
 
     def measure(self) -> QuadState:
         return QuadState.from_vector(self.x.copy())
 
     def step(self, rotor_forces: np.ndarray) -> None:
+        self._last = np.asarray(rotor_forces, float).copy()
         if self._step is None:
             self._step = _CompiledStep(self.dt, self.params, self.rotor_lag)
         fext = np.asarray(self.external_force, float) / self.params.mass
         z = self._step(self.x, self.rotor if self.rotor_lag > 0 else None, rotor_forces, fext)
         self.x = z[:12].copy()
         self.rotor = z[12:].copy()
+
+
+def ideal_specific_force_B(
+    params: QuadParams, state: QuadState, applied_forces: np.ndarray, external_force_W: np.ndarray
+) -> np.ndarray:
+    """An ideal accelerometer at the COM [m/s^2], body frame, on a plant whose rotors are eq. (1)'s:
+    (e3 u + R^T F_ext) / m with u the thrust of the applied forces and F_ext the world-frame external
+    force (gravity is not felt)."""
+    R = rotation_matrix(state.as_vector()[6:9])
+    w = params.wrench(applied_forces)
+    return (np.array([0.0, 0.0, w[0]]) + R.T @ np.asarray(external_force_W, float)) / params.mass
 
 
 def held_command_gap(

@@ -336,7 +336,7 @@ def effects_plant_step(z, f_app, air, fw, cfg, scratch):
 def specific_force(s, act, cfg, wk, fb):
     """f_B = (F_B + R^T F_W) / m [m/s^2] into ``fb`` (3,): the non-gravity force per unit mass in the
     body frame at the true state ``s``, what an ideal accelerometer at the COM reads
-    (quadfl.sim.effects.specific_force_B and _IdealPlant.specific_force_B). F_B: with rotor speeds
+    (quadfl.sim.effects.specific_force_B and quadfl.sim.plants.ideal_specific_force_B). F_B: with rotor speeds
     ``act`` (C_SPEED) the rotors' and the air's wrench (:func:`rotor_air_wrench`, the wind of
     wk[W_AIR]); else the thrust of the applied forces, row 0 of the plant's mixer times ``act``
     (rotor lag) or wk[W_FAPP] (the forces applied over the last step). F_W: the wind's drag wk[W_FW]."""
