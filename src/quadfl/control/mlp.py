@@ -407,6 +407,7 @@ def compiled_rows():
         else:
             from numba import njit
 
-            _forward = njit(cache=True)(forward)
+            # (the engine's jit() may have rebound forward to its own dispatcher: compile the Python)
+            _forward = njit(cache=True)(getattr(forward, "py_func", forward))
             _COMPILED = njit(cache=True)(_rows)
     return _COMPILED
