@@ -51,7 +51,7 @@ from quadfl.sim.engine import (
 from quadfl.sim.engine import kernels as K
 from quadfl.sim.engine.cache import load as _kernels
 
-__all__ = ["run_single", "mujoco_plant", "batch_group_loop"]
+__all__ = ["run_single", "batch_group_loop"]
 
 
 def run_single(
@@ -203,26 +203,11 @@ def _chunks(run, wk: np.ndarray, n: int, pbar, size: int = 1000) -> tuple[int, i
     return K.OK, n + 1
 
 
-def mujoco_plant(scenario, plant_params: QuadParams, extended: bool, rotor_lag: float):
-    """The run's MuJoCo plant, built as quadfl.sim.simulate / quadfl.sim.realism build it."""
-    from quadfl.sim import plants
-
-    dt = scenario.dt
-    vehicle = getattr(scenario, "plant_vehicle", None)
-    if not hasattr(plants, "make_mujoco_plant"):
-        return (
-            plants.MujocoPlant(dt, model=plants.build_mujoco_model(dt, plant_params, rotor_lag))
-            if extended
-            else plants.MujocoPlant(dt)
-        )
-    if extended:
-        return plants.make_mujoco_plant(dt, vehicle, plant_params, rotor_lag)
-    return plants.make_mujoco_plant(dt, vehicle)
-
-
 def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
     """(exit code, stop step) of a run on the plant vehicle's MuJoCo model (rotor lag: act = forces)."""
-    plant = mujoco_plant(scenario, plant_params, extended, r.rotor_lag)
+    from quadfl.sim.effects import build_plant
+
+    plant = build_plant(scenario, "mujoco", plant_params, extended, r.rotor_lag)
     plant.reset(scenario.initial)
     if r.rotor_lag > 0:
         plant.data.act[:] = rotor0
@@ -236,9 +221,9 @@ def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, 
     the kernel writes each step's wind into the model's userdata)."""
     from quadfl.model.rotor import commanded_rotor_speeds
     from quadfl.sim import mujoco_effects as E
-    from quadfl.sim.effects import MujocoEffectsPlant
+    from quadfl.sim.effects import build_plant
 
-    plant = MujocoEffectsPlant(scenario.dt, scenario.plant_vehicle, plant_params, effects)
+    plant = build_plant(scenario, "mujoco", plant_params, True, 0.0, effects)
     plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
     air = plant.data.userdata[E.wind_slice(plant.model)]
     return _mujoco_loop(plant, plant.params.com, air, cfg, wk, reft, noise, gust, log, n, pbar)

@@ -306,6 +306,30 @@ class MujocoEffectsPlant:
         return specific_force_B(self.params, self.effects, x, self.rotor_speeds, self.wind_W, self.external_force)
 
 
+def build_plant(scenario, engine: str, plant_params: QuadParams, extended: bool, rotor_lag: float, effects=None):
+    """The plant of a run, built here for every driver (the compiled drivers, :class:`~quadfl.sim.simulator.Simulator`,
+    the Python loops) from the scenario's plant vehicle and its effect set ``effects``
+    (:func:`plant_effects`; None: eq. (1) rotors):
+
+    * ``engine="mujoco"``: with rotor speeds the :class:`MujocoEffectsPlant`; else the vehicle's
+      :class:`~quadfl.sim.plants.MujocoPlant`, with ``plant_params`` and ``rotor_lag`` [s] where the run is
+      ``extended`` (realism toggles or a plant mismatch), else the vehicle's own model;
+    * ``engine="analytic"``: with rotor speeds the :class:`AnalyticEffectsPlant`, else the
+      :class:`~quadfl.sim.plants.AnalyticPlant` of ``plant_params`` with ``rotor_lag``.
+    """
+    dt = scenario.dt
+    vehicle = getattr(scenario, "plant_vehicle", None)
+    if engine == "mujoco":
+        if effects is not None:
+            return MujocoEffectsPlant(dt, vehicle, plant_params, effects)
+        if extended:
+            return make_mujoco_plant(dt, vehicle, plant_params, rotor_lag)
+        return make_mujoco_plant(dt, vehicle)
+    if effects is not None:
+        return AnalyticEffectsPlant(dt, plant_params, effects)
+    return AnalyticPlant(dt, plant_params, rotor_lag)
+
+
 def _checked(plant):
     """The object :func:`quadfl.sim.loop.check_plant` checks: the MuJoCo plant, or one with ``x``."""
     if isinstance(plant, MujocoEffectsPlant):
@@ -329,18 +353,10 @@ def run_effects(engine: str, controller, scenario, t_grid, ref, recorder, plant_
     effects = plant_effects(scenario)
     forces0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
     forces0 = np.asarray(forces0, float)
-    plant: AnalyticEffectsPlant | MujocoEffectsPlant | MujocoPlant | AnalyticPlant
+    plant = build_plant(scenario, engine, plant_params, True, r.rotor_lag, effects)
     if effects is None:  # eq. (1) rotors (lag, limits) with latency, ground effect or an estimator
-        if engine == "mujoco":
-            plant = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params, r.rotor_lag)
-        else:
-            plant = AnalyticPlant(dt, plant_params, r.rotor_lag)
         plant.reset(scenario.initial, forces0)
     else:
-        if engine == "mujoco":
-            plant = MujocoEffectsPlant(dt, scenario.plant_vehicle, plant_params, effects)
-        else:
-            plant = AnalyticEffectsPlant(dt, plant_params, effects)
         plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, forces0))  # the hover speeds
     noise = NoiseStream(r.seed, MEASUREMENT_STREAM, 12) if r.has_noise else None
     gusty = r.has_wind or r.gust_std > 0

@@ -43,7 +43,7 @@ from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: it
     estimate_run_bytes,
     log_bytes,
 )
-from quadfl.sim.plants import AnalyticPlant, MujocoPlant, make_mujoco_plant
+from quadfl.sim.plants import AnalyticPlant, MujocoPlant
 from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.sim.scenarios import ENGINES, Scenario
 from quadfl.trajectory.reference import ReferenceSample
@@ -405,7 +405,9 @@ def _run_held(
     mj: MujocoPlant | None = None  # the plant, where it is MuJoCo's
     analytic: AnalyticPlant | None = None  # the plant, where it is the extended analytic one
     if engine == "mujoco":
-        plant = mj = make_mujoco_plant(dt, scenario.plant_vehicle, plant_params if extended else None, r.rotor_lag)
+        from quadfl.sim.effects import build_plant
+
+        plant = mj = build_plant(scenario, "mujoco", plant_params, extended, r.rotor_lag)
         mj.reset(scenario.initial)
         if r.rotor_lag > 0:
             mj.data.act[:] = rotor0

@@ -329,13 +329,9 @@ class Simulator:
         sc = self.scenario
         if self.engine != "mujoco":
             return None
-        if self.effects is not None:
-            from quadfl.sim.effects import MujocoEffectsPlant
+        from quadfl.sim.effects import build_plant
 
-            return MujocoEffectsPlant(sc.dt, sc.plant_vehicle, self.params, self.effects)
-        from quadfl.sim.drivers import mujoco_plant
-
-        return mujoco_plant(sc, self.params, self.extended, sc.realism.rotor_lag)
+        return build_plant(sc, "mujoco", self.params, self.extended, sc.realism.rotor_lag, self.effects)
 
     def close(self) -> None:
         """Release the rotor-speed plant's passive-force callback (also when the simulator is collected)."""
