@@ -144,17 +144,10 @@ def _state_of(buf: np.ndarray) -> QuadState:
     return st
 
 
-def _limits(r):
-    if r.rotor_limits is None:
-        return None
-    lim = np.asarray(r.rotor_limits, float)
-    return lim if lim.shape == (4, 2) else lim.reshape(2)
-
-
 def _config(scenario: Scenario, engine: str, plant_params: QuadParams, effects) -> np.ndarray:
     """The run configuration (kernels.C_*) of the scenario's stages, as the compiled single run
     builds it (:func:`quadfl.sim.drivers.run_single`); the law's fields are unused (the command comes from outside)."""
-    from quadfl.sim.engine import make_config, vehicle_vector
+    from quadfl.sim.engine import _limits, make_config, vehicle_vector
 
     r = scenario.realism
     dt = scenario.dt
