@@ -1,7 +1,7 @@
 """the plant beyond the controller's model -- tables, both plants, latency, sweeps.
 
 The MuJoCo plant with rotor speeds and aerodynamics (quadfl.sim.mujoco_effects' compiled passive
-callback) and the analytic one (quadfl.sim.effects.AnalyticEffectsPlant) are cross-validated here;
+callback) and the analytic one (quadfl.sim.plants.AnalyticPlant with effects) are cross-validated here;
 RotorPy's Multirotor is the external oracle in tests/test_rotorpy_oracle.py.
 """
 
@@ -18,7 +18,7 @@ from quadfl.model.kinematics import wrap_angle
 from quadfl.model.rotor import HUMMINGBIRD_AERO, HUMMINGBIRD_ROTOR, GroundEffect
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import parse_vehicle
-from quadfl.sim.effects import AnalyticEffectsPlant, MujocoEffectsPlant, PlantEffects
+from quadfl.sim.plants import AnalyticPlant, PlantEffects, make_mujoco_plant
 from quadfl.sim.scenarios import parse_scenario
 from quadfl.sim.simulate import simulate
 
@@ -122,7 +122,7 @@ def test_rotor_speeds_follow_the_first_order_motor_inside_rk4():
     # as the body; a motor held over the step would give 1 + z). R(z)^n matches to rounding, and
     # differs from the exact exp(-t / tau_m) by n z^5 / 120 relative (5.4e-5 rad/s here).
     params = parse_vehicle({"preset": "hummingbird"}).params
-    plant = AnalyticEffectsPlant(0.001, params, PlantEffects(HUMMINGBIRD_ROTOR))
+    plant = AnalyticPlant(0.001, params, effects=PlantEffects(HUMMINGBIRD_ROTOR))
     w0 = np.array([400.0, 420.0, 440.0, 460.0])
     plant.reset(_at([0.0, 0.0, 5.0]), w0)
     w_cmd = np.array([500.0, 480.0, 460.0, 440.0])
@@ -141,7 +141,7 @@ def test_ground_effect_lifts_a_rotor_held_at_hover_speed_near_the_floor():
     vehicle = parse_vehicle({"preset": "hummingbird", "rotor": {}})
     p = vehicle.params
     ground = GroundEffect(rotor_radius=0.1016)
-    plant = AnalyticEffectsPlant(1e-4, p, PlantEffects(vehicle.rotor, None, ground))
+    plant = AnalyticPlant(1e-4, p, effects=PlantEffects(vehicle.rotor, None, ground))
     w = np.sqrt(p.hover_forces / vehicle.rotor.k_eta)
     z = 0.1
     plant.reset(_at([0.0, 0.0, z]), w)
@@ -271,8 +271,8 @@ def _held_gap(dt: float, horizon: float = 0.6) -> float:
     w_hover = math.sqrt(p.mass * p.g / 4 / HUMMINGBIRD_ROTOR.k_eta)
     segments = w_hover * (1.0 + 0.01 * rng.normal(size=(6, 4)))
     wind = np.array([2.0, -1.0, 0.5])
-    an = AnalyticEffectsPlant(dt, p, effects)
-    mj = MujocoEffectsPlant(dt, vehicle, p, effects)
+    an = AnalyticPlant(dt, p, effects=effects)
+    mj = make_mujoco_plant(dt, vehicle, p, effects=effects)
     w0 = np.full(4, w_hover)
     an.reset(x0, w0)
     mj.reset(x0, w0)

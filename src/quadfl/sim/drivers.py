@@ -144,7 +144,7 @@ def run_single(
         code, k = _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
         t = t_grid[min(k, n)]
     else:
-        if effects is not None:  # z[12:16] holds the rotor speeds (quadfl.sim.effects.AnalyticEffectsPlant)
+        if effects is not None:  # z[12:16] holds the rotor speeds (quadfl.sim.plants.AnalyticPlant with effects)
             from quadfl.model.rotor import commanded_rotor_speeds
 
             rotor0 = commanded_rotor_speeds(effects.rotor, rotor0)
@@ -381,7 +381,7 @@ def _batch_estimators(scenario, inputs: dict, cfg: np.ndarray, n: int, slots: in
         row[K.C_PVEH + K.V_M] = float(plant["mass"][i]) if plant is not None and fx is None else params.mass
         row[K.C_PVEH + K.V_B : K.C_PVEH + K.V_B + 16] = veh[K.V_B : K.V_B + 16]
         if fx is not None:
-            from quadfl.sim.effects import PlantEffects
+            from quadfl.sim.plants import PlantEffects
 
             _effects_config(row, PlantEffects(fx["rotor"][i], fx["aero"][i], fx["ground"][i]), params)
         state = QuadState(init["position"][i], init["velocity"][i], init["attitude"][i], init["attitude_rate"][i])

@@ -1,7 +1,20 @@
 """Two plants behind one interface: the MuJoCo model and the analytic eqs. (3)-(4).
 
 Both take rotor forces f_1..f_4 [N], held constant over a step of length dt (zero-order hold), and
-report the state in the paper's coordinates (:class:`~quadfl.model.state.QuadState`).
+report the state in the paper's coordinates (:class:`~quadfl.model.state.QuadState`). Each has the
+same effect set (:class:`PlantEffects`: a rotor-speed model, RotorPy's aerodynamics, ground effect)
+or none (eq. (1) rotors, optionally lagged):
+
+* :class:`MujocoPlant`: the vehicle's MuJoCo model stepped by ``mj_step`` (RK4); with effects its
+  actuators are first-order filters (act = omega, ctrl = omega_cmd) and the wrench of
+  :func:`effects_wrench` is applied by the compiled passive-force callback
+  (:mod:`quadfl.sim.mujoco_effects`) in every RK4 stage. Built by :func:`make_mujoco_plant`.
+* :class:`AnalyticPlant`: RK4 in the compiled kernel on x (12,) with the lagged rotor forces or, with
+  effects, z = (x, omega) (16,) under the wrench of :func:`effects_wrench` evaluated in every stage and
+  omega' = (omega_cmd - omega) / tau_m.
+
+With effects both hold omega_cmd = sqrt(clip(f, k_eta omega_min^2, k_eta omega_max^2) / k_eta) and
+the wind over a step, so that they agree to RK4's truncation error, ~C dt^4 (``tests/test_effects.py``).
 """
 
 from __future__ import annotations
@@ -9,6 +22,7 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
+from dataclasses import dataclass
 from typing import Protocol
 
 import mujoco
@@ -16,14 +30,26 @@ import numpy as np
 
 from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
 from quadfl.model.params import PLUS_DIRECTIONS, QuadParams
+from quadfl.model.rotor import (
+    AeroModel,
+    GroundEffect,
+    RotorModel,
+    body_wrench_B,
+    commanded_rotor_speeds,
+    ground_effect_gain,
+)
 from quadfl.model.state import QuadState
 from quadfl.model.template import load_model
 from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, apply_plant_params
 
 __all__ = [
     "Plant",
+    "PlantEffects",
     "MujocoPlant",
     "AnalyticPlant",
+    "effects_wrench",
+    "specific_force_B",
+    "effects_model",
     "rk4_step",
     "mujoco_state",
     "build_mujoco_model",
@@ -53,6 +79,56 @@ def rk4_step(f, t: float, y: np.ndarray, h: float) -> np.ndarray:
     k3 = f(t + 0.5 * h, y + 0.5 * h * k2)
     k4 = f(t + h, y + h * k3)
     return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@dataclass(frozen=True)
+class PlantEffects:
+    """What the plant has beyond eqs. (3)-(4): the rotor model (always, here), aerodynamics, ground effect."""
+
+    rotor: RotorModel
+    aero: AeroModel | None = None
+    ground: GroundEffect | None = None
+
+
+def _rotor_offsets(params: QuadParams) -> np.ndarray:
+    """Hub positions from the COM in the body frame (4, 3) [m]."""
+    return np.asarray(params.rotor_positions, float) - np.asarray(params.com, float)
+
+
+def effects_wrench(
+    params: QuadParams,
+    effects: PlantEffects,
+    x: np.ndarray,
+    rotor_speeds: np.ndarray,
+    wind_W: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(F_B (3,) [N], M_B (3,) [N m] about the COM) of the rotors and the air at state x (12,).
+
+    The air velocity is v_a,B = R^T (p' - w_W) (RotorPy's ``body_airspeed_vector``), the body rate
+    omega_B = J(alpha) alpha'; the ground-effect gain multiplies each rotor's thrust by
+    :func:`~quadfl.model.rotor.ground_effect_gain` of its hub's world height p_z + (R r_i)_z.
+    """
+    R = rotation_matrix(x[6:9])
+    omega_B = euler_jacobian(x[6:9]) @ x[9:12]
+    v_air_B = R.T @ (x[3:6] - wind_W)
+    r = _rotor_offsets(params)
+    gain = None
+    if effects.ground is not None:
+        gain = ground_effect_gain(effects.ground, x[2] + r @ R[2])
+    return body_wrench_B(
+        effects.rotor, effects.aero, r, params.rotor_yaw_signs, v_air_B, omega_B, rotor_speeds, thrust_gain=gain
+    )
+
+
+def specific_force_B(
+    params: QuadParams, effects: PlantEffects, x: np.ndarray, rotor_speeds: np.ndarray, wind_W, force_W
+) -> np.ndarray:
+    """(F_B + R^T F_W) / m [m/s^2]: the non-gravity force per unit mass in the body frame, what an
+    ideal accelerometer at the COM reads (the estimator's IMU), at state x (12,) with the rotor
+    speeds, the wind and the lumped world-frame drag force ``force_W`` [N]."""
+    force_B, _ = effects_wrench(params, effects, x, rotor_speeds, np.asarray(wind_W, float))
+    R = rotation_matrix(x[6:9])
+    return (force_B + R.T @ np.asarray(force_W, float)) / params.mass
 
 
 def mujoco_state(state: QuadState, com_B: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +186,13 @@ class MujocoPlant:
     With rotor lag the model's actuators are filters and ``act`` holds the rotor forces [N];
     ``params`` (the plant's, set by :func:`make_mujoco_plant`) gives the accelerometer's view
     (:meth:`specific_force_B`).
+
+    With ``effects`` (a model from :func:`effects_model`) the actuators are the rotor speeds'
+    filters, ``act`` = omega [rad/s] and ``ctrl`` = omega_cmd of the commanded forces
+    (:func:`~quadfl.model.rotor.commanded_rotor_speeds`), and the rotors' and the air's wrench
+    (:func:`effects_wrench`) is applied by the passive-force callback of :mod:`quadfl.sim.mujoco_effects`
+    (installed once per process when the model is built; it leaves models without quadfl's
+    coefficients alone), which reads the wind from the model's userdata (:meth:`set_wind`).
     """
 
     def __init__(
@@ -118,6 +201,7 @@ class MujocoPlant:
         model: mujoco.MjModel | None = None,
         com_B: np.ndarray | None = None,
         params: QuadParams | None = None,
+        effects: PlantEffects | None = None,
     ):
         self.model = load_model(dt) if model is None else model
         self.model.opt.timestep = dt
@@ -129,24 +213,38 @@ class MujocoPlant:
         self._veh: np.ndarray | None = None  # the read-out's vehicle layout (COM offset)
         self._s: np.ndarray | None = None  # and state buffer
         self.params = params
+        self.effects = effects
         self.wind_W = np.zeros(3)
         self._last = np.zeros(4)  # the forces of the last step (without lag: what the rotors apply)
 
     def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
-        """Start at ``state``; ``rotor`` [N]: the forces applied before t = 0 (a lagged model's
-        ``act``)."""
+        """Start at ``state`` with the rotors' state ``rotor`` before t = 0: the forces [N] applied (a
+        lagged model's ``act``), or with effects the rotor speeds [rad/s] (required; the wind is zeroed)."""
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:], self.data.qvel[:] = mujoco_state(state, self.com_B)
         self._yaw = float(np.asarray(state.attitude, float)[2])
         mujoco.mj_forward(self.model, self.data)
+        if self.effects is not None:
+            assert rotor is not None, "a rotor-speed plant starts at given rotor speeds"
+            self.data.act[:] = rotor
+            self.set_wind(np.zeros(3))
+            mujoco.mj_forward(self.model, self.data)
+            return
         if rotor is not None:
             if self.model.na > 0:
                 self.data.act[:] = rotor
             self._last = np.asarray(rotor, float).copy()
 
     def set_wind(self, wind_W: np.ndarray) -> None:
-        """The air's velocity [m/s], world frame (read by the aerodynamics only: none on this plant)."""
-        self.wind_W = np.asarray(wind_W, float)
+        """The air's velocity [m/s], world frame (read by the aerodynamics: with effects, written into
+        the model's userdata for the passive callback)."""
+        if self.effects is None:
+            self.wind_W = np.asarray(wind_W, float)
+            return
+        from quadfl.sim import mujoco_effects as E
+
+        self.wind_W = np.asarray(wind_W, float).copy()
+        E.set_wind(self.data, self.wind_W)
 
     @property
     def external_force(self) -> np.ndarray:
@@ -158,13 +256,26 @@ class MujocoPlant:
         self.data.xfrc_applied[self.body_id, :3] = value
 
     @property
+    def rotor_speeds(self) -> np.ndarray | None:
+        """The rotor speeds omega [rad/s] (the actuators' ``act``) with effects, else None."""
+        return np.asarray(self.data.act, float).copy() if self.effects is not None else None
+
+    @property
     def applied_forces(self) -> np.ndarray:
-        """The rotor forces [N] acting now: the lagged ``act``, else the last step's command."""
+        """The rotor forces [N] acting now: with effects k_eta omega_i^2 (before ground effect and
+        lift), else the lagged ``act``, else the last step's command."""
+        if self.effects is not None:
+            return self.effects.rotor.k_eta * np.asarray(self.data.act, float) ** 2
         return np.asarray(self.data.act, float).copy() if self.model.na > 0 else self._last
 
     def specific_force_B(self) -> np.ndarray:
-        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`ideal_specific_force_B`)."""
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`specific_force_B`
+        with effects, else :func:`ideal_specific_force_B`)."""
         assert self.params is not None, "a MujocoPlant built with its params (make_mujoco_plant)"
+        if self.effects is not None:
+            x = self.measure().as_vector()
+            omega = np.asarray(self.data.act, float).copy()
+            return specific_force_B(self.params, self.effects, x, omega, self.wind_W, self.external_force)
         return ideal_specific_force_B(self.params, self.measure(), self.applied_forces, self.external_force)
 
     def measure(self) -> QuadState:
@@ -194,8 +305,11 @@ class MujocoPlant:
         )
 
     def step(self, rotor_forces: np.ndarray) -> None:
-        self._last = np.asarray(rotor_forces, float).copy()
-        self.data.ctrl[:] = rotor_forces
+        if self.effects is not None:
+            self.data.ctrl[:] = commanded_rotor_speeds(self.effects.rotor, rotor_forces)
+        else:
+            self._last = np.asarray(rotor_forces, float).copy()
+            self.data.ctrl[:] = rotor_forces
         mujoco.mj_step(self.model, self.data)
 
     @property
@@ -229,13 +343,61 @@ def shared_model(key: Hashable, build: Callable[[], mujoco.MjModel]) -> mujoco.M
     return model
 
 
+def effects_model(
+    dt: float,
+    vehicle: Vehicle,
+    params: QuadParams,
+    effects: PlantEffects,
+    general_inertia: bool = False,
+    shared: bool = False,
+) -> mujoco.MjModel:
+    """The plant vehicle's MuJoCo model at step dt with the rotor speeds as actuator filters and the
+    callback's coefficients (:mod:`quadfl.sim.mujoco_effects`) of ``params`` (a plant override's mass,
+    inertia, rotor sites and COM written in) and ``effects``, finished (ids filled). Building one
+    installs the passive callback (once per process, :func:`quadfl.sim.mujoco_effects.install_callback`:
+    one line where it is unavailable). ``shared``: compiled once per process for these arguments and
+    shared (:func:`shared_model`), for plants that only read it."""
+    from quadfl.sim import mujoco_effects as E
+
+    E.install_callback()
+    if shared:
+        key = ("effects", dt, vehicle, params, effects, bool(general_inertia))
+        return shared_model(key, lambda: effects_model(dt, vehicle, params, effects, general_inertia))
+
+    def edit(spec):
+        E.add_effects(spec, params, effects.rotor, effects.aero, effects.ground, vehicle.body)
+
+    model = vehicle.build_model(dt, 0.0, general_inertia=general_inertia, edit_spec=edit)
+    if params != vehicle.params:
+        apply_plant_params(model, params, vehicle.model_base or vehicle)
+    # the coefficients of the final plant (a plant override moves rotor sites and the COM), then the ids
+    vec = E._coefficients(model)
+    assert vec is not None  # add_effects put them there
+    vec[:] = E.effects_vector(
+        params, effects.rotor, effects.aero, effects.ground, -1, -1, wind_adr=int(vec[E.SLOT_WIND])
+    )
+    E.finish_effects(model)
+    return model
+
+
 def make_mujoco_plant(
-    dt: float, vehicle: Vehicle | None = None, params: QuadParams | None = None, rotor_lag: float = 0.0
+    dt: float,
+    vehicle: Vehicle | None = None,
+    params: QuadParams | None = None,
+    rotor_lag: float = 0.0,
+    effects: PlantEffects | None = None,
 ) -> MujocoPlant:
     """A :class:`MujocoPlant` of ``vehicle`` (default the paper's), optionally with plant parameters
-    ``params`` that differ from the vehicle's and rotor lag; the COM offset is the plant's. Its model
-    is compiled once per process for these arguments (:func:`shared_model`)."""
+    ``params`` that differ from the vehicle's and rotor lag, or with the effect set ``effects`` (the
+    model of :func:`effects_model`; no rotor lag: the rotor model has its own); the COM offset is the
+    plant's. Its model is compiled once per process for these arguments (:func:`shared_model`)."""
     vehicle = PAPER_VEHICLE if vehicle is None else vehicle
+    if effects is not None:
+        if rotor_lag > 0:
+            raise ValueError("a plant with a rotor model takes its lag from it (tau_m), not rotor_lag")
+        p = vehicle.params if params is None else params
+        model = effects_model(dt, vehicle, p, effects, not p.inertia_is_diagonal, shared=True)
+        return MujocoPlant(dt, model=model, com_B=p.com, params=p, effects=effects)
     if vehicle.is_paper and params is None and rotor_lag <= 0:
         from quadfl.model.template import model_path
 
@@ -288,46 +450,79 @@ class AnalyticPlant:
       f' = (f_cmd - f) / tau_m, integrated in the same RK4 as the body (as MuJoCo's
       ``dyntype="filter"``); ``rotor_lag=0`` applies f_cmd directly;
     * an external world-frame force on the centre of mass [N] (``external_force``, wind drag), held
-      over the step, as MuJoCo's ``xfrc_applied``.
+      over the step, as MuJoCo's ``xfrc_applied``;
+    * the effect set ``effects`` (:class:`PlantEffects`): RK4 on z = (x, omega) under the rotors' and
+      the air's wrench (:func:`effects_wrench`, with the ground-effect gain) evaluated in every stage,
+      omega' = (omega_cmd - omega) / tau_m; ``step(rotor_forces)`` maps the commanded forces to
+      omega_cmd (:func:`~quadfl.model.rotor.commanded_rotor_speeds`) and holds it and the wind
+      (:meth:`set_wind`) over the step.
 
-    The step is the compiled engine's (:func:`quadfl.sim.engine.plant.analytic_plant_step`), so a
-    Python loop over this plant and the compiled loops integrate the very same arithmetic."""
+    The step is the compiled engine's (:func:`quadfl.sim.engine.plant.analytic_plant_step`, with effects
+    :func:`quadfl.sim.engine.plant.effects_plant_step`), so a Python loop over this plant and the compiled
+    loops integrate the very same arithmetic."""
 
-    def __init__(self, dt: float, params: QuadParams, rotor_lag: float = 0.0):
+    def __init__(self, dt: float, params: QuadParams, rotor_lag: float = 0.0, effects: PlantEffects | None = None):
+        if effects is not None and rotor_lag > 0:
+            raise ValueError("a plant with a rotor model takes its lag from it (tau_m), not rotor_lag")
         self.dt = dt
         self.params = params
         self.rotor_lag = rotor_lag
+        self.effects = effects
         self.x = np.zeros(12)
-        self.rotor = np.zeros(4)
+        self.rotor = np.zeros(4)  # the lagged rotor forces [N]
+        self._omega = np.zeros(4)  # the rotor speeds [rad/s] (with effects)
         self.external_force = np.zeros(3)
         self.wind_W = np.zeros(3)
         self._last = np.zeros(4)  # the forces of the last step (without lag: what the rotors apply)
         self._step: _CompiledStep | None = None
+        self._kernel = None  # the effects step (with effects)
+        self._cfg = np.zeros(0)
+        self._scratch = np.zeros(96)
 
     def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
-        """Start at ``state`` with the (lagged) rotors at ``rotor`` [N] (default the hover split)."""
+        """Start at ``state`` with the rotors' state ``rotor``: the (lagged) forces [N] (default the
+        hover split), or with effects the rotor speeds [rad/s] (required; the wind is zeroed)."""
         self.x = state.as_vector().astype(float)
-        self.rotor = self.params.hover_forces if rotor is None else np.asarray(rotor, float).copy()
         self.external_force = np.zeros(3)
+        if self.effects is not None:
+            assert rotor is not None, "a rotor-speed plant starts at given rotor speeds"
+            self._omega = np.asarray(rotor, float).copy()
+            self.wind_W = np.zeros(3)
+            return
+        self.rotor = self.params.hover_forces if rotor is None else np.asarray(rotor, float).copy()
         self._last = np.asarray(self.rotor, float).copy()
 
     def set_wind(self, wind_W: np.ndarray) -> None:
-        """The air's velocity [m/s], world frame (read by the aerodynamics only: none on this plant)."""
-        self.wind_W = np.asarray(wind_W, float)
+        """The air's velocity [m/s], world frame (read by the aerodynamics of ``effects`` only)."""
+        self.wind_W = np.asarray(wind_W, float).copy() if self.effects is not None else np.asarray(wind_W, float)
+
+    @property
+    def rotor_speeds(self) -> np.ndarray | None:
+        """The rotor speeds omega [rad/s] with effects, else None."""
+        return self._omega if self.effects is not None else None
 
     @property
     def applied_forces(self) -> np.ndarray:
-        """The rotor forces [N] acting now: the lagged rotor state, else the last step's command."""
+        """The rotor forces [N] acting now: with effects k_eta omega_i^2 (before ground effect and
+        lift), else the lagged rotor state, else the last step's command."""
+        if self.effects is not None:
+            return self.effects.rotor.k_eta * self._omega**2
         return np.asarray(self.rotor, float).copy() if self.rotor_lag > 0 else self._last
 
     def specific_force_B(self) -> np.ndarray:
-        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`ideal_specific_force_B`)."""
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame (:func:`specific_force_B`
+        with effects, else :func:`ideal_specific_force_B`)."""
+        if self.effects is not None:
+            return specific_force_B(self.params, self.effects, self.x, self._omega, self.wind_W, self.external_force)
         return ideal_specific_force_B(self.params, self.measure(), self.applied_forces, self.external_force)
 
     def measure(self) -> QuadState:
         return QuadState.from_vector(self.x.copy())
 
     def step(self, rotor_forces: np.ndarray) -> None:
+        if self.effects is not None:
+            self._step_effects(rotor_forces)
+            return
         self._last = np.asarray(rotor_forces, float).copy()
         if self._step is None:
             self._step = _CompiledStep(self.dt, self.params, self.rotor_lag)
@@ -335,6 +530,31 @@ class AnalyticPlant:
         z = self._step(self.x, self.rotor if self.rotor_lag > 0 else None, rotor_forces, fext)
         self.x = z[:12].copy()
         self.rotor = z[12:].copy()
+
+    def _step_effects(self, rotor_forces: np.ndarray) -> None:
+        """One RK4 step of z = (x, omega) in the compiled kernel, omega_cmd of the forces clipped to the
+        rotors' thrust range (:func:`~quadfl.model.rotor.commanded_rotor_speeds`)."""
+        effects = self.effects
+        assert effects is not None
+        if self._kernel is None:
+            from quadfl.control.gains import CG1
+            from quadfl.sim.engine import kernels as K
+            from quadfl.sim.engine import make_config, vehicle_vector
+            from quadfl.sim.engine.cache import load
+
+            self._cfg = make_config(
+                dt=self.dt, every=1, law=K.LAW_PAPER, params=self.params, gains=CG1,
+                plant_vehicle=vehicle_vector(self.params), effects=effects, effects_params=self.params,
+            )  # fmt: skip
+            self._kernel = load().effects_plant_step
+        f_min, f_max = effects.rotor.thrust_limits
+        f_app = np.clip(np.asarray(rotor_forces, dtype=float), f_min, f_max)
+        z = np.concatenate([self.x, self._omega])
+        self._kernel(
+            z, f_app, np.ascontiguousarray(self.wind_W, float), np.ascontiguousarray(self.external_force, float),
+            self._cfg, self._scratch,
+        )  # fmt: skip
+        self.x, self._omega = z[:12], z[12:]
 
 
 def ideal_specific_force_B(

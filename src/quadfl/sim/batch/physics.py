@@ -41,7 +41,7 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
     general = plant is not None and bool(np.any(plant["inertia"] - plant["inertia"] * np.eye(3) != 0))
     effects = inputs.get("effects")
     if effects is not None:
-        from quadfl.sim.effects import effects_model
+        from quadfl.sim.plants import effects_model
 
         model = effects_model(dt, vehicle, vehicle.params, _nominal_effects(scenario), general)
     else:

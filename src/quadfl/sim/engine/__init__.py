@@ -135,8 +135,8 @@ def make_config(
     ``air``: the plant has aerodynamics, so the wind (and gusts) are tracked even without ``drag``.
     ``delay``: the latency in steps (the law reads the state of ``delay`` steps ago; the work vector
     then needs :func:`delay_rows` more states).
-    ``effects``: the analytic plant's :class:`~quadfl.sim.effects.PlantEffects` (rotor speeds as states,
-    the wrench of :func:`quadfl.sim.effects.effects_wrench`), with ``effects_params`` the plant's
+    ``effects``: the analytic plant's :class:`~quadfl.sim.plants.PlantEffects` (rotor speeds as states,
+    the wrench of :func:`quadfl.sim.plants.effects_wrench`), with ``effects_params`` the plant's
     parameters (hub positions, COM, reaction-torque signs); it implies ``rotor`` = ``effects.rotor``."""
     c = np.zeros(K.CFG_SIZE)
     c[K.C_DT], c[K.C_EVERY] = dt, every
@@ -179,7 +179,7 @@ def make_config(
 
 def _effects_config(c: np.ndarray, effects, params: QuadParams) -> None:
     """The analytic plant's effects block of ``c`` (kernels.C_KM ... C_TAUM), as
-    :class:`quadfl.sim.effects.AnalyticEffectsPlant` reads them from ``effects`` and ``params``."""
+    :class:`quadfl.sim.plants.AnalyticPlant` with effects reads them from ``effects`` and ``params``."""
     rotor = effects.rotor
     c[K.C_KM], c[K.C_TAUM] = rotor.k_m, rotor.tau_m
     c[K.C_YAWS : K.C_YAWS + 4] = np.asarray(params.rotor_yaw_signs, float)
@@ -413,10 +413,12 @@ def compiled_law(controller) -> tuple[int, Any, float | None, str] | None:
 
 def _compiled_policy(controller):
     """The PolicyController (through a SingleFromBatched) whose network the engine runs, or None."""
-    from quadfl.control.policy import PolicyController
-
     if type(controller).__name__ == "SingleFromBatched":
         controller = controller.inner
+    if type(controller).__name__ != "PolicyController":  # by name: other laws load no policy module
+        return None
+    from quadfl.control.policy import PolicyController
+
     if type(controller) is PolicyController and controller.program is not None:
         return controller
     return None
