@@ -188,7 +188,7 @@ def test_latency_is_a_transport_delay_of_the_state_the_controller_reads(engine):
 
 @pytest.mark.parametrize("vehicle", [{"preset": "paper"}, {"preset": "hummingbird", "aero": {}}])
 def test_compiled_latency_equals_the_python_delay_line(vehicle, monkeypatch):
-    # The kernels' ring buffer (engine.stages.delay_slot) against run_effects' deque: MuJoCo bit for bit
+    # The kernels' ring buffer (engine.stages.delay_slot) against run_held's deque: MuJoCo bit for bit
     # (the same physics and law code); the analytic plant to rounding (the Python loop's RK4 is
     # numpy's, the kernel's scalar: a few ulp a stage, ~1e-13 over the run). Latency 5 steps with
     # control every 2: the delayed state is not a control-step multiple, and noise is on.

@@ -1,6 +1,6 @@
 """The plant effects on the compiled analytic plant: rotor speeds, RotorPy's aerodynamics and ground effect in
 the engine's RK4 loop (quadfl.sim.engine.plant.effects_derivative), against the Python loop
-(quadfl.sim.plants.AnalyticPlant with effects in run_effects) and against the compiled MuJoCo plant.
+(quadfl.sim.plants.AnalyticPlant with effects in quadfl.sim.loop.run_held) and against the compiled MuJoCo plant.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import quadfl.sim.effects
+import quadfl.sim.loop
 from conftest import run_without_jit
 from quadfl.sim.effects import compiled_effects
 from quadfl.sim.scenarios import parse_scenario
@@ -58,7 +59,7 @@ def _scenario(vehicle: dict, engine: str = "analytic", dt: float = 0.002, **real
 
 
 def _no_python_loop(*args, **kwargs):
-    raise AssertionError("run_effects (the Python loop) ran where the compiled engine should")
+    raise AssertionError("run_held (the Python loop) ran where the compiled engine should")
 
 
 @pytest.mark.parametrize("vehicle", [HUMMINGBIRD, OFFSET], ids=["hummingbird", "com-offset-full-inertia"])
@@ -66,7 +67,7 @@ def test_the_compiled_analytic_effects_equal_the_python_loop_to_rounding(vehicle
     sc = _scenario(vehicle)
     assert compiled_effects(sc, "analytic")
     with monkeypatch.context() as m:
-        m.setattr(quadfl.sim.effects, "run_effects", _no_python_loop)
+        m.setattr(quadfl.sim.loop, "run_held", _no_python_loop)
         fast = simulate(sc)
     monkeypatch.setattr(quadfl.sim.effects, "compiled_effects", lambda sc, engine: False)
     slow = simulate(sc)
@@ -158,7 +159,7 @@ def test_the_effects_kernels_run_as_plain_python_give_the_same_run(tmp_path):
 @pytest.mark.parametrize("kind", ["ekf", "complementary"])
 def test_an_estimator_flies_compiled_as_the_python_loop_flies_it(engine, kind, monkeypatch):
     # Every effect and the estimator on its IMU (biases, walks) and fixes: the compiled loop
-    # (quadfl.sim.engine.estimator) against run_effects' StateEstimator. Their filters differ by a few
+    # (quadfl.sim.engine.estimator) against run_held's StateEstimator. Their filters differ by a few
     # ulp a step (tests/test_estimation.py), and the closed loop carries that through the law and the
     # plant over the run: measured 7e-16 m over 1 s on both engines; 1e-12 leaves that growth a factor
     # 1000, far below a misplaced sample or a wrong step (1e-5 and more).
@@ -170,7 +171,7 @@ def test_an_estimator_flies_compiled_as_the_python_loop_flies_it(engine, kind, m
     }  # fmt: skip
     sc = _scenario(HUMMINGBIRD, engine, **sensors)
     with monkeypatch.context() as m:
-        m.setattr(quadfl.sim.effects, "run_effects", _no_python_loop)
+        m.setattr(quadfl.sim.loop, "run_held", _no_python_loop)
         compiled = simulate(sc).arrays
     m = monkeypatch
     m.setattr(quadfl.sim.effects, "compiled_effects", lambda *a: False)

@@ -268,7 +268,7 @@ def test_the_law_stepping_a_simulator_with_an_estimator_equals_the_compiled_clos
 
 
 def test_a_batch_with_an_estimator_runs_compiled_and_equals_its_single_runs(monkeypatch):
-    import quadfl.sim.effects
+    import quadfl.sim.loop
     from quadfl.sim.batch import simulate_batch
 
     sc = _estimated()
@@ -278,7 +278,7 @@ def test_a_batch_with_an_estimator_runs_compiled_and_equals_its_single_runs(monk
     def no_python_loop(*args, **kwargs):
         raise AssertionError("a batch with an estimator ran the Python loop")
 
-    monkeypatch.setattr(quadfl.sim.effects, "run_effects", no_python_loop)
+    monkeypatch.setattr(quadfl.sim.loop, "run_held", no_python_loop)
     for group in (True, False):  # on lanes (a Batch and a thread each), and on one Batch
         res = simulate_batch(sc, 3, ov, nthread=2, group=group)
         assert res.metadata["controller_mode"] == "compiled"

@@ -90,7 +90,7 @@ def run_single(
         r = Realism()
     every = r.control_every(dt)
     fl.reset()
-    from quadfl.sim.effects import plant_effects
+    from quadfl.sim.plants import plant_effects
 
     effects = plant_effects(scenario) if getattr(scenario, "plant_vehicle", None) is not None else None
     if effects is not None and engine != "mujoco" and mode != "held":
@@ -205,7 +205,7 @@ def _chunks(run, wk: np.ndarray, n: int, pbar, size: int = 1000) -> tuple[int, i
 
 def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
     """(exit code, stop step) of a run on the plant vehicle's MuJoCo model (rotor lag: act = forces)."""
-    from quadfl.sim.effects import build_plant
+    from quadfl.sim.plants import build_plant
 
     plant = build_plant(scenario, "mujoco", plant_params, extended, r.rotor_lag)
     plant.reset(scenario.initial)
@@ -221,7 +221,7 @@ def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, 
     the kernel writes each step's wind into the model's userdata)."""
     from quadfl.model.rotor import commanded_rotor_speeds
     from quadfl.sim import mujoco_effects as E
-    from quadfl.sim.effects import build_plant
+    from quadfl.sim.plants import build_plant
 
     plant = build_plant(scenario, "mujoco", plant_params, True, 0.0, effects)
     plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))

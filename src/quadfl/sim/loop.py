@@ -1,23 +1,37 @@
-"""The stages of the Python closed loop that its drivers share (:mod:`quadfl.sim.simulate`'s held and
-continuous loops and :mod:`quadfl.sim.effects`' loop): the reference sample of step k, the check of a
-controller's command before it reaches the plant, and the check of the plant's state after a step.
+"""The Python closed loop of held control: one ordered list of stages over either plant.
 
-The compiled engine runs the same checks in :mod:`quadfl.sim.engine.record` (same limit, same order,
-same messages; ``tests/test_engine.py`` checks they agree).
+:func:`run_held` flies a controller the compiled engine does not run (a user's, in Python) on the
+plant of :func:`quadfl.sim.plants.build_plant` (MuJoCo or analytic, with or without the effect set).
+Per physics step k: read the true state; set the wind (air velocity of the aerodynamics, gusts, and
+the lumped drag force); the estimator (option: ``[realism.estimator]``); the delay line (option:
+``[realism] latency``); at control steps the measurement noise and the controller, held over the
+control period; the command check; the rotor limits; record; step the plant; the plant check. The
+continuous mode of the analytic plant (the law inside every RK4 stage) stays in
+:mod:`quadfl.sim.simulate`.
+
+The stages shared with that mode: the reference sample of step k, the check of a controller's command
+before it reaches the plant, and the check of the plant's state after a step. The compiled engine runs
+the same stages and checks in its kernels (:mod:`quadfl.sim.engine`; same limit, same order, same
+messages; ``tests/test_engine.py`` and ``tests/test_simulator.py`` check they agree).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import mujoco
 import numpy as np
 
 from quadfl.errors import DivergenceError
-from quadfl.sim.plants import MujocoPlant
+from quadfl.model.params import QuadParams
+from quadfl.model.rotor import commanded_rotor_speeds
+from quadfl.model.state import QuadState
+from quadfl.sim.plants import MujocoPlant, build_plant, plant_effects
+from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.trajectory.reference import ReferenceSample
 
-__all__ = ["DIVERGENCE_LIMIT", "check_command", "check_plant"]
+__all__ = ["DIVERGENCE_LIMIT", "check_command", "check_plant", "run_held"]
 
 DIVERGENCE_LIMIT = 1e6
 """A state component beyond this magnitude (m, m/s, rad, rad/s) counts as divergence."""
@@ -66,3 +80,112 @@ def check_plant(plant, t: float) -> None:
         _check_finite(t, plant.data.qpos)
     else:
         _check_finite(t, plant.x)
+
+
+def run_held(
+    engine: str,
+    controller,
+    scenario,
+    t_grid,
+    ref,
+    recorder,
+    plant_params: QuadParams,
+    pbar,
+    extended: bool = True,
+) -> None:
+    """The held closed loop (see the module docstring); fills ``recorder``.
+
+    ``extended`` (realism toggles, plant effects or a plant mismatch): the plant is built with
+    ``plant_params``, the rotor lag and the effect set of the scenario, and the log adds
+    ``applied_forces`` and ``saturated``; without it the plant is the vehicle's own, as in the paper's
+    exact path. The log keeps the true state in ``position`` ... ``attitude_rate`` and adds
+    ``rotor_speeds`` (a rotor model) and the ``estimate_*`` arrays (an estimator;
+    :data:`quadfl.sim.log.EFFECT_ARRAYS`).
+    """
+    r = scenario.realism
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    effects = plant_effects(scenario)
+    # Rotors start at the controller's hover split (the paper's law starts at u = m g); a lagged rotor
+    # holds that force at t = 0, a rotor model the speeds that give it. Controllers without a model use the plant's.
+    forces0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
+    forces0 = np.asarray(forces0, float)
+    plant = build_plant(scenario, engine, plant_params, extended, r.rotor_lag, effects)
+    if effects is None:  # eq. (1) rotors (lag, limits), maybe with latency, ground effect or an estimator
+        plant.reset(scenario.initial, forces0)
+    else:
+        plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, forces0))  # the hover speeds
+    noise = NoiseStream(r.seed, MEASUREMENT_STREAM, 12) if r.has_noise else None
+    gusty = r.has_wind or r.gust_std > 0
+    gust = GustStream(NoiseStream(r.seed, GUST_STREAM, 3), r.gust_std, dt, r.gust_time) if gusty else None
+    estimator = None
+    if r.estimator is not None:
+        from quadfl.sim.estimation import StateEstimator
+
+        estimator = StateEstimator(r.imu, r.fix, r.estimator, dt, r.seed, scenario.initial, g=plant_params.g)
+    a = recorder.arrays
+    if extended:
+        a["applied_forces"] = np.full((n + 1, 4), np.nan)
+        a["saturated"] = np.zeros(n + 1, dtype=bool)
+    if effects is not None:
+        a["rotor_speeds"] = np.full((n + 1, 4), np.nan)
+    if estimator is not None:
+        for name in ("position", "velocity", "attitude", "attitude_rate"):
+            a[f"estimate_{name}"] = np.full((n + 1, 3), np.nan)
+    _steps(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar, extended)
+
+
+def _steps(plant, controller, scenario, t_grid, ref, recorder, effects, noise, gust, estimator, pbar, extended) -> None:
+    """:func:`run_held`'s steps."""
+    r = scenario.realism
+    n = len(t_grid) - 1
+    dt = scenario.dt
+    every = r.control_every(dt)
+    control_dt = every * dt
+    a = recorder.arrays
+    wind0 = np.asarray(r.wind_velocity, float)
+    delay = r.latency_steps(dt)
+    line: deque[QuadState] = deque(maxlen=delay + 1)
+    bounds = r.limit_bounds()
+    f_lo, f_hi = effects.rotor.thrust_limits if effects is not None else (-np.inf, np.inf)
+    out = None
+    wind = wind0.copy()
+    for k in range(n + 1):
+        t = t_grid[k]
+        state = plant.measure()
+        if gust is not None:
+            wind = wind0 + gust.value
+        plant.set_wind(wind)
+        if r.drag > 0:
+            plant.external_force = drag_force(state.velocity, wind, r.drag)
+        seen = state
+        if estimator is not None:
+            seen = estimator.update(k, state, plant.specific_force_B())
+            a["estimate_position"][k] = seen.position
+            a["estimate_velocity"][k] = seen.velocity
+            a["estimate_attitude"][k] = seen.attitude
+            a["estimate_attitude_rate"][k] = seen.attitude_rate
+        line.append(seen)
+        seen = line[0]  # the entry `delay` steps old (the initial one until then)
+        if k % every == 0:
+            measured = add_noise(seen, noise.next(), r.noise_std) if noise is not None else seen
+            out = controller.step(t, measured, _ref_at(ref, k), control_dt)
+            check_command(controller, t, out.rotor_forces)
+        assert out is not None  # k = 0 is a control step
+        forces = np.asarray(out.rotor_forces, float)
+        clipped = forces if bounds is None else np.clip(forces, bounds[0], bounds[1])
+        if extended:
+            a["saturated"][k] = bool(np.any(clipped != forces) or np.any(clipped < f_lo) or np.any(clipped > f_hi))
+        if gust is not None:
+            gust.advance()
+        recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
+        if extended:
+            a["applied_forces"][k] = clipped if effects is None and r.rotor_lag <= 0 else plant.applied_forces
+        if effects is not None:
+            a["rotor_speeds"][k] = plant.rotor_speeds
+        if k == n:
+            break
+        plant.step(clipped)
+        check_plant(plant, t_grid[k + 1])
+        if pbar is not None and k % 1000 == 999:
+            pbar.update(1000)

@@ -55,21 +55,43 @@ __all__ = [
     "build_mujoco_model",
     "apply_plant_params",
     "make_mujoco_plant",
+    "plant_effects",
+    "build_plant",
     "ideal_specific_force_B",
     "held_command_gap",
 ]
 
 
 class Plant(Protocol):
-    """What the closed-loop runner needs of a plant."""
+    """What the closed-loop runner needs of a plant (:class:`MujocoPlant` and :class:`AnalyticPlant`)."""
 
     dt: float
+    external_force: np.ndarray  # [N], world frame, on the COM, held over the next step (wind drag)
 
-    def reset(self, state: QuadState) -> None: ...
+    def reset(self, state: QuadState, rotor: np.ndarray | None = None) -> None:
+        """Start at ``state`` with the rotors' state: lagged forces [N], or rotor speeds [rad/s] with effects."""
 
     def measure(self) -> QuadState: ...
 
-    def step(self, rotor_forces: np.ndarray) -> None: ...
+    def step(self, rotor_forces: np.ndarray) -> None:
+        """Advance dt with the commanded rotor forces [N] held."""
+
+    def set_wind(self, wind_W: np.ndarray) -> None:
+        """The air's velocity [m/s], world frame, held over the next step (read by the aerodynamics)."""
+
+    @property
+    def applied_forces(self) -> np.ndarray:
+        """The rotor forces [N] acting now."""
+        ...
+
+    @property
+    def rotor_speeds(self) -> np.ndarray | None:
+        """The rotor speeds [rad/s] with effects, else None."""
+        ...
+
+    def specific_force_B(self) -> np.ndarray:
+        """What an ideal accelerometer at the COM reads [m/s^2], body frame."""
+        ...
 
 
 def rk4_step(f, t: float, y: np.ndarray, h: float) -> np.ndarray:
@@ -555,6 +577,46 @@ class AnalyticPlant:
             self._cfg, self._scratch,
         )  # fmt: skip
         self.x, self._omega = z[:12], z[12:]
+
+
+def plant_effects(scenario) -> PlantEffects | None:
+    """The scenario's plant effects, or None when its plant vehicle has no rotor model."""
+    vehicle = scenario.plant_vehicle
+    if vehicle.rotor is None:
+        return None
+    return PlantEffects(rotor=vehicle.rotor, aero=vehicle.aero, ground=scenario.realism.ground_effect)
+
+
+def build_plant(
+    scenario,
+    engine: str,
+    plant_params: QuadParams,
+    extended: bool,
+    rotor_lag: float,
+    effects: PlantEffects | None = None,
+):  # MujocoPlant | AnalyticPlant by ``engine`` (callers use the engine's own attributes)
+    """The plant of a run, built here for every driver (the compiled drivers, :class:`~quadfl.sim.simulator.Simulator`,
+    the Python loops) from the scenario's plant vehicle and its effect set ``effects``
+    (:func:`plant_effects`; None: eq. (1) rotors):
+
+    * ``engine="mujoco"``: the vehicle's :class:`MujocoPlant`, with ``effects``
+      (rotor speeds as actuator states, the passive callback's wrench) where it has them, else with
+      ``plant_params`` and ``rotor_lag`` [s] where the run is ``extended`` (realism toggles or a plant
+      mismatch), else the vehicle's own model;
+    * ``engine="analytic"``: the :class:`AnalyticPlant` of ``plant_params`` with
+      ``effects``, else with ``rotor_lag``.
+    """
+    dt = scenario.dt
+    vehicle = getattr(scenario, "plant_vehicle", None)
+    if engine == "mujoco":
+        if effects is not None:
+            return make_mujoco_plant(dt, vehicle, plant_params, effects=effects)
+        if extended:
+            return make_mujoco_plant(dt, vehicle, plant_params, rotor_lag)
+        return make_mujoco_plant(dt, vehicle)
+    if effects is not None:
+        return AnalyticPlant(dt, plant_params, effects=effects)
+    return AnalyticPlant(dt, plant_params, rotor_lag)
 
 
 def ideal_specific_force_B(

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from quadfl import __version__
-from quadfl.control.api import CommandLike, Controller
+from quadfl.control.api import Controller
 from quadfl.control.gains import Gains
 from quadfl.control.paper import (
     ControlOutput,
@@ -34,7 +34,7 @@ from quadfl.model.state import QuadState
 from quadfl.sim.engine import compiled_law
 from quadfl.sim.log import LOG_ARRAYS, ExitStatus, SimLog
 from quadfl.sim.log import available_bytes as _available_bytes  # noqa: F401  (its old name here)
-from quadfl.sim.loop import DIVERGENCE_LIMIT, _check_finite, _ref_at, check_command, check_plant
+from quadfl.sim.loop import DIVERGENCE_LIMIT, _check_finite, _ref_at, check_command
 from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: its old name here)
     EFFECT_ROW_BYTES,  # noqa: F401
     MAX_RUN_BYTES_FRACTION,
@@ -43,8 +43,6 @@ from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: it
     estimate_run_bytes,
     log_bytes,
 )
-from quadfl.sim.plants import AnalyticPlant, MujocoPlant
-from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.sim.scenarios import ENGINES, Scenario
 from quadfl.trajectory.reference import ReferenceSample
 
@@ -207,7 +205,7 @@ def simulate(
         plant_params = scenario.plant.params
     if controller is None:
         controller = FeedbackLinearizationController(scenario.gains, params)
-    from quadfl.control.policy import check_flown
+    from quadfl.control import check_flown
 
     check_flown(controller, scenario)  # a learned policy's contract: the scenario's control rate and vehicle
     if getattr(controller, "batched", False) is True:  # a batched controller (control_api): a batch of one
@@ -229,7 +227,7 @@ def simulate(
     from quadfl.sim.effects import compiled_effects, uses_effects
 
     # The effects plant (rotor speeds, aerodynamics, ground effect, latency, an estimator): held, in the
-    # compiled engine where it has them (compiled_effects), else in quadfl.sim.effects.run_effects.
+    # compiled engine where it has them (compiled_effects), else in quadfl.sim.loop.run_held.
     effects = uses_effects(scenario)
     if effects:
         extended, mode = True, "held"
@@ -270,14 +268,11 @@ def simulate(
                 recorder.rows = len(recorder.arrays["t"])
                 if err is not None:
                     raise err
-            elif effects:
-                from quadfl.sim.effects import run_effects
+            elif mode == "held":  # the Python held loop (with the plant effects where the run has them)
+                from quadfl.sim.loop import run_held
 
                 recorder = _Recorder(n + 1)
-                run_effects(engine, controller, scenario, t_grid, ref, recorder, plant_params, pbar)
-            elif mode == "held":
-                recorder = _Recorder(n + 1)
-                _run_held(engine, controller, scenario, t_grid, ref, recorder, params, plant_params, extended, pbar)
+                run_held(engine, controller, scenario, t_grid, ref, recorder, plant_params, pbar, extended)
             else:
                 recorder = _Recorder(n + 1)
                 _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar, lost_track)
@@ -371,96 +366,6 @@ def run_metadata(
         "quadfl_version": __version__,
         "mujoco_version": mujoco.__version__,
     }
-
-
-def _run_held(
-    engine: str,
-    controller,
-    scenario,
-    t_grid,
-    ref,
-    recorder,
-    params: QuadParams,
-    plant_params: QuadParams,
-    extended: bool,
-    pbar,
-) -> None:
-    """The held closed loop for controllers the compiled engine does not run (a user's, in Python).
-
-    Per physics step k: read the true state; at control steps, add noise and evaluate the controller
-    (held ``control_dt``); clip to the rotor limits; set the wind force; record; step the plant.
-    Without realism toggles or a plant mismatch (``extended`` false) the toggles' stages are skipped
-    and the plant is the vehicle's own, as in the paper's exact path.
-    """
-    r = scenario.realism
-    n = len(t_grid) - 1
-    dt = scenario.dt
-    every = r.control_every(dt)
-    control_dt = every * dt
-    # Rotors start at the controller's hover split (the paper's law starts at u = m g); a lagged rotor
-    # holds that force at t = 0. Controllers without a model use the plant's.
-    rotor0 = getattr(getattr(controller, "params", None), "hover_forces", plant_params.hover_forces)
-    body = 0
-    plant: MujocoPlant | AnalyticPlant
-    mj: MujocoPlant | None = None  # the plant, where it is MuJoCo's
-    analytic: AnalyticPlant | None = None  # the plant, where it is the extended analytic one
-    if engine == "mujoco":
-        from quadfl.sim.effects import build_plant
-
-        plant = mj = build_plant(scenario, "mujoco", plant_params, extended, r.rotor_lag)
-        mj.reset(scenario.initial)
-        if r.rotor_lag > 0:
-            mj.data.act[:] = rotor0
-        body = mj.body_id
-    elif extended:
-        plant = analytic = AnalyticPlant(dt, plant_params, r.rotor_lag)
-        analytic.reset(scenario.initial, rotor0)
-    else:
-        plant = AnalyticPlant(dt, params)
-        plant.reset(scenario.initial)
-    noise = NoiseStream(r.seed, MEASUREMENT_STREAM, 12) if r.has_noise else None
-    gust = GustStream(NoiseStream(r.seed, GUST_STREAM, 3), r.gust_std, dt, r.gust_time) if r.has_wind else None
-    wind0 = np.asarray(r.wind_velocity, float)
-    if extended:
-        recorder.arrays["applied_forces"] = np.full((n + 1, 4), np.nan)
-        recorder.arrays["saturated"] = np.zeros(n + 1, dtype=bool)
-    lagged = r.rotor_lag > 0
-    bounds = r.limit_bounds()
-    out: CommandLike | None = None
-    for k in range(n + 1):
-        t = t_grid[k]
-        state = plant.measure()
-        if k % every == 0:
-            measured = add_noise(state, noise.next(), r.noise_std) if noise is not None else state
-            out = controller.step(t, measured, _ref_at(ref, k), control_dt)
-            check_command(controller, t, out.rotor_forces)
-        assert out is not None  # k = 0 is a control step
-        forces = out.rotor_forces
-        if bounds is not None:
-            clipped = np.clip(forces, bounds[0], bounds[1])
-            recorder.arrays["saturated"][k] = bool(np.any(clipped != forces))
-            forces = clipped
-        if gust is not None:
-            fw = drag_force(state.velocity, wind0 + gust.value, r.drag)
-            if mj is not None:
-                mj.data.xfrc_applied[body, :3] = fw
-            elif analytic is not None:  # wind is a realism toggle: the plant is the extended one
-                analytic.external_force = fw
-            gust.advance()
-        recorder.record(k, t, state, out, ref.position[k, 0], ref.yaw[k, 0])
-        if extended:
-            if lagged and mj is not None:
-                recorder.arrays["applied_forces"][k] = mj.data.act
-            elif lagged and analytic is not None:
-                recorder.arrays["applied_forces"][k] = analytic.rotor
-            else:
-                recorder.arrays["applied_forces"][k] = forces
-        if k == n:
-            break
-        plant.step(forces)
-        check_plant(plant, t_grid[k + 1])
-        if pbar is not None and k % 1000 == 999:
-            pbar.update(1000)
 
 
 def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar, lost_track: float | None = None) -> None:

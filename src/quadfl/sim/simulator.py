@@ -268,8 +268,9 @@ class Simulator:
     def __init__(
         self, scenario: Scenario | str | Path, engine: str | None = None, *, plant_params: QuadParams | None = None
     ):
-        from quadfl.sim.effects import plant_effects, uses_effects
+        from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import reference_table
+        from quadfl.sim.plants import plant_effects
         from quadfl.sim.simulate import check_run_memory
 
         sc = as_scenario(scenario)
@@ -322,7 +323,7 @@ class Simulator:
         sc = self.scenario
         if self.engine != "mujoco":
             return None
-        from quadfl.sim.effects import build_plant
+        from quadfl.sim.plants import build_plant
 
         return build_plant(sc, "mujoco", self.params, self.extended, sc.realism.rotor_lag, self.effects)
 
@@ -559,8 +560,9 @@ class BatchSimulator:
         record: bool = False,
     ):
         from quadfl.sim.batch.overrides import check_overrides, per_simulation_inputs
-        from quadfl.sim.effects import plant_effects, uses_effects
+        from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import _batch_configs, reference_table
+        from quadfl.sim.plants import plant_effects
 
         sc = as_scenario(scenario)
         if engine not in ENGINES:
@@ -628,7 +630,7 @@ class BatchSimulator:
     def _analytic_configs(self) -> np.ndarray:
         """Each lane's configuration for the analytic plant (its case's, as a single Simulator's)."""
         from quadfl.sim.batch.overrides import case
-        from quadfl.sim.effects import plant_effects
+        from quadfl.sim.plants import plant_effects
 
         rows = np.empty((self.n, K.CFG_SIZE))
         for i in range(self.n):
@@ -765,7 +767,7 @@ class BatchSimulator:
 
     def _lane_effects(self, i: int):
         from quadfl.sim.batch.overrides import case
-        from quadfl.sim.effects import plant_effects
+        from quadfl.sim.plants import plant_effects
 
         return plant_effects(case(self.scenario, self.ov, i)[0])
 

@@ -63,7 +63,7 @@ def batched_loop(
     Batch; yields the ids to step (None: all), returns the results dict of
     :func:`quadfl.sim.batch.lanes.run_group`.
 
-    The steps and their order are those of the single held loop (:func:`quadfl.sim.simulate._run_held`
+    The steps and their order are those of the single held loop (:func:`quadfl.sim.loop.run_held`
     with a :class:`~quadfl.control.CheckedController`): read-out (the compiled kernel of every run,
     :func:`quadfl.sim.engine.readout.batch_readout`), noise, the lost-track check, the controller on all N rows
     (rows of simulations that have ended keep their frozen state; their commands are ignored), the

@@ -88,7 +88,7 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
 
 
 def _nominal_effects(scenario: Scenario):
-    from quadfl.sim.effects import plant_effects
+    from quadfl.sim.plants import plant_effects
 
     fx = plant_effects(scenario)
     assert fx is not None  # inputs["effects"] exists only for a plant with a rotor model
