@@ -13,6 +13,8 @@ baseline. The compiled kernels are built before timing (a first-ever run builds 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -39,10 +41,15 @@ def _cold(folder: str) -> list[str]:
     return [sys.executable, "-c", code]
 
 
-def _wall(cmd: list[str]) -> float:
+def _wall(cmd: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of one run of ``cmd``: CPU is the child's user + system time, which other
+    processes' load inflates much less than the wall time."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,21 +58,29 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     run = _quadfl() + RUN_ARGS
     subprocess.run(run, check=True, capture_output=True)  # kernels built, reference cached, files in the page cache
-    best = {"baseline": float("inf"), "run": float("inf"), "cold": float("inf")}
+    best = {k: [float("inf"), float("inf")] for k in ("baseline", "run", "cold")}  # [wall, CPU]
+
+    def keep(key: str, cmd: list[str]) -> None:
+        best[key] = [min(old, new) for old, new in zip(best[key], _wall(cmd), strict=True)]
+
     with tempfile.TemporaryDirectory(prefix="quadfl-bench-") as tmp:
         cold = _cold(tmp)
         for _ in range(args.repeat):
-            best["baseline"] = min(best["baseline"], _wall(BASELINE))
-            best["run"] = min(best["run"], _wall(run))
+            keep("baseline", BASELINE)
+            keep("run", run)
             shutil.rmtree(Path(tmp) / "references", ignore_errors=True)
-            best["cold"] = min(best["cold"], _wall(cold))
-    base = best["baseline"]
-    print(f"start-up, best of {args.repeat} (python {sys.version.split()[0]})")
-    print(f"  baseline  python -c 'import numpy, mujoco'          {base:6.3f} s")
-    print(f"  quadfl {' '.join(RUN_ARGS)}   {best['run']:6.3f} s   {best['run'] / base:5.2f}x baseline")
-    print(
-        f"  the same, empty reference cache (sympy derives)    {best['cold']:6.3f} s   {best['cold'] / base:5.2f}x baseline"
+            keep("cold", cold)
+    load = os.getloadavg()[0]
+    print(f"start-up, best of {args.repeat} (python {sys.version.split()[0]}, load average {load:.2f})")
+    print(f"  {'':52s} {'wall':>7s} {'ratio':>6s}  {'CPU':>7s} {'ratio':>6s}")
+    rows = (
+        ("baseline  python -c 'import numpy, mujoco'", "baseline"),
+        (f"quadfl {' '.join(RUN_ARGS)}", "run"),
+        ("the same, empty reference cache (sympy derives)", "cold"),
     )
+    for label, key in rows:
+        (wall, cpu), (base_wall, base_cpu) = best[key], best["baseline"]
+        print(f"  {label:52s} {wall:6.3f}s {wall / base_wall:5.2f}x  {cpu:6.3f}s {cpu / base_cpu:5.2f}x")
     return 0
 
 

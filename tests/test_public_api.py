@@ -79,23 +79,65 @@ def test_building_the_parser_imports_no_library():
     assert "quadfl.viz.render" not in loaded and "quadfl.studies.check" not in loaded
 
 
-def test_a_run_imports_only_what_it_uses(tmp_path):
-    """``quadfl run`` without --video or --plot, its reference derived before: no renderer, no figures,
-    no sympy, no scipy (the paper's vehicle has no rotor limits: no feasibility linear algebra)."""
+NOT_ON_A_RUN = (
+    "sympy",
+    "scipy",
+    "matplotlib",
+    "OpenGL",  # mujoco imported without its OpenGL backend: nothing renders
+    "onnx",
+    "onnxruntime",
+    "torch",
+    "gymnasium",
+    "pyulog",
+    "quadfl.viz.render",
+    "quadfl.viz.plots",
+    "quadfl.studies.report",
+    "quadfl.flight",
+    "quadfl.gym",
+    "quadfl.verify",
+    "quadfl.control.policy",
+    "quadfl.control.contract",
+    "quadfl.control.loader",
+    "quadfl.control.small_angle",
+)
+"""What ``quadfl run`` of the paper's law loads none of: renderer, figures, symbolic algebra, learned
+policies and their readers, flight logs, environments, requirements (the scenario has none), the loader
+of users' classes. (:mod:`quadfl.control.mlp` is a source module of the compiled kernels: it loads.)"""
+
+
+@pytest.mark.parametrize("engine", ["analytic", "mujoco"])
+def test_a_run_imports_only_what_it_uses(tmp_path, engine):
+    """``quadfl run`` without --video or --plot, its reference derived before: none of
+    :data:`NOT_ON_A_RUN` (the paper's vehicle has no rotor limits: no feasibility linear algebra), and
+    ``MUJOCO_GL`` is still ``egl`` for child processes."""
     code = textwrap.dedent(f"""
-        import contextlib, io
+        import contextlib, io, os
         from pathlib import Path
         from quadfl.trajectory import cache
         cache.FOLDERS = [Path({str(tmp_path)!r})]
         from quadfl.cli import main
         with contextlib.redirect_stdout(io.StringIO()):
-            assert main(["run", "sim1", "--duration", "0.005", "--engine", "analytic", "--quiet"]) == 0
+            assert main(["run", "sim1", "--duration", "0.005", "--engine", {engine!r}, "--quiet"]) == 0
+        assert os.environ["MUJOCO_GL"] == "egl", os.environ["MUJOCO_GL"]
     """)
-    first = _modules_after(code)
+    first = _modules_after(code, env={"MUJOCO_GL": "egl"})
     assert "sympy" in first  # the first run derived the reference (a real miss)
-    again = _modules_after(code)
-    for name in ("sympy", "scipy", "matplotlib", "quadfl.viz.render", "quadfl.viz.plots", "quadfl.studies.report"):
-        assert name not in again, name
+    assert "quadfl.sim.simulate" in first and "mujoco" in first  # it ran
+    again = _modules_after(code, env={"MUJOCO_GL": "egl"})
+    assert sorted(set(NOT_ON_A_RUN) & again) == []
+
+
+def test_a_run_with_a_video_keeps_the_opengl_backend():
+    """The OpenGL backend is skipped only where nothing renders: ``run --video`` imports mujoco with it
+    (checked without rendering: the command stops at the bad frame rate, after choosing the backend)."""
+    code = textwrap.dedent("""
+        import contextlib, io, sys
+        from quadfl.cli import main
+        with contextlib.redirect_stderr(io.StringIO()):
+            assert main(["run", "sim1", "--duration", "0.005", "--video", "x.mp4", "--fps", "-1"]) == 2
+    """)
+    loaded = _modules_after(code, env={"MUJOCO_GL": "egl"})
+    assert "mujoco" in loaded and "OpenGL" in loaded
 
 
 def _snippets() -> list[str]:

@@ -106,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    renders = getattr(args, "renders", None)  # a command that says when it renders (``run``: --video)
+    if renders is not None and not renders(args):
+        from quadfl.cli.common import import_mujoco_without_gl
+
+        import_mujoco_without_gl()
     error = None
     with captured() as cap:  # Python warnings join cap.messages when it closes
         args.captured = cap

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["EXIT_OK", "EXIT_FAILED_RUN", "EXIT_USAGE", "positive_float", "thread_count", "add_scenario_argument"]
+__all__ = [
+    "EXIT_OK",
+    "EXIT_FAILED_RUN",
+    "EXIT_USAGE",
+    "positive_float",
+    "thread_count",
+    "add_scenario_argument",
+    "import_mujoco_without_gl",
+]
 
 EXIT_OK, EXIT_FAILED_RUN, EXIT_USAGE = 0, 1, 2
 """Exit statuses: success; a run that failed midway (or an infeasible check, a claim that fails); bad input."""
@@ -35,3 +43,24 @@ def thread_count(text: str) -> int:
 def add_scenario_argument(parser: argparse.ArgumentParser) -> None:
     """The positional SCENARIO of ``run`` and ``check``."""
     parser.add_argument("scenario", help="built-in scenario name (see 'quadfl scenarios') or a TOML file")
+
+
+def import_mujoco_without_gl() -> None:
+    """Import MuJoCo without its OpenGL backend, for a command that renders nothing.
+
+    ``import mujoco`` picks its OpenGL context from ``MUJOCO_GL`` once, at import; with quadfl's default
+    ``egl`` it loads PyOpenGL's EGL bindings, tens of milliseconds of a short run's start-up. Where mujoco
+    is not imported yet and ``MUJOCO_GL`` is that default, it is imported with ``MUJOCO_GL=disable`` and the
+    variable is set back at once (child processes still get ``egl``). A render later in this process
+    fails with one line (:mod:`quadfl.viz.render` names the backend mujoco was imported with).
+    """
+    import os
+    import sys
+
+    if "mujoco" in sys.modules or os.environ.get("MUJOCO_GL") != "egl":
+        return
+    os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: F401
+    finally:
+        os.environ["MUJOCO_GL"] = "egl"

@@ -50,7 +50,7 @@ def add_run_command(sub) -> None:
         '3, 1e-6, [1, 2, 3], true, "text"); updates the scenario\'s [controller] options',
     )
     add_video_options(run)
-    run.set_defaults(func=cmd_run)
+    run.set_defaults(func=cmd_run, renders=lambda args: bool(args.video))  # without --video: no OpenGL
 
 
 def print_vehicle_notices(scenario) -> None:
@@ -86,7 +86,7 @@ def _prepare(args: argparse.Namespace):
     check_output_file(args.out, "--out")
     check_output_file(args.csv, "--csv")
     prepare_outputs(args, duration=scenario.duration)  # video size and length checked before simulating
-    cli_options = parse_controller_options(args.controller_option)
+    cli_options = parse_controller_options(args.controller_option) if args.controller_option else {}
     with naming_file(args.scenario):  # the file's [controller] options, the gains a class requires
         controller = scenario_controller(scenario, args.controller, cli_options)
     # one warning line when the rotors cannot fly it (the numbers with --verbose)

@@ -18,18 +18,18 @@ the flatness of the paper's model behind ``quadfl check`` (:mod:`.flatness`). It
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from quadfl.control.api import Controller
-from quadfl.control.gains import Gains
-from quadfl.control.loader import CheckedController, ControllerError, instantiate, load_controller_class
-from quadfl.control.paper import FeedbackLinearizationController
-from quadfl.control.pid import CascadedPID
-from quadfl.control.policy import is_policy_spec
-from quadfl.control.se3 import GeometricController
-from quadfl.control.small_angle import SmallAngleFeedbackLinearization
-from quadfl.model.params import QuadParams
+if TYPE_CHECKING:
+    from quadfl.control.api import Controller
+    from quadfl.control.gains import Gains
+    from quadfl.control.loader import CheckedController, ControllerError
+    from quadfl.control.pid import CascadedPID
+    from quadfl.control.se3 import GeometricController
+    from quadfl.control.small_angle import SmallAngleFeedbackLinearization
+    from quadfl.model.params import QuadParams
 
 __all__ = [
     "REGISTRY",
@@ -38,6 +38,7 @@ __all__ = [
     "resolve_controller",
     "scenario_controller",
     "controller_label",
+    "check_flown",
     "ControllerError",
     "CheckedController",
     "GeometricController",
@@ -45,29 +46,97 @@ __all__ = [
     "SmallAngleFeedbackLinearization",
 ]
 
+_HOMES = {
+    "Controller": "quadfl.control.api",
+    "Gains": "quadfl.control.gains",
+    "QuadParams": "quadfl.model.params",
+    "CheckedController": "quadfl.control.loader",
+    "ControllerError": "quadfl.control.loader",
+    "instantiate": "quadfl.control.loader",
+    "load_controller_class": "quadfl.control.loader",
+    "FeedbackLinearizationController": "quadfl.control.paper",
+    "CascadedPID": "quadfl.control.pid",
+    "GeometricController": "quadfl.control.se3",
+    "SmallAngleFeedbackLinearization": "quadfl.control.small_angle",
+    "is_policy_spec": "quadfl.control.policy",
+}
+"""The classes and helpers this package re-exports, each imported from its home module on first use
+(PEP 562): a run of the paper's law loads neither the baselines, nor the loader of users' classes, nor
+the learned policies (and their ONNX or PyTorch readers)."""
+
+
+def __getattr__(name: str):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'quadfl.control' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOMES))
+
 
 def _paper(params: QuadParams, gains: Gains) -> Controller:
-    ctrl = FeedbackLinearizationController(gains, params)
-    return ctrl
+    from quadfl.control.paper import FeedbackLinearizationController
+
+    return FeedbackLinearizationController(gains, params)
+
+
+def _small_angle(params: QuadParams, gains: Gains) -> Controller:
+    from quadfl.control.small_angle import SmallAngleFeedbackLinearization
+
+    return SmallAngleFeedbackLinearization(params, gains)
+
+
+def _se3(params: QuadParams, gains: Gains) -> Controller:
+    from quadfl.control.se3 import GeometricController
+
+    return GeometricController(params, gains)
+
+
+def _pid(params: QuadParams, gains: Gains) -> Controller:
+    from quadfl.control.pid import CascadedPID
+
+    return CascadedPID(params, gains)
 
 
 REGISTRY: dict[str, Callable[[QuadParams, Gains], Controller]] = {
     "paper": _paper,
-    "small-angle": lambda params, gains: SmallAngleFeedbackLinearization(params, gains),
-    "se3": lambda params, gains: GeometricController(params, gains),
-    "pid": lambda params, gains: CascadedPID(params, gains),
+    "small-angle": _small_angle,
+    "se3": _se3,
+    "pid": _pid,
 }
 
 DEFAULT_CONTROLLERS = tuple(REGISTRY)
 
 
-_BUILTIN_CLASSES: dict[str, type] = {
-    "paper": FeedbackLinearizationController,
-    "small-angle": SmallAngleFeedbackLinearization,
-    "se3": GeometricController,
-    "pid": CascadedPID,
-}
+def _builtin_class(name: str) -> type:
+    """The class of the built-in controller ``name`` (a :data:`REGISTRY` key), imported now."""
+    import importlib
+
+    module, cls = {
+        "paper": ("quadfl.control.paper", "FeedbackLinearizationController"),
+        "small-angle": ("quadfl.control.small_angle", "SmallAngleFeedbackLinearization"),
+        "se3": ("quadfl.control.se3", "GeometricController"),
+        "pid": ("quadfl.control.pid", "CascadedPID"),
+    }[name]
+    return getattr(importlib.import_module(module), cls)
+
+
 _NOT_OPTIONS = ("batch_shape",)  # constructor arguments that are the runner's, not a user's
+
+
+def check_flown(controller, scenario) -> None:
+    """Refuse (one line naming the field) a learned policy whose contract is not the scenario's
+    (:func:`quadfl.control.policy.check_flown`). A policy controller exists only once its module is
+    imported: while it is not, there is nothing to check and nothing is imported."""
+    policy = sys.modules.get("quadfl.control.policy")
+    if policy is not None:
+        policy.check_flown(controller, scenario)
 
 
 def make_controller(
@@ -80,6 +149,8 @@ def make_controller(
 ) -> Controller:
     """A built-in controller by registry name; ``options`` are keyword arguments of its class's
     constructor (e.g. ``pid``'s ``integral_limit``, ``paper``'s ``thrust_model``)."""
+    from quadfl.control.loader import ControllerError, instantiate
+
     if name not in REGISTRY:
         raise ControllerError(f"unknown controller {name!r}; choose one of {', '.join(REGISTRY)} or FILE.py:CLASS")
     if not options:
@@ -88,16 +159,20 @@ def make_controller(
     for key in options:
         if key in _NOT_OPTIONS:
             raise ControllerError(f"{sources.get(key, 'option ' + key)}: {key} is set by the runner, not an option")
-    return instantiate(_BUILTIN_CLASSES[name], params, gains, f"controller {name}", options, sources=sources)
+    return instantiate(_builtin_class(name), params, gains, f"controller {name}", options, sources=sources)
 
 
 def controller_label(spec: str) -> str:
     """Short label of a controller spec: the registry name, the class name of FILE.py:CLASS, or
     ``KIND:FILE`` (the file's name) of a policy."""
+    if spec in REGISTRY:
+        return spec
+    from quadfl.control.policy import is_policy_spec
+
     if is_policy_spec(spec):
         kind, _, path = spec.partition(":")
         return f"{kind}:{path.replace(chr(92), '/').rpartition('/')[2]}"
-    return spec if spec in REGISTRY else spec.rpartition(":")[2] or spec
+    return spec.rpartition(":")[2] or spec
 
 
 def resolve_controller(
@@ -115,6 +190,8 @@ def resolve_controller(
 
     ``gains_given=False`` (a scenario without ``gains``): a built-in, or a class whose constructor requires
     ``gains``, is refused with one line; a class that takes none (or has a default) is built without."""
+    from quadfl.control.loader import CheckedController, ControllerError, instantiate, load_controller_class
+
     if spec in REGISTRY:
         if not gains_given:
             raise ControllerError(
@@ -122,6 +199,8 @@ def resolve_controller(
                 '"CG1", "CG2" or a [gains] table'
             )
         return make_controller(spec, params, gains, options, sources=sources)
+    from quadfl.control.policy import is_policy_spec
+
     if is_policy_spec(spec):  # policy:FILE.zip, onnx:FILE.onnx, torchscript:FILE.pt (quadfl.control.policy)
         from quadfl.control.policy import load_policy
 
@@ -161,6 +240,8 @@ def scenario_controller(
     if name is None:
         if not options:
             if not scenario.gains_given:  # parse_scenario refuses this; a Scenario built in code may not
+                from quadfl.control.loader import ControllerError
+
                 raise ControllerError(
                     "gains: missing key in the scenario; the paper's law (the default controller) uses it"
                 )
