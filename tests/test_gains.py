@@ -60,8 +60,8 @@ def test_stored_gains_equal_a_fresh_design():
 
 
 def test_extreme_weights_fail_as_one_value_error_without_warnings():
-    """q = 1e300: scipy's Riccati solver overflows; its RuntimeWarnings are caught in lqr_position_gains
-   , and the failure is one ValueError, not a warning printed before the user's line."""
+    """q = 1e300: scipy's Riccati solver overflows; its RuntimeWarnings are caught in lqr_position_gains,
+    and the failure is one ValueError, not a warning printed before the user's line."""
     import warnings
 
     with warnings.catch_warnings(record=True) as caught:
