@@ -51,7 +51,61 @@ from quadfl.sim.engine import (
 from quadfl.sim.engine import kernels as K
 from quadfl.sim.engine.cache import load as _kernels
 
-__all__ = ["run_single", "batch_group_loop"]
+__all__ = ["run_config", "run_single", "batch_group_loop"]
+
+
+def run_config(
+    scenario,
+    engine: str,
+    plant_params: QuadParams,
+    effects,
+    realism,
+    *,
+    law: int = K.LAW_PAPER,
+    params: QuadParams,
+    gains,
+    lost_track: float | None = None,
+    law_gains: np.ndarray | None = None,
+    estimated: bool = False,
+) -> np.ndarray:
+    """The configuration row (kernels.C_*) of one run's stages: the one builder of the compiled single
+    run (:func:`run_single`) and the stepped simulators (:mod:`quadfl.sim.simulator`).
+
+    ``realism``: the run's toggles (a default :class:`~quadfl.sim.realism.Realism` for a run on the
+    paper's exact path); ``effects``: the plant's :class:`~quadfl.sim.plants.PlantEffects` or None;
+    ``law``, ``params``, ``gains``, ``law_gains`` and ``lost_track``: the compiled law's (the paper's
+    with the scenario's vehicle and gains where the command comes from outside, which leaves them unused);
+    ``estimated``: the run has an estimator, whose accelerometer on MuJoCo with effects feels the
+    rotors' and the air's wrench (:func:`quadfl.sim.engine._effects_config`)."""
+    r = realism
+    dt = scenario.dt
+    cfg = make_config(
+        dt=dt,
+        every=r.control_every(dt),
+        law=law,
+        params=params,
+        gains=gains,
+        plant_vehicle=vehicle_vector(plant_params, _limits(r)),
+        limits=r.rotor_limits is not None,
+        rotor_lag=r.rotor_lag,
+        noise_std=r.noise_std,
+        wind_velocity=r.wind_velocity,
+        drag=r.drag,
+        gust_std=r.gust_std,
+        gust_time=r.gust_time,
+        lost_track=lost_track,
+        check_warnings=engine == "mujoco",
+        has_com=False if engine != "mujoco" else None,
+        law_gains=law_gains,
+        rotor=None if effects is None else effects.rotor,
+        air=effects is not None and effects.aero is not None,
+        effects=None if effects is None or engine == "mujoco" else effects,
+        effects_params=plant_params,
+        delay=r.latency_steps(dt),
+    )
+    if estimated and effects is not None and engine == "mujoco":
+        _effects_config(cfg, effects, plant_params)
+    return cfg
 
 
 def run_single(
@@ -95,36 +149,13 @@ def run_single(
     effects = plant_effects(scenario) if getattr(scenario, "plant_vehicle", None) is not None else None
     if effects is not None and engine != "mujoco" and mode != "held":
         raise ValueError("the analytic plant with rotor speeds runs held (analytic_control='held')")
-    cfg = make_config(
-        dt=dt,
-        every=every,
-        law=law,
-        params=fl.params,
-        gains=fl.gains,
-        plant_vehicle=vehicle_vector(plant_params, _limits(r)),
-        limits=r.rotor_limits is not None,
-        rotor_lag=r.rotor_lag,
-        noise_std=r.noise_std,
-        wind_velocity=r.wind_velocity,
-        drag=r.drag,
-        gust_std=r.gust_std,
-        gust_time=r.gust_time,
-        lost_track=lost,
-        check_warnings=engine == "mujoco",
-        has_com=False if engine != "mujoco" else None,
-        law_gains=law_gains_vector(law, fl),
-        rotor=None if effects is None else effects.rotor,
-        air=effects is not None and effects.aero is not None,
-        effects=None if effects is None or engine == "mujoco" else effects,
-        effects_params=plant_params,
-        delay=r.latency_steps(dt),
-    )
+    estimated = getattr(r, "estimator", None) is not None  # the law reads the estimator (quadfl.sim.engine.estimator)
+    cfg = run_config(
+        scenario, engine, plant_params, effects, r, law=law, params=fl.params, gains=fl.gains, lost_track=lost,
+        law_gains=law_gains_vector(law, fl), estimated=estimated,
+    )  # fmt: skip
     base = work_size(r.latency_steps(dt), n)
-    est = None
-    if getattr(r, "estimator", None) is not None:  # the law reads the estimator (quadfl.sim.engine.estimator)
-        est = EstimatorSetup(r, dt, plant_params.g, scenario.initial, r.seed, n)
-        if effects is not None and engine == "mujoco":  # the accelerometer feels the rotors' and the air's wrench
-            _effects_config(cfg, effects, plant_params)
+    est = EstimatorSetup(r, dt, plant_params.g, scenario.initial, r.seed, n) if estimated else None
     wk = np.zeros(base + (est.size if est is not None else 0) + _policy_block(law, fl))
     if est is not None:
         est.attach(cfg, wk, base)

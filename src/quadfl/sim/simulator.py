@@ -144,37 +144,6 @@ def _state_of(buf: np.ndarray) -> QuadState:
     return st
 
 
-def _config(scenario: Scenario, engine: str, plant_params: QuadParams, effects) -> np.ndarray:
-    """The run configuration (kernels.C_*) of the scenario's stages, as the compiled single run
-    builds it (:func:`quadfl.sim.drivers.run_single`); the law's fields are unused (the command comes from outside)."""
-    from quadfl.sim.engine import _limits, make_config, vehicle_vector
-
-    r = scenario.realism
-    dt = scenario.dt
-    return make_config(
-        dt=dt,
-        every=r.control_every(dt),
-        law=K.LAW_PAPER,
-        params=scenario.vehicle.params,
-        gains=scenario.gains,
-        plant_vehicle=vehicle_vector(plant_params, _limits(r)),
-        limits=r.rotor_limits is not None,
-        rotor_lag=r.rotor_lag,
-        noise_std=r.noise_std,
-        wind_velocity=r.wind_velocity,
-        drag=r.drag,
-        gust_std=r.gust_std,
-        gust_time=r.gust_time,
-        check_warnings=engine == "mujoco",
-        has_com=False if engine != "mujoco" else None,
-        rotor=None if effects is None else effects.rotor,
-        air=effects is not None and effects.aero is not None,
-        effects=None if effects is None or engine == "mujoco" else effects,
-        effects_params=plant_params,
-        delay=r.latency_steps(dt),
-    )
-
-
 class _Commands:
     """Commands to the kernels' rows (:data:`quadfl.sim.engine.stepping.CMD_SIZE`: f (4), tau_B (3), u, u')."""
 
@@ -268,6 +237,7 @@ class Simulator:
     def __init__(
         self, scenario: Scenario | str | Path, engine: str | None = None, *, plant_params: QuadParams | None = None
     ):
+        from quadfl.sim.drivers import run_config
         from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import reference_table
         from quadfl.sim.plants import plant_effects
@@ -290,18 +260,23 @@ class Simulator:
         self.params = sc.vehicle.params if plant_params is None else plant_params
         self.effects = plant_effects(sc)
         self.extended = r.active or self._mismatch or uses_effects(sc)
-        self._cfg = _config(sc, engine, self.params, self.effects)
+        self._estimated = r.estimator is not None
+        self._cfg = run_config(
+            sc,
+            engine,
+            self.params,
+            self.effects,
+            r,
+            params=sc.vehicle.params,
+            gains=sc.gains,
+            estimated=self._estimated,
+        )
         self._t_grid = np.arange(self.n + 1) * sc.dt
         self._ref = sc.reference.sample(self._t_grid)
         self._reft = reference_table(self._ref)
         self._commands = _Commands(sc.vehicle.params, self.effects.rotor if self.effects is not None else None)
         self._cmd = np.zeros(K.CMD_SIZE)
         self._meas = np.zeros(K.STATE_SIZE)
-        self._estimated = r.estimator is not None
-        if self._estimated and self.effects is not None and engine == "mujoco":
-            from quadfl.sim.engine import _effects_config
-
-            _effects_config(self._cfg, self.effects, self.params)  # what the accelerometer feels
         self._log = np.full((self.n + 1, K.NCOL_EST if self._estimated else K.NCOL), np.nan)
         self._scratch = np.zeros(96)
         self._stack = _callback_stack(self.effects if engine == "mujoco" else None)
@@ -630,13 +605,16 @@ class BatchSimulator:
     def _analytic_configs(self) -> np.ndarray:
         """Each lane's configuration for the analytic plant (its case's, as a single Simulator's)."""
         from quadfl.sim.batch.overrides import case
+        from quadfl.sim.drivers import run_config
         from quadfl.sim.plants import plant_effects
 
         rows = np.empty((self.n, K.CFG_SIZE))
         for i in range(self.n):
             sc, plant = case(self.scenario, self.ov, i)
             params = plant if plant is not None else (sc.plant.params if sc.plant is not None else sc.vehicle.params)
-            rows[i] = _config(sc, "analytic", params, plant_effects(sc))
+            rows[i] = run_config(
+                sc, "analytic", params, plant_effects(sc), sc.realism, params=sc.vehicle.params, gains=sc.gains
+            )
         return rows
 
     def _build_batch(self, nthread: int) -> None:
