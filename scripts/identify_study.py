@@ -4,9 +4,11 @@ per wind speed, the mass the authors' residual force implies, and the time ``ide
 
     .venv/bin/python scripts/identify_study.py [--mass 2.645] [--vehicle iris] [--unknown-wind] [--baseline]
 
-``--baseline`` also runs ``identify`` with finite-difference Jacobians (the slower reference) in the
-same process, and prints the ratio of the two wall times and the largest difference of any fitted
-number between them, in its standard errors (coefficients, winds) or in absolute terms (scores).
+``--baseline`` also runs ``identify`` as it ran before its fits were sped up: scipy's MINPACK
+Levenberg-Marquardt with the exact Jacobian from a cold start for every fit (``jacobian="analytic"``)
+and BLAS with its default threads (``blas_threads=None``), in the same process, and prints the ratio of the two wall times and the
+largest difference of any fitted number between them, in its standard errors (coefficients, winds)
+or in absolute terms (scores).
 
 The winds are those of the shared README (toward -x): nowind 0, 35wind 4.2, 70p20sint 8.5 + 2.4 sin t m/s;
 ``--unknown-wind`` fits them per flight instead. Needs ../shared/flightdata (exits 0 with a note without it).
@@ -31,11 +33,16 @@ def main() -> int:
     ap.add_argument("--mass", type=float, default=2.645, help="kg (not in the files)")
     ap.add_argument("--vehicle", default="iris", help="base vehicle for geometry and k_eta")
     ap.add_argument("--unknown-wind", action="store_true")
-    ap.add_argument("--baseline", action="store_true", help="also time the finite-difference Jacobians")
+    ap.add_argument("--baseline", action="store_true", help="also time the MINPACK reference fits")
     args = ap.parse_args()
     if not DATA.is_dir():
         print(f"no {DATA}: nothing to measure")
         return 0
+    # The modules the fits import on first use, imported here so that neither timed run pays for them.
+    import scipy.optimize  # noqa: F401
+    import scipy.signal  # noqa: F401
+
+    import quadfl.model.rotor  # noqa: F401
     from quadfl.cli.identify import load_base_vehicle
     from quadfl.flight import read_flight
     from quadfl.flight.flightset import parse_wind
@@ -61,10 +68,10 @@ def main() -> int:
     print("\n".join(report_lines(res)))
     print(f"read {len(flights)} flights in {t_read:.2f} s; identify in {res.seconds:.2f} s")
     if args.baseline:
-        ref = identify(flights, base, jacobian="finite-difference")
+        ref = identify(flights, base, jacobian="analytic", blas_threads=None)
         print(
-            f"identify with finite-difference Jacobians: {ref.seconds:.2f} s; analytic {res.seconds:.2f} s "
-            f"(ratio {ref.seconds / res.seconds:.1f}x, the same process)"
+            f"identify as before (MINPACK from cold starts, default BLAS threads): {ref.seconds:.2f} s; now "
+            f"{res.seconds:.2f} s (ratio {ref.seconds / res.seconds:.1f}x, the same process)"
         )
         _compare(res, ref)
     print("mean residual force x [N] per flight: measured (this thrust map) / authors' fa / predicted")

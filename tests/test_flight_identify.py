@@ -151,6 +151,24 @@ def test_analytic_and_finite_difference_fits_agree(synthetic):
             assert abs(a.winds[name][i] - b.winds[name][i]) <= 1e-3 * b.wind_stderr[name][i]
 
 
+def test_gauss_newton_and_minpack_fits_agree(synthetic):
+    """The warm-started Gauss-Newton fit (winds given) reaches MINPACK's optimum from a cold start: the
+    same drops, coefficients to 1e-3 of a standard error and standard errors to 1e-3 relative (both stop
+    far below that: Gauss-Newton at steps under 1e-6 standard errors, MINPACK at 1e-10 tolerances);
+    started from a fit on two of the flights it lands on the same optimum too."""
+    flights, base = synthetic
+    b = fit_force(flights, base, "quadratic", "rotorpy", jacobian="analytic")
+    two = fit_force(flights[:2], base, "quadratic", "rotorpy")
+    for a in (
+        fit_force(flights, base, "quadratic", "rotorpy"),
+        fit_force(flights, base, "quadratic", "rotorpy", start=two),
+    ):
+        assert a.coef.keys() == b.coef.keys() and a.dropped.keys() == b.dropped.keys()
+        for k in b.coef:
+            assert abs(a.coef[k] - b.coef[k]) <= 1e-3 * b.stderr[k], (k, a.coef[k], b.coef[k], b.stderr[k])
+            assert a.stderr[k] == pytest.approx(b.stderr[k], rel=1e-3)
+
+
 def test_aero_coefficients_come_back_within_their_standard_errors(synthetic):
     """The strongest test: every coefficient of the simulated vehicle is recovered within 3 standard
     errors, and each standard error is below 25 % of its coefficient (so the test has teeth)."""

@@ -499,14 +499,19 @@ def _solve(
     constant: bool,
     fixed: dict[str, float] | None = None,
     z0: FloatArray | None = None,
-    jacobian: str = "analytic",
+    jacobian: str = "gauss-newton",
+    guess: _Guess | ForceFit | None = None,
 ):
     """least_squares over ``names`` (scaled) plus the per-flight unknowns: the horizontal wind of each
-    flight without a known wind (aerodynamic models), or a constant force (``constant``).
+    flight without a known wind (aerodynamic models), or a constant force (``constant``), from ``z0``,
+    else from ``guess``'s coefficients, winds and constants where it has them (a warm start: a fit of
+    the same model on other flights or with one more coefficient), else from typical magnitudes.
 
-    ``jacobian``: ``"analytic"`` (:func:`_force_jacobian_B`, one model evaluation per iteration) or
-    ``"finite-difference"`` (forward differences, one evaluation per coefficient: the slower reference
-    the analytic one is checked and timed against)."""
+    ``jacobian``: ``"gauss-newton"`` (:func:`_gauss_newton`, warm-started from ``guess``, where no
+    per-flight wind is fitted; a fit with fitted winds takes the ``"analytic"`` path), ``"analytic"``
+    (scipy's MINPACK Levenberg-Marquardt with :func:`_force_jacobian_B`, one model evaluation per
+    iteration) or ``"finite-difference"`` (forward differences, one evaluation per coefficient: the
+    slower reference the analytic one is checked and timed against)."""
     from scipy.optimize import least_squares
 
     fixed = dict(fixed or {})
@@ -520,6 +525,10 @@ def _solve(
         per = 2
     slot = {i: j for j, i in enumerate(free)}
     weight = base.mass * base.g
+    # Gauss-Newton where the flights' unknowns enter linearly or not at all (given winds, constants);
+    # a fitted wind multiplies the drag coefficients, whose products have several local optima: those
+    # fits keep MINPACK's path from the default start.
+    use_gn = jacobian == "gauss-newton" and (constant or not free)
 
     def residuals(z: FloatArray) -> FloatArray:
         coef, extra = _unpack(z, names, scales, len(free), per)
@@ -537,7 +546,8 @@ def _solve(
             out.append((p.measured_W - pred)[p.keep].ravel())
         return np.concatenate(out) / weight
 
-    n_z = len(names) + len(free) * per
+    n_names = len(names)
+    n_z = n_names + len(free) * per
     if z0 is None:
         z0 = np.zeros(n_z)
         for j, k in enumerate(names):
@@ -548,6 +558,16 @@ def _solve(
                 z0[j] = 4.0
             elif k in AERO_TERMS:
                 z0[j] = 1.0
+        if guess is not None and use_gn:
+            for j, k in enumerate(names):
+                if k in guess.coef:
+                    z0[j] = guess.coef[k] / scales[j]
+            for j, i in enumerate(free):
+                name = prepared[i].flight.name
+                if constant and name in guess.constants:
+                    z0[n_names + j * per : n_names + (j + 1) * per] = np.asarray(guess.constants[name]) / weight
+                elif not constant and name in guess.winds:
+                    z0[n_names + j * per : n_names + (j + 1) * per] = guess.winds[name][:2]
     # Each flight's own unknowns touch only its rows: the forward differences perturb the same unknown
     # of every flight at once (one evaluation for all flights' winds instead of one per flight).
     rows = [3 * int(p.keep.sum()) for p in prepared]
@@ -592,12 +612,41 @@ def _solve(
                 J[rows, c0 : c0 + 3] = np.tile(-np.eye(3), (int(p.keep.sum()), 1))
         return J
 
-    if jacobian not in ("analytic", "finite-difference"):
-        raise IdentifyError(f"jacobian {jacobian!r}: choose analytic or finite-difference")
+    if jacobian not in SOLVERS:
+        raise IdentifyError(f"jacobian {jacobian!r}: choose one of {', '.join(SOLVERS)}")
+    if use_gn:
+
+        def both(z: FloatArray) -> tuple[FloatArray, FloatArray]:
+            coef, extra = _unpack(z, names, scales, len(free), per)
+            coef = {**fixed, **coef}
+            J = np.zeros((int(start[-1]), n_z))
+            r = np.empty(int(start[-1]))
+            for i, p in enumerate(prepared):
+                e = extra[slot[i]] if i in slot else None
+                wind_free = not constant and i in slot
+                F, dF = _force_jacobian_B(p, base, coef, _wind(p, None if constant else e), names, wind_free)
+                R = p.flight.R_WB[p.keep]
+                pred = np.einsum("nij,nj->ni", R, F[p.keep])
+                if constant:
+                    assert e is not None
+                    pred = pred + (np.asarray(e) * weight)[None, :]
+                rows = slice(int(start[i]), int(start[i + 1]))
+                r[rows] = ((p.measured_W[p.keep] - pred) / weight).ravel()
+                block = -np.matmul(R, dF[p.keep]) / weight  # (m, 3, k)
+                J[rows, :n_c] = (block[:, :, :n_c] * scales).reshape(-1, n_c)
+                if wind_free:
+                    c0 = n_c + slot[i] * per
+                    J[rows, c0 : c0 + 2] = block[:, :, n_c:].reshape(-1, 2)
+                if constant:
+                    c0 = n_c + slot[i] * per
+                    J[rows, c0 : c0 + 3] = np.tile(-np.eye(3), (int(p.keep.sum()), 1))
+            return r, J
+
+        return _gauss_newton(both, z0), scales, free, per
     sol = least_squares(
         residuals,
         z0,
-        jac=jac_analytic if jacobian == "analytic" else jac,
+        jac=jac if jacobian == "finite-difference" else jac_analytic,
         method="lm",
         x_scale="jac",
         xtol=1e-10,
@@ -606,6 +655,117 @@ def _solve(
         max_nfev=MAX_NFEV,
     )
     return sol, scales, free, per
+
+
+SOLVERS = ("gauss-newton", "analytic", "finite-difference")
+"""The force fits' solvers: ``gauss-newton`` (:func:`_gauss_newton`, exact Jacobian, warm-started; the
+default), ``analytic`` (scipy's MINPACK Levenberg-Marquardt with the exact Jacobian) and
+``finite-difference`` (the same with forward differences): the slower references it is checked against."""
+
+GN_STEP_TOL = 1e-6
+"""The Gauss-Newton fit stops when its next step is below this many standard errors of every unknown
+(the optimum then moves by far less than the precision any number is reported to)."""
+
+
+GRAM_ROWS = 512
+"""Rows per block of :func:`_gram`: small enough that BLAS multiplies each block on one thread."""
+
+
+def _gram(J: FloatArray, r: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """(J^T J, J^T r) summed over blocks of :data:`GRAM_ROWS` rows. The same sums as ``J.T @ J``, but
+    a tall product handed to a multi-threaded BLAS whole spends most of its time waiting for threads
+    when the cores are busy (tens to hundreds of ms for 45 000 x 10 on two loaded cores, against ~1 ms)."""
+    k = J.shape[1]
+    G = np.zeros((k, k))
+    g = np.zeros(k)
+    for s in range(0, J.shape[0], GRAM_ROWS):
+        b = J[s : s + GRAM_ROWS]
+        G += b.T @ b
+        if r is not None:
+            g += b.T @ r[s : s + GRAM_ROWS]
+    return G, g
+
+
+@dataclass
+class _Solution:
+    """What :func:`_stderr` and the fits read of a solution: z, the residuals and the Jacobian there."""
+
+    x: FloatArray
+    fun: FloatArray
+    jac: FloatArray
+
+
+def _gauss_newton(both: Callable[[FloatArray], tuple[FloatArray, FloatArray]], z0: FloatArray) -> _Solution:
+    """Levenberg-Marquardt on the normal equations of the column-normalised Jacobian, from ``z0``: each
+    iteration one evaluation of the residuals and their exact Jacobian (``both``), the damping raised only
+    when a step fails to lower the cost. Stops when the next undamped step is below :data:`GN_STEP_TOL`
+    standard errors of every unknown (cov = s^2 (J^T J)^-1), or after :data:`MAX_NFEV` evaluations. A
+    problem linear in z ends after two evaluations (one from a start at its optimum)."""
+    z = np.asarray(z0, float).copy()
+    r, J = both(z)
+    cost = float(r @ r)
+    lam = 0.0
+    for _ in range(MAX_NFEV):
+        G, g = _gram(J, r)
+        d = np.sqrt(np.maximum(np.diag(G), 0.0))
+        d[d == 0] = 1.0
+        Gn = G / np.outer(d, d)
+        gn = g / d
+        Gn_inv = np.linalg.pinv(Gn)
+        s2 = cost / max(r.size - z.size, 1)
+        se_n = np.sqrt(np.maximum(np.diag(Gn_inv), 0.0) * s2)  # standard errors in the normalised unknowns
+        step_gn = -Gn_inv @ gn
+        if np.all(np.abs(step_gn) <= GN_STEP_TOL * np.maximum(se_n, 1e-300)):
+            break
+        done = False
+        while True:
+            step_n = step_gn if lam == 0.0 else -np.linalg.solve(Gn + lam * np.eye(z.size), gn)
+            z_new = z + step_n / d
+            r_new, J_new = both(z_new)
+            cost_new = float(r_new @ r_new)
+            if np.isfinite(cost_new) and cost_new <= cost * (1 + 1e-14):
+                z, r, J, cost = z_new, r_new, J_new, cost_new
+                lam = 0.0 if lam <= 1e-3 else lam / 10.0
+                break
+            lam = max(10.0 * lam, 1e-4)
+            if lam > 1e12:
+                done = True
+                break
+        if done:
+            break
+    return _Solution(z, r, J)
+
+
+@dataclass(frozen=True)
+class _Guess:
+    """A warm start: coefficients, per-flight winds (w_x, w_y, 0) and constants [N], by flight name."""
+
+    coef: dict[str, float]
+    winds: dict[str, tuple[float, ...]]
+    constants: dict[str, tuple[float, ...]]
+
+
+def _guess_of(
+    z: FloatArray,
+    names: Sequence[str],
+    scales: FloatArray,
+    free: Sequence[int],
+    per: int,
+    prepared: Sequence[_Prepared],
+    constant: bool,
+    weight: float,
+) -> _Guess:
+    """The :class:`_Guess` of a solution z of :func:`_solve`."""
+    coef, extra = _unpack(z, names, scales, len(free), per)
+    winds: dict[str, tuple[float, ...]] = {}
+    constants: dict[str, tuple[float, ...]] = {}
+    for j, i in enumerate(free):
+        name = prepared[i].flight.name
+        if constant:
+            constants[name] = tuple(float(v) for v in extra[j] * weight)
+        else:
+            winds[name] = (float(extra[j][0]), float(extra[j][1]), 0.0)
+    return _Guess(coef, winds, constants)
 
 
 def _stderr(sol, n_flights_rows: Sequence[int]) -> tuple[FloatArray, float, float]:
@@ -623,7 +783,7 @@ def _stderr(sol, n_flights_rows: Sequence[int]) -> tuple[FloatArray, float, floa
         taus.extend(integrated_autocorrelation(block[:, k]) for k in range(3))
         start += 3 * rows
     tau = float(np.mean(taus)) if taus else 1.0
-    G = J.T @ J
+    G = _gram(J)[0]
     cond = _normalised_condition(G)
     try:
         cov = np.linalg.pinv(G) * s2 * tau
@@ -655,14 +815,16 @@ def fit_force(
     aero_model: str = "rotorpy",
     tau_m: float | None = None,
     drop_undetermined: bool = True,
-    jacobian: str = "analytic",
+    jacobian: str = "gauss-newton",
+    start: ForceFit | None = None,
 ) -> ForceFit:
     """Fit the thrust map and the aerodynamic coefficients of ``aero_model`` (or a constant force per
     flight, ``"constant"``) to ``flights``, with the wind fitted per flight where it is unknown.
 
     Undetermined aerodynamic coefficients (condition number beyond :data:`COND_LIMIT`, or smaller than
     :data:`MIN_T_RATIO` standard errors) are dropped one at a time and the fit repeated; each is
-    named in :attr:`ForceFit.dropped` with the reason. ``jacobian``: see :func:`_solve`."""
+    named in :attr:`ForceFit.dropped` with the reason. ``jacobian``: see :data:`SOLVERS`; ``start``: a fit
+    to start from (the Gauss-Newton solver's warm start, e.g. the same model on more flights)."""
     if thrust_model not in THRUST_MODELS:
         raise IdentifyError(f"thrust model {thrust_model!r}: choose one of {', '.join(THRUST_MODELS)}")
     constant = aero_model == CONSTANT_MODEL
@@ -674,9 +836,12 @@ def fit_force(
     prepared = _prepare(flights, base, tau)
     aero = [] if constant else list(AERO_MODELS[aero_model])
     dropped: dict[str, str] = {}
+    guess: _Guess | ForceFit | None = start if jacobian == "gauss-newton" else None
     while True:
         names = [*THRUST_MODELS[thrust_model], *aero]
-        sol, scales, free, per = _solve(prepared, base, thrust_model, names, constant, jacobian=jacobian)
+        sol, scales, free, per = _solve(prepared, base, thrust_model, names, constant, jacobian=jacobian, guess=guess)
+        if jacobian == "gauss-newton":  # the next fit (one coefficient fewer) starts from this one
+            guess = _guess_of(sol.x, names, scales, free, per, prepared, constant, base.mass * base.g)
         se_z, cond, tau_int = _stderr(sol, [int(p.keep.sum()) for p in prepared])
         n_thrust = len(THRUST_MODELS[thrust_model])
         if not drop_undetermined or not aero:
@@ -744,7 +909,7 @@ def fit_force(
 def _weakest_aero(sol, n_thrust: int, n_aero: int) -> int:
     """Among the aerodynamic columns, the one with the largest share of the weakest direction."""
     J = sol.jac
-    _, vecs = np.linalg.eigh(_normalised_gram(J.T @ J))  # ascending: column 0 is the weakest direction
+    _, vecs = np.linalg.eigh(_normalised_gram(_gram(J)[0]))  # ascending: column 0 is the weakest direction
     v = np.abs(vecs[n_thrust : n_thrust + n_aero, 0])
     return int(np.argmax(v))
 
@@ -817,7 +982,7 @@ class ModelScore:
         return float(np.sqrt(np.sum(np.square(self.rmse_W))))
 
 
-def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle, jacobian: str = "analytic") -> FloatArray:
+def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle, jacobian: str = "gauss-newton") -> FloatArray:
     """The force prediction on a flight the fit never saw: its own per-flight unknowns (the wind of an
     aerodynamic model where it is unknown, the constant of the constant model) fitted on it, every
     coefficient frozen."""
@@ -841,8 +1006,10 @@ def _fit_held_out(fit: ForceFit, flight: FlightData, base: BaseVehicle, jacobian
         _, dF = _force_jacobian_B(p, base, fit.coef, _wind(p, z), (), True)
         return (-np.einsum("nij,njk->nik", flight.R_WB[p.keep], dF[p.keep]) / weight).reshape(-1, 2)
 
-    sol = least_squares(res, np.zeros(2), jac=jac if jacobian == "analytic" else "2-point", method="trf", x_scale=1.0)
-    F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, sol.x))
+    sol_x = least_squares(
+        res, np.zeros(2), jac="2-point" if jacobian == "finite-difference" else jac, method="trf", x_scale=1.0
+    ).x
+    F_B, _ = _force_B(p, base, fit.thrust_model, fit.coef, _wind(p, sol_x))
     return np.einsum("nij,nj->ni", flight.R_WB, F_B)
 
 
@@ -859,7 +1026,7 @@ def leave_one_flight_out(
     reference: ForceFit,
     tau_m: float | None = None,
     progress: Callable[[str], None] | None = None,
-    jacobian: str = "analytic",
+    jacobian: str = "gauss-newton",
 ) -> list[ModelScore]:
     """Score each (thrust model, aero model) by leaving each flight out in turn: fit on the others,
     predict the held-out flight's force (its own wind or constant fitted on it, see
@@ -878,9 +1045,14 @@ def leave_one_flight_out(
             progress(f"{thrust_model} + {aero_model}")
         errors = []
         per = []
+        # The Gauss-Newton folds start from the model's fit on every flight (a few steps away).
+        warm = jacobian == "gauss-newton" and (
+            aero_model == CONSTANT_MODEL or not AERO_MODELS[aero_model] or all(f.wind_known for f in flights)
+        )
+        whole = fit_force(flights, base, thrust_model, aero_model, tau_m=tau_m) if warm else None
         for j, held in enumerate(flights):
             train = [f for i, f in enumerate(flights) if i != j]
-            fit = fit_force(train, base, thrust_model, aero_model, tau_m=tau_m, jacobian=jacobian)
+            fit = fit_force(train, base, thrust_model, aero_model, tau_m=tau_m, jacobian=jacobian, start=whole)
             pred = _fit_held_out(fit, held, base, jacobian)
             keep = _prepare([held], base, fit.tau_m)[0].keep
             e = (base.mass * (held.acceleration_W + base.g * E3) - pred)[keep]
@@ -996,7 +1168,7 @@ def fit_motor_inertia(
     base: BaseVehicle,
     force_fit: ForceFit,
     window_s: float = 0.05,
-    jacobian: str = "analytic",
+    jacobian: str = "gauss-newton",
 ) -> MotorFit:
     """Fit tau_m and the per-axis gains g = I_base / I (yaw: (c / I_zz) / (c / I_zz)_base) of
 
@@ -1103,7 +1275,7 @@ def fit_motor_inertia(
     z0 = np.concatenate([[base.tau_m / 0.01 if base.tau_m > 0 else 3.0], [1.0, 1.0, 1.0], np.zeros(3 * len(usable))])
     lower = np.r_[1e-3, [GAIN_BOUNDS[0]] * 3, [-np.inf] * (3 * len(usable))]
     upper = np.r_[50.0, [GAIN_BOUNDS[1]] * 3, [np.inf] * (3 * len(usable))]
-    if jacobian == "analytic":
+    if jacobian in ("gauss-newton", "analytic"):
         sol = _motor_projected(basis, meas, keep, scale, z0, lower, upper, res, jac)
     else:
         sol = least_squares(res, z0, jac="2-point", bounds=(lower, upper))
@@ -1281,13 +1453,47 @@ DEFAULT_MODELS: tuple[tuple[str, str], ...] = (
 """The models ``quadfl identify`` compares on held-out flights (thrust map, aerodynamics)."""
 
 
+BLAS_THREADS = 1
+"""BLAS threads during :func:`identify`: its products are tall and thin (45 000 x 10 for six flights),
+where threads gain little on an idle machine and, on busy cores, spend most of the fits' time waiting
+for each other (15 s against 4 s for six flights on two loaded cores). Applied through threadpoolctl
+where it is installed; without it the library's default stands."""
+
+
+def _blas_threads(limit: int | None):
+    """A context that limits BLAS to ``limit`` threads (threadpoolctl), or changes nothing (``None``, or
+    threadpoolctl absent)."""
+    from contextlib import nullcontext
+
+    if limit is None:
+        return nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits  # type: ignore[import-not-found, unused-ignore]
+    except ImportError:
+        return nullcontext()
+    return threadpool_limits(limits=limit, user_api="blas")
+
+
 def identify(
-    flights: Sequence[FlightData], base: BaseVehicle, models=DEFAULT_MODELS, jacobian: str = "analytic"
+    flights: Sequence[FlightData],
+    base: BaseVehicle,
+    models=DEFAULT_MODELS,
+    jacobian: str = "gauss-newton",
+    blas_threads: int | None = BLAS_THREADS,
+) -> Identification:
+    """:func:`_identify` with BLAS limited to ``blas_threads`` threads (None: the library's default; see
+    :data:`BLAS_THREADS`)."""
+    with _blas_threads(blas_threads):
+        return _identify(flights, base, models, jacobian)
+
+
+def _identify(
+    flights: Sequence[FlightData], base: BaseVehicle, models=DEFAULT_MODELS, jacobian: str = "gauss-newton"
 ) -> Identification:
     """Fit every model, score them by leaving each flight out, choose the physical model (not the
     per-flight constant, which describes no vehicle) with the smallest held-out RMSE, refit it on
-    every flight, then fit the motors and inertia with it. ``jacobian``: the fits' (see :func:`_solve`;
-    ``"finite-difference"`` is the slower reference)."""
+    every flight, then fit the motors and inertia with it. ``jacobian``: the force fits' solver (see
+    :data:`SOLVERS`; ``"analytic"`` and ``"finite-difference"`` are the slower references)."""
     import time
 
     start = time.perf_counter()
