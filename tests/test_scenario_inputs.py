@@ -546,9 +546,9 @@ def test_deeply_nested_toml_is_one_line(tmp_path):
 
 
 def test_large_toml_refused_before_reading(tmp_path, monkeypatch):
-    import quadfl.sim.scenarios as scenarios
+    import quadfl.tomlfile as tomlfile
 
-    monkeypatch.setattr(scenarios, "MAX_TOML_BYTES", 1000)
+    monkeypatch.setattr(tomlfile, "MAX_TOML_BYTES", 1000)
     f = tmp_path / "big.toml"
     f.write_text("# " + "x" * 2000 + "\n")
     with pytest.raises(ScenarioError, match=r"^scenario: .*big\.toml' has 2003 bytes, more than the limit of 1000$"):

@@ -10,6 +10,7 @@ longer (the counts in the lead's notes came from such runs).
 from __future__ import annotations
 
 import math
+import re
 import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -801,3 +802,63 @@ def test_an_unknown_vehicle_key_suggests_the_nearest():
         parse_vehicle({"mas": 1.0, "inertia": [0.01, 0.01, 0.02]})
     with pytest.raises(ScenarioError, match=r"^vehicle\.mass: not allowed with vehicle\.mjcf; parameters come from"):
         parse_vehicle({"mjcf": "x.xml", "mass": 1.0})
+
+
+# ---- a vehicle TOML file (--vehicle FILE.toml) --------------------------------------------------------
+
+SYNTHETIC_FLIGHT = Path(__file__).resolve().parent / "data" / "flights" / "synthetic_neural_fly.csv.gz"
+
+
+def test_run_flies_the_vehicle_quadfl_identify_wrote(tmp_path, capsys):
+    """``quadfl identify --out v.toml`` then ``quadfl run sim1 --vehicle v.toml``: the run's log carries the
+    identified vehicle (its name, the --mass given to identify, the fitted thrust bound and aerodynamics),
+    read from the file, not the scenario's paper vehicle."""
+    import tomllib
+
+    from quadfl.cli import main
+    from quadfl.sim.log import load_log
+
+    out = tmp_path / "v.toml"
+    args = ["identify", str(SYNTHETIC_FLIGHT), "--vehicle", "iris", "--mass", "2.645", "--out", str(out)]
+    assert main(args) == 0
+    table = tomllib.loads(out.read_text())["vehicle"]
+    log_path = tmp_path / "run.npz"
+    args = ["run", "sim1", "--duration", "0.5", "--vehicle", str(out), "--quiet", "--out", str(log_path)]
+    assert main(args) == 0
+    capsys.readouterr()
+    md = load_log(log_path).metadata["vehicle"]
+    assert md["name"] == table["name"] == "iris-identified"
+    assert md["params"]["mass"] == table["mass"] == 2.645  # the --mass given to identify, through the file
+    assert md["params"]["rotor_limits"][0] == table["rotor_limits"]  # the fitted thrust bound, exactly
+    assert md["aero"]["k_z"] == table["aero"]["k_z"] and md["rotor"] == table["rotor"]
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        (None, r"--vehicle: no such file '.*v\.toml'"),
+        ('name = "x"\n', r"--vehicle: '.*v\.toml' has no \[vehicle\] table"),
+        ("[vehicle\nmass = 1\n", r"--vehicle: .*v\.toml is not valid TOML \("),
+        ("[vehicle]\nmass = -1.0\n", r"--vehicle v\.toml: vehicle\.mass: "),
+        ("[vehicle]\nmas = 1.0\n", r"--vehicle v\.toml: vehicle\.mas: unknown key"),
+        ("[vehicle]\npreset = 'iris'\n[vehicle.aero]\nc_Dx = 'a'\n", r"--vehicle v\.toml: vehicle\.aero\.c_Dx: "),
+    ],
+)
+def test_a_bad_vehicle_file_is_one_line(text, expected, tmp_path, capsys):
+    from quadfl.cli import main
+
+    path = tmp_path / "v.toml"
+    if text is not None:
+        path.write_text(text)
+    assert main(["run", "sim1", "--duration", "0.01", "--quiet", "--vehicle", str(path)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and captured.out == "", captured
+    assert re.match("quadfl: error: " + expected, err[0]), err[0]
+
+
+def test_a_vehicle_option_of_another_kind_is_one_line():
+    from quadfl.model.vehicle import vehicle_from_option
+
+    with pytest.raises(ScenarioError, match=r"^--vehicle: 'v\.json' is neither a preset .* nor a vehicle TOML"):
+        vehicle_from_option("v.json")

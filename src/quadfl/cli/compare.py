@@ -35,7 +35,7 @@ def add_compare_command(sub) -> None:
     cmp.add_argument("--duration", type=positive_float, help="cap every trajectory's horizon [s]")
     cmp.add_argument(
         "--vehicle",
-        metavar="PRESET|FILE.xml",
+        metavar="PRESET|FILE.xml|FILE.toml",
         help="fly every trajectory on this vehicle (default: each one's [vehicle])",
     )
     cmp.add_argument(

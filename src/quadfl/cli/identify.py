@@ -44,12 +44,9 @@ def load_base_vehicle(text: str, option: str = "--vehicle"):
             return parse_vehicle({"preset": text}, key=option)
     if not text.endswith(".toml"):
         raise ScenarioError(f"{option}: {text!r} is neither a preset ({', '.join(PRESETS)}) nor a TOML file")
-    from quadfl.sim.scenarios import read_toml
+    from quadfl.model.vehicle import vehicle_from_toml
 
-    data = read_toml(text, "vehicle file")
-    if "vehicle" not in data:
-        raise ScenarioError(f"{option}: {text!r} has no [vehicle] table")
-    return parse_vehicle(data["vehicle"], Path(text).resolve().parent, f"{option} {Path(text).name}: vehicle")
+    return vehicle_from_toml(text, option)
 
 
 def read_flights(entries, base):

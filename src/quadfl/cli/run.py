@@ -34,8 +34,9 @@ def add_run_command(sub) -> None:
     )
     run.add_argument(
         "--vehicle",
-        metavar="PRESET|FILE.xml",
-        help="fly this vehicle instead of the scenario's [vehicle] (paper, crazyflie, iris, or an MJCF)",
+        metavar="PRESET|FILE.xml|FILE.toml",
+        help="fly this vehicle instead of the scenario's [vehicle] (paper, crazyflie, iris, an MJCF, or a TOML file "
+        "with a [vehicle] table, as quadfl identify writes)",
     )
     run.add_argument(
         "--controller",

@@ -167,14 +167,10 @@ def _thrust_map(info: dict[str, Any] | None, source: str) -> ThrustMap | None:
 def load_replay_vehicle(path: str | Path, option: str = "--vehicle") -> ReplayVehicle:
     """A vehicle TOML with a ``[vehicle]`` table (as ``quadfl identify`` writes it, or any scenario's
     ``[vehicle]``), its commented thrust map read where present. One line where it has no rotor model."""
-    from quadfl.model.vehicle import parse_vehicle
-    from quadfl.sim.scenarios import read_toml
+    from quadfl.model.vehicle import vehicle_from_toml
 
     path = Path(path)
-    data = read_toml(path, "vehicle file")
-    if "vehicle" not in data:
-        raise ReplayError(f"{option}: {str(path)!r} has no [vehicle] table")
-    vehicle = parse_vehicle(data["vehicle"], path.resolve().parent, f"{option} {path.name}: vehicle")
+    vehicle = vehicle_from_toml(path, option)
     if vehicle.rotor is None:
         raise ReplayError(
             f"{option} {path.name}: vehicle.rotor: missing: the replay's plant needs the rotor model "

@@ -58,6 +58,7 @@ __all__ = [
     "principal_inertia",
     "vehicle_from_metadata",
     "vehicle_from_option",
+    "vehicle_from_toml",
     "apply_plant_params",
 ]
 
@@ -1305,12 +1306,38 @@ def import_mjcf(path: Path | str, body: str | None = None, keep_fluid: bool = Fa
 
 
 def vehicle_from_option(text: str, option: str = "--vehicle") -> Vehicle:
-    """A vehicle from a command-line value: a preset name or an MJCF file path."""
+    """A vehicle from a command-line value: a preset name, an MJCF file (``.xml``) or a TOML file with a
+    ``[vehicle]`` table (``.toml``, :func:`vehicle_from_toml`)."""
     if text in PRESETS:
         return parse_vehicle({"preset": text}, key=option)
     if text.endswith(".xml"):
         return import_mjcf(Path(text), key=option)
-    raise ScenarioError(f"{option}: {text!r} is neither a preset ({', '.join(PRESETS)}) nor an MJCF file (.xml)")
+    if text.endswith(".toml"):
+        return vehicle_from_toml(text, option)
+    raise ScenarioError(
+        f"{option}: {text!r} is neither a preset ({', '.join(PRESETS)}), an MJCF file (.xml) nor a vehicle "
+        "TOML file (.toml)"
+    )
+
+
+def vehicle_from_toml(path: str | Path, option: str = "--vehicle") -> Vehicle:
+    """The ``[vehicle]`` table (with its ``[vehicle.rotor]`` and ``[vehicle.aero]``) of a TOML file: what
+    ``quadfl identify --out`` writes, or any scenario file (its other tables are not read). Paths in it
+    (``mjcf``) are relative to the file's folder.
+
+    Raises
+    ------
+    ScenarioError
+        One line: the file unreadable, too large or not TOML (:func:`quadfl.tomlfile.read_toml`), no
+        ``[vehicle]`` table, or a bad key, named as ``OPTION FILE: vehicle.KEY``.
+    """
+    from quadfl.tomlfile import read_toml
+
+    path = Path(path)
+    data = read_toml(path, option)
+    if "vehicle" not in data:
+        raise ScenarioError(f"{option}: {str(path)!r} has no [vehicle] table")
+    return parse_vehicle(data["vehicle"], path.resolve().parent, f"{option} {path.name}: vehicle")
 
 
 def vehicle_from_metadata(md: dict | None) -> Vehicle:

@@ -60,8 +60,9 @@ import numpy as np
 
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
 from quadfl.flight.flightset import FlightEntry
-from quadfl.sim.scenarios import Scenario, load_scenario, loads_toml, read_toml
+from quadfl.sim.scenarios import Scenario, load_scenario
 from quadfl.studies.sweep import SweepSpec, _distribution, _int, _name, _number, _short, check_samples, sample
+from quadfl.tomlfile import loads_toml, read_toml
 from quadfl.verify.monitor import check_windows
 from quadfl.verify.stl import Always, And, Eventually, Formula, Implies, Not, Or, Requirement, Until, parse_requirement
 
@@ -621,7 +622,7 @@ def builtin_campaigns() -> list[tuple[str, str]]:
 
 def load_campaign(name_or_path: str | Path, flights: list[str] | None = None) -> Campaign:
     """Read and validate a campaign: a built-in name (:func:`builtin_campaign_names`) or a TOML file
-    (read by :func:`quadfl.sim.scenarios.read_toml`: its size and nesting bounded before parsing).
+    (read by :func:`quadfl.tomlfile.read_toml`: its size and nesting bounded before parsing).
     ``flights``: as :func:`parse_campaign`'s."""
     key = str(name_or_path)
     if key in builtin_campaign_names():

@@ -561,7 +561,8 @@ def _scenario_source(campaign, label: str) -> tuple[dict, Path | None]:
     else the built-in scenario ``label``."""
     from importlib import resources
 
-    from quadfl.sim.scenarios import builtin_names, loads_toml, read_toml
+    from quadfl.sim.scenarios import builtin_names
+    from quadfl.tomlfile import loads_toml, read_toml
 
     base = Path(getattr(campaign, "base_dir", ".") or ".")
     refs = (getattr(campaign, "data", None) or {}).get("scenarios", [])
@@ -701,7 +702,8 @@ def _check_counterexample(data: dict, base: Path | None, scenario, finding) -> s
     from dataclasses import replace
 
     from quadfl.sim.batch.overrides import case
-    from quadfl.sim.scenarios import loads_toml, parse_scenario
+    from quadfl.sim.scenarios import parse_scenario
+    from quadfl.tomlfile import loads_toml
 
     text = dumps_toml(data)
     back = parse_scenario(loads_toml(text, "counterexample"), "counterexample", base)
