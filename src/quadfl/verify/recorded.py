@@ -33,6 +33,7 @@ import numpy as np
 from quadfl.errors import ScenarioError
 from quadfl.flight.flightset import FlightEntry
 from quadfl.sim.log import LOG_ARRAYS, SimLog
+from quadfl.verify.finding import Finding
 from quadfl.verify.monitor import Witness, check_windows, explain, passes, robustness, violates
 from quadfl.verify.signals import ARRAY_MEANINGS, SIGNALS, compute_signals, flight_arrays, missing_array
 from quadfl.verify.stl import Requirement, signals_of
@@ -207,10 +208,8 @@ def read_campaign_flights(campaign) -> list[RecordedFlight]:
     return out
 
 
-def judge_flight(flight: RecordedFlight, requirements: tuple[Requirement, ...], seed: int = 0) -> list:
-    """One :class:`~quadfl.verify.search.Finding` per requirement on ``flight`` (method ``recorded``)."""
-    from quadfl.verify.search import Finding
-
+def judge_flight(flight: RecordedFlight, requirements: tuple[Requirement, ...], seed: int = 0) -> list[Finding]:
+    """One :class:`~quadfl.verify.finding.Finding` per requirement on ``flight`` (method ``recorded``)."""
     names = sorted({"t", *(s for r in requirements for s in signals_of(r.tree))})
     sig = {k: v[None, :] for k, v in compute_signals(flight.arrays, flight.dt, names).items()}
     log = flight.log()

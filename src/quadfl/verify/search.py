@@ -71,6 +71,7 @@ from quadfl.errors import QuadflError
 from quadfl.sim.log import SimLog
 from quadfl.sim.scenarios import Scenario
 from quadfl.verify.campaign import Campaign, envelope_spec
+from quadfl.verify.finding import Finding
 from quadfl.verify.monitor import Witness, explain, passes, robustness, violates
 from quadfl.verify.signals import compute_signals
 from quadfl.verify.stl import Requirement, signals_of
@@ -94,56 +95,6 @@ core log's 26 float64, the applied forces' 4 and the saturation flag), so about 
 
 CMA_SIGMA0 = 0.3
 """CMA-ES's initial step on the [0, 1] box (about a third of each parameter's range)."""
-
-
-@dataclass
-class Finding:
-    """The verdict material of one requirement x scenario x controller.
-
-    Attributes
-    ----------
-    requirement, scenario, controller : names (the scenario's campaign label).
-    passed : no simulation violated it and its worst robustness is finite and >= 0.
-    robustness : the worst robustness found, in the SI units of its predicates (−inf: a simulation
-        failed; NaN: the formula is undefined on a sample of it; +inf: no sample decided it).
-    witness : where the worst simulation's robustness is attained.
-    worst_parameters : the worst simulation's parameters as simulated (``{}`` for nominal): a drawn
-        ``realism.latency`` rounded to whole steps dt, as the simulation rounds it.
-    simulations : simulations judged against this requirement: all spent on this scenario x
-        controller (each is judged against every requirement).
-    history : (simulations,) best-so-far worst robustness after each simulation.
-    first_violation : simulations spent until the first violation, or None.
-    probability : monte-carlo: (violation rate, 95 % Clopper-Pearson lo, hi); else None.
-    method, seed : the campaign's search.
-    worst_log : the worst simulation's log.
-    worst_status, worst_message : that simulation's exit status ("completed", "singular",
-        "diverged") and message.
-    """
-
-    requirement: str
-    scenario: str
-    controller: str
-    passed: bool
-    robustness: float
-    witness: Witness
-    worst_parameters: dict[str, float]
-    simulations: int
-    history: np.ndarray
-    first_violation: int | None
-    probability: tuple[float, float, float] | None
-    method: str
-    seed: int
-    worst_log: SimLog | None = None
-    worst_status: str = "completed"
-    worst_message: str = ""
-    worst_simulation: int | None = None
-    """The worst simulation's number, 1-based in the order spent (None: none judged)."""
-    search_simulations: int | None = None
-    """``falsify``: simulations this requirement's own CMA-ES search spent (0: it was already violated,
-    or no budget was left); None for the other methods."""
-    flight: dict | None = None
-    """A recorded flight's row (method ``recorded``, :mod:`quadfl.verify.recorded`): the flight's file,
-    SHA-256, samples and time base; None for a simulation's."""
 
 
 @dataclass
