@@ -195,7 +195,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
                 progress=progress,
                 stop=stop,
                 scheduler=args.scheduler,
-                **({"flights": flights} if flights else {}),
+                flights=flights,  # read above from this campaign (empty: it has none)
             )
         finally:
             progress.close()

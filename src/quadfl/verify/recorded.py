@@ -239,7 +239,7 @@ def judge_flight(flight: RecordedFlight, requirements: tuple[Requirement, ...], 
     return out
 
 
-def judge_flights(campaign, flights: list[RecordedFlight] | None = None) -> list:
+def judge_flights(campaign, flights: list[RecordedFlight] | None = None) -> list[Finding]:
     """The findings of every flight of ``campaign`` (read here unless given), flight by flight."""
     flights = read_campaign_flights(campaign) if flights is None else flights
     return [f for flight in flights for f in judge_flight(flight, campaign.requirements, campaign.search.seed)]

@@ -63,7 +63,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -75,6 +75,9 @@ from quadfl.verify.finding import Finding
 from quadfl.verify.monitor import Witness, explain, passes, robustness, violates
 from quadfl.verify.signals import compute_signals
 from quadfl.verify.stl import Requirement, signals_of
+
+if TYPE_CHECKING:
+    from quadfl.verify.recorded import RecordedFlight
 
 __all__ = [
     "MAX_CHUNK_ROWS",
@@ -540,7 +543,7 @@ def run_campaign(
     scheduler: str | None = None,
     client=None,
     chunk: int | None = None,
-    flights: list | None = None,
+    flights: list[RecordedFlight] | None = None,
 ) -> CampaignResult:
     """Run every scenario x controller of ``campaign`` with its search; see the module docstring.
 
