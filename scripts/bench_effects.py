@@ -31,7 +31,7 @@ from mujoco import batch
 
 from quadfl.model.rotor import HUMMINGBIRD_AERO, HUMMINGBIRD_PARAMS, HUMMINGBIRD_ROTOR, GroundEffect
 from quadfl.model.vehicle import Vehicle
-from quadfl.sim import mujoco_effects as fx
+from quadfl.sim.plant import mujoco_effects as fx
 
 SINGLE_TARGET = 1.5
 BATCH_TARGET = 1.3

@@ -3,7 +3,7 @@
 For each vehicle (the presets and the example MJCFs in examples/vehicles/, or those named):
 
 * held commands: the same held random commands on MuJoCo and on eqs. (3)-(4) with the vehicle's
-  mass, COM, full inertia tensor and allocation B (``quadfl.sim.plants.held_command_gap``); both are
+  mass, COM, full inertia tensor and allocation B (``quadfl.sim.plant.held_command_gap``); both are
   RK4, so the gap is O(dt^4): it must fall about 16x when dt halves (ratio 10-25 passes);
 * closed loop: the paper's law (CG1) on a ramped circle from hover, MuJoCo (command held over each
   step) against the continuous analytic loop; the gap is the O(dt) hold error: ratio 1.6-2.5 passes.
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from quadfl.model.vehicle import PRESETS, parse_vehicle
-from quadfl.sim.plants import held_command_gap
+from quadfl.sim.plant import held_command_gap
 from quadfl.sim.scenarios import parse_scenario
 from quadfl.sim.simulate import simulate
 

@@ -20,7 +20,7 @@ from quadfl.model.state import QuadState
 from quadfl.sim.batch import case, simulate_batch
 from quadfl.sim.log import LOG_ARRAYS
 from quadfl.sim.metrics import summarize
-from quadfl.sim.plants import AnalyticPlant, build_mujoco_model
+from quadfl.sim.plant import AnalyticPlant, build_mujoco_model
 from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
 from quadfl.sim.simulate import simulate
 

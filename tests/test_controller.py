@@ -22,7 +22,7 @@ from quadfl.model.kinematics import (
 )
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.state import QuadState
-from quadfl.sim.plants import MujocoPlant
+from quadfl.sim.plant import MujocoPlant
 from quadfl.trajectory.reference import ReferenceSample, Trajectory
 
 RNG = np.random.default_rng(5)

@@ -1,7 +1,7 @@
 """the plant beyond the controller's model -- tables, both plants, latency, sweeps.
 
-The MuJoCo plant with rotor speeds and aerodynamics (quadfl.sim.mujoco_effects' compiled passive
-callback) and the analytic one (quadfl.sim.plants.AnalyticPlant with effects) are cross-validated here;
+The MuJoCo plant with rotor speeds and aerodynamics (quadfl.sim.plant.mujoco_effects' compiled passive
+callback) and the analytic one (quadfl.sim.plant.AnalyticPlant with effects) are cross-validated here;
 RotorPy's Multirotor is the external oracle in tests/test_rotorpy_oracle.py.
 """
 
@@ -18,7 +18,7 @@ from quadfl.model.kinematics import wrap_angle
 from quadfl.model.rotor import HUMMINGBIRD_AERO, HUMMINGBIRD_ROTOR, GroundEffect
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import parse_vehicle
-from quadfl.sim.plants import AnalyticPlant, PlantEffects, make_mujoco_plant
+from quadfl.sim.plant import AnalyticPlant, PlantEffects, make_mujoco_plant
 from quadfl.sim.scenarios import parse_scenario
 from quadfl.sim.simulate import simulate
 
@@ -259,7 +259,7 @@ def _every_effect():
 def _held_gap(dt: float, horizon: float = 0.6) -> float:
     """Max |p_MuJoCo - p_analytic| [m] under the same held speed commands, every effect on, in wind,
     starting 0.15 m above the floor (ground effect) tilted, moving and spinning."""
-    from quadfl.sim.mujoco_effects import effects_callback
+    from quadfl.sim.plant.mujoco_effects import effects_callback
 
     vehicle = parse_vehicle({"preset": "hummingbird", "aero": {}})
     effects = _every_effect()
@@ -444,8 +444,8 @@ def test_rotor_speeds_without_the_compiled_callback_are_one_line(monkeypatch):
     # Where the struct offsets cannot be found (a MuJoCo whose layout changed), a MuJoCo plant with
     # rotor speeds is refused in one line, a single run as a batch (before any Batch is built):
     # no Python callback flies it 80-100x slower (and mujoco.batch accepts only C callbacks).
-    from quadfl.sim import mujoco_effects
     from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.plant import mujoco_effects
 
     monkeypatch.setattr(mujoco_effects, "_compiled_callback", lambda: None)
     monkeypatch.setattr(mujoco_effects, "OFFSETS_ERROR", "offsets not found")

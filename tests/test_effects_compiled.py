@@ -1,6 +1,6 @@
 """The plant effects on the compiled analytic plant: rotor speeds, RotorPy's aerodynamics and ground effect in
 the engine's RK4 loop (quadfl.sim.engine.plant.effects_derivative), against the Python loop
-(quadfl.sim.plants.AnalyticPlant with effects in quadfl.sim.loop.run_held) and against the compiled MuJoCo plant.
+(quadfl.sim.plant.AnalyticPlant with effects in quadfl.sim.loop.run_held) and against the compiled MuJoCo plant.
 """
 
 from __future__ import annotations

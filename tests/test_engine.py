@@ -31,7 +31,7 @@ from quadfl.model.state import QuadState
 from quadfl.sim import engine as E
 from quadfl.sim.engine import kernels as K
 from quadfl.sim.loop import DIVERGENCE_LIMIT
-from quadfl.sim.plants import MujocoPlant, mujoco_state
+from quadfl.sim.plant import MujocoPlant, mujoco_state
 from quadfl.sim.scenarios import load_scenario, parse_realism
 from quadfl.sim.simulate import simulate
 from quadfl.trajectory.reference import ReferenceSample

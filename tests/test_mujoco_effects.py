@@ -1,4 +1,4 @@
-"""The MuJoCo side of the rotor-speed and aerodynamic plant: quadfl.sim.mujoco_effects.
+"""The MuJoCo side of the rotor-speed and aerodynamic plant: quadfl.sim.plant.mujoco_effects.
 
 The Python callback is checked against MuJoCo's own force mapping (``mj_applyFT``) with the wrench
 evaluated from MuJoCo's own kinematics (``mj_objectVelocity``, the rotor sites); the compiled callback
@@ -28,7 +28,7 @@ from quadfl.model.rotor import (
     ground_effect_gain,
 )
 from quadfl.model.vehicle import Vehicle
-from quadfl.sim import mujoco_effects as fx
+from quadfl.sim.plant import mujoco_effects as fx
 
 EPS = np.finfo(float).eps
 # Every aerodynamic term on: RotorPy's hummingbird has k_flap = 0, so give it a flapping coefficient

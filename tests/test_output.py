@@ -313,7 +313,7 @@ def test_mujoco_log_quaternion_and_body_rate_match_mujoco_itself():
     """Replay the logged rotor forces on a fresh MuJoCo plant (deterministic: the same positions bit for
     bit) and read its free joint: qpos[3:7] and qvel[3:6] must equal the log's quaternion (up to
     sign: q and -q are one rotation) and body rate."""
-    from quadfl.sim.plants import make_mujoco_plant
+    from quadfl.sim.plant import make_mujoco_plant
 
     sc = load_scenario("sim1").with_overrides(duration=0.5)
     log = simulate(sc, "mujoco")

@@ -17,7 +17,7 @@ from quadfl.model.kinematics import euler_jacobian, euler_jacobian_dot, wrap_ang
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.state import QuadState
 from quadfl.sim.metrics import tilt_angle
-from quadfl.sim.plants import AnalyticPlant, MujocoPlant
+from quadfl.sim.plant import AnalyticPlant, MujocoPlant
 
 START_STATES = {
     "at rest": QuadState(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)),

@@ -10,10 +10,10 @@ compared. Each aerodynamic term runs on its own (the others zero, in both codes)
   motor speeds as states) integrated by DOP853 at rtol 1e-12 over each 0.2 s command segment in one
   ``solve_ivp`` call, sampled at 1 ms. :func:`test_segment_reference_is_multirotor_step` shows that this
   is what ``Multirotor.step`` (renormalised quaternion, the clip, motor noise 0) gives step by step.
-* quadfl side: :class:`quadfl.sim.plants.AnalyticPlant` with effects (RK4 on (x, omega), the wrench of
+* quadfl side: :class:`quadfl.sim.plant.AnalyticPlant` with effects (RK4 on (x, omega), the wrench of
   :func:`quadfl.model.rotor.body_wrench_B` in every stage), commanded by the forces f = k_eta w_cmd^2,
-  so that its command map gives back w_cmd. :class:`~quadfl.sim.plants.MujocoPlant` with effects flies the
-  same runs when :mod:`quadfl.sim.mujoco_effects` is usable.
+  so that its command map gives back w_cmd. :class:`~quadfl.sim.plant.MujocoPlant` with effects flies the
+  same runs when :mod:`quadfl.sim.plant.mujoco_effects` is usable.
 
 What the gap is. With the rotors steady (no command change) both plants agree with RotorPy to ~3e-14 m
 over 2 s, every term on (:func:`test_steady_rotors_agree_to_reference_precision`). Each command step
@@ -39,7 +39,7 @@ from scipy.integrate import solve_ivp
 from quadfl.model.kinematics import euler_rates_from_body_rates, quat_from_euler
 from quadfl.model.rotor import HUMMINGBIRD_AERO, HUMMINGBIRD_PARAMS, HUMMINGBIRD_ROTOR, AeroModel
 from quadfl.model.state import QuadState
-from quadfl.sim.plants import AnalyticPlant, PlantEffects, make_mujoco_plant
+from quadfl.sim.plant import AnalyticPlant, PlantEffects, make_mujoco_plant
 
 rotorpy = pytest.importorskip(
     "rotorpy", reason="rotorpy, the oracle of this external check, is not installed (pip install -e '.[test]')"
@@ -205,7 +205,8 @@ def _make_plant(plant: str, case: str, dt: float):
     if plant == "analytic":
         return AnalyticPlant(dt, PARAMS, effects=effects), None
     mujoco_effects = pytest.importorskip(
-        "quadfl.sim.mujoco_effects", reason="quadfl.sim.mujoco_effects (the MuJoCo effects callback) is absent"
+        "quadfl.sim.plant.mujoco_effects",
+        reason="quadfl.sim.plant.mujoco_effects (the MuJoCo effects callback) is absent",
     )
     vehicle = _hummingbird_vehicle()
     return make_mujoco_plant(dt, vehicle, vehicle.params, effects=effects), mujoco_effects.effects_callback()

@@ -10,7 +10,7 @@ from quadfl.control.api import Command
 from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.state import QuadState
-from quadfl.sim.plants import MujocoPlant
+from quadfl.sim.plant import MujocoPlant
 from quadfl.sim.scenarios import parse_scenario
 from quadfl.sim.simulate import simulate
 

@@ -23,7 +23,7 @@ import pytest
 from quadfl.errors import ScenarioError
 from quadfl.model.params import PAPER_PARAMS
 from quadfl.model.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
-from quadfl.sim.plants import held_command_gap
+from quadfl.sim.plant import held_command_gap
 from quadfl.sim.scenarios import load_scenario, parse_scenario
 from quadfl.sim.simulate import simulate
 

@@ -10,8 +10,8 @@ longer (the counts in the lead's notes came from such runs).
 from __future__ import annotations
 
 import math
-import re
 import os
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -25,7 +25,7 @@ from quadfl.errors import LogError, QuadflError, ScenarioError, VehicleError
 from quadfl.model.params import MAX_MAGNITUDE, MIN_VALUE, QuadParams
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import MAX_MJCF_ELEMENTS, Vehicle, import_mjcf, parse_vehicle, vehicle_from_metadata
-from quadfl.sim.plants import AnalyticPlant, held_command_gap, make_mujoco_plant
+from quadfl.sim.plant import AnalyticPlant, held_command_gap, make_mujoco_plant
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "vehicles"
 XFRAME = (EXAMPLES / "xframe.xml").read_text()

@@ -5,7 +5,7 @@ from its recorded initial state, in its recorded wind, under a chosen controller
 (:func:`replay_open_loop`): the recorded motor commands, through the identified thrust map, drive
 the same plant from the recorded initial state, with no feedback.
 
-The plant is :class:`quadfl.sim.plants.AnalyticPlant` with effects: eqs. (3)-(4) under RotorPy's rotor and
+The plant is :class:`quadfl.sim.plant.AnalyticPlant` with effects: eqs. (3)-(4) under RotorPy's rotor and
 air wrench (:func:`quadfl.model.rotor.body_wrench_B`) with first-order rotor speeds, one RK4 step of
 the compiled engine's kernel per call (the arithmetic every analytic run with ``[vehicle.rotor]``
 uses). It is driven here directly, not through :class:`quadfl.sim.simulator.Simulator`, because a
@@ -346,7 +346,7 @@ def _initial_state(log, k: int = 0):
 
 
 def _plant(rv: ReplayVehicle, dt: float):
-    from quadfl.sim.plants import AnalyticPlant, PlantEffects
+    from quadfl.sim.plant import AnalyticPlant, PlantEffects
 
     v = rv.vehicle
     return AnalyticPlant(dt, v.params, effects=PlantEffects(rotor=v.rotor, aero=v.aero))

@@ -4,7 +4,7 @@ kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are 
 * MuJoCo, one run (:func:`run_single`): Python calls ``mj_step`` and one compiled function per step
   (:func:`quadfl.sim.engine.steps.mujoco_run_step`: the check of the step, the read-out, the law,
   limits, noise from pre-drawn streams, wind, the write to ``ctrl`` and the log row); with rotor speeds
-  on the plant of :mod:`quadfl.sim.effects` (the wrench from :mod:`quadfl.sim.mujoco_effects`'
+  on the plant of :mod:`quadfl.sim.effects` (the wrench from :mod:`quadfl.sim.plant.mujoco_effects`'
   compiled passive callback).
 * Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle) or continuous (the
   law inside every RK4 stage).
@@ -12,7 +12,7 @@ kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are 
   per step that runs the same per-vehicle kernel for each live simulation, so every simulation equals
   its single run bit for bit.
 
-Above the plants (:mod:`quadfl.sim.plants`, :mod:`quadfl.sim.effects`) and the engine; called by
+Above the plants (:mod:`quadfl.sim.plant`, :mod:`quadfl.sim.effects`) and the engine; called by
 :func:`quadfl.sim.simulate.simulate` and :mod:`quadfl.sim.batch.lanes`.
 """
 
@@ -72,7 +72,7 @@ def run_config(
     run (:func:`run_single`) and the stepped simulators (:mod:`quadfl.sim.simulator`).
 
     ``realism``: the run's toggles (a default :class:`~quadfl.sim.realism.Realism` for a run on the
-    paper's exact path); ``effects``: the plant's :class:`~quadfl.sim.plants.PlantEffects` or None;
+    paper's exact path); ``effects``: the plant's :class:`~quadfl.sim.plant.PlantEffects` or None;
     ``law``, ``params``, ``gains``, ``law_gains`` and ``lost_track``: the compiled law's (the paper's
     with the scenario's vehicle and gains where the command comes from outside, which leaves them unused);
     ``estimated``: the run has an estimator, whose accelerometer on MuJoCo with effects feels the
@@ -144,7 +144,7 @@ def run_single(
         r = Realism()
     every = r.control_every(dt)
     fl.reset()
-    from quadfl.sim.plants import plant_effects
+    from quadfl.sim.plant import plant_effects
 
     effects = plant_effects(scenario) if getattr(scenario, "plant_vehicle", None) is not None else None
     if effects is not None and engine != "mujoco" and mode != "held":
@@ -175,7 +175,7 @@ def run_single(
         code, k = _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar)
         t = t_grid[min(k, n)]
     else:
-        if effects is not None:  # z[12:16] holds the rotor speeds (quadfl.sim.plants.AnalyticPlant with effects)
+        if effects is not None:  # z[12:16] holds the rotor speeds (quadfl.sim.plant.AnalyticPlant with effects)
             from quadfl.model.rotor import commanded_rotor_speeds
 
             rotor0 = commanded_rotor_speeds(effects.rotor, rotor0)
@@ -236,7 +236,7 @@ def _chunks(run, wk: np.ndarray, n: int, pbar, size: int = 1000) -> tuple[int, i
 
 def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
     """(exit code, stop step) of a run on the plant vehicle's MuJoCo model (rotor lag: act = forces)."""
-    from quadfl.sim.plants import build_plant
+    from quadfl.sim.plant import build_plant
 
     plant = build_plant(scenario, "mujoco", plant_params, extended, r.rotor_lag)
     plant.reset(scenario.initial)
@@ -251,8 +251,8 @@ def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, 
     wrench from the compiled passive callback, installed once per process when the model is built;
     the kernel writes each step's wind into the model's userdata)."""
     from quadfl.model.rotor import commanded_rotor_speeds
-    from quadfl.sim import mujoco_effects as E
-    from quadfl.sim.plants import build_plant
+    from quadfl.sim.plant import build_plant
+    from quadfl.sim.plant import mujoco_effects as E
 
     plant = build_plant(scenario, "mujoco", plant_params, True, 0.0, effects)
     plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
@@ -339,9 +339,9 @@ def batch_group_loop(
     qpos, qvel, ctrl, xfrc = b.qpos, b.qvel, b.ctrl, b.xfrc_applied
     effects = inputs.get("effects")
     act = b.act if lag is not None or effects is not None else np.zeros((n, 0))
-    air = np.zeros((n, 0))  # each step's wind for the aerodynamics' callback (quadfl.sim.mujoco_effects)
+    air = np.zeros((n, 0))  # each step's wind for the aerodynamics' callback (quadfl.sim.plant.mujoco_effects)
     if effects is not None and wind is not None:
-        from quadfl.sim.mujoco_effects import wind_slice
+        from quadfl.sim.plant.mujoco_effects import wind_slice
 
         air = b.userdata[:, wind_slice(b.model)]
     body = int(b.model.jnt_bodyid[0])
@@ -412,7 +412,7 @@ def _batch_estimators(scenario, inputs: dict, cfg: np.ndarray, n: int, slots: in
         row[K.C_PVEH + K.V_M] = float(plant["mass"][i]) if plant is not None and fx is None else params.mass
         row[K.C_PVEH + K.V_B : K.C_PVEH + K.V_B + 16] = veh[K.V_B : K.V_B + 16]
         if fx is not None:
-            from quadfl.sim.plants import PlantEffects
+            from quadfl.sim.plant import PlantEffects
 
             _effects_config(row, PlantEffects(fx["rotor"][i], fx["aero"][i], fx["ground"][i]), params)
         state = QuadState(init["position"][i], init["velocity"][i], init["attitude"][i], init["attitude_rate"][i])

@@ -1,8 +1,8 @@
 """Which runs have plant effects, and which of them the compiled engine flies.
 
 The effects are what the plant has beyond the controller's model: rotor speeds, RotorPy's
-aerodynamics and ground effect (the effect set :class:`~quadfl.sim.plants.PlantEffects` of the two
-plants, gathered by :func:`~quadfl.sim.plants.plant_effects`), the transport delay
+aerodynamics and ground effect (the effect set :class:`~quadfl.sim.plant.PlantEffects` of the two
+plants, gathered by :func:`~quadfl.sim.plant.plant_effects`), the transport delay
 (``[realism] latency``) and the state estimator (``[realism.estimator]``). A run with any of them is
 held and extended (applied forces and saturation logged, with ``rotor_speeds`` and ``estimate_*``
 where they apply). A compiled controller flies it in the compiled engine (:func:`compiled_effects`;

@@ -1,7 +1,7 @@
 """The Python closed loop of held control: one ordered list of stages over either plant.
 
 :func:`run_held` flies a controller the compiled engine does not run (a user's, in Python) on the
-plant of :func:`quadfl.sim.plants.build_plant` (MuJoCo or analytic, with or without the effect set).
+plant of :func:`quadfl.sim.plant.build_plant` (MuJoCo or analytic, with or without the effect set).
 Per physics step k: read the true state; set the wind (air velocity of the aerodynamics, gusts, and
 the lumped drag force); the estimator (option: ``[realism.estimator]``); the delay line (option:
 ``[realism] latency``); at control steps the measurement noise and the controller, held over the
@@ -27,7 +27,7 @@ from quadfl.errors import DivergenceError
 from quadfl.model.params import QuadParams
 from quadfl.model.rotor import commanded_rotor_speeds
 from quadfl.model.state import QuadState
-from quadfl.sim.plants import MujocoPlant, build_plant, plant_effects
+from quadfl.sim.plant import MujocoPlant, build_plant, plant_effects
 from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.trajectory.reference import ReferenceSample
 

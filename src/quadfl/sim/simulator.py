@@ -240,7 +240,7 @@ class Simulator:
         from quadfl.sim.drivers import run_config
         from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import reference_table
-        from quadfl.sim.plants import plant_effects
+        from quadfl.sim.plant import plant_effects
         from quadfl.sim.simulate import check_run_memory
 
         sc = as_scenario(scenario)
@@ -298,7 +298,7 @@ class Simulator:
         sc = self.scenario
         if self.engine != "mujoco":
             return None
-        from quadfl.sim.plants import build_plant
+        from quadfl.sim.plant import build_plant
 
         return build_plant(sc, "mujoco", self.params, self.extended, sc.realism.rotor_lag, self.effects)
 
@@ -363,7 +363,7 @@ class Simulator:
             self._m, self._d = plant.model, d
             air = np.zeros(0)
             if self.effects is not None:
-                from quadfl.sim import mujoco_effects as E
+                from quadfl.sim.plant import mujoco_effects as E
 
                 air = d.userdata[E.wind_slice(plant.model)]
             self._io = (d.qpos, d.qvel, d.warning.number, d.ctrl, d.act, d.xfrc_applied[int(plant.body_id)], air)
@@ -537,7 +537,7 @@ class BatchSimulator:
         from quadfl.sim.batch.overrides import check_overrides, per_simulation_inputs
         from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import _batch_configs, reference_table
-        from quadfl.sim.plants import plant_effects
+        from quadfl.sim.plant import plant_effects
 
         sc = as_scenario(scenario)
         if engine not in ENGINES:
@@ -606,7 +606,7 @@ class BatchSimulator:
         """Each lane's configuration for the analytic plant (its case's, as a single Simulator's)."""
         from quadfl.sim.batch.overrides import case
         from quadfl.sim.drivers import run_config
-        from quadfl.sim.plants import plant_effects
+        from quadfl.sim.plant import plant_effects
 
         rows = np.empty((self.n, K.CFG_SIZE))
         for i in range(self.n):
@@ -622,7 +622,7 @@ class BatchSimulator:
 
         sc, inputs = self.scenario, self.inputs
         if inputs.get("effects") is not None:
-            from quadfl.sim import mujoco_effects
+            from quadfl.sim.plant import mujoco_effects
 
             mujoco_effects.install_callback()  # one line where it is unavailable
         self._rotor0 = np.broadcast_to(sc.plant_vehicle.params.hover_forces, (self.n, 4)).copy()
@@ -638,7 +638,7 @@ class BatchSimulator:
         self._act = b.act if (inputs["lag"] is not None or inputs.get("effects") is not None) else np.zeros((self.n, 0))
         self._air = np.zeros((self.n, 0))
         if inputs.get("effects") is not None and inputs["wind"] is not None:
-            from quadfl.sim.mujoco_effects import wind_slice
+            from quadfl.sim.plant.mujoco_effects import wind_slice
 
             self._air = b.userdata[:, wind_slice(b.model)]
         self._body = int(b.model.jnt_bodyid[0])
@@ -676,7 +676,7 @@ class BatchSimulator:
         and gust streams (one per lane reset), default each lane's own. ``initial``: new initial
         states of the reset lanes (fields (lanes reset, 3), in lane order), kept as theirs."""
         from quadfl.model.rotor import commanded_rotor_speeds
-        from quadfl.sim.plants import mujoco_state
+        from quadfl.sim.plant import mujoco_state
 
         idx = self._lanes(lanes)
         if seeds is not None:
@@ -745,7 +745,7 @@ class BatchSimulator:
 
     def _lane_effects(self, i: int):
         from quadfl.sim.batch.overrides import case
-        from quadfl.sim.plants import plant_effects
+        from quadfl.sim.plant import plant_effects
 
         return plant_effects(case(self.scenario, self.ov, i)[0])
 

@@ -223,7 +223,7 @@ def simulate_batch(
 
         check_delay_memory(int(inputs["delay"].max()), scenario.n_steps, n, scenario.dt)
     if inputs.get("effects") is not None:
-        from quadfl.sim import mujoco_effects
+        from quadfl.sim.plant import mujoco_effects
 
         # the rotors' and the air's wrench on every thread, installed once per process (one line
         # before any Batch is built where the compiled callback is unavailable)

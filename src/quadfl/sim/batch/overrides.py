@@ -409,7 +409,7 @@ def _effects_inputs(scenario: Scenario, ov: dict[str, np.ndarray], n: int, param
     """Per simulation (lists of N): the plant's rotor model, aerodynamics, ground effect and
     parameters (its geometry for the callback's coefficients), or None when the plant vehicle has
     no rotor model. Simulations without an override share the nominal objects."""
-    from quadfl.sim.plants import plant_effects
+    from quadfl.sim.plant import plant_effects
 
     nominal = plant_effects(scenario)
     if nominal is None:

@@ -15,7 +15,7 @@ from quadfl.model.params import X_DIRECTIONS
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import principal_inertia
 from quadfl.sim.batch.overrides import check_overrides, check_plant_variation, per_simulation_inputs
-from quadfl.sim.plants import ROTOR_DIRECTIONS, mujoco_state
+from quadfl.sim.plant import ROTOR_DIRECTIONS, mujoco_state
 from quadfl.sim.scenarios import Scenario
 
 __all__ = ["build_batch", "drive", "Stopped", "bare_step_batch"]
@@ -37,11 +37,11 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
     vehicle = scenario.plant_vehicle
     plant = inputs.get("plant")
     # products of inertia in any simulation: MuJoCo's general inertial frame, as a single run with
-    # such plant parameters has (plants.build_mujoco_model)
+    # such plant parameters has (quadfl.sim.plant.build_mujoco_model)
     general = plant is not None and bool(np.any(plant["inertia"] - plant["inertia"] * np.eye(3) != 0))
     effects = inputs.get("effects")
     if effects is not None:
-        from quadfl.sim.plants import effects_model
+        from quadfl.sim.plant import effects_model
 
         model = effects_model(dt, vehicle, vehicle.params, _nominal_effects(scenario), general)
     else:
@@ -88,7 +88,7 @@ def _make_batch(scenario: Scenario, inputs: dict, n: int, nthread: int, rotor0: 
 
 
 def _nominal_effects(scenario: Scenario):
-    from quadfl.sim.plants import plant_effects
+    from quadfl.sim.plant import plant_effects
 
     fx = plant_effects(scenario)
     assert fx is not None  # inputs["effects"] exists only for a plant with a rotor model
@@ -97,9 +97,9 @@ def _nominal_effects(scenario: Scenario):
 
 def _set_effects(b: mjbatch.Batch, model: mujoco.MjModel, effects: dict, n: int, rotor0: np.ndarray) -> None:
     """Each simulation's rotor, aerodynamic and ground-effect coefficients (its row of the callback's
-    numeric, :mod:`quadfl.sim.mujoco_effects`), motor time constant and initial rotor speeds."""
+    numeric, :mod:`quadfl.sim.plant.mujoco_effects`), motor time constant and initial rotor speeds."""
     from quadfl.model.rotor import commanded_rotor_speeds
-    from quadfl.sim import mujoco_effects as E
+    from quadfl.sim.plant import mujoco_effects as E
 
     vec = E._coefficients(model)
     assert vec is not None  # effects_model put them there

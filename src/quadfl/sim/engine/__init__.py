@@ -7,7 +7,7 @@ log and exit codes (:func:`log_arrays`, :func:`failure`).
 
 Plant effects (:mod:`quadfl.sim.effects`): rotor speeds, aerodynamics, ground effect and latency run
 in the kernels on both plants (configuration block ``C_SPEED`` ... ``C_DELAY``; on MuJoCo the wrench
-comes from :mod:`quadfl.sim.mujoco_effects`' compiled passive callback, whose wind the step kernel
+comes from :mod:`quadfl.sim.plant.mujoco_effects`' compiled passive callback, whose wind the step kernel
 writes; the latency's ring buffer extends the work vector, :func:`work_size`); the estimator is
 compiled too (:mod:`quadfl.sim.engine.estimator`, :class:`EstimatorSetup`).
 
@@ -131,12 +131,12 @@ def make_config(
     """One run's configuration vector (kernels.C_*); ``law_gains``: a baseline's (:func:`law_gains_vector`).
 
     ``rotor``: the plant's :class:`~quadfl.model.rotor.RotorModel` (MuJoCo with rotor speeds,
-    :mod:`quadfl.sim.mujoco_effects`): commands become speeds sqrt(f / k_eta) within its thrust range.
+    :mod:`quadfl.sim.plant.mujoco_effects`): commands become speeds sqrt(f / k_eta) within its thrust range.
     ``air``: the plant has aerodynamics, so the wind (and gusts) are tracked even without ``drag``.
     ``delay``: the latency in steps (the law reads the state of ``delay`` steps ago; the work vector
     then needs :func:`delay_rows` more states).
-    ``effects``: the analytic plant's :class:`~quadfl.sim.plants.PlantEffects` (rotor speeds as states,
-    the wrench of :func:`quadfl.sim.plants.effects_wrench`), with ``effects_params`` the plant's
+    ``effects``: the analytic plant's :class:`~quadfl.sim.plant.PlantEffects` (rotor speeds as states,
+    the wrench of :func:`quadfl.sim.plant.effects_wrench`), with ``effects_params`` the plant's
     parameters (hub positions, COM, reaction-torque signs); it implies ``rotor`` = ``effects.rotor``."""
     c = np.zeros(K.CFG_SIZE)
     c[K.C_DT], c[K.C_EVERY] = dt, every
@@ -179,7 +179,7 @@ def make_config(
 
 def _effects_config(c: np.ndarray, effects, params: QuadParams) -> None:
     """The analytic plant's effects block of ``c`` (kernels.C_KM ... C_TAUM), as
-    :class:`quadfl.sim.plants.AnalyticPlant` with effects reads them from ``effects`` and ``params``."""
+    :class:`quadfl.sim.plant.AnalyticPlant` with effects reads them from ``effects`` and ``params``."""
     rotor = effects.rotor
     c[K.C_KM], c[K.C_TAUM] = rotor.k_m, rotor.tau_m
     c[K.C_YAWS : K.C_YAWS + 4] = np.asarray(params.rotor_yaw_signs, float)

@@ -60,12 +60,12 @@ C_GAINS = 24
 C_VEH = C_GAINS + GAINS_SIZE
 C_PVEH = C_VEH + VEH_SIZE
 C_LGAINS = C_PVEH + VEH_SIZE
-# Rotor speeds (the MuJoCo plant of quadfl.sim.mujoco_effects): C_SPEED 1.0 maps the clipped
+# Rotor speeds (the MuJoCo plant of quadfl.sim.plant.mujoco_effects): C_SPEED 1.0 maps the clipped
 # force to the commanded speed sqrt(f / k_eta) (C_KETA), after clipping it to the rotors' thrust range
 # [C_FMIN, C_FMAX]; the applied forces are then k_eta act^2 and the rotor speeds act go to L_OMEGA.
 C_SPEED = C_LGAINS + LGAINS_SIZE
 C_KETA, C_FMIN, C_FMAX = C_SPEED + 1, C_SPEED + 2, C_SPEED + 3
-# The analytic plant's effects (quadfl.sim.effects.AnalyticEffectsPlant; read where C_SPEED):
+# The analytic plant's effects (quadfl.sim.plant.AnalyticPlant with effects; read where C_SPEED):
 # k_m [N m s^2/rad^2], the reaction-torque signs s_1..4, the hubs r_1..4 from the COM (4 x 3, body
 # frame) [m], aerodynamics on (1.0) and c_Dx, c_Dy, c_Dz, k_d, k_z, k_flap, k_h (RotorPy's keys),
 # ground effect on (1.0) and rotor radius [m], floor height [m], min height ratio, and tau_m [s].

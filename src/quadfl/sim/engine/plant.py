@@ -2,9 +2,9 @@
 
 :func:`analytic_held_run` is the sampled-and-held loop with every realism toggle;
 :func:`analytic_continuous_run` the continuous one (the paper's law inside every RK4 stage). The
-formulas are :mod:`quadfl.model.dynamics`' and :mod:`quadfl.sim.plants`', in the same order.
+formulas are :mod:`quadfl.model.dynamics`' and :mod:`quadfl.sim.plant`', in the same order.
 With rotor speeds (``C_SPEED``) the held loop integrates
-:class:`quadfl.sim.effects.AnalyticEffectsPlant` instead (:func:`effects_plant_step`): z = (x, omega),
+:class:`quadfl.sim.plant.AnalyticPlant` with effects instead (:func:`effects_plant_step`): z = (x, omega),
 the rotors' and the air's wrench of :func:`effects_derivative` in every RK4 stage.
 """
 
@@ -182,7 +182,7 @@ def rotor_air_wrench(
 ):
     """(F_B, M_B about the COM) of the rotors and the air, in scalar form: quadfl.model.rotor.body_wrench_B
     in the same order of operations (both plants' home of it: the analytic kernel
-    :func:`effects_derivative` and MuJoCo's passive callback, :mod:`quadfl.sim.mujoco_effects`).
+    :func:`effects_derivative` and MuJoCo's passive callback, :mod:`quadfl.sim.plant.mujoco_effects`).
 
     ``om`` (4,) rotor speeds [rad/s]; ``pos`` (12,) hub positions from a reference point in B [m] and
     (cx, cy, cz) the COM from that point (0 where ``pos`` is from the COM), so r_i = p_i - c;
@@ -240,10 +240,10 @@ def rotor_air_wrench(
 
 @kernel
 def effects_derivative(z, omega_cmd, air, fw, cfg, dz):
-    """AnalyticEffectsPlant.derivative: z' of z = (x (12), omega (4)) with omega_cmd [rad/s], the wind
+    """The effects derivative of AnalyticPlant: z' of z = (x (12), omega (4)) with omega_cmd [rad/s], the wind
     ``air`` (3,) [m/s] (world frame) and the world force ``fw`` (3,) [N] on the COM held.
 
-    The wrench is :func:`quadfl.sim.effects.effects_wrench` (quadfl.model.rotor.body_wrench_B) in
+    The wrench is :func:`quadfl.sim.plant.effects_wrench` (quadfl.model.rotor.body_wrench_B) in
     scalar form (:func:`rotor_air_wrench`, which the MuJoCo callback calls too), in the same order:
     v_a,B = R^T (p' - w), omega_B = J alpha', hub airspeeds v_a + omega x r_i, the ground-effect gain
     of each hub's world height p_z + (R r_i)_z. Then dynamics.rigid_body_derivative: p'' =
@@ -307,7 +307,7 @@ def effects_derivative(z, omega_cmd, air, fw, cfg, dz):
 
 @kernel
 def effects_plant_step(z, f_app, air, fw, cfg, scratch):
-    """One RK4 step (AnalyticEffectsPlant.step) of z = (x, omega) (16,): the speed command
+    """One RK4 step (AnalyticPlant.step with effects) of z = (x, omega) (16,): the speed command
     omega_cmd = sqrt(f / k_eta) of the applied forces ``f_app`` (already within the rotors' thrust
     range, :func:`quadfl.sim.engine.stages.actuate`), the wind and the world force held."""
     h = cfg[C_DT]
@@ -336,7 +336,7 @@ def effects_plant_step(z, f_app, air, fw, cfg, scratch):
 def specific_force(s, act, cfg, wk, fb):
     """f_B = (F_B + R^T F_W) / m [m/s^2] into ``fb`` (3,): the non-gravity force per unit mass in the
     body frame at the true state ``s``, what an ideal accelerometer at the COM reads
-    (quadfl.sim.effects.specific_force_B and quadfl.sim.plants.ideal_specific_force_B). F_B: with rotor speeds
+    (quadfl.sim.plant.specific_force_B and quadfl.sim.plant.ideal_specific_force_B). F_B: with rotor speeds
     ``act`` (C_SPEED) the rotors' and the air's wrench (:func:`rotor_air_wrench`, the wind of
     wk[W_AIR]); else the thrust of the applied forces, row 0 of the plant's mixer times ``act``
     (rotor lag) or wk[W_FAPP] (the forces applied over the last step). F_W: the wind's drag wk[W_FW]."""

@@ -23,7 +23,7 @@ def unwrap_near(angle, previous):
 def readout_mujoco(qpos, qvel, veh, has_com, yaw_prev, s):
     """The MuJoCo free joint's state in the paper's coordinates, into ``s``; returns the unwrapped yaw.
 
-    As :meth:`quadfl.sim.plants.MujocoPlant.measure`: normalise the quaternion, XYZ Euler angles
+    As :meth:`quadfl.sim.plant.MujocoPlant.measure`: normalise the quaternion, XYZ Euler angles
     (kinematics.euler_components_from_quat), yaw unwrapped to the previous yaw, alpha' = J^-1 omega_B
     (eq. 2 inverted). With a COM offset c_B (``has_com``): p = qpos[:3] + R c_B and
     p' = qvel[:3] + R (omega_B x c_B); R_WB, the unit quaternion, omega_B

@@ -74,7 +74,7 @@ from quadfl.sim.engine.readout import fill_trig
 def delay_slot(k, s, cfg, wk):
     """Where the state the law reads at step k starts in ``wk``: -1 for ``s`` itself, or with latency
     (C_DELAY = d steps) the slot of step max(k - d, 0) in a ring buffer at wk[W_RING:], which this
-    call also stores ``s`` in (quadfl.sim.effects.run_effects' delay line: slot k mod (d + 1);
+    call also stores ``s`` in (quadfl.sim.loop.run_held's delay line: slot k mod (d + 1);
     min(d, n) + 1 slots suffice, as a run of n steps with d > n reads only step 0's)."""
     d = int(cfg[C_DELAY])
     if d <= 0:

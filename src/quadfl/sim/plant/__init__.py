@@ -8,7 +8,7 @@ or none (eq. (1) rotors, optionally lagged):
 * :class:`MujocoPlant`: the vehicle's MuJoCo model stepped by ``mj_step`` (RK4); with effects its
   actuators are first-order filters (act = omega, ctrl = omega_cmd) and the wrench of
   :func:`effects_wrench` is applied by the compiled passive-force callback
-  (:mod:`quadfl.sim.mujoco_effects`) in every RK4 stage. Built by :func:`make_mujoco_plant`.
+  (:mod:`quadfl.sim.plant.mujoco_effects`) in every RK4 stage. Built by :func:`make_mujoco_plant`.
 * :class:`AnalyticPlant`: RK4 in the compiled kernel on x (12,) with the lagged rotor forces or, with
   effects, z = (x, omega) (16,) under the wrench of :func:`effects_wrench` evaluated in every stage and
   omega' = (omega_cmd - omega) / tau_m.

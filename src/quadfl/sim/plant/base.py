@@ -20,7 +20,15 @@ from quadfl.model.rotor import (
 )
 from quadfl.model.state import QuadState
 
-__all__ = ["Plant", "PlantEffects", "rk4_step", "effects_wrench", "specific_force_B", "ideal_specific_force_B", "ROTOR_DIRECTIONS"]
+__all__ = [
+    "Plant",
+    "PlantEffects",
+    "rk4_step",
+    "effects_wrench",
+    "specific_force_B",
+    "ideal_specific_force_B",
+    "ROTOR_DIRECTIONS",
+]
 
 
 class Plant(Protocol):

@@ -21,7 +21,15 @@ from quadfl.model.template import load_model
 from quadfl.model.vehicle import PAPER_VEHICLE, Vehicle, apply_plant_params
 from quadfl.sim.plant.base import PlantEffects, ideal_specific_force_B, specific_force_B
 
-__all__ = ["MujocoPlant", "mujoco_state", "build_mujoco_model", "shared_model", "effects_model", "make_mujoco_plant", "MODEL_CACHE_SIZE"]
+__all__ = [
+    "MujocoPlant",
+    "mujoco_state",
+    "build_mujoco_model",
+    "shared_model",
+    "effects_model",
+    "make_mujoco_plant",
+    "MODEL_CACHE_SIZE",
+]
 
 
 def mujoco_state(state: QuadState, com_B: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +87,7 @@ class MujocoPlant:
     With ``effects`` (a model from :func:`effects_model`) the actuators are the rotor speeds'
     filters, ``act`` = omega [rad/s] and ``ctrl`` = omega_cmd of the commanded forces
     (:func:`~quadfl.model.rotor.commanded_rotor_speeds`), and the rotors' and the air's wrench
-    (:func:`effects_wrench`) is applied by the passive-force callback of :mod:`quadfl.sim.mujoco_effects`
+    (:func:`effects_wrench`) is applied by the passive-force callback of :mod:`quadfl.sim.plant.mujoco_effects`
     (installed once per process when the model is built; it leaves models without quadfl's
     coefficients alone), which reads the wind from the model's userdata (:meth:`set_wind`).
     """
@@ -130,7 +138,7 @@ class MujocoPlant:
         if self.effects is None:
             self.wind_W = np.asarray(wind_W, float)
             return
-        from quadfl.sim import mujoco_effects as E
+        from quadfl.sim.plant import mujoco_effects as E
 
         self.wind_W = np.asarray(wind_W, float).copy()
         E.set_wind(self.data, self.wind_W)
@@ -241,12 +249,12 @@ def effects_model(
     shared: bool = False,
 ) -> mujoco.MjModel:
     """The plant vehicle's MuJoCo model at step dt with the rotor speeds as actuator filters and the
-    callback's coefficients (:mod:`quadfl.sim.mujoco_effects`) of ``params`` (a plant override's mass,
+    callback's coefficients (:mod:`quadfl.sim.plant.mujoco_effects`) of ``params`` (a plant override's mass,
     inertia, rotor sites and COM written in) and ``effects``, finished (ids filled). Building one
-    installs the passive callback (once per process, :func:`quadfl.sim.mujoco_effects.install_callback`:
+    installs the passive callback (once per process, :func:`quadfl.sim.plant.mujoco_effects.install_callback`:
     one line where it is unavailable). ``shared``: compiled once per process for these arguments and
     shared (:func:`shared_model`), for plants that only read it."""
-    from quadfl.sim import mujoco_effects as E
+    from quadfl.sim.plant import mujoco_effects as E
 
     E.install_callback()
     if shared:
