@@ -316,7 +316,7 @@ def test_bad_scenario_requirement_one_line(tmp_path, capsys):
 def _fake_run(result, interrupted=False, only_passed=None):
     only_passed = not interrupted if only_passed is None else only_passed
 
-    def run_campaign(campaign, *, threads=None, progress=None, stop=None, scheduler=None):
+    def run_campaign(campaign, *, threads=None, progress=None, stop=None, scheduler=None, flights=None):
         if progress is not None:
             progress(3, 3)
         return CampaignResult(
