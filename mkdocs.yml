@@ -104,5 +104,7 @@ nav:
       - quadfl.viz: api/viz.md
       - quadfl.studies: api/studies.md
       - quadfl.verify: api/verify.md
+      - quadfl.flight: api/flight.md
+      - quadfl.gym: api/gym.md
       - quadfl.errors and helpers: api/errors.md
   - Changelog: changelog.md
