@@ -21,6 +21,7 @@ from quadfl.sim.engine.layout import (
     C_GAINS,
     C_GB,
     C_GSIG,
+    C_KETA,
     C_LAW,
     C_LGAINS,
     C_LIM,
@@ -220,3 +221,21 @@ def wind_now(k, s, cfg, wk, gust):
         wk[W_AIR + i] = cfg[C_WVEL + i] + wk[W_GUST + i]
     kd = -cfg[C_DRAG] * math.sqrt(x * x + y * y + z * z)
     wk[W_FW], wk[W_FW + 1], wk[W_FW + 2] = kd * x, kd * y, kd * z
+
+
+@kernel
+def mujoco_inputs(cfg, wk, ctrl, xfrc, air):
+    """What MuJoCo's step reads from a control step's stages: ``ctrl`` the applied forces, or the rotor
+    speed command sqrt(f / k_eta) on a rotor-speed plant (:func:`quadfl.model.rotor.commanded_rotor_speeds`);
+    with wind, the body's external force ``xfrc`` [N, world] and the air velocity ``air`` [m/s, world]
+    the passive callback reads (where the model has one)."""
+    if cfg[C_SPEED] != 0.0:
+        for i in range(4):
+            ctrl[i] = math.sqrt(wk[W_FAPP + i] / cfg[C_KETA])
+    else:
+        for i in range(4):
+            ctrl[i] = wk[W_FAPP + i]
+    if cfg[C_WIND] != 0.0:
+        xfrc[0], xfrc[1], xfrc[2] = wk[W_FW], wk[W_FW + 1], wk[W_FW + 2]
+        if air.shape[0] >= 3:
+            air[0], air[1], air[2] = wk[W_AIR], wk[W_AIR + 1], wk[W_AIR + 2]

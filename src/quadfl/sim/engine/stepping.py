@@ -27,7 +27,6 @@ from quadfl.sim.engine.layout import (
     C_COM,
     C_EST,
     C_EVERY,
-    C_KETA,
     C_NOISE,
     C_NSTD,
     C_PVEH,
@@ -58,7 +57,7 @@ from quadfl.sim.engine.layout import (
 from quadfl.sim.engine.plant import analytic_plant_step, effects_plant_step, sense
 from quadfl.sim.engine.readout import complete_state, fill_trig, readout_mujoco
 from quadfl.sim.engine.record import finite_within, mujoco_check, record
-from quadfl.sim.engine.stages import actuate, delay_slot
+from quadfl.sim.engine.stages import actuate, delay_slot, mujoco_inputs
 
 CMD_SIZE = 10
 """A command row: rotor forces f_1..f_4 [N], tau_B (3) [N m], thrust u [N], thrust rate u' [N/s] (NaN if none),
@@ -147,16 +146,7 @@ def mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row):
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     actuate(k, s, cfg, wk, gust, act)
     record(k, s, cfg, wk, ref, act, row)
-    if cfg[C_SPEED] != 0.0:
-        for i in range(4):
-            ctrl[i] = math.sqrt(wk[W_FAPP + i] / cfg[C_KETA])
-    else:
-        for i in range(4):
-            ctrl[i] = wk[W_FAPP + i]
-    if cfg[C_WIND] != 0.0:
-        xfrc[0], xfrc[1], xfrc[2] = wk[W_FW], wk[W_FW + 1], wk[W_FW + 2]
-        if air.shape[0] >= 3:
-            air[0], air[1], air[2] = wk[W_AIR], wk[W_AIR + 1], wk[W_AIR + 2]
+    mujoco_inputs(cfg, wk, ctrl, xfrc, air)
     return OK
 
 

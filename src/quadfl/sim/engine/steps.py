@@ -6,31 +6,23 @@ for bit).
 
 from __future__ import annotations
 
-import math
-
 from quadfl.sim.engine.compiling import kernel
 from quadfl.sim.engine.layout import (
     C_COM,
     C_EST,
-    C_KETA,
     C_PVEH,
-    C_SPEED,
     C_WARN,
-    C_WIND,
     OK,
     S_TRIG,
     STATE_SIZE,
     VEH_SIZE,
-    W_AIR,
-    W_FAPP,
-    W_FW,
     W_TRUE,
     W_YAW,
 )
 from quadfl.sim.engine.plant import sense
 from quadfl.sim.engine.readout import readout_mujoco
 from quadfl.sim.engine.record import accumulate, mujoco_check, record
-from quadfl.sim.engine.stages import actuate, delayed_control
+from quadfl.sim.engine.stages import actuate, delayed_control, mujoco_inputs
 
 
 @kernel
@@ -54,16 +46,7 @@ def mujoco_vehicle_step(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, ref,
         return code
     actuate(k, s, cfg, wk, gust, act)
     record(k, s, cfg, wk, ref, act, row)
-    if cfg[C_SPEED] != 0.0:  # the rotor speed command sqrt(f / k_eta) (quadfl.model.rotor.commanded_rotor_speeds)
-        for i in range(4):
-            ctrl[i] = math.sqrt(wk[W_FAPP + i] / cfg[C_KETA])
-    else:
-        for i in range(4):
-            ctrl[i] = wk[W_FAPP + i]
-    if cfg[C_WIND] != 0.0:
-        xfrc[0], xfrc[1], xfrc[2] = wk[W_FW], wk[W_FW + 1], wk[W_FW + 2]
-        if air.shape[0] >= 3:
-            air[0], air[1], air[2] = wk[W_AIR], wk[W_AIR + 1], wk[W_AIR + 2]
+    mujoco_inputs(cfg, wk, ctrl, xfrc, air)
     return OK
 
 
