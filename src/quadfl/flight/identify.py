@@ -1468,7 +1468,7 @@ def _blas_threads(limit: int | None):
     if limit is None:
         return nullcontext()
     try:
-        from threadpoolctl import threadpool_limits  # type: ignore[import-not-found, unused-ignore]
+        from threadpoolctl import threadpool_limits
     except ImportError:
         return nullcontext()
     return threadpool_limits(limits=limit, user_api="blas")

@@ -48,7 +48,7 @@ def make_sb3_vec_env(task: str = "hover", num_envs: int = 64, *, seed: int | Non
         def reset(self):
             obs = self.lanes.reset_all(self._seed)
             self._seed = None
-            self.reset_infos = [{} for _ in range(self.num_envs)]
+            self.reset_infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
             return obs
 
         def step_async(self, actions: np.ndarray) -> None:
