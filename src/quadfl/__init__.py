@@ -49,6 +49,8 @@ The public names, by role:
 
 import os as _os
 
+from quadfl._lazy import lazy_exports as _lazy_exports
+
 _os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering without a display; before any mujoco import
 
 __version__ = "0.1.0"
@@ -101,17 +103,4 @@ _HOMES = {
 __all__ = ["__version__", *_HOMES]
 
 
-def __getattr__(name: str):
-    """A public name, imported from its home module on first use (PEP 562), then kept here."""
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module 'quadfl' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(home), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_HOMES))
+__getattr__, __dir__ = _lazy_exports(__name__, globals(), _HOMES)  # each public name from its home on first use

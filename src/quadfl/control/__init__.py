@@ -22,6 +22,8 @@ import sys
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
+from quadfl._lazy import lazy_exports as _lazy_exports
+
 if TYPE_CHECKING:
     from quadfl.control.api import Controller
     from quadfl.control.gains import Gains
@@ -65,19 +67,7 @@ _HOMES = {
 the learned policies (and their ONNX or PyTorch readers)."""
 
 
-def __getattr__(name: str):
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module 'quadfl.control' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(home), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_HOMES))
+__getattr__, __dir__ = _lazy_exports(__name__, globals(), _HOMES)  # each public name from its home on first use
 
 
 def _paper(params: QuadParams, gains: Gains) -> Controller:
