@@ -43,8 +43,8 @@ def bench_core(repeat: int = 3, steps: int = 5000) -> None:
 
     from quadfl.model.params import PAPER_PARAMS
     from quadfl.model.template import load_model
-    from quadfl.sim.scenarios import load_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.simulate import simulate
     from quadfl.studies.reproduce import reproduce
 
     model = load_model(0.001)

@@ -8,7 +8,7 @@ that load from other processes hurts every side alike):
 * replay: the same bare loop flying the closed loop's own applied forces (recorded once beforehand,
   copied into ``ctrl`` each step): what MuJoCo alone costs for the same motion. A vehicle that turns
   costs MuJoCo about 5 % more per step than one at rest, so closed / replay is quadfl's own overhead;
-* closed: :func:`quadfl.sim.batch.simulate_batch` on Sim 1 (read-out, law, realism, metrics; in lanes,
+* closed: :func:`quadfl.sim.run.batch.simulate_batch` on Sim 1 (read-out, law, realism, metrics; in lanes,
   one Batch per thread, unless ``--one-batch``), timed between its first and last progress report so
   that set-up is excluded;
 
@@ -43,7 +43,7 @@ def _closed_loop_seconds_per_step(
     scenario, n: int, threads: int, group: bool | None = None, controller: str = "paper"
 ) -> tuple[float, float]:
     """(wall, CPU) seconds per step of the closed loop, between its first and last progress report."""
-    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.run.batch import simulate_batch
 
     marks: list[tuple[int, float, float]] = []
     simulate_batch(
@@ -62,7 +62,7 @@ def _closed_loop_seconds_per_step(
 
 def _commands(scenario, n: int, threads: int, controller: str) -> np.ndarray:
     """(steps + 1, N, 4) applied forces of the closed loop, for the replay baseline."""
-    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.run.batch import simulate_batch
 
     res = simulate_batch(scenario, n, _overrides(n), nthread=threads, record="full", controller=controller)
     return np.ascontiguousarray(res.arrays["applied_forces"].transpose(1, 0, 2))
@@ -79,8 +79,8 @@ def measure(
     """Rows of {N, threads, bare_us, replay_us, closed_us, ratio, replay_ratio, cpu_ratio} (us per
     simulation-step, wall clock). ``cpu_ratio`` compares process CPU time (all threads) with bare's:
     the work ratio, which load from other processes distorts far less than the wall-clock ratio."""
-    from quadfl.sim.batch import bare_step_batch
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.batch import bare_step_batch
 
     base = load_scenario("sim1")
     rows = []
@@ -134,7 +134,7 @@ def monte_carlo(n: int, threads: int | None, baseline: str = "full", repeat: int
     """
     import os
 
-    from quadfl.sim.batch import bare_step_batch
+    from quadfl.sim.run.batch import bare_step_batch
     from quadfl.studies.sweep import format_summary, run_sweep
 
     spec = _sweep_spec(n)

@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="best of this many (default 3)")
     args = ap.parse_args(argv)
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
     from quadfl.studies.compare import DEFAULT_SUITE, run_comparison, write_report
 
     for name in DEFAULT_SUITE:  # parse once outside the timings' first round too

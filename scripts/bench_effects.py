@@ -91,7 +91,7 @@ def _batch(model: mujoco.MjModel, nsim: int, threads: int, nstep: int, chunk: in
 def _closed_loop_scenario(duration: float):
     """The hummingbird with every effect on (rotor speeds, aerodynamics, ground effect, wind with
     gusts), the paper's law flying a circle from 0.3 m, dt = 1 ms: what ``quadfl run`` runs compiled."""
-    from quadfl.sim.scenarios import parse_scenario
+    from quadfl.scenario.format import parse_scenario
 
     return parse_scenario(
         {
@@ -113,8 +113,8 @@ def closed_loop(repeat: int, steps: int, nsim: int, threads: int) -> tuple[float
     model, measured interleaved in this run (best of ``repeat``): ``simulate`` against ``mj_step``
     (same number of steps), ``simulate_batch`` (metrics only, timed between its first and last
     progress report, as scripts/bench_batch.py does) against bare ``Batch.step``."""
-    from quadfl.sim.batch import simulate_batch
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.batch import simulate_batch
+    from quadfl.sim.run.simulate import simulate
 
     plain, _ = _models()
     sc = _closed_loop_scenario(steps * 0.001)

@@ -109,8 +109,8 @@ def main() -> None:
 def simulation_cost(n_sim: int = 8) -> None:
     """Monitoring against simulating: ``simulate_batch`` of Simulation 1 (20 s at 1 ms), N = n_sim."""
     try:
-        from quadfl.sim.batch import simulate_batch
-        from quadfl.sim.scenarios import load_scenario
+        from quadfl.scenario.format import load_scenario
+        from quadfl.sim.run.batch import simulate_batch
     except Exception as exc:  # the batch module may be mid-refactor
         print(f"\nsimulation cost: skipped (import failed: {exc})")
         return

@@ -3,7 +3,7 @@
 * ``Simulator.step`` called from Python, the paper's vehicle (sim1), one call per step, against a
   Python loop of bare ``mujoco.mj_step`` on the same model with the same number of calls;
 * ``BatchSimulator.step`` of N vehicles on ``nthread`` threads against bare ``Batch.step`` of the
-  same model and N (:func:`quadfl.sim.batch.bare_step_batch`);
+  same model and N (:func:`quadfl.sim.run.batch.bare_step_batch`);
 * ``simulate_batch`` of sim1 with the EKF (``[realism.imu]``, ``[realism.fix]``, ``[realism.estimator]``
   at their defaults: IMU 500 Hz, fix 100 Hz) and the paper's law, N = ``--ekf-n`` on ``nthread``
   threads, against bare ``Batch.step`` (and the same batch without the estimator, for reference).
@@ -22,9 +22,9 @@ import time
 import mujoco
 import numpy as np
 
-from quadfl.sim.batch import bare_step_batch
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulator import BatchSimulator, Simulator
+from quadfl.scenario.format import load_scenario
+from quadfl.sim.run.batch import bare_step_batch
+from quadfl.sim.run.simulator import BatchSimulator, Simulator
 
 
 def single(steps: int) -> tuple[float, float]:
@@ -63,8 +63,8 @@ def ekf_batch(n: int, nthread: int, steps: int) -> tuple[float, float, float]:
     """(EKF batch, the same batch without the estimator, bare Batch.step) wall seconds over ``steps``."""
     from dataclasses import replace
 
-    from quadfl.sim.batch import simulate_batch
-    from quadfl.sim.scenarios import parse_realism
+    from quadfl.scenario.format import parse_realism
+    from quadfl.sim.run.batch import simulate_batch
 
     sc = load_scenario("sim1").with_overrides(duration=steps * 0.001)
     ekf = replace(sc, realism=parse_realism({"imu": {}, "fix": {}, "estimator": {}}, sc.dt))

@@ -47,8 +47,8 @@ def _bench_frames(
 ) -> None:
     import mujoco
 
-    from quadfl.sim.scenarios import load_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.simulate import simulate
     from quadfl.viz.render import LogReplay, render_video
 
     duration = round(n_frames / fps + 0.001, 3)

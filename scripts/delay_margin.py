@@ -6,7 +6,7 @@ k_psi1, k_psi2). A transport delay tau on the state the law reads multiplies the
 L(s) = (K4 s^3 + K3 s^2 + K2 s + K1) / s^4 by e^(-s tau); the loop stays stable while tau is below
 the delay margin PM / omega_c (python-control's ``margin``: phase margin PM at crossover omega_c).
 
-Measured: ``[realism] latency`` (:mod:`quadfl.sim.effects`), the paper's law on the paper's vehicle,
+Measured: ``[realism] latency`` (:mod:`quadfl.sim.run.effects`), the paper's law on the paper's vehicle,
 hovering after a 0.1 m offset (the linear regime); a delay is unstable when the error envelope over
 the last quarter of the run exceeds the first quarter's. Bisection on whole steps of dt.
 
@@ -23,8 +23,8 @@ import control
 import numpy as np
 
 from quadfl.control.gains import NAMED_GAINS
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import parse_scenario
+from quadfl.sim.run.simulate import simulate
 
 
 def predicted(gains) -> tuple[float, float, float]:

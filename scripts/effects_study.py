@@ -29,8 +29,8 @@ import numpy as np
 
 from quadfl.control import resolve_controller
 from quadfl.model.vehicle import PRESET_ROTOR_RADIUS
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import parse_scenario
+from quadfl.sim.run.simulate import simulate
 
 PRESETS = ("crazyflie", "iris", "hummingbird")
 EFFECTS = ("ideal", "rotor", "aero", "aero+wind", "ground", "latency", "ekf")

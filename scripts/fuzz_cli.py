@@ -1187,7 +1187,7 @@ def main() -> int:
     import numpy  # noqa: F401
 
     import quadfl.cli  # noqa: F401
-    import quadfl.sim.scenarios  # noqa: F401
+    import quadfl.scenario.format  # noqa: F401
 
     families = args.family or sorted(FAMILIES)
     rng = random.Random(args.seed)

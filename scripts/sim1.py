@@ -14,9 +14,9 @@ import argparse
 import sys
 
 from quadfl.errors import QuadflError
+from quadfl.scenario.format import load_scenario
 from quadfl.sim.metrics import format_summary
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 from quadfl.studies.claims import sim1_claims
 
 

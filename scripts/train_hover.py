@@ -5,7 +5,7 @@
 trains ``quadfl/Hover-v0`` on the scenario of the built-in campaign ``policy-hover`` (the paper's
 vehicle at a 10 ms step holding (0, 0, 1) m from the environment's random initial error of +-0.5 m,
 +-0.5 m/s and +-0.2 rad roll and pitch; ``ctbr`` actions at 100 Hz; 5 s episodes) on N lanes
-of one :class:`~quadfl.sim.simulator.BatchSimulator` through the SB3 ``VecEnv`` adapter (no
+of one :class:`~quadfl.sim.run.simulator.BatchSimulator` through the SB3 ``VecEnv`` adapter (no
 subprocesses), with ``VecNormalize`` observations and rewards, until the time budget
 (``--minutes``) or the step budget (``--timesteps``) is spent. Every ``--eval-every`` steps it flies
 the deterministic policy on a fixed set of evaluation episodes (seed 10000 + k) and prints a row of

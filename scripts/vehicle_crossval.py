@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from quadfl.model.vehicle import PRESETS, parse_vehicle
+from quadfl.scenario.format import parse_scenario
 from quadfl.sim.plant import held_command_gap
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = [

@@ -1,4 +1,4 @@
-"""Batched closed loop (quadfl.sim.batch) and the realism toggles (quadfl.sim.realism).
+"""Batched closed loop (quadfl.sim.run.batch) and the realism toggles (quadfl.scenario.realism).
 
 Each simulation of a batch must equal its single run bit for bit (same code, same order of floating
 point operations, libm transcendental functions in the state read-out); the physics checks derive
@@ -15,14 +15,14 @@ import pytest
 
 from quadfl.control.gains import CG1
 from quadfl.errors import ScenarioError
+from quadfl.log import LOG_ARRAYS
 from quadfl.model.params import PAPER_PARAMS
 from quadfl.model.state import QuadState
-from quadfl.sim.batch import case, simulate_batch
-from quadfl.sim.log import LOG_ARRAYS
+from quadfl.scenario.format import load_scenario, parse_realism, parse_scenario
 from quadfl.sim.metrics import summarize
 from quadfl.sim.plant import AnalyticPlant, build_mujoco_model
-from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.batch import case, simulate_batch
+from quadfl.sim.run.simulate import simulate
 
 SIM1 = load_scenario("sim1")
 

@@ -14,10 +14,10 @@ from quadfl import Command
 from quadfl.control import CheckedController, ControllerError, make_controller, resolve_controller
 from quadfl.control.paper import FeedbackLinearizationController
 from quadfl.errors import SingularityError
-from quadfl.sim.batch import batch_mode, case, simulate_batch, simulate_logs
-from quadfl.sim.log import LOG_ARRAYS
-from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.log import LOG_ARRAYS
+from quadfl.scenario.format import load_scenario, parse_realism, parse_scenario
+from quadfl.sim.run.batch import batch_mode, case, simulate_batch, simulate_logs
+from quadfl.sim.run.simulate import simulate
 
 BATCHED = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePDBatched"
 SIM1 = load_scenario("sim1")

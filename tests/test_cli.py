@@ -8,7 +8,7 @@ import numpy as np
 
 from conftest import assert_one_line_error, run_cli
 from quadfl.cli import main
-from quadfl.sim.log import ATTITUDE_ARRAYS, LOG_ARRAYS, load_log
+from quadfl.log import ATTITUDE_ARRAYS, LOG_ARRAYS, load_log
 
 SCENARIO = """
 name = "cli-test"

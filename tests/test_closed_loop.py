@@ -9,10 +9,10 @@ from scipy.linalg import expm
 
 from quadfl.control.gains import error_system
 from quadfl.control.paper import feedback_linearization_law
+from quadfl.log import ExitStatus
 from quadfl.model.params import PAPER_PARAMS as P
-from quadfl.sim.log import ExitStatus
-from quadfl.sim.scenarios import load_scenario, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import load_scenario, parse_scenario
+from quadfl.sim.run.simulate import simulate
 
 HORIZON = 4.0  # s of Sim 1: covers the large initial transient (|f| > 500 N)
 

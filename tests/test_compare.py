@@ -10,9 +10,9 @@ import pytest
 
 from conftest import ROOT, run_cli
 from quadfl.cli import main
+from quadfl.log import LOG_ARRAYS, SimLog
 from quadfl.model.params import PAPER_PARAMS as P
-from quadfl.sim.log import LOG_ARRAYS, SimLog
-from quadfl.sim.scenarios import builtin_names, load_scenario
+from quadfl.scenario.format import builtin_names, load_scenario
 from quadfl.studies.compare import DEFAULT_SUITE, LOST_TRACK_LIMIT, run_comparison, summarize_run, write_report
 
 EXAMPLE = f"{ROOT / 'scripts' / 'example_controller.py'}:ExamplePD"

@@ -14,13 +14,13 @@ from quadfl.control.gains import CG1, CG2
 from quadfl.control.loader import CheckedController
 from quadfl.control.paper import FeedbackLinearizationController, feedback_linearization_law
 from quadfl.control.tuning import cascade_from_gains, position_poles
+from quadfl.log import ExitStatus
 from quadfl.model.dynamics import state_derivative
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.state import QuadState
-from quadfl.sim.log import ExitStatus
+from quadfl.scenario.format import load_scenario, parse_scenario
 from quadfl.sim.metrics import summarize
-from quadfl.sim.scenarios import load_scenario, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 from quadfl.trajectory.reference import ReferenceSample
 
 EXAMPLE = str(ROOT / "scripts" / "example_controller.py")
@@ -244,7 +244,7 @@ def test_example_controller_runs_through_the_cli(tmp_path):
     proc = run_cli("run", "suite-helix", "--duration", "1", "--controller", f"{EXAMPLE}:ExamplePD", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "completed at t = 1.000 s" in proc.stdout
-    from quadfl.sim.log import load_log
+    from quadfl.log import load_log
 
     log = load_log(out)
     assert log.metadata["controller"] == "example-pd" and log.n == 1001

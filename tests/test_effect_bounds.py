@@ -12,12 +12,12 @@ import pytest
 
 from quadfl import cli
 from quadfl.errors import LogError, ScenarioError, VehicleError
+from quadfl.log import LOG_WORK_FACTOR, SimLog, load_log
 from quadfl.model.params import MAX_MAGNITUDE, MIN_VALUE
 from quadfl.model.rotor import AeroModel, RotorModel, check_constant
 from quadfl.model.vehicle import AERO_KEYS, PRESET_ROTORS, ROTOR_KEYS
-from quadfl.sim.batch.overrides import MAX_LATENCY_STEPS, check_overrides, parameter_bounds
-from quadfl.sim.log import LOG_WORK_FACTOR, SimLog, load_log
-from quadfl.sim.scenarios import loads_toml, parse_scenario
+from quadfl.scenario.format import loads_toml, parse_scenario
+from quadfl.sim.run.batch.overrides import MAX_LATENCY_STEPS, check_overrides, parameter_bounds
 from quadfl.studies.sweep import parse_spec
 
 HUGE_INT = "1" + "0" * 400  # 10**400: tomllib reads it as a Python int beyond float64
@@ -217,7 +217,7 @@ def _log(n: int = 50) -> SimLog:
 def test_a_log_too_large_to_draw_is_refused_before_it_is_read(tmp_path, monkeypatch, capsys):
     """The estimate is the headers' rows x columns x 8 B x LOG_WORK_FACTOR, against half the memory
     available: with 'available' just under twice that, the log is refused; just over, it is read."""
-    import quadfl.sim.log as log_module
+    import quadfl.log as log_module
 
     path = _log(1000).save(tmp_path / "log.npz")
     columns = 1 + 3 * 4 + 1 + 1 + 3 + 4 + 3 + 1 + 4 + 3  # LOG_ARRAYS and the attitude arrays
@@ -237,8 +237,8 @@ def test_a_log_too_large_to_draw_is_refused_before_it_is_read(tmp_path, monkeypa
 def test_a_log_with_infinite_positions_is_plotted_without_them(tmp_path):
     """matplotlib refused an axis limit of inf (the linear prediction's log axis, whose error norm is
     inf): the finite part is drawn now, and each figure with a gap says so."""
-    from quadfl.sim.scenarios import load_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.simulate import simulate
     from quadfl.viz.plots import GAP_NOTE, run_figures
 
     log = simulate(load_scenario("sim1").with_overrides(duration=0.05))

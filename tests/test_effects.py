@@ -18,9 +18,9 @@ from quadfl.model.kinematics import wrap_angle
 from quadfl.model.rotor import HUMMINGBIRD_AERO, HUMMINGBIRD_ROTOR, GroundEffect
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import parse_vehicle
+from quadfl.scenario.format import parse_scenario
 from quadfl.sim.plant import AnalyticPlant, PlantEffects, make_mujoco_plant
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 
 
 def _at(position) -> QuadState:
@@ -192,7 +192,7 @@ def test_compiled_latency_equals_the_python_delay_line(vehicle, monkeypatch):
     # (the same physics and law code); the analytic plant to rounding (the Python loop's RK4 is
     # numpy's, the kernel's scalar: a few ulp a stage, ~1e-13 over the run). Latency 5 steps with
     # control every 2: the delayed state is not a control-step multiple, and noise is on.
-    import quadfl.sim.effects as EF
+    import quadfl.sim.run.effects as EF
 
     realism = {"latency": 0.01, "control_dt": 0.004, "noise": {"position": 0.001}}
     if "aero" in vehicle:
@@ -325,7 +325,7 @@ def test_the_closed_loop_with_every_effect_converges_first_order_in_dt():
 
 
 def test_a_batch_varying_effects_equals_its_single_runs():
-    from quadfl.sim.batch import case, simulate_batch
+    from quadfl.sim.run.batch import case, simulate_batch
 
     sc = _scenario(vehicle={"preset": "hummingbird", "aero": {}}, realism={"wind": {"velocity": [1.0, 0.0, 0.0]}})
     sc = replace(sc, duration=0.3)
@@ -346,7 +346,7 @@ def test_a_batch_varying_effects_equals_its_single_runs():
     with pytest.raises(ScenarioError, match=r"realism\.latency: value -0\.01 \(simulation 1\) is negative"):
         simulate_batch(sc, 2, {"realism.latency": np.array([0.0, -0.01])})
     with pytest.raises(ScenarioError, match=r"plant\.rotor\.tau_m: the plant vehicle 'paper' has no rotor model"):
-        from quadfl.sim.batch import check_plant_variation
+        from quadfl.sim.run.batch import check_plant_variation
 
         check_plant_variation(_scenario(vehicle={"preset": "paper"}).plant_vehicle, ["plant.rotor.tau_m"])
 
@@ -416,7 +416,7 @@ def test_the_controller_reads_the_estimate_and_the_log_keeps_the_truth(tmp_path)
     # With [realism.estimator] the law flies on the EKF's estimate: the log's position is the truth,
     # estimate_position the filter's; they differ (sensor noise reaches the loop), but by about the
     # fix noise (5 mm) and far less than the 1 m course. Saved and loaded (.npz and CSV) they come back.
-    from quadfl.sim.log import load_log
+    from quadfl.log import load_log
 
     realism = {
         "imu": {"rate": 500.0, "gyro_noise": 0.003, "accel_noise": 0.05},
@@ -444,8 +444,8 @@ def test_rotor_speeds_without_the_compiled_callback_are_one_line(monkeypatch):
     # Where the struct offsets cannot be found (a MuJoCo whose layout changed), a MuJoCo plant with
     # rotor speeds is refused in one line, a single run as a batch (before any Batch is built):
     # no Python callback flies it 80-100x slower (and mujoco.batch accepts only C callbacks).
-    from quadfl.sim.batch import simulate_batch
     from quadfl.sim.plant import mujoco_effects
+    from quadfl.sim.run.batch import simulate_batch
 
     monkeypatch.setattr(mujoco_effects, "_compiled_callback", lambda: None)
     monkeypatch.setattr(mujoco_effects, "OFFSETS_ERROR", "offsets not found")
@@ -460,8 +460,8 @@ def test_rotor_speeds_without_the_compiled_callback_are_one_line(monkeypatch):
 def test_a_batch_whose_delay_lines_would_not_fit_is_refused_before_it_starts():
     # Each simulation keeps min(d, n) + 1 states of 34 floats for its latency: 4000 simulations of
     # 2e5 steps with a 150 s delay need 152 GiB, refused in one line before any Batch is built.
-    from quadfl.sim.batch import simulate_batch
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.batch import simulate_batch
 
     sc = replace(load_scenario("sim1"), duration=200.0)
     with pytest.raises(ScenarioError, match=r"realism\.latency: 150 s \(150000 steps\) .* 152 GiB of delay lines"):

@@ -1,6 +1,6 @@
 """The plant effects on the compiled analytic plant: rotor speeds, RotorPy's aerodynamics and ground effect in
 the engine's RK4 loop (quadfl.sim.engine.plant.effects_derivative), against the Python loop
-(quadfl.sim.plant.AnalyticPlant with effects in quadfl.sim.loop.run_held) and against the compiled MuJoCo plant.
+(quadfl.sim.plant.AnalyticPlant with effects in quadfl.sim.run.loop.run_held) and against the compiled MuJoCo plant.
 """
 
 from __future__ import annotations
@@ -10,12 +10,12 @@ import json
 import numpy as np
 import pytest
 
-import quadfl.sim.effects
-import quadfl.sim.loop
+import quadfl.sim.run.effects
+import quadfl.sim.run.loop
 from conftest import run_without_jit
-from quadfl.sim.effects import compiled_effects
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import parse_scenario
+from quadfl.sim.run.effects import compiled_effects
+from quadfl.sim.run.simulate import simulate
 
 # Every effect: RotorPy's hummingbird aerodynamics with flapping on, a minimum rotor speed that the
 # command reaches (saturation of the speed range); the second vehicle adds a COM offset and
@@ -67,9 +67,9 @@ def test_the_compiled_analytic_effects_equal_the_python_loop_to_rounding(vehicle
     sc = _scenario(vehicle)
     assert compiled_effects(sc, "analytic")
     with monkeypatch.context() as m:
-        m.setattr(quadfl.sim.loop, "run_held", _no_python_loop)
+        m.setattr(quadfl.sim.run.loop, "run_held", _no_python_loop)
         fast = simulate(sc)
-    monkeypatch.setattr(quadfl.sim.effects, "compiled_effects", lambda sc, engine: False)
+    monkeypatch.setattr(quadfl.sim.run.effects, "compiled_effects", lambda sc, engine: False)
     slow = simulate(sc)
     assert fast.metadata["status"] == slow.metadata["status"] == "completed"
     assert sorted(fast.arrays) == sorted(slow.arrays)
@@ -134,8 +134,8 @@ def test_latency_and_an_estimator_run_compiled_and_no_effects_keep_the_config():
 NO_JIT = r"""
 import json, sys
 import numpy as np
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import parse_scenario
+from quadfl.sim.run.simulate import simulate
 log = simulate(parse_scenario(json.loads(sys.argv[2])))
 np.savez(sys.argv[1], **log.arrays)
 """
@@ -171,10 +171,10 @@ def test_an_estimator_flies_compiled_as_the_python_loop_flies_it(engine, kind, m
     }  # fmt: skip
     sc = _scenario(HUMMINGBIRD, engine, **sensors)
     with monkeypatch.context() as m:
-        m.setattr(quadfl.sim.loop, "run_held", _no_python_loop)
+        m.setattr(quadfl.sim.run.loop, "run_held", _no_python_loop)
         compiled = simulate(sc).arrays
     m = monkeypatch
-    m.setattr(quadfl.sim.effects, "compiled_effects", lambda *a: False)
+    m.setattr(quadfl.sim.run.effects, "compiled_effects", lambda *a: False)
     python = simulate(sc).arrays
     assert sorted(compiled) == sorted(python)
     for name in ("position", "velocity", "attitude", "rotor_speeds", "estimate_position", "estimate_velocity",

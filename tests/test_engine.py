@@ -3,7 +3,7 @@
 * Each kernel against its Python original (the law, eqs. (3)-(4), the MuJoCo read-out), on a
   diagonal and on a full inertia tensor: to the last bit where the formulas are the same, else to
   rounding.
-* Whole runs: compiled vs the Python loop of quadfl.sim.simulate (a wrapper hides the paper's law from
+* Whole runs: compiled vs the Python loop of quadfl.sim.run.simulate (a wrapper hides the paper's law from
   the engine), and compiled vs the same kernels run as plain Python (``NUMBA_DISABLE_JIT=1`` in a
   subprocess), so the kernels cannot drift from their Python semantics.
 """
@@ -28,12 +28,12 @@ from quadfl.model.dynamics import state_derivative
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
+from quadfl.scenario.format import load_scenario, parse_realism
 from quadfl.sim import engine as E
 from quadfl.sim.engine import kernels as K
-from quadfl.sim.loop import DIVERGENCE_LIMIT
 from quadfl.sim.plant import MujocoPlant, mujoco_state
-from quadfl.sim.scenarios import load_scenario, parse_realism
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.loop import DIVERGENCE_LIMIT
+from quadfl.sim.run.simulate import simulate
 from quadfl.trajectory.reference import ReferenceSample
 
 K.jit()  # the kernels called one by one below, compiled (the runs use quadfl.sim.engine.cache's entry points)
@@ -263,8 +263,8 @@ DISABLED = r"""
 import json, sys
 from dataclasses import replace
 import numpy as np
-from quadfl.sim.scenarios import load_scenario, parse_realism
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import load_scenario, parse_realism
+from quadfl.sim.run.simulate import simulate
 sc = load_scenario("sim1").with_overrides(duration=0.15)
 rs = replace(sc, realism=parse_realism(json.loads(sys.argv[2]), sc.dt))
 logs = {"mujoco": simulate(sc, "mujoco"), "continuous": simulate(sc, "analytic"),
@@ -295,7 +295,7 @@ def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
 def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     """Past 1e10 MuJoCo resets the simulation (it would fly on from rest): the kernels stop the run with
     simulate.check_plant's message, single and batch (the warning counters set by hand after a step)."""
-    from quadfl.sim.loop import check_plant
+    from quadfl.sim.run.loop import check_plant
 
     w = int(getattr(mujoco.mjtWarning, warning))
     plant = MujocoPlant(0.001)
@@ -370,7 +370,7 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     t = 5 ms, met first by the last RK4 stage of step 4) ends the run as diverged after row 4, with
     the held loops' message."""
     from quadfl.errors import DivergenceError
-    from quadfl.sim import simulate as S
+    from quadfl.sim.run import simulate as S
 
     sc = _sim1(0.01)
     t_grid = np.arange(sc.n_steps + 1) * sc.dt
@@ -379,7 +379,7 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     pos[5, 4, 0] = np.nan
     bad = ReferenceSample(pos, ref.yaw)
     ctrl = FeedbackLinearizationController(sc.gains, P)
-    from quadfl.sim.drivers import run_single
+    from quadfl.sim.run.drivers import run_single
 
     arrays, err = run_single("analytic", "continuous", ctrl, sc, t_grid, bad, P, False)
     assert isinstance(err, DivergenceError)

@@ -25,15 +25,15 @@ from quadfl.control import CascadedPID, CheckedController, GeometricController, 
 from quadfl.control.gains import CG1
 from quadfl.control.se3 import SE3_SINGULAR_TOLERANCE
 from quadfl.errors import SingularityError
+from quadfl.log import LOG_ARRAYS
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
+from quadfl.scenario.format import load_scenario, parse_realism, parse_scenario
 from quadfl.sim import engine as E
-from quadfl.sim.batch import case, simulate_batch
 from quadfl.sim.engine import kernels as K
-from quadfl.sim.log import LOG_ARRAYS
-from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.batch import case, simulate_batch
+from quadfl.sim.run.simulate import simulate
 from quadfl.trajectory.reference import ReferenceSample
 
 K.jit()  # the law kernels called one by one below, compiled
@@ -286,8 +286,8 @@ import json, sys
 from dataclasses import replace
 import numpy as np
 from quadfl.control import make_controller
-from quadfl.sim.scenarios import load_scenario, parse_realism
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import load_scenario, parse_realism
+from quadfl.sim.run.simulate import simulate
 sc = load_scenario("sim1").with_overrides(duration=0.15)
 rs = replace(sc, realism=parse_realism(json.loads(sys.argv[2]), sc.dt))
 cf = load_scenario("crazyflie-circle").with_overrides(duration=0.15, dt=0.002)

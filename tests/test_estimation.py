@@ -1,4 +1,4 @@
-"""quadfl.sim.estimation: the IMU, the fix, the error-state EKF and the complementary filter.
+"""quadfl.sim.plant.estimator: the IMU, the fix, the error-state EKF and the complementary filter.
 
 All on a synthetic trajectory with closed-form p, p', p'', attitude and rates (a banked circle with a
 climb), so the true specific force f_B = R^T (p'' + g e3) and body rates are exact: the only errors
@@ -18,18 +18,8 @@ from scipy.spatial.transform import Rotation
 from quadfl.errors import ScenarioError
 from quadfl.model.kinematics import rotation_matrix
 from quadfl.model.state import QuadState
-from quadfl.sim.estimation import (
-    EstimatorSpec,
-    Fix,
-    FixSpec,
-    Imu,
-    ImuSpec,
-    StateEstimator,
-    _quat_log,
-    _quat_mul,
-    complementary_times,
-    parse_sensors,
-)
+from quadfl.scenario.sensors import EstimatorSpec, FixSpec, ImuSpec, complementary_times, parse_sensors
+from quadfl.sim.plant.estimator import Fix, Imu, StateEstimator, _quat_log, _quat_mul
 
 G = 9.81
 RADIUS, RATE = 2.0, 1.5  # circle [m], angular rate [rad/s]: 3 m/s, 4.5 m/s^2 centripetal
@@ -240,8 +230,9 @@ class CompiledEstimator:
     def __init__(self, imu, fix, est, dt: float, seed: int, initial: QuadState, g: float = G):
         from types import SimpleNamespace
 
-        from quadfl.sim.engine import EstimatorSetup, K
+        from quadfl.sim.engine import K
         from quadfl.sim.engine.cache import load
+        from quadfl.sim.plant.estimator import EstimatorSetup
 
         self.K = K
         setup = EstimatorSetup(SimpleNamespace(imu=imu, fix=fix, estimator=est), dt, g, initial, seed, 20000)

@@ -27,9 +27,9 @@ from quadfl.control.paper import feedback_linearization_law
 from quadfl.model.dynamics import angular_acceleration, translational_acceleration
 from quadfl.model.params import PAPER_PARAMS, QuadParams
 from quadfl.model.state import QuadState
-from quadfl.sim.realism import Realism
-from quadfl.sim.scenarios import load_scenario, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import load_scenario, parse_scenario
+from quadfl.scenario.realism import Realism
+from quadfl.sim.run.simulate import simulate
 from quadfl.trajectory.reference import ReferenceSample
 from quadfl.trajectory.waypoints import WaypointTrajectory
 
@@ -252,8 +252,8 @@ def test_continuous_analytic_loop_starts_the_extension_where_the_controller_was_
     """A controller started at (u0, u0') (not hover) keeps that start on the continuous analytic
     engine too, as on MuJoCo and the held loops."""
     from quadfl.control.flatness import FlatStartController
-    from quadfl.sim.scenarios import load_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.simulate import simulate
 
     sc = load_scenario("suite-waypoints").with_overrides(duration=0.05)
     log = simulate(sc, "analytic", controller=FlatStartController(sc.gains, sc.vehicle.params, 20.5, 0.3))

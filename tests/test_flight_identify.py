@@ -34,8 +34,8 @@ TAU_M = 0.03  # s: the simulated motors' time constant (hummingbird's 5 ms is sh
 
 
 def _simulate(i: int, wind) -> dict:
-    from quadfl.sim.scenarios import parse_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import parse_scenario
+    from quadfl.sim.run.simulate import simulate
 
     d = {
         "name": f"syn{i}",
@@ -254,8 +254,8 @@ def test_lag_commands_matches_the_loop():
 def test_written_vehicle_runs_in_a_scenario(synthetic, tmp_path):
     """identify on the simulated flights, write the TOML, and fly a short scenario with its [vehicle]."""
     from quadfl.model.vehicle import parse_vehicle
-    from quadfl.sim.scenarios import parse_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import parse_scenario
+    from quadfl.sim.run.simulate import simulate
 
     flights, base = synthetic
     vehicle = parse_vehicle({"preset": "hummingbird", "aero": {}})

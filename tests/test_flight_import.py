@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from quadfl.cli import main
 from quadfl.flight import FlightLogError, consistency_report, load_flight, px4_to_quadfl, read_flight
-from quadfl.sim.log import load_log
+from quadfl.log import load_log
 
 DATA = Path(__file__).parent / "data" / "flights"
 ULG = DATA / "synthetic.ulg"

@@ -38,8 +38,8 @@ def flight():
 
     from quadfl.control import resolve_controller
     from quadfl.model.kinematics import euler_jacobian
-    from quadfl.sim.scenarios import parse_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import parse_scenario
+    from quadfl.sim.run.simulate import simulate
 
     sc = parse_scenario(
         {

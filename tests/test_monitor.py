@@ -275,8 +275,8 @@ mass = 2.2
 
 def test_mass_mismatch_offset_matches_the_error_dynamics():
     from quadfl.control.gains import CG1
-    from quadfl.sim.scenarios import parse_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import parse_scenario
+    from quadfl.sim.run.simulate import simulate
 
     log = simulate(parse_scenario(tomllib.loads(HEAVY_HOVER)))
     f = parse_formula("always[10, 20](abs(e_z) <= 0.1)", "hover")

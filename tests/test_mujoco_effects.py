@@ -316,8 +316,8 @@ def test_overlapping_runs_on_threads_keep_their_rotor_forces():
 
     import mujoco
 
-    from quadfl.sim.scenarios import parse_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import parse_scenario
+    from quadfl.sim.run.simulate import simulate
 
     def scenario(duration: float, x: float):
         return parse_scenario(

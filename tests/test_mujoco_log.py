@@ -49,7 +49,7 @@ def _mujoco_warnings(caught) -> list[str]:
 def test_simulate_routes_mujoco_warnings_away_from_the_working_folder(huge):
     from quadfl import simulate
     from quadfl.control.loader import load_controller_class
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
 
     cls = load_controller_class(f"{huge / 'huge.py'}:Huge")
     with warnings.catch_warnings(record=True) as caught:
@@ -85,7 +85,7 @@ def test_a_handler_already_installed_keeps_the_warnings(huge):
     from quadfl import simulate
     from quadfl.control.loader import load_controller_class
     from quadfl.diagnostics import captured
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
 
     cls = load_controller_class(f"{huge / 'huge.py'}:Huge")
     with captured() as cap:

@@ -16,11 +16,11 @@ import pytest
 from conftest import run_cli
 from quadfl.cli import main
 from quadfl.errors import ScenarioError
+from quadfl.log import ATTITUDE_ARRAYS, LOG_ARRAYS, ExitStatus, SimLog, load_log
 from quadfl.model.kinematics import euler_jacobian, rotation_matrix
-from quadfl.sim.log import ATTITUDE_ARRAYS, LOG_ARRAYS, ExitStatus, SimLog, load_log
+from quadfl.scenario.format import load_scenario
 from quadfl.sim.metrics import LOST_TRACK_LIMIT, SETTLE_FLOOR, format_summary, position_settling_time, summarize
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulate import RUN_BYTES_PER_ROW, check_run_memory, estimate_run_bytes, simulate
+from quadfl.sim.run.simulate import RUN_BYTES_PER_ROW, check_run_memory, estimate_run_bytes, simulate
 from quadfl.studies.compare import summarize_run
 
 EPS = np.finfo(float).eps
@@ -455,7 +455,7 @@ def test_non_finite_commands_in_the_log_end_the_run(ctrl_file, capsys, cls, name
 def test_a_run_too_big_for_memory_is_refused_before_it_starts(capsys, monkeypatch):
     import dataclasses
 
-    import quadfl.sim.memory as M
+    import quadfl.scenario.memory as M
 
     # 1.5e7 steps: a 4.15 GiB log, beyond what load_log reads back (4 GiB). (Built with replace():
     # with_overrides would first check the reference at all 1.5e7 sample times, ~10 s.)

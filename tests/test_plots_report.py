@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from conftest import assert_one_line_error, run_cli
-from quadfl.sim.log import SimLog
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.log import SimLog
+from quadfl.scenario.format import load_scenario
+from quadfl.sim.run.simulate import simulate
 from quadfl.studies.report import Artifacts, write_report, write_reproduction
 from quadfl.studies.reproduce import reproduce
 from quadfl.viz.plots import PAPER_FIGURES, _decimate, linear_prediction

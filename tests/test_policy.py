@@ -29,7 +29,7 @@ SCENARIO = ROOT / "src" / "quadfl" / "verify" / "campaigns" / "scenarios" / "pol
 
 
 def _scenario(duration: float | None = None):
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
 
     sc = load_scenario(SCENARIO)
     return sc if duration is None else replace(sc, duration=duration)
@@ -124,7 +124,7 @@ def test_compiled_policy_law_equals_the_policy_flown_in_python():
     """The engine's policy law (observation, forward pass and ctbr map in the compiled loop) against
     the PolicyController's own step (onnxruntime, the contract's numpy map) in the batched loop."""
     from quadfl.control import resolve_controller
-    from quadfl.sim.batch import batch_mode, simulate_batch
+    from quadfl.sim.run.batch import batch_mode, simulate_batch
 
     sc = _scenario(2.0)
     spec = f"onnx:{HOVER_ONNX}"
@@ -152,8 +152,8 @@ def test_compiled_policy_law_equals_the_policy_flown_in_python():
 @needs_onnx
 def test_single_run_compiled_equals_the_batch():
     from quadfl.control import resolve_controller
-    from quadfl.sim.batch import case, simulate_batch
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.batch import case, simulate_batch
+    from quadfl.sim.run.simulate import simulate
 
     sc = _scenario(1.0)
     ctrl = resolve_controller(f"onnx:{HOVER_ONNX}", sc.vehicle.params, sc.gains)
@@ -171,8 +171,8 @@ def test_single_run_compiled_equals_the_batch():
 def test_contract_mismatch_is_refused_naming_the_field(tmp_path):
     from quadfl.control import resolve_controller
     from quadfl.control.contract import ContractError
-    from quadfl.sim.batch import simulate_batch
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.batch import simulate_batch
 
     sc = _scenario(0.5)
     ctrl = resolve_controller(f"onnx:{HOVER_ONNX}", sc.vehicle.params, sc.gains)
@@ -200,7 +200,7 @@ def test_contract_mismatch_is_refused_naming_the_field(tmp_path):
 
 @needs_onnx
 def test_scenario_controller_name_forms(tmp_path):
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
 
     text = SCENARIO.read_text().replace(
         'engine = "mujoco"', 'engine = "mujoco"\n[controller]\nname = "onnx:pol/hover.onnx"'
@@ -370,7 +370,7 @@ def test_ppo_smoke_run_trains_and_flies_as_a_controller(tmp_path):
 
     from quadfl.control import resolve_controller
     from quadfl.gym import make_sb3_vec_env
-    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.run.batch import simulate_batch
 
     torch.set_num_threads(1)
     env = make_sb3_vec_env("hover", 16, seed=0, scenario=str(SCENARIO), action="ctbr", episode_length=1.0, nthread=1)

@@ -122,7 +122,7 @@ def test_a_run_imports_only_what_it_uses(tmp_path, engine):
     """)
     first = _modules_after(code, env={"MUJOCO_GL": "egl"})
     assert "sympy" in first  # the first run derived the reference (a real miss)
-    assert "quadfl.sim.simulate" in first and "mujoco" in first  # it ran
+    assert "quadfl.sim.run.simulate" in first and "mujoco" in first  # it ran
     again = _modules_after(code, env={"MUJOCO_GL": "egl"})
     assert sorted(set(NOT_ON_A_RUN) & again) == []
 

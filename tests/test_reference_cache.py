@@ -13,7 +13,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from conftest import ROOT
-from quadfl.sim.scenarios import builtin_names, load_scenario
+from quadfl.scenario.format import builtin_names, load_scenario
 from quadfl.trajectory import cache
 from quadfl.trajectory.expr import FUNCTIONS
 from quadfl.trajectory.reference import AXES, Trajectory
@@ -72,7 +72,7 @@ def test_waypoint_course_needs_no_derivation(tmp_path):
         from pathlib import Path
         from quadfl.trajectory import cache
         cache.FOLDERS = [Path({str(tmp_path)!r})]
-        from quadfl.sim.scenarios import load_scenario
+        from quadfl.scenario.format import load_scenario
         sc = load_scenario("suite-waypoints")
         sc.reference.sample([0.0, 1.0])
         print("sympy" in sys.modules, "scipy.linalg" in sys.modules)
@@ -89,7 +89,7 @@ def test_a_second_process_does_not_import_sympy(tmp_path):
         from pathlib import Path
         from quadfl.trajectory import cache
         cache.FOLDERS = [Path({str(tmp_path)!r})]
-        from quadfl.sim.scenarios import load_scenario
+        from quadfl.scenario.format import load_scenario
         s = load_scenario("sim1").reference.sample([0.0, 0.5])
         print("sympy" in sys.modules, repr(s.position.tobytes().hex()))
     """)

@@ -21,9 +21,9 @@ from hypothesis import strategies as st
 
 from conftest import assert_one_line_error, run_cli
 from quadfl.errors import QuadflError
-from quadfl.sim.log import LOG_ARRAYS, SimLog, load_log
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.log import LOG_ARRAYS, SimLog, load_log
+from quadfl.scenario.format import load_scenario
+from quadfl.sim.run.simulate import simulate
 from quadfl.viz import render
 from quadfl.viz.render import (
     HOVER_ARROW_ARMS,

@@ -34,9 +34,9 @@ from sympy.parsing.sympy_parser import convert_xor, parse_expr, standard_transfo
 from quadfl.cli import main
 from quadfl.control.api import Command
 from quadfl.errors import LogError, ReferenceError_, ScenarioError
-from quadfl.sim.log import LOG_ARRAYS, load_log
-from quadfl.sim.scenarios import MAX_STEPS, builtin_names, load_scenario, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.log import LOG_ARRAYS, load_log
+from quadfl.scenario.format import MAX_STEPS, builtin_names, load_scenario, parse_scenario
+from quadfl.sim.run.simulate import simulate
 from quadfl.trajectory import expr as E
 from quadfl.trajectory.reference import Trajectory
 
@@ -497,7 +497,7 @@ def test_mujoco_badctrl_is_a_divergence_not_a_free_fall():
 
 
 def test_a_batch_marks_and_freezes_a_simulation_whose_commands_blow_up():
-    from quadfl.sim.batch import case, simulate_batch
+    from quadfl.sim.run.batch import case, simulate_batch
 
     sc = load_scenario("sim2-cg1").with_overrides(duration=0.01)
     ov = {"initial.position.x": np.array([0.0, 1e9, 0.0])}  # 1e9 m off: commands beyond MuJoCo's 1e10
@@ -515,7 +515,7 @@ def test_initial_states_mujoco_would_reset_are_refused():
     data["initial"]["velocity"] = [1e12, 0.0, 0.0]
     with pytest.raises(ScenarioError, match=r"^initial\.velocity: 1e\+12 exceeds 1e\+10"):
         parse_scenario(data)
-    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.run.batch import simulate_batch
 
     with pytest.raises(ScenarioError, match=r"^initial\.velocity\.x: 1e\+12 \(simulation 1\)"):
         simulate_batch(

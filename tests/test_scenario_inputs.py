@@ -37,7 +37,7 @@ from quadfl.errors import DivergenceError, QuadflError, ScenarioError
 from quadfl.model import kinematics
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import PRESETS, parse_vehicle
-from quadfl.sim.scenarios import check_duration, load_scenario, parse_controller_options, parse_scenario, read_toml
+from quadfl.scenario.format import check_duration, load_scenario, parse_controller_options, parse_scenario, read_toml
 from quadfl.trajectory.reference import ReferenceSample
 from quadfl.trajectory.waypoints import MAX_WAYPOINTS, WaypointTrajectory, _hermite_matrices, min_derivative_knots
 
@@ -238,8 +238,8 @@ def test_gains_optional_only_for_a_controller_that_takes_none(ctrl_dir):
 def test_every_command_field_is_checked(ctrl_dir, bad, pattern):
     """Finite rotor forces with a non-finite thrust, torque or thrust_rate no longer "complete" with NaN
     in every row: the run ends as diverged at the first such step (its partial log kept)."""
-    from quadfl.sim.log import ExitStatus
-    from quadfl.sim.simulate import simulate
+    from quadfl.log import ExitStatus
+    from quadfl.sim.run.simulate import simulate
 
     sc = parse_scenario(_with("controller", {"name": "ctrl.py:Hover", "options": {"bad": bad}}), "s.toml", ctrl_dir)
     ctrl = scenario_controller(sc)
@@ -752,7 +752,7 @@ options = {}
 )
 def test_mutated_scenario_text(edits):
     """Characters cut and inserted anywhere in a scenario file: valid TOML that parses, or one line."""
-    from quadfl.sim.scenarios import loads_toml
+    from quadfl.scenario.format import loads_toml
 
     text = _SCENARIO_TEXT
     for pos, cut, ins in edits:

@@ -11,7 +11,7 @@ import pytest
 
 from quadfl.control.gains import CG1, CG2
 from quadfl.errors import ScenarioError
-from quadfl.sim.scenarios import builtin_names, load_scenario, parse_scenario
+from quadfl.scenario.format import builtin_names, load_scenario, parse_scenario
 
 BASE = {
     "name": "t",

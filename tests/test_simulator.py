@@ -19,10 +19,10 @@ import pytest
 
 from quadfl.control.api import Command
 from quadfl.control.paper import FeedbackLinearizationController
-from quadfl.sim.batch.overrides import case
-from quadfl.sim.scenarios import load_scenario, parse_realism, parse_scenario
-from quadfl.sim.simulate import simulate
-from quadfl.sim.simulator import BatchSimulator, Simulator, Wrench
+from quadfl.scenario.format import load_scenario, parse_realism, parse_scenario
+from quadfl.sim.run.batch.overrides import case
+from quadfl.sim.run.simulate import simulate
+from quadfl.sim.run.simulator import BatchSimulator, Simulator, Wrench
 
 REALISM = {
     "rotor_limits": [0.5, 14.0],
@@ -268,8 +268,8 @@ def test_the_law_stepping_a_simulator_with_an_estimator_equals_the_compiled_clos
 
 
 def test_a_batch_with_an_estimator_runs_compiled_and_equals_its_single_runs(monkeypatch):
-    import quadfl.sim.loop
-    from quadfl.sim.batch import simulate_batch
+    import quadfl.sim.run.loop
+    from quadfl.sim.run.batch import simulate_batch
 
     sc = _estimated()
     ov = dict(OVERRIDES, **{"realism.seed": np.array([3, 8, 13])})
@@ -278,7 +278,7 @@ def test_a_batch_with_an_estimator_runs_compiled_and_equals_its_single_runs(monk
     def no_python_loop(*args, **kwargs):
         raise AssertionError("a batch with an estimator ran the Python loop")
 
-    monkeypatch.setattr(quadfl.sim.loop, "run_held", no_python_loop)
+    monkeypatch.setattr(quadfl.sim.run.loop, "run_held", no_python_loop)
     for group in (True, False):  # on lanes (a Batch and a thread each), and on one Batch
         res = simulate_batch(sc, 3, ov, nthread=2, group=group)
         assert res.metadata["controller_mode"] == "compiled"

@@ -10,9 +10,9 @@ from quadfl.control.api import Command
 from quadfl.model.kinematics import euler_jacobian, quat_from_euler, rotation_matrix
 from quadfl.model.params import PAPER_PARAMS as P
 from quadfl.model.state import QuadState
+from quadfl.scenario.format import parse_scenario
 from quadfl.sim.plant import MujocoPlant
-from quadfl.sim.scenarios import parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 
 
 def test_fields_follow_the_euler_angles_single_and_batch():

@@ -11,7 +11,7 @@ import pytest
 from conftest import assert_one_line_error, run_cli
 from quadfl import cli
 from quadfl.sim.metrics import summarize
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 from quadfl.studies.sweep import load_spec, parse_spec, run_case, run_sweep, sample, write_outputs
 
 SPEC = """
@@ -80,7 +80,7 @@ def test_sweep_rows_equal_single_runs_and_do_not_depend_on_chunking(tmp_path):
     # Attitude noise (std 0.002 rad) can move the first measurement out of the 1e-3 band; the
     # next ones fall into it as the vehicle, at 90 deg pitch, cannot hold its attitude.
     assert np.all(c["failure_time"][singular] < 0.05)
-    # Every row is the single run of its sampled parameters (quadfl.sim.batch.case).
+    # Every row is the single run of its sampled parameters (quadfl.sim.run.batch.case).
     for i in np.flatnonzero(~singular)[:2]:
         sc, plant = run_case(spec, i)
         assert plant.mass == c["plant.mass"][i] and sc.realism.seed == c["realism.seed"][i]

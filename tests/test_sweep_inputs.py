@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from quadfl import cli
 from quadfl.errors import QuadflError, ScenarioError
-from quadfl.sim.batch import PARAMETERS
-from quadfl.sim.scenarios import parse_scenario
+from quadfl.scenario.format import parse_scenario
+from quadfl.sim.run.batch import PARAMETERS
 from quadfl.studies.sweep import (
     MAX_RUNS,
     MAX_SWEEP_BYTES,
@@ -182,9 +182,9 @@ def test_what_the_vehicle_can_vary_still_runs(tmp_path):
 
 
 def test_a_batch_with_such_overrides_is_a_scenario_error_naming_the_parameter(tmp_path):
-    """quadfl.sim.batch.simulate_batch applies the same rule to its values (it raised a ValueError)."""
-    from quadfl.sim.batch import simulate_batch
-    from quadfl.sim.scenarios import load_scenario
+    """quadfl.sim.run.batch.simulate_batch applies the same rule to its values (it raised a ValueError)."""
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.batch import simulate_batch
 
     sc = load_scenario(tmp_path / _base(tmp_path, "custom"))
     with pytest.raises(
@@ -411,8 +411,8 @@ def test_the_reference_term_is_what_a_chunk_holds_per_step():
     difference of peaks over the difference of steps is the per-step memory (the fixed part cancels)."""
     import tracemalloc
 
-    from quadfl.sim.batch import simulate_batch
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.batch import simulate_batch
     from quadfl.studies.sweep import REFERENCE_BYTES_PER_STEP
 
     sc = load_scenario("sim1")
@@ -588,7 +588,7 @@ def _parse_or_one_line(data, base_dir):
 def test_fuzz_hostile_distributions_parse_or_are_one_quadfl_line(fuzz_dir, data):
     """Parse only: every accepted spec's sampled plants are ones QuadParams accepts (a [plant] table
     of those numbers would be accepted)."""
-    from quadfl.sim.batch import plant_params
+    from quadfl.sim.run.batch import plant_params
 
     spec = _parse_or_one_line(data, fuzz_dir)
     if spec is None:

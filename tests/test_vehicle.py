@@ -23,9 +23,9 @@ import pytest
 from quadfl.errors import ScenarioError
 from quadfl.model.params import PAPER_PARAMS
 from quadfl.model.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
+from quadfl.scenario.format import load_scenario, parse_scenario
 from quadfl.sim.plant import held_command_gap
-from quadfl.sim.scenarios import load_scenario, parse_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "vehicles"
 # An X frame with unequal arms (front 0.20 m, rear 0.18 m off the x axis), its COM 5 cm above the
@@ -382,7 +382,7 @@ def test_batch_equals_single_runs_on_an_imported_vehicle(tmp_path):
     """mujoco.batch on the imported X frame (COM offset, products of inertia) with per-actuator
     limits from a ctrlrange and sweepable plant entries: each simulation equals its single run bit
     for bit (the same model, read-out and law per simulation)."""
-    from quadfl.sim.batch import case, simulate_batch
+    from quadfl.sim.run.batch import case, simulate_batch
 
     text = XFRAME.replace('gear="0 0 1 0 0 0.02"/>', 'gear="0 0 1 0 0 0.02" ctrlrange="0 3.5"/>')
     _write(tmp_path, "xframe", text)
@@ -518,7 +518,7 @@ def test_with_vehicle_and_the_vehicle_option(tmp_path, capsys):
     assert own.realism.rotor_limits == (-1.0, 9.0)  # a [realism] override stays
     out = tmp_path / "iris.npz"
     assert main(["run", "sim2-cg1", "--vehicle", "iris", "--duration", "0.2", "--quiet", "--out", str(out)]) == 0
-    from quadfl.sim.log import load_log
+    from quadfl.log import load_log
 
     assert load_log(out).metadata["vehicle"]["name"] == "iris"
     assert main(["run", "sim1", "--vehicle", "nope", "--quiet"]) == 2

@@ -816,7 +816,7 @@ def test_run_flies_the_vehicle_quadfl_identify_wrote(tmp_path, capsys):
     import tomllib
 
     from quadfl.cli import main
-    from quadfl.sim.log import load_log
+    from quadfl.log import load_log
 
     out = tmp_path / "v.toml"
     args = ["identify", str(SYNTHETIC_FLIGHT), "--vehicle", "iris", "--mass", "2.645", "--out", str(out)]

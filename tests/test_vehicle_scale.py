@@ -16,11 +16,11 @@ import pytest
 
 from conftest import run_cli
 from quadfl.errors import ScenarioError
+from quadfl.log import SimLog
 from quadfl.model.params import QuadParams
 from quadfl.model.vehicle import PRESETS, Vehicle, vehicle_from_option
-from quadfl.sim.log import SimLog
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.scenario.format import load_scenario
+from quadfl.sim.run.simulate import simulate
 
 CF = PRESETS["crazyflie"]
 CF_MAX = CF["rotor_limits"][1]  # 0.0879 N
@@ -229,7 +229,7 @@ def test_check_never_calls_a_non_finite_vehicle_feasible(tmp_path, monkeypatch, 
     heavy = load_scenario("suite-step").with_vehicle(Vehicle(params=params, kind="parameters", name="heavy"))
     with pytest.raises(ScenarioError, match=r"m g = inf N is not finite \(mass 1.798e\+308 kg"):
         check_feasibility(heavy)
-    monkeypatch.setattr("quadfl.sim.scenarios.load_scenario", lambda name: heavy)
+    monkeypatch.setattr("quadfl.scenario.format.load_scenario", lambda name: heavy)
     assert main(["check", "heavy"]) == 2
     out = capsys.readouterr()
     assert "FEASIBLE" not in out.out and out.err.count("\n") == 1 and "m g = inf N is not finite" in out.err

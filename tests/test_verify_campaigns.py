@@ -17,7 +17,7 @@ import pytest
 from conftest import ROOT
 from quadfl.control.gains import CG1
 from quadfl.model.params import PAPER_PARAMS
-from quadfl.sim.batch import PARAMETERS, simulate_batch
+from quadfl.sim.run.batch import PARAMETERS, simulate_batch
 from quadfl.verify.campaign import builtin_campaign_names, load_campaign, parse_campaign
 from quadfl.verify.monitor import robustness
 from quadfl.verify.search import run_campaign

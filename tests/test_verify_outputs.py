@@ -1,7 +1,7 @@
 """The verdict of ``quadfl verify``: verdict.json / .md / .html, JUnit XML, counterexamples that
 ``quadfl run`` reproduces bit for bit, exit codes and one-line input errors.
 
-The campaign result is built here from a small real batch (:func:`quadfl.sim.batch.simulate_batch`)
+The campaign result is built here from a small real batch (:func:`quadfl.sim.run.batch.simulate_batch`)
 and the monitor, as :mod:`quadfl.verify.search` builds it, so these tests do not depend on the
 search itself; one test runs the whole command end to end.
 """
@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from quadfl.cli import main
-from quadfl.sim.batch import simulate_batch
+from quadfl.sim.run.batch import simulate_batch
 from quadfl.verify.campaign import load_campaign
 from quadfl.verify.monitor import explain, robustness
 from quadfl.verify.signals import compute_signals
@@ -206,8 +206,8 @@ def test_counterexample_reproduces_bit_for_bit(made, tmp_path):
     tilt = re.search(r"requirement tilt: PASS robustness (\S+) rad", buf.getvalue())
     assert tilt and float(tilt.group(1)) == made["result"].findings[1].robustness
     # and not by luck at one sample: the whole trajectory is the batch's simulation, bit for bit
-    from quadfl.sim.scenarios import load_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.scenario.format import load_scenario
+    from quadfl.sim.run.simulate import simulate
 
     log = simulate(load_scenario(cex))
     for key in ("position", "attitude", "rotor_forces"):

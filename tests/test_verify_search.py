@@ -20,7 +20,7 @@ import pytest
 from quadfl.control.gains import CG1
 from quadfl.errors import ScenarioError
 from quadfl.model.params import PAPER_PARAMS
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.simulate import simulate
 from quadfl.verify.campaign import parse_campaign
 from quadfl.verify.monitor import robustness
 from quadfl.verify.search import counterexample_overrides, make_controller, run_campaign

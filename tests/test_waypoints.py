@@ -13,7 +13,7 @@ import pytest
 
 from conftest import assert_one_line_error, run_cli
 from quadfl.errors import ScenarioError
-from quadfl.sim.scenarios import load_scenario, parse_scenario
+from quadfl.scenario.format import load_scenario, parse_scenario
 from quadfl.trajectory.waypoints import (
     WaypointTrajectory,
     _derivative_tables,
@@ -267,7 +267,7 @@ def test_bad_waypoints_on_the_command_line(tmp_path):
 def test_log_metadata_round_trips_and_plots_use_it():
     """A waypoint run's log names its course in metadata (JSON); the reference rebuilt from it is the
     same, so eq. (15)'s prediction of plots.linear_prediction works on the saved log."""
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.simulate import simulate
     from quadfl.viz.plots import linear_prediction
 
     sc = load_scenario("suite-waypoints").with_overrides(duration=0.5, dt=0.002)
@@ -284,7 +284,7 @@ def test_log_metadata_round_trips_and_plots_use_it():
 def test_video_draws_the_waypoints():
     """The replay adds one small orange sphere per distinct waypoint to the scene (the course starts and
     ends at (0, 0, 1): 5 spheres for 6 waypoints)."""
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.simulate import simulate
     from quadfl.viz.render import WAYPOINT_RGBA, LogReplay, RenderError
 
     log = simulate(load_scenario("suite-waypoints").with_overrides(duration=0.2, dt=0.002))

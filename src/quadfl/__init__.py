@@ -57,16 +57,16 @@ __version__ = "0.1.0"
 
 _HOMES = {
     # scenarios and runs
-    "Scenario": "quadfl.sim.scenarios",
-    "load_scenario": "quadfl.sim.scenarios",
-    "parse_scenario": "quadfl.sim.scenarios",
-    "simulate": "quadfl.sim.simulate",
-    "simulate_batch": "quadfl.sim.batch",
-    "SimLog": "quadfl.sim.log",
-    "load_log": "quadfl.sim.log",
-    "ExitStatus": "quadfl.sim.log",
-    "Simulator": "quadfl.sim.simulator",
-    "BatchSimulator": "quadfl.sim.simulator",
+    "Scenario": "quadfl.scenario.format",
+    "load_scenario": "quadfl.scenario.format",
+    "parse_scenario": "quadfl.scenario.format",
+    "simulate": "quadfl.sim.run.simulate",
+    "simulate_batch": "quadfl.sim.run.batch",
+    "SimLog": "quadfl.log",
+    "load_log": "quadfl.log",
+    "ExitStatus": "quadfl.log",
+    "Simulator": "quadfl.sim.run.simulator",
+    "BatchSimulator": "quadfl.sim.run.simulator",
     # the controller interface
     "Controller": "quadfl.control.api",
     "Command": "quadfl.control.api",

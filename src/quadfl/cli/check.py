@@ -54,7 +54,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from quadfl.control.flatness import check_feasibility
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
     from quadfl.studies.check import vehicle_line
 
     scenario = load_scenario(args.scenario).with_overrides(dt=args.dt, duration=args.duration)
@@ -69,7 +69,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         f"0 .. {scenario.duration:g} s, {len(result.reference.t)} samples"
     )
     print(result.table())
-    from quadfl.sim.effects import uses_effects
+    from quadfl.sim.run.effects import uses_effects
 
     if uses_effects(scenario):
         print(

@@ -62,11 +62,11 @@ def controller_options(items: Sequence[str] | None, controllers: Sequence[str]) 
     CONTROLLER (what precedes the last ``:`` before the first ``=``: a ``FILE.py:CLASS`` keeps its own
     colon) is a spec of ``controllers`` or its label (:func:`quadfl.control.controller_label`, the
     class name of a FILE.py:CLASS); KEY=VALUE is parsed as ``quadfl run --controller-option`` parses
-    it (:func:`quadfl.sim.scenarios.parse_controller_options`). A later KEY wins. Anything else is
+    it (:func:`quadfl.scenario.format.parse_controller_options`). A later KEY wins. Anything else is
     one line naming the item."""
     from quadfl.control import ControllerError, controller_label
     from quadfl.errors import did_you_mean
-    from quadfl.sim.scenarios import parse_controller_options
+    from quadfl.scenario.format import parse_controller_options
 
     by_label: dict[str, list[str]] = {}
     for spec in controllers:

@@ -26,7 +26,7 @@ def add_render_command(sub) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from quadfl.cli.outputs import prepare_outputs, write_outputs
-    from quadfl.sim.log import load_log
+    from quadfl.log import load_log
 
     prepare_outputs(args)
     logs = [load_log(p) for p in args.logs]

@@ -72,7 +72,7 @@ def _prepare(args: argparse.Namespace):
     from quadfl.cli.outputs import prepare_outputs
     from quadfl.control import scenario_controller
     from quadfl.paths import check_output_file
-    from quadfl.sim.scenarios import load_scenario, parse_controller_options
+    from quadfl.scenario.format import load_scenario, parse_controller_options
     from quadfl.studies.check import warn_if_infeasible
 
     # whether the file may leave gains out is decided for the controller flown (--controller), not the file's
@@ -103,9 +103,9 @@ _FILE_KEYS = ("gains", "controller.", "requirement")
 def naming_file(scenario: str) -> Iterator[None]:
     """Errors about the scenario file's keys found after it was parsed (its ``[controller]`` options, a
     class that requires its ``gains``, a ``[[requirement]]`` formula) name the file, as the parser's do
-    (:func:`quadfl.sim.scenarios.name_source`); a built-in's are left as they are."""
+    (:func:`quadfl.scenario.format.name_source`); a built-in's are left as they are."""
     from quadfl.errors import QuadflError
-    from quadfl.sim.scenarios import builtin_names, name_source
+    from quadfl.scenario.format import builtin_names, name_source
 
     try:
         yield
@@ -128,9 +128,9 @@ def _fold_mujoco_warnings(log, cap) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from quadfl.cli.outputs import write_outputs
-    from quadfl.sim.log import ExitStatus
+    from quadfl.log import ExitStatus
     from quadfl.sim.metrics import LOST_TRACK_LIMIT, format_summary
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.simulate import simulate
 
     scenario, controller = _prepare(args)
     requirements = []

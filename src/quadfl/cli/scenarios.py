@@ -24,7 +24,7 @@ def scenario_table(rows: Sequence[Sequence[str]], gap: int = 2) -> list[str]:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    from quadfl.sim.scenarios import builtin_names, load_scenario
+    from quadfl.scenario.format import builtin_names, load_scenario
 
     rows = [("name", "duration", "dt", "gains", "description")]
     for name in builtin_names():

@@ -31,7 +31,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from quadfl.studies.sweep import format_summary, load_spec, run_sweep, write_outputs
 
     spec = load_spec(args.spec)
-    from quadfl.sim.batch import batch_mode
+    from quadfl.sim.run.batch import batch_mode
     from quadfl.studies.check import warn_if_infeasible  # the nominal scenario's feasibility, one line
     from quadfl.studies.sweep import make_sweep_controller
 

@@ -15,7 +15,7 @@ and applies the returned :class:`Command` (rotor forces f_1..f_4 [N]) over [t, t
 
 **Batched controllers.** A controller that declares ``batched = True`` implements the same ``step``
 on N vehicles at once, on arrays with a leading N axis; ``quadfl sweep`` and ``quadfl compare``
-(through :func:`quadfl.sim.batch.simulate_batch`) then run it on one ``mujoco.batch`` Batch in a
+(through :func:`quadfl.sim.run.batch.simulate_batch`) then run it on one ``mujoco.batch`` Batch in a
 Python-driven loop, one ``step`` call per control step for all N simulations:
 
 * ``state``: a :class:`~quadfl.model.state.QuadState` whose fields are ``position``, ``velocity``,
@@ -32,10 +32,10 @@ are ignored. A row of non-finite forces ends that simulation as diverged ("comma
 rotor forces"); raising :class:`~quadfl.errors.SingularityError` or
 :class:`~quadfl.errors.DivergenceError` ends every simulation still running, with that status and
 message; any other exception, or forces of the wrong shape, stop the batch with one line. ``quadfl
-run`` and :func:`quadfl.sim.simulate.simulate` step such a controller as a batch of one (N = 1). Written
+run`` and :func:`quadfl.sim.run.simulate.simulate` step such a controller as a batch of one (N = 1). Written
 element by element (numpy ufuncs; no matrix products, whose summation order may depend on N), each
 simulation of a batch equals its single run bit for bit. A controller without ``batched`` also runs
-in sweeps and comparisons, one :func:`~quadfl.sim.simulate.simulate` after another (slower: the output
+in sweeps and comparisons, one :func:`~quadfl.sim.run.simulate.simulate` after another (slower: the output
 says so). ``scripts/example_controller.py`` has both forms of one law.
 """
 

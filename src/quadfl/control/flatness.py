@@ -340,7 +340,7 @@ def flat_start(reference, params: QuadParams = PAPER_PARAMS, t0: float = 0.0) ->
 class FlatStartController(FeedbackLinearizationController):
     """The paper's controller whose dynamic extension starts at (u0, u0') instead of hover.
 
-    :func:`~quadfl.sim.simulate.simulate` calls ``reset()`` before a run; here that restores (u0, u0').
+    :func:`~quadfl.sim.run.simulate.simulate` calls ``reset()`` before a run; here that restores (u0, u0').
     """
 
     def __init__(self, gains: Gains, params: QuadParams, thrust: float, thrust_rate: float):
@@ -703,7 +703,7 @@ def check_feasibility(
 
     Parameters
     ----------
-    scenario : a :class:`~quadfl.sim.scenarios.Scenario`.
+    scenario : a :class:`~quadfl.scenario.format.Scenario`.
     params : the law's vehicle model (mass, g, inertia, B via ``rotor_forces``); default the scenario's
         ``[vehicle]``. A ``[plant]`` that differs from it is not modelled (its limits are used).
     transient : predict the paper's closed loop from the initial state (False for another controller:

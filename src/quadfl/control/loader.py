@@ -335,7 +335,7 @@ def _rows(state: QuadState) -> QuadState:
 
 
 class SingleFromBatched:
-    """A batched controller run on one vehicle (``quadfl run``, :func:`quadfl.sim.simulate.simulate`): every
+    """A batched controller run on one vehicle (``quadfl run``, :func:`quadfl.sim.run.simulate.simulate`): every
     step is a batch of one (state fields (1, 3), rotation (1, 3, 3), ref (1, 5, 3) and (1, 3)), the
     command's row 0 is returned. With elementwise arithmetic each simulation of a batch then equals its
     single run bit for bit (numpy evaluates an element the same way whatever the array's length)."""

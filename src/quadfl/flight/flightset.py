@@ -194,7 +194,7 @@ def _entry(table: Any, i: int, base_dir: Path, source: str) -> FlightEntry:
 
 def load_flight_set(path: str | Path) -> list[FlightEntry]:
     """The ``[[flight]]`` tables of a flight-set TOML (one-line :class:`ScenarioError` naming the key)."""
-    from quadfl.sim.scenarios import read_toml
+    from quadfl.scenario.format import read_toml
 
     path = Path(path)
     data = read_toml(path, "flight set")

@@ -7,7 +7,7 @@ A PX4 log (world NED, body FRD) is turned by pi about x into this (world x north
 
 Every array shares the time base ``t``. A signal the source does not hold is absent from
 :attr:`FlightLog.extras` (never NaN-filled). The saved file holds the arrays of every simulated log
-(:data:`quadfl.sim.log.LOG_ARRAYS`), so :func:`quadfl.sim.log.load_log` and ``quadfl render`` read it;
+(:data:`quadfl.log.LOG_ARRAYS`), so :func:`quadfl.log.load_log` and ``quadfl render`` read it;
 those a flight cannot give (the commanded thrust, torque and rotor forces, the reference where the
 source has none) are NaN there and listed in ``metadata["flight"]["absent"]``. The flight's own arrays
 (:data:`FLIGHT_ARRAYS`) are further members of the same ``.npz``, read back by :func:`load_flight`.
@@ -144,9 +144,9 @@ class FlightLog:
         return True
 
     def to_simlog(self):
-        """The flight as a :class:`quadfl.sim.log.SimLog` (the schema of a simulated log): arrays a
+        """The flight as a :class:`quadfl.log.SimLog` (the schema of a simulated log): arrays a
         flight does not hold are NaN and listed in ``metadata["flight"]["absent"]``."""
-        from quadfl.sim.log import SimLog
+        from quadfl.log import SimLog
 
         n = self.n
         nan = np.full(n, np.nan)
@@ -198,11 +198,11 @@ class FlightLog:
 
 
 def load_flight(path: str | Path) -> FlightLog:
-    """Read a flight saved by :meth:`FlightLog.save` (through :func:`quadfl.sim.log.load_log`, which
+    """Read a flight saved by :meth:`FlightLog.save` (through :func:`quadfl.log.load_log`, which
     checks the core arrays, then the flight's arrays with the same header checks); one line on error."""
     import zipfile
 
-    from quadfl.sim.log import _header, load_log
+    from quadfl.log import _header, load_log
 
     path = Path(path)
     log = load_log(path)

@@ -86,7 +86,7 @@ def _err(path: Path | str, msg: str) -> FlightLogError:
 
 
 def _available_bytes() -> int | None:
-    from quadfl.sim.log import available_bytes as avail
+    from quadfl.log import available_bytes as avail
 
     return avail()
 
@@ -604,7 +604,7 @@ def _parse_map(data: dict[str, Any], source: str) -> ColumnMap:
 def load_map(spec: str | Path) -> ColumnMap:
     """A built-in map by name (:data:`BUILTIN_MAPS`) or a TOML file; one line on any error."""
     from quadfl.errors import ScenarioError
-    from quadfl.sim.scenarios import loads_toml, read_toml
+    from quadfl.scenario.format import loads_toml, read_toml
 
     text_spec = str(spec)
     if text_spec in BUILTIN_MAPS:

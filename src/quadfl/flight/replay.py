@@ -8,7 +8,7 @@ the same plant from the recorded initial state, with no feedback.
 The plant is :class:`quadfl.sim.plant.AnalyticPlant` with effects: eqs. (3)-(4) under RotorPy's rotor and
 air wrench (:func:`quadfl.model.rotor.body_wrench_B`) with first-order rotor speeds, one RK4 step of
 the compiled engine's kernel per call (the arithmetic every analytic run with ``[vehicle.rotor]``
-uses). It is driven here directly, not through :class:`quadfl.sim.simulator.Simulator`, because a
+uses). It is driven here directly, not through :class:`quadfl.sim.run.simulator.Simulator`, because a
 recorded wind varies in time (``8.5 + 2.4 sin t`` m/s) and a scenario's wind is a constant plus
 gusts: the plant takes the wind of each step (held over the step) from :meth:`set_wind`.
 

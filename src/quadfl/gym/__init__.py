@@ -6,7 +6,7 @@ Importing this package registers
 * ``quadfl/Track-v0`` (:class:`~quadfl.gym.env.TrackEnv`): follow a scenario's reference;
 
 each with a native vector form (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
-:mod:`quadfl.gym.vector`) on :class:`~quadfl.sim.simulator.BatchSimulator`, and an SB3 ``VecEnv``
+:mod:`quadfl.gym.vector`) on :class:`~quadfl.sim.run.simulator.BatchSimulator`, and an SB3 ``VecEnv``
 (:func:`~quadfl.gym.sb3.make_sb3_vec_env`). ``gymnasium.make("quadfl.gym:quadfl/Track-v0")`` imports
 it on the way. The observation and action contract is :mod:`quadfl.control.contract`'s; the
 options are :func:`~quadfl.gym.setup.make_config`'s (``docs/gym.md``).

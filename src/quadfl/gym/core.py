@@ -1,8 +1,8 @@
 """N lanes of an environment on the stepping engine: seeding, the contract's observations and
 actions, reward, termination and the verify signals, one code path for one lane and for N.
 
-:class:`Lanes` drives a :class:`~quadfl.sim.simulator.Simulator` (one lane, ``n=1``) or a
-:class:`~quadfl.sim.simulator.BatchSimulator` (N lanes). All arithmetic is on (N, ...) arrays written
+:class:`Lanes` drives a :class:`~quadfl.sim.run.simulator.Simulator` (one lane, ``n=1``) or a
+:class:`~quadfl.sim.run.simulator.BatchSimulator` (N lanes). All arithmetic is on (N, ...) arrays written
 element by element, so lane k of N equals one lane given lane k's seed, bit for bit.
 
 Seeding: lane k's generator is ``numpy.random.default_rng(seed_k)``; a reset with seed s gives lane
@@ -65,14 +65,14 @@ class Lanes:
 
     def _build(self) -> None:
         """(Re)build the simulator with each lane's plant and realism draw."""
-        from quadfl.sim.simulator import BatchSimulator, Simulator
+        from quadfl.sim.run.simulator import BatchSimulator, Simulator
 
         if self.sim is not None:
             self.sim.close()
         sc, cfg = self.cfg.scenario, self.cfg
         if self.single:
             if self._values:
-                from quadfl.sim.batch.overrides import case, check_overrides
+                from quadfl.sim.run.batch.overrides import case, check_overrides
 
                 ov = check_overrides(self._values, 1, key="randomize.", dt=sc.dt)
                 lane_sc, plant = case(sc, ov, 0)

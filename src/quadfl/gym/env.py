@@ -2,7 +2,7 @@
 
 The observation and action follow :mod:`quadfl.control.contract` (the environment's contract is
 :attr:`QuadflEnv.contract`); one :meth:`QuadflEnv.step` holds the action's rotor forces over one
-control period of the scenario's engine (:class:`~quadfl.sim.simulator.Simulator`). The options are
+control period of the scenario's engine (:class:`~quadfl.sim.run.simulator.Simulator`). The options are
 :func:`quadfl.gym.setup.make_config`'s; ``docs/gym.md`` lists them with examples.
 
 ``step`` returns ``terminated`` where the position error exceeds ``lost_track``, the Euler angles
@@ -58,7 +58,7 @@ class QuadflEnv(gym.Env):
 
     @property
     def simulator(self):
-        """The :class:`~quadfl.sim.simulator.Simulator` being stepped (rebuilt by a reset where the plant is randomised)."""
+        """The :class:`~quadfl.sim.run.simulator.Simulator` being stepped (rebuilt by a reset where the plant is randomised)."""
         return self._lanes.sim
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

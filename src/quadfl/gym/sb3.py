@@ -1,4 +1,4 @@
-"""A Stable-Baselines3 ``VecEnv`` over N lanes of one :class:`~quadfl.sim.simulator.BatchSimulator`:
+"""A Stable-Baselines3 ``VecEnv`` over N lanes of one :class:`~quadfl.sim.run.simulator.BatchSimulator`:
 SB3 trains on N vehicles with no subprocesses.
 
 SB3's convention (automatic reset in the same step): a lane whose episode ended returns its next

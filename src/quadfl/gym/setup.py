@@ -17,7 +17,7 @@ import numpy as np
 
 from quadfl.control.contract import ACTIONS, ATTITUDES, ActionMap, PolicyContract, Scaling
 from quadfl.errors import ScenarioError
-from quadfl.sim.scenarios import ENGINES, Scenario, load_scenario
+from quadfl.scenario.format import ENGINES, Scenario, load_scenario
 from quadfl.verify.signals import SIGNALS
 
 __all__ = ["EnvConfig", "make_config", "TASKS", "HOVER_TARGET", "HOVER_RANDOMIZE", "DEFAULT_INFO"]
@@ -133,7 +133,7 @@ def _randomize(value: Any, task: str, target: np.ndarray) -> dict[str, tuple[str
             out[f"initial.position.{a}"] = (kind, (lo + target[j], hi + target[j]))
         return out
     if isinstance(value, str | Path):
-        from quadfl.sim.scenarios import read_toml
+        from quadfl.scenario.format import read_toml
 
         data = read_toml(Path(value), what="spec")
         value = data.get("vary", {})
@@ -186,7 +186,7 @@ def make_config(
     dt : the physics step [s] (default the scenario's).
     engine : ``"mujoco"`` or ``"analytic"`` (default the scenario's).
     randomize : ``[vary]`` distributions (name -> ``{uniform = [lo, hi]}``, ``{normal = [mean, std]}``
-        or ``{list = [...]}``, names of :data:`quadfl.sim.batch.PARAMETERS`) or a sweep spec file
+        or ``{list = [...]}``, names of :data:`quadfl.sim.run.batch.PARAMETERS`) or a sweep spec file
         whose ``[vary]`` is read; hover's default is :data:`HOVER_RANDOMIZE`, ``{}`` switches it off.
     action, attitude, scaling : the contract's action mode, attitude encoding and scaling.
     target : hover's p_r [m] (default :data:`HOVER_TARGET`).
@@ -195,7 +195,7 @@ def make_config(
     info_signals : the verify signals in ``info`` (names of :data:`quadfl.verify.signals.SIGNALS`;
         ``"all"`` for every one; default :data:`DEFAULT_INFO`).
     """
-    from quadfl.sim.scenarios import _check_control_dt
+    from quadfl.scenario.format import _check_control_dt
     from quadfl.studies.sweep import _spec_realism
 
     if task not in TASKS:
@@ -252,7 +252,7 @@ def make_config(
     vary_initial = {k: v for k, v in vary.items() if k.startswith("initial.")}
     vary_plant = {k: v for k, v in vary.items() if not k.startswith("initial.")}
     if vary_plant:
-        from quadfl.sim.batch import check_plant_variation
+        from quadfl.sim.run.batch import check_plant_variation
 
         check_plant_variation(sc.plant_vehicle, vary_plant, key="randomize.")
     if lost_track is None:

@@ -1,4 +1,4 @@
-"""N vehicles as one Gymnasium vector environment on :class:`~quadfl.sim.simulator.BatchSimulator`.
+"""N vehicles as one Gymnasium vector environment on :class:`~quadfl.sim.run.simulator.BatchSimulator`.
 
 ``gymnasium.make_vec("quadfl/Track-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``
 builds it: one MuJoCo batch (or N compiled analytic plants) stepped in one call per control step,
@@ -48,7 +48,7 @@ class QuadflVectorEnv(VectorEnv):
 
     @property
     def simulator(self):
-        """The :class:`~quadfl.sim.simulator.BatchSimulator` being stepped."""
+        """The :class:`~quadfl.sim.run.simulator.BatchSimulator` being stepped."""
         return self.lanes.sim
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

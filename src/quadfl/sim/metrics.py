@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from quadfl.sim.log import ExitStatus, SimLog
+from quadfl.log import ExitStatus, SimLog
 
 __all__ = [
     "RunMetrics",
@@ -90,7 +90,7 @@ def saturation(log: SimLog) -> tuple[int, float]:
 def failure_time(log: SimLog) -> float | None:
     """When a failed run failed [s]: the time its message names (the step whose state or command was
     refused, one step after the log's last row), or None for a completed run. Read from
-    ``metadata["failure_time"]`` (what :func:`quadfl.sim.simulate.simulate` records), else from the
+    ``metadata["failure_time"]`` (what :func:`quadfl.sim.run.simulate.simulate` records), else from the
     message's ``at t = ... s``, else the log's last row."""
     if log.status is ExitStatus.COMPLETED:
         return None
@@ -126,7 +126,7 @@ class RunMetrics:
     ``peak_applied_force`` / ``min_applied_force``: max |f| and min f the rotors produced (equal to
     the commands' without rotor limits); ``saturated_steps`` / ``saturated_time``: see
     :func:`saturation`. ``final_yaw_error``: psi - psi_r (XYZ Euler); ``final_heading_error``: the
-    heading error (:attr:`quadfl.sim.log.SimLog.heading_error`).
+    heading error (:attr:`quadfl.log.SimLog.heading_error`).
     """
 
     status: str

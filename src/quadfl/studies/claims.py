@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadfl.control.gains import CG1, CG2
-from quadfl.sim.log import SimLog
+from quadfl.log import SimLog
 from quadfl.sim.metrics import SETTLE_FLOOR, SETTLE_FRACTION, position_settling_time
 
 __all__ = [

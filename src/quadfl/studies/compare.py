@@ -31,11 +31,11 @@ from quadfl.control import CheckedController, ControllerError, controller_label,
 from quadfl.control.gains import CG1
 from quadfl.diagnostics import mujoco_warnings_routed
 from quadfl.errors import QuadflError
+from quadfl.log import ExitStatus, SimLog
 from quadfl.model.kinematics import wrap_angle
 from quadfl.model.params import PAPER_PARAMS, QuadParams
 from quadfl.model.vehicle import Vehicle
-from quadfl.sim.batch import batch_mode, simulate_logs
-from quadfl.sim.log import ExitStatus, SimLog
+from quadfl.scenario.format import builtin_names, load_scenario
 from quadfl.sim.metrics import (
     LOST_TRACK_LIMIT,
     SETTLE_FLOOR,
@@ -45,8 +45,8 @@ from quadfl.sim.metrics import (
     significant,
     tilt_angle,
 )
-from quadfl.sim.scenarios import builtin_names, load_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.sim.run.batch import batch_mode, simulate_logs
+from quadfl.sim.run.simulate import simulate
 
 __all__ = [
     "DEFAULT_SUITE",

@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadfl.sim.log import SimLog
-from quadfl.sim.scenarios import load_scenario
-from quadfl.sim.simulate import simulate
+from quadfl.log import SimLog
+from quadfl.scenario.format import load_scenario
+from quadfl.sim.run.simulate import simulate
 from quadfl.studies.claims import Claim, sim1_claims, sim2_claims, table2_claims
 
 __all__ = ["PAPER_SCENARIOS", "Reproduction", "reproduce", "format_claims"]

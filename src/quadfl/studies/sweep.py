@@ -1,7 +1,7 @@
 """Monte Carlo sweeps: N closed-loop runs of a base scenario with sampled parameters.
 
 A spec (TOML) names a base scenario, N, a seed and distributions over initial state, plant
-parameters and realism toggles (names in :data:`quadfl.sim.batch.PARAMETERS`)::
+parameters and realism toggles (names in :data:`quadfl.sim.run.batch.PARAMETERS`)::
 
     scenario = "sim1"            # built-in name or a TOML path (relative to the spec)
     n = 1000
@@ -25,13 +25,13 @@ Every draw is checked where the spec is read, before any run, as the scenario's 
 (:func:`check_samples`): each sampled plant by :class:`quadfl.model.params.QuadParams` (a rigid body MuJoCo
 can simulate), initial states and wind as ``[initial]`` and ``[realism]`` bound them; parameters the
 plant vehicle cannot vary (an imported MJCF's gears, explicit rotor positions) are refused by name
-(:func:`quadfl.sim.batch.check_plant_variation`), and the memory the sweep needs is bounded
+(:func:`quadfl.sim.run.batch.check_plant_variation`), and the memory the sweep needs is bounded
 (:func:`sweep_memory`). Errors are one line naming the key and, for a draw, its index and value.
 
 All samples are drawn up front from one generator (seed, parameters in sorted-name order), and every
 run's noise seed from a second one, so the table does not depend on how the runs are chunked or where
 they execute: in-process (default) or on a Dask cluster (``scheduler="tcp://HOST:PORT"``), row for
-row the same. Each run is reproducible alone: ``quadfl.sim.batch.case(scenario, overrides, i)``.
+row the same. Each run is reproducible alone: ``quadfl.sim.run.batch.case(scenario, overrides, i)``.
 """
 
 from __future__ import annotations
@@ -48,9 +48,9 @@ from typing import Any
 import numpy as np
 
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
-from quadfl.sim.batch import PARAMETERS, case, check_plant_variation, simulate_batch
-from quadfl.sim.realism import Realism
-from quadfl.sim.scenarios import MAX_STEPS, Scenario, check_duration, load_scenario, parse_realism
+from quadfl.scenario.format import MAX_STEPS, Scenario, check_duration, load_scenario, parse_realism
+from quadfl.scenario.realism import Realism
+from quadfl.sim.run.batch import PARAMETERS, case, check_plant_variation, simulate_batch
 
 __all__ = [
     "SweepSpec",
@@ -157,7 +157,7 @@ def _distribution(name: str, value: Any) -> tuple[str, tuple]:
     key = f"vary.{_name(name)}"
     if name not in PARAMETERS:
         raise ScenarioError(
-            f"{key}: unknown parameter; {did_you_mean(name, PARAMETERS, 'parameters')} (see quadfl.sim.batch.PARAMETERS)"
+            f"{key}: unknown parameter; {did_you_mean(name, PARAMETERS, 'parameters')} (see quadfl.sim.run.batch.PARAMETERS)"
         )
     expected = "expected one of { uniform = [lo, hi] }, { normal = [mean, std] }, { list = [...] }"
     if not isinstance(value, dict) or len(value) != 1:
@@ -321,7 +321,7 @@ def _spec_realism(table: Any, scenario: Scenario) -> Realism:
 MAX_SWEEP_BYTES = 8 * 2**30
 """Largest memory [bytes] a sweep may need in the process that runs and assembles it (the table, the
 error envelope and the running chunks' references, see :func:`sweep_memory`), and at most
-:data:`quadfl.sim.simulate.MAX_RUN_BYTES_FRACTION` of the memory available when it is read, as for a
+:data:`quadfl.sim.run.simulate.MAX_RUN_BYTES_FRACTION` of the memory available when it is read, as for a
 single run; a larger spec is refused before any run."""
 
 
@@ -344,7 +344,7 @@ def sweep_memory(
 
     The table (:data:`METRIC_COLUMNS`, the varied values and about eight more columns, 8 bytes a
     cell), three copies of the (n, m) error envelope (the chunks' parts, their concatenation, the
-    percentiles' working copy; m its samples per run as :func:`quadfl.sim.batch.simulate_batch` takes
+    percentiles' working copy; m its samples per run as :func:`quadfl.sim.run.batch.simulate_batch` takes
     them), for each of ``lanes`` chunks running at once, :data:`REFERENCE_BYTES_PER_STEP` per step,
     and for each of the n / ``chunk`` chunks (None: n) :data:`CHUNK_BYTES` and its envelope times. A
     sweep records metrics, never full logs: nothing grows as n x steps beyond the envelope, whose
@@ -370,7 +370,7 @@ def _lanes(n: int, chunk: int, threads: int | None) -> int:
 def _check_memory(
     n: int, n_varied: int, steps: int, envelope_points: int, chunk: int, threads: int | None, key: str = "n"
 ) -> None:
-    from quadfl.sim.simulate import MAX_RUN_BYTES_FRACTION, _available_bytes
+    from quadfl.sim.run.simulate import MAX_RUN_BYTES_FRACTION, _available_bytes
 
     lanes = _lanes(n, chunk, threads)
     need = sweep_memory(n, n_varied, steps, envelope_points, lanes, chunk)
@@ -441,16 +441,16 @@ def make_sweep_controller(ref: str, scenario: Scenario):
 
 
 def controller_mode(spec: SweepSpec) -> str:
-    """How the sweep runs its controller: one of :data:`quadfl.sim.batch.BATCH_MODES`."""
-    from quadfl.sim.batch import batch_mode
+    """How the sweep runs its controller: one of :data:`quadfl.sim.run.batch.BATCH_MODES`."""
+    from quadfl.sim.run.batch import batch_mode
 
     return batch_mode(make_sweep_controller(spec.controller_ref, spec.scenario))
 
 
 def load_spec(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep spec file (read by :func:`quadfl.sim.scenarios.read_toml`: its size and
+    """Read and validate a sweep spec file (read by :func:`quadfl.scenario.format.read_toml`: its size and
     nesting bounded before parsing)."""
-    from quadfl.sim.scenarios import read_toml
+    from quadfl.scenario.format import read_toml
 
     path = Path(path)
     data = read_toml(path, what="spec")
@@ -488,7 +488,7 @@ def sample(spec: SweepSpec) -> dict[str, np.ndarray]:
     base = spec.scenario.realism.rotor_limits
     if lo is not None or hi is not None:
         # the scenario's limits, (f_min, f_max) or one pair per rotor: a sampled bound replaces every
-        # rotor's (quadfl.sim.batch.case), so it must clear the other bound of each rotor
+        # rotor's (quadfl.sim.run.batch.case), so it must clear the other bound of each rotor
         lim = None if base is None else np.broadcast_to(np.asarray(base, float).reshape(-1, 2), (4, 2))
         lo_v = lo if lo is not None else np.full(spec.n, lim[:, 0].max() if lim is not None else -np.inf)
         hi_v = hi if hi is not None else np.full(spec.n, lim[:, 1].min() if lim is not None else np.inf)
@@ -502,14 +502,14 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
     refuse them: one-line :class:`ScenarioError` naming the parameter and the first bad sample
     (its index and value).
 
-    Initial states within :data:`quadfl.sim.scenarios.INITIAL_LIMIT` and finite values
-    (:func:`quadfl.sim.batch.check_overrides`, the batch's own check); every sampled plant (mass,
+    Initial states within :data:`quadfl.scenario.format.INITIAL_LIMIT` and finite values
+    (:func:`quadfl.sim.run.batch.check_overrides`, the batch's own check); every sampled plant (mass,
     inertia tensor, c, arm length) a rigid body that MuJoCo can simulate, checked by
-    :class:`quadfl.model.params.QuadParams` itself (the plant a run builds, :func:`quadfl.sim.batch.plant_params`):
+    :class:`quadfl.model.params.QuadParams` itself (the plant a run builds, :func:`quadfl.sim.run.batch.plant_params`):
     a positive definite tensor with I1 + I2 >= I3, numbers above mjMINVAL and within range, a
     non-singular allocation; wind only with drag, as ``[realism.wind]`` requires.
     """
-    from quadfl.sim.batch import check_overrides
+    from quadfl.sim.run.batch import check_overrides
 
     _check_supports(spec)
     check_overrides(values, spec.n, key="vary.", dt=spec.scenario.dt)
@@ -536,9 +536,9 @@ def check_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
 def _check_supports(spec: SweepSpec) -> None:
     """Each bounded distribution's support (a uniform's [lo, hi], a list's least and greatest value)
     within the range a scenario file allows for the parameter
-    (:func:`quadfl.sim.batch.overrides.parameter_bounds`): a draw is held to the bounds the same
+    (:func:`quadfl.sim.run.batch.overrides.parameter_bounds`): a draw is held to the bounds the same
     number in a scenario file is. A normal distribution has no bounds: its samples are checked."""
-    from quadfl.sim.batch.overrides import check_support
+    from quadfl.sim.run.batch.overrides import check_support
 
     for name, (kind, args) in sorted(spec.vary.items()):
         if kind == "normal":
@@ -570,7 +570,7 @@ def distinct_plants(spec: SweepSpec) -> int:
 
 def _check_plants(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
     """Each distinct sampled plant through QuadParams (see :func:`check_samples`)."""
-    from quadfl.sim.batch import plant_params
+    from quadfl.sim.run.batch import plant_params
 
     _check_effect_samples(spec, values)
     names = sorted(k for k in values if k.startswith("plant.") and not k.startswith(("plant.rotor.", "plant.aero.")))
@@ -598,7 +598,7 @@ def _check_plants(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
 def _check_effect_samples(spec: SweepSpec, values: dict[str, np.ndarray]) -> None:
     """Each distinct sample of the ``plant.rotor.*`` / ``plant.aero.*`` values through the rotor and
     aerodynamic models' own checks, refused with the sample's index before any run."""
-    from quadfl.sim.batch.overrides import _effects_plant
+    from quadfl.sim.run.batch.overrides import _effects_plant
 
     names = sorted(k for k in values if k.startswith(("plant.rotor.", "plant.aero.")))
     if not names:
@@ -639,7 +639,7 @@ def _sample_error(spec: SweepSpec, names: list[str], row: np.ndarray, i: int, ex
 def run_case(spec: SweepSpec, i: int):
     """Run i of a sweep as a single run: ``simulate(sc, plant_params=pp)`` reproduces its row exactly.
 
-    Returns ``(scenario, plant_params)`` (see :func:`quadfl.sim.batch.case`).
+    Returns ``(scenario, plant_params)`` (see :func:`quadfl.sim.run.batch.case`).
     """
     if not 0 <= i < spec.n:
         raise IndexError(f"run {i} is not in 0..{spec.n - 1}")
@@ -767,7 +767,7 @@ whole share, and the chunks' set-up overlaps the others' physics."""
 
 def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar) -> list[dict]:
     """The chunks in this process. A compiled controller's chunks run side by side, each one Batch
-    on one thread (a lane, as inside :func:`quadfl.sim.batch.simulate_batch`), up to
+    on one thread (a lane, as inside :func:`quadfl.sim.run.batch.simulate_batch`), up to
     :data:`CHUNKS_PER_THREAD` per thread, taken in order as lanes finish: every core stays
     busy until the last chunk ends, instead of idling at the end of each chunk while its slowest
     lane finishes, and a chunk's set-up overlaps the others' physics. Other controllers (their
@@ -775,7 +775,7 @@ def _run_in_process(spec: SweepSpec, chunks: list, nthread: int, steps: int, bar
     not depend on which (each run has its own inputs and seeds)."""
     import threading
 
-    from quadfl.sim import batch as B
+    from quadfl.sim.run import batch as B
 
     lock = threading.Lock()
     stop = threading.Event()

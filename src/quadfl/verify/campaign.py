@@ -60,7 +60,7 @@ import numpy as np
 
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
 from quadfl.flight.flightset import FlightEntry
-from quadfl.sim.scenarios import Scenario, load_scenario
+from quadfl.scenario.format import Scenario, load_scenario
 from quadfl.studies.sweep import SweepSpec, _distribution, _int, _name, _number, _short, check_samples, sample
 from quadfl.tomlfile import loads_toml, read_toml
 from quadfl.verify.monitor import check_windows
@@ -142,7 +142,7 @@ class Campaign:
     controller_options : controller -> keyword arguments of its constructor.
     scenarios : (label, scenario) pairs, the overrides applied; the label is the built-in name or
         the file's stem.
-    envelope : parameter (:data:`quadfl.sim.batch.PARAMETERS`) -> (kind, args) as a sweep's
+    envelope : parameter (:data:`quadfl.sim.run.batch.PARAMETERS`) -> (kind, args) as a sweep's
         ``[vary]``: ``("uniform", (lo, hi))``, ``("list", values)`` or (monte-carlo only)
         ``("normal", (mean, std))``.
     requirements : the ``[[requirement]]`` tables, parsed.
@@ -237,7 +237,7 @@ def _search(value: Any, source: str) -> SearchSpec:
 
 
 def _controllers(value: Any, base_dir: Path) -> tuple[tuple[str, ...], dict[str, dict]]:
-    from quadfl.sim.scenarios import check_option_name
+    from quadfl.scenario.format import check_option_name
     from quadfl.studies.sweep import _controller_ref
 
     items = [value] if isinstance(value, str | dict) else value
@@ -490,7 +490,7 @@ def box_corners(envelope: dict[str, tuple[str, tuple]]) -> dict[str, np.ndarray]
 
 def _check_envelope(label: str, scenario: Scenario, campaign_env: dict, search: SearchSpec) -> None:
     """Every draw a run can take, checked before any run as a sweep checks its samples."""
-    from quadfl.sim.batch import check_plant_variation
+    from quadfl.sim.run.batch import check_plant_variation
 
     if not campaign_env:
         return

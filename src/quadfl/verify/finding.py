@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadfl.sim.log import SimLog
+from quadfl.log import SimLog
 from quadfl.verify.monitor import Witness
 
 __all__ = ["Finding"]

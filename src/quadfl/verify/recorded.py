@@ -32,7 +32,7 @@ import numpy as np
 
 from quadfl.errors import ScenarioError
 from quadfl.flight.flightset import FlightEntry
-from quadfl.sim.log import LOG_ARRAYS, SimLog
+from quadfl.log import LOG_ARRAYS, SimLog
 from quadfl.verify.finding import Finding
 from quadfl.verify.monitor import Witness, check_windows, explain, passes, robustness, violates
 from quadfl.verify.signals import ARRAY_MEANINGS, SIGNALS, compute_signals, flight_arrays, missing_array
@@ -85,7 +85,7 @@ class RecordedFlight:
         return float(self.arrays["t"][-1])
 
     def log(self) -> SimLog:
-        """The flight as a :class:`~quadfl.sim.log.SimLog` on its judged time base (a verdict's figures
+        """The flight as a :class:`~quadfl.log.SimLog` on its judged time base (a verdict's figures
         read it): the arrays it lacks are NaN."""
         n = len(self.arrays["t"])
         arrays = dict(self.arrays)

@@ -26,7 +26,7 @@ Methods (``[search] method``):
   requirement, so each requirement's worst is over all simulations spent. A search stops at its
   requirement's first violation (one already violated is skipped), or with ``worst-case = true``
   spends its share; CMA-ES restarts (next seed) when it converges before that. Each generation's
-  population is one :func:`~quadfl.sim.batch.simulate_batch` call (split only beyond
+  population is one :func:`~quadfl.sim.run.batch.simulate_batch` call (split only beyond
   :data:`MAX_CHUNK_ROWS` rows).
 * ``random``: uniform random search over the same box and budget (the baseline), in batches of the
   CMA-ES population size; stops once every requirement is violated (or spends the budget with
@@ -68,8 +68,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from quadfl.errors import QuadflError
-from quadfl.sim.log import SimLog
-from quadfl.sim.scenarios import Scenario
+from quadfl.log import SimLog
+from quadfl.scenario.format import Scenario
 from quadfl.verify.campaign import Campaign, envelope_spec
 from quadfl.verify.finding import Finding
 from quadfl.verify.monitor import Witness, explain, passes, robustness, violates
@@ -304,10 +304,10 @@ def _same(a: float, b: float) -> bool:
 
 def simulated_parameters(scenario: Scenario, params: dict[str, float]) -> dict[str, float]:
     """``params`` (a simulation's override values) as the simulation used them: ``realism.latency``
-    rounded to whole steps dt (:func:`quadfl.sim.batch.case`), the others as drawn."""
+    rounded to whole steps dt (:func:`quadfl.sim.run.batch.case`), the others as drawn."""
     out = dict(params)
     if "realism.latency" in out:
-        from quadfl.sim.batch import case
+        from quadfl.sim.run.batch import case
 
         sc, _ = case(scenario, {"realism.latency": np.array([out["realism.latency"]])}, 0)
         out["realism.latency"] = float(sc.realism.latency)
@@ -328,9 +328,9 @@ def _simulate_and_judge(
     n: int,
     nthread: int,
 ):
-    """One batch: (its :class:`~quadfl.sim.batch.BatchResult`, its signals, robustness (R, n)), a failed
+    """One batch: (its :class:`~quadfl.sim.run.batch.BatchResult`, its signals, robustness (R, n)), a failed
     or NaN simulation at −inf. The one place a batch is judged, in-process or in a Dask task."""
-    from quadfl.sim.batch import simulate_batch
+    from quadfl.sim.run.batch import simulate_batch
 
     res = simulate_batch(scenario, n, overrides or None, controller=controller, nthread=nthread, record="full")
     dt = scenario.dt
@@ -573,7 +573,7 @@ def run_campaign(
 
 
 def _run_campaign(campaign: Campaign, threads, progress, stop, client, chunk, flights=None) -> CampaignResult:
-    from quadfl.sim.batch import Stopped
+    from quadfl.sim.run.batch import Stopped
     from quadfl.verify.recorded import judge_flights
 
     t0 = time.perf_counter()
@@ -623,14 +623,14 @@ def _run_campaign(campaign: Campaign, threads, progress, stop, client, chunk, fl
 def counterexample_overrides(campaign: Campaign, finding: Finding) -> Scenario:
     """The finding's scenario with its worst simulation's parameters folded in, run on MuJoCo and
     flown by the finding's controller: ``simulate(sc, controller=make_controller(campaign, ...))``
-    equals that batch simulation bit for bit (the batch's own rule, :func:`quadfl.sim.batch.case`).
+    equals that batch simulation bit for bit (the batch's own rule, :func:`quadfl.sim.run.batch.case`).
 
     A varied plant becomes the scenario's ``plant`` vehicle: the plant vehicle's MuJoCo model with
     those parameters written in (:attr:`quadfl.model.vehicle.Vehicle.model_base`, as the batch
     writes them; the controller keeps ``vehicle``'s model); initial state and realism values are
     set in ``initial`` and ``realism``.
     """
-    from quadfl.sim.batch import case
+    from quadfl.sim.run.batch import case
 
     scenario = dict(campaign.scenarios)[finding.scenario]
     sc, plant = case(scenario, {k: np.array([v]) for k, v in finding.worst_parameters.items()}, 0)

@@ -1,8 +1,8 @@
 """The signals a requirement may name, with their units, computed from a run's log or a batch's rows.
 
 Every signal is a float array over the samples of a run, in SI units (angles in rad). They are
-computed from log arrays of any leading shape: a :class:`~quadfl.sim.log.SimLog`'s ``(n, ...)`` arrays
-give ``(n,)`` signals, a batch's ``(N, n, ...)`` arrays (:attr:`quadfl.sim.batch.results.BatchResult.arrays`)
+computed from log arrays of any leading shape: a :class:`~quadfl.log.SimLog`'s ``(n, ...)`` arrays
+give ``(n,)`` signals, a batch's ``(N, n, ...)`` arrays (:attr:`quadfl.sim.run.batch.results.BatchResult.arrays`)
 give ``(N, n)`` signals, in one vectorised pass. Only the signals a formula names are computed.
 
 =================  ======  ===========================================================================
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadfl.errors import ScenarioError, did_you_mean
-from quadfl.sim.log import SimLog, attitude_arrays, heading, wrap_pi
+from quadfl.log import SimLog, attitude_arrays, heading, wrap_pi
 from quadfl.sim.metrics import tilt_angle
 
 __all__ = [
@@ -232,7 +232,7 @@ def compute_signals(arrays: _Arrays, dt: float, names: Iterable[str]) -> dict[st
 
     Parameters
     ----------
-    arrays : log arrays (the core schema of :data:`quadfl.sim.log.LOG_ARRAYS`, plus ``body_rate``,
+    arrays : log arrays (the core schema of :data:`quadfl.log.LOG_ARRAYS`, plus ``body_rate``,
         ``applied_forces`` and ``saturated`` where present): ``(n, ...)`` for one run, ``(N, n, ...)``
         for a batch.
     dt : the uniform sample step [s] (for ``sat_time``).

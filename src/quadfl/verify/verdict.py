@@ -561,7 +561,7 @@ def _scenario_source(campaign, label: str) -> tuple[dict, Path | None]:
     else the built-in scenario ``label``."""
     from importlib import resources
 
-    from quadfl.sim.scenarios import builtin_names
+    from quadfl.scenario.format import builtin_names
     from quadfl.tomlfile import loads_toml, read_toml
 
     base = Path(getattr(campaign, "base_dir", ".") or ".")
@@ -608,11 +608,11 @@ def counterexample_data(result, finding, scenario, name: str | None = None) -> t
     """The standalone scenario data of ``finding``'s worst case and the folder its paths are relative to.
 
     The scenario's own TOML data, with the campaign's horizon and step, the worst parameters folded in
-    (exactly the values :func:`quadfl.sim.batch.overrides.case` gives that simulation), the controller
+    (exactly the values :func:`quadfl.sim.run.batch.overrides.case` gives that simulation), the controller
     and the campaign's requirements; its ``name`` is ``name`` (default: the file name of
     :func:`counterexample_name` without ``.toml``).
     """
-    from quadfl.sim.batch.overrides import case
+    from quadfl.sim.run.batch.overrides import case
 
     campaign = result.campaign
     data, base = _scenario_source(campaign, finding.scenario)
@@ -701,8 +701,8 @@ def _check_counterexample(data: dict, base: Path | None, scenario, finding) -> s
     """Parse the counterexample back; a note when it does not make the batch's simulation exactly."""
     from dataclasses import replace
 
-    from quadfl.sim.batch.overrides import case
-    from quadfl.sim.scenarios import parse_scenario
+    from quadfl.scenario.format import parse_scenario
+    from quadfl.sim.run.batch.overrides import case
     from quadfl.tomlfile import loads_toml
 
     text = dumps_toml(data)
@@ -740,9 +740,9 @@ def reproduce(path: str | Path, requirement: Requirement) -> tuple[float, str]:
     """Run a counterexample file as ``quadfl run`` does (its own controller, the lost-track limit) and
     return ``requirement``'s robustness on it and the run's status."""
     from quadfl.control import scenario_controller
+    from quadfl.scenario.format import load_scenario
     from quadfl.sim.metrics import LOST_TRACK_LIMIT
-    from quadfl.sim.scenarios import load_scenario
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.simulate import simulate
 
     sc = load_scenario(path)
     log = simulate(sc, controller=scenario_controller(sc, None, {}), max_position_error=LOST_TRACK_LIMIT)

@@ -10,7 +10,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from quadfl.sim.log import SimLog
+from quadfl.log import SimLog
 
 __all__ = ["PAPER_LAW", "run_label", "run_labels"]
 
@@ -143,7 +143,7 @@ def _limits_label(md: Mapping) -> str:
 
 def _realism_items(md: Mapping) -> tuple:
     """The realism toggles of a run but its rotor limits (labelled on their own)."""
-    from quadfl.sim.realism import Realism
+    from quadfl.scenario.realism import Realism
 
     r = dict(Realism().as_dict())  # a log without realism metadata ran with the defaults
     if isinstance(md.get("realism"), Mapping):

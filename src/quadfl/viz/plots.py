@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from quadfl.errors import QuadflError
-from quadfl.sim.log import SimLog
+from quadfl.log import SimLog
 from quadfl.viz.labels import run_label, run_labels
 
 __all__ = [

@@ -101,10 +101,10 @@ if TYPE_CHECKING:
 else:
     mujoco = _import_mujoco()
 
+from quadfl.log import SimLog  # noqa: E402
 from quadfl.model.kinematics import quat_from_euler, rotation_matrix  # noqa: E402
 from quadfl.model.params import PAPER_PARAMS  # noqa: E402
 from quadfl.model.template import model_path  # noqa: E402
-from quadfl.sim.log import SimLog  # noqa: E402
 
 __all__ = [
     "RenderError",

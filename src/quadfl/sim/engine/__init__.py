@@ -1,11 +1,11 @@
 """The compiled engine: the kernels of :mod:`quadfl.sim.engine.kernels` and what their drivers
-(:mod:`quadfl.sim.drivers`: a single run, a batch's lanes; :mod:`quadfl.sim.simulator`: the stepped
+(:mod:`quadfl.sim.run.drivers`: a single run, a batch's lanes; :mod:`quadfl.sim.run.simulator`: the stepped
 simulators) hand them: the configuration row (:func:`make_config`, :func:`vehicle_vector`, the law's
 gains), the work vector's size and law state, the reference and noise tables, the estimator's setup
 and streams, a batch's configuration rows, laws and metric buffers, and the read-out of the kernels'
 log and exit codes (:func:`log_arrays`, :func:`failure`).
 
-Plant effects (:mod:`quadfl.sim.effects`): rotor speeds, aerodynamics, ground effect and latency run
+Plant effects (:mod:`quadfl.sim.run.effects`): rotor speeds, aerodynamics, ground effect and latency run
 in the kernels on both plants (configuration block ``C_SPEED`` ... ``C_DELAY``; on MuJoCo the wrench
 comes from :mod:`quadfl.sim.plant.mujoco_effects`' compiled passive callback, whose wind the step kernel
 writes; the latency's ring buffer extends the work vector, :func:`work_size`); the estimator is
@@ -18,11 +18,11 @@ as :class:`~quadfl.control.SmallAngleFeedbackLinearization`), the baselines
 (with its integral state) and a learned MLP policy, each also wrapped in a
 :class:`~quadfl.control.CheckedController` (its lost-track limit is checked in the kernel). The
 baselines run held (the analytic continuous mode is the paper's law only). Others run in
-:mod:`quadfl.sim.simulate`'s Python loop.
+:mod:`quadfl.sim.run.simulate`'s Python loop.
 
 Part of :mod:`quadfl.sim`, below the plants: imports :mod:`quadfl.control`, :mod:`quadfl.model` and
-the base modules of :mod:`quadfl.sim` (:mod:`~quadfl.sim.log`, :mod:`~quadfl.sim.memory`,
-:mod:`~quadfl.sim.realism`, :mod:`~quadfl.sim.estimation`), never a plant or a runner.
+the base modules of :mod:`quadfl.sim` (:mod:`~quadfl.log`, :mod:`~quadfl.scenario.memory`,
+:mod:`~quadfl.scenario.realism`, :mod:`~quadfl.sim.plant.estimator`), never a plant or a runner.
 """
 
 from __future__ import annotations
@@ -50,9 +50,11 @@ __all__ = [
     "warm_up",
 ]
 
-NOISE_BLOCK = 256  # as quadfl.sim.realism.NOISE_BLOCK: samples are drawn per simulation in blocks of this many steps
-MEASUREMENT_STREAM, GUST_STREAM = 0, 1  # as quadfl.sim.realism
-IMU_STREAM, FIX_STREAM = 2, 3  # as quadfl.sim.estimation
+NOISE_BLOCK = (
+    256  # as quadfl.sim.plant.noise.NOISE_BLOCK: samples are drawn per simulation in blocks of this many steps
+)
+MEASUREMENT_STREAM, GUST_STREAM = 0, 1  # as quadfl.scenario.realism
+IMU_STREAM, FIX_STREAM = 2, 3  # as quadfl.sim.plant.estimator
 
 
 # ---- packing ------------------------------------------------------------------------------------
@@ -202,129 +204,15 @@ def work_size(delay: int, n: int) -> int:
     return K.WORK_SIZE + (min(int(delay), int(n)) + 1) * K.STATE_SIZE if delay > 0 else K.WORK_SIZE
 
 
-# ---- the estimator's configuration, work block and streams ------------------------------------------
-
-
-def _stream_rows(samples: int) -> int:
-    """Rows of a stream table holding ``samples`` rows, whole blocks of K.EST_BLOCK."""
-    return -(-max(int(samples), 1) // K.EST_BLOCK) * K.EST_BLOCK
-
-
-class EstimatorSetup:
-    """One simulation's compiled estimator: its configuration ``ecfg`` (K.ECFG_SIZE, cfg[C_E:]), its
-    kind (K.EST_EKF, K.EST_CF) and its initial work block ``block`` (without the stream tables'
-    numbers when ``refill``), built from :class:`quadfl.sim.estimation.StateEstimator`'s own start
-    (its turn-on biases, priors, assumed noise and gains), so the kernels start where it starts.
-
-    ``steps``: the run's physics steps (full tables: every sample's numbers drawn at once);
-    ``refill``: tables of that many blocks each, refilled as the simulation reads on
-    (:class:`EstimatorStreams`)."""
-
-    def __init__(self, realism, dt: float, g: float, initial: QuadState, seed: int, steps: int, refill: int = 0):
-        from quadfl.sim.estimation import ComplementaryFilter, StateEstimator
-
-        est = StateEstimator(realism.imu, realism.fix, realism.estimator, dt, seed, initial, g=g)
-        self.seed = int(seed)
-        f = est.filter
-        c = np.zeros(K.ECFG_SIZE)
-        c[K.EC_IMUSTEPS], c[K.EC_FIXSTEPS], c[K.EC_DT], c[K.EC_G] = est.imu_steps, est.fix_steps, dt, g
-        imu, fix = realism.imu, realism.fix
-        c[K.EC_GN], c[K.EC_AN] = imu.gyro_noise, imu.accel_noise
-        c[K.EC_WG], c[K.EC_WA] = est.sensor._walk_g, est.sensor._walk_a
-        c[K.EC_PN], c[K.EC_QN] = fix.position_noise, fix.attitude_noise
-        if isinstance(f, ComplementaryFilter):
-            self.kind = K.EST_CF
-            c[K.EC_KA], c[K.EC_ALPHA], c[K.EC_BETA] = f._k_a, f._alpha, f._beta_per_s
-        else:
-            self.kind = K.EST_EKF
-            c[K.EC_SG], c[K.EC_SA], c[K.EC_SGW], c[K.EC_SAW] = f._sg, f._sa, f._sgw, f._saw
-            c[K.EC_RP], c[K.EC_RA] = f._R[0, 0], f._R[3, 3]
-        npend = est.imu_steps // est.fix_steps + 1  # fixes between two IMU samples, at most
-        if refill:
-            imu_rows = fix_rows = refill * K.EST_BLOCK
-        else:
-            imu_rows = _stream_rows(steps // est.imu_steps + 2)  # row 0: the turn-on biases
-            fix_rows = _stream_rows(steps // est.fix_steps + 1)
-        c[K.EC_IMUROWS], c[K.EC_FIXROWS], c[K.EC_NPEND], c[K.EC_REFILL] = imu_rows, fix_rows, npend, 1.0 * bool(refill)
-        self.ecfg = c
-        self.imu_base = K.EW_PEND + 8 * npend
-        self.fix_base = self.imu_base + 12 * imu_rows
-        self.size = self.fix_base + 6 * fix_rows
-        b = np.zeros(self.size)
-        b[K.EW_K0] = -1.0
-        b[K.EW_JIMU] = 1.0  # row 0 gave the turn-on biases
-        b[K.EW_YAW] = est._yaw
-        b[K.EW_TBG : K.EW_TBG + 3] = est.sensor.gyro_bias
-        b[K.EW_TBA : K.EW_TBA + 3] = est.sensor.accel_bias
-        b[K.EW_P : K.EW_P + 3], b[K.EW_V : K.EW_V + 3], b[K.EW_Q : K.EW_Q + 4] = f.p_W, f.v_W, f.q_WB
-        if not isinstance(f, ComplementaryFilter):  # the EKF's prior covariance
-            b[K.EW_COV : K.EW_COV + 225] = f.P.ravel()
-        if not refill:
-            b[self.imu_base : self.fix_base] = noise_table(seed, IMU_STREAM, 12, imu_rows).ravel()
-            b[self.fix_base :] = noise_table(seed, FIX_STREAM, 6, fix_rows).ravel()
-        self.block = b
-
-    def attach(self, cfg: np.ndarray, wk: np.ndarray, base: int) -> None:
-        """Point ``cfg`` at the block written into ``wk`` at offset ``base``."""
-        cfg[K.C_EST], cfg[K.C_EOFF] = self.kind, base
-        cfg[K.C_E : K.C_E + K.ECFG_SIZE] = self.ecfg
-        wk[base : base + self.size] = self.block
-
-
-class EstimatorStreams:
-    """The IMU and fix streams of N simulations' estimators (``wk`` (N, ...), their blocks at
-    ``base``), refilled block by block as each reads on: a table of ``slots`` blocks holds blocks
-    b .. b + slots - 1 around the next row; :meth:`refill` draws the next ones of each simulation
-    whose reading moved into a new block (one simulation reads at most one row a physics step, so
-    between two refills it reads at most ``slots - 1`` blocks: ``slots`` = 2 + rows a call may read
-    / K.EST_BLOCK)."""
-
-    def __init__(self, setups: list[EstimatorSetup], wk: np.ndarray, base: int, slots: int):
-        self.wk, self.base, self.slots = wk, base, slots
-        self.imu_base = base + setups[0].imu_base if setups else 0
-        self.fix_base = base + setups[0].fix_base if setups else 0
-        n = len(setups)
-        self._rng = [[_generator(s.seed, IMU_STREAM), _generator(s.seed, FIX_STREAM)] for s in setups]
-        self._drawn = np.zeros((n, 2), dtype=np.int64)
-        for i in range(n):
-            self.restart(i, setups[i].seed)
-
-    def restart(self, i: int, seed: int) -> None:
-        """Simulation i's streams from their start (a reset of its block): its first ``slots`` blocks."""
-        self._rng[i] = [_generator(seed, IMU_STREAM), _generator(seed, FIX_STREAM)]
-        self._drawn[i] = 0
-        for _ in range(self.slots):
-            self._draw(i, 0)
-            self._draw(i, 1)
-
-    def _draw(self, i: int, which: int) -> None:
-        dim, base = (12, self.imu_base) if which == 0 else (6, self.fix_base)
-        b = int(self._drawn[i, which])
-        o = base + (b % self.slots) * K.EST_BLOCK * dim
-        view = self.wk[i, o : o + K.EST_BLOCK * dim].reshape(K.EST_BLOCK, dim)
-        self._rng[i][which].standard_normal(out=view)
-        self._drawn[i, which] = b + 1
-
-    def refill(self) -> None:
-        """Draw each simulation's next blocks where its next row moved past a block boundary."""
-        nxt = self.wk[:, [self.base + K.EW_JIMU, self.base + K.EW_JFIX]].astype(np.int64) // K.EST_BLOCK
-        need = nxt + self.slots > self._drawn
-        if not need.any():
-            return
-        for i, which in zip(*np.nonzero(need)):
-            while self._drawn[i, which] < nxt[i, which] + self.slots:
-                self._draw(int(i), int(which))
-
-
 def check_delay_memory(delay: int, steps: int, n: int, dt: float) -> None:
     """Refuse (one line) a batch of ``n`` simulations whose latency's delay lines (n x :func:`work_size`,
     ``delay`` the longest latency in steps) would take more than half the memory available now: a
-    long latency over a long run in many simulations. :func:`quadfl.sim.batch.simulate_batch` checks
+    long latency over a long run in many simulations. :func:`quadfl.sim.run.batch.simulate_batch` checks
     the whole batch (all lanes) before it builds any."""
     if delay <= 0:
         return
     from quadfl.errors import ScenarioError
-    from quadfl.sim.memory import MAX_RUN_BYTES_FRACTION, available_bytes
+    from quadfl.scenario.memory import MAX_RUN_BYTES_FRACTION, available_bytes
 
     need = 8 * n * work_size(delay, steps)
     avail = available_bytes()
@@ -348,7 +236,7 @@ def _generator(seed: int, stream: int) -> np.random.Generator:
 
 def noise_table(seed: int, stream: int, dim: int, rows: int) -> np.ndarray:
     """The first ``rows`` samples (rows, dim) of one simulation's stream, drawn block by block exactly
-    as :class:`quadfl.sim.realism.NoiseStream` draws them."""
+    as :class:`quadfl.sim.plant.noise.NoiseStream` draws them."""
     rng = _generator(seed, stream)
     blocks = [rng.standard_normal((NOISE_BLOCK, dim)) for _ in range(-(-rows // NOISE_BLOCK))]
     return np.ascontiguousarray(np.concatenate(blocks)[:rows])
@@ -483,9 +371,9 @@ def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) ->
 
 
 def log_arrays(log: np.ndarray, rows: int, extended: bool, speeds: bool = False) -> dict[str, np.ndarray]:
-    """The log dict (quadfl.sim.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``,
+    """The log dict (quadfl.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``,
     and rotor_speeds when ``speeds`` (a plant with rotor speeds);
-    :class:`quadfl.sim.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
+    :class:`quadfl.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
     L = log[:rows]
     out = {
         "t": L[:, K.L_T].copy(),
@@ -563,7 +451,7 @@ def _hover_forces(params) -> np.ndarray:
 
 def _batch_laws(scenario, params: QuadParams, controller, n: int) -> list[tuple]:
     """Per simulation: (law, the law's holder, lost-track limit, label, law gains) of its controller
-    (:func:`quadfl.sim.drivers.batch_group_loop`'s ``controller``); each distinct controller reset once."""
+    (:func:`quadfl.sim.run.drivers.batch_group_loop`'s ``controller``); each distinct controller reset once."""
     from quadfl.control.paper import FeedbackLinearizationController
 
     if controller is None:
@@ -648,7 +536,7 @@ def _batch_metric_buffers(n: int, steps: int, envelope_points: int):
 def _batch_results(
     status, messages, rows, log, acc, envelope, env_t, full: bool, n: int, steps: int, speeds: bool = False
 ) -> dict:
-    """A lane's results dict (quadfl.sim.batch's parts) from the kernels' log and accumulators
+    """A lane's results dict (quadfl.sim.run.batch's parts) from the kernels' log and accumulators
     (``speeds``: the plant has rotor speeds, logged as ``rotor_speeds``)."""
     arrays = {}
     if full:

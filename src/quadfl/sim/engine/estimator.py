@@ -1,18 +1,18 @@
-"""Estimator kernels: the IMU, the fix and the two filters of :mod:`quadfl.sim.estimation`, compiled.
+"""Estimator kernels: the IMU, the fix and the two filters of :mod:`quadfl.sim.plant.estimator`, compiled.
 
 One vehicle per call, on its work block (``wk[C_EOFF:]``, offsets ``EW_*``) and its configuration
 (``cfg[C_E:]``, offsets ``EC_*``), as every kernel: a single run and each lane of a batch call the
-same code. :func:`estimate` is :meth:`quadfl.sim.estimation.StateEstimator.update` (the sampling
+same code. :func:`estimate` is :meth:`quadfl.sim.plant.estimator.StateEstimator.update` (the sampling
 schedule anchored at the first call, the IMU linear between samples, the fixes between two samples
 fused at their own time, the held extrapolation between samples), :func:`ekf_propagate` and
-:func:`ekf_correct` are :class:`~quadfl.sim.estimation.ErrorStateEkf`'s, :func:`cf_correct` the
+:func:`ekf_correct` are :class:`~quadfl.sim.plant.estimator.ErrorStateEkf`'s, :func:`cf_correct` the
 complementary filter's (its prediction is the EKF's nominal integrator with zero biases).
 
 The sensors' standard normals come from tables in the work block, drawn in Python from the same
 streams (``default_rng([seed, 2])`` for the IMU, 12 a sample, row 0 the turn-on biases;
 ``[seed, 3]`` for the fix, 6 a fix) in blocks of :data:`EST_BLOCK` rows: row j of a stream is
 table row j mod rows, and a batch refills a lane's table block by block as it reads on
-(:class:`quadfl.sim.engine.EstimatorStreams`).
+(:class:`quadfl.sim.plant.estimator.EstimatorStreams`).
 
 The covariance products use the sparsity of the Jacobians (F P F^T block by block, the Joseph form
 as P - K (H P) and its transpose, the 6 x 6 innovation solved by LU with partial pivoting), so the

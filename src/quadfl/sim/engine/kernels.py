@@ -16,11 +16,11 @@ The kernel modules (:data:`KERNEL_MODULES`), each importing only those before it
 * :mod:`~quadfl.sim.engine.laws`: one kernel per law (the paper's, SE(3), PID);
 * :mod:`~quadfl.sim.engine.stages`: the controller and actuation stages (noise, limits, wind, lag);
 * :mod:`~quadfl.sim.engine.record`: the log row, the checks after a step, a batch's metrics;
-* :mod:`~quadfl.sim.engine.estimator`: the IMU, the fix and the two filters of :mod:`quadfl.sim.estimation`;
+* :mod:`~quadfl.sim.engine.estimator`: the IMU, the fix and the two filters of :mod:`quadfl.sim.plant.estimator`;
 * :mod:`~quadfl.sim.engine.plant`: the analytic model and its RK4 loops;
 * :mod:`~quadfl.sim.engine.steps`: a MuJoCo step of one vehicle, a single run, a batch;
 * :mod:`~quadfl.sim.engine.stepping`: the same stages split at the controller, for a command from
-  outside (:class:`quadfl.sim.simulator.Simulator` and its batch).
+  outside (:class:`quadfl.sim.run.simulator.Simulator` and its batch).
 
 This module gathers their names (``kernels.fl_law``, ``kernels.C_DT``, ...), compiles them
 (:func:`jit`) and names the entry points Python calls, with their ahead-of-time signatures

@@ -1,7 +1,7 @@
 """The kernels' array layouts: offsets into the plain float64 arrays every kernel works on.
 
 Shared by every kernel module (:mod:`quadfl.sim.engine.kernels` lists them) and by the Python that packs
-and unpacks the arrays (:mod:`quadfl.sim.engine`, :mod:`quadfl.sim.batch`). Constants only.
+and unpacks the arrays (:mod:`quadfl.sim.engine`, :mod:`quadfl.sim.run.batch`). Constants only.
 
 * vehicle ``veh`` (:data:`VEH_SIZE`): m [kg], g [m/s^2], I (3 x 3, row-major) [kg m^2], I^-1,
   ``inertia_diagonal`` (1.0 or 0.0), B (4 x 4, eq. 1: rotor forces -> (u, tau)), B^-1, the COM offset
@@ -80,7 +80,7 @@ C_TAUM = C_GROUND + 3
 # Latency: the law reads the state of C_DELAY steps ago, from a ring buffer of
 # min(C_DELAY, n) + 1 states (STATE_SIZE each) in the work vector after WORK_SIZE (delay_rows).
 C_DELAY = C_TAUM + 1
-# A state estimator (quadfl.sim.estimation, compiled in quadfl.sim.engine.estimator): C_EST 0 none,
+# A state estimator (quadfl.sim.plant.estimator, compiled in quadfl.sim.engine.estimator): C_EST 0 none,
 # EST_EKF or EST_CF; its block of the work vector starts at wk[C_EOFF] (after the latency's ring), and
 # its configuration is cfg[C_E:C_E + ECFG_SIZE] (EC_* offsets from C_E).
 C_EST = C_DELAY + 1
@@ -114,7 +114,7 @@ EW_COV = EW_OUT + 34
 EW_SCR = EW_COV + 225
 EW_SCR_SIZE = 225 + 90 + 36 + 6 + 99
 EW_PEND = EW_SCR + EW_SCR_SIZE
-EST_BLOCK = 256  # rows per block of a stream table (quadfl.sim.estimation draws 256 samples at a time)
+EST_BLOCK = 256  # rows per block of a stream table (quadfl.sim.plant.estimator draws 256 samples at a time)
 
 LAW_PAPER, LAW_SMALL_ANGLE, LAW_SE3, LAW_PID = 0, 1, 2, 3
 
@@ -135,7 +135,7 @@ W_AIR = W_X + 16  # the wind velocity of step k (3,) [m/s], world frame: what th
 WORK_SIZE = W_AIR + 3
 W_RING = WORK_SIZE  # the latency's ring buffer of states, when C_DELAY > 0 (the work vector is longer)
 
-# Log row columns (NCOL): the schema of quadfl.sim.log.LOG_ARRAYS, then applied forces and saturation,
+# Log row columns (NCOL): the schema of quadfl.log.LOG_ARRAYS, then applied forces and saturation,
 # then the rotor speeds.
 L_T, L_P, L_V, L_A, L_AD, L_U, L_UD, L_TAU, L_F, L_RP, L_RYAW, L_APP, L_SAT = (
     0,

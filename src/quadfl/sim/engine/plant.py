@@ -476,7 +476,7 @@ def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
         record(k, s, cfg, wk, ref, z[12:16], log[k])
         if k == n:
             break
-        if cfg[C_SPEED] != 0.0:  # rotor speeds z[12:16] and the effects' wrench (quadfl.sim.effects)
+        if cfg[C_SPEED] != 0.0:  # rotor speeds z[12:16] and the effects' wrench (quadfl.sim.run.effects)
             for i in range(3):
                 fext[i] = wk[W_FW + i] if cfg[C_WIND] != 0.0 else 0.0
             effects_plant_step(z, wk[W_FAPP : W_FAPP + 4], wk[W_AIR : W_AIR + 3], fext, cfg, scratch)
@@ -525,7 +525,7 @@ def analytic_continuous_run(k0, k1, n, cfg, wk, ref, ref_half, log, scratch):
 
     On a singular stage (or one whose rotor forces are not finite) wk holds its time (W_T), state
     (W_MEAS) and u (W_LU); a failure in stage 2, 3 or 4 of step k keeps row k (k + 1 rows, as
-    :func:`quadfl.sim.simulate._run_continuous`). Returns the exit code;
+    :func:`quadfl.sim.run.simulate._run_continuous`). Returns the exit code;
     wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
     z = wk[W_X : W_X + 14]
     s = wk[W_MEAS : W_MEAS + STATE_SIZE]

@@ -124,7 +124,7 @@ def complete_state(s):
 @kernel
 def batch_readout(qpos, qvel, veh, has_com, yaw, states):
     """:func:`readout_mujoco` of every simulation of a batch (the read-out of the Python-driven batch
-    loop of batched controllers, :mod:`quadfl.sim.batch`): ``states`` (N, STATE_SIZE), ``yaw`` (N,) the
+    loop of batched controllers, :mod:`quadfl.sim.run.batch`): ``states`` (N, STATE_SIZE), ``yaw`` (N,) the
     previous yaw, updated. Returns 0."""
     for i in range(qpos.shape[0]):
         yaw[i] = readout_mujoco(qpos[i], qvel[i], veh, has_com, yaw[i], states[i])

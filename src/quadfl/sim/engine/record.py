@@ -64,7 +64,7 @@ from quadfl.sim.engine.layout import (
     WARN_BADQVEL,
 )
 
-DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.loop.DIVERGENCE_LIMIT (tests check they agree)
+DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.run.loop.DIVERGENCE_LIMIT (tests check they agree)
 
 
 @kernel
@@ -91,7 +91,7 @@ def record(k, s, cfg, wk, ref, act, row):
     row[L_UD] = wk[W_LUD]
     for i in range(4):
         row[L_F + i] = wk[W_OUT + O_F + i]
-        if cfg[C_SPEED] != 0.0:  # rotor speeds act [rad/s]: thrust k_eta omega^2 (quadfl.sim.effects)
+        if cfg[C_SPEED] != 0.0:  # rotor speeds act [rad/s]: thrust k_eta omega^2 (quadfl.sim.run.effects)
             row[L_APP + i] = cfg[C_KETA] * (act[i] * act[i])
             row[L_OMEGA + i] = act[i]
         else:
@@ -140,7 +140,7 @@ def _nanmin(a, b):
 
 @kernel
 def accumulate(k, steps, row, acc, env, env_every, trig):
-    """Online metrics of one simulation from its log row k (quadfl.sim.batch's figures); ``trig`` the
+    """Online metrics of one simulation from its log row k (quadfl.sim.run.batch's figures); ``trig`` the
     logged state's sin, cos of phi, theta, psi (s[S_TRIG:])."""
     e0, e1, e2 = row[L_P] - row[L_RP], row[L_P + 1] - row[L_RP + 1], row[L_P + 2] - row[L_RP + 2]
     err = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)

@@ -1,6 +1,6 @@
 """Realism-stage kernels of one closed-loop step: the controller stage (measurement noise, the
 lost-track check, the law, the command check) and the actuation stage (rotor limits, wind and gusts,
-rotor lag), as :mod:`quadfl.sim.realism` and :mod:`quadfl.sim.simulate`'s held loop run them.
+rotor lag), as :mod:`quadfl.scenario.realism` and :mod:`quadfl.sim.run.simulate`'s held loop run them.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ from quadfl.sim.engine.readout import fill_trig
 def delay_slot(k, s, cfg, wk):
     """Where the state the law reads at step k starts in ``wk``: -1 for ``s`` itself, or with latency
     (C_DELAY = d steps) the slot of step max(k - d, 0) in a ring buffer at wk[W_RING:], which this
-    call also stores ``s`` in (quadfl.sim.loop.run_held's delay line: slot k mod (d + 1);
+    call also stores ``s`` in (quadfl.sim.run.loop.run_held's delay line: slot k mod (d + 1);
     min(d, n) + 1 slots suffice, as a run of n steps with d > n reads only step 0's)."""
     d = int(cfg[C_DELAY])
     if d <= 0:
@@ -217,7 +217,7 @@ def wind_now(k, s, cfg, wk, gust):
     x = s[S_V] - (cfg[C_WVEL] + wk[W_GUST])
     y = s[S_V + 1] - (cfg[C_WVEL + 1] + wk[W_GUST + 1])
     z = s[S_V + 2] - (cfg[C_WVEL + 2] + wk[W_GUST + 2])
-    for i in range(3):  # the air's velocity at step k (quadfl.sim.effects: wind0 + gust)
+    for i in range(3):  # the air's velocity at step k (quadfl.sim.run.effects: wind0 + gust)
         wk[W_AIR + i] = cfg[C_WVEL + i] + wk[W_GUST + i]
     kd = -cfg[C_DRAG] * math.sqrt(x * x + y * y + z * z)
     wk[W_FW], wk[W_FW + 1], wk[W_FW + 2] = kd * x, kd * y, kd * z

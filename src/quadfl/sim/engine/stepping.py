@@ -2,7 +2,7 @@
 
 The loop kernels of :mod:`quadfl.sim.engine.steps` and :mod:`quadfl.sim.engine.plant` run the law
 between the read-out and the actuation. A program that steps the plant itself
-(:class:`quadfl.sim.simulator.Simulator`, :class:`~quadfl.sim.simulator.BatchSimulator`) brings its
+(:class:`quadfl.sim.run.simulator.Simulator`, :class:`~quadfl.sim.run.simulator.BatchSimulator`) brings its
 own command, so the step splits in two halves around it:
 
 * **observe** step k: the check of the step into k (MuJoCo's warnings, the divergence limit), the
@@ -62,7 +62,7 @@ from quadfl.sim.engine.stages import actuate, delay_slot, mujoco_inputs
 CMD_SIZE = 10
 """A command row: rotor forces f_1..f_4 [N], tau_B (3) [N m], thrust u [N], thrust rate u' [N/s] (NaN if none),
 and 1.0 where only the forces are given: u and tau_B are then eq. (1) of the controller model's mixer
-(cfg[C_VEH + V_B], summed in the order of :class:`quadfl.sim.simulator.Simulator`'s commands), u' NaN."""
+(cfg[C_VEH + V_B], summed in the order of :class:`quadfl.sim.run.simulator.Simulator`'s commands), u' NaN."""
 
 
 @kernel

@@ -32,7 +32,7 @@ def build_plant(
     rotor_lag: float,
     effects: PlantEffects | None = None,
 ):  # MujocoPlant | AnalyticPlant by ``engine`` (callers use the engine's own attributes)
-    """The plant of a run, built here for every driver (the compiled drivers, :class:`~quadfl.sim.simulator.Simulator`,
+    """The plant of a run, built here for every driver (the compiled drivers, :class:`~quadfl.sim.run.simulator.Simulator`,
     the Python loops) from the scenario's plant vehicle and its effect set ``effects``
     (:func:`plant_effects`; None: eq. (1) rotors):
 

@@ -1,4 +1,4 @@
-"""What a batch's loops hand back, and how :func:`quadfl.sim.batch.simulate_batch` puts it together:
+"""What a batch's loops hand back, and how :func:`quadfl.sim.run.batch.simulate_batch` puts it together:
 the result type (:class:`BatchResult`), the buffers of a Python-driven loop (:func:`result_buffers`),
 the parts of several lanes merged (:func:`merge_parts`) and the per-simulation figures
 (:func:`batch_metrics`).
@@ -10,15 +10,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from quadfl.sim.log import LOG_ARRAYS, ExitStatus, SimLog
-from quadfl.sim.scenarios import Scenario
+from quadfl.log import LOG_ARRAYS, ExitStatus, SimLog
+from quadfl.scenario.format import Scenario
 
 __all__ = ["BatchResult", "result_buffers", "merge_parts", "batch_metrics"]
 
 
 @dataclass
 class BatchResult:
-    """Outcome of :func:`quadfl.sim.batch.simulate_batch`.
+    """Outcome of :func:`quadfl.sim.run.batch.simulate_batch`.
 
     Attributes
     ----------
@@ -27,7 +27,7 @@ class BatchResult:
     rows : (N,) number of log rows each simulation recorded (n_steps + 1 when completed).
     arrays : full logs, name -> (N, n_steps + 1, ...) (the core schema plus ``applied_forces`` and
         ``saturated``), NaN after a simulation's last row; empty with ``record="metrics"``.
-    metrics : name -> (N,) per-simulation figures (see :func:`quadfl.sim.batch.simulate_batch`).
+    metrics : name -> (N,) per-simulation figures (see :func:`quadfl.sim.run.batch.simulate_batch`).
     envelope_t, envelope : times (m,) [s] and position-error norms (N, m) [m] (NaN after a failure).
     """
 
@@ -102,7 +102,7 @@ def merge_parts(parts: list[dict], record: str):
 def batch_metrics(
     status: np.ndarray, rows: np.ndarray, acc: dict[str, np.ndarray], dt: float, band: float
 ) -> dict[str, np.ndarray]:
-    """The per-simulation figures of :func:`quadfl.sim.batch.simulate_batch` from the online
+    """The per-simulation figures of :func:`quadfl.sim.run.batch.simulate_batch` from the online
     accumulators ``acc`` (NaN where a simulation recorded no row)."""
     a = acc
     count = np.maximum(rows, 1)

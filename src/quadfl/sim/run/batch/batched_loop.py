@@ -1,6 +1,6 @@
 """The Python-driven loop of a batched controller (``batched = True``, :mod:`quadfl.control.api`): its
 ``step`` on arrays with a leading N axis, on one ``Batch``, between the compiled read-out and MuJoCo's
-step, in the order of the single held loop (:func:`quadfl.sim.simulate.simulate`).
+step, in the order of the single held loop (:func:`quadfl.sim.run.simulate.simulate`).
 """
 
 from __future__ import annotations
@@ -11,17 +11,17 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from quadfl.log import ExitStatus
 from quadfl.model.state import QuadState
-from quadfl.sim.batch.results import result_buffers
-from quadfl.sim.log import ExitStatus
-from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, BatchNoiseStream, GustStream, add_noise, drag_force
-from quadfl.sim.scenarios import Scenario
+from quadfl.scenario.format import Scenario
+from quadfl.sim.plant.noise import GUST_STREAM, MEASUREMENT_STREAM, BatchNoiseStream, GustStream, add_noise, drag_force
+from quadfl.sim.run.batch.results import result_buffers
 from quadfl.trajectory.reference import ReferenceSample
 
 __all__ = ["batched_loop"]
 
 
-DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.loop.DIVERGENCE_LIMIT
+DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.run.loop.DIVERGENCE_LIMIT
 _WARNINGS = [
     int(w)
     for w in (
@@ -61,9 +61,9 @@ def batched_loop(
 ):
     """Generator: the closed loop of a batched controller (``batched = True``, quadfl.control.api) on one
     Batch; yields the ids to step (None: all), returns the results dict of
-    :func:`quadfl.sim.batch.lanes.run_group`.
+    :func:`quadfl.sim.run.batch.lanes.run_group`.
 
-    The steps and their order are those of the single held loop (:func:`quadfl.sim.loop.run_held`
+    The steps and their order are those of the single held loop (:func:`quadfl.sim.run.loop.run_held`
     with a :class:`~quadfl.control.CheckedController`): read-out (the compiled kernel of every run,
     :func:`quadfl.sim.engine.readout.batch_readout`), noise, the lost-track check, the controller on all N rows
     (rows of simulations that have ended keep their frozen state; their commands are ignored), the
@@ -367,7 +367,7 @@ class _BatchedLoop:
             )
 
     def results(self) -> dict:
-        """The results dict (see :func:`quadfl.sim.batch.lanes.run_group`), rows after each failure NaN."""
+        """The results dict (see :func:`quadfl.sim.run.batch.lanes.run_group`), rows after each failure NaN."""
         rows, steps, arrays = self.rows, self.steps, self.arrays
         if self.full:
             for i in np.flatnonzero(rows < steps + 1):

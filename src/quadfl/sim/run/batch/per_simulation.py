@@ -1,4 +1,4 @@
-"""The fallback for controllers neither compiled nor batched: one :func:`quadfl.sim.simulate.simulate`
+"""The fallback for controllers neither compiled nor batched: one :func:`quadfl.sim.run.simulate.simulate`
 per simulation (``case(scenario, overrides, i)``), its log folded into the batch's results.
 """
 
@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from quadfl.log import LOG_ARRAYS, ExitStatus
 from quadfl.model.params import QuadParams
-from quadfl.sim.batch.overrides import case
-from quadfl.sim.batch.results import result_buffers
-from quadfl.sim.log import LOG_ARRAYS, ExitStatus
-from quadfl.sim.scenarios import Scenario
+from quadfl.scenario.format import Scenario
+from quadfl.sim.run.batch.overrides import case
+from quadfl.sim.run.batch.results import result_buffers
 
 __all__ = ["run_per_simulation"]
 
@@ -18,11 +18,11 @@ __all__ = ["run_per_simulation"]
 def run_per_simulation(
     scenario: Scenario, ov: dict, n: int, controller, params: QuadParams, record: str, envelope_points: int, progress
 ) -> dict:
-    """The results dict of :func:`quadfl.sim.batch.lanes.run_group` from one :func:`quadfl.sim.simulate.simulate` per simulation
+    """The results dict of :func:`quadfl.sim.run.batch.lanes.run_group` from one :func:`quadfl.sim.run.simulate.simulate` per simulation
     (``case(scenario, ov, i)``): for controllers neither compiled nor batched, and for plants with
     latency or an estimator (``controller`` may then be a list, one per simulation). The figures are the
     compiled batch's (:func:`quadfl.sim.engine.record.accumulate`), computed from each log in the same order."""
-    from quadfl.sim.simulate import simulate
+    from quadfl.sim.run.simulate import simulate
 
     steps = scenario.n_steps
     t_grid = np.arange(steps + 1) * scenario.dt
@@ -44,9 +44,11 @@ def run_per_simulation(
             arrays["applied_forces"][i, :m] = log.arrays.get("applied_forces", log.arrays["rotor_forces"])
             if "saturated" in log.arrays:
                 arrays["saturated"][i, :m] = log.arrays["saturated"]
-            from quadfl.sim.log import EFFECT_ARRAYS
+            from quadfl.log import EFFECT_ARRAYS
 
-            for name in EFFECT_ARRAYS:  # rotor speeds and the estimate (quadfl.sim.effects), where the runs have them
+            for (
+                name
+            ) in EFFECT_ARRAYS:  # rotor speeds and the estimate (quadfl.sim.run.effects), where the runs have them
                 if name in log.arrays:
                     if name not in arrays:
                         arrays[name] = np.full((n, steps + 1, *EFFECT_ARRAYS[name][0]), np.nan)

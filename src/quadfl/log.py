@@ -252,7 +252,7 @@ class SimLog:
 
 
 MAX_LOG_ROWS = 50_000_001
-"""Rows of a log (quadfl.sim.scenarios.MAX_STEPS + 1)."""
+"""Rows of a log (quadfl.scenario.format.MAX_STEPS + 1)."""
 MAX_LOG_BYTES = 4 * 2**30
 """Uncompressed bytes of a log's arrays: bounds what loading a (hostile) file can allocate."""
 MAX_METADATA_CHARS = 1_000_000
@@ -265,7 +265,7 @@ and thinned copies of the renderer and the figures. Measured with ``/usr/bin/tim
 room above both."""
 MAX_LOG_MEMORY_FRACTION = 0.5
 """A log may ask for at most this fraction of the memory available when it is read (the fraction a
-run may ask for, :data:`quadfl.sim.memory.MAX_RUN_BYTES_FRACTION`)."""
+run may ask for, :data:`quadfl.scenario.memory.MAX_RUN_BYTES_FRACTION`)."""
 
 _MD_STRINGS = (
     "scenario",
@@ -283,7 +283,7 @@ _MD_NUMBERS = ("dt", "duration", "control_dt")
 
 def available_bytes() -> int | None:
     """Memory available to a new allocation now [B] (Linux MemAvailable; else free pages), or None
-    (:func:`available_memory` adds an address-space limit; the run's budget is in :mod:`quadfl.sim.memory`)."""
+    (:func:`available_memory` adds an address-space limit; the run's budget is in :mod:`quadfl.scenario.memory`)."""
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:

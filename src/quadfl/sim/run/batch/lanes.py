@@ -1,5 +1,5 @@
 """Compiled batches in lanes: a batch split into groups, each on its own ``Batch`` (one thread) and
-its own thread, each running the compiled loop (:func:`quadfl.sim.drivers.batch_group_loop`) for its
+its own thread, each running the compiled loop (:func:`quadfl.sim.run.drivers.batch_group_loop`) for its
 simulations while the other lanes' physics runs (:func:`run_lanes`); or one Batch stepped on its
 own threads (:func:`run_group`).
 """
@@ -13,8 +13,8 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from quadfl.model.params import QuadParams
-from quadfl.sim.batch.physics import Stopped, drive
-from quadfl.sim.scenarios import Scenario
+from quadfl.scenario.format import Scenario
+from quadfl.sim.run.batch.physics import Stopped, drive
 
 __all__ = ["LANE_MIN", "LANES_PER_THREAD", "lane_slices", "slice_inputs", "run_group", "run_lanes", "side_by_side"]
 
@@ -59,8 +59,8 @@ def run_group(
     progress,
     controller=None,
 ) -> dict:
-    """The closed loop of ``n`` simulations on one Batch, stepped here; see :func:`quadfl.sim.batch.simulate_batch`."""
-    from quadfl.sim.drivers import batch_group_loop  # the compiled loop; batched_loop is its numpy reference
+    """The closed loop of ``n`` simulations on one Batch, stepped here; see :func:`quadfl.sim.run.batch.simulate_batch`."""
+    from quadfl.sim.run.drivers import batch_group_loop  # the compiled loop; batched_loop is its numpy reference
 
     return drive(batch_group_loop(scenario, params, record, envelope_points, inputs, n, b, progress, controller), b)
 
@@ -115,7 +115,7 @@ def run_lanes(
     the GIL, so two lanes' laws never run at once (they need not: a lane's law is about 5 % of its
     physics). Loops are set up and run to their first step here, in the calling thread; an exception
     in a lane (or Ctrl-C here) stops every lane at its next step and is raised here."""
-    from quadfl.sim.drivers import batch_group_loop
+    from quadfl.sim.run.drivers import batch_group_loop
 
     abort = threading.Event()
     lanes = []  # (index, loop, batch, the first step's ids) of each loop still running

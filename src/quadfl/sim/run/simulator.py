@@ -6,13 +6,13 @@ t = 0, and each ``step(command)`` holds the command over one control period (``[
 control_dt``, else dt) and returns what the controller reads at the next control step. Everything
 else is the scenario's, in the order of the closed loop: the latency's delay line, the measurement
 noise, the state estimator (reading its IMU and fix), the rotor limits, rotor lag or rotor speeds,
-aerodynamics, ground effect, wind and gusts, and the log (:class:`~quadfl.sim.log.SimLog`).
+aerodynamics, ground effect, wind and gusts, and the log (:class:`~quadfl.log.SimLog`).
 
 The stages are the compiled engine's own kernels (:mod:`quadfl.sim.engine.stepping`) around the
 plant's step (``mj_step`` on MuJoCo, ``mujoco.batch.Batch.step`` for N, the compiled RK4 of eqs.
 (3)-(4) on the analytic plant): no physics runs in Python. A controller that steps a
 :class:`Simulator` (reading the state it returns, the reference of :attr:`Simulator.reference`)
-produces the log :func:`quadfl.sim.simulate.simulate` produces with that controller, bit for bit.
+produces the log :func:`quadfl.sim.run.simulate.simulate` produces with that controller, bit for bit.
 
 Commands (:meth:`Simulator.step`): a :class:`~quadfl.control.api.Command` (rotor forces f_1..f_4
 [N], with the thrust, torque and thrust rate it logs), an array of four rotor forces [N], a
@@ -34,11 +34,11 @@ import numpy as np
 import numpy.typing as npt
 
 from quadfl.errors import QuadflError, ScenarioError
+from quadfl.log import ExitStatus, SimLog
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
+from quadfl.scenario.format import ENGINES, Scenario
 from quadfl.sim.engine import kernels as K
-from quadfl.sim.log import ExitStatus, SimLog
-from quadfl.sim.scenarios import ENGINES, Scenario
 from quadfl.trajectory.reference import ReferenceSample
 
 __all__ = ["Simulator", "BatchSimulator", "Wrench", "RotorSpeeds", "SimulatorError", "as_scenario"]
@@ -64,10 +64,10 @@ class RotorSpeeds:
 
 
 def as_scenario(scenario: Scenario | str | Path) -> Scenario:
-    """A loaded :class:`~quadfl.sim.scenarios.Scenario`, a built-in scenario's name, or a TOML file's path."""
+    """A loaded :class:`~quadfl.scenario.format.Scenario`, a built-in scenario's name, or a TOML file's path."""
     if isinstance(scenario, Scenario):
         return scenario
-    from quadfl.sim.scenarios import load_scenario
+    from quadfl.scenario.format import load_scenario
 
     return load_scenario(scenario)
 
@@ -92,7 +92,7 @@ def _failure_status(code: int) -> ExitStatus:
 
 
 def _message(code: int, t: float, cfg: np.ndarray, wk: np.ndarray) -> str:
-    """The message :func:`quadfl.sim.simulate.simulate` gives for an exit code at time t [s]."""
+    """The message :func:`quadfl.sim.run.simulate.simulate` gives for an exit code at time t [s]."""
     from quadfl.sim.engine import failure
 
     return str(failure(code, t, wk, cfg, "external"))
@@ -216,17 +216,17 @@ class Simulator:
 
     Parameters
     ----------
-    scenario : a :class:`~quadfl.sim.scenarios.Scenario`, a built-in scenario's name or a TOML path.
+    scenario : a :class:`~quadfl.scenario.format.Scenario`, a built-in scenario's name or a TOML path.
     engine : ``"mujoco"`` or ``"analytic"`` (default: the scenario's).
     plant_params : the plant's parameters where they differ from the plant vehicle's (model mismatch;
-        :func:`quadfl.sim.batch.case` gives a batch simulation's).
+        :func:`quadfl.sim.run.batch.case` gives a batch simulation's).
 
     The run lasts the scenario's ``duration``: its n = duration / dt physics steps and n + 1 log rows.
     The step whose period reaches row n records it (the command logged, not flown) and ends the run
     (:attr:`done`); stepping on raises :class:`SimulatorError` until :meth:`reset`. A step that fails
     (a non-finite command, MuJoCo's warnings, a state beyond
-    :data:`~quadfl.sim.simulate.DIVERGENCE_LIMIT`) ends the run too: :attr:`terminated`, with
-    :attr:`status` and :attr:`message` as :func:`~quadfl.sim.simulate.simulate` reports them.
+    :data:`~quadfl.sim.run.simulate.DIVERGENCE_LIMIT`) ends the run too: :attr:`terminated`, with
+    :attr:`status` and :attr:`message` as :func:`~quadfl.sim.run.simulate.simulate` reports them.
 
     Attributes
     ----------
@@ -237,11 +237,11 @@ class Simulator:
     def __init__(
         self, scenario: Scenario | str | Path, engine: str | None = None, *, plant_params: QuadParams | None = None
     ):
-        from quadfl.sim.drivers import run_config
-        from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import reference_table
         from quadfl.sim.plant import plant_effects
-        from quadfl.sim.simulate import check_run_memory
+        from quadfl.sim.run.drivers import run_config
+        from quadfl.sim.run.effects import uses_effects
+        from quadfl.sim.run.simulate import check_run_memory
 
         sc = as_scenario(scenario)
         engine = engine or sc.engine
@@ -322,7 +322,8 @@ class Simulator:
         ``[realism] seed``); ``initial``: the initial state (default the scenario's); ``rotor_forces``:
         the rotor state at t = 0 with rotor lag or rotor speeds [N] (default the plant's hover split).
         """
-        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, EstimatorSetup, noise_table, work_size
+        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, noise_table, work_size
+        from quadfl.sim.plant.estimator import EstimatorSetup
 
         sc, r, cfg = self.scenario, self.scenario.realism, self._cfg
         self._seed = r.seed if seed is None else int(seed)
@@ -465,11 +466,11 @@ class Simulator:
         return self._state
 
     def log(self, controller=None) -> SimLog:
-        """The :class:`~quadfl.sim.log.SimLog` recorded so far (status ``completed`` once :attr:`done`,
+        """The :class:`~quadfl.log.SimLog` recorded so far (status ``completed`` once :attr:`done`,
         ``interrupted`` before, ``diverged`` after a failure), its metadata naming ``controller``
-        (default "external"), as :func:`quadfl.sim.simulate.simulate` writes it."""
+        (default "external"), as :func:`quadfl.sim.run.simulate.simulate` writes it."""
         from quadfl.sim.engine import log_arrays
-        from quadfl.sim.simulate import first_nonfinite_row, hover_shortfall, run_metadata
+        from quadfl.sim.run.simulate import first_nonfinite_row, hover_shortfall, run_metadata
 
         rows = self._rows
         arrays = log_arrays(self._log, rows, self.extended, self.effects is not None)
@@ -511,13 +512,13 @@ class BatchSimulator:
     ----------
     scenario : as :class:`Simulator`'s.
     n : the number of vehicles ("lanes").
-    overrides : name (one of :data:`quadfl.sim.batch.PARAMETERS`) -> (N,) per-lane values (initial
-        state, plant parameters, realism), as :func:`quadfl.sim.batch.simulate_batch` takes them.
+    overrides : name (one of :data:`quadfl.sim.run.batch.PARAMETERS`) -> (N,) per-lane values (initial
+        state, plant parameters, realism), as :func:`quadfl.sim.run.batch.simulate_batch` takes them.
     engine : ``"mujoco"`` (a ``mujoco.batch.Batch`` of N simulations on ``nthread`` threads) or
         ``"analytic"`` (the compiled RK4, one lane after another).
     record : keep each lane's full log (memory: N x (n + 1) x 35 floats) for :meth:`log`.
 
-    Lane i equals ``Simulator(*quadfl.sim.batch.case(scenario, overrides, i))`` stepped with the same
+    Lane i equals ``Simulator(*quadfl.sim.run.batch.case(scenario, overrides, i))`` stepped with the same
     commands, bit for bit. Each lane runs its own clock (:attr:`t`); a lane ends when it fails
     (:attr:`terminated`, with :attr:`diverged`, :attr:`nonfinite` and :attr:`singular` saying why)
     or records its last row (:attr:`truncated`); ended lanes are no longer stepped (their commands
@@ -534,10 +535,10 @@ class BatchSimulator:
         nthread: int = 2,
         record: bool = False,
     ):
-        from quadfl.sim.batch.overrides import check_overrides, per_simulation_inputs
-        from quadfl.sim.effects import uses_effects
         from quadfl.sim.engine import _batch_configs, reference_table
         from quadfl.sim.plant import plant_effects
+        from quadfl.sim.run.batch.overrides import check_overrides, per_simulation_inputs
+        from quadfl.sim.run.effects import uses_effects
 
         sc = as_scenario(scenario)
         if engine not in ENGINES:
@@ -568,8 +569,8 @@ class BatchSimulator:
         self._base = work_size(delay, self.steps)
         self._est = None
         if sc.realism.estimator is not None:  # each lane's estimator block, its streams refilled as it reads
-            from quadfl.sim.drivers import _batch_estimators
-            from quadfl.sim.engine import EstimatorStreams
+            from quadfl.sim.plant.estimator import EstimatorStreams
+            from quadfl.sim.run.drivers import _batch_estimators
 
             self._est = _batch_estimators(sc, inputs, self._cfg, n_, slots=self._est_slots())
         self._wk = np.zeros((n_, self._base + (self._est[0].size if self._est else 0)))
@@ -604,9 +605,9 @@ class BatchSimulator:
 
     def _analytic_configs(self) -> np.ndarray:
         """Each lane's configuration for the analytic plant (its case's, as a single Simulator's)."""
-        from quadfl.sim.batch.overrides import case
-        from quadfl.sim.drivers import run_config
         from quadfl.sim.plant import plant_effects
+        from quadfl.sim.run.batch.overrides import case
+        from quadfl.sim.run.drivers import run_config
 
         rows = np.empty((self.n, K.CFG_SIZE))
         for i in range(self.n):
@@ -618,7 +619,7 @@ class BatchSimulator:
         return rows
 
     def _build_batch(self, nthread: int) -> None:
-        from quadfl.sim.batch.physics import build_batch
+        from quadfl.sim.run.batch.physics import build_batch
 
         sc, inputs = self.scenario, self.inputs
         if inputs.get("effects") is not None:
@@ -645,7 +646,7 @@ class BatchSimulator:
         self._fresh = True  # build_batch left every lane at its initial state
 
     def _lane_params(self, i: int) -> QuadParams:
-        from quadfl.sim.batch.overrides import case
+        from quadfl.sim.run.batch.overrides import case
 
         sc, plant = case(self.scenario, self.ov, i)
         return plant if plant is not None else (sc.plant.params if sc.plant is not None else sc.vehicle.params)
@@ -688,7 +689,7 @@ class BatchSimulator:
         wk[idx] = 0.0
         wk[idx, K.W_YAW] = init["attitude"][idx, 2]
         if self._est:
-            from quadfl.sim.engine import EstimatorSetup
+            from quadfl.sim.plant.estimator import EstimatorSetup
 
             assert self._est_streams is not None
             r = self.scenario.realism
@@ -744,8 +745,8 @@ class BatchSimulator:
         return _state_of(self._meas)
 
     def _lane_effects(self, i: int):
-        from quadfl.sim.batch.overrides import case
         from quadfl.sim.plant import plant_effects
+        from quadfl.sim.run.batch.overrides import case
 
         return plant_effects(case(self.scenario, self.ov, i)[0])
 
@@ -846,7 +847,7 @@ class BatchSimulator:
         return ~self._alive
 
     def messages(self) -> list[str]:
-        """Each lane's failure message ("" where none), as :func:`~quadfl.sim.simulate.simulate` words it."""
+        """Each lane's failure message ("" where none), as :func:`~quadfl.sim.run.simulate.simulate` words it."""
         out = []
         for i in range(self.n):
             code = int(self._codes[i])
@@ -858,16 +859,16 @@ class BatchSimulator:
         return out
 
     def log(self, lane: int) -> SimLog:
-        """Lane ``lane``'s :class:`~quadfl.sim.log.SimLog` so far (``record=True`` only)."""
+        """Lane ``lane``'s :class:`~quadfl.log.SimLog` so far (``record=True`` only)."""
         from quadfl.sim.engine import log_arrays
-        from quadfl.sim.simulate import run_metadata
+        from quadfl.sim.run.simulate import run_metadata
 
         if not self._full:
             raise SimulatorError("BatchSimulator(..., record=True) keeps the lanes' logs")
         k, code = int(self._ks[lane]), int(self._codes[lane])
         rows = min(k, self.steps + 1)
-        from quadfl.sim.batch.overrides import case
-        from quadfl.sim.effects import uses_effects
+        from quadfl.sim.run.batch.overrides import case
+        from quadfl.sim.run.effects import uses_effects
 
         sc, plant = case(self.scenario, self.ov, lane)
         extended = sc.realism.active or plant is not None or sc.plant is not None or uses_effects(sc)

@@ -29,13 +29,12 @@ from quadfl.control.paper import (
 )
 from quadfl.diagnostics import mujoco_warnings_routed
 from quadfl.errors import DivergenceError, SingularityError
+from quadfl.log import LOG_ARRAYS, ExitStatus, SimLog
+from quadfl.log import available_bytes as _available_bytes  # noqa: F401  (its old name here)
 from quadfl.model.params import QuadParams
 from quadfl.model.state import QuadState
-from quadfl.sim.engine import compiled_law
-from quadfl.sim.log import LOG_ARRAYS, ExitStatus, SimLog
-from quadfl.sim.log import available_bytes as _available_bytes  # noqa: F401  (its old name here)
-from quadfl.sim.loop import DIVERGENCE_LIMIT, _check_finite, _ref_at, check_command
-from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: its old name here)
+from quadfl.scenario.format import ENGINES, Scenario
+from quadfl.scenario.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: its old name here)
     EFFECT_ROW_BYTES,  # noqa: F401
     MAX_RUN_BYTES_FRACTION,
     RUN_BYTES_PER_ROW,
@@ -43,7 +42,8 @@ from quadfl.sim.memory import (  # the run's memory budget (EFFECT_ROW_BYTES: it
     estimate_run_bytes,
     log_bytes,
 )
-from quadfl.sim.scenarios import ENGINES, Scenario
+from quadfl.sim.engine import compiled_law
+from quadfl.sim.run.loop import DIVERGENCE_LIMIT, _check_finite, _ref_at, check_command
 from quadfl.trajectory.reference import ReferenceSample
 
 __all__ = [
@@ -90,11 +90,11 @@ class _Recorder:
 
 def check_run_memory(scenario: Scenario) -> None:
     """Refuse (one-line :class:`~quadfl.errors.ScenarioError`, before anything is allocated) a run
-    whose log would exceed :data:`quadfl.sim.log.MAX_LOG_BYTES` (``load_log`` could not read it back:
+    whose log would exceed :data:`quadfl.log.MAX_LOG_BYTES` (``load_log`` could not read it back:
     no render, no plot) or whose memory estimate (:func:`estimate_run_bytes`) exceeds
     :data:`MAX_RUN_BYTES_FRACTION` of the memory available now."""
-    from quadfl.sim.effects import uses_effects
     from quadfl.sim.engine import work_size
+    from quadfl.sim.run.effects import uses_effects
 
     r = scenario.realism
     delay = r.latency_steps(scenario.dt) if r is not None else 0
@@ -224,10 +224,10 @@ def simulate(
         if engine == "mujoco" or not is_paper_law or (realism is not None and realism.active)
         else analytic_control
     )
-    from quadfl.sim.effects import compiled_effects, uses_effects
+    from quadfl.sim.run.effects import compiled_effects, uses_effects
 
     # The effects plant (rotor speeds, aerodynamics, ground effect, latency, an estimator): held, in the
-    # compiled engine where it has them (compiled_effects), else in quadfl.sim.loop.run_held.
+    # compiled engine where it has them (compiled_effects), else in quadfl.sim.run.loop.run_held.
     effects = uses_effects(scenario)
     if effects:
         extended, mode = True, "held"
@@ -260,7 +260,7 @@ def simulate(
         with bar as pbar, mujoco_warnings_routed():
             if compiled:
                 # The paper's law (exact or small-angle): the compiled engine (quadfl.sim.engine).
-                from quadfl.sim.drivers import run_single
+                from quadfl.sim.run.drivers import run_single
 
                 recorder.arrays, err = run_single(
                     engine, mode, controller, scenario, t_grid, ref, plant_params, extended, pbar, lost_track=lost_track
@@ -269,7 +269,7 @@ def simulate(
                 if err is not None:
                     raise err
             elif mode == "held":  # the Python held loop (with the plant effects where the run has them)
-                from quadfl.sim.loop import run_held
+                from quadfl.sim.run.loop import run_held
 
                 recorder = _Recorder(n + 1)
                 run_held(engine, controller, scenario, t_grid, ref, recorder, plant_params, pbar, extended)

@@ -7,7 +7,7 @@ plants, gathered by :func:`~quadfl.sim.plant.plant_effects`), the transport dela
 held and extended (applied forces and saturation logged, with ``rotor_speeds`` and ``estimate_*``
 where they apply). A compiled controller flies it in the compiled engine (:func:`compiled_effects`;
 :mod:`quadfl.sim.engine`), any other controller in the Python held loop
-(:func:`quadfl.sim.loop.run_held`), which it equals: bit for bit on MuJoCo, to a few ulp on the
+(:func:`quadfl.sim.run.loop.run_held`), which it equals: bit for bit on MuJoCo, to a few ulp on the
 analytic plant, and with an estimator to rounding (its covariance products are summed in another
 order).
 """
@@ -30,5 +30,5 @@ def compiled_effects(scenario, engine: str) -> bool:
     (:func:`quadfl.sim.engine.plant.effects_derivative` in its compiled RK4 loop; the latency's ring
     buffer, :func:`quadfl.sim.engine.stages.delay_slot`, and the estimator's kernels,
     :mod:`quadfl.sim.engine.estimator`, in both). A controller that is not compiled flies them in
-    :func:`quadfl.sim.loop.run_held` (Python)."""
+    :func:`quadfl.sim.run.loop.run_held` (Python)."""
     return engine in ("mujoco", "analytic")

@@ -19,8 +19,8 @@ from quadfl.errors import ScenarioError
 from quadfl.model.params import MAX_MAGNITUDE, QuadParams
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import AERO_KEYS
-from quadfl.sim.realism import Realism
-from quadfl.sim.scenarios import INITIAL_LIMIT, Scenario
+from quadfl.scenario.format import INITIAL_LIMIT, Scenario
+from quadfl.scenario.realism import Realism
 
 __all__ = [
     "PARAMETERS",
@@ -86,7 +86,7 @@ def is_params_override(name: str) -> bool:
 
 MAX_LATENCY_STEPS = 10**6
 """Longest transport delay [steps dt] a value of ``realism.latency`` may take, as a scenario's
-``[realism] latency`` (:mod:`quadfl.sim.scenarios`)."""
+``[realism] latency`` (:mod:`quadfl.scenario.format`)."""
 
 
 def parameter_bounds(name: str, dt: float | None = None) -> tuple[float, float, str] | None:
@@ -130,7 +130,7 @@ def check_support(name: str, lo: float, hi: float, key: str = "", dt: float | No
 
 def check_overrides(overrides: dict, n: int, key: str = "", dt: float | None = None) -> dict[str, np.ndarray]:
     """The overrides as float arrays (n,), checked: known names, shapes, finite values, each within
-    :func:`parameter_bounds` (initial states within :data:`~quadfl.sim.scenarios.INITIAL_LIMIT`, the
+    :func:`parameter_bounds` (initial states within :data:`~quadfl.scenario.format.INITIAL_LIMIT`, the
     latency within :data:`MAX_LATENCY_STEPS` steps of ``dt`` [s] when given); ``key`` prefixes the
     name in errors."""
     from quadfl.errors import did_you_mean

@@ -7,7 +7,7 @@ the lumped drag force); the estimator (option: ``[realism.estimator]``); the del
 ``[realism] latency``); at control steps the measurement noise and the controller, held over the
 control period; the command check; the rotor limits; record; step the plant; the plant check. The
 continuous mode of the analytic plant (the law inside every RK4 stage) stays in
-:mod:`quadfl.sim.simulate`.
+:mod:`quadfl.sim.run.simulate`.
 
 The stages shared with that mode: the reference sample of step k, the check of a controller's command
 before it reaches the plant, and the check of the plant's state after a step. The compiled engine runs
@@ -28,7 +28,7 @@ from quadfl.model.params import QuadParams
 from quadfl.model.rotor import commanded_rotor_speeds
 from quadfl.model.state import QuadState
 from quadfl.sim.plant import MujocoPlant, build_plant, plant_effects
-from quadfl.sim.realism import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
+from quadfl.sim.plant.noise import GUST_STREAM, MEASUREMENT_STREAM, GustStream, NoiseStream, add_noise, drag_force
 from quadfl.trajectory.reference import ReferenceSample
 
 __all__ = ["DIVERGENCE_LIMIT", "check_command", "check_plant", "run_held"]
@@ -100,7 +100,7 @@ def run_held(
     ``applied_forces`` and ``saturated``; without it the plant is the vehicle's own, as in the paper's
     exact path. The log keeps the true state in ``position`` ... ``attitude_rate`` and adds
     ``rotor_speeds`` (a rotor model) and the ``estimate_*`` arrays (an estimator;
-    :data:`quadfl.sim.log.EFFECT_ARRAYS`).
+    :data:`quadfl.log.EFFECT_ARRAYS`).
     """
     r = scenario.realism
     n = len(t_grid) - 1
@@ -120,7 +120,7 @@ def run_held(
     gust = GustStream(NoiseStream(r.seed, GUST_STREAM, 3), r.gust_std, dt, r.gust_time) if gusty else None
     estimator = None
     if r.estimator is not None:
-        from quadfl.sim.estimation import StateEstimator
+        from quadfl.sim.plant.estimator import StateEstimator
 
         estimator = StateEstimator(r.imu, r.fix, r.estimator, dt, r.seed, scenario.initial, g=plant_params.g)
     a = recorder.arrays

@@ -4,7 +4,7 @@ kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are 
 * MuJoCo, one run (:func:`run_single`): Python calls ``mj_step`` and one compiled function per step
   (:func:`quadfl.sim.engine.steps.mujoco_run_step`: the check of the step, the read-out, the law,
   limits, noise from pre-drawn streams, wind, the write to ``ctrl`` and the log row); with rotor speeds
-  on the plant of :mod:`quadfl.sim.effects` (the wrench from :mod:`quadfl.sim.plant.mujoco_effects`'
+  on the plant of :mod:`quadfl.sim.run.effects` (the wrench from :mod:`quadfl.sim.plant.mujoco_effects`'
   compiled passive callback).
 * Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle) or continuous (the
   law inside every RK4 stage).
@@ -12,8 +12,8 @@ kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are 
   per step that runs the same per-vehicle kernel for each live simulation, so every simulation equals
   its single run bit for bit.
 
-Above the plants (:mod:`quadfl.sim.plant`, :mod:`quadfl.sim.effects`) and the engine; called by
-:func:`quadfl.sim.simulate.simulate` and :mod:`quadfl.sim.batch.lanes`.
+Above the plants (:mod:`quadfl.sim.plant`, :mod:`quadfl.sim.run.effects`) and the engine; called by
+:func:`quadfl.sim.run.simulate.simulate` and :mod:`quadfl.sim.run.batch.lanes`.
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ from quadfl.sim.engine import (
     GUST_STREAM,
     MEASUREMENT_STREAM,
     NOISE_BLOCK,
-    EstimatorSetup,
-    EstimatorStreams,
     NoiseBlocks,
     _batch_configs,
     _batch_laws,
@@ -50,6 +48,7 @@ from quadfl.sim.engine import (
 )
 from quadfl.sim.engine import kernels as K
 from quadfl.sim.engine.cache import load as _kernels
+from quadfl.sim.plant.estimator import EstimatorSetup, EstimatorStreams
 
 __all__ = ["run_config", "run_single", "batch_group_loop"]
 
@@ -69,9 +68,9 @@ def run_config(
     estimated: bool = False,
 ) -> np.ndarray:
     """The configuration row (kernels.C_*) of one run's stages: the one builder of the compiled single
-    run (:func:`run_single`) and the stepped simulators (:mod:`quadfl.sim.simulator`).
+    run (:func:`run_single`) and the stepped simulators (:mod:`quadfl.sim.run.simulator`).
 
-    ``realism``: the run's toggles (a default :class:`~quadfl.sim.realism.Realism` for a run on the
+    ``realism``: the run's toggles (a default :class:`~quadfl.scenario.realism.Realism` for a run on the
     paper's exact path); ``effects``: the plant's :class:`~quadfl.sim.plant.PlantEffects` or None;
     ``law``, ``params``, ``gains``, ``law_gains`` and ``lost_track``: the compiled law's (the paper's
     with the scenario's vehicle and gains where the command comes from outside, which leaves them unused);
@@ -124,7 +123,7 @@ def run_single(
     and the exception that ended it early (None if it completed).
 
     ``mode`` is "held" or "continuous" (analytic only); ``extended`` says whether the scenario's
-    realism toggles (or a plant-parameter override) are in play, as in :func:`quadfl.sim.simulate.simulate`.
+    realism toggles (or a plant-parameter override) are in play, as in :func:`quadfl.sim.run.simulate.simulate`.
     ``lost_track`` [m]: a lost-track limit (the tighter of it and a CheckedController's own).
     """
     spec = compiled_law(controller)
@@ -139,7 +138,7 @@ def run_single(
     dt = scenario.dt
     r = scenario.realism
     if not extended or r is None:
-        from quadfl.sim.realism import Realism
+        from quadfl.scenario.realism import Realism
 
         r = Realism()
     every = r.control_every(dt)
@@ -247,7 +246,7 @@ def _run_mujoco(scenario, plant_params, extended, r, rotor0, cfg, wk, reft, nois
 
 
 def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, noise, gust, log, n, pbar):
-    """:func:`_run_mujoco` on the rotor-speed plant of :mod:`quadfl.sim.effects` (act = omega, the
+    """:func:`_run_mujoco` on the rotor-speed plant of :mod:`quadfl.sim.run.effects` (act = omega, the
     wrench from the compiled passive callback, installed once per process when the model is built;
     the kernel writes each step's wind into the model's userdata)."""
     from quadfl.model.rotor import commanded_rotor_speeds
@@ -290,17 +289,17 @@ def batch_group_loop(
     scenario, params: QuadParams, record: str, envelope_points: int, inputs: dict, n: int, b, progress, controller=None
 ):
     """Generator: the closed loop of ``n`` simulations on one ``mujoco.batch.Batch`` ``b``; yields the
-    ids to step (None: all) and returns the results dict of a lane (:mod:`quadfl.sim.batch.lanes`).
+    ids to step (None: all) and returns the results dict of a lane (:mod:`quadfl.sim.run.batch.lanes`).
 
     ``controller``: one that :func:`compiled_law` accepts (its parameters, gains and reset state are
     every simulation's), or a sequence of ``n`` such controllers, one per simulation (each row of the
     configuration carries its own law, gains, model and lost-track limit); default the paper's law
     with ``params`` and the scenario's gains. Every simulation runs the single run's kernel
     (:func:`quadfl.sim.engine.steps.mujoco_vehicle_step`) with its own configuration row and law state, so it
-    equals its single run bit for bit. ``inputs`` are quadfl.sim.batch's per-simulation inputs (initial
+    equals its single run bit for bit. ``inputs`` are quadfl.sim.run.batch's per-simulation inputs (initial
     state, limits, lag, noise, wind, seeds).
     """
-    from quadfl.sim.log import ExitStatus
+    from quadfl.log import ExitStatus
 
     sims = _batch_laws(scenario, params, controller, n)
     labels = [sp[3] for sp in sims]
@@ -399,7 +398,7 @@ def batch_group_loop(
 def _batch_estimators(scenario, inputs: dict, cfg: np.ndarray, n: int, slots: int = 2) -> list[EstimatorSetup]:
     """Each simulation's estimator (its seed and initial state), with what its accelerometer needs in
     its configuration row: the plant's mass and mixer (and with rotor speeds its effects block), as
-    a single run of the simulation has them (:func:`quadfl.sim.batch.case`)."""
+    a single run of the simulation has them (:func:`quadfl.sim.run.batch.case`)."""
     r = scenario.realism
     nominal = scenario.plant_vehicle.params
     init = inputs["initial"]

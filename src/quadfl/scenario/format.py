@@ -20,7 +20,7 @@ from quadfl.control.paper import SINGULAR_TOLERANCE
 from quadfl.errors import QuadflError, ReferenceError_, ScenarioError, did_you_mean
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import PAPER_VEHICLE, PRESET_ROTOR_RADIUS, Vehicle, parse_vehicle
-from quadfl.sim.realism import Realism
+from quadfl.scenario.realism import Realism
 from quadfl.tomlfile import MAX_TOML_BYTES, MAX_TOML_DEPTH, loads_toml, read_toml  # the reader's home
 from quadfl.trajectory.reference import Trajectory, check_horizon
 from quadfl.trajectory.waypoints import WaypointTrajectory, check_duration
@@ -211,7 +211,7 @@ def _check_step_count(duration: Any, dt: Any, key: str) -> None:
 def _check_reference_horizon(traj, dt: float, n: int) -> None:
     """The reference and the derivatives the law uses, finite at every sample time of the run (after
     the memory check of the run: sampling 1e7 steps takes seconds, a refusal must not)."""
-    from quadfl.sim.memory import check_steps_memory
+    from quadfl.scenario.memory import check_steps_memory
 
     check_steps_memory(n, n * dt, dt)
     try:
@@ -725,7 +725,7 @@ def _ground_effect(value: Any, rotor_radius: float | None, key: str):
 def parse_realism(
     value: Any, dt: float, key: str = "realism", rotor_radius: float | None = None, aero: bool = False
 ) -> Realism:
-    """Validate a ``[realism]`` table (see :class:`~quadfl.sim.realism.Realism`); every toggle is optional.
+    """Validate a ``[realism]`` table (see :class:`~quadfl.scenario.realism.Realism`); every toggle is optional.
 
     ``rotor_radius`` [m]: the plant vehicle's (its preset's), the ground effect's default; ``aero``:
     whether the plant has aerodynamics (then wind needs no lumped ``drag``)."""
@@ -764,7 +764,7 @@ def parse_realism(
     )
     imu = fix = estimator = None
     if any(k in value for k in ("imu", "fix", "estimator")):
-        from quadfl.sim.estimation import parse_sensors
+        from quadfl.scenario.sensors import parse_sensors
 
         imu, fix, estimator = parse_sensors(value, dt, key)
     return Realism(

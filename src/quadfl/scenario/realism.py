@@ -10,18 +10,18 @@
 * ``latency``: a pure transport delay [s]: the controller sees the state measured that long ago;
 * ``ground_effect``: the Cheeseman-Bennett thrust gain near the floor (needs ``[vehicle.rotor]``);
 * ``imu``, ``fix``, ``estimator``: sensors and the state estimator the controller reads
-  (:mod:`quadfl.sim.estimation`).
+  (:mod:`quadfl.sim.plant.estimator`).
 
 Wind is an applied force (MuJoCo ``xfrc_applied``), not MuJoCo's fluid model: the fluid model derives
 the body's drag from its equivalent inertia box, and the paper's inertia (1.24 kg m^2 for 2 kg) makes
 that box metres wide, with rotational drag the analytic model does not have. The applied force is one
 explicit formula, the same for the MuJoCo and the analytic plant, per simulation and time-varying.
 
-This module holds the toggles and their stages (noise and gust streams, drag); the one held loop
-that applies them is :func:`quadfl.sim.simulate.simulate`'s (compiled for the built-in laws in
-:mod:`quadfl.sim.engine`), and :mod:`quadfl.sim.batch` runs the same steps, in the same order, on N
-simulations at once, so a batched simulation equals its single run bit for bit. It imports
-nothing of the runner or the scenarios (no import circle).
+This module holds the toggles, part of the scenario file format; their stages (the seeded noise and
+gust streams, the drag force) are :mod:`quadfl.sim.plant.noise`, and the one loop that applies them is
+:mod:`quadfl.sim.run` (compiled for the built-in laws in :mod:`quadfl.sim.engine`; :mod:`quadfl.sim.run.batch`
+runs the same steps, in the same order, on N simulations at once, so a batched simulation equals its
+single run bit for bit).
 """
 
 from __future__ import annotations
@@ -30,14 +30,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
-from quadfl.model.state import QuadState
-
-__all__ = ["Realism", "NoiseStream", "BatchNoiseStream", "GustStream", "add_noise", "drag_force", "NOISE_BLOCK"]
-
-NOISE_BLOCK = 256
-"""Noise and gust samples are drawn from each simulation's generator in blocks of this many steps."""
+__all__ = ["Realism"]
 
 
 @dataclass(frozen=True)
@@ -57,7 +51,7 @@ class Realism:
     seed : seed of the noise and gust generators.
     latency : transport delay [s], a multiple of dt; 0 = none.
     ground_effect : :class:`~quadfl.model.rotor.GroundEffect` or None (off).
-    imu, fix, estimator : :mod:`quadfl.sim.estimation` specs, or None (the controller reads the truth).
+    imu, fix, estimator : :mod:`quadfl.sim.plant.estimator` specs, or None (the controller reads the truth).
     """
 
     rotor_limits: tuple | None = None
@@ -130,89 +124,3 @@ class Realism:
             **({"ground_effect": vars(self.ground_effect).copy()} if self.ground_effect is not None else {}),
             **{k: vars(getattr(self, k)).copy() for k in ("imu", "fix", "estimator") if getattr(self, k) is not None},
         }
-
-
-def _generator(seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), stream])
-
-
-class NoiseStream:
-    """Standard normal samples (dim,) per step from one simulation's seeded generator, in blocks."""
-
-    def __init__(self, seed: int, stream: int, dim: int):
-        self._rng = _generator(seed, stream)
-        self._dim = dim
-        self._block = np.empty((0, dim))
-        self._i = 0
-
-    def next(self) -> np.ndarray:
-        if self._i == len(self._block):
-            self._block = self._rng.standard_normal((NOISE_BLOCK, self._dim))
-            self._i = 0
-        out = self._block[self._i]
-        self._i += 1
-        return out
-
-
-class BatchNoiseStream:
-    """N :class:`NoiseStream` s side by side: sample k of simulation i equals its single stream's."""
-
-    def __init__(self, seeds: np.ndarray, stream: int, dim: int):
-        self._rngs = [_generator(s, stream) for s in np.asarray(seeds).tolist()]
-        self._dim = dim
-        self._block = np.empty((len(self._rngs), 0, dim))
-        self._i = 0
-
-    def next(self) -> np.ndarray:
-        if self._i == self._block.shape[1]:
-            self._block = np.stack([g.standard_normal((NOISE_BLOCK, self._dim)) for g in self._rngs])
-            self._i = 0
-        out = self._block[:, self._i]
-        self._i += 1
-        return out
-
-
-MEASUREMENT_STREAM, GUST_STREAM = 0, 1
-
-
-def add_noise(state: QuadState, xi: np.ndarray, std: npt.ArrayLike) -> QuadState:
-    """Measured state: each field plus std_field * xi, xi (..., 12) standard normal; std (4,) or (..., 4)."""
-    std = np.asarray(std, float)
-    s = [std[..., j, None] for j in range(4)]
-    return QuadState(
-        position=state.position + s[0] * xi[..., 0:3],
-        velocity=state.velocity + s[1] * xi[..., 3:6],
-        attitude=state.attitude + s[2] * xi[..., 6:9],
-        attitude_rate=state.attitude_rate + s[3] * xi[..., 9:12],
-    )
-
-
-class GustStream:
-    """Gust velocity g_k (3,) or (N, 3): first-order Gauss-Markov, g_{k+1} = a g_k + sigma sqrt(1 - a^2) xi.
-
-    Starts stationary (g_0 = sigma xi_0); a = exp(-dt / gust_time).
-    """
-
-    def __init__(
-        self, noise: NoiseStream | BatchNoiseStream, sigma: npt.ArrayLike, dt: float, gust_time: npt.ArrayLike
-    ) -> None:
-        self._noise = noise
-        self._a = np.exp(-dt / np.asarray(gust_time, float))
-        self._sigma = np.asarray(sigma, float)
-        self._b = self._sigma * np.sqrt(1.0 - self._a * self._a)
-        a, b = self._a, self._b
-        self._a, self._b = (a[..., None], b[..., None]) if np.ndim(a) else (a, b)
-        sig = self._sigma[..., None] if np.ndim(self._sigma) else self._sigma
-        self.value = sig * noise.next()
-
-    def advance(self) -> None:
-        self.value = self._a * self.value + self._b * self._noise.next()
-
-
-def drag_force(velocity: np.ndarray, wind: np.ndarray, drag: npt.ArrayLike) -> np.ndarray:
-    """Quadratic drag F = -drag |v - w| (v - w) [N], world frame; velocity, wind (..., 3), drag () or (...)."""
-    rel = np.asarray(velocity) - np.asarray(wind)
-    x, y, z = rel[..., 0], rel[..., 1], rel[..., 2]
-    speed = np.sqrt(x * x + y * y + z * z)
-    k = -np.asarray(drag, float) * speed
-    return np.stack([k * x, k * y, k * z], axis=-1)

@@ -14,9 +14,9 @@ from mujoco import batch as mjbatch
 from quadfl.model.params import X_DIRECTIONS
 from quadfl.model.state import QuadState
 from quadfl.model.vehicle import principal_inertia
-from quadfl.sim.batch.overrides import check_overrides, check_plant_variation, per_simulation_inputs
+from quadfl.scenario.format import Scenario
 from quadfl.sim.plant import ROTOR_DIRECTIONS, mujoco_state
-from quadfl.sim.scenarios import Scenario
+from quadfl.sim.run.batch.overrides import check_overrides, check_plant_variation, per_simulation_inputs
 
 __all__ = ["build_batch", "drive", "Stopped", "bare_step_batch"]
 
@@ -137,7 +137,7 @@ def drive(loop, b: mjbatch.Batch, abort=None, ids=None, started: bool = False) -
 
 
 class Stopped(Exception):
-    """A task of :func:`quadfl.sim.batch.lanes.side_by_side` stopped because another failed or the run was interrupted."""
+    """A task of :func:`quadfl.sim.run.batch.lanes.side_by_side` stopped because another failed or the run was interrupted."""
 
 
 def bare_step_batch(

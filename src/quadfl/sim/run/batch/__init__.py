@@ -4,11 +4,11 @@ Controllers (:func:`batch_mode`): the compiled ones (the paper's law, small-angl
 for all simulations or one per simulation) run inside the compiled loop of :mod:`quadfl.sim.engine`; a
 batched controller (``batched = True``, :mod:`quadfl.control.api`) runs on the same Batch in a
 Python-driven loop, its ``step`` on arrays with a leading N axis; any other controller runs one
-:func:`quadfl.sim.simulate.simulate` per simulation (slower). Each simulation has its own initial state,
+:func:`quadfl.sim.run.simulate.simulate` per simulation (slower). Each simulation has its own initial state,
 plant parameters (mass, inertia, arm length via the rotor sites, yaw coefficient via the actuator
 gear) and realism settings, while the controller keeps its nominal parameters: model mismatch.
 
-The steps and their order are those of the single held loop (:func:`quadfl.sim.simulate.simulate`, with
+The steps and their order are those of the single held loop (:func:`quadfl.sim.run.simulate.simulate`, with
 every toggle), so simulation i of a batch equals the single run
 of :func:`case` ``(scenario, overrides, i)`` bit for bit (tests/test_batch.py checks it).
 
@@ -19,12 +19,12 @@ while the others run on. Per-simulation values are given as ``overrides``: a dic
 
 One front door, :func:`simulate_batch`, and a module per part:
 
-* :mod:`~quadfl.sim.batch.overrides`: :data:`PARAMETERS`, their checks, :func:`case`, the per-simulation inputs;
-* :mod:`~quadfl.sim.batch.physics`: the ``Batch`` built with every plant and initial state, and stepped;
-* :mod:`~quadfl.sim.batch.lanes`: compiled controllers, in lanes (one Batch and thread each) or one Batch;
-* :mod:`~quadfl.sim.batch.batched_loop`: a batched controller's Python-driven loop;
-* :mod:`~quadfl.sim.batch.per_simulation`: any other controller, one single run after another;
-* :mod:`~quadfl.sim.batch.results`: :class:`BatchResult`, the parts merged, the figures.
+* :mod:`~quadfl.sim.run.batch.overrides`: :data:`PARAMETERS`, their checks, :func:`case`, the per-simulation inputs;
+* :mod:`~quadfl.sim.run.batch.physics`: the ``Batch`` built with every plant and initial state, and stepped;
+* :mod:`~quadfl.sim.run.batch.lanes`: compiled controllers, in lanes (one Batch and thread each) or one Batch;
+* :mod:`~quadfl.sim.run.batch.batched_loop`: a batched controller's Python-driven loop;
+* :mod:`~quadfl.sim.run.batch.per_simulation`: any other controller, one single run after another;
+* :mod:`~quadfl.sim.run.batch.results`: :class:`BatchResult`, the parts merged, the figures.
 """
 
 from __future__ import annotations
@@ -35,9 +35,11 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from quadfl.log import LOG_ARRAYS, ExitStatus, SimLog
 from quadfl.model.params import QuadParams
-from quadfl.sim.batch.batched_loop import batched_loop
-from quadfl.sim.batch.lanes import (
+from quadfl.scenario.format import Scenario
+from quadfl.sim.run.batch.batched_loop import batched_loop
+from quadfl.sim.run.batch.lanes import (
     LANE_MIN,
     LANES_PER_THREAD,
     lane_slices,
@@ -46,7 +48,7 @@ from quadfl.sim.batch.lanes import (
     side_by_side,
     slice_inputs,
 )
-from quadfl.sim.batch.overrides import (
+from quadfl.sim.run.batch.overrides import (
     PARAMETERS,
     PLANT_GEOMETRY,
     case,
@@ -55,11 +57,9 @@ from quadfl.sim.batch.overrides import (
     per_simulation_inputs,
     plant_params,
 )
-from quadfl.sim.batch.per_simulation import run_per_simulation
-from quadfl.sim.batch.physics import Stopped, bare_step_batch, build_batch, drive
-from quadfl.sim.batch.results import BatchResult, batch_metrics, merge_parts
-from quadfl.sim.log import LOG_ARRAYS, ExitStatus, SimLog
-from quadfl.sim.scenarios import Scenario
+from quadfl.sim.run.batch.per_simulation import run_per_simulation
+from quadfl.sim.run.batch.physics import Stopped, bare_step_batch, build_batch, drive
+from quadfl.sim.run.batch.results import BatchResult, batch_metrics, merge_parts
 
 __all__ = [
     "PARAMETERS",
@@ -87,14 +87,14 @@ __all__ = [
 
 BATCH_MODES = ("compiled", "batched", "per-simulation")
 """How :func:`simulate_batch` runs a controller: the compiled kernels inside one Batch, a batched
-controller's array step in a Python-driven loop on one Batch, or one :func:`quadfl.sim.simulate.simulate`
+controller's array step in a Python-driven loop on one Batch, or one :func:`quadfl.sim.run.simulate.simulate`
 after another (a controller without either: slower)."""
 
 
 def _metadata_gains(controller):
-    """The gains the batch's controller flies with (:func:`quadfl.sim.simulate.controller_gains`; for a
+    """The gains the batch's controller flies with (:func:`quadfl.sim.run.simulate.controller_gains`; for a
     list, the gains all of them share), else None: the metadata then names no gains."""
-    from quadfl.sim.simulate import controller_gains
+    from quadfl.sim.run.simulate import controller_gains
 
     if not isinstance(controller, list):
         return controller_gains(controller)
@@ -105,13 +105,13 @@ def _metadata_gains(controller):
 
 def needs_effects_loop(scenario: Scenario, overrides, mode: str = "compiled") -> bool:
     """Whether a batch of ``scenario`` with these override names runs one
-    :func:`quadfl.sim.simulate.simulate` per simulation (:mod:`quadfl.sim.effects`' Python loop):
+    :func:`quadfl.sim.run.simulate.simulate` per simulation (:mod:`quadfl.sim.run.effects`' Python loop):
     an estimator, rotor speeds, aerodynamics, ground effect or latency under a controller that is not
     compiled. The compiled batch runs those itself (the passive callback on the Batch's threads, the
     latency's ring buffer and the estimator's block in each simulation's work vector)."""
     if scenario.realism.estimator is not None and mode != "compiled":
         return True
-    from quadfl.sim.effects import uses_effects
+    from quadfl.sim.run.effects import uses_effects
 
     prefixes = ("plant.rotor.", "plant.aero.", "realism.latency", "realism.ground_effect.")
     effects = uses_effects(scenario) or any(str(k).startswith(prefixes) for k in overrides)
@@ -193,7 +193,7 @@ def simulate_batch(
         arithmetic is elementwise).
     nthread : threads of the Batch (0: all CPUs).
     group : compiled batches: None (default) runs one lane per thread, each with its own Batch and its
-        share of the law (:func:`~quadfl.sim.batch.lanes.run_lanes`), where there are at least :data:`LANE_MIN` simulations
+        share of the law (:func:`~quadfl.sim.run.batch.lanes.run_lanes`), where there are at least :data:`LANE_MIN` simulations
         per lane; True always, False one Batch on ``nthread`` threads. Results are identical either way.
     record : "full" keeps (N, n_steps + 1, ...) logs (memory!); "metrics" keeps only the figures.
     band : convergence band on the final position error [m].
@@ -215,7 +215,7 @@ def simulate_batch(
     controller, params, mode = batch_controller(controller, params, scenario)
     if needs_effects_loop(scenario, ov, mode):
         # The effects plant with latency or an estimator (or effects under a Python controller) runs in
-        # quadfl.sim.effects' loop: one simulate() per simulation, exactly the single runs.
+        # quadfl.sim.run.effects' loop: one simulate() per simulation, exactly the single runs.
         mode = "per-simulation"
     inputs = per_simulation_inputs(scenario, ov, n, scenario.plant_vehicle.params)
     if mode == "compiled" and n and int(inputs["delay"].max()) > 0:
@@ -281,7 +281,7 @@ def _run(
     group: bool | None,
 ) -> list[dict]:
     """The results dicts of the batch's parts, run in ``mode``: one per lane of a compiled batch
-    (:mod:`~quadfl.sim.batch.lanes`), else one (a batched controller's loop, or the per-simulation runs)."""
+    (:mod:`~quadfl.sim.run.batch.lanes`), else one (a batched controller's loop, or the per-simulation runs)."""
     # Compiled batches run in lanes, one per thread (see lane_slices); the Python-driven loop of a
     # batched controller stays one Batch.
     groups = lane_slices(n, nthread, group) if mode == "compiled" else [slice(0, n)]
@@ -354,7 +354,7 @@ def simulate_logs(
     metadata, equals its single run's bit for bit (a batched controller's: where its arithmetic is
     elementwise). A controller without either raises ValueError: run it with ``simulate``."""
     from quadfl.control.loader import SingleFromBatched, is_batched
-    from quadfl.sim.simulate import run_metadata
+    from quadfl.sim.run.simulate import run_metadata
 
     params = scenario.vehicle.params if params is None else params
     modes = [batch_mode(c) for c in controllers]

@@ -28,46 +28,48 @@ Two filters (:class:`EstimatorSpec` ``kind``):
   gains of the decoupled linear problems (see :func:`complementary_times`).
 
 Random streams: the IMU draws from ``numpy.random.default_rng([seed, 2])``, the fix from
-``default_rng([seed, 3])`` (streams 0 and 1 are :mod:`quadfl.sim.realism`'s measurement noise and gusts),
+``default_rng([seed, 3])`` (streams 0 and 1 are :mod:`quadfl.sim.plant.noise`'s measurement noise and gusts),
 so an estimate is deterministic for a seed.
 
-Pure numpy; imports only :mod:`quadfl.model` and :mod:`quadfl.errors`.
+The sensor and filter specs are :mod:`quadfl.scenario.sensors`; the same filters compiled are
+:mod:`quadfl.sim.engine.estimator`, started from :class:`EstimatorSetup` (built here from this module's
+own start). Pure numpy.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Any
 
 import numpy as np
 
-from quadfl.errors import ScenarioError, did_you_mean
 from quadfl.model.kinematics import Trig, euler_components_from_quat, euler_rates_components, unwrap_near
 from quadfl.model.state import QuadState
+from quadfl.scenario.sensors import (
+    EstimatorSpec,
+    FixSpec,
+    ImuSpec,
+    alpha_beta_gains,
+    check_estimator,
+    complementary_times,
+    steps_per_sample,
+)
+from quadfl.sim.engine import kernels as K
+from quadfl.sim.engine import noise_table
 
 __all__ = [
-    "ImuSpec",
-    "FixSpec",
-    "EstimatorSpec",
-    "ESTIMATOR_KINDS",
-    "parse_sensors",
-    "steps_per_sample",
-    "complementary_times",
     "propagate_nominal",
     "Imu",
     "Fix",
     "ErrorStateEkf",
     "ComplementaryFilter",
     "StateEstimator",
+    "EstimatorSetup",
     "IMU_STREAM",
     "FIX_STREAM",
 ]
 
 IMU_STREAM, FIX_STREAM = 2, 3
 """Second entries of the seed sequences ``[seed, stream]`` of the IMU and the fix generators."""
-
-ESTIMATOR_KINDS = ("ekf", "complementary")
 
 _BLOCK = 256
 """Standard normal samples are drawn in blocks of this many samples (the sequence does not depend on it)."""
@@ -82,339 +84,6 @@ _FLOOR_GYRO_WALK = 1e-6  # [rad/s/sqrt(s)]
 _FLOOR_ACCEL_WALK = 1e-5  # [m/s^2/sqrt(s)]
 _FLOOR_GYRO_BIAS = 1e-4  # [rad/s], prior std
 _FLOOR_ACCEL_BIAS = 1e-3  # [m/s^2], prior std
-
-# Complementary-filter time constants when the sensor specs give nothing to derive them from [s].
-_CF_TIME_DEFAULT = 1.0
-_CF_TIME_MAX = 10.0
-
-
-# ---- specs --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ImuSpec:
-    """``[realism.imu]``: a strapdown IMU at the centre of mass, axes along the body axes.
-
-    Attributes
-    ----------
-    rate : sample rate [Hz]; the IMU samples every ``round(1 / (rate dt))`` physics steps (>= 1).
-    gyro_noise : white noise std of each gyro sample [rad/s].
-    gyro_bias_walk : gyro bias random walk [rad/s/sqrt(s)]: b_{j+1} = b_j + gyro_bias_walk sqrt(T) xi.
-    accel_noise : white noise std of each accelerometer sample [m/s^2].
-    accel_bias_walk : accelerometer bias random walk [m/s^2/sqrt(s)].
-    gyro_bias_std : std of the turn-on gyro bias [rad/s], drawn per axis once, at the start.
-    accel_bias_std : std of the turn-on accelerometer bias [m/s^2].
-    """
-
-    rate: float = 500.0
-    gyro_noise: float = 0.0
-    gyro_bias_walk: float = 0.0
-    accel_noise: float = 0.0
-    accel_bias_walk: float = 0.0
-    gyro_bias_std: float = 0.0
-    accel_bias_std: float = 0.0
-
-
-@dataclass(frozen=True)
-class FixSpec:
-    """``[realism.fix]``: a position and attitude fix (motion capture / GNSS-like) at its own rate.
-
-    Attributes
-    ----------
-    rate : sample rate [Hz]; a fix every ``round(1 / (rate dt))`` physics steps (>= 1).
-    position_noise : white noise std of each position component [m], world frame.
-    attitude_noise : std of each component of a small body-frame rotation [rad]:
-        q_fix = q_WB (x) Exp(attitude_noise xi), xi standard normal (3,).
-    """
-
-    rate: float = 100.0
-    position_noise: float = 0.0
-    attitude_noise: float = 0.0
-
-
-@dataclass(frozen=True)
-class EstimatorSpec:
-    """``[realism.estimator]``: which filter the controller reads, and its tuning.
-
-    ``None`` means "derived from the sensor specs" (resolved by :class:`StateEstimator`).
-
-    Attributes
-    ----------
-    kind : ``"ekf"`` (error-state EKF) or ``"complementary"``.
-
-    EKF keys (assumed noise; ``None`` = the sensor spec's value; every assumed noise is floored at the
-    value in parentheses, so that the covariance stays positive definite):
-
-    gyro_noise : assumed gyro white noise per sample [rad/s] (default: ``imu.gyro_noise``, >= 1e-5).
-    accel_noise : assumed accelerometer white noise per sample [m/s^2] (``imu.accel_noise``, >= 1e-4).
-    gyro_bias_walk : assumed gyro bias walk [rad/s/sqrt(s)] (``imu.gyro_bias_walk``, >= 1e-6).
-    accel_bias_walk : assumed accelerometer bias walk [m/s^2/sqrt(s)] (``imu.accel_bias_walk``, >= 1e-5).
-    position_noise : assumed fix position noise [m] (``fix.position_noise``, >= 1e-4).
-    attitude_noise : assumed fix attitude noise [rad] (``fix.attitude_noise``, >= 1e-4).
-    initial_position_std : prior std of the initial position [m] (default: the assumed position noise).
-    initial_velocity_std : prior std of the initial velocity [m/s].
-    initial_attitude_std : prior std of the initial attitude [rad] (default: the assumed attitude noise).
-    initial_gyro_bias_std : prior std of the gyro bias [rad/s] (default: ``imu.gyro_bias_std``, >= 1e-4).
-    initial_accel_bias_std : prior std of the accelerometer bias [m/s^2] (``imu.accel_bias_std``, >= 1e-3).
-
-    A prior that is given is taken as is (0 pins that block of the error state); only the defaults
-    are floored.
-
-    Complementary-filter keys (``None`` = :func:`complementary_times`):
-
-    attitude_time : time constant tau_a [s] of the pull toward the fix attitude.
-    position_time : tau_p = 1 / omega_n [s] of the second-order position/velocity correction.
-    position_damping : its damping ratio zeta [-].
-    """
-
-    kind: str = "ekf"
-    gyro_noise: float | None = None
-    accel_noise: float | None = None
-    gyro_bias_walk: float | None = None
-    accel_bias_walk: float | None = None
-    position_noise: float | None = None
-    attitude_noise: float | None = None
-    initial_position_std: float | None = None
-    initial_velocity_std: float = 0.1
-    initial_attitude_std: float | None = None
-    initial_gyro_bias_std: float | None = None
-    initial_accel_bias_std: float | None = None
-    attitude_time: float | None = None
-    position_time: float | None = None
-    position_damping: float = 1.0 / math.sqrt(2.0)
-
-
-_EKF_KEYS = frozenset(
-    {
-        "gyro_noise",
-        "accel_noise",
-        "gyro_bias_walk",
-        "accel_bias_walk",
-        "position_noise",
-        "attitude_noise",
-        "initial_position_std",
-        "initial_velocity_std",
-        "initial_attitude_std",
-        "initial_gyro_bias_std",
-        "initial_accel_bias_std",
-    }
-)
-_CF_KEYS = frozenset({"attitude_time", "position_time", "position_damping"})
-_IMU_KEYS = frozenset(f.name for f in fields(ImuSpec))
-_FIX_KEYS = frozenset(f.name for f in fields(FixSpec))
-_ESTIMATOR_KEYS = frozenset({"kind"}) | _EKF_KEYS | _CF_KEYS
-
-
-# ---- parsing ------------------------------------------------------------------------------------------
-
-
-def _show(value: Any, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-MAX_SENSOR_VALUE = 1e6
-"""Largest magnitude of a sensor or filter number (a rate [Hz], a noise, a time constant): far beyond
-any sensor (1e6 rad/s of gyro noise), and small enough that squares and products stay finite."""
-
-
-def _number(value: Any, key: str, *, positive: bool = False) -> float:
-    """A finite number >= 0 (> 0 with ``positive``), else a one-line ScenarioError naming ``key``."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(f"{key}: expected a number, got {_show(value)}")
-    try:
-        finite = math.isfinite(value)
-    except OverflowError:  # a TOML integer beyond the float range
-        finite = False
-    if not finite:
-        raise ScenarioError(f"{key}: must be finite, got {_show(value)}")
-    value = float(value)
-    if abs(value) > MAX_SENSOR_VALUE:  # 1e308 noise would make inf, then NaN, inside the filter
-        raise ScenarioError(f"{key}: {value:g} is beyond the {MAX_SENSOR_VALUE:g} a sensor or filter number may reach")
-    if positive and value <= 0:
-        raise ScenarioError(f"{key}: must be positive, got {value!r}")
-    if value < 0:
-        raise ScenarioError(f"{key}: must be >= 0, got {value!r}")
-    return value
-
-
-def _table(value: Any, key: str, allowed: frozenset[str]) -> dict:
-    if not isinstance(value, dict):
-        raise ScenarioError(f"{key}: expected a table, got {_show(value)}")
-    unknown = sorted(map(str, set(value) - allowed))
-    if unknown:
-        raise ScenarioError(f"{key}.{unknown[0]}: unknown key; {did_you_mean(unknown[0], allowed, 'keys')}")
-    return value
-
-
-def steps_per_sample(rate: float, dt: float, key: str) -> int:
-    """Physics steps between two samples of a sensor at ``rate`` [Hz]: round(1 / (rate dt)), at least 1.
-
-    Raises
-    ------
-    ScenarioError
-        ``"{key}: ..."`` when the sensor is faster than the physics step (fewer than one step apart).
-    """
-    if not rate * dt >= 1e-9:  # also a rate so small that rate * dt underflows to 0
-        raise ScenarioError(f"{key}: {rate:g} Hz samples less than once in 1e9 steps of dt = {dt:g} s")
-    n = round(1.0 / (rate * dt))
-    if n < 1:
-        raise ScenarioError(
-            f"{key}: {rate:g} Hz is faster than the physics step dt = {dt:g} s (at most {1.0 / dt:g} Hz)"
-        )
-    return int(n)
-
-
-def parse_sensors(
-    value: dict, dt: float, key: str = "realism"
-) -> tuple[ImuSpec | None, FixSpec | None, EstimatorSpec | None]:
-    """The optional sub-tables ``imu``, ``fix`` and ``estimator`` of a ``[realism]`` table.
-
-    Other keys of ``value`` are ignored (the rest of ``[realism]`` is parsed elsewhere). An empty table
-    takes the defaults. An estimator needs both sensors, and sensors without an estimator feed nothing.
-
-    Parameters
-    ----------
-    value : the ``[realism]`` table.
-    dt : physics step [s] (a sensor may sample at most once per step).
-    key : the table's name, the prefix of every message.
-
-    Returns
-    -------
-    (imu, fix, estimator), all None when none of the three tables is present.
-
-    Raises
-    ------
-    ScenarioError
-        One line naming the offending key (``"realism.imu.rate: ..."``), with the nearest valid names
-        for an unknown key.
-    """
-    if not isinstance(value, dict):
-        raise ScenarioError(f"{key}: expected a table, got {_show(value)}")
-    present = [name for name in ("imu", "fix", "estimator") if name in value]
-    if not present:
-        return None, None, None
-    if "estimator" not in value:
-        raise ScenarioError(
-            f"{key}.estimator: [{key}.{present[0]}] feeds nothing; the controller reads an estimate: "
-            f"add [{key}.estimator]"
-        )
-    for name in ("imu", "fix"):
-        if name not in value:
-            raise ScenarioError(
-                f"{key}.{name}: the estimator needs an IMU and a fix: add [{key}.{name}] "
-                "(an empty table takes the defaults)"
-            )
-
-    imu_table = _table(value["imu"], f"{key}.imu", _IMU_KEYS)
-    imu_values = {
-        name: _number(imu_table[name], f"{key}.imu.{name}", positive=name == "rate")
-        for name in sorted(_IMU_KEYS)
-        if name in imu_table
-    }
-    imu = ImuSpec(**imu_values)
-    steps_per_sample(imu.rate, dt, f"{key}.imu.rate")
-
-    fix_table = _table(value["fix"], f"{key}.fix", _FIX_KEYS)
-    fix_values = {
-        name: _number(fix_table[name], f"{key}.fix.{name}", positive=name == "rate")
-        for name in sorted(_FIX_KEYS)
-        if name in fix_table
-    }
-    fix = FixSpec(**fix_values)
-    steps_per_sample(fix.rate, dt, f"{key}.fix.rate")
-
-    table = _table(value["estimator"], f"{key}.estimator", _ESTIMATOR_KEYS)
-    kind = table.get("kind", "ekf")
-    if kind not in ESTIMATOR_KINDS:
-        hint = did_you_mean(str(kind), ESTIMATOR_KINDS, "kinds")
-        raise ScenarioError(f"{key}.estimator.kind: unknown estimator {_show(kind)}; {hint}")
-    foreign = sorted(set(table) & (_CF_KEYS if kind == "ekf" else _EKF_KEYS))
-    if foreign:
-        other = "complementary" if kind == "ekf" else "ekf"
-        raise ScenarioError(
-            f"{key}.estimator.{foreign[0]}: a key of the {other} filter, but kind = {kind!r}; "
-            f'set kind = "{other}" or remove it'
-        )
-    tuning = {
-        name: _number(table[name], f"{key}.estimator.{name}", positive=name not in _NONNEGATIVE_TUNING)
-        for name in sorted(_EKF_KEYS | _CF_KEYS)
-        if name in table
-    }
-    est = EstimatorSpec(kind=kind, **tuning)
-    _check_estimator(est, imu, fix, dt, key)
-    return imu, fix, est
-
-
-# Tuning keys that may be 0 (an assumed noise of 0 is floored; a prior of 0 on the velocity is not useful
-# but harmless in the Joseph form). Time constants and the damping must be positive.
-_NONNEGATIVE_TUNING = _EKF_KEYS
-
-
-def _check_estimator(est: EstimatorSpec, imu: ImuSpec, fix: FixSpec, dt: float, key: str) -> None:
-    """Reject an unknown kind and complementary tunings that are unstable (discrete alpha-beta conditions);
-    ``key`` is the ``[realism]`` table's name."""
-    if est.kind not in ESTIMATOR_KINDS:
-        hint = did_you_mean(str(est.kind), ESTIMATOR_KINDS, "kinds")
-        raise ScenarioError(f"{key}.estimator.kind: unknown estimator {_show(est.kind)}; {hint}")
-    if est.kind != "complementary":
-        return
-    t_fix = steps_per_sample(fix.rate, dt, f"{key}.fix.rate") * dt
-    tau_p = est.position_time if est.position_time is not None else complementary_times(imu, fix, dt)[1]
-    alpha, beta = _alpha_beta(tau_p, est.position_damping, t_fix)
-    # The alpha-beta filter's error dynamics are stable iff 0 < alpha, 0 < beta, 2 alpha + beta < 4
-    # (Jury's test on z^2 - (2 - alpha - beta) z + (1 - alpha)).
-    if not 2.0 * alpha + beta < 4.0:
-        raise ScenarioError(
-            f"{key}.estimator.position_time: tau_p = {tau_p:g} s with damping {est.position_damping:g} is "
-            f"unstable at the fix period {t_fix:g} s (alpha = {alpha:.3g}, beta = {beta:.3g}; need "
-            "2 alpha + beta < 4)"
-        )
-
-
-def _alpha_beta(tau_p: float, zeta: float, t_fix: float) -> tuple[float, float]:
-    """Discrete gains of the position correction: alpha = 2 zeta T / tau_p, beta = (T / tau_p)^2.
-
-    They sample the continuous observer p' = v + l1 e, v' = a + l2 e (e = p_fix - p) with l1 = 2 zeta omega_n,
-    l2 = omega_n^2, omega_n = 1 / tau_p, at the fix period T: p += alpha e, v += (beta / T) e.
-    """
-    return 2.0 * zeta * t_fix / tau_p, (t_fix / tau_p) ** 2
-
-
-def complementary_times(imu: ImuSpec, fix: FixSpec, dt: float) -> tuple[float, float]:
-    """Default time constants (tau_a, tau_p) [s] of the complementary filter from the sensor specs.
-
-    Each is the steady-state Kalman filter of the decoupled, linear, bias-free problem, in continuous
-    time with the white-noise power spectral densities of the sampled sensors (per-sample variance times
-    the sample period): gyro q_g = sigma_g^2 T_imu [rad^2/s], accelerometer q_a = sigma_a^2 T_imu
-    [m^2/s^3], fix attitude r_a = sigma_att^2 T_fix [rad^2 s] and position r_p = sigma_p^2 T_fix [m^2 s].
-
-    * Attitude, a single integrator theta' = omega + w with measurement theta + n: the Riccati equation
-      gives the gain sqrt(q_g / r_a), so tau_a = sqrt(r_a / q_g).
-    * Position, a double integrator p'' = a + w with measurement p + n: the gains are l1 = sqrt(2) omega_n,
-      l2 = omega_n^2 with omega_n = (q_a / r_p)^(1/4) (critically placed at zeta = 1/sqrt(2)), so
-      tau_p = (r_p / q_a)^(1/4). (E.g. Brown and Hwang, "Introduction to Random Signals and Applied Kalman
-      Filtering", the steady-state filter of the position-velocity model.)
-
-    The times are clipped to [shortest, 10 s], shortest = T_fix for tau_a and 2 T_fix for tau_p (stable
-    discrete gains): a perfect fix (noise 0) gives the shortest, a perfect IMU the longest, neither
-    noise 1 s.
-    """
-    t_imu = steps_per_sample(imu.rate, dt, "realism.imu.rate") * dt
-    t_fix = steps_per_sample(fix.rate, dt, "realism.fix.rate") * dt
-
-    def clipped(r: float, q: float, power: float, shortest: float) -> float:
-        if r == 0 and q == 0:
-            raw = _CF_TIME_DEFAULT
-        elif q == 0:
-            raw = _CF_TIME_MAX
-        else:
-            raw = (r / q) ** power
-        return max(min(raw, _CF_TIME_MAX), shortest)
-
-    tau_a = clipped(fix.attitude_noise**2 * t_fix, imu.gyro_noise**2 * t_imu, 0.5, t_fix)
-    tau_p = clipped(fix.position_noise**2 * t_fix, imu.accel_noise**2 * t_imu, 0.25, 2.0 * t_fix)
-    return tau_a, tau_p
 
 
 # ---- quaternion and rotation helpers (Hamilton, (w, x, y, z), body -> world) --------------------------
@@ -753,7 +422,7 @@ class ComplementaryFilter:
         self.accel_bias = np.zeros(3)
         self.g = g
         self._k_a = 1.0 - math.exp(-t_fix / tau_a)
-        alpha, beta = _alpha_beta(tau_p, zeta, t_fix)
+        alpha, beta = alpha_beta_gains(tau_p, zeta, t_fix)
         self._alpha, self._beta_per_s = alpha, beta / t_fix
 
     def propagate(self, h: float, gyro0: np.ndarray, gyro1: np.ndarray, accel0: np.ndarray, accel1: np.ndarray) -> None:
@@ -808,7 +477,7 @@ class StateEstimator:
     ) -> None:
         self.imu_steps = steps_per_sample(imu.rate, dt, "realism.imu.rate")
         self.fix_steps = steps_per_sample(fix.rate, dt, "realism.fix.rate")
-        _check_estimator(est, imu, fix, dt, "realism")
+        check_estimator(est, imu, fix, dt, "realism")
         self.dt = dt
         self.g = g
         self.spec = est
@@ -958,3 +627,119 @@ class StateEstimator:
                 self.sensor.gyro_bias - f.gyro_bias,
             ]
         )
+
+
+def _generator(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), stream])
+
+
+# ---- the estimator's configuration, work block and streams ------------------------------------------
+
+
+def _stream_rows(samples: int) -> int:
+    """Rows of a stream table holding ``samples`` rows, whole blocks of K.EST_BLOCK."""
+    return -(-max(int(samples), 1) // K.EST_BLOCK) * K.EST_BLOCK
+
+
+class EstimatorSetup:
+    """One simulation's compiled estimator: its configuration ``ecfg`` (K.ECFG_SIZE, cfg[C_E:]), its
+    kind (K.EST_EKF, K.EST_CF) and its initial work block ``block`` (without the stream tables'
+    numbers when ``refill``), built from :class:`StateEstimator`'s own start
+    (its turn-on biases, priors, assumed noise and gains), so the kernels start where it starts.
+
+    ``steps``: the run's physics steps (full tables: every sample's numbers drawn at once);
+    ``refill``: tables of that many blocks each, refilled as the simulation reads on
+    (:class:`EstimatorStreams`)."""
+
+    def __init__(self, realism, dt: float, g: float, initial: QuadState, seed: int, steps: int, refill: int = 0):
+        est = StateEstimator(realism.imu, realism.fix, realism.estimator, dt, seed, initial, g=g)
+        self.seed = int(seed)
+        f = est.filter
+        c = np.zeros(K.ECFG_SIZE)
+        c[K.EC_IMUSTEPS], c[K.EC_FIXSTEPS], c[K.EC_DT], c[K.EC_G] = est.imu_steps, est.fix_steps, dt, g
+        imu, fix = realism.imu, realism.fix
+        c[K.EC_GN], c[K.EC_AN] = imu.gyro_noise, imu.accel_noise
+        c[K.EC_WG], c[K.EC_WA] = est.sensor._walk_g, est.sensor._walk_a
+        c[K.EC_PN], c[K.EC_QN] = fix.position_noise, fix.attitude_noise
+        if isinstance(f, ComplementaryFilter):
+            self.kind = K.EST_CF
+            c[K.EC_KA], c[K.EC_ALPHA], c[K.EC_BETA] = f._k_a, f._alpha, f._beta_per_s
+        else:
+            self.kind = K.EST_EKF
+            c[K.EC_SG], c[K.EC_SA], c[K.EC_SGW], c[K.EC_SAW] = f._sg, f._sa, f._sgw, f._saw
+            c[K.EC_RP], c[K.EC_RA] = f._R[0, 0], f._R[3, 3]
+        npend = est.imu_steps // est.fix_steps + 1  # fixes between two IMU samples, at most
+        if refill:
+            imu_rows = fix_rows = refill * K.EST_BLOCK
+        else:
+            imu_rows = _stream_rows(steps // est.imu_steps + 2)  # row 0: the turn-on biases
+            fix_rows = _stream_rows(steps // est.fix_steps + 1)
+        c[K.EC_IMUROWS], c[K.EC_FIXROWS], c[K.EC_NPEND], c[K.EC_REFILL] = imu_rows, fix_rows, npend, 1.0 * bool(refill)
+        self.ecfg = c
+        self.imu_base = K.EW_PEND + 8 * npend
+        self.fix_base = self.imu_base + 12 * imu_rows
+        self.size = self.fix_base + 6 * fix_rows
+        b = np.zeros(self.size)
+        b[K.EW_K0] = -1.0
+        b[K.EW_JIMU] = 1.0  # row 0 gave the turn-on biases
+        b[K.EW_YAW] = est._yaw
+        b[K.EW_TBG : K.EW_TBG + 3] = est.sensor.gyro_bias
+        b[K.EW_TBA : K.EW_TBA + 3] = est.sensor.accel_bias
+        b[K.EW_P : K.EW_P + 3], b[K.EW_V : K.EW_V + 3], b[K.EW_Q : K.EW_Q + 4] = f.p_W, f.v_W, f.q_WB
+        if not isinstance(f, ComplementaryFilter):  # the EKF's prior covariance
+            b[K.EW_COV : K.EW_COV + 225] = f.P.ravel()
+        if not refill:
+            b[self.imu_base : self.fix_base] = noise_table(seed, IMU_STREAM, 12, imu_rows).ravel()
+            b[self.fix_base :] = noise_table(seed, FIX_STREAM, 6, fix_rows).ravel()
+        self.block = b
+
+    def attach(self, cfg: np.ndarray, wk: np.ndarray, base: int) -> None:
+        """Point ``cfg`` at the block written into ``wk`` at offset ``base``."""
+        cfg[K.C_EST], cfg[K.C_EOFF] = self.kind, base
+        cfg[K.C_E : K.C_E + K.ECFG_SIZE] = self.ecfg
+        wk[base : base + self.size] = self.block
+
+
+class EstimatorStreams:
+    """The IMU and fix streams of N simulations' estimators (``wk`` (N, ...), their blocks at
+    ``base``), refilled block by block as each reads on: a table of ``slots`` blocks holds blocks
+    b .. b + slots - 1 around the next row; :meth:`refill` draws the next ones of each simulation
+    whose reading moved into a new block (one simulation reads at most one row a physics step, so
+    between two refills it reads at most ``slots - 1`` blocks: ``slots`` = 2 + rows a call may read
+    / K.EST_BLOCK)."""
+
+    def __init__(self, setups: list[EstimatorSetup], wk: np.ndarray, base: int, slots: int):
+        self.wk, self.base, self.slots = wk, base, slots
+        self.imu_base = base + setups[0].imu_base if setups else 0
+        self.fix_base = base + setups[0].fix_base if setups else 0
+        n = len(setups)
+        self._rng = [[_generator(s.seed, IMU_STREAM), _generator(s.seed, FIX_STREAM)] for s in setups]
+        self._drawn = np.zeros((n, 2), dtype=np.int64)
+        for i in range(n):
+            self.restart(i, setups[i].seed)
+
+    def restart(self, i: int, seed: int) -> None:
+        """Simulation i's streams from their start (a reset of its block): its first ``slots`` blocks."""
+        self._rng[i] = [_generator(seed, IMU_STREAM), _generator(seed, FIX_STREAM)]
+        self._drawn[i] = 0
+        for _ in range(self.slots):
+            self._draw(i, 0)
+            self._draw(i, 1)
+
+    def _draw(self, i: int, which: int) -> None:
+        dim, base = (12, self.imu_base) if which == 0 else (6, self.fix_base)
+        b = int(self._drawn[i, which])
+        o = base + (b % self.slots) * K.EST_BLOCK * dim
+        view = self.wk[i, o : o + K.EST_BLOCK * dim].reshape(K.EST_BLOCK, dim)
+        self._rng[i][which].standard_normal(out=view)
+        self._drawn[i, which] = b + 1
+
+    def refill(self) -> None:
+        """Draw each simulation's next blocks where its next row moved past a block boundary."""
+        nxt = self.wk[:, [self.base + K.EW_JIMU, self.base + K.EW_JFIX]].astype(np.int64) // K.EST_BLOCK
+        need = nxt + self.slots > self._drawn
+        if not need.any():
+            return
+        for i, which in zip(*np.nonzero(need)):
+            while self._drawn[i, which] < nxt[i, which] + self.slots:
+                self._draw(int(i), int(which))
