@@ -99,6 +99,7 @@ nav:
       - quadfl.model: api/model.md
       - quadfl.trajectory: api/trajectory.md
       - quadfl.control: api/control.md
+      - quadfl.scenario and quadfl.log: api/scenario.md
       - quadfl.sim: api/sim.md
       - Simulator and BatchSimulator: api/simulator.md
       - quadfl.viz: api/viz.md
