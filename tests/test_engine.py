@@ -294,8 +294,14 @@ def test_kernels_run_as_plain_python_give_the_same_runs(tmp_path):
 @pytest.mark.parametrize("warning", ["mjWARN_BADQPOS", "mjWARN_BADQVEL"])
 def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     """Past 1e10 MuJoCo resets the simulation (it would fly on from rest): the kernels stop the run with
-    simulate.check_plant's message, single and batch (the warning counters set by hand after a step)."""
+    simulate.check_plant's message, single and batch (the warning counters set by hand after a step).
+    The step kernels are called as the runs call them, through the ahead-of-time entry points
+    (quadfl.sim.engine.cache): the same kernels, without a second compile of the two largest ones by
+    the JIT for this test's argument layouts."""
+    from quadfl.sim.engine import cache
     from quadfl.sim.run.loop import check_plant
+
+    entry = cache.load()
 
     w = int(getattr(mujoco.mjtWarning, warning))
     plant = MujocoPlant(0.001)
@@ -312,7 +318,7 @@ def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     warn[w] = 1
     wk = np.zeros(K.WORK_SIZE)
     wk[K.W_EXT] = P.hover_thrust
-    code = K.mujoco_run_step(
+    code = entry.mujoco_run_step(
         1,
         qpos,
         qvel,
@@ -337,7 +343,7 @@ def test_mujoco_bad_position_or_velocity_ends_single_and_batched_runs(warning):
     warns[1, w] = 1
     cfgs, wks = np.stack([cfg, cfg]), np.stack([wk, wk])
     alive, codes, rows = np.ones(n, np.bool_), np.zeros(n, np.int64), np.full(n, 2, np.int64)
-    failed = K.batch_step(
+    failed = entry.batch_step(
         1,
         1,
         np.stack([qpos, qpos]),
