@@ -386,6 +386,7 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     bad = ReferenceSample(pos, ref.yaw)
     ctrl = FeedbackLinearizationController(sc.gains, P)
     from quadfl.sim.run.drivers import run_single
+    from quadfl.sim.run.loop import run_held
 
     arrays, err = run_single("analytic", "continuous", ctrl, sc, t_grid, bad, P, False)
     assert isinstance(err, DivergenceError)
@@ -394,5 +395,24 @@ def test_a_non_finite_command_ends_the_continuous_analytic_loop():
     ctrl.reset()
     rec = S._Recorder(sc.n_steps + 1)
     with pytest.raises(DivergenceError) as exc:
-        S._run_continuous(ctrl, sc, t_grid, bad, rec, P, None)
+        run_held("analytic", ctrl, sc, t_grid, bad, rec, P, None, False, continuous=True)
     assert str(exc.value) == str(err) and rec.rows == 5
+
+
+def test_the_python_continuous_mode_equals_the_compiled_continuous_loop():
+    """A subclass of the paper's law is not compiled (it may change the law), so it flies the continuous
+    mode in the Python loop (quadfl.sim.run.loop.ClosedLoopOde); unchanged, it must give the compiled
+    continuous loop's run. Same formulas, summed in another order: they differ by rounding, ~1e-16 per
+    step and operation, accumulated over 500 steps of a stable loop: 1e-11 m leaves three orders of
+    magnitude, far below any modelling difference (one RK4 stage wrong would be ~dt^2 = 1e-6)."""
+
+    class Subclassed(FeedbackLinearizationController):
+        pass
+
+    sc = _sim1(0.5)
+    compiled = simulate(sc, "analytic")
+    python = simulate(sc, "analytic", controller=Subclassed(sc.gains, P))
+    assert set(compiled.arrays) == set(python.arrays)
+    for name in ("position", "velocity", "attitude", "attitude_rate"):
+        np.testing.assert_allclose(python.arrays[name], compiled.arrays[name], rtol=0, atol=1e-11, err_msg=name)
+    np.testing.assert_allclose(python.arrays["rotor_forces"], compiled.arrays["rotor_forces"], rtol=1e-11, atol=1e-9)

@@ -1,7 +1,8 @@
-"""Plant kernels: the analytic model (eqs. 1, 3, 4) and its RK4 loops, compiled whole.
+"""Plant kernels: the analytic model (eqs. 1, 3, 4), its RK4 step and the continuous loop, compiled.
 
-:func:`analytic_held_run` is the sampled-and-held loop with every realism toggle;
-:func:`analytic_continuous_run` the continuous one (the paper's law inside every RK4 stage). The
+:func:`analytic_plant_step` is one RK4 step under held forces (the sampled-and-held loop of
+:mod:`quadfl.sim.engine.steps` calls it through :func:`quadfl.sim.engine.stepping.analytic_advance`);
+:func:`analytic_continuous_run` the continuous loop (the paper's law inside every RK4 stage). The
 formulas are :mod:`quadfl.model.dynamics`' and :mod:`quadfl.sim.plant`', in the same order.
 With rotor speeds (``C_SPEED``) the held loop integrates
 :class:`quadfl.sim.plant.AnalyticPlant` with effects instead (:func:`effects_plant_step`): z = (x, omega),
@@ -21,7 +22,6 @@ from quadfl.sim.engine.layout import (
     C_CHECKCMD,
     C_DT,
     C_EOFF,
-    C_EST,
     C_GAINS,
     C_GROUND,
     C_GROUND_ON,
@@ -80,12 +80,11 @@ from quadfl.sim.engine.layout import (
     W_OUT,
     W_STOP,
     W_T,
-    W_TRUE,
     W_X,
 )
-from quadfl.sim.engine.readout import complete_state, fill_trig
-from quadfl.sim.engine.record import finite_within, record
-from quadfl.sim.engine.stages import actuate, delayed_control, wind_now
+from quadfl.sim.engine.readout import fill_trig
+from quadfl.sim.engine.record import finite_within
+from quadfl.sim.engine.stages import wind_now
 
 # ---- the analytic model: eqs. (1), (3), (4) ------------------------------------------------------
 
@@ -448,47 +447,6 @@ def analytic_plant_step(z, f_cmd, fext, cfg, scratch):
 
 
 @kernel
-def analytic_held_run(k0, k1, n, cfg, wk, ref, noise, gust, log, scratch):
-    """Steps k0 .. k1 - 1 of the sampled-and-held loop on the analytic plant (z = wk[W_X:], 16: the
-    state and the rotor forces, or with rotor speeds (C_SPEED) the rotor speeds omega [rad/s]).
-
-    Returns the exit code; wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
-    z = wk[W_X : W_X + 16]
-    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
-    fext = scratch[84:87]
-    m_plant = cfg[C_PVEH + V_M]
-    for k in range(k0, k1):
-        if k > 0 and not finite_within(z, 12):
-            wk[W_STOP] = k
-            return NONFINITE_STATE
-        for i in range(12):
-            s[i] = z[i]
-        complete_state(s)
-        if cfg[C_EST] != 0.0:  # the law reads the estimate
-            o = sense(k, s, z[12:16], cfg, wk, gust)
-            code = delayed_control(k, wk[o : o + STATE_SIZE], cfg, wk, ref, noise)
-        else:
-            code = delayed_control(k, s, cfg, wk, ref, noise)
-        if code != OK:
-            wk[W_STOP] = k
-            return code
-        actuate(k, s, cfg, wk, gust, z[12:16])
-        record(k, s, cfg, wk, ref, z[12:16], log[k])
-        if k == n:
-            break
-        if cfg[C_SPEED] != 0.0:  # rotor speeds z[12:16] and the effects' wrench (quadfl.sim.run.effects)
-            for i in range(3):
-                fext[i] = wk[W_FW + i] if cfg[C_WIND] != 0.0 else 0.0
-            effects_plant_step(z, wk[W_FAPP : W_FAPP + 4], wk[W_AIR : W_AIR + 3], fext, cfg, scratch)
-            continue
-        for i in range(3):
-            fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
-        analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)
-    wk[W_STOP] = k1
-    return OK
-
-
-@kernel
 def _continuous_derivative(z, r, cfg, s, out, w, dz):
     """The continuous closed loop's z' for z = (x, u, u'): the law inside the stage. Returns an exit
     code: OK, SINGULAR, or NONFINITE_CMD (non-finite rotor forces, as the held loops' check)."""
@@ -525,7 +483,7 @@ def analytic_continuous_run(k0, k1, n, cfg, wk, ref, ref_half, log, scratch):
 
     On a singular stage (or one whose rotor forces are not finite) wk holds its time (W_T), state
     (W_MEAS) and u (W_LU); a failure in stage 2, 3 or 4 of step k keeps row k (k + 1 rows, as
-    :func:`quadfl.sim.run.simulate._run_continuous`). Returns the exit code;
+    :class:`quadfl.sim.run.loop.ClosedLoopOde`). Returns the exit code;
     wk[W_STOP] is the step where the run stopped (k1 if it went on)."""
     z = wk[W_X : W_X + 14]
     s = wk[W_MEAS : W_MEAS + STATE_SIZE]

@@ -5,12 +5,13 @@ plant of :func:`quadfl.sim.plant.build_plant` (MuJoCo or analytic, with or witho
 Per physics step k: read the true state; set the wind (air velocity of the aerodynamics, gusts, and
 the lumped drag force); the estimator (option: ``[realism.estimator]``); the delay line (option:
 ``[realism] latency``); at control steps the measurement noise and the controller, held over the
-control period; the command check; the rotor limits; record; step the plant; the plant check. The
-continuous mode of the analytic plant (the law inside every RK4 stage) stays in
-:mod:`quadfl.sim.run.simulate`.
+control period; the command check; the rotor limits; record; step the plant; the plant check.
 
-The stages shared with that mode: the reference sample of step k, the check of a controller's command
-before it reaches the plant, and the check of the plant's state after a step. The compiled engine runs
+The continuous mode of the analytic plant (``continuous=True``: the paper's law evaluated inside every
+RK4 stage, no hold) is an option of the same loop, not a loop of its own: its plant and controller
+stages are one object, :class:`ClosedLoopOde`, which integrates z = (x, u, u') with the law at each
+stage and answers the loop's measure/step calls, so the loop's stage order, record, checks and
+progress are the ones of held control. The compiled engine runs
 the same stages and checks in its kernels (:mod:`quadfl.sim.engine`; same limit, same order, same
 messages; ``tests/test_engine.py`` and ``tests/test_simulator.py`` check they agree).
 """
@@ -92,8 +93,14 @@ def run_held(
     plant_params: QuadParams,
     pbar,
     extended: bool = True,
+    continuous: bool = False,
+    lost_track: float | None = None,
 ) -> None:
-    """The held closed loop (see the module docstring); fills ``recorder``.
+    """The closed loop (see the module docstring); fills ``recorder``.
+
+    ``continuous``: the analytic plant's continuous mode (the paper's law ``controller``, no realism;
+    :class:`ClosedLoopOde`), with ``lost_track`` [m] ending the run at the first step whose
+    |p - p_r| exceeds it (held control checks it in :class:`~quadfl.control.loader.CheckedController`).
 
     ``extended`` (realism toggles, plant effects or a plant mismatch): the plant is built with
     ``plant_params``, the rotor lag and the effect set of the scenario, and the log adds
@@ -102,6 +109,10 @@ def run_held(
     ``rotor_speeds`` (a rotor model) and the ``estimate_*`` arrays (an estimator;
     :data:`quadfl.log.EFFECT_ARRAYS`).
     """
+    if continuous:
+        ode = ClosedLoopOde(controller, scenario, t_grid, ref, plant_params, lost_track)
+        _steps(ode, _OdeLaw(ode), scenario, t_grid, ref, recorder, None, None, None, None, pbar, False)
+        return
     r = scenario.realism
     n = len(t_grid) - 1
     dt = scenario.dt
@@ -189,3 +200,95 @@ def _steps(plant, controller, scenario, t_grid, ref, recorder, effects, noise, g
         check_plant(plant, t_grid[k + 1])
         if pbar is not None and k % 1000 == 999:
             pbar.update(1000)
+
+
+class ClosedLoopOde:
+    """The continuous mode's plant and controller stages in one: z = (x, u, u') (14,) integrated by RK4
+    over each physics step with the paper's law evaluated at every stage (the reference at t, t + dt/2
+    and t + dt; u'' = v_u of the law), so nothing is held.
+
+    It is the loop's plant (``measure``, ``set_wind``: no wind in this mode, ``step``: the RK4 step,
+    whose command is the law's own output at the step's start, and ``x``: the state
+    :func:`check_plant` checks, all of z), and :meth:`control` is the loop's controller stage (the law
+    at the step's start). The dynamic extension starts where the controller's reset put it (hover for the
+    paper's law)."""
+
+    external_force = None
+
+    def __init__(self, controller, scenario, t_grid, ref, params: QuadParams, lost_track: float | None = None):
+        from quadfl.control.paper import describe_singularity, feedback_linearization_law
+        from quadfl.errors import SingularityError
+        from quadfl.model.dynamics import state_derivative
+
+        self.inner = controller
+        dt = scenario.dt
+        ref_half = scenario.reference.sample(t_grid[:-1] + 0.5 * dt)
+        gains, ctrl_params = controller.gains, controller.params  # its (nominal) model; ``params``: the plant's
+        self._k = 0
+        self.z = np.concatenate(
+            [scenario.initial.as_vector(), [float(controller.thrust), float(controller.thrust_rate)]]
+        )
+
+        def law(t: float, z: np.ndarray, r: ReferenceSample):
+            state = QuadState.from_vector(z[:12])
+            out = feedback_linearization_law(
+                state, z[12], z[13], r, gains, ctrl_params, thrust_model=controller.thrust_model
+            )
+            if out.singular:
+                raise SingularityError(describe_singularity(t, state, z[12]), t=t)
+            check_command(controller, t, out.rotor_forces)  # as held control: a non-finite force ends the run
+            return out
+
+        def f(t: float, z: np.ndarray, r: ReferenceSample) -> np.ndarray:
+            out = law(t, z, r)
+            dz = np.empty(14)
+            wrench = params.wrench(out.rotor_forces)
+            dz[:12] = state_derivative(z[:12], wrench[0], wrench[1:], params)
+            dz[12] = z[13]
+            dz[13] = out.thrust_accel
+            return dz
+
+        def rk4(k: int, z: np.ndarray) -> np.ndarray:
+            t = t_grid[k]
+            r0, rh, r1 = _ref_at(ref, k), _ref_at(ref_half, k), _ref_at(ref, k + 1)
+            k1 = f(t, z, r0)
+            k2 = f(t + 0.5 * dt, z + 0.5 * dt * k1, rh)
+            k3 = f(t + 0.5 * dt, z + 0.5 * dt * k2, rh)
+            k4 = f(t + dt, z + dt * k3, r1)
+            return z + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+        self._law, self._rk4, self._ref, self._lost = law, rk4, ref, lost_track
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.z
+
+    def measure(self) -> QuadState:
+        return QuadState.from_vector(self.z[:12])
+
+    def set_wind(self, wind: np.ndarray) -> None:
+        pass
+
+    def step(self, command: np.ndarray) -> None:
+        """One RK4 step of z (``command``, the law's output at the step's start, is re-evaluated in it)."""
+        self.z = self._rk4(self._k, self.z)
+        self._k += 1
+
+    def control(self, t: float, state: QuadState, r: ReferenceSample, control_dt: float):
+        """The law at the step's start, after the lost-track check (``state`` is z's)."""
+        if self._lost is not None:
+            e = self.z[:3] - self._ref.position[self._k, 0]
+            err = float(np.sqrt(e @ e))
+            if not err <= self._lost:
+                raise DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {err:.3g} m > {self._lost:g} m", t=t)
+        return self._law(t, self.z, r)
+
+
+class _OdeLaw:
+    """:class:`ClosedLoopOde`'s controller stage, named as the controller it evaluates."""
+
+    def __init__(self, ode: ClosedLoopOde):
+        inner = ode.inner
+        self.label = getattr(inner, "label", None)
+        self.name = getattr(inner, "name", type(inner).__name__)
+        self.step = ode.control

@@ -24,8 +24,6 @@ from quadfl.control.gains import Gains
 from quadfl.control.paper import (
     ControlOutput,
     FeedbackLinearizationController,
-    describe_singularity,
-    feedback_linearization_law,
 )
 from quadfl.diagnostics import mujoco_warnings_routed
 from quadfl.errors import DivergenceError, SingularityError
@@ -43,8 +41,7 @@ from quadfl.scenario.memory import (  # the run's memory budget (EFFECT_ROW_BYTE
     log_bytes,
 )
 from quadfl.sim.engine import compiled_law
-from quadfl.sim.run.loop import DIVERGENCE_LIMIT, _check_finite, _ref_at, check_command
-from quadfl.trajectory.reference import ReferenceSample
+from quadfl.sim.run.loop import DIVERGENCE_LIMIT
 
 __all__ = [
     "simulate",
@@ -235,7 +232,7 @@ def simulate(
     lost_track = None if max_position_error is None else float(max_position_error)
     if lost_track is not None and not compiled and mode == "held":
         # The Python held loop: the lost-track check of compare's CheckedController (the compiled
-        # engine checks the same in its kernel, the continuous loop in _run_continuous).
+        # engine checks the same in its kernel, the continuous mode in quadfl.sim.run.loop.ClosedLoopOde).
         from quadfl.control.loader import CheckedController
 
         if isinstance(controller, CheckedController):
@@ -268,14 +265,24 @@ def simulate(
                 recorder.rows = len(recorder.arrays["t"])
                 if err is not None:
                     raise err
-            elif mode == "held":  # the Python held loop (with the plant effects where the run has them)
+            else:  # the Python loop: held (with the plant effects where the run has them) or continuous
                 from quadfl.sim.run.loop import run_held
 
                 recorder = _Recorder(n + 1)
-                run_held(engine, controller, scenario, t_grid, ref, recorder, plant_params, pbar, extended)
-            else:
-                recorder = _Recorder(n + 1)
-                _run_continuous(controller, scenario, t_grid, ref, recorder, plant_params, pbar, lost_track)
+                continuous = mode == "continuous"
+                run_held(
+                    engine,
+                    controller,
+                    scenario,
+                    t_grid,
+                    ref,
+                    recorder,
+                    plant_params,
+                    pbar,
+                    extended and not continuous,
+                    continuous=continuous,
+                    lost_track=lost_track if continuous else None,
+                )
     except SingularityError as exc:
         status, message, failed_at = ExitStatus.SINGULAR, str(exc), exc.t
     except DivergenceError as exc:
@@ -366,60 +373,3 @@ def run_metadata(
         "quadfl_version": __version__,
         "mujoco_version": mujoco.__version__,
     }
-
-
-def _run_continuous(controller, scenario, t_grid, ref, recorder, params, pbar, lost_track: float | None = None) -> None:
-    """RK4 on z = (x, u, u') with the law evaluated at every stage (no hold); ``lost_track`` [m]
-    stops the run at the first row whose |p - p_r| exceeds it (before the row is recorded)."""
-    from quadfl.model.dynamics import state_derivative
-
-    n = len(t_grid) - 1
-    dt = scenario.dt
-    ref_half = scenario.reference.sample(t_grid[:-1] + 0.5 * dt)
-    gains = controller.gains
-    ctrl_params = controller.params  # the controller's (nominal) model; ``params`` is the plant's
-
-    def law(t: float, z: np.ndarray, r: ReferenceSample, check: bool = True) -> ControlOutput:
-        state = QuadState.from_vector(z[:12])
-        out = feedback_linearization_law(
-            state, z[12], z[13], r, gains, ctrl_params, thrust_model=controller.thrust_model
-        )
-        if check and out.singular:
-            raise SingularityError(describe_singularity(t, state, z[12]), t=t)
-        if check:  # as the held loops and the compiled continuous loop: a non-finite force ends the run
-            check_command(controller, t, out.rotor_forces)
-        return out
-
-    def f(t: float, z: np.ndarray, r: ReferenceSample) -> np.ndarray:
-        out = law(t, z, r)
-        dz = np.empty(14)
-        wrench = params.wrench(out.rotor_forces)
-        dz[:12] = state_derivative(z[:12], wrench[0], wrench[1:], params)
-        dz[12] = z[13]
-        dz[13] = out.thrust_accel
-        return dz
-
-    # the dynamic extension starts where the controller's reset put it (hover for the paper's law)
-    z = np.concatenate([scenario.initial.as_vector(), [float(controller.thrust), float(controller.thrust_rate)]])
-    for k in range(n + 1):
-        t = t_grid[k]
-        r0 = _ref_at(ref, k)
-        if lost_track is not None:
-            e = z[:3] - ref.position[k, 0]
-            err = float(np.sqrt(e @ e))
-            if not err <= lost_track:
-                raise DivergenceError(f"lost track at t = {t:.4f} s: |p - p_r| = {err:.3g} m > {lost_track:g} m", t=t)
-        out = law(t, z, r0)
-        recorder.record(k, t, QuadState.from_vector(z[:12]), out, ref.position[k, 0], ref.yaw[k, 0])
-        if k == n:
-            break
-        rh = _ref_at(ref_half, k)
-        r1 = _ref_at(ref, k + 1)
-        k1 = f(t, z, r0)
-        k2 = f(t + 0.5 * dt, z + 0.5 * dt * k1, rh)
-        k3 = f(t + 0.5 * dt, z + 0.5 * dt * k2, rh)
-        k4 = f(t + dt, z + dt * k3, r1)
-        z = z + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        _check_finite(t_grid[k + 1], z)
-        if pbar is not None and k % 1000 == 999:
-            pbar.update(1000)
