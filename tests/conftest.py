@@ -30,6 +30,55 @@ def run_cli(*args: str, timeout: float = 120, cwd: Path | None = None) -> subpro
     )
 
 
+def run_main(*args: str, timeout: float | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``quadfl ARGS`` in this process (:func:`quadfl.cli.main`) and give what :func:`run_cli` gives.
+
+    For tests of a command's behaviour, where starting an interpreter is not what is tested: each
+    subprocess costs 1-2 s (quadfl's bytecode is recompiled where PYTHONDONTWRITEBYTECODE is set).
+    Output is captured at the file descriptors as well as at ``sys.stdout``/``sys.stderr``, so what a
+    library writes below Python (MuJoCo, ffmpeg, C extensions) is seen as in a subprocess; a
+    ``SystemExit`` (argparse) gives its code; any other exception propagates (in a subprocess it would
+    be a traceback, which the tests refuse anyway). ``timeout`` is accepted for :func:`run_cli`'s
+    signature and not enforced.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    import mujoco  # noqa: F401 - imported with its GL backend before quadfl may import it without one
+
+    from quadfl.cli import main
+
+    py_out, py_err = io.StringIO(), io.StringIO()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    with tempfile.TemporaryFile() as fd_out, tempfile.TemporaryFile() as fd_err:
+        saved = os.dup(1), os.dup(2)
+        here = os.getcwd()
+        try:
+            os.dup2(fd_out.fileno(), 1)
+            os.dup2(fd_err.fileno(), 2)
+            os.chdir(cwd or ROOT)
+            with contextlib.redirect_stdout(py_out), contextlib.redirect_stderr(py_err):
+                try:
+                    code = main(list(args))
+                except SystemExit as exc:
+                    if isinstance(exc.code, str):
+                        print(exc.code, file=sys.stderr)
+                    code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        finally:
+            os.chdir(here)
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+        fd_out.seek(0)
+        fd_err.seek(0)
+        stdout = py_out.getvalue() + fd_out.read().decode(errors="replace")
+        stderr = py_err.getvalue() + fd_err.read().decode(errors="replace")
+    return subprocess.CompletedProcess(["quadfl", *args], code, stdout, stderr)
+
+
 def run_without_jit(script: str, *args: str, timeout: float = 300) -> None:
     """Run ``python -c script ARGS`` with ``NUMBA_DISABLE_JIT=1`` (quadfl's kernels as the plain Python
     they are written in); the script writes its results to a file named in ARGS."""

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_cli, run_main
 from quadfl.cli import main
 from quadfl.log import ATTITUDE_ARRAYS, LOG_ARRAYS, load_log
 
@@ -27,7 +27,7 @@ yaw = "sin(t + 0.1)/(t + 0.1)"
 
 def test_run_builtin_writes_npz_and_csv(tmp_path):
     out, csv = tmp_path / "sim1.npz", tmp_path / "sim1.csv"
-    proc = run_cli("run", "sim1", "--duration", "0.3", "--engine", "analytic", "--out", str(out), "--csv", str(csv))
+    proc = run_main("run", "sim1", "--duration", "0.3", "--engine", "analytic", "--out", str(out), "--csv", str(csv))
     assert proc.returncode == 0, proc.stderr
     for needle in ("position error: final", "RMS", "yaw error: final", "peak |f|", "max tilt"):
         assert needle in proc.stdout
@@ -46,7 +46,7 @@ def test_run_builtin_writes_npz_and_csv(tmp_path):
 def test_run_toml_file(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text(SCENARIO)
-    proc = run_cli("run", str(path))
+    proc = run_main("run", str(path))
     assert proc.returncode == 0, proc.stderr
     assert "cli-test on mujoco" in proc.stdout
 
@@ -101,7 +101,7 @@ def test_failed_run_writes_partial_log_and_exits_1(tmp_path):
     )
     path.write_text(text.replace("duration = 0.5", "duration = 5.0").replace("[0.0, -1.0, 0.0]", "[0.0, 0.0, 0.0]"))
     out = tmp_path / "fall.npz"
-    proc = run_cli("run", str(path), "--out", str(out))
+    proc = run_main("run", str(path), "--out", str(out))
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr and "singular" in proc.stderr
     log = load_log(out)
@@ -109,7 +109,7 @@ def test_failed_run_writes_partial_log_and_exits_1(tmp_path):
 
 
 def test_scenarios_listing():
-    proc = run_cli("scenarios")
+    proc = run_main("scenarios")
     assert proc.returncode == 0 and "sim1" in proc.stdout and "sim2-cg2" in proc.stdout
     # Columns are as wide as their widest cell: every row's duration starts at the header's
     # "duration", also after the longest names (hummingbird-aero-circle, iris-ground-effect).

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_cli
+from conftest import ROOT, run_main
 from quadfl.cli import main
 from quadfl.log import LOG_ARRAYS, SimLog
 from quadfl.model.params import PAPER_PARAMS as P
@@ -93,7 +93,7 @@ def test_comparison_is_deterministic(tmp_path):
 
 def test_compare_cli_with_a_user_controller(tmp_path):
     out = tmp_path / "cmp"
-    proc = run_cli(
+    proc = run_main(
         "compare",
         "--controllers",
         "paper",

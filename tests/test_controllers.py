@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_cli
+from conftest import ROOT, run_main
 from quadfl.cli import main
 from quadfl.control import REGISTRY, ControllerError, GeometricController, make_controller, resolve_controller
 from quadfl.control.api import Controller
@@ -241,7 +241,7 @@ def test_se3_linearised_closed_loop_has_the_paper_poles():
 
 def test_example_controller_runs_through_the_cli(tmp_path):
     out = tmp_path / "ex.npz"
-    proc = run_cli("run", "suite-helix", "--duration", "1", "--controller", f"{EXAMPLE}:ExamplePD", "--out", str(out))
+    proc = run_main("run", "suite-helix", "--duration", "1", "--controller", f"{EXAMPLE}:ExamplePD", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "completed at t = 1.000 s" in proc.stdout
     from quadfl.log import load_log

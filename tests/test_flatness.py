@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import run_main
 from quadfl.control.flatness import (
     FlatStartController,
     check_feasibility,
@@ -207,17 +207,17 @@ def test_check_gentle_course_is_feasible_and_fast_one_infeasible_along_the_refer
         f"{rows[0, 1:4].tolist()}\n[reference]\nwaypoints = {rows.tolist()}\n"
         "[realism]\nrotor_limits = [0.0, 20.0]\n"
     )
-    proc = run_cli("check", str(path))
+    proc = run_main("check", str(path))
     assert proc.returncode == 1, proc.stderr
     assert "max rotor force" in proc.stdout and "INFEASIBLE" in proc.stdout and "reference itself" in proc.stdout
-    proc = run_cli("run", str(path), "--duration", "0.01", "--quiet")
+    proc = run_main("run", str(path), "--duration", "0.01", "--quiet")
     warnings = [ln for ln in proc.stderr.splitlines() if ln.startswith("quadfl: warning:")]
     assert proc.returncode == 0 and len(warnings) == 1 and "infeasible" in warnings[0], proc.stderr
     assert "Traceback" not in proc.stderr
 
 
 def test_check_command_feasible_exit_zero():
-    proc = run_cli("check", "suite-waypoints", "--rotor-limits", "0,20")
+    proc = run_main("check", "suite-waypoints", "--rotor-limits", "0,20")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "FEASIBLE" in proc.stdout and "INFEASIBLE" not in proc.stdout
 

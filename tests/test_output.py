@@ -13,7 +13,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import run_main
 from quadfl.cli import main
 from quadfl.errors import ScenarioError
 from quadfl.log import ATTITUDE_ARRAYS, LOG_ARRAYS, ExitStatus, SimLog, load_log
@@ -246,7 +246,7 @@ def test_failed_run_summary_gives_one_failure_time_and_no_nan(capsys):
 def test_vehicle_that_cannot_hover_loses_track_exit_1_with_partial_log(tmp_path):
     path, out = tmp_path / "weak.toml", tmp_path / "weak.npz"
     path.write_text(WEAK_IRIS)
-    proc = run_cli("run", str(path), "--quiet", "--out", str(out))
+    proc = run_main("run", str(path), "--quiet", "--out", str(out))
     assert proc.returncode == 1, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("quadfl: run failed: lost track at t = ")
@@ -391,7 +391,7 @@ def test_summary_prints_heading_error_and_names_no_gains_for_a_controller_withou
 
 
 def test_warnings_never_precede_the_error_line(ctrl_file, tmp_path):
-    proc = run_cli("run", "sim1", "--duration", "0.1", "--controller", f"{ctrl_file}:WarnThenFail", cwd=tmp_path)
+    proc = run_main("run", "sim1", "--duration", "0.1", "--controller", f"{ctrl_file}:WarnThenFail", cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert lines[0].startswith("quadfl: error:") and len(lines) == 1, proc.stderr
@@ -407,7 +407,7 @@ def test_warnings_of_a_successful_run_follow_its_output(ctrl_file, capsys):
 
 
 def test_diverging_mujoco_run_writes_no_mujoco_log_and_folds_its_warning(ctrl_file, tmp_path):
-    proc = run_cli(
+    proc = run_main(
         "run",
         "sim1",
         "--duration",

@@ -15,7 +15,7 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_main
 from quadfl.log import SimLog
 from quadfl.scenario.format import load_scenario
 from quadfl.sim.run.simulate import simulate
@@ -214,7 +214,7 @@ def test_reproduce_reports_each_run_as_it_finishes():
 
 
 def test_cli_run_writes_plots_and_video(tmp_path):
-    proc = run_cli(
+    proc = run_main(
         "run",
         "sim1",
         "--duration",
@@ -240,7 +240,7 @@ def test_cli_run_writes_plots_and_video(tmp_path):
 def test_cli_reproduce_rejects_an_unwritable_out_before_simulating(tmp_path):
     blocker = tmp_path / "afile"
     blocker.write_text("x")
-    proc = run_cli("reproduce", "--out", str(blocker), "--no-video")
+    proc = run_main("reproduce", "--out", str(blocker), "--no-video")
     assert_one_line_error(proc, "--out", "not a directory")
     assert "paper claims" not in proc.stdout
 

@@ -221,9 +221,9 @@ def test_scenario_controller_name_forms(tmp_path):
 
 
 def _cli(*args, cwd: Path):
-    from conftest import run_cli
+    from conftest import run_main
 
-    return run_cli(*args, cwd=cwd, timeout=300)
+    return run_main(*args, cwd=cwd, timeout=300)
 
 
 # ---- the built-in campaign ------------------------------------------------------------------------------

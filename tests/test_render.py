@@ -12,7 +12,7 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_main
 from quadfl.log import SimLog
 from quadfl.scenario.format import load_scenario
 from quadfl.sim.run.simulate import simulate
@@ -231,7 +231,7 @@ def test_cli_render_of_a_saved_analytic_log(tmp_path):
     log = simulate(load_scenario("sim1").with_overrides(duration=0.5), "analytic")
     saved = log.save(tmp_path / "a.npz")
     out = tmp_path / "clips" / "a.mp4"
-    proc = run_cli("render", str(saved), "--video", str(out), "--size", "128x96", "--fps", "12", "--camera", "wide")
+    proc = run_main("render", str(saved), "--video", str(out), "--size", "128x96", "--fps", "12", "--camera", "wide")
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     assert imageio_ffmpeg.count_frames_and_secs(str(out))[0] == 6
@@ -247,7 +247,7 @@ def test_cli_render_of_a_saved_analytic_log(tmp_path):
 )
 def test_cli_bad_video_options_are_one_line_errors(tmp_path, extra, needles):
     # checked before the log is even read
-    proc = run_cli("render", str(tmp_path / "missing.npz"), "--video", str(tmp_path / "v.mp4"), *extra)
+    proc = run_main("render", str(tmp_path / "missing.npz"), "--video", str(tmp_path / "v.mp4"), *extra)
     assert_one_line_error(proc, *needles)
     assert not (tmp_path / "v.mp4").exists()
 
@@ -255,18 +255,18 @@ def test_cli_bad_video_options_are_one_line_errors(tmp_path, extra, needles):
 def test_cli_unwritable_video_path_is_a_one_line_error(tmp_path):
     blocker = tmp_path / "afile"
     blocker.write_text("x")
-    proc = run_cli("run", "sim1", "--duration", "0.1", "--video", str(blocker / "v.mp4"))
+    proc = run_main("run", "sim1", "--duration", "0.1", "--video", str(blocker / "v.mp4"))
     assert_one_line_error(proc, "--video", "not a directory")
 
 
 def test_cli_render_rejects_a_file_that_is_not_a_log(tmp_path):
     bogus = tmp_path / "not-a-log.npz"
     bogus.write_text("hello")
-    proc = run_cli("render", str(bogus), "--video", str(tmp_path / "v.mp4"))
+    proc = run_main("render", str(bogus), "--video", str(tmp_path / "v.mp4"))
     assert_one_line_error(proc, "not a quadfl log")
     other = tmp_path / "other.npz"
     np.savez(other, t=np.zeros(3))
-    assert_one_line_error(run_cli("render", str(other), "--video", str(tmp_path / "v.mp4")), "not a quadfl log")
+    assert_one_line_error(run_main("render", str(other), "--video", str(tmp_path / "v.mp4")), "not a quadfl log")
 
 
 @pytest.mark.skipif(
@@ -417,7 +417,7 @@ def test_a_failed_requirement_in_the_video_of_its_run(tmp_path):
     path = tmp_path / "offset.toml"
     path.write_text(FAILING_TOML)
     out = tmp_path / "offset.mp4"
-    proc = run_cli("run", str(path), "--video", str(out), "--size", "320x240", "--fps", "10", "--quiet")
+    proc = run_main("run", str(path), "--video", str(out), "--size", "320x240", "--fps", "10", "--quiet")
     assert proc.returncode == 0, proc.stderr
     assert "requirement hold: FAIL" in proc.stdout
     frames = iio.imread(out, plugin="FFMPEG")

@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_main
 from quadfl.errors import QuadflError
 from quadfl.log import LOG_ARRAYS, SimLog, load_log
 from quadfl.scenario.format import load_scenario
@@ -103,7 +103,7 @@ def test_imported_mjcf_run_and_render_at_the_default_size(tmp_path):
     # The README's own example: `quadfl run examples/xframe-mjcf.toml --video ...` (the default size),
     # then `quadfl render` of its saved log.
     out, log_path = tmp_path / "x.mp4", tmp_path / "x.npz"
-    proc = run_cli("run", str(XFRAME), "--duration", "0.3", "--fps", "10", "--video", str(out), "--out", str(log_path))
+    proc = run_main("run", str(XFRAME), "--duration", "0.3", "--fps", "10", "--video", str(out), "--out", str(log_path))
     assert proc.returncode == 0, proc.stderr
     n, meta = _read_back(out)
     assert n == 3 and tuple(meta["size"]) == (W, H)
@@ -177,7 +177,7 @@ def test_the_off_screen_buffer_follows_the_requested_size_beyond_the_template():
 def test_size_and_length_are_checked_before_simulating(tmp_path):
     # The run would take long and its log would be written; both errors come first.
     log_path = tmp_path / "never.npz"
-    proc = run_cli(
+    proc = run_main(
         "run",
         "crazyflie-circle",
         "--duration",
@@ -193,7 +193,7 @@ def test_size_and_length_are_checked_before_simulating(tmp_path):
     )
     assert_one_line_error(proc, "5000 s", "maximum video length", str(render.MAX_FRAMES))
     assert not log_path.exists()
-    proc = run_cli(
+    proc = run_main(
         "run", "crazyflie-circle", "--video", str(tmp_path / "v.mp4"), "--size", "8000x4000", "--out", str(log_path)
     )
     assert_one_line_error(proc, "--size", "8000x4000", "off-screen buffer")
@@ -417,7 +417,7 @@ def test_a_hostile_last_time_is_refused_before_anything_is_allocated(base_log, t
 
 def test_cli_render_of_a_log_lasting_1e300_s_is_one_line(base_log, tmp_path):
     path = _mutated(base_log, tmp_path / "t.npz", {"t": lambda t: t.__setitem__(-1, 1e300)})
-    proc = run_cli("render", str(path), "--video", str(tmp_path / "v.mp4"), timeout=60)
+    proc = run_main("render", str(path), "--video", str(tmp_path / "v.mp4"), timeout=60)
     assert_one_line_error(proc, "1e+300 s", "maximum video length")
 
 
@@ -487,7 +487,7 @@ def test_cli_render_of_malformed_waypoints_writes_the_video(base_log, tmp_path):
 
     path = _mutated(base_log, tmp_path / "w.npz", metadata=change)
     out = tmp_path / "v.mp4"
-    proc = run_cli("render", str(path), "--video", str(out), "--fps", "10", "--size", "128x96", timeout=60)
+    proc = run_main("render", str(path), "--video", str(out), "--fps", "10", "--size", "128x96", timeout=60)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     assert _read_back(out)[0] == 2
 

@@ -24,7 +24,7 @@ import scipy.linalg
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import ROOT, assert_one_line_error, run_cli
+from conftest import ROOT, assert_one_line_error, run_main
 from quadfl.control import (
     CascadedPID,
     CheckedController,
@@ -188,9 +188,9 @@ def test_controller_option_on_the_command_line(ctrl_dir):
         options = { k_eta = 2.0 }
     """)
     )
-    proc = run_cli("run", str(scenario), "--quiet", "--controller-option", "k_etaa=3")
+    proc = run_main("run", str(scenario), "--quiet", "--controller-option", "k_etaa=3")
     assert_one_line_error(proc, "--controller-option k_etaa", "did you mean 'k_eta'?")
-    proc = run_cli(
+    proc = run_main(
         "run", str(scenario), "--quiet", "--controller-option", "kp=[1, 2, 3]", "--controller-option", "k_eta=3"
     )
     assert proc.returncode == 0, proc.stderr
@@ -521,7 +521,7 @@ def test_extreme_waypoints_on_the_command_line(tmp_path):
         'name = "w"\nduration = 1.0\ndt = 0.001\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
         "[reference]\nwaypoints = [[0, 0, 0, 1, 0], [1e-300, 1e308, 0, 1, 0], [1, 0, 0, 1, 0]]\n"
     )
-    assert_one_line_error(run_cli("run", str(f), "--quiet"), "reference.waypoints[1]: value 1e+308 exceeds")
+    assert_one_line_error(run_main("run", str(f), "--quiet"), "reference.waypoints[1]: value 1e+308 exceeds")
 
 
 # ---- item 7: TOML and gains --------------------------------------------------------------------
@@ -542,7 +542,7 @@ def test_deeply_nested_toml_is_one_line(tmp_path):
     g = tmp_path / "ok.toml"
     g.write_text('s = "' + "[" * 100 + '"\n# ' + "{" * 100 + "\nt = '" + "[" * 100 + "'\nu = [[1], [2]]\n")
     assert read_toml(g)["u"] == [[1], [2]]
-    assert_one_line_error(run_cli("run", str(f)), "nests arrays or tables 200000 deep")
+    assert_one_line_error(run_main("run", str(f)), "nests arrays or tables 200000 deep")
 
 
 def test_large_toml_refused_before_reading(tmp_path, monkeypatch):
@@ -565,7 +565,7 @@ def test_extreme_lqr_weights_give_one_line_and_no_warning(tmp_path):
         'name = "q"\nduration = 1.0\ndt = 0.001\n[gains]\nq = [1e300, 0, 0.5, 0]\nr = 1.0\nomega_n = 3.0\n'
         '[initial]\nposition = [0.0, 0.0, 0.0]\n[reference]\nx = "0"\ny = "0"\nz = "0"\nyaw = "0"\n'
     )
-    assert_one_line_error(run_cli("run", str(f), "--quiet"), "gains.q: LQR design failed")
+    assert_one_line_error(run_main("run", str(f), "--quiet"), "gains.q: LQR design failed")
 
 
 # ---- property tests: mutated scenario and waypoint tables --------------------------------------

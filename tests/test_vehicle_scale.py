@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import run_main
 from quadfl.errors import ScenarioError
 from quadfl.log import SimLog
 from quadfl.model.params import QuadParams
@@ -168,7 +168,7 @@ def test_check_names_a_vehicle_that_cannot_hover(tmp_path):
         "rotor_limits = [0.0, 0.05]\n[initial]\nposition = [0.0, 0.0, 1.0]\n"
         '[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
     )
-    proc = run_cli("check", str(path))
+    proc = run_main("check", str(path))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "INFEASIBLE" in proc.stdout and "cannot hover: 4 x f_max = 0.2 N < m g = 0.275 N" in proc.stdout, proc.stdout
     assert "vehicle crazyflie (m g = 0.2747 N, hover 0.06" in proc.stdout.splitlines()[0]
@@ -178,10 +178,10 @@ def test_check_names_a_vehicle_that_cannot_hover(tmp_path):
     line = warn_if_infeasible(load_scenario(str(path)))
     assert line is not None and "cannot hover: 4 x f_max = 0.2 N < m g = 0.275 N" in line
     # the check's option gives the same words; limits that hold hover say nothing of it
-    proc = run_cli("check", "crazyflie-step", "--rotor-limits", "0,0.06")
+    proc = run_main("check", "crazyflie-step", "--rotor-limits", "0,0.06")
     assert proc.returncode == 1 and "cannot hover: 4 x f_max = 0.24 N < m g = 0.275 N" in proc.stdout
     assert "(realism.rotor_limits)" in proc.stdout  # the option's limits, not "the vehicle's own"
-    assert "cannot hover" not in run_cli("check", "crazyflie-step").stdout
+    assert "cannot hover" not in run_main("check", "crazyflie-step").stdout
 
 
 def test_hover_shortfall_words_for_unequal_limits_and_a_floor_above_the_weight():
@@ -216,7 +216,7 @@ def test_check_never_calls_a_non_finite_vehicle_feasible(tmp_path, monkeypatch, 
         "inertia = [0.0075, 0.0075, 0.013]\narm_length = 0.23\nc = 0.01\n"
         '[reference]\nx = "0"\ny = "0"\nz = "0"\nyaw = "0"\n'
     )
-    proc = run_cli("check", str(path))
+    proc = run_main("check", str(path))
     err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(err) == 1 and err[0].startswith("quadfl: error:"), proc.stdout + proc.stderr
     assert "FEASIBLE" not in proc.stdout and "nan" not in proc.stdout

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_main
 from quadfl.errors import ScenarioError
 from quadfl.scenario.format import load_scenario, parse_scenario
 from quadfl.trajectory.waypoints import (
@@ -261,7 +261,7 @@ def test_bad_waypoints_on_the_command_line(tmp_path):
         'name = "b"\nduration = 1.0\ndt = 0.01\ngains = "CG1"\n[initial]\nposition = [0.0, 0.0, 1.0]\n'
         "[reference]\nwaypoints = [[0.0, 0, 0, 1, 0], [0.0, 1, 0, 1, 0]]\n"
     )
-    assert_one_line_error(run_cli("check", str(bad)), "reference.waypoints[1]", "strictly increasing")
+    assert_one_line_error(run_main("check", str(bad)), "reference.waypoints[1]", "strictly increasing")
 
 
 def test_log_metadata_round_trips_and_plots_use_it():
