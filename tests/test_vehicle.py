@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from conftest import run_main
 from quadfl.errors import ScenarioError
 from quadfl.model.params import PAPER_PARAMS
 from quadfl.model.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
@@ -230,12 +231,7 @@ def test_refused_model_on_the_command_line(tmp_path):
         'name = "bad"\nduration = 0.1\ndt = 0.001\ngains = "CG1"\n[vehicle]\nmjcf = "bad.xml"\n'
         '[initial]\nposition = [0, 0, 1]\n[reference]\nx = "0"\ny = "0"\nz = "1"\nyaw = "0"\n'
     )
-    proc = subprocess.run(
-        [sys.executable, "-m", "quadfl.cli", "run", str(tmp_path / "s.toml"), "--quiet"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_main("run", str(tmp_path / "s.toml"), "--quiet")
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("quadfl: error: vehicle.mjcf:") and "rank 3" in lines[0]
@@ -423,37 +419,14 @@ def test_cli_run_imported_vehicle_notice_log_and_video(tmp_path):
         '[initial]\nposition = [1, 0, 1]\n[reference]\nx = "1"\ny = "0"\nz = "1.2"\nyaw = "0"\n'
     )
     log_path, video = tmp_path / "x.npz", tmp_path / "x.mp4"
-    run = subprocess.run(
-        [sys.executable, "-m", "quadfl.cli", "run", str(tmp_path / "s.toml"), "--quiet", "--out", str(log_path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    run = run_main("run", str(tmp_path / "s.toml"), "--quiet", "--out", str(log_path))
     assert run.returncode == 0, run.stderr
     notices = [line for line in run.stderr.splitlines() if line.startswith("quadfl: notice:")]
     assert len(notices) == 1 and "fluid forces" in notices[0] and "contacts" in notices[0]
     with np.load(log_path, allow_pickle=False) as f:
         md = json.loads(str(f["metadata"]))
     assert md["vehicle"]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest() and md["cross_validated"] is True
-    ren = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "quadfl.cli",
-            "render",
-            str(log_path),
-            "--video",
-            str(video),
-            "--size",
-            "320x240",
-            "--fps",
-            "10",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={**__import__("os").environ, "MUJOCO_GL": "egl"},
-    )
+    ren = run_main("render", str(log_path), "--video", str(video), "--size", "320x240", "--fps", "10")
     assert ren.returncode == 0, ren.stderr
     frames, _ = imageio_ffmpeg.count_frames_and_secs(str(video))
     assert frames == 5
