@@ -35,19 +35,45 @@ def run_main(*args: str, timeout: float | None = None, cwd: Path | None = None) 
 
     For tests of a command's behaviour, where starting an interpreter is not what is tested: each
     subprocess costs 1-2 s (quadfl's bytecode is recompiled where PYTHONDONTWRITEBYTECODE is set).
-    Output is captured at the file descriptors as well as at ``sys.stdout``/``sys.stderr``, so what a
-    library writes below Python (MuJoCo, ffmpeg, C extensions) is seen as in a subprocess; a
-    ``SystemExit`` (argparse) gives its code; any other exception propagates (in a subprocess it would
-    be a traceback, which the tests refuse anyway). ``timeout`` is accepted for :func:`run_cli`'s
+    See :func:`_in_process` for what is captured; ``timeout`` is accepted for :func:`run_cli`'s
     signature and not enforced.
     """
+    from quadfl.cli import main
+
+    return _in_process(lambda: main(list(args)), ["quadfl", *args], cwd)
+
+
+def run_script(script: str, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``python scripts/SCRIPT ARGS`` in this process (``runpy`` as ``__main__``, ``sys.argv`` set),
+    for a script's own checks and argument errors, as a subprocess would give them (see
+    :func:`_in_process`)."""
+    import runpy
+
+    path = str(ROOT / "scripts" / script)
+
+    def call() -> int:
+        saved = sys.argv
+        sys.argv = [path, *args]
+        try:
+            runpy.run_path(path, run_name="__main__")
+        finally:
+            sys.argv = saved
+        return 0  # a script that returns without sys.exit
+
+    return _in_process(call, [path, *args], cwd)
+
+
+def _in_process(call, argv: list[str], cwd: Path | None) -> subprocess.CompletedProcess:
+    """``call()`` in folder ``cwd`` (default: the repository) with its output captured at the file
+    descriptors as well as at ``sys.stdout``/``sys.stderr``, so that what a library writes below Python
+    (MuJoCo, ffmpeg, C extensions) is seen as in a subprocess; a ``SystemExit`` (argparse,
+    ``sys.exit(main())``) gives the exit status; any other exception propagates (in a subprocess it
+    would be a traceback, which the tests refuse anyway)."""
     import contextlib
     import io
     import tempfile
 
     import mujoco  # noqa: F401 - imported with its GL backend before quadfl may import it without one
-
-    from quadfl.cli import main
 
     py_out, py_err = io.StringIO(), io.StringIO()
     sys.stdout.flush()
@@ -61,7 +87,7 @@ def run_main(*args: str, timeout: float | None = None, cwd: Path | None = None) 
             os.chdir(cwd or ROOT)
             with contextlib.redirect_stdout(py_out), contextlib.redirect_stderr(py_err):
                 try:
-                    code = main(list(args))
+                    code = call()
                 except SystemExit as exc:
                     if isinstance(exc.code, str):
                         print(exc.code, file=sys.stderr)
@@ -76,7 +102,7 @@ def run_main(*args: str, timeout: float | None = None, cwd: Path | None = None) 
         fd_err.seek(0)
         stdout = py_out.getvalue() + fd_out.read().decode(errors="replace")
         stderr = py_err.getvalue() + fd_err.read().decode(errors="replace")
-    return subprocess.CompletedProcess(["quadfl", *args], code, stdout, stderr)
+    return subprocess.CompletedProcess(argv, code, stdout, stderr)
 
 
 def run_without_jit(script: str, *args: str, timeout: float = 300) -> None:

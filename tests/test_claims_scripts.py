@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
-from conftest import ROOT
+from conftest import run_script
 from quadfl.studies.reproduce import reproduce
 
 
@@ -20,13 +17,11 @@ def test_every_paper_claim_holds():
 
 @pytest.mark.parametrize("script", ["sim1.py", "sim2.py"])
 def test_scenario_scripts(script):
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script)], capture_output=True, text=True, timeout=120)
+    proc = run_script(script)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "PASS" in proc.stdout and "FAIL" not in proc.stdout
 
 
 def test_scenario_script_bad_input():
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "sim1.py"), "--dt", "0"], capture_output=True, text=True, timeout=60
-    )
+    proc = run_script("sim1.py", "--dt", "0")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "--dt" in proc.stderr

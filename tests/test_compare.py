@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_main
+from conftest import ROOT, run_main, run_script
 from quadfl.cli import main
 from quadfl.log import LOG_ARRAYS, SimLog
 from quadfl.model.params import PAPER_PARAMS as P
@@ -165,20 +165,10 @@ def test_lost_track_is_a_failure_not_a_hang():
 
 def test_small_angle_claim_script_checks_itself():
     """scripts/small_angle_claim.py: both findings PASS (exit 0) on the full-length trajectories."""
-    import subprocess
-    import sys
-
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "small_angle_claim.py")], capture_output=True, text=True, timeout=120
-    )
+    proc = run_script("small_angle_claim.py")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.count("PASS") == 2 and "FAIL" not in proc.stdout
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "small_angle_claim.py"), "--engine", "nope"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    bad = run_script("small_angle_claim.py", "--engine", "nope")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
 
 

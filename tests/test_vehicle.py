@@ -11,8 +11,6 @@ imported mass, COM, tensor and B agree to RK4 precision, and the gap falls ~16x 
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,7 +18,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from conftest import run_main
+from conftest import run_main, run_script
 from quadfl.errors import ScenarioError
 from quadfl.model.params import PAPER_PARAMS
 from quadfl.model.vehicle import PAPER_VEHICLE, PRESETS, import_mjcf, parse_vehicle
@@ -465,12 +463,7 @@ def test_every_baseline_flies_a_vehicle_with_a_full_inertia_tensor(controller):
 
 
 def test_vehicle_crossval_script_checks_itself():
-    proc = subprocess.run(
-        [sys.executable, str(Path(__file__).resolve().parents[1] / "scripts" / "vehicle_crossval.py")],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    proc = run_script("vehicle_crossval.py")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = proc.stdout.strip().splitlines()[1:]
     assert len(rows) == len(PRESETS) + 2 and not any("FAILED" in r for r in rows)

@@ -6,15 +6,13 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import subprocess
-import sys
 import tomllib
 from importlib import resources
 
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, run_script
 from quadfl.control.gains import CG1
 from quadfl.model.params import PAPER_PARAMS
 from quadfl.sim.run.batch import PARAMETERS, simulate_batch
@@ -166,17 +164,10 @@ def test_falsify_benchmark_measure_is_small():
 def test_bench_falsify_script_runs_and_refuses_bad_input():
     """The benchmark script end to end on one seed and a small budget (its table and wall time), and
     a bad argument as one line with exit 2."""
-    script = str(ROOT / "scripts" / "bench_falsify.py")
-    proc = subprocess.run(
-        [sys.executable, script, "--seeds", "1", "--budget", "18", "--samples", "20000"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=ROOT,
-    )
+    proc = run_script("bench_falsify.py", "--seeds", "1", "--budget", "18", "--samples", "20000")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert any(line.startswith("| CMA-ES ") and "|     18 |" in line for line in lines), proc.stdout
     assert any(line.startswith("| random search ") for line in lines) and "wall time" in proc.stdout
-    bad = subprocess.run([sys.executable, script, "--seeds", "0"], capture_output=True, text=True, timeout=60)
+    bad = run_script("bench_falsify.py", "--seeds", "0")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--seeds" in bad.stderr
