@@ -17,10 +17,12 @@ The kernel modules (:data:`KERNEL_MODULES`), each importing only those before it
 * :mod:`~quadfl.sim.engine.stages`: the controller and actuation stages (noise, limits, wind, lag);
 * :mod:`~quadfl.sim.engine.record`: the log row, the checks after a step, a batch's metrics;
 * :mod:`~quadfl.sim.engine.estimator`: the IMU, the fix and the two filters of :mod:`quadfl.sim.plant.estimator`;
-* :mod:`~quadfl.sim.engine.plant`: the analytic model and its RK4 loops;
-* :mod:`~quadfl.sim.engine.steps`: a MuJoCo step of one vehicle, a single run, a batch;
-* :mod:`~quadfl.sim.engine.stepping`: the same stages split at the controller, for a command from
-  outside (:class:`quadfl.sim.run.simulator.Simulator` and its batch).
+* :mod:`~quadfl.sim.engine.plant`: the analytic model, its RK4 step and the continuous loop;
+* :mod:`~quadfl.sim.engine.stepping`: the stages on either side of the controller (observe, apply,
+  the analytic plant's step), and the kernels that put a command from outside between them
+  (:class:`quadfl.sim.run.simulator.Simulator` and its batch);
+* :mod:`~quadfl.sim.engine.steps`: the same stages with the law between them: a step of one vehicle,
+  a single run's compiled loop (``mj_step`` called from it), a batch.
 
 This module gathers their names (``kernels.fl_law``, ``kernels.C_DT``, ...), compiles them
 (:func:`jit`) and names the entry points Python calls, with their ahead-of-time signatures
@@ -33,9 +35,10 @@ import hashlib
 import importlib
 import sys
 from pathlib import Path
-from types import ModuleType
+from types import FunctionType, ModuleType
 
 from quadfl.sim.engine import compiling as _compiling
+from quadfl.sim.engine import steps as _steps
 from quadfl.sim.engine.compiling import NJIT_OPTIONS as NJIT_OPTIONS
 from quadfl.sim.engine.compiling import kernel as kernel
 from quadfl.sim.engine.estimator import *  # noqa: F403
@@ -61,8 +64,8 @@ KERNEL_MODULES: tuple[str, ...] = ("quadfl.control.mlp",) + tuple(
         "record",
         "estimator",
         "plant",
-        "steps",
         "stepping",
+        "steps",
     )
 )
 """The modules the compiled kernels are built from (with this one): what the ahead-of-time module's
@@ -87,6 +90,11 @@ def jit() -> None:
     """Rebind every kernel to its numba dispatcher (:data:`NJIT_OPTIONS`), in every kernel module and
     here (:func:`quadfl.sim.engine.compiling.jit`), numba's cache in a folder of the package's
     ``__pycache__`` named for :func:`source_digest`."""
+    global plant_step
+    from numba.core import config as numba_config
+
+    if not getattr(numba_config, "DISABLE_JIT", False) and isinstance(_steps.plant_step, FunctionType):
+        _steps.plant_step = plant_step = _steps.compiled_plant_step()  # MuJoCo's mj_step, called from the loop
     _compiling.jit(kernel_modules(), Path(__file__).parent / "__pycache__" / f"numba_{source_digest()[:16]}")
 
 
@@ -97,6 +105,8 @@ ENTRY_POINTS: dict[str, str] = {
     "batch_readout": "i8(f8[:, :], f8[:, :], f8[::1], b1, f8[::1], f8[:, ::1])",
     "mujoco_run_step": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], "
     "f8[:, ::1], f8[:, ::1], f8[:, ::1])",
+    "mujoco_run": "i8(i8, i8, i8, i8, i8, i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i4[:], f8[::1], "
+    "f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1])",
     "analytic_held_run": "i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "analytic_continuous_run": "i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "batch_step": "i8(i8, i8, f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:, :, :], i8, f8[:, :], i4[:, :], f8[:, ::1], "

@@ -1,6 +1,10 @@
-"""Realism-stage kernels of one closed-loop step: the controller stage (measurement noise, the
-lost-track check, the law, the command check) and the actuation stage (rotor limits, wind and gusts,
-rotor lag), as :mod:`quadfl.scenario.realism` and :mod:`quadfl.sim.run.simulate`'s held loop run them.
+"""Stage kernels of one closed-loop step: the delay line and measurement (:func:`measure`: latency,
+measurement noise), the controller (:func:`control`: the lost-track check, the law, the command
+check), the allocation and limits with the wind (:func:`actuate`: rotor limits, wind and gusts, rotor
+lag) and MuJoCo's inputs (:func:`mujoco_inputs`), as :mod:`quadfl.scenario.realism` and
+:mod:`quadfl.sim.run.simulate`'s held loop run them. The loops that put them in order are
+:mod:`quadfl.sim.engine.steps` (the law as the controller) and :mod:`quadfl.sim.engine.stepping`
+(a command from outside).
 """
 
 from __future__ import annotations
@@ -61,7 +65,6 @@ from quadfl.sim.engine.layout import (
     W_INT,
     W_LU,
     W_LUD,
-    W_MEAS,
     W_OUT,
     W_RING,
     W_SAT,
@@ -87,46 +90,45 @@ def delay_slot(k, s, cfg, wk):
 
 
 @kernel
-def delayed_control(k, s, cfg, wk, ref, noise):
-    """:func:`control` on the state the law reads at step k (:func:`delay_slot`)."""
+def measure(k, s, cfg, wk, noise, meas):
+    """The delay line and the measurement at step k: ``s`` (the true state, or the estimator's
+    estimate) into the latency's ring buffer (:func:`delay_slot`), and at a control step the state
+    the controller reads into ``meas`` (STATE_SIZE): the state of the latency ago plus std * xi of
+    the pre-drawn ``noise`` row k // every (C_NSTD: position, velocity, attitude, attitude rate; the
+    trigonometry of the noisy angles recomputed)."""
     o = delay_slot(k, s, cfg, wk)
-    if o < 0:
-        return control(k, s, cfg, wk, ref, noise)
-    return control(k, wk[o : o + STATE_SIZE], cfg, wk, ref, noise)
-
-
-@kernel
-def control(k, s, cfg, wk, ref, noise):
-    """The controller at step k if it is a control step (every C_EVERY steps): measured state
-    (true state ``s`` plus std * xi from the pre-drawn ``noise`` row k // every), the lost-track check,
-    the law (C_LAW: the paper's, exact or small-angle, SE(3) or PID), the non-finite command check,
-    and the law's state over control_dt (the paper's extension, the PID's integral). The logged
-    thrust and thrust rate go to wk[W_LU], wk[W_LUD]. Returns an exit code."""
     every = int(cfg[C_EVERY])
     if k % every != 0:
-        return OK
-    if cfg[C_NOISE] == 0.0:
-        code = _control_law(k, s, cfg, wk, ref)
-        if code == SINGULAR:
-            for i in range(STATE_SIZE):  # the state the law saw (the failure message reads W_MEAS)
-                wk[W_MEAS + i] = s[i]
-        return code
-    m = wk[W_MEAS : W_MEAS + STATE_SIZE]
+        return
+    src = s if o < 0 else wk[o : o + STATE_SIZE]
     for i in range(STATE_SIZE):
-        m[i] = s[i]
-    xi = noise[(k // every) % noise.shape[0]]
-    for f in range(4):
-        sd = cfg[C_NSTD + f]
-        for i in range(3):
-            m[3 * f + i] = s[3 * f + i] + sd * xi[3 * f + i]
-    fill_trig(m)
-    return _control_law(k, m, cfg, wk, ref)
+        meas[i] = src[i]
+    if cfg[C_NOISE] != 0.0:
+        xi = noise[(k // every) % noise.shape[0]]
+        for f in range(4):
+            sd = cfg[C_NSTD + f]
+            for i in range(3):
+                meas[3 * f + i] = src[3 * f + i] + sd * xi[3 * f + i]
+        fill_trig(meas)
 
 
 @kernel
-def _control_law(k, m, cfg, wk, ref):
-    """:func:`control`'s work on the measured state ``m``: the lost-track check, the law, the
-    non-finite command check and the law's state over control_dt. Returns an exit code."""
+def control(k, m, cfg, wk, ref):
+    """The controller stage at step k: at a control step (every C_EVERY steps) :func:`control_law`
+    on the measured state ``m`` (the observation stage's: the state of the latency ago, or the
+    estimator's estimate, plus the pre-drawn measurement noise); between control steps the command
+    of the last one is held. Returns an exit code."""
+    if k % int(cfg[C_EVERY]) != 0:
+        return OK
+    return control_law(k, m, cfg, wk, ref)
+
+
+@kernel
+def control_law(k, m, cfg, wk, ref):
+    """The law at a control step on the measured state ``m``: the lost-track check, the law (C_LAW:
+    the paper's, exact or small-angle, SE(3), PID or a policy) into wk[W_OUT], the non-finite command
+    check, the logged thrust and thrust rate into wk[W_LU], wk[W_LUD], and the law's state over
+    control_dt (the paper's extension, the PID's integral). Returns an exit code."""
     r = ref[k]
     lim = cfg[C_LOST]
     if lim > 0.0:

@@ -1,19 +1,18 @@
-"""Stepping kernels: the closed loop's stages split at the controller, for a command from outside.
+"""The closed loop's stages on either side of the controller, and the stepping kernels that put a
+command from outside between them.
 
-The loop kernels of :mod:`quadfl.sim.engine.steps` and :mod:`quadfl.sim.engine.plant` run the law
-between the read-out and the actuation. A program that steps the plant itself
-(:class:`quadfl.sim.run.simulator.Simulator`, :class:`~quadfl.sim.run.simulator.BatchSimulator`) brings its
-own command, so the step splits in two halves around it:
+One step k of the closed loop is one ordered list of stages: reference (row k of the reference
+table), the check of the step into k and the read-out, estimator, delay line and measurement (the
+**observe** half: :func:`mujoco_observe`, :func:`analytic_observe`), the controller, then allocation
+and limits with the wind, the log row and the plant's inputs (the **apply** half:
+:func:`mujoco_apply`, :func:`analytic_apply`), and the plant (``mj_step``, :func:`analytic_advance`).
+The compiled run (:mod:`quadfl.sim.engine.steps`) puts the law
+(:func:`quadfl.sim.engine.stages.control`) between the halves; a program that steps the plant itself
+(:class:`quadfl.sim.run.simulator.Simulator`, :class:`~quadfl.sim.run.simulator.BatchSimulator`)
+brings its own command, which :func:`take_command` (:data:`CMD_SIZE`: f_1..f_4 [N], tau_B (3) [N m],
+u [N], u' [N/s]) puts where the law would have written it (:func:`mujoco_act`, :func:`analytic_period`).
 
-* **observe** step k: the check of the step into k (MuJoCo's warnings, the divergence limit), the
-  read-out of the true state into ``wk[W_TRUE]``, the latency's delay line, and at a control step the
-  measured state (the delayed state plus the pre-drawn measurement noise) into ``meas``;
-* **act** step k: at a control step the command ``cmd`` (:data:`CMD_SIZE`: f_1..f_4 [N], tau_B (3)
-  [N m], u [N], u' [N/s]) into the work vector and its finiteness check, then the same actuation
-  (:func:`~quadfl.sim.engine.stages.actuate`: limits, wind and gusts, lag), log row
-  (:func:`~quadfl.sim.engine.record.record`) and write to ``ctrl`` as the loop kernels.
-
-The stages are the loop kernels' own (the same functions), so a plant stepped with a controller's
+Both run the same stage functions in the same order, so a plant stepped with a controller's
 commands from outside equals the compiled closed loop flown by that controller bit for bit.
 """
 
@@ -27,8 +26,6 @@ from quadfl.sim.engine.layout import (
     C_COM,
     C_EST,
     C_EVERY,
-    C_NOISE,
-    C_NSTD,
     C_PVEH,
     C_SPEED,
     C_VEH,
@@ -55,9 +52,9 @@ from quadfl.sim.engine.layout import (
     W_YAW,
 )
 from quadfl.sim.engine.plant import analytic_plant_step, effects_plant_step, sense
-from quadfl.sim.engine.readout import complete_state, fill_trig, readout_mujoco
+from quadfl.sim.engine.readout import complete_state, readout_mujoco
 from quadfl.sim.engine.record import finite_within, mujoco_check, record
-from quadfl.sim.engine.stages import actuate, delay_slot, mujoco_inputs
+from quadfl.sim.engine.stages import actuate, measure, mujoco_inputs
 
 CMD_SIZE = 10
 """A command row: rotor forces f_1..f_4 [N], tau_B (3) [N m], thrust u [N], thrust rate u' [N/s] (NaN if none),
@@ -68,31 +65,13 @@ and 1.0 where only the forces are given: u and tau_B are then eq. (1) of the con
 @kernel
 def observe(k, s, act, cfg, wk, noise, gust, meas):
     """The estimator (where C_EST: it reads the true state ``s``, the rotor state ``act`` and the
-    wind, :func:`quadfl.sim.engine.plant.sense`, and the rest reads its estimate), the delay line at
-    step k and, at a control step, the measured state into ``meas`` (STATE_SIZE): the state of the
-    latency ago plus std * xi of the noise row k // every (as :func:`quadfl.sim.engine.stages.control`
-    measures it)."""
+    wind, :func:`quadfl.sim.engine.plant.sense`, and the rest reads its estimate), then the delay
+    line and, at a control step, the measured state into ``meas``
+    (:func:`quadfl.sim.engine.stages.measure`)."""
     if cfg[C_EST] != 0.0:
         e = sense(k, s, act, cfg, wk, gust)
         s = wk[e : e + STATE_SIZE]
-    o = delay_slot(k, s, cfg, wk)
-    every = int(cfg[C_EVERY])
-    if k % every != 0:
-        return
-    if o < 0:
-        for i in range(STATE_SIZE):
-            meas[i] = s[i]
-    else:
-        for i in range(STATE_SIZE):
-            meas[i] = wk[o + i]
-    if cfg[C_NOISE] != 0.0:
-        xi = noise[(k // every) % noise.shape[0]]
-        src = s if o < 0 else wk[o : o + STATE_SIZE]
-        for f in range(4):
-            sd = cfg[C_NSTD + f]
-            for i in range(3):
-                meas[3 * f + i] = src[3 * f + i] + sd * xi[3 * f + i]
-        fill_trig(meas)
+    measure(k, s, cfg, wk, noise, meas)
 
 
 @kernel
@@ -136,17 +115,25 @@ def mujoco_observe(k, qpos, qvel, act, warn, cfg, wk, noise, gust, meas):
 
 
 @kernel
-def mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row):
-    """Act at step k on a MuJoCo vehicle: the command, actuation, the log row, the writes to ``ctrl``
-    (forces, or rotor-speed commands sqrt(f / k_eta)), ``xfrc`` and ``air`` (as
-    :func:`quadfl.sim.engine.steps.mujoco_vehicle_step`). Returns an exit code."""
-    code = take_command(k, cmd, cfg, wk)
-    if code != OK:
-        return code
+def mujoco_apply(k, ctrl, act, xfrc, air, cfg, wk, ref, gust, row):
+    """The stages after the controller at step k on a MuJoCo vehicle (the command in wk[W_OUT]):
+    allocation and limits with the wind (:func:`~quadfl.sim.engine.stages.actuate`), the log row
+    (:func:`~quadfl.sim.engine.record.record`) and MuJoCo's inputs ``ctrl`` (forces, or rotor-speed
+    commands sqrt(f / k_eta)), ``xfrc`` and ``air`` (:func:`~quadfl.sim.engine.stages.mujoco_inputs`)."""
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     actuate(k, s, cfg, wk, gust, act)
     record(k, s, cfg, wk, ref, act, row)
     mujoco_inputs(cfg, wk, ctrl, xfrc, air)
+
+
+@kernel
+def mujoco_act(k, cmd, ctrl, act, xfrc, air, cfg, wk, ref, gust, row):
+    """Act at step k on a MuJoCo vehicle: the command (:func:`take_command`), then
+    :func:`mujoco_apply`. Returns an exit code."""
+    code = take_command(k, cmd, cfg, wk)
+    if code != OK:
+        return code
+    mujoco_apply(k, ctrl, act, xfrc, air, cfg, wk, ref, gust, row)
     return OK
 
 
@@ -176,17 +163,41 @@ def analytic_observe(k, cfg, wk, noise, gust, meas):
 
 
 @kernel
+def analytic_apply(k, cfg, wk, ref, gust, row):
+    """The stages after the controller at step k on the analytic plant (z = wk[W_X:], its rotor state
+    z[12:16]): allocation and limits with the wind, and the log row."""
+    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
+    act = wk[W_X + 12 : W_X + 16]
+    actuate(k, s, cfg, wk, gust, act)
+    record(k, s, cfg, wk, ref, act, row)
+
+
+@kernel
+def analytic_advance(cfg, wk, scratch):
+    """The analytic plant over one step dt: RK4 of z = wk[W_X:] (16: the state and the rotor forces,
+    or with rotor speeds (C_SPEED) the rotor speeds omega [rad/s] and the effects' wrench) under the
+    applied forces wk[W_FAPP] and the wind's force wk[W_FW]."""
+    z = wk[W_X : W_X + 16]
+    fext = scratch[84:87]
+    if cfg[C_SPEED] != 0.0:
+        for i in range(3):
+            fext[i] = wk[W_FW + i] if cfg[C_WIND] != 0.0 else 0.0
+        effects_plant_step(z, wk[W_FAPP : W_FAPP + 4], wk[W_AIR : W_AIR + 3], fext, cfg, scratch)
+    else:
+        m_plant = cfg[C_PVEH + V_M]
+        for i in range(3):
+            fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
+        analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)
+
+
+@kernel
 def analytic_period(k0, n, cmd, cfg, wk, ref, noise, gust, log, full, scratch, meas):
     """One control period of the analytic plant from control step k0 (already observed): for each
-    physics step k, act (the command held), record row k of ``log``, RK4 (as
-    :func:`quadfl.sim.engine.plant.analytic_held_run`); stop at the next control step (observed into
-    ``meas``) or after recording row n (``full`` False: every row into log[0], a run that keeps no
-    log). Returns an exit code; wk[W_STOP] is the step reached (n + 1 after the last row)."""
-    z = wk[W_X : W_X + 16]
-    s = wk[W_TRUE : W_TRUE + STATE_SIZE]
-    fext = scratch[84:87]
+    physics step k, act (the command held: :func:`take_command`, :func:`analytic_apply` into row k
+    of ``log``), then :func:`analytic_advance`; stop at the next control step (observed into ``meas``)
+    or after recording row n (``full`` False: every row into log[0], a run that keeps no log).
+    Returns an exit code; wk[W_STOP] is the step reached (n + 1 after the last row)."""
     every = int(cfg[C_EVERY])
-    m_plant = cfg[C_PVEH + V_M]
     k = k0
     while True:
         if k > k0:
@@ -201,19 +212,11 @@ def analytic_period(k0, n, cmd, cfg, wk, ref, noise, gust, log, full, scratch, m
         if code != OK:
             wk[W_STOP] = k
             return code
-        actuate(k, s, cfg, wk, gust, z[12:16])
-        record(k, s, cfg, wk, ref, z[12:16], log[k] if full else log[0])
+        analytic_apply(k, cfg, wk, ref, gust, log[k] if full else log[0])
         if k == n:
             wk[W_STOP] = k + 1
             return OK
-        if cfg[C_SPEED] != 0.0:
-            for i in range(3):
-                fext[i] = wk[W_FW + i] if cfg[C_WIND] != 0.0 else 0.0
-            effects_plant_step(z, wk[W_FAPP : W_FAPP + 4], wk[W_AIR : W_AIR + 3], fext, cfg, scratch)
-        else:
-            for i in range(3):
-                fext[i] = wk[W_FW + i] / m_plant if cfg[C_WIND] != 0.0 else 0.0
-            analytic_plant_step(z, wk[W_FAPP : W_FAPP + 4], fext, cfg, scratch)
+        analytic_advance(cfg, wk, scratch)
         k += 1
 
 

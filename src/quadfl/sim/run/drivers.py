@@ -1,9 +1,10 @@
 """The compiled drivers: a single run and a batch's lanes, each a Python loop around the engine's
 kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are built there).
 
-* MuJoCo, one run (:func:`run_single`): Python calls ``mj_step`` and one compiled function per step
-  (:func:`quadfl.sim.engine.steps.mujoco_run_step`: the check of the step, the read-out, the law,
-  limits, noise from pre-drawn streams, wind, the write to ``ctrl`` and the log row); with rotor speeds
+* MuJoCo, one run (:func:`run_single`): the whole loop compiled (:func:`quadfl.sim.engine.steps.mujoco_run`:
+  each step's stages, the check of the step, the read-out, the estimator, the delay line, the law,
+  limits, noise from pre-drawn streams, wind, the write to ``ctrl`` and the log row, then MuJoCo's C
+  ``mj_step`` called from the compiled loop), in chunks of 1000 steps; with rotor speeds
   on the plant of :mod:`quadfl.sim.run.effects` (the wrench from :mod:`quadfl.sim.plant.mujoco_effects`'
   compiled passive callback).
 * Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle) or continuous (the
@@ -260,10 +261,10 @@ def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, 
 
 
 def _mujoco_loop(plant, com, air, cfg, wk, reft, noise, gust, log, n, pbar):
-    """The step loop of a single MuJoCo run: the compiled step kernel, then ``mj_step``; the read-out's
-    COM offset ``com`` (body frame, or None) goes into the configuration. Returns (code, stop step)."""
-    import mujoco
-
+    """The step loop of a single MuJoCo run, compiled (:func:`quadfl.sim.engine.steps.mujoco_run`:
+    each step's stages, then ``mj_step`` called from the loop), in chunks (progress, Ctrl-C between
+    them); the read-out's COM offset ``com`` (body frame, or None) goes into the configuration.
+    Returns (code, stop step)."""
     if com is not None and np.any(np.asarray(com) != 0.0):
         cfg[K.C_PVEH + K.V_COM : K.C_PVEH + K.V_COM + 3] = np.asarray(com, float)
         cfg[K.C_COM] = 1.0
@@ -272,17 +273,35 @@ def _mujoco_loop(plant, com, air, cfg, wk, reft, noise, gust, log, n, pbar):
     model, data = plant.model, plant.data
     qpos, qvel, ctrl, act = data.qpos, data.qvel, data.ctrl, data.act
     xfrc, warn = data.xfrc_applied[int(plant.body_id)], data.warning.number
-    step, kern = mujoco.mj_step, _kernels().mujoco_run_step
-    code = K.OK
-    k = 0
-    for k in range(n + 1):
-        code = kern(k, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, reft, noise, gust, log)
-        if code or k == n:
-            break
-        step(model, data)
-        if pbar is not None and k % 1000 == 999:
-            pbar.update(1000)
-    return code, k
+    fn, m, d, run = mj_step_address(), int(model._address), int(data._address), _kernels().mujoco_run
+    code, k = _chunks(
+        lambda a, b: run(a, b, n, fn, m, d, qpos, qvel, ctrl, act, xfrc, air, warn, cfg, wk, reft, noise, gust, log),
+        wk,
+        n,
+        pbar,
+    )
+    return code, min(k, n)
+
+
+_MJ_STEP: list[int] = []
+
+
+def mj_step_address() -> int:
+    """The address of MuJoCo's C ``mj_step`` in the library the ``mujoco`` package loaded (the compiled
+    loop calls it directly: :func:`quadfl.sim.engine.steps.plant_step`)."""
+    if not _MJ_STEP:
+        import ctypes
+        from pathlib import Path
+
+        import mujoco
+
+        folder = Path(mujoco.__file__).parent
+        found = sorted(p for pat in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll") for p in folder.glob(pat))
+        if not found:
+            raise RuntimeError(f"MuJoCo's library not found in {folder}")
+        lib = ctypes.CDLL(str(found[0]))  # already loaded by the bindings: the same library, the same callbacks
+        _MJ_STEP.append(int(ctypes.cast(lib.mj_step, ctypes.c_void_p).value or 0))
+    return _MJ_STEP[0]
 
 
 def batch_group_loop(
