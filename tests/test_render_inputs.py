@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import warnings
 from pathlib import Path
 from unittest import mock
@@ -506,7 +507,12 @@ def test_hostile_vehicle_metadata_is_one_line(base_log, tmp_path):
 HOSTILE = st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 1e300, 1e5, 1e-300, 0.0, -1.0, 3.0])
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# 10 random examples a run (each a renderer and an encoder, about 0.45 s); QUADFL_FUZZ_EXAMPLES=N runs N.
+@settings(
+    max_examples=int(os.environ.get("QUADFL_FUZZ_EXAMPLES", "0")) or 10,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(
     changes=st.lists(
         st.tuples(st.sampled_from(sorted(LOG_ARRAYS)), st.integers(0, 20), st.integers(1, 21), HOSTILE),

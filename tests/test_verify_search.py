@@ -112,9 +112,7 @@ def test_monte_carlo_interval_brackets_the_analytic_probability(tmp_path):
     transient = 4.0 * GAIN * abs(rho - 1) * math.exp(-_slowest(rho) * 8.0)
     assert f.robustness == pytest.approx(2.0 - GAIN * abs(rho - 1), abs=transient)
     assert f.robustness == min(f.history) and abs(rho - 1) > 0.19  # among 300 draws, one within 1 % of a bound
-    # Reproducible from the seed (whatever the threads).
-    again = run_campaign(c, threads=1).findings[0]
-    assert again.probability == f.probability and np.array_equal(again.history, f.history)
+    # Reproducible from the seed whatever the threads and chunks: test_monte_carlo_does_not_depend_on_its_chunks.
 
 
 def test_falsify_and_random_stop_within_the_generation_of_their_first_violation(tmp_path):
@@ -261,10 +259,14 @@ def test_bad_campaigns_are_one_line(tmp_path, change, words):
 
 
 def test_monte_carlo_does_not_depend_on_its_chunks(tmp_path, monkeypatch):
+    """The draws, their robustness and the interval follow from the seed alone: one thread or two, one
+    batch or batches of 3 simulations."""
     import quadfl.verify.search as S
 
     c = _campaign(tmp_path, "always[8, 10](abs(e_z) <= 2.0)", {"method": "monte-carlo", "budget": 20, "seed": 5})
     whole = run_campaign(c, threads=2).findings[0]
+    single = run_campaign(c, threads=1).findings[0]
+    assert single.probability == whole.probability and np.array_equal(single.history, whole.history)
     monkeypatch.setattr(S, "MAX_CHUNK_ROWS", 3 * (c.scenarios[0][1].n_steps + 1))  # 3 simulations a batch
     chunks = []
     chunked = run_campaign(c, threads=2, progress=lambda done, total: chunks.append(done)).findings[0]
