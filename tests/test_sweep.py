@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import assert_one_line_error, run_cli
+from conftest import assert_one_line_error, run_cli, run_main
 from quadfl import cli
 from quadfl.sim.metrics import summarize
 from quadfl.sim.run.simulate import simulate
@@ -144,8 +144,8 @@ def test_cli_sweep_subprocess(tmp_path):
     proc = run_cli("sweep", str(spec), "--out", str(tmp_path / "o"), "--threads", "1")
     assert proc.returncode == 0, proc.stderr
     assert "2 runs of paper-sim1" in proc.stdout and (tmp_path / "o" / "runs.csv").is_file()
-    assert_one_line_error(
-        run_cli(
+    assert_one_line_error(  # a bad spec: in process (the end-to-end error line is test_cli's subprocess test)
+        run_main(
             "sweep", str(_spec(tmp_path, SPEC.replace("n = 5", "n = 0"), "bad.toml")), "--out", str(tmp_path / "o")
         ),
         "n: expected an integer >= 1",
