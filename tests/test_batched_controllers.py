@@ -205,3 +205,45 @@ def test_one_compiled_controller_per_simulation_and_simulate_logs():
             np.testing.assert_array_equal(log.arrays[name], single.arrays[name], err_msg=f"{ctrl.label}: {name}")
     with pytest.raises(ValueError, match="no compiled kernel"):
         simulate_batch(sc, 2, controller=["se3", resolve_controller(BATCHED, p, sc.gains)])
+
+
+def test_batched_driver_figures_equal_those_of_single_runs_one_after_another():
+    """The batched driver over BatchSimulator computes a batch's figures and error envelope online from
+    each log row; the same controller hidden from the batch (one simulate() per simulation, its figures
+    from each single log) gives them bit for bit, with every toggle and a lane that loses track mid-run.
+    ``record="metrics"`` (no logs kept) gives the same figures as ``"full"``."""
+    from quadfl.control.loader import SingleFromBatched
+
+    sc = replace(SIM1.with_overrides(duration=0.2), realism=parse_realism(REALISM, SIM1.dt))
+    p = sc.vehicle.params
+    ov = {
+        "plant.mass": np.array([2.0, 1.7, 2.2]),
+        "realism.seed": np.array([1, 2, 3]),
+        "initial.position.x": np.array([0.0, 0.5, -0.2]),
+    }
+
+    class Hidden:  # neither compiled nor batched: the batch runs it per simulation
+        name, gains, params = "geometric-batched", None, p
+
+        def __init__(self):
+            self.inner = SingleFromBatched(GeometricBatched(p))
+
+        def reset(self):
+            self.inner.reset()
+
+        def step(self, t, state, ref, dt):
+            return self.inner.step(t, state, ref, dt)
+
+    def checked(c):
+        return CheckedController(c, label="g", max_position_error=1.5)
+
+    batched = simulate_batch(sc, overrides=ov, controller=checked(GeometricBatched(p)), record="metrics")
+    full = simulate_batch(sc, overrides=ov, controller=checked(GeometricBatched(p)))
+    single = simulate_batch(sc, overrides=ov, controller=checked(Hidden()))
+    assert batched.metadata["controller_mode"] == "batched" and single.metadata["controller_mode"] == "per-simulation"
+    assert 0 < batched.rows[0] < sc.n_steps and list(batched.status)[0] == "diverged"  # lost track mid-run
+    for other in (full, single):
+        assert list(batched.rows) == list(other.rows) and batched.messages == other.messages
+        for name in batched.metrics:
+            np.testing.assert_array_equal(batched.metrics[name], other.metrics[name], err_msg=name)
+        np.testing.assert_array_equal(batched.envelope, other.envelope)

@@ -2,8 +2,8 @@
 
 Controllers (:func:`batch_mode`): the compiled ones (the paper's law, small-angle, SE(3), PID; one
 for all simulations or one per simulation) run inside the compiled loop of :mod:`quadfl.sim.engine`; a
-batched controller (``batched = True``, :mod:`quadfl.control.api`) runs on the same Batch in a
-Python-driven loop, its ``step`` on arrays with a leading N axis; any other controller runs one
+batched controller (``batched = True``, :mod:`quadfl.control.api`) is a Python driver over a
+:class:`~quadfl.sim.run.batch.stepped.BatchSimulator`, its ``step`` on arrays with a leading N axis; any other controller runs one
 :func:`quadfl.sim.run.simulate.simulate` per simulation (slower). Each simulation has its own initial state,
 plant parameters (mass, inertia, arm length via the rotor sites, yaw coefficient via the actuator
 gear) and realism settings, while the controller keeps its nominal parameters: model mismatch.
@@ -22,7 +22,8 @@ One front door, :func:`simulate_batch`, and a module per part:
 * :mod:`~quadfl.sim.run.batch.overrides`: :data:`PARAMETERS`, their checks, :func:`case`, the per-simulation inputs;
 * :mod:`~quadfl.sim.run.batch.physics`: the ``Batch`` built with every plant and initial state, and stepped;
 * :mod:`~quadfl.sim.run.batch.lanes`: compiled controllers, in lanes (one Batch and thread each) or one Batch;
-* :mod:`~quadfl.sim.run.batch.batched_loop`: a batched controller's Python-driven loop;
+* :mod:`~quadfl.sim.run.batch.stepped`: :class:`~quadfl.sim.run.batch.stepped.BatchSimulator`, N vehicles stepped by the caller;
+* :mod:`~quadfl.sim.run.batch.driver`: a batched controller flown over a BatchSimulator;
 * :mod:`~quadfl.sim.run.batch.per_simulation`: any other controller, one single run after another;
 * :mod:`~quadfl.sim.run.batch.results`: :class:`BatchResult`, the parts merged, the figures.
 """
@@ -38,7 +39,7 @@ import numpy as np
 from quadfl.log import LOG_ARRAYS, ExitStatus, SimLog
 from quadfl.model.params import QuadParams
 from quadfl.scenario.format import Scenario
-from quadfl.sim.run.batch.batched_loop import batched_loop
+from quadfl.sim.run.batch.driver import run_batched
 from quadfl.sim.run.batch.lanes import (
     LANE_MIN,
     LANES_PER_THREAD,
@@ -87,7 +88,7 @@ __all__ = [
 
 BATCH_MODES = ("compiled", "batched", "per-simulation")
 """How :func:`simulate_batch` runs a controller: the compiled kernels inside one Batch, a batched
-controller's array step in a Python-driven loop on one Batch, or one :func:`quadfl.sim.run.simulate.simulate`
+controller's array step in a Python driver over a BatchSimulator (one Batch), or one :func:`quadfl.sim.run.simulate.simulate`
 after another (a controller without either: slower)."""
 
 
@@ -187,7 +188,7 @@ def simulate_batch(
         compiled controllers, one per simulation. Three ways to run (:func:`batch_mode`): the
         compiled engine (:func:`quadfl.sim.engine.compiled_law`: the paper's law, small-angle, SE(3),
         PID) inside one Batch; a batched controller (``batched = True``, quadfl.control.api) on
-        one Batch in a Python-driven loop; any other controller one simulation after another
+        one Batch, a Python driver over a BatchSimulator; any other controller one simulation after another
         (``simulate(case(...))``, slower). Each simulation equals ``simulate(case(...),
         controller=...)`` of the same controller bit for bit (a batched controller's: where its
         arithmetic is elementwise).
@@ -282,7 +283,7 @@ def _run(
 ) -> list[dict]:
     """The results dicts of the batch's parts, run in ``mode``: one per lane of a compiled batch
     (:mod:`~quadfl.sim.run.batch.lanes`), else one (a batched controller's loop, or the per-simulation runs)."""
-    # Compiled batches run in lanes, one per thread (see lane_slices); the Python-driven loop of a
+    # Compiled batches run in lanes, one per thread (see lane_slices); the Python driver of a
     # batched controller stays one Batch.
     groups = lane_slices(n, nthread, group) if mode == "compiled" else [slice(0, n)]
     args = (scenario, params, record, envelope_points)
@@ -296,8 +297,9 @@ def _run(
         return [run_per_simulation(scenario, ov, n, controller, params, record, envelope_points, progress)]
     if mode == "batched":
         assert core is not None  # batch_mode said "batched": batched_core found the batched controller
-        b = build_batch(scenario, inputs, n, nthread if nthread > 0 else 0, rotor0)
-        return [drive(batched_loop(scenario, record, envelope_points, inputs, n, b, progress, *core), b)]
+        threads = nthread if nthread > 0 else 0
+        batched, lost, label = core
+        return [run_batched(scenario, ov, n, threads, record, envelope_points, progress, batched, lost, label, rotor0)]
     if len(groups) == 1:
         b = build_batch(scenario, inputs, n, nthread if nthread > 0 else 0, rotor0)
         return [run_group(*args, inputs, n, b, progress, controller=controller)]

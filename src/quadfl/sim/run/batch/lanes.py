@@ -60,7 +60,7 @@ def run_group(
     controller=None,
 ) -> dict:
     """The closed loop of ``n`` simulations on one Batch, stepped here; see :func:`quadfl.sim.run.batch.simulate_batch`."""
-    from quadfl.sim.run.drivers import batch_group_loop  # the compiled loop; batched_loop is its numpy reference
+    from quadfl.sim.run.drivers import batch_group_loop  # the compiled loop
 
     return drive(batch_group_loop(scenario, params, record, envelope_points, inputs, n, b, progress, controller), b)
 

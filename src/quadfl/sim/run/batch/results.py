@@ -1,5 +1,5 @@
 """What a batch's loops hand back, and how :func:`quadfl.sim.run.batch.simulate_batch` puts it together:
-the result type (:class:`BatchResult`), the buffers of a Python-driven loop (:func:`result_buffers`),
+the result type (:class:`BatchResult`), the buffers of a Python driver (:func:`result_buffers`),
 the parts of several lanes merged (:func:`merge_parts`) and the per-simulation figures
 (:func:`batch_metrics`).
 """
@@ -56,7 +56,7 @@ class BatchResult:
 
 
 def result_buffers(n: int, steps: int, full: bool, envelope_points: int):
-    """(arrays, acc, env_every, env_rows, envelope) of a Python-driven batch loop: the full logs
+    """(arrays, acc, env_every, env_rows, envelope) of a Python batch driver: the full logs
     (N, steps + 1, ...) when ``full``, the online metrics and the error envelope, before any row."""
     arrays = {}
     if full:
