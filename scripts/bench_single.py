@@ -6,7 +6,13 @@
 * **every effect**: the hummingbird with rotor speeds, aerodynamics, ground effect and wind with
   gusts (``scripts/bench_effects.py``'s closed-loop scenario), then with latency added, then with the
   EKF added, against ``mj_step(model, data, nstep)`` of the plain model (no effects, no callback);
-  and the floor of that plant: ``mj_step(nstep)`` of the effects model with its compiled callback.
+  and the floors of that plant: ``mj_step(nstep)`` of the effects model with its compiled callback
+  near hover, and the run's own plant replayed on its trajectory (its rotor-speed commands written to
+  ``ctrl`` and ``mj_step`` called from a compiled loop: MuJoCo and the callback alone, no stages).
+
+Where the time goes: "loop" is the compiled loop alone (:func:`quadfl.sim.run.drivers._chunks`,
+timed inside the same ``simulate`` call); the rest of a ``simulate`` call is the Python around it
+(building the plant, the tables, the log's arrays, quaternions and body rates).
 
 Each figure is the best of ``--repeat`` interleaved timings (load from other processes hurts every
 side alike); the median of the paired ratios and the load average are printed too.
@@ -25,12 +31,9 @@ import time
 import mujoco
 import numpy as np
 
-try:  # the layout of the package
-    from quadfl.scenario import load_scenario, parse_scenario
-    from quadfl.sim.run.simulate import simulate
-except ImportError:  # pragma: no cover - an older layout
-    from quadfl.sim.scenarios import load_scenario, parse_scenario  # type: ignore[no-redef]
-    from quadfl.sim.simulate import simulate  # type: ignore[no-redef]
+from quadfl.scenario import load_scenario, parse_scenario
+from quadfl.sim.run import drivers
+from quadfl.sim.run.simulate import simulate
 
 
 def _effects_scenario(duration: float, latency: bool = False, estimator: bool = False):
@@ -77,6 +80,39 @@ def _models():
     return out
 
 
+def _replay(sc):
+    """A function that steps the plant of ``sc``'s compiled run on that run's trajectory: its
+    rotor-speed commands sqrt(f / k_eta) (f the applied forces of the log) written to ``ctrl`` and
+    MuJoCo's ``mj_step`` called from a compiled loop (the wind held at its mean): the plant's own cost."""
+    from numba import njit
+
+    from quadfl.model.rotor import commanded_rotor_speeds
+    from quadfl.sim.engine.steps import compiled_plant_step
+    from quadfl.sim.plant import build_plant, plant_effects
+    from quadfl.sim.plant import mujoco_effects as fx
+
+    log = simulate(sc, "mujoco")
+    effects = plant_effects(sc)
+    cmds = np.ascontiguousarray(np.sqrt(log.arrays["applied_forces"] / effects.rotor.k_eta))
+    plant = build_plant(sc, "mujoco", sc.plant_vehicle.params, True, 0.0, effects)
+    step = compiled_plant_step()
+
+    @njit
+    def loop(fn, m, d, ctrl, cmds):
+        for k in range(cmds.shape[0] - 1):
+            for i in range(4):
+                ctrl[i] = cmds[k, i]
+            step(fn, m, d)
+
+    def go():
+        hover = commanded_rotor_speeds(effects.rotor, sc.plant_vehicle.params.hover_forces)
+        plant.reset(sc.initial, hover)
+        fx.set_wind(plant.data, sc.realism.wind_velocity)
+        loop(drivers.mj_step_address(), plant.model._address, plant.data._address, plant.data.ctrl, cmds)
+
+    return go
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
@@ -117,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(steps):
             step(paper, data)
 
+    loops: dict[str, list[float]] = {}
+
     def run(sc):
         def go():
             log = simulate(sc, "mujoco")
@@ -124,12 +162,26 @@ def main(argv: list[str] | None = None) -> int:
 
         return go
 
+    chunks = drivers._chunks
+    spent = [0.0]
+
+    def timed_chunks(*a, **kw):  # the compiled loop's share of a simulate call
+        t0 = time.perf_counter()
+        try:
+            return chunks(*a, **kw)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
+    drivers._chunks = timed_chunks
+    replay = _replay(fx_sc)
+
     runs = {
         "bare py": py_loop,
         "bare C": c_loop(paper, hover_paper),
         "plain": run(sim1),
         "bird bare C": c_loop(plain, hover_bird),
         "bird callback": c_loop(effects, hover_bird),
+        "bird replay": replay,
         "effects": run(fx_sc),
         "effects+latency": run(lat_sc),
         "effects+latency+ekf": run(ekf_sc),
@@ -139,9 +191,13 @@ def main(argv: list[str] | None = None) -> int:
     times: dict[str, list[float]] = {k: [] for k in runs}
     for _ in range(args.repeat):
         for k, fn in runs.items():
+            spent[0] = 0.0
             t0 = time.perf_counter()
             fn()
             times[k].append((time.perf_counter() - t0) / steps)
+            if spent[0]:
+                loops.setdefault(k + " loop", []).append(spent[0] / steps)
+    times.update(loops)
     best = {k: min(v) for k, v in times.items()}
 
     def line(key: str, base: str, label: str, target: float | None = None) -> None:
@@ -159,10 +215,13 @@ def main(argv: list[str] | None = None) -> int:
     line("bare C", "bare py", "bare mj_step(nstep), MuJoCo's loop")
     line("plain", "bare py", "simulate(sim1) compiled, plain", 1.13)
     line("plain", "bare C", "simulate(sim1) compiled, plain")
+    line("plain loop", "bare C", "  its compiled loop alone")
     print("hummingbird, every effect (rotor speeds, aero, ground effect, wind + gusts):")
     line("bird bare C", "bird bare C", "bare mj_step(nstep) of the plain model")
     line("bird callback", "bird bare C", "mj_step(nstep), effects model + callback")
+    line("bird replay", "bird bare C", "the run's plant replayed on its trajectory")
     line("effects", "bird bare C", "simulate compiled, every effect", 1.2)
+    line("effects loop", "bird bare C", "  its compiled loop alone")
     line("effects+latency", "bird bare C", "simulate, every effect + 2 ms latency", 1.2)
     line("effects+latency+ekf", "bird bare C", "simulate, every effect + latency + EKF")
     ok = best["effects"] / best["bird bare C"] <= 1.2 and math.isfinite(best["plain"])

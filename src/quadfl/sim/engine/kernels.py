@@ -89,7 +89,9 @@ def source_digest() -> str:
 def jit() -> None:
     """Rebind every kernel to its numba dispatcher (:data:`NJIT_OPTIONS`), in every kernel module and
     here (:func:`quadfl.sim.engine.compiling.jit`), numba's cache in a folder of the package's
-    ``__pycache__`` named for :func:`source_digest`."""
+    ``__pycache__`` named for :func:`source_digest`; first the compiled loop's call of MuJoCo's
+    ``mj_step`` (:func:`quadfl.sim.engine.steps.plant_step`, plain Python through ctypes) to its
+    intrinsic (:func:`quadfl.sim.engine.steps.compiled_plant_step`)."""
     global plant_step
     from numba.core import config as numba_config
 

@@ -43,7 +43,7 @@ def plant_step(fn, model, data):
 def compiled_plant_step():
     """:func:`plant_step` for numba: an intrinsic that calls the C function at address ``fn`` with the
     two pointers (no Python, no GIL hand-over, nothing allocated)."""
-    from llvmlite import ir
+    from llvmlite import ir  # type: ignore[import-untyped]
     from numba import types
     from numba.extending import intrinsic
 

@@ -1,5 +1,6 @@
-"""The compiled drivers: a single run and a batch's lanes, each a Python loop around the engine's
-kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are built there).
+"""The compiled drivers: a single run (its loop compiled whole) and a batch's lanes (a Python loop
+around ``Batch.step`` and the engine's kernels); the kernels' configuration, tables and read-out are
+built in :mod:`quadfl.sim.engine`.
 
 * MuJoCo, one run (:func:`run_single`): the whole loop compiled (:func:`quadfl.sim.engine.steps.mujoco_run`:
   each step's stages, the check of the step, the read-out, the estimator, the delay line, the law,
@@ -7,8 +8,8 @@ kernels (:mod:`quadfl.sim.engine`; their configuration, tables and read-out are 
   ``mj_step`` called from the compiled loop), in chunks of 1000 steps; with rotor speeds
   on the plant of :mod:`quadfl.sim.run.effects` (the wrench from :mod:`quadfl.sim.plant.mujoco_effects`'
   compiled passive callback).
-* Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle) or continuous (the
-  law inside every RK4 stage).
+* Analytic plant: the whole RK4 loop is compiled, held (with every realism toggle: the same stages,
+  :func:`quadfl.sim.engine.steps.analytic_held_run`) or continuous (the law inside every RK4 stage).
 * MuJoCo, a batch (:func:`batch_group_loop`): Python calls ``Batch.step`` and one compiled function
   per step that runs the same per-vehicle kernel for each live simulation, so every simulation equals
   its single run bit for bit.
