@@ -15,9 +15,10 @@ timed inside the same ``simulate`` call); the rest of a ``simulate`` call is the
 (building the plant, the tables, the log's arrays, quaternions and body rates).
 
 Each figure is the best of ``--repeat`` interleaved timings (load from other processes hurts every
-side alike); the median of the paired ratios and the load average are printed too.
+side alike) of this thread's CPU time (``--clock wall``: wall time); the median of the paired ratios
+and the load average are printed too.
 
-    python scripts/bench_single.py [--steps 20000] [--repeat 5]
+    python scripts/bench_single.py [--steps 20000] [--repeat 5] [--clock cpu|wall]
 """
 
 from __future__ import annotations
@@ -117,7 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument(
+        "--clock",
+        choices=("cpu", "wall"),
+        default="cpu",
+        help="cpu: this thread's CPU time (robust on a loaded machine, every figure runs on this thread); wall",
+    )
     args = parser.parse_args(argv)
+    clock = time.thread_time if args.clock == "cpu" else time.perf_counter
     steps = args.steps
     paper, plain, effects = _models()
     from quadfl.sim.plant import mujoco_effects as fx
@@ -166,11 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     spent = [0.0]
 
     def timed_chunks(*a, **kw):  # the compiled loop's share of a simulate call
-        t0 = time.perf_counter()
+        t0 = clock()
         try:
             return chunks(*a, **kw)
         finally:
-            spent[0] += time.perf_counter() - t0
+            spent[0] += clock() - t0
 
     drivers._chunks = timed_chunks
     replay = _replay(fx_sc)
@@ -192,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.repeat):
         for k, fn in runs.items():
             spent[0] = 0.0
-            t0 = time.perf_counter()
+            t0 = clock()
             fn()
-            times[k].append((time.perf_counter() - t0) / steps)
+            times[k].append((clock() - t0) / steps)
             if spent[0]:
                 loops.setdefault(k + " loop", []).append(spent[0] / steps)
     times.update(loops)
@@ -209,7 +217,10 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     print(f"mujoco {mujoco.__version__}, numpy {np.__version__}, python {sys.version.split()[0]}")
-    print(f"best of {args.repeat}, {steps} steps, dt = 1 ms, RK4; load average before/after: {LOAD0} / {_load()}")
+    print(
+        f"best of {args.repeat} ({args.clock} time), {steps} steps, dt = 1 ms, RK4; "
+        f"load average before/after: {LOAD0} / {_load()}"
+    )
     print("paper's vehicle (sim1):")
     line("bare py", "bare py", "bare mj_step, Python loop")
     line("bare C", "bare py", "bare mj_step(nstep), MuJoCo's loop")
