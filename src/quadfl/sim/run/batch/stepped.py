@@ -454,6 +454,8 @@ class BatchSimulator:
                     0, cfg[i], wk[i], self._streams.lane_noise(i), self._streams.lane_gust(i), self._meas[i]
                 )
         self._alive[idx] = True
+        # the step every lane is at while all are live together (-1: they are not; step() then masks)
+        self._sync = 0 if len(idx) == self.n and not bool((self._codes != K.OK).any()) else -1
         return _state_of(self._meas, self._noise_on)
 
     def stop(self, lanes) -> None:
@@ -461,6 +463,7 @@ class BatchSimulator:
         lost: no longer stepped, its state frozen, until :meth:`reset` restarts it (:attr:`done`, neither
         :attr:`terminated` nor :attr:`truncated`)."""
         self._alive[self._lanes(lanes)] = False
+        self._sync = -1
 
     def _lane_effects(self, i: int):
         from quadfl.sim.plant import plant_effects
@@ -500,18 +503,29 @@ class BatchSimulator:
         warn, on_row = self._warn, self._on_row
         log, reft, full = self._log, self._reft, self._full
         est = self._est_streams
+        sync = self._sync
         for j in range(every):
             if j > 0:
                 streams.refill(ks, alive)
-                kern.batch_observe(
+                if kern.batch_observe(
                     ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes
-                )
+                ):
+                    sync = -1  # a lane failed
                 if est is not None:
                     est.refill()
             streams.refill_gust(ks, alive)
-            kern.batch_act(ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, reft, streams.gust, log, full, alive, codes)
+            if kern.batch_act(
+                ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, reft, streams.gust, log, full, alive, codes
+            ):
+                sync = -1
             if on_row is not None:
                 on_row(alive)
+            if 0 <= sync < steps:  # every lane live at step sync, before the last row: no masks
+                b.step()
+                ks += 1
+                sync += 1
+                continue
+            sync = -1
             live = alive & (ks < steps)
             ks[alive & (ks == steps)] = steps + 1  # their last row recorded: the lane is over
             all_live = bool(live.all())
@@ -521,10 +535,15 @@ class BatchSimulator:
             if not alive.any():
                 break
         streams.refill(ks, alive)
-        kern.batch_observe(ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes)
+        if kern.batch_observe(
+            ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes
+        ):
+            sync = -1
         if est is not None:
             est.refill()
-        self._end_finished()
+        self._sync = sync
+        if sync < 0:
+            self._end_finished()
         return _state_of(self._meas, self._noise_on)
 
     def _end_finished(self) -> None:
