@@ -238,6 +238,38 @@ def test_a_failing_lane_ends_alone_and_says_why():
     assert not bs.terminated.any()
 
 
+def test_lanes_in_groups_on_threads_equal_one_batch():
+    """At N >= 2 x LANE_MIN on two threads the lanes run in two groups, each on its own Batch and
+    thread; every state, failure, log and a reset of one lane in each group equal one Batch's
+    (nthread=1) bit for bit, with rotor lag, latency, and noise and gusts read past their first
+    256-row block (0.6 s: 300 noise rows at control_dt 2 ms, 600 gust rows)."""
+    sc = load_scenario("sim1").with_overrides(duration=0.6)
+    sc = replace(sc, realism=parse_realism(REALISM, sc.dt))
+    n = 32
+    ov = {"plant.mass": np.linspace(1.8, 2.2, n), "realism.seed": np.arange(n)}
+    grouped = BatchSimulator(sc, n, ov, nthread=2, record=True)
+    one = BatchSimulator(sc, n, ov, nthread=1, record=True)
+    assert len(grouped._groups) == 2 and len(one._groups) == 1
+    cmds = _commands(sc, 400)
+    for k in range(400):
+        if grouped.done.all():
+            break
+        forces = cmds[k] + 0.001 * np.arange(n)[:, None]
+        if k == 40:
+            forces[3, 1] = np.nan  # lane 3 ends here (group 0)
+        if k == 80:
+            for b in (grouped, one):
+                b.reset(lanes=[5, 20])  # one lane in each group
+        a, b = grouped.step(forces), one.step(forces)
+        np.testing.assert_array_equal(a.as_vector(), b.as_vector(), err_msg=f"step {k}")
+    assert grouped.truncated.sum() == n - 1 and grouped.terminated.tolist() == one.terminated.tolist()
+    assert grouped.messages() == one.messages() and "non-finite" in grouped.messages()[3]
+    np.testing.assert_array_equal(grouped.t, one.t)
+    for i in (0, 3, 5, 20, 31):
+        _assert_same(grouped.log(i), one.log(i))
+    grouped.close()
+
+
 # ---- with a state estimator ----------------------------------------------------------------------
 
 # The EKF on the sensors (IMU at 1 kHz, so a 0.3 s run reads past the first 256-row block of its

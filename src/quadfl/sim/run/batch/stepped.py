@@ -340,21 +340,27 @@ class BatchSimulator:
             self._rotor0 = np.array([self._lane_params(i).hover_forces for i in range(self.n)])
         if rotor_forces is not None:
             self._rotor0 = np.broadcast_to(np.asarray(rotor_forces, float), (self.n, 4)).copy()
-        b = build_batch(sc, inputs, self.n, nthread, self._rotor0)
-        self._b = b
-        com = np.asarray(sc.plant_vehicle.params.com, float)
-        self._com = com
-        self._init = inputs["initial"]
-        self._qpos, self._qvel, self._ctrl = b.qpos, b.qvel, b.ctrl
-        self._xfrc = b.xfrc_applied
-        self._act = b.act if (inputs["lag"] is not None or inputs.get("effects") is not None) else np.zeros((self.n, 0))
-        self._air = np.zeros((self.n, 0))
-        if inputs.get("effects") is not None and inputs["wind"] is not None:
-            from quadfl.sim.plant.mujoco_effects import wind_slice
+        from quadfl.sim.run.batch.lanes import lane_slices, slice_inputs
 
-            self._air = b.userdata[:, wind_slice(b.model)]
-        self._body = int(b.model.jnt_bodyid[0])
-        self._warn = b.warning[:, :, 1]  # (N, mjNWARNING) warning counters, a live view
+        # Lanes in groups, each on its own Batch (one thread) stepped on its own thread, where there are
+        # threads and simulations enough (the compiled batch's lanes, lane_slices): one group's kernels
+        # then run while the others' physics does. One Batch on nthread threads otherwise, and for a
+        # driver's on_row or an estimator (their streams and figures are the whole batch's).
+        groups = [slice(0, self.n)]
+        if nthread != 1 and self._on_row is None and self._est is None:
+            groups = lane_slices(self.n, nthread, None)
+        one = len(groups) == 1
+        self._com = np.asarray(sc.plant_vehicle.params.com, float)
+        self._init = inputs["initial"]
+        self._groups: list[_Group] = []
+        for sl in groups:
+            m = sl.stop - sl.start
+            share = inputs if one else slice_inputs(inputs, sl)
+            b = build_batch(sc, share, m, nthread if one else 1, self._rotor0[sl])
+            self._groups.append(_Group(self, sl, b))
+        self._b = self._groups[0].b if one else None
+        self._body = int(self._groups[0].b.model.jnt_bodyid[0])  # the vehicle's free body
+        self._workers: _Workers | None = None if one else _Workers(len(groups) - 1)
         self._fresh = True  # build_batch left every lane at its initial state
 
     def _lane_params(self, i: int) -> QuadParams:
@@ -364,12 +370,17 @@ class BatchSimulator:
         return plant if plant is not None else (sc.plant.params if sc.plant is not None else sc.vehicle.params)
 
     def close(self) -> None:
-        self._stack.close()
-
-    def __del__(self) -> None:
+        """Stop the groups' threads."""
         stack = getattr(self, "_stack", None)
         if stack is not None:
             stack.close()
+        workers = getattr(self, "_workers", None)
+        if workers is not None:
+            workers.close()
+            self._workers = None
+
+    def __del__(self) -> None:
+        self.close()
 
     # -- lanes ---------------------------------------------------------------------------------------
 
@@ -421,27 +432,31 @@ class BatchSimulator:
         if self.engine == "mujoco":
             import mujoco
 
-            b = self._b
-            assert b is not None
-            if not self._fresh and len(idx):
-                b.reset(ids=idx.tolist(), stage=mujoco.mjtStage.mjSTAGE_NONE.value)
-                for i in idx.tolist():
-                    st = QuadState(*(init[f][i] for f in ("position", "velocity", "attitude", "attitude_rate")))
-                    self._qpos[i], self._qvel[i] = mujoco_state(st, self._com)
-                if self.inputs["lag"] is not None:
-                    self._act[idx] = self._rotor0[idx]
-                fx = self.inputs.get("effects")
-                if fx is not None:
-                    self._act[idx] = np.array(
-                        [commanded_rotor_speeds(fx["rotor"][i], self._rotor0[i]) for i in idx.tolist()]
-                    )
-            self._fresh = False
             wk[idx, K.W_FAPP : K.W_FAPP + 4] = self._rotor0[idx]  # the forces before step 0 (the accelerometer's)
-            warn = self._warn
-            kern.batch_observe(
-                self._ks, self._qpos, self._qvel, self._act, warn, cfg, wk, self._streams.noise, self._streams.gust,
-                self._meas, sel, self._codes,
-            )  # fmt: skip
+            for grp in self._groups:
+                lo = grp.lo
+                loc = idx[(idx >= lo) & (idx < grp.hi)] - lo  # the group's lanes reset, in its own numbering
+                if not self._fresh and len(loc):
+                    grp.b.reset(ids=loc.tolist(), stage=mujoco.mjtStage.mjSTAGE_NONE.value)
+                    for i in loc.tolist():
+                        st = QuadState(
+                            *(init[f][lo + i] for f in ("position", "velocity", "attitude", "attitude_rate"))
+                        )
+                        grp.qpos[i], grp.qvel[i] = mujoco_state(st, self._com)
+                    if self.inputs["lag"] is not None:
+                        grp.act[loc] = self._rotor0[loc + lo]
+                    fx = self.inputs.get("effects")
+                    if fx is not None:
+                        grp.act[loc] = np.array(
+                            [commanded_rotor_speeds(fx["rotor"][lo + i], self._rotor0[lo + i]) for i in loc.tolist()]
+                        )
+                failed = kern.batch_observe(
+                    grp.ks, grp.qpos, grp.qvel, grp.act, grp.warn, grp.cfg, grp.wk, grp.noise, grp.gust, grp.meas, sel[grp.lo : grp.hi],
+                    grp.codes,
+                )  # fmt: skip
+                # the step every lane of the group is at while all are live together (-1: they are not)
+                grp.sync = 0 if len(loc) == grp.hi - lo and not failed and not bool((grp.codes != K.OK).any()) else -1
+            self._fresh = False
         else:
             for i in idx.tolist():
                 z = wk[i, K.W_X : K.W_X + 16]
@@ -454,8 +469,6 @@ class BatchSimulator:
                     0, cfg[i], wk[i], self._streams.lane_noise(i), self._streams.lane_gust(i), self._meas[i]
                 )
         self._alive[idx] = True
-        # the step every lane is at while all are live together (-1: they are not; step() then masks)
-        self._sync = 0 if len(idx) == self.n and not bool((self._codes != K.OK).any()) else -1
         return _state_of(self._meas, self._noise_on)
 
     def stop(self, lanes) -> None:
@@ -463,7 +476,8 @@ class BatchSimulator:
         lost: no longer stepped, its state frozen, until :meth:`reset` restarts it (:attr:`done`, neither
         :attr:`terminated` nor :attr:`truncated`)."""
         self._alive[self._lanes(lanes)] = False
-        self._sync = -1
+        for g in getattr(self, "_groups", ()):
+            g.sync = -1
 
     def _lane_effects(self, i: int):
         from quadfl.sim.plant import plant_effects
@@ -485,7 +499,7 @@ class BatchSimulator:
             self._commands.fill(cmd, commands)
         kern = self._kern
         ks, alive, codes, cfg, wk = self._ks, self._alive, self._codes, self._cfg, self._wk
-        steps, every, streams = self.steps, self.every, self._streams
+        steps, streams = self.steps, self._streams
         if self.engine != "mujoco":
             kern.batch_analytic_period(
                 ks, steps, cmd, cfg, wk, self._reft, streams.noise, streams.gust, self._log, self._full,
@@ -495,28 +509,36 @@ class BatchSimulator:
                 self._est_streams.refill()
             self._end_finished()
             return _state_of(self._meas, self._noise_on)
-        b = self._b
-        assert b is not None
-        qpos, qvel, ctrl, act, xfrc, air, body = (
-            self._qpos, self._qvel, self._ctrl, self._act, self._xfrc, self._air, self._body,
+        workers = self._workers
+        if workers is None:
+            self._period(self._groups[0])
+        else:  # the other groups on their threads, the first here
+            workers.run(self._period, self._groups[1:])
+            try:
+                self._period(self._groups[0])
+            finally:
+                workers.wait()
+        return _state_of(self._meas, self._noise_on)
+
+    def _period(self, g: _Group) -> None:
+        """One control period of group ``g``'s live lanes on its Batch (its command rows filled)."""
+        kern, steps, every, streams = self._kern, self.steps, self.every, self._streams
+        ks, alive, codes, cfg, wk, cmd, meas, log = g.ks, g.alive, g.codes, g.cfg, g.wk, g.cmd, g.meas, g.log
+        qpos, qvel, ctrl, act, xfrc, air, warn, noise, gust = (
+            g.qpos, g.qvel, g.ctrl, g.act, g.xfrc, g.air, g.warn, g.noise, g.gust,
         )  # fmt: skip
-        warn, on_row = self._warn, self._on_row
-        log, reft, full = self._log, self._reft, self._full
-        est = self._est_streams
-        sync = self._sync
+        b, body, reft, full, on_row, est = g.b, self._body, self._reft, self._full, self._on_row, self._est_streams
+        all_ks, all_alive, lo, hi = self._ks, self._alive, g.lo, g.hi
+        sync = g.sync
         for j in range(every):
             if j > 0:
-                streams.refill(ks, alive)
-                if kern.batch_observe(
-                    ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes
-                ):
+                streams.refill(all_ks, all_alive, lo, hi)
+                if kern.batch_observe(ks, qpos, qvel, act, warn, cfg, wk, noise, gust, meas, alive, codes):
                     sync = -1  # a lane failed
                 if est is not None:
                     est.refill()
-            streams.refill_gust(ks, alive)
-            if kern.batch_act(
-                ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, reft, streams.gust, log, full, alive, codes
-            ):
+            streams.refill_gust(all_ks, all_alive, lo, hi)
+            if kern.batch_act(ks, cmd, ctrl, act, xfrc, body, air, cfg, wk, reft, gust, log, full, alive, codes):
                 sync = -1
             if on_row is not None:
                 on_row(alive)
@@ -528,23 +550,19 @@ class BatchSimulator:
             sync = -1
             live = alive & (ks < steps)
             ks[alive & (ks == steps)] = steps + 1  # their last row recorded: the lane is over
-            all_live = bool(live.all())
-            b.step(ids=None if all_live else np.flatnonzero(live).tolist())
+            b.step(ids=None if bool(live.all()) else np.flatnonzero(live).tolist())
             ks[live] += 1
             alive &= ks <= steps
             if not alive.any():
                 break
-        streams.refill(ks, alive)
-        if kern.batch_observe(
-            ks, qpos, qvel, act, warn, cfg, wk, streams.noise, streams.gust, self._meas, alive, codes
-        ):
+        streams.refill(all_ks, all_alive, lo, hi)
+        if kern.batch_observe(ks, qpos, qvel, act, warn, cfg, wk, noise, gust, meas, alive, codes):
             sync = -1
         if est is not None:
             est.refill()
-        self._sync = sync
+        g.sync = sync
         if sync < 0:
-            self._end_finished()
-        return _state_of(self._meas, self._noise_on)
+            alive &= ks <= steps  # lanes whose last row is recorded are over (not failed)
 
     def _end_finished(self) -> None:
         """Lanes whose last row is recorded are over (not failed)."""
@@ -671,25 +689,100 @@ class _LaneStreams:
             arr[:, i] = self._rngs[s][i].standard_normal((self.block, arr.shape[2]))
             self._drawn[s, i] += 1
 
-    def refill(self, ks: np.ndarray, alive: np.ndarray) -> None:
-        """Before observing step ks: lanes whose noise row (k // every) starts a new block."""
+    def refill(self, ks: np.ndarray, alive: np.ndarray, lo: int = 0, hi: int | None = None) -> None:
+        """Before observing step ks: lanes (of lo:hi) whose noise row (k // every) starts a new block."""
         if not self._on[0] or self.steps is not None:
             return
+        ks, alive = ks[lo:hi], alive[lo:hi]
         rows = ks // self.every
-        due = alive & (ks % self.every == 0) & (rows > 0) & (rows // self.block >= self._drawn[0])
+        due = alive & (ks % self.every == 0) & (rows > 0) & (rows // self.block >= self._drawn[0, lo:hi])
         if due.any():
-            self._next(0, self.noise, np.flatnonzero(due))
+            self._next(0, self.noise, np.flatnonzero(due) + lo)
 
-    def refill_gust(self, ks: np.ndarray, alive: np.ndarray) -> None:
-        """Before acting at step ks: lanes whose gust row k + 1 starts a new block."""
+    def refill_gust(self, ks: np.ndarray, alive: np.ndarray, lo: int = 0, hi: int | None = None) -> None:
+        """Before acting at step ks: lanes (of lo:hi) whose gust row k + 1 starts a new block."""
         if not self._on[1] or self.steps is not None:
             return
-        due = alive & ((ks + 1) // self.block >= self._drawn[1])
+        ks, alive = ks[lo:hi], alive[lo:hi]
+        due = alive & ((ks + 1) // self.block >= self._drawn[1, lo:hi])
         if due.any():
-            self._next(1, self.gust, np.flatnonzero(due))
+            self._next(1, self.gust, np.flatnonzero(due) + lo)
 
     def lane_noise(self, i: int) -> np.ndarray:
         return np.ascontiguousarray(self.noise[:, i])
 
     def lane_gust(self, i: int) -> np.ndarray:
         return np.ascontiguousarray(self.gust[:, i])
+
+
+class _Group:
+    """A group of a BatchSimulator's lanes (``sl``) on its own ``mujoco.batch.Batch`` ``b``: the Batch's
+    live arrays and views of the simulator's per-lane arrays, as the kernels take them."""
+
+    def __init__(self, sim: BatchSimulator, sl: slice, b):
+        inputs = sim.inputs
+        self.lo, self.hi, self.b = sl.start, sl.stop, b
+        m = sl.stop - sl.start
+        self.qpos, self.qvel, self.ctrl, self.xfrc = b.qpos, b.qvel, b.ctrl, b.xfrc_applied
+        effects = inputs.get("effects")
+        self.act = b.act if (inputs["lag"] is not None or effects is not None) else np.zeros((m, 0))
+        self.air = np.zeros((m, 0))
+        if effects is not None and inputs["wind"] is not None:
+            from quadfl.sim.plant.mujoco_effects import wind_slice
+
+            self.air = b.userdata[:, wind_slice(b.model)]
+        self.warn = b.warning[:, :, 1]  # (m, mjNWARNING) warning counters, a live view
+        self.ks, self.alive, self.codes = sim._ks[sl], sim._alive[sl], sim._codes[sl]
+        self.cfg, self.wk, self.cmd, self.meas, self.log = (
+            sim._cfg[sl],
+            sim._wk[sl],
+            sim._cmd[sl],
+            sim._meas[sl],
+            sim._log[sl],
+        )
+        self.noise, self.gust = sim._streams.noise[:, sl], sim._streams.gust[:, sl]
+        self.sync = -1  # the step all its lanes are at while all are live together (-1: they are not)
+
+
+class _Workers:
+    """Threads that run a call on groups, one group each, while the caller runs its own (a group's
+    kernels hold the GIL; its ``Batch.step`` releases it, so the others' kernels run meanwhile)."""
+
+    def __init__(self, count: int):
+        import queue
+        import threading
+
+        self._jobs: list[queue.SimpleQueue] = [queue.SimpleQueue() for _ in range(count)]
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._threads = [threading.Thread(target=self._serve, args=(q,), daemon=True) for q in self._jobs]
+        for t in self._threads:
+            t.start()
+        self._pending = 0
+
+    def _serve(self, jobs) -> None:
+        while True:
+            job = jobs.get()
+            if job is None:
+                return
+            fn, arg = job
+            try:
+                fn(arg)
+                self._done.put(None)
+            except BaseException as exc:  # raised in the caller's thread by wait()
+                self._done.put(exc)
+
+    def run(self, fn, args: list) -> None:
+        for q, a in zip(self._jobs, args):
+            q.put((fn, a))
+        self._pending = len(args)
+
+    def wait(self) -> None:
+        errors = [self._done.get() for _ in range(self._pending)]
+        self._pending = 0
+        for e in errors:
+            if e is not None:
+                raise e
+
+    def close(self) -> None:
+        for q in self._jobs:
+            q.put(None)
