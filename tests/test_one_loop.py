@@ -107,3 +107,22 @@ def test_where_the_loop_is_chunked_changes_nothing(engine, lost_track, monkeypat
     chunked = simulate(sc, engine, analytic_control="held", max_position_error=lost_track)
     assert size == 1000 and drivers._chunks.__defaults__ == (37,)
     _assert_same(chunked, whole)
+
+
+def test_a_compiled_loop_calling_another_mujoco_than_the_callbacks_is_refused(monkeypatch):
+    """The compiled loop calls MuJoCo's C mj_step itself: where the bindings' passive callback lives in
+    another library than the one it calls, the rotors' and the air's wrench would be missing, so the
+    run is refused in one line (here the bindings are made to report a callback the library lacks)."""
+    import ctypes
+
+    import mujoco
+
+    from quadfl.errors import ScenarioError
+
+    drivers.check_passive_callback()  # the real set-up: one library
+    other = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(lambda m, d: None)
+    monkeypatch.setattr(mujoco, "get_mjcb_passive", lambda: other)
+    with pytest.raises(ScenarioError, match="not the one the mujoco package's passive-force callback"):
+        drivers.check_passive_callback()
+    with pytest.raises(ScenarioError):
+        simulate(parse_scenario(dict(EFFECTS, duration=0.01)), "mujoco")

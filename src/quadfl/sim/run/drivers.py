@@ -256,6 +256,7 @@ def _run_mujoco_effects(scenario, plant_params, effects, rotor0, cfg, wk, reft, 
     from quadfl.sim.plant import mujoco_effects as E
 
     plant = build_plant(scenario, "mujoco", plant_params, True, 0.0, effects)
+    check_passive_callback()
     plant.reset(scenario.initial, commanded_rotor_speeds(effects.rotor, rotor0))
     air = plant.data.userdata[E.wind_slice(plant.model)]
     return _mujoco_loop(plant, plant.params.com, air, cfg, wk, reft, noise, gust, log, n, pbar)
@@ -284,13 +285,13 @@ def _mujoco_loop(plant, com, air, cfg, wk, reft, noise, gust, log, n, pbar):
     return code, min(k, n)
 
 
-_MJ_STEP: list[int] = []
+_MUJOCO: list = []  # (MuJoCo's library as ctypes loads it, the address of its mj_step), once per process
 
 
-def mj_step_address() -> int:
-    """The address of MuJoCo's C ``mj_step`` in the library the ``mujoco`` package loaded (the compiled
-    loop calls it directly: :func:`quadfl.sim.engine.steps.plant_step`)."""
-    if not _MJ_STEP:
+def _mujoco_library() -> tuple:
+    """MuJoCo's C library, the one the ``mujoco`` package loaded (loading it again by its path gives
+    the same library, the same globals and callbacks), and the address of its ``mj_step``."""
+    if not _MUJOCO:
         import ctypes
         from pathlib import Path
 
@@ -300,9 +301,43 @@ def mj_step_address() -> int:
         found = sorted(p for pat in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll") for p in folder.glob(pat))
         if not found:
             raise RuntimeError(f"MuJoCo's library not found in {folder}")
-        lib = ctypes.CDLL(str(found[0]))  # already loaded by the bindings: the same library, the same callbacks
-        _MJ_STEP.append(int(ctypes.cast(lib.mj_step, ctypes.c_void_p).value or 0))
-    return _MJ_STEP[0]
+        lib = ctypes.CDLL(str(found[0]))
+        _MUJOCO.append((lib, int(ctypes.cast(lib.mj_step, ctypes.c_void_p).value or 0)))
+    return _MUJOCO[0]
+
+
+def mj_step_address() -> int:
+    """The address of MuJoCo's C ``mj_step`` in the library the ``mujoco`` package loaded (the compiled
+    loop calls it directly: :func:`quadfl.sim.engine.steps.plant_step`)."""
+    return _mujoco_library()[1]
+
+
+def check_passive_callback() -> None:
+    """Refuse, in one line, a compiled loop whose MuJoCo library is not the one whose ``mjcb_passive``
+    the bindings set (the rotors' and the air's wrench would silently be missing from its steps).
+
+    Raises
+    ------
+    ScenarioError
+        Where the library's ``mjcb_passive`` is not the callback installed through ``mujoco``.
+    """
+    import ctypes
+
+    import mujoco
+
+    from quadfl.errors import ScenarioError
+
+    installed = mujoco.get_mjcb_passive()
+    try:
+        want = None if installed is None else ctypes.cast(installed, ctypes.c_void_p).value
+    except ctypes.ArgumentError:  # a Python callback: the bindings call it through their own trampoline
+        return
+    lib = _mujoco_library()[0]
+    if ctypes.c_void_p.in_dll(lib, "mjcb_passive").value != want:
+        raise ScenarioError(
+            f"vehicle.rotor: the MuJoCo library quadfl's compiled loop calls ({lib._name}) is not the one the "
+            "mujoco package's passive-force callback is installed in; reinstall mujoco"
+        )
 
 
 def batch_group_loop(
