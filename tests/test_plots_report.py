@@ -32,8 +32,7 @@ def rep():
 @pytest.fixture(scope="module")
 def artifacts(rep, tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    # 2-3 frames a video: the report and its links are tested here, the videos' content in test_render*.py
-    return write_reproduction(rep, out, video=True, fps=2, size=(128, 96))
+    return write_reproduction(rep, out, video=True, fps=8, size=(128, 96))
 
 
 def test_every_paper_figure_is_written_as_png_and_svg(artifacts):
