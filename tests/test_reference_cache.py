@@ -83,23 +83,24 @@ def test_waypoint_course_needs_no_derivation(tmp_path):
     assert not (tmp_path / "references").exists()
 
 
-def test_a_second_process_does_not_import_sympy(tmp_path):
+def test_a_second_process_does_not_import_sympy(folder):
+    """This process derives sim1's reference and stores it; another process samples it from the store,
+    without importing sympy, to the same bits."""
+    first = load_scenario("sim1").reference.sample([0.0, 0.5])
+    assert list((folder / "references").glob("*.json"))  # derived here and stored
     code = textwrap.dedent(f"""
         import sys
         from pathlib import Path
         from quadfl.trajectory import cache
-        cache.FOLDERS = [Path({str(tmp_path)!r})]
+        cache.FOLDERS = [Path({str(folder)!r})]
         from quadfl.scenario.format import load_scenario
         s = load_scenario("sim1").reference.sample([0.0, 0.5])
         print("sympy" in sys.modules, repr(s.position.tobytes().hex()))
     """)
-    runs = [
-        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
-        for _ in range(2)
-    ]
-    assert all(r.returncode == 0 for r in runs), [r.stderr for r in runs]
-    (first, v1), (second, v2) = (r.stdout.split() for r in runs)
-    assert (first, second) == ("True", "False") and v1 == v2
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    imported, hexed = proc.stdout.split()
+    assert imported == "False" and hexed == repr(first.position.tobytes().hex())
 
 
 TEXTS = ("cos(t)", "sin(t)", "1 + 0.1*t", "0.2*t")
