@@ -126,10 +126,15 @@ def test_a_failing_chunk_stops_the_sweep_and_its_error_is_raised(tmp_path, monke
     assert 2 in started
 
 
-def test_dask_local_cluster_gives_the_same_table(tmp_path, dask_client):
+def test_dask_local_cluster_gives_the_same_table(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
     spec = load_spec(_spec(tmp_path))
     local = run_sweep(spec, threads=1)
-    remote = run_sweep(spec, client=dask_client)
+    with (
+        distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0") as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        remote = run_sweep(spec, client=client)
     _same_table(local.columns, remote.columns)
     np.testing.assert_array_equal(local.envelope, remote.envelope)
 

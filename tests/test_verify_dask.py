@@ -78,8 +78,12 @@ SEARCHES = {
 
 
 @pytest.fixture(scope="module")
-def client(dask_client):
-    return dask_client  # conftest's, shared with the sweep's Dask test
+def client():
+    with (
+        distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=":0") as cluster,
+        distributed.Client(cluster) as c,
+    ):
+        yield c
 
 
 def _campaign_file(tmp_path, search: str):
