@@ -115,12 +115,18 @@ def measure(
 
 
 def _sweep_spec(n: int):
-    """examples/sweep-sim1.toml with n runs and without its rotor-limit sweep."""
-    from quadfl.studies.sweep import load_spec, parse_spec
+    """examples/sweep-sim1.toml with n runs, without its rotor-limit sweep, and its three independent
+    +-20 % principal moments as one +-20 % inertia scale (independent draws can break I1 + I2 >= I3,
+    which the sweep refuses; the physics per step is the same)."""
+    from quadfl.studies.sweep import parse_spec
+    from quadfl.tomlfile import read_toml
 
-    spec = load_spec(ROOT / "examples" / "sweep-sim1.toml")
-    data = dict(spec.data, n=n, vary={k: v for k, v in spec.data["vary"].items() if k != "realism.rotor_limits.max"})
-    return parse_spec(data, spec.base_dir)
+    path = ROOT / "examples" / "sweep-sim1.toml"
+    raw = read_toml(path, what="spec")
+    skip = ("realism.rotor_limits.max", "plant.Ixx", "plant.Iyy", "plant.Izz")
+    vary = {k: v for k, v in raw["vary"].items() if k not in skip}
+    vary["plant.inertia_scale"] = {"uniform": [0.8, 1.2]}
+    return parse_spec(dict(raw, n=n, vary=vary), path.parent)
 
 
 def monte_carlo(n: int, threads: int | None, baseline: str = "full", repeat: int = 3) -> dict:
