@@ -24,6 +24,7 @@ import argparse
 import math
 import sys
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -90,22 +91,12 @@ def _batch(model: mujoco.MjModel, nsim: int, threads: int, nstep: int, chunk: in
 
 def _closed_loop_scenario(duration: float):
     """The hummingbird with every effect on (rotor speeds, aerodynamics, ground effect, wind with
-    gusts), the paper's law flying a circle from 0.3 m, dt = 1 ms: what ``quadfl run`` runs compiled."""
-    from quadfl.scenario.format import parse_scenario
+    gusts), the paper's law flying a circle from 0.3 m, dt = 1 ms: what ``quadfl run`` runs compiled
+    (``scripts/bench_single.py``'s scenario, its one home)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_single import _effects_scenario
 
-    return parse_scenario(
-        {
-            "name": "bench-effects",
-            "duration": duration,
-            "dt": 0.001,
-            "gains": "CG1",
-            "engine": "mujoco",
-            "initial": {"position": [1.0, 0.0, 0.3]},
-            "reference": {"x": "cos(t)", "y": "sin(t)", "z": "0.3", "yaw": "0"},
-            "vehicle": {"preset": "hummingbird", "aero": {}},
-            "realism": {"wind": {"velocity": [3.0, 1.0, 0.0], "gust_std": 0.5}, "ground_effect": {}},
-        }
-    )
+    return _effects_scenario(duration)
 
 
 def closed_loop(repeat: int, steps: int, nsim: int, threads: int) -> tuple[float, float]:
