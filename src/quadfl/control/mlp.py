@@ -19,14 +19,16 @@ agrees with onnxruntime to rounding (~1e-15); a float32 one to float32 rounding 
 of order 1), since onnxruntime sums in float32.
 
 :func:`forward` is plain Python until the engine compiles it (:mod:`quadfl.sim.engine.policy_law`
-marks it as one of its kernels); :func:`compiled_rows` is the same code compiled by numba on its own
-(``cache=True``), for a policy controller outside the compiled loop.
+marks it as one of its kernels); :func:`compiled_rows` is :func:`forward_rows` compiled, for a policy
+controller outside the compiled loop: by the engine with its kernels where the engine is imported
+(:data:`ENGINE_ROWS`, one compiled forward pass shared with the compiled policy law), else by numba
+on its own (``cache=True``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -394,16 +396,23 @@ def _rows(prog, x, y, scratch):
 _forward: Any = forward  # what _rows calls: forward, or its numba dispatcher once compiled_rows() has run
 _COMPILED: Any = None
 
+ENGINE_ROWS: Callable[[], Any] | None = None
+"""Set by :mod:`quadfl.sim.engine.kernels` (this layer does not import the engine): returns
+:func:`forward_rows` as the engine's compiled kernel (its numba dispatcher, calling the engine's
+compiled :func:`forward`, both in the engine's cache). None where the engine is not imported."""
+
 
 def compiled_rows():
-    """:func:`forward_rows` compiled by numba (``cache=True``, fastmath off), built on first use
-    (plain Python under ``NUMBA_DISABLE_JIT=1``)."""
+    """:func:`forward_rows` compiled (fastmath off), built on first use: the engine's kernel
+    (:data:`ENGINE_ROWS`), else numba's own (``cache=True``); plain Python under ``NUMBA_DISABLE_JIT=1``."""
     global _COMPILED, _forward
     if _COMPILED is None:
         import os
 
         if os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"):
             _COMPILED = forward_rows
+        elif ENGINE_ROWS is not None:
+            _COMPILED = ENGINE_ROWS()
         else:
             from numba import njit
 

@@ -407,14 +407,16 @@ def _correct(kind, c, e, fix):
 
 
 @kernel
-def _measured_at(e, j, k, kp, new, m, o):
+def _measured_at(e, j, k, kp, new, m):
     """The IMU at step j, linear between the previous sample (step kp) and the new one (step k),
-    into m[o:o + 3] (gyro) and m[o + 6:o + 9] (accel)."""
+    into m[0:3] (gyro) and m[6:9] (accel); callers pass the view (``m[3:]`` for the second
+    sample), not an offset (a constant offset would be typed as that literal and compile one
+    specialization per number)."""
     s = (j - kp) / (k - kp)
     for i in range(3):
         gp, ap = e[EW_SMP + i], e[EW_SMP + 3 + i]
-        m[o + i] = gp + s * (new[i] - gp)
-        m[o + 6 + i] = ap + s * (new[3 + i] - ap)
+        m[i] = gp + s * (new[i] - gp)
+        m[6 + i] = ap + s * (new[3 + i] - ap)
 
 
 @kernel
@@ -453,12 +455,12 @@ def estimate(k, s, fb, cfg, wk):
             for pi in range(int(e[EW_NPEND])):
                 pend = e[EW_PEND + 8 * pi : EW_PEND + 8 * pi + 8]
                 kfix = int(pend[0])
-                _measured_at(e, kf, k, kp, new, m, 0)
-                _measured_at(e, kfix, k, kp, new, m, 3)
+                _measured_at(e, kf, k, kp, new, m)
+                _measured_at(e, kfix, k, kp, new, m[3:])
                 _propagate(kind, c, e, (kfix - kf) * dt, m)
                 _correct(kind, c, e, pend[1:8])
                 kf = kfix
-            _measured_at(e, kf, k, kp, new, m, 0)
+            _measured_at(e, kf, k, kp, new, m)
             for i in range(3):
                 m[3 + i] = new[i]
                 m[9 + i] = new[3 + i]

@@ -36,7 +36,9 @@ import importlib
 import sys
 from pathlib import Path
 from types import FunctionType, ModuleType
+from typing import Any
 
+from quadfl.control import mlp as _mlp
 from quadfl.sim.engine import compiling as _compiling
 from quadfl.sim.engine import steps as _steps
 from quadfl.sim.engine.compiling import NJIT_OPTIONS as NJIT_OPTIONS
@@ -100,16 +102,42 @@ def jit() -> None:
     _compiling.jit(kernel_modules(), Path(__file__).parent / "__pycache__" / f"numba_{source_digest()[:16]}")
 
 
+def _mlp_rows() -> Any:
+    """:data:`quadfl.control.mlp.ENGINE_ROWS`: the kernels compiled (:func:`jit`), then the dispatcher of
+    :func:`quadfl.control.mlp.forward_rows` (a kernel of :mod:`~quadfl.sim.engine.policy_law`), which
+    calls the compiled :func:`~quadfl.control.mlp.forward` the policy law calls: one compiled forward
+    pass, in this cache, for the compiled loop and for a policy controller in Python."""
+    jit()
+    return mlp_forward_rows  # noqa: F405 - policy_law's, rebound to its dispatcher by jit()
+
+
+_mlp.ENGINE_ROWS = _mlp_rows
+
+
 # ---- entry points (called from Python) with their ahead-of-time signatures ------------------------
+#
+# Layouts: the kernels the entry points call are compiled once per distinct argument types, so a
+# single run and a batch must hand each stage the same types. A batch's MuJoCo arrays are
+# ``mujoco.batch.Batch`` views, rows of one buffer per simulation (rows of qpos, qvel, ctrl, act,
+# xfrc_applied, userdata with strides of the whole mjData: not C-contiguous, numba's layout 'A'),
+# and its noise and gust streams are step-major, so simulation i's stream ``noise[:, i]`` is strided
+# too. The single run's entry points therefore declare those arrays any-layout as well (``f8[:]``,
+# ``f8[:, :]``; what a single run passes, contiguous, is valid for them), and the analytic plant
+# hands the stages its rotor state as a strided view (``wk[a:b:1]``). Declaring an array C-contiguous
+# (``::1``) is only for arrays that every caller passes contiguous: numba's ahead-of-time wrappers do
+# not check the layout, and would index a strided array as if it were contiguous.
+
+_MJ = "f8[:]"  # a MuJoCo vehicle's qpos, qvel, ctrl, act, xfrc (its body's row), air: any layout
+_NOISE = "f8[:, :]"  # one vehicle's measurement-noise or gust stream (rows, 12 | 3): any layout
 
 ENTRY_POINTS: dict[str, str] = {
     "readout_mujoco": "f8(f8[::1], f8[::1], f8[::1], b1, f8, f8[::1])",
     "batch_readout": "i8(f8[:, :], f8[:, :], f8[::1], b1, f8[::1], f8[:, ::1])",
-    "mujoco_run_step": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], "
-    "f8[:, ::1], f8[:, ::1], f8[:, ::1])",
-    "mujoco_run": "i8(i8, i8, i8, i8, i8, i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], i4[:], f8[::1], "
-    "f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1])",
-    "analytic_held_run": "i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
+    "mujoco_run_step": f"i8(i8, {_MJ}, {_MJ}, {_MJ}, {_MJ}, {_MJ}, {_MJ}, i4[:], f8[::1], f8[::1], f8[:, ::1], "
+    f"{_NOISE}, {_NOISE}, f8[:, ::1])",
+    "mujoco_run": f"i8(i8, i8, i8, i8, i8, i8, {_MJ}, {_MJ}, {_MJ}, {_MJ}, {_MJ}, {_MJ}, i4[:], f8[::1], "
+    f"f8[::1], f8[:, ::1], {_NOISE}, {_NOISE}, f8[:, ::1])",
+    "analytic_held_run": f"i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], {_NOISE}, {_NOISE}, f8[:, ::1], f8[::1])",
     "analytic_continuous_run": "i8(i8, i8, i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
     "batch_step": "i8(i8, i8, f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:, :, :], i8, f8[:, :], i4[:, :], f8[:, ::1], "
     "f8[:, ::1], "
@@ -117,12 +145,12 @@ ENTRY_POINTS: dict[str, str] = {
     "i8[::1], i8[::1])",
     "analytic_plant_step": "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
     "effects_plant_step": "void(f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1])",
-    "mujoco_observe": "i8(i8, f8[::1], f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-    "mujoco_act": "i8(i8, f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-    "mujoco_between": "i8(i8, f8[::1], f8[::1], i4[:], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], f8[::1], "
-    "f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-    "analytic_observe": "i8(i8, f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-    "analytic_period": "i8(i8, i8, f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], b1, "
+    "mujoco_observe": f"i8(i8, {_MJ}, {_MJ}, {_MJ}, i4[:], f8[::1], f8[::1], {_NOISE}, {_NOISE}, f8[::1])",
+    "mujoco_act": f"i8(i8, f8[::1], {_MJ}, {_MJ}, {_MJ}, {_MJ}, f8[::1], f8[::1], f8[:, ::1], {_NOISE}, f8[::1])",
+    "mujoco_between": f"i8(i8, {_MJ}, {_MJ}, i4[:], f8[::1], {_MJ}, {_MJ}, {_MJ}, {_MJ}, f8[::1], f8[::1], "
+    f"f8[:, ::1], {_NOISE}, {_NOISE}, f8[::1])",
+    "analytic_observe": f"i8(i8, f8[::1], f8[::1], {_NOISE}, {_NOISE}, f8[::1])",
+    "analytic_period": f"i8(i8, i8, f8[::1], f8[::1], f8[::1], f8[:, ::1], {_NOISE}, {_NOISE}, f8[:, ::1], b1, "
     "f8[::1], f8[::1])",
     "batch_observe": "i8(i8[::1], f8[:, :], f8[:, :], f8[:, :], i4[:, :], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], "
     "f8[:, :, ::1], f8[:, ::1], b1[::1], i8[::1])",
@@ -132,4 +160,5 @@ ENTRY_POINTS: dict[str, str] = {
     "batch_analytic_period": "i8(i8[::1], i8, f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, :, ::1], "
     "f8[:, :, ::1], f8[:, :, ::1], b1, f8[::1], f8[:, ::1], b1[::1], i8[::1])",
 }
-"""numba type signatures of the functions :mod:`quadfl.sim.engine` calls (the arrays' dtypes and layouts)."""
+"""numba type signatures of the functions :mod:`quadfl.sim.engine` calls (the arrays' dtypes and
+layouts: see the comment above for which are any-layout and why)."""

@@ -492,7 +492,7 @@ def analytic_continuous_run(k0, k1, n, cfg, wk, ref, ref_half, log, scratch):
     w = scratch[0:4]
     k1_, k2_, k3_, k4_, y = scratch[4:18], scratch[20:34], scratch[36:50], scratch[52:66], scratch[68:82]
     for k in range(k0, k1):
-        if k > 0 and not finite_within(z, 14):
+        if k > 0 and not finite_within(z[:14]):
             wk[W_STOP] = k
             return NONFINITE_STATE
         t = k * dt

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from quadfl.control.mlp import forward as _mlp_forward
+from quadfl.control.mlp import forward_rows as _mlp_forward_rows
 from quadfl.sim.engine.compiling import kernel
 from quadfl.sim.engine.layout import (
     C_LGAINS,
@@ -47,6 +48,7 @@ __all__ = [
     "ACT_WRENCH",
     "policy_law",
     "mlp_forward",
+    "mlp_forward_rows",
     "block_size",
     "law_constants",
     "init_block",
@@ -66,6 +68,7 @@ PL_BLOCK, PL_MODE, PL_ATT, PL_SF, PL_RMAX, PL_RGAIN, PL_STAU, PL_PROG = 0, 1, 2,
 PB_PREV, PB_OBS, PB_ACT, PB_LO, PB_HI, PB_FH, PB_TAUTH, PB_SCR = 0, 4, 26, 30, 34, 38, 42, 45
 
 mlp_forward = kernel(_mlp_forward)  # compiled with the kernels, called from policy_law
+mlp_forward_rows = kernel(_mlp_forward_rows)  # the same pass for a policy controller in Python (mlp.ENGINE_ROWS)
 
 
 @kernel

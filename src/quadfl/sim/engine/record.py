@@ -68,9 +68,11 @@ DIVERGENCE_LIMIT = 1e6  # as quadfl.sim.run.loop.DIVERGENCE_LIMIT (tests check t
 
 
 @kernel
-def finite_within(x, n):
-    """All |x[:n]| <= DIVERGENCE_LIMIT (NaN fails the comparison)."""
-    for i in range(n):
+def finite_within(x):
+    """All |x| <= DIVERGENCE_LIMIT (NaN fails the comparison). Callers pass the view to check
+    (``x[:n]``), not a count: a constant count would be typed as that literal and compile one
+    specialization per number."""
+    for i in range(x.shape[0]):
         if not abs(x[i]) <= DIVERGENCE_LIMIT:
             return False
     return True
@@ -116,9 +118,9 @@ def mujoco_check(qpos, qvel, warn, check_warn):
             return BAD_CTRL
         if warn[WARN_BADQPOS] != 0 or warn[WARN_BADQVEL] != 0:
             return BAD_QPOS
-    if not finite_within(qvel, 6):
+    if not finite_within(qvel[:6]):
         return NONFINITE_STATE
-    if not finite_within(qpos, 7):
+    if not finite_within(qpos[:7]):
         return NONFINITE_STATE
     return OK
 

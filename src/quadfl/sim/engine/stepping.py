@@ -152,13 +152,13 @@ def analytic_observe(k, cfg, wk, noise, gust, meas):
     """Observe step k of the analytic plant (z = wk[W_X:]): the divergence check, the true state, the
     delay line, the measured state. Returns an exit code."""
     z = wk[W_X : W_X + 16]
-    if k > 0 and not finite_within(z, 12):
+    if k > 0 and not finite_within(z[:12]):
         return NONFINITE_STATE
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
     for i in range(12):
         s[i] = z[i]
     complete_state(s)
-    observe(k, s, z[12:16], cfg, wk, noise, gust, meas)
+    observe(k, s, z[12:16:1], cfg, wk, noise, gust, meas)  # typed any-layout, as MuJoCo's act (kernels.ENTRY_POINTS)
     return OK
 
 
@@ -167,7 +167,7 @@ def analytic_apply(k, cfg, wk, ref, gust, row):
     """The stages after the controller at step k on the analytic plant (z = wk[W_X:], its rotor state
     z[12:16]): allocation and limits with the wind, and the log row."""
     s = wk[W_TRUE : W_TRUE + STATE_SIZE]
-    act = wk[W_X + 12 : W_X + 16]
+    act = wk[W_X + 12 : W_X + 16 : 1]  # typed any-layout, as MuJoCo's act (kernels.ENTRY_POINTS)
     actuate(k, s, cfg, wk, gust, act)
     record(k, s, cfg, wk, ref, act, row)
 

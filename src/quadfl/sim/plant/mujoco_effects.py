@@ -688,17 +688,19 @@ def _i32_typing(typingctx: Any, addr: Any) -> Any:
 _i32: Any = intrinsic(_i32_typing)
 
 
-def _jit_wrench() -> Any:
+def _engine_wrench() -> Any:
     """The rotors' and the air's wrench, :func:`quadfl.sim.engine.plant.rotor_air_wrench` (the one
-    scalar home, shared with the analytic plant's kernel): its plain Python compiled by numba's JIT
-    (a module global, so that the callback that calls it is cached)."""
-    from quadfl.sim.engine import plant as engine_plant
+    scalar home, shared with the analytic plant's kernel), as the engine's own numba dispatcher
+    (:func:`quadfl.sim.engine.kernels.jit`): the callback calls it with the argument types of the
+    analytic plant's call, so the specialization the engine's build compiled and cached is loaded,
+    not compiled a second time."""
+    from quadfl.sim.engine import kernels
 
-    fn = engine_plant.rotor_air_wrench
-    return numba.njit(cache=True)(getattr(fn, "py_func", fn))
+    kernels.jit()
+    return kernels.rotor_air_wrench
 
 
-_rotor_air_wrench = _jit_wrench()
+_rotor_air_wrench: Any = None  # what the callback calls (a module global, so that the callback is cached)
 
 
 def _build_compiled(offsets: tuple[int, ...]) -> Any:
@@ -709,6 +711,9 @@ def _build_compiled(offsets: tuple[int, ...]) -> Any:
     The struct offsets are closure values, which numba hashes into its cache key: a cached callback
     compiled for another MuJoCo layout is never loaded.
     """
+    global _rotor_air_wrench
+    if _rotor_air_wrench is None:
+        _rotor_air_wrench = _engine_wrench()
     (o_nnum, o_nadr, o_nsize, o_ndata, o_qvel, o_act, o_qfrc, o_user, o_xpos, o_xmat) = offsets
     size = LAYOUT_SIZE
     magic = MAGIC
