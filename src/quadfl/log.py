@@ -103,12 +103,14 @@ def attitude_arrays(attitude: np.ndarray, attitude_rate: np.ndarray) -> dict[str
     [rad/s] = J(alpha) alpha' of XYZ Euler angles ``attitude`` (..., 3) [rad] and their rates
     ``attitude_rate`` (..., 3) [rad/s], by :mod:`quadfl.model.kinematics` (the one home of both formulas).
     Every log (single runs of both engines, batch logs, loaded logs) gets them from here."""
-    from quadfl.model.kinematics import euler_jacobian_rows, matvec, quat_from_euler, trig
+    from quadfl.model.kinematics import Trig, euler_jacobian_rows, matvec, quat_from_euler
 
     att = np.asarray(attitude, dtype=float)
     rate = np.asarray(attitude_rate, dtype=float)
     with np.errstate(invalid="ignore", over="ignore"):  # a diverged or hostile row derives to NaN, silently
-        omega = matvec(euler_jacobian_rows(trig(att)), (rate[..., 0], rate[..., 1], rate[..., 2]))
+        # J(alpha) holds no function of phi: Trig gets 0.0 in its place (theta's and psi's sines and cosines only).
+        jac = euler_jacobian_rows(Trig(0.0, att[..., 1], att[..., 2]))
+        omega = matvec(jac, (rate[..., 0], rate[..., 1], rate[..., 2]))
         return {"quaternion": quat_from_euler(att), "body_rate": np.stack(omega, axis=-1)}
 
 

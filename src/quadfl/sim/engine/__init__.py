@@ -237,9 +237,10 @@ def _generator(seed: int, stream: int) -> np.random.Generator:
 def noise_table(seed: int, stream: int, dim: int, rows: int) -> np.ndarray:
     """The first ``rows`` samples (rows, dim) of one simulation's stream, drawn block by block exactly
     as :class:`quadfl.sim.plant.noise.NoiseStream` draws them."""
-    rng = _generator(seed, stream)
-    blocks = [rng.standard_normal((NOISE_BLOCK, dim)) for _ in range(-(-rows // NOISE_BLOCK))]
-    return np.ascontiguousarray(np.concatenate(blocks)[:rows])
+    # One draw of the whole blocks: the generator fills in order, so it gives the samples of the
+    # NoiseStream's draws one block at a time, bit for bit (without a list of blocks and its copy).
+    blocks = -(-rows // NOISE_BLOCK)
+    return _generator(seed, stream).standard_normal((blocks * NOISE_BLOCK, dim))[:rows]
 
 
 class NoiseBlocks:
@@ -370,32 +371,47 @@ def failure(code: int, t: float, wk: np.ndarray, cfg: np.ndarray, label: str) ->
 # ---- single runs ----------------------------------------------------------------------------------
 
 
+_LOG_COLUMNS = {  # quadfl.log.LOG_ARRAYS: name -> (first column of the kernels' log, width; 0: a scalar)
+    "t": (K.L_T, 0),
+    "position": (K.L_P, 3),
+    "velocity": (K.L_V, 3),
+    "attitude": (K.L_A, 3),
+    "attitude_rate": (K.L_AD, 3),
+    "thrust": (K.L_U, 0),
+    "thrust_rate": (K.L_UD, 0),
+    "torque": (K.L_TAU, 3),
+    "rotor_forces": (K.L_F, 4),
+    "ref_position": (K.L_RP, 3),
+    "ref_yaw": (K.L_RYAW, 0),
+}
+
+
+def _columns(L: np.ndarray, col: int, width: int) -> np.ndarray:
+    """A contiguous copy of columns col .. col + width - 1 of the log rows ``L`` ((rows, width), or
+    (rows,) for width 0), copied one column at a time: each copy is one long strided loop, where a
+    copy of the (rows, width) block runs ``rows`` loops of ``width`` numbers (2-3x slower)."""
+    if width == 0:
+        return L[:, col].copy()
+    out = np.empty((len(L), width))
+    for j in range(width):
+        out[:, j] = L[:, col + j]
+    return out
+
+
 def log_arrays(log: np.ndarray, rows: int, extended: bool, speeds: bool = False) -> dict[str, np.ndarray]:
     """The log dict (quadfl.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``,
     and rotor_speeds when ``speeds`` (a plant with rotor speeds);
     :class:`quadfl.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
     L = log[:rows]
-    out = {
-        "t": L[:, K.L_T].copy(),
-        "position": L[:, K.L_P : K.L_P + 3].copy(),
-        "velocity": L[:, K.L_V : K.L_V + 3].copy(),
-        "attitude": L[:, K.L_A : K.L_A + 3].copy(),
-        "attitude_rate": L[:, K.L_AD : K.L_AD + 3].copy(),
-        "thrust": L[:, K.L_U].copy(),
-        "thrust_rate": L[:, K.L_UD].copy(),
-        "torque": L[:, K.L_TAU : K.L_TAU + 3].copy(),
-        "rotor_forces": L[:, K.L_F : K.L_F + 4].copy(),
-        "ref_position": L[:, K.L_RP : K.L_RP + 3].copy(),
-        "ref_yaw": L[:, K.L_RYAW].copy(),
-    }
+    out = {name: _columns(L, col, width) for name, (col, width) in _LOG_COLUMNS.items()}
     if extended:
-        out["applied_forces"] = L[:, K.L_APP : K.L_APP + 4].copy()
+        out["applied_forces"] = _columns(L, K.L_APP, 4)
         out["saturated"] = L[:, K.L_SAT] == 1.0
     if speeds:
-        out["rotor_speeds"] = L[:, K.L_OMEGA : K.L_OMEGA + 4].copy()
+        out["rotor_speeds"] = _columns(L, K.L_OMEGA, 4)
     if log.shape[-1] >= K.NCOL_EST:  # a run with an estimator: what the controller read
         for j, name in enumerate(("position", "velocity", "attitude", "attitude_rate")):
-            out[f"estimate_{name}"] = L[:, K.L_EST + 3 * j : K.L_EST + 3 * j + 3].copy()
+            out[f"estimate_{name}"] = _columns(L, K.L_EST + 3 * j, 3)
     return out
 
 

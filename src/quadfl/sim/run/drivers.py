@@ -163,7 +163,10 @@ def run_single(
     _init_work(law, fl, wk)
     wk[K.W_YAW] = float(np.asarray(scenario.initial.attitude, float)[2])
     reft = reference_table(ref)
-    log = np.full((n + 1, K.NCOL if est is None else K.NCOL_EST), np.nan)
+    # Not filled: the kernels write every column of each row they record, before the stop step
+    # (quadfl.sim.engine.record.record; the continuous loop all but the applied forces, saturation
+    # and rotor speeds, which are replaced below or not read), and rows from the stop on are dropped.
+    log = np.empty((n + 1, K.NCOL if est is None else K.NCOL_EST))
     noise = noise_table(r.seed, MEASUREMENT_STREAM, 12, n // every + 1) if r.has_noise else np.zeros((1, 12))
     gust = noise_table(r.seed, GUST_STREAM, 3, n + 2) if cfg[K.C_WIND] != 0.0 else np.zeros((1, 3))
     rotor0 = getattr(fl.params, "hover_forces", None)

@@ -12,6 +12,7 @@ A run that goes singular or diverges stops there and returns its partial log wit
 
 from __future__ import annotations
 
+import math
 from contextlib import nullcontext
 from typing import Literal
 
@@ -145,6 +146,10 @@ def first_nonfinite_row(arrays: dict[str, np.ndarray]) -> tuple[int, str] | None
     for name in _FINITE_CHECKED:
         arr = arrays.get(name)
         if arr is None or len(arr) == 0:
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):
+            total = np.add.reduce(arr, axis=None)
+        if math.isfinite(total):  # a finite sum: every entry is finite (one pass, no array of flags)
             continue
         ok = np.isfinite(arr)
         if name == "thrust_rate" and not ok.any() and not np.isinf(arr).any():
