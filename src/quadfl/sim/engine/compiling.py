@@ -9,14 +9,15 @@ kernels call the compiled ones, across modules.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import ModuleType
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-__all__ = ["NJIT_OPTIONS", "kernel", "jit", "kernels"]
+__all__ = ["NJIT_OPTIONS", "kernel", "jit", "kernels", "cache_dir_set"]
 
 NJIT_OPTIONS: dict[str, Any] = {"cache": True, "_nrt": False}
 """numba options of every kernel: cached, fastmath off (numba's default), and no reference-counted
@@ -55,20 +56,32 @@ def jit(modules: Iterable[ModuleType], cache_dir: Path | None = None) -> None:
     """
     if not _DISPATCHERS:
         from numba import njit
-        from numba.core import config as numba_config
 
-        config: Any = numba_config  # a module of settings read from the environment (untyped)
-        previous = config.CACHE_DIR
-        if cache_dir is not None:  # inside the user's NUMBA_CACHE_DIR if they set one
-            config.CACHE_DIR = str(Path(previous) / cache_dir.name if previous else cache_dir)
-        try:
-            for fn in _KERNELS:  # each dispatcher finds its cache folder here, at decoration
+        with cache_dir_set(cache_dir):  # each dispatcher finds its cache folder here, at decoration
+            for fn in _KERNELS:
                 _DISPATCHERS[id(fn)] = njit(**NJIT_OPTIONS)(fn)
-        finally:
-            config.CACHE_DIR = previous
     plain = {id(fn) for fn in _KERNELS}
     for module in modules:
         namespace = vars(module)
         for name, value in list(namespace.items()):
             if id(value) in plain:
                 namespace[name] = _DISPATCHERS[id(value)]
+
+
+@contextmanager
+def cache_dir_set(cache_dir: Path | None) -> Iterator[None]:
+    """numba's cache folder set to ``cache_dir`` (inside the user's ``NUMBA_CACHE_DIR`` if they set
+    one) while the functions decorated in the block find theirs (at decoration); None: numba's
+    default. The engine's folder is named for the source of every kernel module
+    (:func:`quadfl.sim.engine.kernels.cache_dir`), so a function compiled against the kernels there is
+    recompiled when any of them changes, not only when its own file does."""
+    from numba.core import config as numba_config
+
+    config: Any = numba_config  # a module of settings read from the environment (untyped)
+    previous = config.CACHE_DIR
+    if cache_dir is not None:
+        config.CACHE_DIR = str(Path(previous) / cache_dir.name if previous else cache_dir)
+    try:
+        yield
+    finally:
+        config.CACHE_DIR = previous

@@ -99,7 +99,13 @@ def jit() -> None:
 
     if not getattr(numba_config, "DISABLE_JIT", False) and isinstance(_steps.plant_step, FunctionType):
         _steps.plant_step = plant_step = _steps.compiled_plant_step()  # MuJoCo's mj_step, called from the loop
-    _compiling.jit(kernel_modules(), Path(__file__).parent / "__pycache__" / f"numba_{source_digest()[:16]}")
+    _compiling.jit(kernel_modules(), cache_dir())
+
+
+def cache_dir() -> Path:
+    """numba's cache folder of the kernels, and of what is compiled against them (the effects' passive
+    callback): the package's ``__pycache__/numba_<digest>``, named for :func:`source_digest`."""
+    return Path(__file__).parent / "__pycache__" / f"numba_{source_digest()[:16]}"
 
 
 def _mlp_rows() -> Any:

@@ -794,8 +794,12 @@ def _build_compiled(offsets: tuple[int, ...]) -> Any:
         qf[5] += mz + (cx * fy - cy * fx)
 
     signature = types.void(types.voidptr, types.voidptr)
-    try:
-        return numba.cfunc(signature, cache=True, fastmath=False)(passive)
+    from quadfl.sim.engine import compiling
+    from quadfl.sim.engine import kernels as engine_kernels
+
+    try:  # cached beside the kernels it compiles in (rotor_air_wrench): recompiled when any of them changes
+        with compiling.cache_dir_set(engine_kernels.cache_dir()):
+            return numba.cfunc(signature, cache=True, fastmath=False)(passive)
     except RuntimeError:  # no writable cache directory (an installed package): compile each session
         return numba.cfunc(signature, cache=False, fastmath=False)(passive)
 
