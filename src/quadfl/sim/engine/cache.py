@@ -12,7 +12,7 @@ from the kernel modules by role that it gathers (:data:`~quadfl.sim.engine.kerne
    (``cache=True``: compiled once, then loaded from numba's cache);
 3. under ``NUMBA_DISABLE_JIT=1``: the kernels as plain Python (for tests and debugging).
 
-The first run builds the module (about 20 s, a message on stderr says so); concurrent first runs
+The first run builds the module (about 40 s on 2 cores, a message on stderr says so); concurrent first runs
 each build into a private folder and move the result into place atomically.
 """
 
@@ -86,7 +86,7 @@ def _build(path: Path) -> None:
     import warnings
 
     K.jit()
-    print("quadfl: compiling the simulation kernels (once per install, about 20 s) ...", file=sys.stderr, flush=True)
+    print("quadfl: compiling the simulation kernels (once per install, under a minute) ...", file=sys.stderr, flush=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from numba.pycc import CC
