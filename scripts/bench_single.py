@@ -5,7 +5,9 @@
   against ``mj_step(model, data, nstep)`` (MuJoCo's own loop, no Python between steps);
 * **every effect**: the hummingbird with rotor speeds, aerodynamics, ground effect and wind with
   gusts (``scripts/bench_effects.py``'s closed-loop scenario), then with latency added, then with the
-  EKF added, against ``mj_step(model, data, nstep)`` of the plain model (no effects, no callback);
+  EKF added, against ``mj_step(model, data, nstep)`` of the plain model (no effects, no callback),
+  the strict baseline (the exit status says whether the run is within 1.2x of it), and against a
+  Python loop of ``mj_step`` on that model;
   and the floors of that plant: ``mj_step(nstep)`` of the effects model with its compiled callback
   near hover, and the run's own plant replayed on its trajectory (its rotor-speed commands written to
   ``ctrl`` and ``mj_step`` called from a compiled loop: MuJoCo and the callback alone, no stages).
@@ -154,12 +156,12 @@ def main(argv: list[str] | None = None) -> int:
         if model.nuserdata:
             fx.set_wind(data, [3.0, 1.0, 0.0])
 
-    def py_loop():
-        data = mujoco.MjData(paper)
-        hover_paper(paper, data)
+    def py_loop(model=paper, start=hover_paper):
+        data = mujoco.MjData(model)
+        start(model, data)
         step = mujoco.mj_step
         for _ in range(steps):
-            step(paper, data)
+            step(model, data)
 
     loops: dict[str, list[float]] = {}
 
@@ -187,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         "bare py": py_loop,
         "bare C": c_loop(paper, hover_paper),
         "plain": run(sim1),
+        "bird bare py": lambda: py_loop(plain, hover_bird),
         "bird bare C": c_loop(plain, hover_bird),
         "bird callback": c_loop(effects, hover_bird),
         "bird replay": replay,
@@ -229,10 +232,14 @@ def main(argv: list[str] | None = None) -> int:
     line("plain loop", "bare C", "  its compiled loop alone")
     print("hummingbird, every effect (rotor speeds, aero, ground effect, wind + gusts):")
     line("bird bare C", "bird bare C", "bare mj_step(nstep) of the plain model")
+    line("bird bare py", "bird bare C", "bare mj_step of the plain model, Python loop")
     line("bird callback", "bird bare C", "mj_step(nstep), effects model + callback")
     line("bird replay", "bird bare C", "the run's plant replayed on its trajectory")
     line("effects", "bird bare C", "simulate compiled, every effect", 1.2)
     line("effects loop", "bird bare C", "  its compiled loop alone")
+    line("effects", "bird bare py", "simulate compiled, every effect")
+    around = [(a - b) * steps * 1e3 for a, b in zip(times["effects"], times["effects loop"])]
+    print(f"  {'  the Python around its loop':<44} {min(around):7.2f} ms a run (best; median {np.median(around):.2f})")
     line("effects+latency", "bird bare C", "simulate, every effect + 2 ms latency", 1.2)
     line("effects+latency+ekf", "bird bare C", "simulate, every effect + latency + EKF")
     ok = best["effects"] / best["bird bare C"] <= 1.2 and math.isfinite(best["plain"])
