@@ -47,14 +47,18 @@ __all__ = [
     "compiled_law",
     "NoiseBlocks",
     "noise_table",
+    "stream_generator",
     "warm_up",
 ]
 
-NOISE_BLOCK = (
-    256  # as quadfl.sim.plant.noise.NOISE_BLOCK: samples are drawn per simulation in blocks of this many steps
-)
-MEASUREMENT_STREAM, GUST_STREAM = 0, 1  # as quadfl.scenario.realism
-IMU_STREAM, FIX_STREAM = 2, 3  # as quadfl.sim.plant.estimator
+# The seeded random streams, one home for the Python stages and the kernels' tables: simulation seed s
+# draws stream j from default_rng([s, j]) (stream_generator), in blocks of NOISE_BLOCK samples.
+NOISE_BLOCK = 256
+"""Noise and gust samples are drawn from each simulation's generator in blocks of this many steps."""
+MEASUREMENT_STREAM, GUST_STREAM = 0, 1
+"""Streams of the measurement noise and of the gusts (:mod:`quadfl.sim.plant.noise`)."""
+IMU_STREAM, FIX_STREAM = 2, 3
+"""Streams of the estimator's IMU and fix (:mod:`quadfl.sim.plant.estimator`)."""
 
 
 # ---- packing ------------------------------------------------------------------------------------
@@ -230,7 +234,8 @@ def reference_table(ref) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([pos.reshape(len(pos), 15), np.asarray(ref.yaw, float)], axis=1))
 
 
-def _generator(seed: int, stream: int) -> np.random.Generator:
+def stream_generator(seed: int, stream: int) -> np.random.Generator:
+    """The generator of stream ``stream`` of the simulation seeded ``seed``: ``default_rng([seed, stream])``."""
     return np.random.default_rng([int(seed), stream])
 
 
@@ -240,7 +245,7 @@ def noise_table(seed: int, stream: int, dim: int, rows: int) -> np.ndarray:
     # One draw of the whole blocks: the generator fills in order, so it gives the samples of the
     # NoiseStream's draws one block at a time, bit for bit (without a list of blocks and its copy).
     blocks = -(-rows // NOISE_BLOCK)
-    return _generator(seed, stream).standard_normal((blocks * NOISE_BLOCK, dim))[:rows]
+    return stream_generator(seed, stream).standard_normal((blocks * NOISE_BLOCK, dim))[:rows]
 
 
 class NoiseBlocks:
@@ -251,7 +256,7 @@ class NoiseBlocks:
     one's, a cache and TLB miss per simulation and step (measured: +0.3 us per sim-step)."""
 
     def __init__(self, seeds, stream: int, dim: int):
-        self._rngs = [_generator(s, stream) for s in np.asarray(seeds).tolist()]
+        self._rngs = [stream_generator(s, stream) for s in np.asarray(seeds).tolist()]
         self.block = np.empty((NOISE_BLOCK, len(self._rngs), dim))
         self._draw = np.empty((NOISE_BLOCK, dim))
         self.refill()

@@ -86,7 +86,9 @@ def _build(path: Path) -> None:
     import warnings
 
     K.jit()
-    print("quadfl: compiling the simulation kernels (once per install, under a minute) ...", file=sys.stderr, flush=True)
+    print(
+        "quadfl: compiling the simulation kernels (once per install, under a minute) ...", file=sys.stderr, flush=True
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         from numba.pycc import CC

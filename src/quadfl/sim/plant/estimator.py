@@ -53,8 +53,8 @@ from quadfl.scenario.sensors import (
     complementary_times,
     steps_per_sample,
 )
+from quadfl.sim.engine import FIX_STREAM, IMU_STREAM, noise_table, stream_generator
 from quadfl.sim.engine import kernels as K
-from quadfl.sim.engine import noise_table
 
 __all__ = [
     "propagate_nominal",
@@ -68,8 +68,6 @@ __all__ = [
     "FIX_STREAM",
 ]
 
-IMU_STREAM, FIX_STREAM = 2, 3
-"""Second entries of the seed sequences ``[seed, stream]`` of the IMU and the fix generators."""
 
 _BLOCK = 256
 """Standard normal samples are drawn in blocks of this many samples (the sequence does not depend on it)."""
@@ -202,7 +200,7 @@ class _Normals:
     """Standard normal vectors (dim,) from ``default_rng([seed, stream])``, drawn in blocks."""
 
     def __init__(self, seed: int, stream: int, dim: int) -> None:
-        self._rng = np.random.default_rng([int(seed), stream])
+        self._rng = stream_generator(seed, stream)
         self._dim = dim
         self._block = np.empty((0, dim))
         self._i = 0
@@ -629,10 +627,6 @@ class StateEstimator:
         )
 
 
-def _generator(seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), stream])
-
-
 # ---- the estimator's configuration, work block and streams ------------------------------------------
 
 
@@ -713,14 +707,14 @@ class EstimatorStreams:
         self.imu_base = base + setups[0].imu_base if setups else 0
         self.fix_base = base + setups[0].fix_base if setups else 0
         n = len(setups)
-        self._rng = [[_generator(s.seed, IMU_STREAM), _generator(s.seed, FIX_STREAM)] for s in setups]
+        self._rng = [[stream_generator(s.seed, IMU_STREAM), stream_generator(s.seed, FIX_STREAM)] for s in setups]
         self._drawn = np.zeros((n, 2), dtype=np.int64)
         for i in range(n):
             self.restart(i, setups[i].seed)
 
     def restart(self, i: int, seed: int) -> None:
         """Simulation i's streams from their start (a reset of its block): its first ``slots`` blocks."""
-        self._rng[i] = [_generator(seed, IMU_STREAM), _generator(seed, FIX_STREAM)]
+        self._rng[i] = [stream_generator(seed, IMU_STREAM), stream_generator(seed, FIX_STREAM)]
         self._drawn[i] = 0
         for _ in range(self.slots):
             self._draw(i, 0)

@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from quadfl.model.state import QuadState
+from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, NOISE_BLOCK, stream_generator
 
 __all__ = [
     "NoiseStream",
@@ -25,19 +26,12 @@ __all__ = [
     "GUST_STREAM",
 ]
 
-NOISE_BLOCK = 256
-"""Noise and gust samples are drawn from each simulation's generator in blocks of this many steps."""
-
-
-def _generator(seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), stream])
-
 
 class NoiseStream:
     """Standard normal samples (dim,) per step from one simulation's seeded generator, in blocks."""
 
     def __init__(self, seed: int, stream: int, dim: int):
-        self._rng = _generator(seed, stream)
+        self._rng = stream_generator(seed, stream)
         self._dim = dim
         self._block = np.empty((0, dim))
         self._i = 0
@@ -55,7 +49,7 @@ class BatchNoiseStream:
     """N :class:`NoiseStream` s side by side: sample k of simulation i equals its single stream's."""
 
     def __init__(self, seeds: np.ndarray, stream: int, dim: int):
-        self._rngs = [_generator(s, stream) for s in np.asarray(seeds).tolist()]
+        self._rngs = [stream_generator(s, stream) for s in np.asarray(seeds).tolist()]
         self._dim = dim
         self._block = np.empty((len(self._rngs), 0, dim))
         self._i = 0
@@ -67,9 +61,6 @@ class BatchNoiseStream:
         out = self._block[:, self._i]
         self._i += 1
         return out
-
-
-MEASUREMENT_STREAM, GUST_STREAM = 0, 1
 
 
 def add_noise(state: QuadState, xi: np.ndarray, std: npt.ArrayLike) -> QuadState:

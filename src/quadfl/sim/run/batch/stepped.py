@@ -666,7 +666,7 @@ class _LaneStreams:
         self._drawn = np.zeros((2, n), dtype=np.int64)  # blocks drawn so far, per stream and lane
 
     def reset(self, idx: np.ndarray, seeds: np.ndarray) -> None:
-        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, _generator
+        from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, stream_generator
 
         for s, (on, stream, arr) in enumerate(
             ((self._on[0], MEASUREMENT_STREAM, self.noise), (self._on[1], GUST_STREAM, self.gust))
@@ -674,7 +674,7 @@ class _LaneStreams:
             if not on:
                 continue
             for i in idx.tolist():
-                g = _generator(int(seeds[i]), stream)
+                g = stream_generator(int(seeds[i]), stream)
                 self._rngs[s][i] = g
                 if self.steps is None:
                     arr[:, i] = g.standard_normal((self.block, arr.shape[2]))
