@@ -416,3 +416,26 @@ def test_the_python_continuous_mode_equals_the_compiled_continuous_loop():
     for name in ("position", "velocity", "attitude", "attitude_rate"):
         np.testing.assert_allclose(python.arrays[name], compiled.arrays[name], rtol=0, atol=1e-11, err_msg=name)
     np.testing.assert_allclose(python.arrays["rotor_forces"], compiled.arrays["rotor_forces"], rtol=1e-11, atol=1e-9)
+
+
+@pytest.mark.parametrize("ncol", [K.NCOL, K.NCOL_EST])
+def test_log_arrays_are_the_log_columns_contiguous(ncol):
+    """quadfl.sim.engine.log_arrays (one compiled pass over the rows) hands back exactly the log's
+    columns by name, each a C-contiguous array of the rows kept (here 37 of 50: a run that stopped
+    early), with and without the estimate columns: a wrong offset, width or row count moves a number."""
+    rng = np.random.default_rng(4)
+    log = rng.standard_normal((50, ncol))
+    log[:, K.L_SAT] = rng.integers(0, 2, 50)
+    out = E.log_arrays(log, 37, extended=True, speeds=True)
+    L = log[:37]
+    expected = {name: L[:, c] if w == 0 else L[:, c : c + w] for name, (c, w) in E._LOG_COLUMNS.items()}
+    expected |= {"applied_forces": L[:, K.L_APP : K.L_APP + 4], "saturated": L[:, K.L_SAT] == 1.0}
+    expected["rotor_speeds"] = L[:, K.L_OMEGA : K.L_OMEGA + 4]
+    if ncol == K.NCOL_EST:
+        for j, name in enumerate(("position", "velocity", "attitude", "attitude_rate")):
+            expected[f"estimate_{name}"] = L[:, K.L_EST + 3 * j : K.L_EST + 3 * j + 3]
+    assert list(out) == list(expected)
+    for name, arr in out.items():
+        assert arr.flags.c_contiguous, name
+        np.testing.assert_array_equal(arr, expected[name], err_msg=name)
+        assert arr.shape == expected[name].shape and arr.dtype == expected[name].dtype, name

@@ -391,32 +391,35 @@ _LOG_COLUMNS = {  # quadfl.log.LOG_ARRAYS: name -> (first column of the kernels'
 }
 
 
-def _columns(L: np.ndarray, col: int, width: int) -> np.ndarray:
-    """A contiguous copy of columns col .. col + width - 1 of the log rows ``L`` ((rows, width), or
-    (rows,) for width 0), copied one column at a time: each copy is one long strided loop, where a
-    copy of the (rows, width) block runs ``rows`` loops of ``width`` numbers (2-3x slower)."""
-    if width == 0:
-        return L[:, col].copy()
-    out = np.empty((len(L), width))
-    for j in range(width):
-        out[:, j] = L[:, col + j]
-    return out
-
-
 def log_arrays(log: np.ndarray, rows: int, extended: bool, speeds: bool = False) -> dict[str, np.ndarray]:
     """The log dict (quadfl.log.LOG_ARRAYS, plus applied_forces and saturated when ``extended``,
     and rotor_speeds when ``speeds`` (a plant with rotor speeds);
-    :class:`quadfl.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate)."""
-    L = log[:rows]
-    out = {name: _columns(L, col, width) for name, (col, width) in _LOG_COLUMNS.items()}
+    :class:`quadfl.log.SimLog` derives quaternion and body_rate from attitude and attitude_rate).
+
+    The arrays are C-contiguous views of one buffer, filled in one compiled pass over the log rows
+    (:func:`quadfl.sim.engine.record.split_columns`)."""
+    columns = dict(_LOG_COLUMNS)
     if extended:
-        out["applied_forces"] = _columns(L, K.L_APP, 4)
-        out["saturated"] = L[:, K.L_SAT] == 1.0
+        columns["applied_forces"] = (K.L_APP, 4)
     if speeds:
-        out["rotor_speeds"] = _columns(L, K.L_OMEGA, 4)
+        columns["rotor_speeds"] = (K.L_OMEGA, 4)
     if log.shape[-1] >= K.NCOL_EST:  # a run with an estimator: what the controller read
         for j, name in enumerate(("position", "velocity", "attitude", "attitude_rate")):
-            out[f"estimate_{name}"] = _columns(L, K.L_EST + 3 * j, 3)
+            columns[f"estimate_{name}"] = (K.L_EST + 3 * j, 3)
+    groups = np.empty((len(columns), 3), np.int64)  # (first column, width, offset in widths)
+    offset = 0
+    for g, (col, width) in enumerate(columns.values()):
+        groups[g] = col, max(width, 1), offset
+        offset += max(width, 1)
+    flat = np.empty(rows * offset)
+    # the kernel's wrapper does not check the layout: hand it C-contiguous float rows
+    _kernels().split_columns(np.ascontiguousarray(log[:rows], dtype=float), rows, groups, flat)
+    out = {}
+    for (name, (_, width)), (_, w, o) in zip(columns.items(), groups.tolist(), strict=True):
+        block = flat[rows * o : rows * (o + w)]
+        out[name] = block.reshape(rows, width) if width else block
+        if name == "applied_forces":
+            out["saturated"] = log[:rows, K.L_SAT] == 1.0
     return out
 
 

@@ -107,6 +107,21 @@ def record(k, s, cfg, wk, ref, act, row):
 
 
 @kernel
+def split_columns(log, rows, groups, out):
+    """Copy column groups of the log rows ``log[:rows]`` into ``out`` in one pass over the rows (a copy
+    of each group by itself reads the whole log once per group: about 5x slower). Row g of ``groups``
+    is (first column, width, offset): the group's rows x width numbers go, row-major, to
+    ``out[rows * offset : rows * (offset + width)]``."""
+    for i in range(rows):
+        for g in range(groups.shape[0]):
+            col = groups[g, 0]
+            width = groups[g, 1]
+            o = rows * groups[g, 2] + i * width
+            for j in range(width):
+                out[o + j] = log[i, col + j]
+
+
+@kernel
 def mujoco_check(qpos, qvel, warn, check_warn):
     """After mj_step: MuJoCo's warnings in simulate.check_plant's order (bad acceleration, bad control,
     bad position or velocity: past 1e10 MuJoCo resets the simulation, which would fly on from rest),
