@@ -46,6 +46,7 @@ __all__ = [
     "make_config",
     "compiled_law",
     "NoiseBlocks",
+    "NoiseStream",
     "noise_table",
     "stream_generator",
     "warm_up",
@@ -237,6 +238,27 @@ def reference_table(ref) -> np.ndarray:
 def stream_generator(seed: int, stream: int) -> np.random.Generator:
     """The generator of stream ``stream`` of the simulation seeded ``seed``: ``default_rng([seed, stream])``."""
     return np.random.default_rng([int(seed), stream])
+
+
+class NoiseStream:
+    """Standard normal samples (dim,) per step from stream ``stream`` of the simulation seeded ``seed``
+    (:func:`stream_generator`), drawn in blocks of :data:`NOISE_BLOCK` (the sequence does not depend on
+    the block size): the measurement noise and gusts of :mod:`quadfl.sim.plant.noise`, and the IMU and
+    fix of :mod:`quadfl.sim.plant.estimator`."""
+
+    def __init__(self, seed: int, stream: int, dim: int):
+        self._rng = stream_generator(seed, stream)
+        self._dim = dim
+        self._block = np.empty((0, dim))
+        self._i = 0
+
+    def next(self) -> np.ndarray:
+        if self._i == len(self._block):
+            self._block = self._rng.standard_normal((NOISE_BLOCK, self._dim))
+            self._i = 0
+        out = self._block[self._i]
+        self._i += 1
+        return out
 
 
 def noise_table(seed: int, stream: int, dim: int, rows: int) -> np.ndarray:

@@ -53,7 +53,7 @@ from quadfl.scenario.sensors import (
     complementary_times,
     steps_per_sample,
 )
-from quadfl.sim.engine import FIX_STREAM, IMU_STREAM, noise_table, stream_generator
+from quadfl.sim.engine import FIX_STREAM, IMU_STREAM, NoiseStream, noise_table, stream_generator
 from quadfl.sim.engine import kernels as K
 
 __all__ = [
@@ -68,9 +68,6 @@ __all__ = [
     "FIX_STREAM",
 ]
 
-
-_BLOCK = 256
-"""Standard normal samples are drawn in blocks of this many samples (the sequence does not depend on it)."""
 
 # Floors of the EKF's assumed noise: a filter told a sensor is perfect stops listening to the others
 # (its covariance collapses); these keep P positive definite and absorb the integrator's O(h^2) error.
@@ -196,24 +193,6 @@ def propagate_nominal(
 # ---- sensors ------------------------------------------------------------------------------------------
 
 
-class _Normals:
-    """Standard normal vectors (dim,) from ``default_rng([seed, stream])``, drawn in blocks."""
-
-    def __init__(self, seed: int, stream: int, dim: int) -> None:
-        self._rng = stream_generator(seed, stream)
-        self._dim = dim
-        self._block = np.empty((0, dim))
-        self._i = 0
-
-    def next(self) -> np.ndarray:
-        if self._i == len(self._block):
-            self._block = self._rng.standard_normal((_BLOCK, self._dim))
-            self._i = 0
-        out = self._block[self._i]
-        self._i += 1
-        return out
-
-
 class Imu:
     """The IMU's true biases and its samples; stream ``[seed, 2]``.
 
@@ -234,7 +213,7 @@ class Imu:
     def __init__(self, spec: ImuSpec, period: float, seed: int) -> None:
         self.spec = spec
         self.period = period
-        self._normals = _Normals(seed, IMU_STREAM, 12)
+        self._normals = NoiseStream(seed, IMU_STREAM, 12)
         xi = self._normals.next()
         self.gyro_bias = spec.gyro_bias_std * xi[0:3]
         self.accel_bias = spec.accel_bias_std * xi[3:6]
@@ -263,7 +242,7 @@ class Fix:
 
     def __init__(self, spec: FixSpec, seed: int) -> None:
         self.spec = spec
-        self._normals = _Normals(seed, FIX_STREAM, 6)
+        self._normals = NoiseStream(seed, FIX_STREAM, 6)
 
     def sample(self, p_W: np.ndarray, q_WB: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(p_m [m], q_m (w, x, y, z)) of the true position and attitude."""

@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from quadfl.model.state import QuadState
-from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, NOISE_BLOCK, stream_generator
+from quadfl.sim.engine import GUST_STREAM, MEASUREMENT_STREAM, NOISE_BLOCK, NoiseStream, stream_generator
 
 __all__ = [
     "NoiseStream",
@@ -25,24 +25,6 @@ __all__ = [
     "MEASUREMENT_STREAM",
     "GUST_STREAM",
 ]
-
-
-class NoiseStream:
-    """Standard normal samples (dim,) per step from one simulation's seeded generator, in blocks."""
-
-    def __init__(self, seed: int, stream: int, dim: int):
-        self._rng = stream_generator(seed, stream)
-        self._dim = dim
-        self._block = np.empty((0, dim))
-        self._i = 0
-
-    def next(self) -> np.ndarray:
-        if self._i == len(self._block):
-            self._block = self._rng.standard_normal((NOISE_BLOCK, self._dim))
-            self._i = 0
-        out = self._block[self._i]
-        self._i += 1
-        return out
 
 
 class BatchNoiseStream:
