@@ -571,19 +571,7 @@ def _parse_scenario(data: dict[str, Any], source: str, base_dir: Path | None, fl
     vehicle = parse_vehicle(data["vehicle"], base_dir, "vehicle") if "vehicle" in data else PAPER_VEHICLE
     plant = _plant_vehicle(data, vehicle, base_dir)
     flown = plant or vehicle
-    realism = parse_realism(
-        data.get("realism", {}), dt, rotor_radius=PRESET_ROTOR_RADIUS.get(flown.preset), aero=flown.aero is not None
-    )
-    if realism.rotor_lag > 0 and flown.rotor is not None:
-        raise ScenarioError(
-            "realism.rotor_lag: the vehicle has a rotor model, whose motors lag by [vehicle.rotor] tau_m; "
-            "leave rotor_lag out (or set tau_m)"
-        )
-    if realism.ground_effect is not None and flown.rotor is None:
-        raise ScenarioError(
-            "realism.ground_effect: the ground effect scales the rotors' thrust k_eta omega^2; add [vehicle.rotor] "
-            "(an empty table takes a preset's constants)"
-        )
+    realism = parse_flown_realism(data.get("realism", {}), dt, flown)
     actuator_limits = (plant or vehicle).params.rotor_limits
     vehicle_limits = realism.rotor_limits is None and actuator_limits is not None
     if vehicle_limits:
@@ -720,6 +708,25 @@ def _ground_effect(value: Any, rotor_radius: float | None, key: str):
         return GroundEffect(**kw)
     except VehicleError as exc:
         raise ScenarioError(f"{key}.{exc}") from None
+
+
+def parse_flown_realism(table: Any, dt: float, flown: Vehicle) -> Realism:
+    """A ``[realism]`` table for the vehicle ``flown`` (the plant's): :func:`parse_realism` with its
+    rotor radius (the ground effect's default) and aerodynamics (wind without ``drag``), refusing a
+    rotor lag beside a rotor model (whose motors lag by ``tau_m``) and a ground effect without one.
+    The vehicle's own rotor limits are the caller's to apply where the table gives none."""
+    realism = parse_realism(table, dt, rotor_radius=PRESET_ROTOR_RADIUS.get(flown.preset), aero=flown.aero is not None)
+    if realism.rotor_lag > 0 and flown.rotor is not None:
+        raise ScenarioError(
+            "realism.rotor_lag: the vehicle has a rotor model, whose motors lag by [vehicle.rotor] tau_m; "
+            "leave rotor_lag out (or set tau_m)"
+        )
+    if realism.ground_effect is not None and flown.rotor is None:
+        raise ScenarioError(
+            "realism.ground_effect: the ground effect scales the rotors' thrust k_eta omega^2; add [vehicle.rotor] "
+            "to the scenario (an empty table takes a preset's constants)"
+        )
+    return realism
 
 
 def parse_realism(

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from quadfl.errors import QuadflError, ScenarioError, did_you_mean
-from quadfl.scenario.format import MAX_STEPS, Scenario, check_duration, load_scenario, parse_realism
+from quadfl.scenario.format import MAX_STEPS, Scenario, check_duration, load_scenario, parse_flown_realism
 from quadfl.scenario.realism import Realism
 from quadfl.sim.run.batch import PARAMETERS, case, check_plant_variation, simulate_batch
 
@@ -297,22 +297,8 @@ def _spec_realism(table: Any, scenario: Scenario) -> Realism:
     vehicle's rotor radius (the ground effect's default) and aerodynamics (wind without ``drag``), the
     same refusals of a rotor lag beside a rotor model and of a ground effect without one, and the
     vehicle's own rotor limits where the table gives none."""
-    from quadfl.model.vehicle import PRESET_ROTOR_RADIUS
-
     flown = scenario.plant_vehicle
-    realism = parse_realism(
-        table, scenario.dt, rotor_radius=PRESET_ROTOR_RADIUS.get(flown.preset), aero=flown.aero is not None
-    )
-    if realism.rotor_lag > 0 and flown.rotor is not None:
-        raise ScenarioError(
-            "realism.rotor_lag: the vehicle has a rotor model, whose motors lag by [vehicle.rotor] tau_m; "
-            "leave rotor_lag out (or set tau_m)"
-        )
-    if realism.ground_effect is not None and flown.rotor is None:
-        raise ScenarioError(
-            "realism.ground_effect: the ground effect scales the rotors' thrust k_eta omega^2; add [vehicle.rotor] "
-            "to the scenario (an empty table takes a preset's constants)"
-        )
+    realism = parse_flown_realism(table, scenario.dt, flown)
     if realism.rotor_limits is None and flown.params.rotor_limits is not None:
         realism = replace(realism, rotor_limits=flown.params.rotor_limits)
     return realism
