@@ -254,23 +254,16 @@ def parse_sensors(
                 "(an empty table takes the defaults)"
             )
 
-    imu_table = _table(value["imu"], f"{key}.imu", _IMU_KEYS)
-    imu_values = {
-        name: _number(imu_table[name], f"{key}.imu.{name}", positive=name == "rate")
-        for name in sorted(_IMU_KEYS)
-        if name in imu_table
-    }
-    imu = ImuSpec(**imu_values)
-    steps_per_sample(imu.rate, dt, f"{key}.imu.rate")
+    def sensor(name: str, keys, spec):
+        """The ``[key.name]`` table as ``spec`` (its numbers checked, the rate positive and whole steps of dt)."""
+        table = _table(value[name], f"{key}.{name}", keys)
+        values = {k: _number(table[k], f"{key}.{name}.{k}", positive=k == "rate") for k in sorted(keys) if k in table}
+        out = spec(**values)
+        steps_per_sample(out.rate, dt, f"{key}.{name}.rate")
+        return out
 
-    fix_table = _table(value["fix"], f"{key}.fix", _FIX_KEYS)
-    fix_values = {
-        name: _number(fix_table[name], f"{key}.fix.{name}", positive=name == "rate")
-        for name in sorted(_FIX_KEYS)
-        if name in fix_table
-    }
-    fix = FixSpec(**fix_values)
-    steps_per_sample(fix.rate, dt, f"{key}.fix.rate")
+    imu = sensor("imu", _IMU_KEYS, ImuSpec)
+    fix = sensor("fix", _FIX_KEYS, FixSpec)
 
     table = _table(value["estimator"], f"{key}.estimator", _ESTIMATOR_KEYS)
     kind = table.get("kind", "ekf")
